@@ -54,6 +54,12 @@ pub enum DepthFormat {
     Packed10,
     /// 11-bit disparity as little-endian u16 per pixel (libfreenect `FREENECT_DEPTH_11BIT`).
     Unpacked11,
+    /// Metric depth as little-endian u16 per pixel, `units_per_metre` units to the metre
+    /// (1000 for millimetres, 5000 for the TUM RGB-D benchmark); 0 means no depth. What
+    /// imported datasets hold instead of raw disparity.
+    MetricU16 { units_per_metre: u32 },
+    /// Metric depth as little-endian f32 metres per pixel; NaN or 0 means no depth.
+    MetricF32,
 }
 
 impl DepthFormat {
@@ -62,7 +68,14 @@ impl DepthFormat {
         match self {
             DepthFormat::Packed11 | DepthFormat::Unpacked11 => 11,
             DepthFormat::Packed10 => 10,
+            DepthFormat::MetricU16 { .. } => 16,
+            DepthFormat::MetricF32 => 32,
         }
+    }
+
+    /// Whether samples are already distances (no disparity model applies).
+    pub fn is_metric(self) -> bool {
+        matches!(self, DepthFormat::MetricU16 { .. } | DepthFormat::MetricF32)
     }
 
     /// Payload size in bytes of one frame at `resolution`.
@@ -71,7 +84,8 @@ impl DepthFormat {
         match self {
             DepthFormat::Packed11 => pixels * 11 / 8,
             DepthFormat::Packed10 => pixels * 10 / 8,
-            DepthFormat::Unpacked11 => pixels * 2,
+            DepthFormat::Unpacked11 | DepthFormat::MetricU16 { .. } => pixels * 2,
+            DepthFormat::MetricF32 => pixels * 4,
         }
     }
 }

@@ -6,10 +6,14 @@
 pub mod bench;
 pub mod calib;
 pub mod clock;
+pub mod digest;
+pub mod export;
 pub mod fakenect;
 pub mod frame;
+pub mod import;
 pub mod pool;
 pub mod process;
+pub mod record;
 pub mod sim;
 pub mod source;
 pub mod usb;

@@ -3,7 +3,9 @@
 use std::error::Error;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::Instant;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -11,7 +13,11 @@ use indicatif::{ProgressBar, ProgressStyle};
 use kinectd::calib::files;
 use kinectd::process::chain::Chain;
 use kinectd::process::demosaic::DemosaicMethod;
-use kinectd::source;
+use kinectd::record::writer::{
+    ChunkCompression, RecordedProducts, Recorder, RecorderOptions, RecordingHeader,
+};
+use kinectd::source::replay::{ReplayOptions, ReplayRate, ReplaySource};
+use kinectd::source::{self, FrameSource};
 
 /// Capture daemon for the Microsoft Kinect v1.
 ///
@@ -51,12 +57,41 @@ enum Command {
     /// Read, check and convert calibration files.
     #[command(subcommand)]
     Calib(CalibCommand),
-    /// List the Kinects attached to this machine (model, serial, bus and address, and the
-    /// camera's firmware version words).
+    /// Describe a recording, or list the Kinects attached to this machine.
     ///
-    /// Says so when none is found or when one cannot be opened for lack of permission (on
-    /// Linux, install udev/51-kinect.rules). Exit status 1 when no Kinect is found.
-    Info,
+    /// With FILE.mcap: duration, channels with message counts and rates, depth and video
+    /// frame rates (device clock), gaps and drops, the device and the calibration applied,
+    /// and whether the file is finished or was cut off.
+    ///
+    /// Without a file: the attached Kinects (model, serial, bus and address, the camera's
+    /// firmware version words). Says so when none is found or when one cannot be opened for
+    /// lack of permission (on Linux, install udev/51-kinect.rules). Exit status 1 when no
+    /// Kinect is found.
+    Info {
+        /// A kinectd MCAP recording.
+        file: Option<PathBuf>,
+        /// Print the recording's description as JSON.
+        #[arg(long, requires = "file")]
+        json: bool,
+    },
+    /// Rebuild a finished recording from one that was cut off (kill -9, power loss, full disk).
+    ///
+    /// Copies every message of every intact chunk, with channels, schemas and metadata, into
+    /// a new file with a summary and indexes, and says how much it saved and why the input
+    /// ended. Exit status 0 when something was saved.
+    Recover {
+        /// The damaged or unfinished recording.
+        input: PathBuf,
+        /// The recording to write.
+        #[arg(short, long, value_name = "OUT.mcap")]
+        output: PathBuf,
+    },
+    /// Turn a dataset into a kinectd recording (raw channels, calibration, metadata).
+    #[command(subcommand)]
+    Import(ImportCommand),
+    /// Write a recording out in other formats.
+    #[command(subcommand)]
+    Export(ExportCommand),
     /// Tilt the Kinect's head to an angle in degrees relative to gravity (±31°), then print
     /// the motor state and the accelerometer.
     ///
@@ -90,20 +125,157 @@ enum Command {
 
 #[derive(clap::Args)]
 struct RunArgs {
-    /// Where frames come from: a fakenect folder (with INDEX.txt), a scene file (.toml), or
-    /// `emulated[:SCENE.toml]`: the USB driver against an emulated Kinect rendering the scene.
+    /// Where frames come from: a kinectd MCAP recording (.mcap), a fakenect folder (with
+    /// INDEX.txt), a scene file (.toml), `emulated[:SCENE.toml]` (the USB driver against an
+    /// emulated Kinect rendering the scene) or `live[:SERIAL|INDEX]` (a Kinect on USB).
     #[arg(long, value_name = "SOURCE")]
     source: PathBuf,
     /// Calibration file(s) to use instead of the source's own or the Kinect v1 default:
     /// kinectd TOML, OpenCV YAML, or ROS camera_info (one per camera). Repeatable.
     #[arg(long = "calib", value_name = "FILE")]
     calib: Vec<PathBuf>,
-    /// For scene and emulated sources: how many frames to capture.
-    #[arg(long, value_name = "N", default_value_t = 30)]
-    frames: u64,
+    /// Stop after N captures. Scene and emulated sources capture 30 unless told; recordings
+    /// and folders play to their end.
+    #[arg(long, value_name = "N")]
+    frames: Option<u64>,
     /// Demosaicing method for Bayer video.
     #[arg(long, value_enum, default_value_t = Demosaic::Mhc)]
     demosaic: Demosaic,
+    /// Record to this MCAP file: raw frames, calibration, status, and the products chosen
+    /// with --record-products. Ctrl-C (SIGINT) or SIGTERM finishes the file properly.
+    #[arg(long, value_name = "OUT.mcap")]
+    record: Option<PathBuf>,
+    /// Processed products to record beside the raw frames.
+    #[arg(long, value_enum, default_value_t = Products::Raw, requires = "record")]
+    record_products: Products,
+    /// Keep every N-th row and column of the recorded point cloud.
+    #[arg(long, value_name = "N", default_value_t = 4, requires = "record")]
+    cloud_decimation: usize,
+    /// Chunk compression of the recording.
+    #[arg(long, value_enum, default_value_t = Compression::Zstd, requires = "record")]
+    compression: Compression,
+    /// Captures that may wait for the disk; when more are behind, new ones are not recorded
+    /// (counted and reported).
+    #[arg(long, value_name = "N", default_value_t = 30, requires = "record")]
+    queue: usize,
+    /// Replay pace for recordings: a multiple of the recorded rate (1.0 = as recorded) or
+    /// `max` (as fast as the pipeline runs).
+    #[arg(long, value_name = "RATE", default_value = "1.0", value_parser = parse_rate)]
+    rate: ReplayRate,
+    /// Replay the recording again from the start when it ends (stop with --frames or Ctrl-C).
+    #[arg(long = "loop")]
+    looped: bool,
+    /// Start the replay this many seconds after the recording's first message.
+    #[arg(long, value_name = "SECONDS", value_parser = parse_seconds)]
+    start: Option<Duration>,
+    /// End the replay this many seconds after the recording's first message.
+    #[arg(long, value_name = "SECONDS", value_parser = parse_seconds)]
+    end: Option<Duration>,
+    /// Wait for Enter on standard input before each capture.
+    #[arg(long)]
+    step: bool,
+    /// Print a digest of every processed output (depth, registered depth, RGB, cloud), to
+    /// compare runs bit for bit.
+    #[arg(long)]
+    digest: bool,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Products {
+    /// Raw frames, calibration, camera info, transforms, status and motor only.
+    Raw,
+    /// Also metric depth, registered depth and RGB as foxglove.RawImage.
+    Images,
+    /// Also the coloured point cloud as foxglove.PointCloud (see --cloud-decimation).
+    All,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Compression {
+    Zstd,
+    Lz4,
+    None,
+}
+
+fn parse_rate(text: &str) -> Result<ReplayRate, String> {
+    if text == "max" {
+        return Ok(ReplayRate::Max);
+    }
+    match text.parse::<f64>() {
+        Ok(f) if f.is_finite() && f > 0.0 => Ok(ReplayRate::Factor(f)),
+        _ => Err(format!("`{text}` is neither `max` nor a positive number")),
+    }
+}
+
+fn parse_seconds(text: &str) -> Result<Duration, String> {
+    match text.parse::<f64>() {
+        Ok(s) if s.is_finite() && s >= 0.0 => Ok(Duration::from_secs_f64(s)),
+        _ => Err(format!("`{text}` is not a number of seconds ≥ 0")),
+    }
+}
+
+#[derive(Subcommand)]
+enum ImportCommand {
+    /// A TUM RGB-D benchmark sequence folder (rgb.txt, depth.txt, rgb/, depth/,
+    /// optionally groundtruth.txt).
+    ///
+    /// Depth (16-bit PNG, 5000 per metre, pre-registered to RGB) is paired with the RGB
+    /// image nearest in time (within 20 ms, as TUM's associate.py). Ground-truth poses become
+    /// world → RGB camera transforms. Without --calib, the published intrinsics of the
+    /// sequence family (freiburg1/2/3, from the folder name) apply, else ROS's default.
+    Tum(ImportArgs),
+    /// NYU Depth V2 raw dumps: fakenect-style folders (INDEX.txt, d-*.pgm raw disparity,
+    /// r-*.ppm RGB, a-*.dump) or folders of .pgm/.ppm pairs.
+    ///
+    /// Without --calib, the NYU toolbox calibration applies (intrinsics, extrinsics and
+    /// z = 351.3 / (1092.5 − d)).
+    Nyu(ImportArgs),
+    /// A libfreenect fakenect folder (INDEX.txt, d-*.pgm, r-*.ppm, a-*.dump), as
+    /// fakenect-record writes it. Without --calib, the Kinect v1 default applies.
+    Fakenect(ImportArgs),
+}
+
+#[derive(clap::Args)]
+struct ImportArgs {
+    /// The dataset folder.
+    dir: PathBuf,
+    /// The recording to write.
+    #[arg(short, long, value_name = "OUT.mcap")]
+    output: PathBuf,
+    /// The data's calibration: kinectd TOML, OpenCV YAML, or ROS camera_info. Repeatable.
+    #[arg(long = "calib", value_name = "FILE")]
+    calib: Vec<PathBuf>,
+}
+
+#[derive(Subcommand)]
+enum ExportCommand {
+    /// A libfreenect fakenect folder that libfreenect's fakenect library can play:
+    /// raw disparity (d-*.pgm), RGB (r-*.ppm; Bayer is demosaiced bilinearly, as
+    /// libfreenect does), accelerometer (a-*.dump), listed in time order in INDEX.txt.
+    Fakenect {
+        input: PathBuf,
+        #[arg(short, long, value_name = "DIR")]
+        output: PathBuf,
+    },
+    /// One capture's coloured point cloud as binary PLY (valid points, metres, depth camera
+    /// frame).
+    Ply {
+        input: PathBuf,
+        /// The capture, counting from 0.
+        #[arg(long, value_name = "N", default_value_t = 0)]
+        frame: u64,
+        #[arg(short, long, value_name = "OUT.ply")]
+        output: PathBuf,
+    },
+    /// Depth (16-bit millimetres), registered depth and RGB of every capture (or one) as PNG.
+    Png {
+        input: PathBuf,
+        /// Only this capture, counting from 0.
+        #[arg(long, value_name = "N")]
+        frame: Option<u64>,
+        #[arg(short, long, value_name = "DIR")]
+        output: PathBuf,
+    },
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -145,6 +317,9 @@ struct SimArgs {
 enum SimFormat {
     /// A libfreenect fakenect folder.
     Fakenect,
+    /// A kinectd MCAP recording (OUTPUT is the .mcap file), with the true depth on
+    /// /groundtruth/depth and the scene in the metadata.
+    Mcap,
 }
 
 #[derive(Subcommand)]
@@ -189,7 +364,14 @@ fn main() -> ExitCode {
         Command::Calib(CalibCommand::Show { files }) => calib_show(&files),
         Command::Calib(CalibCommand::Convert { files, output }) => calib_convert(&files, &output),
         Command::Bench(args) => bench(args),
-        Command::Info => info(),
+        Command::Info { file: None, .. } => info(),
+        Command::Info {
+            file: Some(file),
+            json,
+        } => info_recording(&file, json),
+        Command::Recover { input, output } => recover(&input, &output),
+        Command::Import(cmd) => import(cmd),
+        Command::Export(cmd) => export(cmd),
         Command::Tilt { degrees, device } => head(device, Some(degrees), None),
         Command::Led { mode, device } => head(device, None, Some(mode)),
     };
@@ -209,20 +391,119 @@ fn main() -> ExitCode {
 
 type CliResult = Result<ExitCode, Box<dyn Error>>;
 
+fn load_calibration(
+    paths: &[PathBuf],
+) -> Result<Option<kinectd::calib::KinectCalibration>, Box<dyn Error>> {
+    if paths.is_empty() {
+        return Ok(None);
+    }
+    let loaded = files::load(paths)?;
+    for note in &loaded.notes {
+        eprintln!("kinectd: note: {note}");
+    }
+    Ok(Some(loaded.calibration))
+}
+
+/// SIGINT and SIGTERM set the returned flag instead of killing the process, so a recording
+/// in progress is finished properly.
+fn stop_flag() -> Result<Arc<AtomicBool>, Box<dyn Error>> {
+    let flag = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, Arc::clone(&flag))?;
+    }
+    Ok(flag)
+}
+
+fn recording_metadata(
+    source: &dyn FrameSource,
+    calibration: &kinectd::calib::KinectCalibration,
+) -> std::collections::BTreeMap<String, String> {
+    let mut m = std::collections::BTreeMap::new();
+    m.insert("kinectd_version".into(), env!("CARGO_PKG_VERSION").into());
+    m.insert("source".into(), source.name().to_string());
+    m.insert(
+        "command_line".into(),
+        std::env::args().collect::<Vec<_>>().join(" "),
+    );
+    m.insert("calibration_origin".into(), calibration.origin.clone());
+    if let Some(d) = source.device_record() {
+        m.insert("device_model".into(), d.model);
+        m.insert("device_serial".into(), d.serial);
+        m.insert(
+            "device_firmware".into(),
+            d.firmware_words
+                .iter()
+                .map(|w| format!("{w:04x}"))
+                .collect::<Vec<_>>()
+                .join(" "),
+        );
+    }
+    m
+}
+
+fn open_source(args: &RunArgs) -> Result<Box<dyn FrameSource>, Box<dyn Error>> {
+    let calibration = load_calibration(&args.calib)?;
+    if args.source.extension().is_some_and(|e| e == "mcap") {
+        let options = ReplayOptions {
+            rate: args.rate,
+            looped: args.looped,
+            start: args.start,
+            end: args.end,
+            calibration,
+        };
+        return Ok(Box::new(ReplaySource::open(&args.source, options)?));
+    }
+    if args.looped || args.start.is_some() || args.end.is_some() {
+        return Err("--loop, --start and --end apply to .mcap recordings".into());
+    }
+    Ok(source::open(&args.source, calibration, args.frames)?)
+}
+
+fn recorder_options(args: &RunArgs) -> RecorderOptions {
+    RecorderOptions {
+        compression: match args.compression {
+            Compression::Zstd => ChunkCompression::Zstd,
+            Compression::Lz4 => ChunkCompression::Lz4,
+            Compression::None => ChunkCompression::None,
+        },
+        queue_captures: args.queue,
+        products: RecordedProducts {
+            images: !matches!(args.record_products, Products::Raw),
+            cloud: matches!(args.record_products, Products::All),
+            cloud_decimation: args.cloud_decimation.max(1),
+        },
+        ..RecorderOptions::default()
+    }
+}
+
+/// Frame counts over the last second of log time, for the status channel.
+struct StatusClock {
+    window_start: Option<u64>,
+    depth: u64,
+    video: u64,
+    last_video: Option<u64>,
+}
+
 fn run(args: RunArgs) -> CliResult {
-    let calibration = if args.calib.is_empty() {
-        None
-    } else {
-        let loaded = files::load(&args.calib)?;
-        for note in &loaded.notes {
-            eprintln!("kinectd: note: {note}");
-        }
-        Some(loaded.calibration)
-    };
-    let mut source = source::open(&args.source, calibration, Some(args.frames))?;
+    let mut source = open_source(&args)?;
     let mut chain = Chain::new(source.calibration(), args.demosaic.into())?;
     println!("source: {}", source.name());
     println!("calibration: {}", source.calibration().origin);
+    let stop = stop_flag()?;
+    let mut recorder = match &args.record {
+        Some(path) => {
+            let header = RecordingHeader {
+                calibration: source.calibration().clone(),
+                device: source.device_record(),
+                metadata: recording_metadata(source.as_ref(), source.calibration()),
+                start_nanos: 0,
+            };
+            let mut options = recorder_options(&args);
+            options.wait_for_disk = !source.is_live();
+            Some(Recorder::create(path, &header, &options, false)?)
+        }
+        None => None,
+    };
     let mut captures = 0u64;
     let mut with_video = 0u64;
     let mut valid_depth = 0f64;
@@ -230,11 +511,76 @@ fn run(args: RunArgs) -> CliResult {
     let mut coloured = 0f64;
     let mut times = Vec::new();
     let mut skews = Vec::new();
-    while let Some(capture) = source.next_capture()? {
+    let mut digest = kinectd::digest::OutputDigest::default();
+    let mut dropped_seen = 0usize;
+    let mut status = StatusClock {
+        window_start: None,
+        depth: 0,
+        video: 0,
+        last_video: None,
+    };
+    let mut first_time = None::<u64>;
+    let mut interrupted = false;
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            interrupted = true;
+            break;
+        }
+        if args.frames.is_some_and(|n| captures >= n) {
+            break;
+        }
+        if args.step {
+            let mut line = String::new();
+            eprint!("kinectd: Enter for capture {captures}: ");
+            if std::io::stdin().read_line(&mut line)? == 0 {
+                break;
+            }
+        }
+        let next = source.next_capture()?;
+        if let Some(rec) = recorder.as_mut() {
+            for event in source.side_events() {
+                rec.record_side_event(&event);
+            }
+        }
+        let Some(capture) = next else { break };
         skews.extend(capture.skew_ms());
         let start = Instant::now();
         chain.attach(&capture)?;
         times.push(start.elapsed().as_secs_f64() * 1e3);
+        if args.digest {
+            digest.add_capture(&capture);
+        }
+        let nanos = kinectd::record::codec::unix_nanos(capture.depth.info.host_wall);
+        let first = *first_time.get_or_insert(nanos);
+        let dropped_now = source.dropped().len();
+        if let Some(rec) = recorder.as_mut() {
+            rec.record(&capture, (dropped_now - dropped_seen) as u64);
+            status.depth += 1;
+            if let Some(v) = &capture.video {
+                if status.last_video != Some(v.info.sequence) {
+                    status.video += 1;
+                    status.last_video = Some(v.info.sequence);
+                }
+            }
+            let window_start = *status.window_start.get_or_insert(nanos);
+            let span = nanos.saturating_sub(window_start);
+            if span >= 1_000_000_000 {
+                let seconds = span as f64 * 1e-9;
+                let report = serde_json::json!({
+                    "elapsed_s": nanos.saturating_sub(first) as f64 * 1e-9,
+                    "captures": captures + 1,
+                    "depth_fps": (status.depth - 1) as f64 / seconds,
+                    "video_fps": status.video.saturating_sub(1) as f64 / seconds,
+                    "dropped_by_source": dropped_now,
+                    "dropped_by_recorder": rec.captures_dropped(),
+                });
+                rec.record_status(nanos, &report);
+                status.window_start = Some(nanos);
+                status.depth = 1;
+                status.video = u64::from(capture.video.is_some());
+            }
+        }
+        dropped_seen = dropped_now;
         let p = &capture.products;
         let metric = p.metric_depth.get().expect("attached by the chain");
         let pixels = metric.metres.len() as f64;
@@ -248,6 +594,9 @@ fn run(args: RunArgs) -> CliResult {
             with_video += 1;
         }
         captures += 1;
+    }
+    if interrupted {
+        println!("interrupted: stopping and finishing every output");
     }
     let n = captures.max(1) as f64;
     times.sort_by(f64::total_cmp);
@@ -275,6 +624,18 @@ fn run(args: RunArgs) -> CliResult {
         );
     }
     println!("buffers allocated: {}", chain.allocations());
+    if args.digest {
+        println!(
+            "output digest: fnv1a64 {:016x} over {captures} captures",
+            digest.value()
+        );
+    }
+    let mut recorder_dropped = 0;
+    if let Some(rec) = recorder {
+        let report = rec.finish()?;
+        recorder_dropped = report.captures_dropped + report.messages_dropped;
+        print_recording_report(&report);
+    }
     let dropped = source.dropped();
     for line in source.statistics() {
         println!("{line}");
@@ -286,29 +647,70 @@ fn run(args: RunArgs) -> CliResult {
     if captures == 0 {
         return Err(format!("{}: no depth frames", source.name()).into());
     }
-    Ok(if dropped.is_empty() {
+    Ok(if dropped.is_empty() && recorder_dropped == 0 {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(3)
     })
 }
 
-fn sim(args: SimArgs) -> CliResult {
-    let SimFormat::Fakenect = args.format;
-    let bar = ProgressBar::new(args.frames).with_style(
-        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} frames, {eta} left")
-            .expect("valid template")
-            .progress_chars("=> "),
+fn print_recording_report(report: &kinectd::record::writer::RecordingReport) {
+    let busy = report.busy.as_secs_f64();
+    println!(
+        "recorded: {} ({} bytes, {} captures, {} messages; writer busy {:.3} s, {:.1} MB/s of messages)",
+        report.path.display(),
+        report.file_bytes,
+        report.captures_written,
+        report.messages.values().sum::<u64>(),
+        busy,
+        if busy > 0.0 { report.message_bytes as f64 / busy / 1e6 } else { 0.0 },
     );
-    bar.set_message("rendering");
+    for (topic, count) in &report.messages {
+        println!("  {topic}: {count}");
+    }
+    if report.captures_dropped + report.messages_dropped > 0 {
+        println!(
+            "NOT RECORDED (the disk was behind): {} captures, {} other messages",
+            report.captures_dropped, report.messages_dropped
+        );
+    }
+}
+
+fn progress_bar(len: Option<u64>, message: &'static str) -> ProgressBar {
+    let bar = match len {
+        Some(n) => ProgressBar::new(n).with_style(
+            ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} frames, {eta} left")
+                .expect("valid template")
+                .progress_chars("=> "),
+        ),
+        None => ProgressBar::new_spinner().with_style(
+            ProgressStyle::with_template("{msg} {spinner} {pos} frames").expect("valid template"),
+        ),
+    };
+    bar.set_message(message);
+    bar
+}
+
+fn sim(args: SimArgs) -> CliResult {
+    let bar = progress_bar(Some(args.frames), "rendering");
     let with_truth = !args.without_ground_truth;
-    let summary = kinectd::sim::simulate_to_fakenect(
-        &args.scene,
-        args.frames,
-        &args.output,
-        with_truth,
-        |n| bar.set_position(n),
-    )?;
+    let summary = match args.format {
+        SimFormat::Fakenect => kinectd::sim::simulate_to_fakenect(
+            &args.scene,
+            args.frames,
+            &args.output,
+            with_truth,
+            |n| bar.set_position(n),
+        )?,
+        SimFormat::Mcap => {
+            if args.without_ground_truth {
+                return Err("--without-ground-truth applies to fakenect output; an MCAP simulation carries its ground truth on /groundtruth/depth".into());
+            }
+            kinectd::sim::simulate_to_mcap(&args.scene, args.frames, &args.output, |n| {
+                bar.set_position(n)
+            })?
+        }
+    };
     bar.finish_and_clear();
     println!(
         "wrote {} frames to {} ({:.1} % valid depth)",
@@ -317,12 +719,176 @@ fn sim(args: SimArgs) -> CliResult {
         100.0 * summary.valid_depth_fraction,
     );
     if with_truth {
-        println!(
-            "ground truth in {}",
-            summary.output.join("groundtruth").display()
-        );
+        match args.format {
+            SimFormat::Fakenect => println!(
+                "ground truth in {}",
+                summary.output.join("groundtruth").display()
+            ),
+            SimFormat::Mcap => println!(
+                "ground truth on {}",
+                kinectd::record::schema::TOPIC_GROUND_TRUTH_DEPTH
+            ),
+        }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+fn info_recording(path: &std::path::Path, json: bool) -> CliResult {
+    let info = kinectd::record::inspect::inspect(path)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&info)?);
+    } else {
+        print!("{}", info.describe());
+    }
+    Ok(if info.finished {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(3)
+    })
+}
+
+fn recover(input: &std::path::Path, output: &std::path::Path) -> CliResult {
+    if input == output {
+        return Err("the recovered file must not overwrite its input".into());
+    }
+    let report = kinectd::record::recover::recover(input, output)?;
+    println!(
+        "recovered {} messages from {} ({} of {} bytes readable) into {}",
+        report.total_messages(),
+        input.display(),
+        report.bytes_used,
+        report.input_bytes,
+        report.output.display()
+    );
+    for (topic, n) in &report.messages {
+        println!("  {topic}: {n}");
+    }
+    match &report.stopped_by {
+        Some(e) => println!("input ended: {e}"),
+        None => println!("input was a finished recording; copied whole"),
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn import(cmd: ImportCommand) -> CliResult {
+    use kinectd::import::TimedTransform;
+    let (kind, args) = match cmd {
+        ImportCommand::Tum(a) => ("tum", a),
+        ImportCommand::Nyu(a) => ("nyu", a),
+        ImportCommand::Fakenect(a) => ("fakenect", a),
+    };
+    let calibration = load_calibration(&args.calib)?;
+    let mut transforms = Vec::new();
+    let mut source: Box<dyn FrameSource> = match kind {
+        "tum" => {
+            let tum = kinectd::source::tum::TumSource::open(&args.dir, calibration)?;
+            for pose in tum.ground_truth() {
+                transforms.push(TimedTransform {
+                    nanos: (pose.time * 1e6).round() as u64 * 1000,
+                    parent: kinectd::record::schema::FRAME_WORLD.to_string(),
+                    child: kinectd::record::schema::FRAME_RGB.to_string(),
+                    parent_from_child: pose.world_from_camera,
+                });
+            }
+            Box::new(tum)
+        }
+        "nyu" => Box::new(kinectd::source::nyu::NyuSource::open(
+            &args.dir,
+            calibration,
+        )?),
+        _ => {
+            if !args.dir.join("INDEX.txt").is_file() {
+                return Err(format!(
+                    "{}: not a fakenect folder (no INDEX.txt)",
+                    args.dir.display()
+                )
+                .into());
+            }
+            let calib =
+                calibration.unwrap_or_else(kinectd::calib::KinectCalibration::kinect_v1_default);
+            Box::new(kinectd::source::fakenect::FakenectSource::open(
+                &args.dir, calib,
+            )?)
+        }
+    };
+    let bar = progress_bar(None, "importing");
+    let dataset = format!("{kind}:{}", args.dir.display());
+    let report = kinectd::import::import(
+        source.as_mut(),
+        &dataset,
+        &args.output,
+        &transforms,
+        |n, _| bar.set_position(n + 1),
+    )?;
+    bar.finish_and_clear();
+    println!(
+        "imported {} captures from {} into {} (calibration: {})",
+        report.captures,
+        args.dir.display(),
+        args.output.display(),
+        source.calibration().origin
+    );
+    print_recording_report(&report.recording);
+    println!("skipped by the reader: {}", report.dropped.len());
+    for reason in &report.dropped {
+        println!("  {reason}");
+    }
+    if report.captures == 0 {
+        return Err(format!("{}: no depth frames to import", args.dir.display()).into());
+    }
+    Ok(if report.dropped.is_empty() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(3)
+    })
+}
+
+fn export(cmd: ExportCommand) -> CliResult {
+    match cmd {
+        ExportCommand::Fakenect { input, output } => {
+            let bar = progress_bar(None, "exporting");
+            let report =
+                kinectd::export::export_fakenect(&input, &output, |n| bar.set_position(n))?;
+            bar.finish_and_clear();
+            println!(
+                "wrote {} depth, {} RGB and {} accelerometer files to {}",
+                report.depth_frames,
+                report.video_frames,
+                report.motor_readings,
+                output.display()
+            );
+            println!("not exported: {}", report.skipped.len());
+            for reason in &report.skipped {
+                println!("  {reason}");
+            }
+            Ok(if report.skipped.is_empty() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(3)
+            })
+        }
+        ExportCommand::Ply {
+            input,
+            frame,
+            output,
+        } => {
+            let points = kinectd::export::export_ply(&input, frame, &output)?;
+            println!(
+                "wrote {points} points of capture {frame} to {}",
+                output.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        ExportCommand::Png {
+            input,
+            frame,
+            output,
+        } => {
+            let n = kinectd::export::export_png(&input, frame, &output)?;
+            println!("wrote {n} captures as PNG to {}", output.display());
+            Ok(ExitCode::SUCCESS)
+        }
+    }
 }
 
 fn calib_show(paths: &[PathBuf]) -> CliResult {

@@ -148,6 +148,20 @@ impl Chain {
                     lut.apply(raw, &mut m.metres);
                 }),
                 DepthFormat::Packed10 => return Err(ProcessError::TenBitDepth),
+                DepthFormat::MetricU16 { units_per_metre } => {
+                    raw::read_unpacked_le(&depth.payload, raw).map(|()| {
+                        metric_from_units(raw, units_per_metre, &mut m.metres);
+                    })
+                }
+                DepthFormat::MetricF32 => {
+                    raw::read_f32_le(&depth.payload, &mut m.metres).map(|()| {
+                        for z in m.metres.iter_mut() {
+                            if *z <= 0.0 {
+                                *z = f32::NAN;
+                            }
+                        }
+                    })
+                }
             }
             .map_err(ProcessError::DepthPayload)
         })?;
@@ -176,6 +190,7 @@ impl Chain {
         })
     }
 
+    /// The RGB image of a video frame: demosaiced, converted or copied.
     fn colour_image(&mut self, frame: &RawVideoFrame) -> Result<Arc<RgbImage>, ProcessError> {
         if frame.mode.resolution != self.rgb_resolution {
             return Err(ProcessError::Resolution {
@@ -212,5 +227,17 @@ impl Chain {
             }
             VideoFormat::Ir8 | VideoFormat::Ir10Packed => Err(ProcessError::NotColour { format }),
         })
+    }
+}
+
+/// Metric depth from integer units; 0 (the datasets' "no depth") becomes NaN.
+fn metric_from_units(units: &[u16], units_per_metre: u32, out: &mut [f32]) {
+    let scale = 1.0 / units_per_metre.max(1) as f32;
+    for (u, z) in units.iter().zip(out.iter_mut()) {
+        *z = if *u == 0 {
+            f32::NAN
+        } else {
+            f32::from(*u) * scale
+        };
     }
 }

@@ -23,6 +23,8 @@ pub enum RawFormatError {
     ValueTooLarge { index: usize, value: u16, bits: u32 },
     #[error("unpacked buffer has {got} bytes, expected {expected} (2 bytes per pixel)")]
     UnpackedLength { expected: usize, got: usize },
+    #[error("float buffer has {got} bytes, expected {expected} (4 bytes per pixel)")]
+    FloatLength { expected: usize, got: usize },
 }
 
 fn check_lengths(
@@ -147,6 +149,20 @@ pub fn read_unpacked_le(bytes: &[u8], out: &mut [u16]) -> Result<(), RawFormatEr
     }
     for (b, v) in bytes.chunks_exact(2).zip(out.iter_mut()) {
         *v = u16::from_le_bytes([b[0], b[1]]);
+    }
+    Ok(())
+}
+
+/// Little-endian f32 samples into `out` (metric depth payloads).
+pub fn read_f32_le(bytes: &[u8], out: &mut [f32]) -> Result<(), RawFormatError> {
+    if bytes.len() != out.len() * 4 {
+        return Err(RawFormatError::FloatLength {
+            expected: out.len() * 4,
+            got: bytes.len(),
+        });
+    }
+    for (b, v) in bytes.chunks_exact(4).zip(out.iter_mut()) {
+        *v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
     }
     Ok(())
 }

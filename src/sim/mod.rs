@@ -45,6 +45,10 @@ pub enum SimError {
     },
     #[error("the simulator renders 640x480 depth and RGB; the calibration has {what}")]
     Size { what: String },
+    #[error(transparent)]
+    Record(#[from] crate::record::writer::RecordError),
+    #[error("{0}")]
+    Source(String),
 }
 
 /// The calibration a scene asks for.
@@ -175,6 +179,74 @@ pub fn simulate_to_fakenect(
     Ok(SimSummary {
         frames,
         valid_depth_fraction: valid as f64 / (frames.max(1) as f64 * (w * h) as f64),
+        output: out.to_path_buf(),
+    })
+}
+
+/// Renders `frames` frames of the scene into an MCAP recording: the raw channels as a live
+/// Kinect would produce them, the true depth of every capture on `/groundtruth/depth`, and
+/// the scene itself in the `kinectd` metadata record (key `scene_toml`).
+pub fn simulate_to_mcap(
+    scene_path: &Path,
+    frames: u64,
+    out: &Path,
+    mut progress: impl FnMut(u64),
+) -> Result<SimSummary, SimError> {
+    use crate::record::writer::{RecordedProducts, Recorder, RecorderOptions, RecordingHeader};
+    use crate::source::FrameSource;
+    let scene = Scene::load(scene_path)?;
+    let mut source = crate::source::sim::SimSource::open(scene_path, None, frames)?;
+    let mut metadata = std::collections::BTreeMap::new();
+    metadata.insert("kinectd_version".into(), env!("CARGO_PKG_VERSION").into());
+    metadata.insert("source".into(), source.name().to_string());
+    metadata.insert(
+        "scene_toml".into(),
+        toml::to_string(&scene).expect("a parsed scene serializes"),
+    );
+    metadata.insert(
+        "calibration_origin".into(),
+        source.calibration().origin.clone(),
+    );
+    let header = RecordingHeader {
+        calibration: source.calibration().clone(),
+        device: None,
+        metadata,
+        start_nanos: 0,
+    };
+    let options = RecorderOptions {
+        products: RecordedProducts::RAW_ONLY,
+        wait_for_disk: true,
+        ..RecorderOptions::default()
+    };
+    let mut recorder = Recorder::create(out, &header, &options, true)?;
+    let (mut count, mut valid) = (0u64, 0usize);
+    let mut pixels = 0usize;
+    while let Some(capture) = source
+        .next_capture()
+        .map_err(|e| SimError::Source(e.to_string()))?
+    {
+        for event in source.side_events() {
+            recorder.record_side_event(&event);
+        }
+        let nanos = crate::record::codec::unix_nanos(capture.depth.info.host_wall);
+        let truth = crate::process::image::DepthImage {
+            width: 640,
+            height: 480,
+            metres: source.true_depth().to_vec(),
+        };
+        valid += truth.valid_count();
+        pixels += truth.metres.len();
+        let image =
+            crate::record::codec::depth_image(&truth, crate::record::schema::FRAME_DEPTH, nanos);
+        recorder.record_ground_truth(nanos, &image);
+        recorder.record(&capture, 0);
+        count += 1;
+        progress(count);
+    }
+    recorder.finish()?;
+    Ok(SimSummary {
+        frames: count,
+        valid_depth_fraction: valid as f64 / pixels.max(1) as f64,
         output: out.to_path_buf(),
     })
 }

@@ -237,6 +237,33 @@ impl DeviceSource {
 }
 
 impl FrameSource for DeviceSource {
+    fn is_live(&self) -> bool {
+        true
+    }
+
+    fn device_record(&self) -> Option<crate::record::schema::DeviceCalibrationMessage> {
+        let c = self.session.calibration();
+        Some(crate::record::schema::DeviceCalibrationMessage {
+            model: format!("{:?}", self.session.model()),
+            serial: self.session.serial().to_string(),
+            firmware_words: self
+                .session
+                .firmware()
+                .iter()
+                .map(|&w| u32::from(w))
+                .collect(),
+            registration_info: c.registration.to_bytes(),
+            pad_start_lines: u32::from(c.pad.start_lines),
+            pad_end_lines: u32::from(c.pad.end_lines),
+            pad_cropping_lines: u32::from(c.pad.cropping_lines),
+            const_shift: u32::from(c.const_shift),
+            emitter_distance_cm: c.zero_plane.emitter_distance_cm,
+            rgb_distance_cm: c.zero_plane.rgb_distance_cm,
+            reference_distance_mm: c.zero_plane.reference_distance_mm,
+            reference_pixel_size_mm: c.zero_plane.reference_pixel_size_mm,
+        })
+    }
+
     fn name(&self) -> &str {
         &self.name
     }

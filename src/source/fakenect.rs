@@ -6,12 +6,19 @@ use std::sync::Arc;
 use std::time::{Duration, SystemTime};
 
 use crate::calib::KinectCalibration;
-use crate::fakenect::{self, EntryKind, FakenectError, IndexEntry};
+use crate::fakenect::{self, EntryKind, FakenectError, IndexEntry, TiltState};
 use crate::frame::{
     Capture, DepthFormat, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, Resolution, SourceId,
     VideoFormat, VideoMode,
 };
-use crate::source::{FrameSource, SourceError};
+use crate::source::{FrameSource, MotorReading, SideEvent, SourceError};
+
+/// A file name's wall time (whole microseconds) as a clock reading; rounding to the
+/// microsecond keeps names exact through import and export.
+fn wall_clock(seconds: f64) -> SystemTime {
+    let micros = (seconds.max(0.0) * 1e6).round() as u64;
+    SystemTime::UNIX_EPOCH + Duration::from_micros(micros)
+}
 
 pub struct FakenectSource {
     dir: PathBuf,
@@ -20,6 +27,9 @@ pub struct FakenectSource {
     entries: std::vec::IntoIter<IndexEntry>,
     calibration: KinectCalibration,
     last_video: Option<Arc<RawVideoFrame>>,
+    /// Whether `last_video` has gone out with a capture.
+    last_video_paired: bool,
+    side: Vec<SideEvent>,
     first_wall: Option<f64>,
     depth_count: u64,
     video_count: u64,
@@ -58,11 +68,23 @@ impl FakenectSource {
             entries: entries.into_iter(),
             calibration,
             last_video: None,
+            last_video_paired: true,
+            side: Vec::new(),
             first_wall: None,
             depth_count: 0,
             video_count: 0,
             dropped: Vec::new(),
         })
+    }
+
+    /// A video frame about to be replaced without ever being paired goes out on its own.
+    fn flush_unpaired_video(&mut self) {
+        if !self.last_video_paired {
+            if let Some(v) = &self.last_video {
+                self.side.push(SideEvent::Video(Arc::clone(v)));
+            }
+            self.last_video_paired = true;
+        }
     }
 
     fn info(&mut self, entry: &IndexEntry, sequence: u64) -> FrameInfo {
@@ -71,7 +93,7 @@ impl FakenectSource {
             device_timestamp: entry.timestamp,
             sequence,
             host_monotonic: Duration::from_secs_f64((entry.wall_time - first).max(0.0)),
-            host_wall: SystemTime::UNIX_EPOCH + Duration::from_secs_f64(entry.wall_time.max(0.0)),
+            host_wall: wall_clock(entry.wall_time),
             host_estimate: None,
             source: self.source.clone(),
         }
@@ -91,11 +113,25 @@ impl FrameSource for FakenectSource {
         while let Some(entry) = self.entries.next() {
             let path = self.dir.join(&entry.file_name);
             match entry.kind {
-                EntryKind::Accelerometer => {}
+                EntryKind::Accelerometer => match std::fs::read(&path)
+                    .map_err(|e| e.to_string())
+                    .and_then(|b| {
+                        TiltState::from_bytes(&b).ok_or_else(|| {
+                            format!("{} bytes, not {}", b.len(), TiltState::DUMP_BYTES)
+                        })
+                    }) {
+                    Ok(state) => self.side.push(SideEvent::Motor(MotorReading {
+                        host_wall: wall_clock(entry.wall_time),
+                        device_timestamp: entry.timestamp,
+                        state,
+                    })),
+                    Err(e) => self.dropped.push(format!("{}: {e}", path.display())),
+                },
                 EntryKind::Rgb => match fakenect::read_rgb(&path) {
                     Ok((w, h, rgb)) => {
                         let info = self.info(&entry, self.video_count);
                         self.video_count += 1;
+                        self.flush_unpaired_video();
                         self.last_video = Some(Arc::new(RawVideoFrame {
                             mode: VideoMode {
                                 resolution: Resolution {
@@ -108,6 +144,7 @@ impl FrameSource for FakenectSource {
                             payload: rgb,
                             info,
                         }));
+                        self.last_video_paired = false;
                     }
                     Err(e) => self.dropped.push(e.to_string()),
                 },
@@ -127,16 +164,22 @@ impl FrameSource for FakenectSource {
                             payload: raw.iter().flat_map(|v| v.to_le_bytes()).collect(),
                             info,
                         };
+                        self.last_video_paired = true;
                         return Ok(Some(Capture::new(Arc::new(depth), self.last_video.clone())));
                     }
                     Err(e) => self.dropped.push(e.to_string()),
                 },
             }
         }
+        self.flush_unpaired_video();
         Ok(None)
     }
 
     fn dropped(&self) -> &[String] {
         &self.dropped
+    }
+
+    fn side_events(&mut self) -> Vec<SideEvent> {
+        std::mem::take(&mut self.side)
     }
 }

@@ -3,7 +3,10 @@
 
 pub mod device;
 pub mod fakenect;
+pub mod nyu;
+pub mod replay;
 pub mod sim;
+pub mod tum;
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -25,6 +28,12 @@ pub enum SourceError {
     Camera(#[from] crate::usb::camera::CameraError),
     #[error("device: {0}")]
     Device(String),
+    #[error(transparent)]
+    Recording(#[from] crate::record::reader::ReadError),
+    #[error("{0}")]
+    Replay(String),
+    #[error("{0}")]
+    Dataset(String),
 }
 
 /// A stream of captures.
@@ -41,6 +50,40 @@ pub trait FrameSource {
     fn statistics(&self) -> Vec<String> {
         Vec::new()
     }
+    /// What the device reported about itself (model, serial, firmware, stored calibration),
+    /// for sources that have a device behind them.
+    fn device_record(&self) -> Option<crate::record::schema::DeviceCalibrationMessage> {
+        None
+    }
+    /// Whether frames come from a device in real time (a recorder must then never make the
+    /// source wait; offline sources can wait for the disk instead).
+    fn is_live(&self) -> bool {
+        false
+    }
+    /// What the source read besides captures since the last call, in source order: video
+    /// frames no depth frame was paired with, and motor/accelerometer readings. Recorders
+    /// write these so that nothing the source delivered is lost.
+    fn side_events(&mut self) -> Vec<SideEvent> {
+        Vec::new()
+    }
+}
+
+/// Something a source delivers outside a capture.
+#[derive(Clone, Debug)]
+pub enum SideEvent {
+    /// A video frame that no depth frame was paired with.
+    Video(Arc<crate::frame::RawVideoFrame>),
+    /// A motor/accelerometer reading.
+    Motor(MotorReading),
+}
+
+/// The tilt motor and accelerometer state at a moment.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MotorReading {
+    pub host_wall: std::time::SystemTime,
+    /// The device clock of the frame being delivered when the state was read.
+    pub device_timestamp: u32,
+    pub state: crate::fakenect::TiltState,
 }
 
 /// Opens a source: `live` or `live:SERIAL` / `live:INDEX` (a Kinect on USB), `emulated` or

@@ -13,7 +13,7 @@ use crate::process::raw::pack_11bit;
 use crate::sim::render::Renderer;
 use crate::sim::scene::Scene;
 use crate::sim::{frame_times, scene_calibration, SimError, SIM_EPOCH_S};
-use crate::source::{FrameSource, SourceError};
+use crate::source::{FrameSource, MotorReading, SideEvent, SourceError};
 
 pub struct SimSource {
     name: String,
@@ -22,6 +22,8 @@ pub struct SimSource {
     fps: u32,
     next: u64,
     frames: u64,
+    true_depth: Vec<f32>,
+    side: Vec<SideEvent>,
 }
 
 impl SimSource {
@@ -44,7 +46,15 @@ impl SimSource {
             fps: scene.sensor.fps,
             next: 0,
             frames,
+            true_depth: Vec::new(),
+            side: Vec::new(),
         })
+    }
+
+    /// The true depth (metres, depth camera grid, NaN where no surface) of the capture
+    /// delivered last.
+    pub fn true_depth(&self) -> &[f32] {
+        &self.true_depth
     }
 }
 
@@ -86,10 +96,24 @@ impl FrameSource for SimSource {
             payload: frame.bayer,
             info: info(rgb_ts),
         };
+        self.side.push(SideEvent::Motor(MotorReading {
+            host_wall: SystemTime::UNIX_EPOCH + Duration::from_secs_f64(wall),
+            device_timestamp: depth_ts,
+            state: crate::fakenect::TiltState {
+                accelerometer: frame.accelerometer,
+                tilt_angle: 0,
+                tilt_status: 0,
+            },
+        }));
+        self.true_depth = frame.true_depth;
         Ok(Some(Capture::new(Arc::new(depth), Some(Arc::new(video)))))
     }
 
     fn dropped(&self) -> &[String] {
         &[]
+    }
+
+    fn side_events(&mut self) -> Vec<SideEvent> {
+        std::mem::take(&mut self.side)
     }
 }

@@ -295,9 +295,9 @@ impl Camera {
         let format = match mode.format {
             DepthFormat::Packed11 => 3,
             DepthFormat::Packed10 => 2,
-            DepthFormat::Unpacked11 => {
+            DepthFormat::Unpacked11 | DepthFormat::MetricU16 { .. } | DepthFormat::MetricF32 => {
                 return Err(CameraError::Mode(
-                    "the sensor sends packed depth; unpacking is done on the host".into(),
+                    "the sensor sends packed disparity; unpacking is done on the host".into(),
                 ))
             }
         };

@@ -185,6 +185,9 @@ pub struct KinectSession {
     config: StreamConfig,
     camera: Option<Camera>,
     calibration: DeviceCalibration,
+    model: Model,
+    /// GET_VERSION reply words, empty when the camera did not answer it.
+    firmware: Vec<u16>,
     events: Vec<SessionEvent>,
     /// Reassembly counters of cameras that are gone.
     past_stats: (AssemblerStats, AssemblerStats),
@@ -219,20 +222,24 @@ fn start(
     bus: &dyn UsbBus,
     device: &DeviceInfo,
     config: StreamConfig,
-) -> Result<(Camera, DeviceCalibration), CameraError> {
+) -> Result<(Camera, DeviceCalibration, Vec<u16>), CameraError> {
     if model_of(device) != Model::Xbox1414 {
         keep_alive(bus, device);
     }
     let mut camera = Camera::open(open_device(bus, device)?)?;
     camera.set_damage_policy(config.damage);
     let calibration = camera.read_calibration()?;
+    let firmware = camera.version_words().unwrap_or_else(|e| {
+        log::warn!("Kinect {:?}: no firmware version ({e})", device.serial);
+        Vec::new()
+    });
     if let Some(mode) = config.depth {
         camera.start_depth(mode)?;
     }
     if let Some(mode) = config.video {
         camera.start_video(mode)?;
     }
-    Ok((camera, calibration))
+    Ok((camera, calibration, firmware))
 }
 
 impl KinectSession {
@@ -242,13 +249,15 @@ impl KinectSession {
         config: StreamConfig,
     ) -> Result<KinectSession, SessionError> {
         let info = select(bus.as_ref(), selector)?;
-        let (camera, calibration) = start(bus.as_ref(), &info.device, config)?;
+        let (camera, calibration, firmware) = start(bus.as_ref(), &info.device, config)?;
         Ok(KinectSession {
             bus,
             serial: info.serial,
             config,
             camera: Some(camera),
             calibration,
+            model: info.model,
+            firmware,
             events: Vec::new(),
             past_stats: Default::default(),
         })
@@ -256,6 +265,15 @@ impl KinectSession {
 
     pub fn serial(&self) -> &str {
         &self.serial
+    }
+
+    pub fn model(&self) -> Model {
+        self.model
+    }
+
+    /// The camera's GET_VERSION words as read at open.
+    pub fn firmware(&self) -> &[u16] {
+        &self.firmware
     }
 
     pub fn calibration(&self) -> &DeviceCalibration {
@@ -310,7 +328,7 @@ impl KinectSession {
         let selector = DeviceSelector::Serial(self.serial.clone());
         match select(self.bus.as_ref(), &selector) {
             Ok(info) => match start(self.bus.as_ref(), &info.device, self.config) {
-                Ok((camera, calibration)) => {
+                Ok((camera, calibration, _)) => {
                     self.camera = Some(camera);
                     self.calibration = calibration;
                     log::info!("Kinect {} is back; streaming again", self.serial);

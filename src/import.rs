@@ -1,0 +1,94 @@
+//! Dataset import: any source (TUM, NYU, fakenect, a scene) recorded frame by frame into a
+//! kinectd MCAP file with its calibration and metadata, nothing processed, nothing skipped
+//! without saying so.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use crate::record::codec;
+use crate::record::writer::{
+    RecordError, RecordedProducts, Recorder, RecorderOptions, RecordingHeader, RecordingReport,
+};
+use crate::source::{FrameSource, SourceError};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ImportError {
+    #[error(transparent)]
+    Source(#[from] SourceError),
+    #[error(transparent)]
+    Record(#[from] RecordError),
+}
+
+/// A pose to record on `/tf` at its own time.
+pub struct TimedTransform {
+    pub nanos: u64,
+    pub parent: String,
+    pub child: String,
+    pub parent_from_child: nalgebra::Isometry3<f64>,
+}
+
+/// What an import wrote.
+pub struct ImportReport {
+    pub recording: RecordingReport,
+    pub captures: u64,
+    /// What the source skipped, with reasons.
+    pub dropped: Vec<String>,
+}
+
+/// Records every capture and side event of `source` into `out`. An import waits for the
+/// disk rather than dropping anything.
+pub fn import(
+    source: &mut dyn FrameSource,
+    dataset: &str,
+    out: &Path,
+    transforms: &[TimedTransform],
+    mut each: impl FnMut(u64, &mut Recorder),
+) -> Result<ImportReport, ImportError> {
+    let mut metadata = BTreeMap::new();
+    metadata.insert("kinectd_version".into(), env!("CARGO_PKG_VERSION").into());
+    metadata.insert("source".into(), source.name().to_string());
+    metadata.insert("imported_from".into(), dataset.to_string());
+    metadata.insert(
+        "calibration_origin".into(),
+        source.calibration().origin.clone(),
+    );
+    let header = RecordingHeader {
+        calibration: source.calibration().clone(),
+        device: source.device_record(),
+        metadata,
+        start_nanos: 0,
+    };
+    let options = RecorderOptions {
+        products: RecordedProducts::RAW_ONLY,
+        queue_captures: 4,
+        wait_for_disk: true,
+        ..RecorderOptions::default()
+    };
+    let mut recorder = Recorder::create(out, &header, &options, false)?;
+    let mut captures = 0;
+    let mut pending = transforms.iter().peekable();
+    loop {
+        let next = source.next_capture()?;
+        for event in source.side_events() {
+            recorder.record_side_event(&event);
+        }
+        let Some(capture) = next else { break };
+        let nanos = codec::unix_nanos(capture.depth.info.host_wall);
+        while let Some(t) = pending.next_if(|t| t.nanos <= nanos) {
+            let tf = codec::frame_transform(&t.parent, &t.child, &t.parent_from_child, t.nanos);
+            recorder.record_transform(t.nanos, &tf);
+        }
+        recorder.record(&capture, 0);
+        each(captures, &mut recorder);
+        captures += 1;
+    }
+    for t in pending {
+        let tf = codec::frame_transform(&t.parent, &t.child, &t.parent_from_child, t.nanos);
+        recorder.record_transform(t.nanos, &tf);
+    }
+    Ok(ImportReport {
+        recording: recorder.finish()?,
+        captures,
+        dropped: source.dropped().to_vec(),
+    })
+}

@@ -1,0 +1,500 @@
+//! Conversions between kinectd's frame types and the recorded messages: raw frames both ways
+//! (replay must rebuild exactly what was captured), products and calibration one way into
+//! Foxglove's well-known messages.
+
+use std::time::{Duration, SystemTime};
+
+use foxglove::messages::{
+    packed_element_field::NumericType, CameraCalibration, FrameTransform, PackedElementField,
+    PointCloud as FoxglovePointCloud, Pose, Quaternion, RawImage, Timestamp, Vector3,
+};
+use nalgebra::Isometry3;
+use thiserror::Error;
+
+use crate::calib::camera::PinholeCamera;
+use crate::calib::KinectCalibration;
+use crate::frame::{
+    DepthFormat, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, Resolution, SourceId,
+    VideoFormat, VideoMode,
+};
+use crate::process::image::{DepthImage, RgbImage};
+use crate::process::pointcloud::PointCloud;
+use crate::record::schema::{self, RawFrameMessage};
+
+#[derive(Debug, Error, PartialEq)]
+pub enum DecodeError {
+    #[error("unknown {stream} format `{format}`")]
+    UnknownFormat {
+        stream: &'static str,
+        format: String,
+    },
+    #[error(
+        "{stream} frame {width}x{height} `{format}` needs {expected} payload bytes, has {got}"
+    )]
+    PayloadLength {
+        stream: &'static str,
+        format: String,
+        width: u32,
+        height: u32,
+        expected: usize,
+        got: usize,
+    },
+    #[error("{stream} frame has an implausible size {width}x{height}")]
+    Size {
+        stream: &'static str,
+        width: u32,
+        height: u32,
+    },
+    #[error("metric_u16 depth without units_per_metre")]
+    NoUnits,
+}
+
+/// Nanoseconds since the Unix epoch (0 before it).
+pub fn unix_nanos(t: SystemTime) -> u64 {
+    t.duration_since(SystemTime::UNIX_EPOCH)
+        .map(|d| d.as_nanos().min(u128::from(u64::MAX)) as u64)
+        .unwrap_or(0)
+}
+
+pub fn timestamp(nanos: u64) -> Timestamp {
+    let sec = (nanos / 1_000_000_000).min(u64::from(u32::MAX)) as u32;
+    Timestamp::new(sec, (nanos % 1_000_000_000) as u32)
+}
+
+pub fn depth_format_name(format: DepthFormat) -> &'static str {
+    match format {
+        DepthFormat::Packed11 => "packed11",
+        DepthFormat::Packed10 => "packed10",
+        DepthFormat::Unpacked11 => "unpacked11",
+        DepthFormat::MetricU16 { .. } => "metric_u16",
+        DepthFormat::MetricF32 => "metric_f32",
+    }
+}
+
+pub fn video_format_name(format: VideoFormat) -> &'static str {
+    match format {
+        VideoFormat::BayerGrbg => "bayer_grbg",
+        VideoFormat::Ir10Packed => "ir10_packed",
+        VideoFormat::Ir8 => "ir8",
+        VideoFormat::Uyvy => "uyvy",
+        VideoFormat::Rgb8 => "rgb8",
+    }
+}
+
+fn info_fields(info: &FrameInfo, frame_id: &str, m: &mut RawFrameMessage) {
+    m.frame_id = frame_id.to_string();
+    m.device_timestamp = info.device_timestamp;
+    m.sequence = info.sequence;
+    m.host_monotonic_ns = info.host_monotonic.as_nanos().min(u128::from(u64::MAX)) as u64;
+    m.host_wall_ns = unix_nanos(info.host_wall);
+    m.has_host_estimate = info.host_estimate.is_some();
+    m.host_estimate_ns = info
+        .host_estimate
+        .map(|d| d.as_nanos().min(u128::from(u64::MAX)) as u64)
+        .unwrap_or(0);
+    m.source = info.source.to_string();
+}
+
+pub fn encode_depth(
+    frame: &RawDepthFrame,
+    paired_video: Option<u64>,
+    dropped_before: u64,
+) -> RawFrameMessage {
+    let mut m = RawFrameMessage {
+        format: depth_format_name(frame.mode.format).to_string(),
+        width: frame.mode.resolution.width,
+        height: frame.mode.resolution.height,
+        fps: frame.mode.fps,
+        units_per_metre: match frame.mode.format {
+            DepthFormat::MetricU16 { units_per_metre } => units_per_metre,
+            _ => 0,
+        },
+        has_paired_video: paired_video.is_some(),
+        paired_video_sequence: paired_video.unwrap_or(0),
+        dropped_before,
+        payload: frame.payload.clone(),
+        ..Default::default()
+    };
+    info_fields(&frame.info, schema::FRAME_DEPTH, &mut m);
+    m
+}
+
+pub fn encode_video(frame: &RawVideoFrame, dropped_before: u64) -> RawFrameMessage {
+    let mut m = RawFrameMessage {
+        format: video_format_name(frame.mode.format).to_string(),
+        width: frame.mode.resolution.width,
+        height: frame.mode.resolution.height,
+        fps: frame.mode.fps,
+        dropped_before,
+        payload: frame.payload.clone(),
+        ..Default::default()
+    };
+    info_fields(&frame.info, schema::FRAME_RGB, &mut m);
+    m
+}
+
+fn check_size(stream: &'static str, m: &RawFrameMessage) -> Result<Resolution, DecodeError> {
+    // Kinect v1 modes top out at 1280x1024; anything far beyond is a damaged record.
+    if m.width == 0 || m.height == 0 || m.width > 4096 || m.height > 4096 {
+        return Err(DecodeError::Size {
+            stream,
+            width: m.width,
+            height: m.height,
+        });
+    }
+    Ok(Resolution {
+        width: m.width,
+        height: m.height,
+    })
+}
+
+fn info_from(m: &RawFrameMessage) -> FrameInfo {
+    FrameInfo {
+        device_timestamp: m.device_timestamp,
+        sequence: m.sequence,
+        host_monotonic: Duration::from_nanos(m.host_monotonic_ns),
+        host_wall: SystemTime::UNIX_EPOCH + Duration::from_nanos(m.host_wall_ns),
+        host_estimate: m
+            .has_host_estimate
+            .then(|| Duration::from_nanos(m.host_estimate_ns)),
+        source: SourceId::new(&m.source),
+    }
+}
+
+fn check_payload(
+    stream: &'static str,
+    m: &RawFrameMessage,
+    expected: usize,
+) -> Result<(), DecodeError> {
+    if m.payload.len() != expected {
+        return Err(DecodeError::PayloadLength {
+            stream,
+            format: m.format.clone(),
+            width: m.width,
+            height: m.height,
+            expected,
+            got: m.payload.len(),
+        });
+    }
+    Ok(())
+}
+
+pub fn decode_depth(m: RawFrameMessage) -> Result<RawDepthFrame, DecodeError> {
+    let resolution = check_size("depth", &m)?;
+    let format = match m.format.as_str() {
+        "packed11" => DepthFormat::Packed11,
+        "packed10" => DepthFormat::Packed10,
+        "unpacked11" => DepthFormat::Unpacked11,
+        "metric_u16" if m.units_per_metre == 0 => return Err(DecodeError::NoUnits),
+        "metric_u16" => DepthFormat::MetricU16 {
+            units_per_metre: m.units_per_metre,
+        },
+        "metric_f32" => DepthFormat::MetricF32,
+        other => {
+            return Err(DecodeError::UnknownFormat {
+                stream: "depth",
+                format: other.to_string(),
+            })
+        }
+    };
+    check_payload("depth", &m, format.frame_bytes(resolution))?;
+    let info = info_from(&m);
+    Ok(RawDepthFrame {
+        mode: DepthMode {
+            resolution,
+            format,
+            fps: m.fps,
+        },
+        payload: m.payload,
+        info,
+    })
+}
+
+pub fn decode_video(m: RawFrameMessage) -> Result<RawVideoFrame, DecodeError> {
+    let resolution = check_size("video", &m)?;
+    let format = match m.format.as_str() {
+        "bayer_grbg" => VideoFormat::BayerGrbg,
+        "ir10_packed" => VideoFormat::Ir10Packed,
+        "ir8" => VideoFormat::Ir8,
+        "uyvy" => VideoFormat::Uyvy,
+        "rgb8" => VideoFormat::Rgb8,
+        other => {
+            return Err(DecodeError::UnknownFormat {
+                stream: "video",
+                format: other.to_string(),
+            })
+        }
+    };
+    check_payload("video", &m, format.frame_bytes(resolution))?;
+    let info = info_from(&m);
+    Ok(RawVideoFrame {
+        mode: VideoMode {
+            resolution,
+            format,
+            fps: m.fps,
+        },
+        payload: m.payload,
+        info,
+    })
+}
+
+/// Metric depth as a `32FC1` image (metres, NaN where there is none).
+pub fn depth_image(image: &DepthImage, frame_id: &str, nanos: u64) -> RawImage {
+    let mut data = Vec::with_capacity(image.metres.len() * 4);
+    for z in &image.metres {
+        data.extend_from_slice(&z.to_le_bytes());
+    }
+    RawImage {
+        timestamp: Some(timestamp(nanos)),
+        frame_id: frame_id.to_string(),
+        width: image.width as u32,
+        height: image.height as u32,
+        encoding: "32FC1".to_string(),
+        step: image.width as u32 * 4,
+        data: data.into(),
+    }
+}
+
+pub fn rgb_image(image: &RgbImage, nanos: u64) -> RawImage {
+    RawImage {
+        timestamp: Some(timestamp(nanos)),
+        frame_id: schema::FRAME_RGB.to_string(),
+        width: image.width as u32,
+        height: image.height as u32,
+        encoding: "rgb8".to_string(),
+        step: image.width as u32 * 3,
+        data: image.data.clone().into(),
+    }
+}
+
+/// Rebuilds a depth frame from a `32FC1` or `16UC1` (millimetre) image, for recordings that
+/// hold only metric depth.
+pub fn depth_from_image(image: &RawImage, info: FrameInfo) -> Result<RawDepthFrame, DecodeError> {
+    let (format, bytes_per_pixel) = match image.encoding.as_str() {
+        "32FC1" => (DepthFormat::MetricF32, 4),
+        "16UC1" | "mono16" => (
+            DepthFormat::MetricU16 {
+                units_per_metre: 1000,
+            },
+            2,
+        ),
+        other => {
+            return Err(DecodeError::UnknownFormat {
+                stream: "depth image",
+                format: other.to_string(),
+            })
+        }
+    };
+    let m = RawFrameMessage {
+        width: image.width,
+        height: image.height,
+        format: image.encoding.clone(),
+        ..Default::default()
+    };
+    let resolution = check_size("depth image", &m)?;
+    let row = image.width as usize * bytes_per_pixel;
+    let step = image.step as usize;
+    let h = image.height as usize;
+    if step < row || image.data.len() < step * (h - 1) + row {
+        return Err(DecodeError::PayloadLength {
+            stream: "depth image",
+            format: image.encoding.clone(),
+            width: image.width,
+            height: image.height,
+            expected: step.max(row) * h,
+            got: image.data.len(),
+        });
+    }
+    let mut payload = Vec::with_capacity(row * h);
+    for y in 0..h {
+        payload.extend_from_slice(&image.data[y * step..y * step + row]);
+    }
+    Ok(RawDepthFrame {
+        mode: DepthMode {
+            resolution,
+            format,
+            fps: 30,
+        },
+        payload,
+        info,
+    })
+}
+
+pub fn camera_calibration(camera: &PinholeCamera, frame_id: &str, nanos: u64) -> CameraCalibration {
+    let k = vec![
+        camera.fx, 0.0, camera.cx, 0.0, camera.fy, camera.cy, 0.0, 0.0, 1.0,
+    ];
+    let p = vec![
+        camera.fx, 0.0, camera.cx, 0.0, 0.0, camera.fy, camera.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+    ];
+    CameraCalibration {
+        timestamp: Some(timestamp(nanos)),
+        frame_id: frame_id.to_string(),
+        width: camera.width,
+        height: camera.height,
+        distortion_model: "plumb_bob".to_string(),
+        d: camera.distortion.to_opencv().to_vec(),
+        k,
+        r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p,
+    }
+}
+
+/// A transform giving the pose of `child` in `parent` (`parent_from_child`).
+pub fn frame_transform(
+    parent: &str,
+    child: &str,
+    parent_from_child: &Isometry3<f64>,
+    nanos: u64,
+) -> FrameTransform {
+    let t = parent_from_child.translation.vector;
+    let q = parent_from_child.rotation.quaternion();
+    FrameTransform {
+        timestamp: Some(timestamp(nanos)),
+        parent_frame_id: parent.to_string(),
+        child_frame_id: child.to_string(),
+        translation: Some(Vector3 {
+            x: t.x,
+            y: t.y,
+            z: t.z,
+        }),
+        rotation: Some(Quaternion {
+            x: q.i,
+            y: q.j,
+            z: q.k,
+            w: q.w,
+        }),
+    }
+}
+
+/// The RGB camera's pose in the depth camera frame.
+pub fn depth_to_rgb_transform(calib: &KinectCalibration, nanos: u64) -> FrameTransform {
+    // depth_to_rgb maps depth-frame points into the RGB frame, i.e. rgb_from_depth; the pose of
+    // the RGB frame in the depth frame is its inverse.
+    frame_transform(
+        schema::FRAME_DEPTH,
+        schema::FRAME_RGB,
+        &calib.depth_to_rgb.inverse(),
+        nanos,
+    )
+}
+
+/// Valid points, every `decimation`-th column and row, as x y z f32 + rgba u8 (16 bytes).
+pub fn point_cloud(cloud: &PointCloud, decimation: usize, nanos: u64) -> FoxglovePointCloud {
+    let step = decimation.max(1);
+    let mut data = Vec::with_capacity(cloud.points.len() / (step * step) * 16);
+    let (w, h) = (cloud.width.max(1), cloud.height.max(1));
+    for y in (0..h).step_by(step) {
+        for x in (0..w).step_by(step) {
+            let p = &cloud.points[y * w + x];
+            if !p.is_valid() {
+                continue;
+            }
+            data.extend_from_slice(&p.x.to_le_bytes());
+            data.extend_from_slice(&p.y.to_le_bytes());
+            data.extend_from_slice(&p.z.to_le_bytes());
+            data.extend_from_slice(&p.rgba);
+        }
+    }
+    let f = |name: &str, offset: u32, ty: NumericType| PackedElementField {
+        name: name.to_string(),
+        offset,
+        r#type: ty as i32,
+    };
+    FoxglovePointCloud {
+        timestamp: Some(timestamp(nanos)),
+        frame_id: schema::FRAME_DEPTH.to_string(),
+        pose: Some(Pose {
+            position: Some(Vector3 {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+            }),
+            orientation: Some(Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+                w: 1.0,
+            }),
+        }),
+        point_stride: 16,
+        fields: vec![
+            f("x", 0, NumericType::Float32),
+            f("y", 4, NumericType::Float32),
+            f("z", 8, NumericType::Float32),
+            f("red", 12, NumericType::Uint8),
+            f("green", 13, NumericType::Uint8),
+            f("blue", 14, NumericType::Uint8),
+            f("alpha", 15, NumericType::Uint8),
+        ],
+        data: data.into(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn info() -> FrameInfo {
+        FrameInfo {
+            device_timestamp: 123_456,
+            sequence: 9,
+            host_monotonic: Duration::from_millis(300),
+            host_wall: SystemTime::UNIX_EPOCH + Duration::from_nanos(1_513_096_835_219_278_000),
+            host_estimate: Some(Duration::from_micros(299_500)),
+            source: SourceId::new("test"),
+        }
+    }
+
+    #[test]
+    fn depth_frame_survives_encoding_unchanged() {
+        let frame = RawDepthFrame {
+            mode: DepthMode::DEFAULT,
+            payload: (0..DepthMode::DEFAULT.frame_bytes())
+                .map(|i| (i * 7) as u8)
+                .collect(),
+            info: info(),
+        };
+        let back = decode_depth(encode_depth(&frame, Some(4), 0)).unwrap();
+        assert_eq!(back.mode, frame.mode);
+        assert_eq!(back.payload, frame.payload);
+        assert_eq!(back.info, frame.info);
+    }
+
+    #[test]
+    fn a_payload_of_the_wrong_length_is_refused() {
+        let mut m = encode_video(
+            &RawVideoFrame {
+                mode: VideoMode::DEFAULT,
+                payload: vec![0; VideoMode::DEFAULT.frame_bytes()],
+                info: info(),
+            },
+            0,
+        );
+        m.payload.pop();
+        assert!(matches!(
+            decode_video(m),
+            Err(DecodeError::PayloadLength { got: 307_199, .. })
+        ));
+    }
+
+    #[test]
+    fn metric_images_with_row_padding_become_depth_frames() {
+        let image = RawImage {
+            width: 2,
+            height: 2,
+            encoding: "16UC1".into(),
+            step: 6,
+            data: vec![1, 0, 2, 0, 9, 9, 3, 0, 4, 0, 9, 9].into(),
+            ..Default::default()
+        };
+        let d = depth_from_image(&image, info()).unwrap();
+        assert_eq!(d.payload, vec![1, 0, 2, 0, 3, 0, 4, 0]);
+        assert_eq!(
+            d.mode.format,
+            DepthFormat::MetricU16 {
+                units_per_metre: 1000
+            }
+        );
+    }
+}

@@ -1,0 +1,9 @@
+//! MCAP recording: the channels and their messages (`schema`, `codec`), the non-blocking
+//! writer, the tolerant reader, recovery of cut-off files, and what `kinectd info` reports.
+
+pub mod codec;
+pub mod inspect;
+pub mod reader;
+pub mod recover;
+pub mod schema;
+pub mod writer;

@@ -1,0 +1,139 @@
+//! Recovery of recordings that were cut off or damaged: every message of every intact chunk
+//! is copied, with its schemas, channels and metadata, into a new, finished and indexed file.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+
+use crate::record::reader::{Item, ReadError, RecordingReader};
+use crate::record::writer::RecordError;
+
+/// What recovery saved.
+#[derive(Debug)]
+pub struct RecoveryReport {
+    pub output: PathBuf,
+    pub input_bytes: u64,
+    /// Bytes of the input read before the end or the damage.
+    pub bytes_used: u64,
+    pub messages: BTreeMap<String, u64>,
+    /// Why reading stopped early, if it did (`None`: the input was a finished file).
+    pub stopped_by: Option<ReadError>,
+}
+
+impl RecoveryReport {
+    pub fn total_messages(&self) -> u64 {
+        self.messages.values().sum()
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RecoverError {
+    #[error(transparent)]
+    Read(ReadError),
+    #[error(transparent)]
+    Write(#[from] RecordError),
+    #[error("{}: holds no readable message: {reason}", path.display())]
+    Nothing { path: PathBuf, reason: String },
+}
+
+/// Copies everything readable from `input` into a finished recording at `output`.
+pub fn recover(input: &Path, output: &Path) -> Result<RecoveryReport, RecoverError> {
+    let input_bytes = std::fs::metadata(input)
+        .map(|m| m.len())
+        .map_err(|source| {
+            RecoverError::Read(ReadError::Io {
+                path: input.to_path_buf(),
+                source,
+            })
+        })?;
+    let mut reader = RecordingReader::open(input).map_err(RecoverError::Read)?;
+    let file = File::create(output).map_err(|source| RecordError::Create {
+        path: output.to_path_buf(),
+        source,
+    })?;
+    let mcap_err = |what: &'static str| {
+        let path = output.to_path_buf();
+        move |source| RecordError::Mcap { path, what, source }
+    };
+    let mut writer = mcap::WriteOptions::new()
+        .profile(crate::record::schema::PROFILE)
+        .library(format!("kinectd {} (recovered)", env!("CARGO_PKG_VERSION")))
+        .compression(Some(mcap::Compression::Zstd))
+        .create(file)
+        .map_err(mcap_err("starting the file"))?;
+    let mut schema_ids = BTreeMap::new();
+    let mut channel_ids = BTreeMap::new();
+    let mut messages = BTreeMap::new();
+    let stopped_by = loop {
+        let item = match reader.next_item() {
+            Ok(Some(item)) => item,
+            Ok(None) => break None,
+            Err(e) => break Some(e),
+        };
+        match item {
+            Item::Schema(s) => {
+                let id = writer
+                    .add_schema(&s.name, &s.encoding, &s.data)
+                    .map_err(mcap_err("copying a schema"))?;
+                schema_ids.insert(s.id, id);
+            }
+            Item::Channel(c) => {
+                // Schema 0 means "no schema" in MCAP.
+                let schema = schema_ids.get(&c.schema_id).copied().unwrap_or(0);
+                let id = writer
+                    .add_channel(schema, &c.topic, &c.message_encoding, &c.metadata)
+                    .map_err(mcap_err("copying a channel"))?;
+                channel_ids.insert(c.id, id);
+            }
+            Item::Message(m) => {
+                let channel_id = channel_ids[&m.channel.id];
+                writer
+                    .write_to_known_channel(
+                        &mcap::records::MessageHeader {
+                            channel_id,
+                            sequence: m.sequence,
+                            log_time: m.log_time,
+                            publish_time: m.publish_time,
+                        },
+                        &m.data,
+                    )
+                    .map_err(mcap_err("copying a message"))?;
+                *messages.entry(m.channel.topic.clone()).or_insert(0) += 1;
+            }
+            Item::Metadata(m) => writer
+                .write_metadata(&m)
+                .map_err(mcap_err("copying metadata"))?,
+            Item::Attachment {
+                name,
+                media_type,
+                data,
+            } => writer
+                .attach(&mcap::Attachment {
+                    log_time: 0,
+                    create_time: 0,
+                    name,
+                    media_type,
+                    data: data.into(),
+                })
+                .map_err(mcap_err("copying an attachment"))?,
+        }
+    };
+    if messages.is_empty() {
+        drop(writer);
+        let _ = std::fs::remove_file(output);
+        return Err(RecoverError::Nothing {
+            path: input.to_path_buf(),
+            reason: stopped_by
+                .map(|e| e.to_string())
+                .unwrap_or_else(|| "the file is finished but empty".into()),
+        });
+    }
+    writer.finish().map_err(mcap_err("finishing"))?;
+    Ok(RecoveryReport {
+        output: output.to_path_buf(),
+        input_bytes,
+        bytes_used: reader.offset(),
+        messages,
+        stopped_by,
+    })
+}

@@ -1,0 +1,326 @@
+//! The channels of a kinectd recording: topic names, frame ids, and kinectd's own protobuf
+//! messages with their descriptors. Foxglove's well-known messages come from the `foxglove`
+//! crate; the layout is documented in docs/recording.md.
+
+use prost_types::field_descriptor_proto::{Label, Type};
+use prost_types::{DescriptorProto, FieldDescriptorProto, FileDescriptorProto, FileDescriptorSet};
+
+/// Raw depth payloads exactly as the device delivered them (`kinectd.RawFrame`).
+pub const TOPIC_DEPTH_RAW: &str = "/kinect/depth/raw";
+/// Raw video payloads (Bayer, IR, UYVY, or RGB for recordings that only had RGB).
+pub const TOPIC_VIDEO_RAW: &str = "/kinect/video/raw";
+/// What the device reported about itself at open (`kinectd.DeviceCalibration`).
+pub const TOPIC_DEVICE_CALIBRATION: &str = "/kinect/calibration/device";
+/// The calibration the pipeline applied, as kinectd TOML (`kinectd.AppliedCalibration`).
+pub const TOPIC_APPLIED_CALIBRATION: &str = "/kinect/calibration/applied";
+/// Metric depth on the depth camera's grid (`foxglove.RawImage`, `32FC1` metres, NaN = none).
+pub const TOPIC_DEPTH_IMAGE: &str = "/kinect/depth/image";
+/// Metric depth on the RGB camera's grid (`foxglove.RawImage`, `32FC1`).
+pub const TOPIC_REGISTERED_DEPTH_IMAGE: &str = "/kinect/depth_registered/image";
+/// Colour (`foxglove.RawImage`, `rgb8`).
+pub const TOPIC_RGB_IMAGE: &str = "/kinect/rgb/image";
+/// `foxglove.CameraCalibration` of the depth (IR) camera.
+pub const TOPIC_DEPTH_CAMERA_INFO: &str = "/kinect/depth/camera_info";
+/// `foxglove.CameraCalibration` of the RGB camera.
+pub const TOPIC_RGB_CAMERA_INFO: &str = "/kinect/rgb/camera_info";
+/// `foxglove.FrameTransform`s: depth → RGB, and world/base → camera when known.
+pub const TOPIC_TF: &str = "/tf";
+/// Coloured points in the depth camera frame (`foxglove.PointCloud`: x y z f32, rgba u8).
+pub const TOPIC_POINTS: &str = "/kinect/points";
+/// Tilt motor and accelerometer readings (JSON, `kinectd.MotorState`).
+pub const TOPIC_MOTOR: &str = "/kinect/motor";
+/// Device and pipeline status once a second (JSON: rates, drops, accelerometer, tilt).
+pub const TOPIC_STATUS: &str = "/kinect/status";
+/// True depth of synthetic recordings (`foxglove.RawImage`, `32FC1` metres).
+pub const TOPIC_GROUND_TRUTH_DEPTH: &str = "/groundtruth/depth";
+
+/// ROS-style optical frames (x right, y down, z forward).
+pub const FRAME_DEPTH: &str = "kinect_depth_optical_frame";
+pub const FRAME_RGB: &str = "kinect_rgb_optical_frame";
+/// The frame dataset ground-truth poses are given in (TUM's motion-capture origin).
+pub const FRAME_WORLD: &str = "world";
+
+/// The MCAP profile field: none of the ROS profiles apply (messages are protobuf and JSON).
+pub const PROFILE: &str = "";
+/// Name of the metadata record describing the recording.
+pub const METADATA_NAME: &str = "kinectd";
+
+pub const SCHEMA_RAW_FRAME: &str = "kinectd.RawFrame";
+pub const SCHEMA_DEVICE_CALIBRATION: &str = "kinectd.DeviceCalibration";
+pub const SCHEMA_APPLIED_CALIBRATION: &str = "kinectd.AppliedCalibration";
+pub const SCHEMA_STATUS: &str = "kinectd.Status";
+pub const SCHEMA_MOTOR: &str = "kinectd.MotorState";
+
+/// One raw frame of either stream. Field numbers are part of the recording format.
+#[derive(Clone, PartialEq, prost::Message)]
+pub struct RawFrameMessage {
+    #[prost(string, tag = "1")]
+    pub frame_id: String,
+    /// `packed11`, `packed10`, `unpacked11`, `metric_u16`, `metric_f32` for depth;
+    /// `bayer_grbg`, `ir10_packed`, `ir8`, `uyvy`, `rgb8` for video.
+    #[prost(string, tag = "2")]
+    pub format: String,
+    #[prost(uint32, tag = "3")]
+    pub width: u32,
+    #[prost(uint32, tag = "4")]
+    pub height: u32,
+    #[prost(uint32, tag = "5")]
+    pub fps: u32,
+    /// The sensor's 60 MHz clock at end of frame.
+    #[prost(uint32, tag = "6")]
+    pub device_timestamp: u32,
+    #[prost(uint64, tag = "7")]
+    pub sequence: u64,
+    /// Host monotonic clock at arrival, nanoseconds since the source started.
+    #[prost(uint64, tag = "8")]
+    pub host_monotonic_ns: u64,
+    /// Host wall clock at arrival, nanoseconds since the Unix epoch.
+    #[prost(uint64, tag = "9")]
+    pub host_wall_ns: u64,
+    /// The device timestamp on the host monotonic clock, when tracked.
+    #[prost(bool, tag = "10")]
+    pub has_host_estimate: bool,
+    #[prost(uint64, tag = "11")]
+    pub host_estimate_ns: u64,
+    /// Frames of this stream the transport lost since the previous recorded one.
+    #[prost(uint64, tag = "12")]
+    pub dropped_before: u64,
+    /// For `metric_u16`: units per metre (1000 = mm, 5000 = TUM).
+    #[prost(uint32, tag = "13")]
+    pub units_per_metre: u32,
+    /// For depth: the sequence number of the video frame it was paired with.
+    #[prost(bool, tag = "14")]
+    pub has_paired_video: bool,
+    #[prost(uint64, tag = "15")]
+    pub paired_video_sequence: u64,
+    /// The payload, byte for byte as delivered.
+    #[prost(bytes = "vec", tag = "16")]
+    pub payload: Vec<u8>,
+    /// Where the frame came from (`live:SERIAL`, `fakenect:DIR`, …).
+    #[prost(string, tag = "17")]
+    pub source: String,
+}
+
+/// The calibration a device reports at open, as the firmware encodes it.
+#[derive(Clone, PartialEq, prost::Message)]
+pub struct DeviceCalibrationMessage {
+    #[prost(string, tag = "1")]
+    pub model: String,
+    #[prost(string, tag = "2")]
+    pub serial: String,
+    /// GET_VERSION reply words.
+    #[prost(uint32, repeated, tag = "3")]
+    pub firmware_words: Vec<u32>,
+    /// The registration block (`reg_info`, 29 little-endian i32) as the firmware lays it out.
+    #[prost(bytes = "vec", tag = "4")]
+    pub registration_info: Vec<u8>,
+    #[prost(uint32, tag = "5")]
+    pub pad_start_lines: u32,
+    #[prost(uint32, tag = "6")]
+    pub pad_end_lines: u32,
+    #[prost(uint32, tag = "7")]
+    pub pad_cropping_lines: u32,
+    #[prost(uint32, tag = "8")]
+    pub const_shift: u32,
+    #[prost(float, tag = "9")]
+    pub emitter_distance_cm: f32,
+    #[prost(float, tag = "10")]
+    pub rgb_distance_cm: f32,
+    #[prost(float, tag = "11")]
+    pub reference_distance_mm: f32,
+    #[prost(float, tag = "12")]
+    pub reference_pixel_size_mm: f32,
+}
+
+/// The calibration the pipeline used, in kinectd's TOML format (config/calibration.toml).
+#[derive(Clone, PartialEq, prost::Message)]
+pub struct AppliedCalibrationMessage {
+    #[prost(string, tag = "1")]
+    pub format: String,
+    #[prost(string, tag = "2")]
+    pub toml: String,
+    #[prost(string, tag = "3")]
+    pub origin: String,
+}
+
+fn field(name: &str, number: i32, ty: Type, repeated: bool) -> FieldDescriptorProto {
+    FieldDescriptorProto {
+        name: Some(name.to_string()),
+        number: Some(number),
+        label: Some(if repeated {
+            Label::Repeated
+        } else {
+            Label::Optional
+        } as i32),
+        r#type: Some(ty as i32),
+        json_name: Some(name.to_string()),
+        ..Default::default()
+    }
+}
+
+/// A serialized `FileDescriptorSet` holding one proto3 message in package `kinectd`, what MCAP
+/// expects as the schema data of a protobuf channel.
+fn descriptor_set(file: &str, message: &str, fields: Vec<FieldDescriptorProto>) -> Vec<u8> {
+    let set = FileDescriptorSet {
+        file: vec![FileDescriptorProto {
+            name: Some(file.to_string()),
+            package: Some("kinectd".to_string()),
+            message_type: vec![DescriptorProto {
+                name: Some(message.to_string()),
+                field: fields,
+                ..Default::default()
+            }],
+            syntax: Some("proto3".to_string()),
+            ..Default::default()
+        }],
+    };
+    prost::Message::encode_to_vec(&set)
+}
+
+pub fn raw_frame_descriptor() -> Vec<u8> {
+    use Type::*;
+    descriptor_set(
+        "kinectd/RawFrame.proto",
+        "RawFrame",
+        vec![
+            field("frame_id", 1, String, false),
+            field("format", 2, String, false),
+            field("width", 3, Uint32, false),
+            field("height", 4, Uint32, false),
+            field("fps", 5, Uint32, false),
+            field("device_timestamp", 6, Uint32, false),
+            field("sequence", 7, Uint64, false),
+            field("host_monotonic_ns", 8, Uint64, false),
+            field("host_wall_ns", 9, Uint64, false),
+            field("has_host_estimate", 10, Bool, false),
+            field("host_estimate_ns", 11, Uint64, false),
+            field("dropped_before", 12, Uint64, false),
+            field("units_per_metre", 13, Uint32, false),
+            field("has_paired_video", 14, Bool, false),
+            field("paired_video_sequence", 15, Uint64, false),
+            field("payload", 16, Bytes, false),
+            field("source", 17, String, false),
+        ],
+    )
+}
+
+pub fn device_calibration_descriptor() -> Vec<u8> {
+    use Type::*;
+    descriptor_set(
+        "kinectd/DeviceCalibration.proto",
+        "DeviceCalibration",
+        vec![
+            field("model", 1, String, false),
+            field("serial", 2, String, false),
+            field("firmware_words", 3, Uint32, true),
+            field("registration_info", 4, Bytes, false),
+            field("pad_start_lines", 5, Uint32, false),
+            field("pad_end_lines", 6, Uint32, false),
+            field("pad_cropping_lines", 7, Uint32, false),
+            field("const_shift", 8, Uint32, false),
+            field("emitter_distance_cm", 9, Float, false),
+            field("rgb_distance_cm", 10, Float, false),
+            field("reference_distance_mm", 11, Float, false),
+            field("reference_pixel_size_mm", 12, Float, false),
+        ],
+    )
+}
+
+pub fn applied_calibration_descriptor() -> Vec<u8> {
+    use Type::*;
+    descriptor_set(
+        "kinectd/AppliedCalibration.proto",
+        "AppliedCalibration",
+        vec![
+            field("format", 1, String, false),
+            field("toml", 2, String, false),
+            field("origin", 3, String, false),
+        ],
+    )
+}
+
+/// JSON Schema of the status channel.
+pub const STATUS_JSON_SCHEMA: &str = r#"{
+  "title": "kinectd.Status",
+  "type": "object",
+  "properties": {
+    "elapsed_s": {"type": "number", "description": "log time since the first capture"},
+    "captures": {"type": "integer"},
+    "depth_fps": {"type": "number"},
+    "video_fps": {"type": "number"},
+    "dropped_by_source": {"type": "integer", "description": "frames the source skipped so far"},
+    "dropped_by_recorder": {"type": "integer", "description": "captures not written because the disk was behind"},
+    "captures_recorded": {"type": "integer"}
+  },
+  "required": ["elapsed_s", "captures", "depth_fps", "video_fps", "dropped_by_source", "dropped_by_recorder"]
+}"#;
+
+/// JSON Schema of the motor channel: the raw reading as libfreenect's
+/// `freenect_raw_tilt_state` holds it, and the same in SI units.
+pub const MOTOR_JSON_SCHEMA: &str = r#"{
+  "title": "kinectd.MotorState",
+  "type": "object",
+  "properties": {
+    "device_timestamp": {"type": "integer", "description": "device clock of the frame being delivered when read"},
+    "accelerometer_raw": {"type": "array", "items": {"type": "integer"}, "description": "x y z counts, 819 per g"},
+    "accelerometer_m_s2": {"type": "array", "items": {"type": "number"}},
+    "tilt_raw": {"type": "integer", "description": "motor angle in half degrees"},
+    "tilt_deg": {"type": "number"},
+    "tilt_status": {"type": "integer", "description": "0 stopped, 1 at limit, 4 moving"}
+  },
+  "required": ["device_timestamp", "accelerometer_raw", "tilt_raw", "tilt_status"]
+}"#;
+
+/// The motor message for a reading.
+pub fn motor_json(device_timestamp: u32, state: &crate::fakenect::TiltState) -> serde_json::Value {
+    // libfreenect's FREENECT_COUNTS_PER_G.
+    const COUNTS_PER_G: f64 = 819.0;
+    const G: f64 = 9.80665;
+    let a = state.accelerometer;
+    serde_json::json!({
+        "device_timestamp": device_timestamp,
+        "accelerometer_raw": [a[0], a[1], a[2]],
+        "accelerometer_m_s2": a.map(|c| f64::from(c) / COUNTS_PER_G * G),
+        "tilt_raw": state.tilt_angle,
+        "tilt_deg": f64::from(state.tilt_angle) / 2.0,
+        "tilt_status": state.tilt_status,
+    })
+}
+
+/// The reading of a motor message.
+pub fn motor_from_json(v: &serde_json::Value) -> Option<(u32, crate::fakenect::TiltState)> {
+    let a = v.get("accelerometer_raw")?.as_array()?;
+    let axis = |k: usize| -> Option<i16> { a.get(k)?.as_i64()?.try_into().ok() };
+    Some((
+        v.get("device_timestamp")?.as_u64()?.try_into().ok()?,
+        crate::fakenect::TiltState {
+            accelerometer: [axis(0)?, axis(1)?, axis(2)?],
+            tilt_angle: v.get("tilt_raw")?.as_i64()?.try_into().ok()?,
+            tilt_status: v.get("tilt_status")?.as_i64()?.try_into().ok()?,
+        },
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use prost::Message;
+
+    #[test]
+    fn descriptor_names_every_field_of_the_raw_frame_message() {
+        let set = FileDescriptorSet::decode(raw_frame_descriptor().as_slice()).unwrap();
+        let fields = &set.file[0].message_type[0].field;
+        assert_eq!(fields.len(), 17);
+        let sample = RawFrameMessage {
+            payload: vec![1, 2, 3],
+            sequence: 7,
+            ..Default::default()
+        };
+        // Every tag the message encodes is declared in the descriptor.
+        let bytes = sample.encode_to_vec();
+        let decoded = RawFrameMessage::decode(bytes.as_slice()).unwrap();
+        assert_eq!(decoded, sample);
+        let numbers: Vec<i32> = fields.iter().map(|f| f.number.unwrap()).collect();
+        assert_eq!(numbers, (1..=17).collect::<Vec<_>>());
+    }
+}

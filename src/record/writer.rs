@@ -1,0 +1,629 @@
+//! The MCAP recorder: a writer thread behind a bounded queue, so capture never waits for the
+//! disk. When the queue is full the capture is not written, counted, and reported loudly.
+//!
+//! Chunks are compressed (zstd by default) and written in one piece each, so a file cut off by
+//! `kill -9` or power loss holds every chunk completed before the cut; `kinectd recover`
+//! rebuilds a finished file from them.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use foxglove::Encode;
+use thiserror::Error;
+
+use crate::calib::KinectCalibration;
+use crate::frame::{Capture, RawVideoFrame};
+use crate::record::codec;
+use crate::record::schema::{self, *};
+use crate::source::SideEvent;
+
+#[derive(Debug, Error)]
+pub enum RecordError {
+    #[error("{}: {source}", path.display())]
+    Create {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{}: {what}: {source}", path.display())]
+    Mcap {
+        path: PathBuf,
+        what: &'static str,
+        source: mcap::McapError,
+    },
+    #[error("{}: the writer thread stopped unexpectedly", path.display())]
+    WriterGone { path: PathBuf },
+}
+
+/// How chunks are compressed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ChunkCompression {
+    Zstd,
+    Lz4,
+    None,
+}
+
+/// Which processed products are recorded beside the raw frames (which always are).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RecordedProducts {
+    /// Metric depth, registered depth and RGB as `foxglove.RawImage`.
+    pub images: bool,
+    /// The coloured point cloud as `foxglove.PointCloud`.
+    pub cloud: bool,
+    /// Keep every n-th row and column of the cloud (1 = full).
+    pub cloud_decimation: usize,
+}
+
+impl RecordedProducts {
+    pub const RAW_ONLY: RecordedProducts = RecordedProducts {
+        images: false,
+        cloud: false,
+        cloud_decimation: 1,
+    };
+}
+
+#[derive(Clone, Debug)]
+pub struct RecorderOptions {
+    pub compression: ChunkCompression,
+    /// Uncompressed bytes per chunk; a crash loses at most the chunk being filled.
+    pub chunk_bytes: u64,
+    /// Captures that may wait for the disk before new ones are dropped.
+    pub queue_captures: usize,
+    pub products: RecordedProducts,
+    /// Wait for the disk instead of dropping (offline sources: replays, imports, scenes).
+    pub wait_for_disk: bool,
+}
+
+impl Default for RecorderOptions {
+    fn default() -> RecorderOptions {
+        RecorderOptions {
+            compression: ChunkCompression::Zstd,
+            chunk_bytes: 4 << 20,
+            queue_captures: 30,
+            products: RecordedProducts::RAW_ONLY,
+            wait_for_disk: false,
+        }
+    }
+}
+
+/// What a recording starts with.
+#[derive(Clone, Debug)]
+pub struct RecordingHeader {
+    /// The calibration the pipeline applies.
+    pub calibration: KinectCalibration,
+    /// What the device reported about itself, for live and emulated devices.
+    pub device: Option<DeviceCalibrationMessage>,
+    /// The `kinectd` metadata record: device, versions, command line, source.
+    pub metadata: BTreeMap<String, String>,
+    /// Log time of the header messages (the first frame's time when known).
+    pub start_nanos: u64,
+}
+
+/// Per-topic totals of a finished recording.
+#[derive(Clone, Debug, Default)]
+pub struct RecordingReport {
+    pub path: PathBuf,
+    pub messages: BTreeMap<String, u64>,
+    /// Uncompressed message bytes written.
+    pub message_bytes: u64,
+    /// Size of the finished file.
+    pub file_bytes: u64,
+    pub captures_written: u64,
+    /// Captures not written because the queue was full.
+    pub captures_dropped: u64,
+    /// Other messages (status, transforms) not written because the queue was full.
+    pub messages_dropped: u64,
+    /// Time the writer thread spent encoding, compressing and writing.
+    pub busy: Duration,
+}
+
+enum Job {
+    Video(Arc<RawVideoFrame>),
+    Capture {
+        capture: Arc<Capture>,
+        dropped_before: u64,
+    },
+    Message {
+        topic: &'static str,
+        nanos: u64,
+        data: Vec<u8>,
+    },
+}
+
+pub struct Recorder {
+    path: PathBuf,
+    sender: Option<SyncSender<Job>>,
+    thread: Option<JoinHandle<Result<RecordingReport, RecordError>>>,
+    captures_dropped: u64,
+    messages_dropped: u64,
+    last_warning: Option<Instant>,
+    wait_for_disk: bool,
+}
+
+/// The channels every recording declares, with their schemas.
+struct Channels {
+    ids: BTreeMap<&'static str, u16>,
+}
+
+fn add<T: Encode>(
+    w: &mut mcap::Writer<File>,
+    topic: &'static str,
+) -> Result<(&'static str, u16), mcap::McapError> {
+    let schema = T::get_schema().expect("foxglove messages carry schemas");
+    let schema_id = w.add_schema(&schema.name, &schema.encoding, &schema.data)?;
+    Ok((
+        topic,
+        w.add_channel(schema_id, topic, "protobuf", &BTreeMap::new())?,
+    ))
+}
+
+impl Channels {
+    fn declare(
+        w: &mut mcap::Writer<File>,
+        products: RecordedProducts,
+        ground_truth: bool,
+    ) -> Result<Channels, mcap::McapError> {
+        use foxglove::messages::{CameraCalibration, FrameTransform, PointCloud, RawImage};
+        let mut ids = BTreeMap::new();
+        let raw = w.add_schema(SCHEMA_RAW_FRAME, "protobuf", &raw_frame_descriptor())?;
+        for topic in [TOPIC_DEPTH_RAW, TOPIC_VIDEO_RAW] {
+            ids.insert(
+                topic,
+                w.add_channel(raw, topic, "protobuf", &BTreeMap::new())?,
+            );
+        }
+        let device = w.add_schema(
+            SCHEMA_DEVICE_CALIBRATION,
+            "protobuf",
+            &device_calibration_descriptor(),
+        )?;
+        ids.insert(
+            TOPIC_DEVICE_CALIBRATION,
+            w.add_channel(
+                device,
+                TOPIC_DEVICE_CALIBRATION,
+                "protobuf",
+                &BTreeMap::new(),
+            )?,
+        );
+        let applied = w.add_schema(
+            SCHEMA_APPLIED_CALIBRATION,
+            "protobuf",
+            &applied_calibration_descriptor(),
+        )?;
+        ids.insert(
+            TOPIC_APPLIED_CALIBRATION,
+            w.add_channel(
+                applied,
+                TOPIC_APPLIED_CALIBRATION,
+                "protobuf",
+                &BTreeMap::new(),
+            )?,
+        );
+        let status = w.add_schema(SCHEMA_STATUS, "jsonschema", STATUS_JSON_SCHEMA.as_bytes())?;
+        ids.insert(
+            TOPIC_STATUS,
+            w.add_channel(status, TOPIC_STATUS, "json", &BTreeMap::new())?,
+        );
+        let motor = w.add_schema(SCHEMA_MOTOR, "jsonschema", MOTOR_JSON_SCHEMA.as_bytes())?;
+        ids.insert(
+            TOPIC_MOTOR,
+            w.add_channel(motor, TOPIC_MOTOR, "json", &BTreeMap::new())?,
+        );
+        for topic in [TOPIC_DEPTH_CAMERA_INFO, TOPIC_RGB_CAMERA_INFO] {
+            let (t, id) = add::<CameraCalibration>(w, topic)?;
+            ids.insert(t, id);
+        }
+        let (t, id) = add::<FrameTransform>(w, TOPIC_TF)?;
+        ids.insert(t, id);
+        let mut image_topics = Vec::new();
+        if products.images {
+            image_topics.extend([
+                TOPIC_DEPTH_IMAGE,
+                TOPIC_REGISTERED_DEPTH_IMAGE,
+                TOPIC_RGB_IMAGE,
+            ]);
+        }
+        if ground_truth {
+            image_topics.push(TOPIC_GROUND_TRUTH_DEPTH);
+        }
+        for topic in image_topics {
+            let (t, id) = add::<RawImage>(w, topic)?;
+            ids.insert(t, id);
+        }
+        if products.cloud {
+            let (t, id) = add::<PointCloud>(w, TOPIC_POINTS)?;
+            ids.insert(t, id);
+        }
+        Ok(Channels { ids })
+    }
+}
+
+struct WriterThread {
+    path: PathBuf,
+    writer: mcap::Writer<File>,
+    channels: Channels,
+    products: RecordedProducts,
+    sequence: BTreeMap<u16, u32>,
+    last_video: Option<u64>,
+    /// Written just before the first message, at that message's log time, so a recording's
+    /// time span is that of its frames.
+    pending_header: Option<RecordingHeader>,
+    report: RecordingReport,
+}
+
+impl WriterThread {
+    fn mcap(&self, what: &'static str) -> impl FnOnce(mcap::McapError) -> RecordError + '_ {
+        move |source| RecordError::Mcap {
+            path: self.path.clone(),
+            what,
+            source,
+        }
+    }
+
+    fn write(&mut self, topic: &'static str, nanos: u64, data: &[u8]) -> Result<(), RecordError> {
+        let Some(&channel_id) = self.channels.ids.get(topic) else {
+            return Ok(());
+        };
+        let seq = self.sequence.entry(channel_id).or_insert(0);
+        let header = mcap::records::MessageHeader {
+            channel_id,
+            sequence: *seq,
+            log_time: nanos,
+            publish_time: nanos,
+        };
+        *seq = seq.wrapping_add(1);
+        self.writer
+            .write_to_known_channel(&header, data)
+            .map_err(|source| RecordError::Mcap {
+                path: self.path.clone(),
+                what: "writing a message",
+                source,
+            })?;
+        *self.report.messages.entry(topic.to_string()).or_insert(0) += 1;
+        self.report.message_bytes += data.len() as u64;
+        Ok(())
+    }
+
+    fn write_encoded<T: Encode>(
+        &mut self,
+        topic: &'static str,
+        nanos: u64,
+        message: &T,
+    ) -> Result<(), RecordError> {
+        let mut buf = Vec::with_capacity(message.encoded_len().unwrap_or(256));
+        message
+            .encode(&mut buf)
+            .expect("a Vec grows to fit any message");
+        self.write(topic, nanos, &buf)
+    }
+
+    /// Writes a video frame unless it is the one written last.
+    fn video(&mut self, video: &RawVideoFrame) -> Result<(), RecordError> {
+        use prost::Message;
+        if self.last_video != Some(video.info.sequence) {
+            let nanos = codec::unix_nanos(video.info.host_wall);
+            let m = codec::encode_video(video, 0);
+            self.write(TOPIC_VIDEO_RAW, nanos, &m.encode_to_vec())?;
+            self.last_video = Some(video.info.sequence);
+        }
+        Ok(())
+    }
+
+    fn capture(&mut self, capture: &Capture, dropped_before: u64) -> Result<(), RecordError> {
+        use prost::Message;
+        let nanos = codec::unix_nanos(capture.depth.info.host_wall);
+        // A video frame can be paired with several depth frames; it is written once, first.
+        let paired = capture.video.as_ref().map(|v| v.info.sequence);
+        if let Some(video) = &capture.video {
+            self.video(video)?;
+        }
+        let m = codec::encode_depth(&capture.depth, paired, dropped_before);
+        self.write(TOPIC_DEPTH_RAW, nanos, &m.encode_to_vec())?;
+        let p = &capture.products;
+        if self.products.images {
+            if let Some(d) = p.metric_depth.get() {
+                let image = codec::depth_image(d, FRAME_DEPTH, nanos);
+                self.write_encoded(TOPIC_DEPTH_IMAGE, nanos, &image)?;
+            }
+            if let Some(d) = p.registered_depth.get() {
+                let image = codec::depth_image(d, FRAME_RGB, nanos);
+                self.write_encoded(TOPIC_REGISTERED_DEPTH_IMAGE, nanos, &image)?;
+            }
+            if let Some(rgb) = p.rgb.get() {
+                let image = codec::rgb_image(rgb, nanos);
+                self.write_encoded(TOPIC_RGB_IMAGE, nanos, &image)?;
+            }
+        }
+        if self.products.cloud {
+            if let Some(cloud) = p.cloud.get() {
+                let message = codec::point_cloud(cloud, self.products.cloud_decimation, nanos);
+                self.write_encoded(TOPIC_POINTS, nanos, &message)?;
+            }
+        }
+        self.report.captures_written += 1;
+        Ok(())
+    }
+
+    fn run(mut self, jobs: Receiver<Job>) -> Result<RecordingReport, RecordError> {
+        while let Ok(job) = jobs.recv() {
+            let start = Instant::now();
+            if let Some(header) = self.pending_header.take() {
+                self.header(&header, job_time(&job))?;
+            }
+            match job {
+                Job::Capture {
+                    capture,
+                    dropped_before,
+                } => self.capture(&capture, dropped_before)?,
+                Job::Video(video) => self.video(&video)?,
+                Job::Message { topic, nanos, data } => self.write(topic, nanos, &data)?,
+            }
+            self.report.busy += start.elapsed();
+        }
+        let start = Instant::now();
+        if let Some(header) = self.pending_header.take() {
+            self.header(&header, header.start_nanos)?;
+        }
+        self.writer.finish().map_err(self.mcap("finishing"))?;
+        self.report.busy += start.elapsed();
+        self.report.file_bytes = std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0);
+        Ok(self.report)
+    }
+}
+
+/// The log time of a queued job: a capture's earliest frame.
+fn job_time(job: &Job) -> u64 {
+    match job {
+        Job::Video(v) => codec::unix_nanos(v.info.host_wall),
+        Job::Capture { capture, .. } => {
+            let depth = codec::unix_nanos(capture.depth.info.host_wall);
+            match &capture.video {
+                Some(v) => depth.min(codec::unix_nanos(v.info.host_wall)),
+                None => depth,
+            }
+        }
+        Job::Message { nanos, .. } => *nanos,
+    }
+}
+
+impl Recorder {
+    /// Creates `path` and writes the channels and metadata before returning, so a file that
+    /// cannot be written fails here, not mid-run. The calibration messages follow at the log
+    /// time of the first frame.
+    pub fn create(
+        path: &Path,
+        header: &RecordingHeader,
+        options: &RecorderOptions,
+        ground_truth: bool,
+    ) -> Result<Recorder, RecordError> {
+        let file = File::create(path).map_err(|source| RecordError::Create {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let mcap_err = |what: &'static str| {
+            let path = path.to_path_buf();
+            move |source| RecordError::Mcap { path, what, source }
+        };
+        let compression = match options.compression {
+            ChunkCompression::Zstd => Some(mcap::Compression::Zstd),
+            ChunkCompression::Lz4 => Some(mcap::Compression::Lz4),
+            ChunkCompression::None => None,
+        };
+        // disable_seeking: each chunk is assembled in memory and written in one piece, so a
+        // cut-off file never ends in a chunk whose header still holds placeholder lengths.
+        let mut writer = mcap::WriteOptions::new()
+            .profile(PROFILE)
+            .library(format!("kinectd {}", env!("CARGO_PKG_VERSION")))
+            .compression(compression)
+            .chunk_size(Some(options.chunk_bytes))
+            .disable_seeking(true)
+            .create(file)
+            .map_err(mcap_err("starting the file"))?;
+        let channels = Channels::declare(&mut writer, options.products, ground_truth)
+            .map_err(mcap_err("declaring channels"))?;
+        writer
+            .write_metadata(&mcap::records::Metadata {
+                name: METADATA_NAME.to_string(),
+                metadata: header.metadata.clone(),
+            })
+            .map_err(mcap_err("writing metadata"))?;
+        let mut thread = WriterThread {
+            path: path.to_path_buf(),
+            writer,
+            channels,
+            products: options.products,
+            sequence: BTreeMap::new(),
+            last_video: None,
+            pending_header: Some(header.clone()),
+            report: RecordingReport {
+                path: path.to_path_buf(),
+                ..Default::default()
+            },
+        };
+        // Everything written so far reaches the file now, before the first frame.
+        thread
+            .writer
+            .flush()
+            .map_err(mcap_err("writing the header chunk"))?;
+        let (sender, jobs) = mpsc::sync_channel(options.queue_captures.max(1));
+        let handle = std::thread::Builder::new()
+            .name("kinectd-recorder".into())
+            .spawn(move || thread.run(jobs))
+            .map_err(|source| RecordError::Create {
+                path: path.to_path_buf(),
+                source,
+            })?;
+        Ok(Recorder {
+            path: path.to_path_buf(),
+            sender: Some(sender),
+            thread: Some(handle),
+            captures_dropped: 0,
+            messages_dropped: 0,
+            last_warning: None,
+            wait_for_disk: options.wait_for_disk,
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Queues a capture (and whatever products are attached to it). Never blocks: when the
+    /// writer is behind, the capture is dropped, counted and reported. `dropped_before` is the
+    /// number of frames the source lost since the previous capture.
+    pub fn record(&mut self, capture: &Arc<Capture>, dropped_before: u64) -> bool {
+        let job = Job::Capture {
+            capture: Arc::clone(capture),
+            dropped_before,
+        };
+        let queued = self.try_send(job);
+        if !queued {
+            self.captures_dropped += 1;
+            self.warn();
+        }
+        queued
+    }
+
+    /// Queues what a source delivered outside a capture (an unpaired video frame, a motor
+    /// reading).
+    pub fn record_side_event(&mut self, event: &SideEvent) -> bool {
+        match event {
+            SideEvent::Video(v) => {
+                let queued = self.try_send(Job::Video(Arc::clone(v)));
+                if !queued {
+                    self.messages_dropped += 1;
+                    self.warn();
+                }
+                queued
+            }
+            SideEvent::Motor(m) => {
+                let json = schema::motor_json(m.device_timestamp, &m.state);
+                self.queue_message(
+                    TOPIC_MOTOR,
+                    codec::unix_nanos(m.host_wall),
+                    json.to_string().into_bytes(),
+                )
+            }
+        }
+    }
+
+    /// Queues a status report (JSON) on the status channel.
+    pub fn record_status(&mut self, nanos: u64, status: &serde_json::Value) -> bool {
+        let data = status.to_string().into_bytes();
+        self.queue_message(TOPIC_STATUS, nanos, data)
+    }
+
+    /// Queues a transform on `/tf`.
+    pub fn record_transform(
+        &mut self,
+        nanos: u64,
+        transform: &foxglove::messages::FrameTransform,
+    ) -> bool {
+        self.queue_message(TOPIC_TF, nanos, prost::Message::encode_to_vec(transform))
+    }
+
+    /// Queues the true depth of a synthetic frame.
+    pub fn record_ground_truth(
+        &mut self,
+        nanos: u64,
+        image: &foxglove::messages::RawImage,
+    ) -> bool {
+        self.queue_message(
+            TOPIC_GROUND_TRUTH_DEPTH,
+            nanos,
+            prost::Message::encode_to_vec(image),
+        )
+    }
+
+    fn queue_message(&mut self, topic: &'static str, nanos: u64, data: Vec<u8>) -> bool {
+        let queued = self.try_send(Job::Message { topic, nanos, data });
+        if !queued {
+            self.messages_dropped += 1;
+            self.warn();
+        }
+        queued
+    }
+
+    fn try_send(&mut self, job: Job) -> bool {
+        if self.wait_for_disk {
+            return self.sender.as_ref().is_some_and(|s| s.send(job).is_ok());
+        }
+        match self.sender.as_ref().map(|s| s.try_send(job)) {
+            Some(Ok(())) => true,
+            Some(Err(TrySendError::Full(_))) | Some(Err(TrySendError::Disconnected(_))) | None => {
+                false
+            }
+        }
+    }
+
+    fn warn(&mut self) {
+        let now = Instant::now();
+        if self
+            .last_warning
+            .is_none_or(|t| now.duration_since(t) >= Duration::from_secs(1))
+        {
+            log::warn!(
+                "{}: the disk is not keeping up; {} captures and {} other messages not recorded so far",
+                self.path.display(),
+                self.captures_dropped,
+                self.messages_dropped
+            );
+            self.last_warning = Some(now);
+        }
+    }
+
+    /// Captures dropped because the queue was full, so far.
+    pub fn captures_dropped(&self) -> u64 {
+        self.captures_dropped
+    }
+
+    /// Waits for the queue to drain and finishes the file (summary, indexes, footer).
+    pub fn finish(mut self) -> Result<RecordingReport, RecordError> {
+        drop(self.sender.take());
+        let handle = self.thread.take().expect("finish is called once");
+        let mut report = handle.join().map_err(|_| RecordError::WriterGone {
+            path: self.path.clone(),
+        })??;
+        report.captures_dropped = self.captures_dropped;
+        report.messages_dropped = self.messages_dropped;
+        Ok(report)
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        // A recorder dropped without finish() (an error path) still finishes its file.
+        drop(self.sender.take());
+        if let Some(handle) = self.thread.take() {
+            let _ = handle.join();
+        }
+    }
+}
+
+impl WriterThread {
+    fn header(&mut self, header: &RecordingHeader, t: u64) -> Result<(), RecordError> {
+        use prost::Message;
+        let calib = &header.calibration;
+        let applied = AppliedCalibrationMessage {
+            format: "kinectd-calibration/1".into(),
+            toml: crate::calib::files::to_toml(calib),
+            origin: calib.origin.clone(),
+        };
+        self.write(TOPIC_APPLIED_CALIBRATION, t, &applied.encode_to_vec())?;
+        if let Some(device) = &header.device {
+            self.write(TOPIC_DEVICE_CALIBRATION, t, &device.encode_to_vec())?;
+        }
+        let depth_info = codec::camera_calibration(&calib.depth_camera, schema::FRAME_DEPTH, t);
+        self.write_encoded(TOPIC_DEPTH_CAMERA_INFO, t, &depth_info)?;
+        let rgb_info = codec::camera_calibration(&calib.rgb_camera, schema::FRAME_RGB, t);
+        self.write_encoded(TOPIC_RGB_CAMERA_INFO, t, &rgb_info)?;
+        let tf = codec::depth_to_rgb_transform(calib, t);
+        self.write_encoded(TOPIC_TF, t, &tf)?;
+        Ok(())
+    }
+}

@@ -1,0 +1,499 @@
+//! Replays an MCAP recording through the pipeline as a live device would deliver it: the raw
+//! depth and video channels become captures again, paired as they were recorded, paced at the
+//! recorded rate (or a multiple of it, or as fast as possible), optionally looped and cut to a
+//! time window. Recordings that hold only metric depth images (imported datasets) replay too.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use prost::Message;
+
+use crate::calib::KinectCalibration;
+use crate::frame::{Capture, FrameInfo, RawVideoFrame, SourceId};
+use crate::record::codec;
+use crate::record::reader::{Item, ReadError, RecordingReader};
+use crate::record::schema::{self, AppliedCalibrationMessage, DeviceCalibrationMessage};
+use crate::source::{FrameSource, SourceError};
+
+/// How fast a replay runs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ReplayRate {
+    /// A multiple of the recorded rate (1.0 = as recorded).
+    Factor(f64),
+    /// As fast as the pipeline takes frames.
+    Max,
+}
+
+#[derive(Clone, Debug)]
+pub struct ReplayOptions {
+    pub rate: ReplayRate,
+    /// Start over at the end.
+    pub looped: bool,
+    /// Skip what was recorded before this offset from the recording's first message.
+    pub start: Option<Duration>,
+    /// Stop at this offset from the recording's first message.
+    pub end: Option<Duration>,
+    /// Calibration to use instead of the recorded one.
+    pub calibration: Option<KinectCalibration>,
+}
+
+impl Default for ReplayOptions {
+    fn default() -> ReplayOptions {
+        ReplayOptions {
+            rate: ReplayRate::Max,
+            looped: false,
+            start: None,
+            end: None,
+            calibration: None,
+        }
+    }
+}
+
+/// Which channel carries depth in this recording.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum DepthChannel {
+    Raw,
+    MetricImage,
+}
+
+pub struct ReplaySource {
+    path: PathBuf,
+    name: String,
+    source: SourceId,
+    options: ReplayOptions,
+    reader: RecordingReader,
+    calibration: KinectCalibration,
+    device: Option<DeviceCalibrationMessage>,
+    metadata: std::collections::BTreeMap<String, String>,
+    depth_channel: DepthChannel,
+    first_log_time: u64,
+    last_video: Option<Arc<RawVideoFrame>>,
+    last_video_paired: bool,
+    side: Vec<crate::source::SideEvent>,
+    /// Wall instant and log time the pacing is anchored to.
+    pace_anchor: Option<(Instant, u64)>,
+    image_sequence: u64,
+    passes: u64,
+    dropped: Vec<String>,
+    captures: u64,
+}
+
+/// What the first pass over a recording learns before any frame is delivered.
+struct Preamble {
+    calibration: Option<KinectCalibration>,
+    device: Option<DeviceCalibrationMessage>,
+    metadata: std::collections::BTreeMap<String, String>,
+    first_log_time: Option<u64>,
+    depth_channel: Option<DepthChannel>,
+}
+
+fn scan_preamble(path: &Path) -> Result<Preamble, ReadError> {
+    // Channels and the header messages come first in a kinectd recording; other writers may
+    // put them anywhere, so the scan stops at the first raw frame it sees or at the end.
+    let mut reader = RecordingReader::open(path)?;
+    let mut p = Preamble {
+        calibration: None,
+        device: None,
+        metadata: Default::default(),
+        first_log_time: None,
+        depth_channel: None,
+    };
+    let mut has_image = false;
+    loop {
+        let item = match reader.next_item() {
+            Ok(Some(item)) => item,
+            Ok(None) => break,
+            // A cut-off file replays up to the cut; the replay reports it when it gets there.
+            Err(e) if e.is_truncation() => break,
+            Err(e) => {
+                if p.first_log_time.is_some() {
+                    break;
+                }
+                return Err(e);
+            }
+        };
+        match item {
+            Item::Channel(c) if c.topic == schema::TOPIC_DEPTH_RAW => {}
+            Item::Channel(c) if c.topic == schema::TOPIC_DEPTH_IMAGE => has_image = true,
+            Item::Metadata(m) if m.name == schema::METADATA_NAME => p.metadata = m.metadata,
+            Item::Message(m) => {
+                p.first_log_time = Some(p.first_log_time.map_or(m.log_time, |t| t.min(m.log_time)));
+                match m.channel.topic.as_str() {
+                    schema::TOPIC_APPLIED_CALIBRATION if p.calibration.is_none() => {
+                        if let Ok(c) = AppliedCalibrationMessage::decode(m.data.as_slice()) {
+                            p.calibration = crate::calib::files::parse_toml(
+                                &path.join(schema::TOPIC_APPLIED_CALIBRATION),
+                                &c.toml,
+                            )
+                            .ok();
+                        }
+                    }
+                    schema::TOPIC_DEVICE_CALIBRATION => {
+                        p.device = DeviceCalibrationMessage::decode(m.data.as_slice()).ok();
+                    }
+                    schema::TOPIC_DEPTH_RAW => {
+                        p.depth_channel = Some(DepthChannel::Raw);
+                        break;
+                    }
+                    schema::TOPIC_DEPTH_IMAGE => has_image = true,
+                    _ => {}
+                }
+            }
+            _ => {}
+        }
+    }
+    if p.depth_channel.is_none() && has_image {
+        p.depth_channel = Some(DepthChannel::MetricImage);
+    }
+    Ok(p)
+}
+
+impl ReplaySource {
+    pub fn open(path: &Path, options: ReplayOptions) -> Result<ReplaySource, SourceError> {
+        let preamble = scan_preamble(path)?;
+        let Some(depth_channel) = preamble.depth_channel else {
+            return Err(SourceError::Replay(format!(
+                "{}: holds no depth frames (neither {} nor {} messages)",
+                path.display(),
+                schema::TOPIC_DEPTH_RAW,
+                schema::TOPIC_DEPTH_IMAGE
+            )));
+        };
+        let calibration = match (&options.calibration, preamble.calibration) {
+            (Some(c), _) => c.clone(),
+            (None, Some(c)) => c,
+            (None, None) => {
+                let mut c = KinectCalibration::kinect_v1_default();
+                c.origin = format!(
+                    "Kinect v1 default ({} carries no applied calibration)",
+                    path.display()
+                );
+                c
+            }
+        };
+        let name = format!("replay:{}", path.display());
+        Ok(ReplaySource {
+            path: path.to_path_buf(),
+            source: SourceId::new(&name),
+            name,
+            reader: RecordingReader::open(path)?,
+            calibration,
+            device: preamble.device,
+            metadata: preamble.metadata,
+            depth_channel,
+            first_log_time: preamble.first_log_time.unwrap_or(0),
+            last_video: None,
+            last_video_paired: true,
+            side: Vec::new(),
+            pace_anchor: None,
+            image_sequence: 0,
+            passes: 0,
+            dropped: Vec::new(),
+            captures: 0,
+            options,
+        })
+    }
+
+    /// The device calibration recorded with the frames, if the recording has one.
+    pub fn device_calibration(&self) -> Option<&DeviceCalibrationMessage> {
+        self.device.as_ref()
+    }
+
+    /// The recording's `kinectd` metadata record.
+    pub fn metadata(&self) -> &std::collections::BTreeMap<String, String> {
+        &self.metadata
+    }
+
+    fn window(&self, log_time: u64) -> (bool, bool) {
+        let offset = Duration::from_nanos(log_time.saturating_sub(self.first_log_time));
+        let before = self.options.start.is_some_and(|s| offset < s);
+        let after = self.options.end.is_some_and(|e| offset > e);
+        (before, after)
+    }
+
+    fn pace(&mut self, log_time: u64) {
+        let ReplayRate::Factor(factor) = self.options.rate else {
+            return;
+        };
+        let (anchor, anchor_time) = *self.pace_anchor.get_or_insert((Instant::now(), log_time));
+        let recorded = log_time.saturating_sub(anchor_time) as f64 * 1e-9 / factor.max(1e-6);
+        let due = anchor + Duration::from_secs_f64(recorded.min(1e6));
+        let now = Instant::now();
+        if due > now {
+            std::thread::sleep(due - now);
+        }
+    }
+
+    fn flush_unpaired_video(&mut self) {
+        if !self.last_video_paired {
+            if let Some(v) = &self.last_video {
+                self.side
+                    .push(crate::source::SideEvent::Video(Arc::clone(v)));
+            }
+            self.last_video_paired = true;
+        }
+    }
+
+    fn restart(&mut self) -> Result<(), SourceError> {
+        self.reader = RecordingReader::open(&self.path)?;
+        self.last_video = None;
+        self.pace_anchor = None;
+        self.passes += 1;
+        Ok(())
+    }
+
+    fn next_from_file(&mut self) -> Result<Option<Arc<Capture>>, SourceError> {
+        loop {
+            let item = match self.reader.next_item() {
+                Ok(Some(item)) => item,
+                Ok(None) => {
+                    self.flush_unpaired_video();
+                    return Ok(None);
+                }
+                Err(e) => {
+                    // Everything before a cut or damage has been delivered; say what stopped it.
+                    self.flush_unpaired_video();
+                    self.dropped.push(format!("replay stopped early: {e}"));
+                    return Ok(None);
+                }
+            };
+            let Item::Message(m) = item else { continue };
+            let (before, after) = self.window(m.log_time);
+            if after {
+                self.flush_unpaired_video();
+                return Ok(None);
+            }
+            match (m.channel.topic.as_str(), self.depth_channel) {
+                (schema::TOPIC_VIDEO_RAW, _) => {
+                    match schema::RawFrameMessage::decode(m.data.as_slice())
+                        .map_err(|e| e.to_string())
+                        .and_then(|f| codec::decode_video(f).map_err(|e| e.to_string()))
+                    {
+                        Ok(v) => {
+                            if before {
+                                continue;
+                            }
+                            self.flush_unpaired_video();
+                            self.last_video = Some(Arc::new(v));
+                            self.last_video_paired = false;
+                        }
+                        Err(e) => self.dropped.push(format!(
+                            "{}: video message {} at {} ns: {e}",
+                            self.path.display(),
+                            m.sequence,
+                            m.log_time
+                        )),
+                    }
+                }
+                (schema::TOPIC_DEPTH_RAW, DepthChannel::Raw) => {
+                    let decoded = schema::RawFrameMessage::decode(m.data.as_slice())
+                        .map_err(|e| e.to_string())
+                        .and_then(|f| {
+                            let pairing = f.has_paired_video.then_some(f.paired_video_sequence);
+                            codec::decode_depth(f)
+                                .map(|d| (d, pairing))
+                                .map_err(|e| e.to_string())
+                        });
+                    let (depth, pairing) = match decoded {
+                        Ok(d) => d,
+                        Err(e) => {
+                            self.dropped.push(format!(
+                                "{}: depth message {} at {} ns: {e}",
+                                self.path.display(),
+                                m.sequence,
+                                m.log_time
+                            ));
+                            continue;
+                        }
+                    };
+                    if before {
+                        continue;
+                    }
+                    let video = match pairing {
+                        Some(seq) => match &self.last_video {
+                            Some(v) if v.info.sequence == seq => {
+                                self.last_video_paired = true;
+                                Some(Arc::clone(v))
+                            }
+                            _ => {
+                                self.dropped.push(format!(
+                                    "depth frame {} was paired with video frame {seq}, which the recording does not hold; replayed without colour",
+                                    depth.info.sequence
+                                ));
+                                None
+                            }
+                        },
+                        None => None,
+                    };
+                    self.pace(m.log_time);
+                    return Ok(Some(Capture::new(Arc::new(depth), video)));
+                }
+                (schema::TOPIC_MOTOR, _) if !before => {
+                    let reading = serde_json::from_slice::<serde_json::Value>(&m.data)
+                        .ok()
+                        .and_then(|v| schema::motor_from_json(&v));
+                    match reading {
+                        Some((device_timestamp, state)) => self.side.push(
+                            crate::source::SideEvent::Motor(crate::source::MotorReading {
+                                host_wall: std::time::SystemTime::UNIX_EPOCH
+                                    + Duration::from_nanos(m.log_time),
+                                device_timestamp,
+                                state,
+                            }),
+                        ),
+                        None => self
+                            .dropped
+                            .push(format!("motor message at {} ns is malformed", m.log_time)),
+                    }
+                }
+                (schema::TOPIC_RGB_IMAGE, DepthChannel::MetricImage) => {
+                    let frame = foxglove::messages::RawImage::decode(m.data.as_slice())
+                        .map_err(|e| e.to_string())
+                        .and_then(|image| {
+                            rgb_from_image(&image, self.image_sequence, &self.source, m.log_time)
+                        });
+                    match frame {
+                        Ok(v) => self.last_video = Some(Arc::new(v)),
+                        Err(e) => self
+                            .dropped
+                            .push(format!("RGB image at {} ns: {e}", m.log_time)),
+                    }
+                }
+                (schema::TOPIC_DEPTH_IMAGE, DepthChannel::MetricImage) => {
+                    let image = match foxglove::messages::RawImage::decode(m.data.as_slice()) {
+                        Ok(i) => i,
+                        Err(e) => {
+                            self.dropped
+                                .push(format!("depth image at {} ns: {e}", m.log_time));
+                            continue;
+                        }
+                    };
+                    if before {
+                        continue;
+                    }
+                    let info = FrameInfo {
+                        device_timestamp: 0,
+                        sequence: self.image_sequence,
+                        host_monotonic: Duration::from_nanos(
+                            m.log_time.saturating_sub(self.first_log_time),
+                        ),
+                        host_wall: std::time::SystemTime::UNIX_EPOCH
+                            + Duration::from_nanos(m.log_time),
+                        host_estimate: None,
+                        source: self.source.clone(),
+                    };
+                    self.image_sequence += 1;
+                    match codec::depth_from_image(&image, info) {
+                        Ok(depth) => {
+                            self.pace(m.log_time);
+                            return Ok(Some(Capture::new(
+                                Arc::new(depth),
+                                self.last_video.clone(),
+                            )));
+                        }
+                        Err(e) => self
+                            .dropped
+                            .push(format!("depth image at {} ns: {e}", m.log_time)),
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+}
+
+/// An `rgb8` image as a video frame (for recordings without raw video).
+fn rgb_from_image(
+    image: &foxglove::messages::RawImage,
+    sequence: u64,
+    source: &SourceId,
+    log_time: u64,
+) -> Result<RawVideoFrame, String> {
+    if image.encoding != "rgb8" {
+        return Err(format!("encoding `{}` is not rgb8", image.encoding));
+    }
+    let (w, h) = (image.width as usize, image.height as usize);
+    let row = w * 3;
+    let step = image.step as usize;
+    if w == 0
+        || h == 0
+        || w > 4096
+        || h > 4096
+        || step < row
+        || image.data.len() < step * (h - 1) + row
+    {
+        return Err(format!(
+            "{w}x{h} rgb8 with step {step} does not fit its {} bytes",
+            image.data.len()
+        ));
+    }
+    let mut payload = Vec::with_capacity(row * h);
+    for y in 0..h {
+        payload.extend_from_slice(&image.data[y * step..y * step + row]);
+    }
+    Ok(RawVideoFrame {
+        mode: crate::frame::VideoMode {
+            resolution: crate::frame::Resolution {
+                width: w as u32,
+                height: h as u32,
+            },
+            format: crate::frame::VideoFormat::Rgb8,
+            fps: 30,
+        },
+        payload,
+        info: FrameInfo {
+            device_timestamp: 0,
+            sequence,
+            host_monotonic: Duration::ZERO,
+            host_wall: std::time::SystemTime::UNIX_EPOCH + Duration::from_nanos(log_time),
+            host_estimate: None,
+            source: source.clone(),
+        },
+    })
+}
+
+impl FrameSource for ReplaySource {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn calibration(&self) -> &KinectCalibration {
+        &self.calibration
+    }
+
+    fn next_capture(&mut self) -> Result<Option<Arc<Capture>>, SourceError> {
+        loop {
+            if let Some(capture) = self.next_from_file()? {
+                self.captures += 1;
+                return Ok(Some(capture));
+            }
+            // A loop over a recording without a single frame in the window would spin forever.
+            if !self.options.looped || self.captures == 0 {
+                return Ok(None);
+            }
+            self.restart()?;
+        }
+    }
+
+    fn dropped(&self) -> &[String] {
+        &self.dropped
+    }
+
+    fn side_events(&mut self) -> Vec<crate::source::SideEvent> {
+        std::mem::take(&mut self.side)
+    }
+
+    fn device_record(&self) -> Option<DeviceCalibrationMessage> {
+        self.device.clone()
+    }
+
+    fn statistics(&self) -> Vec<String> {
+        vec![format!(
+            "replay: {} captures, {} passes over {}",
+            self.captures,
+            self.passes + 1,
+            self.path.display()
+        )]
+    }
+}
