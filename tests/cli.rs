@@ -38,6 +38,13 @@ fn every_subcommand_has_help() {
         vec!["calib", "convert", "--help"],
         vec!["bench", "--help"],
         vec!["info", "--help"],
+        vec!["recover", "--help"],
+        vec!["import", "tum", "--help"],
+        vec!["import", "nyu", "--help"],
+        vec!["import", "fakenect", "--help"],
+        vec!["export", "fakenect", "--help"],
+        vec!["export", "ply", "--help"],
+        vec!["export", "png", "--help"],
         vec!["tilt", "--help"],
         vec!["led", "--help"],
     ] {
@@ -134,10 +141,16 @@ fn sim_writes_a_fakenect_folder_with_the_rendered_frames_and_ground_truth() {
 
 #[test]
 fn run_processes_the_bundled_sample_recording() {
-    let out = kinectd(&["run", "--source", "recordings/desk-sim"]);
+    let out = kinectd(&[
+        "run",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--rate",
+        "max",
+    ]);
     assert!(out.status.success(), "{}", text(&out));
     let t = text(&out);
-    assert!(t.contains("captures processed: 2 (2 with colour)"), "{t}");
+    assert!(t.contains("captures processed: 5 (5 with colour)"), "{t}");
     assert!(t.contains("dropped by the source: 0"), "{t}");
 }
 
@@ -145,11 +158,14 @@ fn run_processes_the_bundled_sample_recording() {
 fn run_reports_and_fails_on_a_damaged_recording() {
     let dir = tempfile::tempdir().unwrap();
     let copy = dir.path().join("rec");
-    std::fs::create_dir(&copy).unwrap();
-    for entry in std::fs::read_dir(repo("recordings/desk-sim")).unwrap() {
-        let entry = entry.unwrap();
-        std::fs::copy(entry.path(), copy.join(entry.file_name())).unwrap();
-    }
+    let out = kinectd(&[
+        "export",
+        "fakenect",
+        "recordings/desk-sim.mcap",
+        "-o",
+        copy.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
     let index = fakenect::read_index(&copy).unwrap();
     let first_depth = index.iter().find(|e| e.kind == EntryKind::Depth).unwrap();
     let path = copy.join(&first_depth.file_name);
@@ -159,7 +175,7 @@ fn run_reports_and_fails_on_a_damaged_recording() {
     assert_eq!(out.status.code(), Some(3), "{}", text(&out));
     let t = text(&out);
     assert!(
-        t.contains("captures processed: 1") && t.contains("dropped by the source: 1"),
+        t.contains("captures processed: 4") && t.contains("dropped by the source: 1"),
         "{t}"
     );
     assert!(

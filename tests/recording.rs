@@ -1,0 +1,701 @@
+//! Recording, replay, recovery, import and export, used the way a user would: through the
+//! `kinectd` binary, checked against what went in.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use kinectd::record::reader::{Item, RecordingReader};
+
+fn kinectd(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_kinectd"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("kinectd runs")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn repo(p: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn digest_line(o: &Output) -> String {
+    text(o)
+        .lines()
+        .find(|l| l.starts_with("output digest:"))
+        .unwrap_or_else(|| panic!("no digest in {}", text(o)))
+        .to_string()
+}
+
+fn messages_on(path: &Path, topic: &str) -> Vec<Vec<u8>> {
+    let mut reader = RecordingReader::open(path).unwrap();
+    let mut out = Vec::new();
+    while let Some(item) = reader.next_item().unwrap() {
+        if let Item::Message(m) = item {
+            if m.channel.topic == topic {
+                out.push(m.data);
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn replaying_a_recording_gives_the_same_outputs_as_the_live_source() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("box.mcap");
+    let scene = "config/scenes/box-on-floor.toml";
+    let live = kinectd(&[
+        "run",
+        "--source",
+        scene,
+        "--frames",
+        "3",
+        "--digest",
+        "--record",
+        s(&rec),
+    ]);
+    assert!(live.status.success(), "{}", text(&live));
+    let replay = kinectd(&["run", "--source", s(&rec), "--rate", "max", "--digest"]);
+    assert!(replay.status.success(), "{}", text(&replay));
+    assert_eq!(digest_line(&live), digest_line(&replay));
+    assert!(digest_line(&replay).contains("over 3 captures"));
+}
+
+#[test]
+fn replaying_twice_gives_identical_outputs() {
+    let first = kinectd(&[
+        "run",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--rate",
+        "max",
+        "--digest",
+    ]);
+    let second = kinectd(&[
+        "run",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--rate",
+        "max",
+        "--digest",
+    ]);
+    assert!(first.status.success(), "{}", text(&first));
+    assert_eq!(digest_line(&first), digest_line(&second));
+}
+
+#[test]
+fn re_recording_a_replay_keeps_every_raw_frame_byte_for_byte() {
+    let dir = tempfile::tempdir().unwrap();
+    let again = dir.path().join("again.mcap");
+    let out = kinectd(&[
+        "run",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--rate",
+        "max",
+        "--record",
+        s(&again),
+        "--record-products",
+        "all",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let original = repo("recordings/desk-sim.mcap");
+    for topic in ["/kinect/depth/raw", "/kinect/video/raw", "/kinect/motor"] {
+        let a = messages_on(&original, topic);
+        assert_eq!(a.len(), 5, "{topic}");
+        assert_eq!(a, messages_on(&again, topic), "{topic}");
+    }
+    assert_eq!(messages_on(&again, "/kinect/points").len(), 5);
+    assert_eq!(messages_on(&again, "/kinect/depth/image").len(), 5);
+}
+
+#[test]
+fn replay_at_the_recorded_rate_takes_the_recorded_time() {
+    // desk-sim.mcap spans 4 frame periods (133 ms); at rate 0.5 that is 267 ms.
+    let start = Instant::now();
+    let out = kinectd(&[
+        "run",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--rate",
+        "0.5",
+    ]);
+    let took = start.elapsed();
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(took >= Duration::from_millis(260), "{took:?}");
+    let start = Instant::now();
+    kinectd(&[
+        "run",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--rate",
+        "max",
+    ]);
+    assert!(start.elapsed() < took, "max is faster than half speed");
+}
+
+#[test]
+fn start_end_and_loop_select_the_captures_replayed() {
+    // Frames are 33.4 ms apart; 0.05..0.11 s holds captures 2 and 3 (of 0..4).
+    let out = kinectd(&[
+        "run",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--rate",
+        "max",
+        "--start",
+        "0.05",
+        "--end",
+        "0.11",
+    ]);
+    assert!(
+        text(&out).contains("captures processed: 2 "),
+        "{}",
+        text(&out)
+    );
+    let out = kinectd(&[
+        "run",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--rate",
+        "max",
+        "--loop",
+        "--frames",
+        "12",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let t = text(&out);
+    assert!(t.contains("captures processed: 12 "), "{t}");
+    assert!(t.contains("3 passes"), "{t}");
+}
+
+#[test]
+fn info_describes_a_recording_in_text_and_json() {
+    let out = kinectd(&["info", "recordings/desk-sim.mcap", "--json"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["finished"], true);
+    assert_eq!(v["depth"]["frames"], 5);
+    assert_eq!(v["depth"]["format"], "packed11");
+    let fps = v["depth"]["fps"].as_f64().unwrap();
+    assert!((fps - 29.97).abs() < 0.05, "{fps}");
+    assert_eq!(v["depth"]["sequence_gaps"], 0);
+    let channels = v["channels"].as_array().unwrap();
+    let gt = channels
+        .iter()
+        .find(|c| c["topic"] == "/groundtruth/depth")
+        .unwrap();
+    assert_eq!(gt["messages"], 5);
+    assert_eq!(gt["schema"], "foxglove.RawImage");
+    let out = kinectd(&["info", "recordings/openiss-depthonly.mcap"]);
+    let t = text(&out);
+    assert!(t.contains("state: finished"), "{t}");
+    assert!(t.contains("depth: 5 frames 640x480 unpacked11"), "{t}");
+    assert!(t.contains("/kinect/motor"), "{t}");
+}
+
+#[test]
+fn a_recording_killed_mid_stream_is_recovered_and_replays() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("cut.mcap");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
+        .args([
+            "run",
+            "--source",
+            "config/scenes/plane-1m.toml",
+            "--frames",
+            "100000",
+            "--record",
+            s(&rec),
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Several 4 MiB chunks, then SIGKILL (Child::kill sends SIGKILL on Unix).
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while std::fs::metadata(&rec).map(|m| m.len()).unwrap_or(0) < 3_000_000 {
+        assert!(Instant::now() < deadline, "the recording did not grow");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let info = kinectd(&["info", s(&rec)]);
+    assert_eq!(info.status.code(), Some(3), "{}", text(&info));
+    assert!(text(&info).contains("cut off"), "{}", text(&info));
+    let fixed = dir.path().join("fixed.mcap");
+    let out = kinectd(&["recover", s(&rec), "-o", s(&fixed)]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("input ended:"), "{}", text(&out));
+    // Every depth frame in the recovered file is complete and replays; none is lost twice.
+    let depth = messages_on(&fixed, "/kinect/depth/raw");
+    assert!(depth.len() >= 2, "{} frames recovered", depth.len());
+    let out = kinectd(&["run", "--source", s(&fixed), "--rate", "max"]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        text(&out).contains(&format!("captures processed: {} ", depth.len())),
+        "{}",
+        text(&out)
+    );
+    let out = kinectd(&["info", s(&fixed)]);
+    assert!(text(&out).contains("state: finished"), "{}", text(&out));
+}
+
+#[test]
+fn ctrl_c_finishes_the_recording_properly() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("stopped.mcap");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
+        .args([
+            "run",
+            "--source",
+            "config/scenes/plane-1m.toml",
+            "--frames",
+            "100000",
+            "--record",
+            s(&rec),
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while std::fs::metadata(&rec).map(|m| m.len()).unwrap_or(0) < 1_000_000 {
+        assert!(Instant::now() < deadline, "the recording did not grow");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let status = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let out = child.wait_with_output().unwrap();
+    let t = text(&out);
+    assert!(out.status.success(), "{t}");
+    assert!(t.contains("interrupted"), "{t}");
+    let info = kinectd(&["info", s(&rec), "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&info.stdout).unwrap();
+    assert_eq!(v["finished"], true, "{}", text(&info));
+    let processed: u64 = t
+        .lines()
+        .find_map(|l| l.strip_prefix("captures processed: "))
+        .and_then(|l| l.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap();
+    assert_eq!(
+        v["depth"]["frames"], processed,
+        "every processed capture is recorded"
+    );
+}
+
+#[test]
+fn hostile_recordings_get_clear_errors_never_panics() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = std::fs::read(repo("recordings/openiss-depthonly.mcap")).unwrap();
+    let mut cases: Vec<(String, Vec<u8>)> = vec![
+        ("empty".into(), Vec::new()),
+        (
+            "garbage".into(),
+            (0..5000u32).map(|i| (i * 131 % 251) as u8).collect(),
+        ),
+        ("magic only".into(), good[..8].to_vec()),
+    ];
+    for cut in [
+        9,
+        100,
+        1000,
+        good.len() / 3,
+        good.len() / 2,
+        good.len() - 10,
+    ] {
+        cases.push((format!("cut at {cut}"), good[..cut].to_vec()));
+    }
+    for (k, at) in [100usize, 700, 5000, good.len() / 2, good.len() - 100]
+        .iter()
+        .enumerate()
+    {
+        let mut bad = good.clone();
+        bad[*at] ^= 0x20 << (k % 3);
+        cases.push((format!("bit flip at {at}"), bad));
+    }
+    for (name, bytes) in &cases {
+        let path = dir.path().join("hostile.mcap");
+        std::fs::write(&path, bytes).unwrap();
+        for args in [
+            vec!["info", s(&path)],
+            vec!["run", "--source", s(&path), "--rate", "max"],
+            vec!["recover", s(&path), "-o", s(&dir.path().join("out.mcap"))],
+        ] {
+            let out = kinectd(&args);
+            let t = text(&out);
+            assert!(!t.contains("panicked"), "{name}: {args:?}: {t}");
+            assert_ne!(out.status.code(), Some(101), "{name}: {t}");
+            if !out.status.success() {
+                assert!(
+                    t.contains("hostile.mcap"),
+                    "{name}: the error names the file: {t}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn the_reader_survives_thousands_of_mutations() {
+    let good = std::fs::read(repo("recordings/openiss-depthonly.mcap")).unwrap();
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut next = || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    };
+    let (mut clean, mut errors) = (0, 0);
+    for _ in 0..300 {
+        let mut bytes = good[..(next() as usize % good.len()).max(8)].to_vec();
+        for _ in 0..(next() % 4) {
+            let at = next() as usize % bytes.len();
+            bytes[at] = next() as u8;
+        }
+        let mut reader = RecordingReader::from_reader(
+            Path::new("mutated.mcap"),
+            Box::new(std::io::Cursor::new(bytes)),
+        );
+        loop {
+            match reader.next_item() {
+                Ok(Some(_)) => {}
+                Ok(None) => {
+                    clean += 1;
+                    break;
+                }
+                Err(e) => {
+                    assert!(e.to_string().contains("mutated.mcap"));
+                    errors += 1;
+                    break;
+                }
+            }
+        }
+    }
+    assert_eq!(clean + errors, 300);
+    assert!(errors > 250, "mutations are detected: {errors} errors");
+}
+
+#[test]
+fn fakenect_import_then_export_gives_the_folder_back_byte_for_byte() {
+    let dir = tempfile::tempdir().unwrap();
+    // A fakenect folder as fakenect-record writes it (files in time order): from the
+    // simulator, plus a real depth frame appended after the last one.
+    let folder = dir.path().join("in");
+    let out = kinectd(&[
+        "sim",
+        "config/scenes/desk.toml",
+        "--frames",
+        "3",
+        "-o",
+        s(&folder),
+        "--without-ground-truth",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let real = "openiss-d-1513096835.219278-2320228015.pgm";
+    let real_name = "d-1700000000.100000-2320228015.pgm";
+    std::fs::copy(repo("tests/data").join(real), folder.join(real_name)).unwrap();
+    let index = folder.join("INDEX.txt");
+    let mut text_index = std::fs::read_to_string(&index).unwrap();
+    text_index.push_str(real_name);
+    text_index.push('\n');
+    std::fs::write(&index, &text_index).unwrap();
+
+    let rec = dir.path().join("imported.mcap");
+    let out = kinectd(&["import", "fakenect", s(&folder), "-o", s(&rec)]);
+    assert!(out.status.success(), "{}", text(&out));
+    let back = dir.path().join("back");
+    let out = kinectd(&["export", "fakenect", s(&rec), "-o", s(&back)]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(
+        std::fs::read_to_string(back.join("INDEX.txt")).unwrap(),
+        text_index
+    );
+    for name in text_index.lines() {
+        assert_eq!(
+            std::fs::read(folder.join(name)).unwrap(),
+            std::fs::read(back.join(name)).unwrap(),
+            "{name}"
+        );
+    }
+}
+
+#[test]
+fn tum_import_pairs_by_time_scales_depth_and_keeps_ground_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let tum = dir.path().join("rgbd_dataset_freiburg1_xyz");
+    std::fs::create_dir_all(tum.join("depth")).unwrap();
+    std::fs::create_dir_all(tum.join("rgb")).unwrap();
+    // Two depth images of 4x3 pixels; the first has an RGB 5 ms away, the second none.
+    let depth_png = |path: &Path, value: u16| {
+        let mut e = png::Encoder::new(std::fs::File::create(path).unwrap(), 640, 480);
+        e.set_color(png::ColorType::Grayscale);
+        e.set_depth(png::BitDepth::Sixteen);
+        let data: Vec<u8> = (0..640 * 480).flat_map(|_| value.to_be_bytes()).collect();
+        e.write_header().unwrap().write_image_data(&data).unwrap();
+    };
+    depth_png(&tum.join("depth/1.000.png"), 10_000); // 2.0 m
+    depth_png(&tum.join("depth/2.000.png"), 0); // no data
+    let mut e = png::Encoder::new(
+        std::fs::File::create(tum.join("rgb/1.005.png")).unwrap(),
+        640,
+        480,
+    );
+    e.set_color(png::ColorType::Rgb);
+    e.set_depth(png::BitDepth::Eight);
+    e.write_header()
+        .unwrap()
+        .write_image_data(&vec![200u8; 640 * 480 * 3])
+        .unwrap();
+    std::fs::write(
+        tum.join("depth.txt"),
+        "# depth\n1.000 depth/1.000.png\n2.000 depth/2.000.png\n",
+    )
+    .unwrap();
+    std::fs::write(tum.join("rgb.txt"), "# rgb\n1.005 rgb/1.005.png\n").unwrap();
+    std::fs::write(
+        tum.join("groundtruth.txt"),
+        "# t tx ty tz qx qy qz qw\n1.0 0.1 0.2 0.3 0 0 0 1\n1.5 0.2 0.2 0.3 0 0 0.7071068 0.7071068\n",
+    )
+    .unwrap();
+    let rec = dir.path().join("tum.mcap");
+    let out = kinectd(&["import", "tum", s(&tum), "-o", s(&rec)]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("freiburg1"), "{}", text(&out));
+    assert_eq!(
+        messages_on(&rec, "/tf").len(),
+        3,
+        "depth→rgb plus two poses"
+    );
+    assert_eq!(messages_on(&rec, "/kinect/video/raw").len(), 1);
+    let out = kinectd(&["run", "--source", s(&rec), "--rate", "max"]);
+    let t = text(&out);
+    assert!(t.contains("captures processed: 2 (1 with colour)"), "{t}");
+    // 2.0 m everywhere in the first, nothing in the second: half the pixels on average.
+    assert!(t.contains("valid depth: 50.0 %"), "{t}");
+    let png_dir = dir.path().join("png");
+    let out = kinectd(&["export", "png", s(&rec), "--frame", "0", "-o", s(&png_dir)]);
+    assert!(out.status.success(), "{}", text(&out));
+    let decoder = png::Decoder::new(std::fs::File::open(png_dir.join("depth-000000.png")).unwrap());
+    let mut r = decoder.read_info().unwrap();
+    let mut buf = vec![0; r.output_buffer_size()];
+    r.next_frame(&mut buf).unwrap();
+    assert_eq!(u16::from_be_bytes([buf[0], buf[1]]), 2000, "millimetres");
+}
+
+#[test]
+fn ply_export_writes_the_valid_points_of_a_capture() {
+    let dir = tempfile::tempdir().unwrap();
+    let ply = dir.path().join("cloud.ply");
+    let out = kinectd(&[
+        "export",
+        "ply",
+        "recordings/desk-sim.mcap",
+        "--frame",
+        "2",
+        "-o",
+        s(&ply),
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let bytes = std::fs::read(&ply).unwrap();
+    let end = bytes
+        .windows(11)
+        .position(|w| w == b"end_header\n")
+        .unwrap()
+        + 11;
+    let header = String::from_utf8_lossy(&bytes[..end]);
+    let count: usize = header
+        .lines()
+        .find_map(|l| l.strip_prefix("element vertex "))
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(count > 250_000, "{count}");
+    assert_eq!(bytes.len() - end, count * 15);
+    // Every point lies in front of the camera within the scene (the wall is at 3.5 m).
+    for rec in bytes[end..].chunks_exact(15).step_by(97) {
+        let z = f32::from_le_bytes(rec[8..12].try_into().unwrap());
+        assert!(z > 0.3 && z < 3.6, "{z}");
+    }
+    let out = kinectd(&[
+        "export",
+        "ply",
+        "recordings/desk-sim.mcap",
+        "--frame",
+        "9",
+        "-o",
+        s(&ply),
+    ]);
+    assert!(!out.status.success());
+    assert!(
+        text(&out).contains("there is no capture 9"),
+        "{}",
+        text(&out)
+    );
+}
+
+#[test]
+fn nyu_import_uses_the_toolbox_calibration() {
+    let out = kinectd(&["info", "recordings/nyu-basement.mcap"]);
+    let t = text(&out);
+    assert!(t.contains("NYU Depth V2 toolbox"), "{t}");
+    let out = kinectd(&["run", "--source", "recordings/nyu-basement.mcap"]);
+    let t = text(&out);
+    assert!(out.status.success(), "{t}");
+    assert!(t.contains("captures processed: 1 (1 with colour)"), "{t}");
+}
+
+/// The official Python reader (PyPI `mcap` + `mcap-protobuf-support`), installed by .ci/run.
+/// Without it the test says so and passes, unless KINECTD_REQUIRE_PYMCAP=1.
+#[test]
+fn the_official_python_mcap_reader_decodes_every_message() {
+    let probe = Command::new("python3")
+        .args(["-c", "import mcap, mcap_protobuf"])
+        .output();
+    if !probe.is_ok_and(|o| o.status.success()) {
+        assert!(
+            std::env::var("KINECTD_REQUIRE_PYMCAP").is_err(),
+            "python3 with mcap and mcap-protobuf-support is required"
+        );
+        eprintln!("skipped: python3 mcap / mcap-protobuf-support not installed");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let full = dir.path().join("full.mcap");
+    let out = kinectd(&[
+        "run",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--rate",
+        "max",
+        "--record",
+        s(&full),
+        "--record-products",
+        "all",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    for (file, frames) in [
+        (full.clone(), 5),
+        (repo("recordings/desk-sim.mcap"), 5),
+        (repo("recordings/openiss-depthonly.mcap"), 5),
+        (repo("recordings/nyu-basement.mcap"), 1),
+    ] {
+        let out = Command::new("python3")
+            .arg(repo("tests/python/read_mcap.py"))
+            .arg(&file)
+            .arg(frames.to_string())
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}: {}", file.display(), text(&out));
+        if file == full {
+            let t = text(&out);
+            for topic in ["/kinect/points 5", "/kinect/rgb/image 5", "/tf 1"] {
+                assert!(t.contains(topic), "{topic}: {t}");
+            }
+        }
+    }
+}
+
+/// libfreenect's own fakenect library plays a folder kinectd exported and returns the frames
+/// we wrote. Needs gcc and Debian's libfreenect; without them the test says so and passes,
+/// unless KINECTD_REQUIRE_LIBFREENECT=1.
+#[test]
+fn libfreenect_fakenect_plays_an_exported_recording() {
+    let fakenect_lib = Path::new("/usr/lib/x86_64-linux-gnu/fakenect");
+    let dir = tempfile::tempdir().unwrap();
+    let exe = dir.path().join("lf_harness");
+    let built = Command::new("gcc")
+        .arg("-O1")
+        .arg("-o")
+        .arg(&exe)
+        .arg(repo("usbshim/tests/lf_harness.c"))
+        .arg("-lfreenect")
+        .output();
+    if !fakenect_lib.is_dir() || !built.as_ref().is_ok_and(|o| o.status.success()) {
+        assert!(
+            std::env::var("KINECTD_REQUIRE_LIBFREENECT").is_err(),
+            "libfreenect (fakenect) and gcc are required: {built:?}"
+        );
+        eprintln!("skipped: no libfreenect fakenect library or gcc");
+        return;
+    }
+    let folder = dir.path().join("exported");
+    let out = kinectd(&[
+        "export",
+        "fakenect",
+        "recordings/desk-sim.mcap",
+        "-o",
+        s(&folder),
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let captured = dir.path().join("captured");
+    std::fs::create_dir(&captured).unwrap();
+    let out = Command::new(&exe)
+        .arg(&captured)
+        .arg("5")
+        .arg("rgb")
+        .arg("camera")
+        .env("FAKENECT_PATH", &folder)
+        .env("LD_LIBRARY_PATH", fakenect_lib)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        text(&out).contains("frames depth 5 video 5"),
+        "{}",
+        text(&out)
+    );
+    let index = kinectd::fakenect::read_index(&folder).unwrap();
+    let depth: Vec<_> = index
+        .iter()
+        .filter(|e| e.kind == kinectd::fakenect::EntryKind::Depth)
+        .collect();
+    let rgb: Vec<_> = index
+        .iter()
+        .filter(|e| e.kind == kinectd::fakenect::EntryKind::Rgb)
+        .collect();
+    for (i, e) in depth.iter().enumerate() {
+        let (_, _, ours) = kinectd::fakenect::read_depth(&folder.join(&e.file_name)).unwrap();
+        let theirs = std::fs::read(captured.join(format!("depth-{i}.raw"))).unwrap();
+        let theirs: Vec<u16> = theirs
+            .chunks_exact(2)
+            .map(|b| u16::from_le_bytes([b[0], b[1]]))
+            .collect();
+        assert_eq!(ours, theirs, "depth frame {i}");
+    }
+    for (i, e) in rgb.iter().enumerate() {
+        let (_, _, ours) = kinectd::fakenect::read_rgb(&folder.join(&e.file_name)).unwrap();
+        let theirs = std::fs::read(captured.join(format!("rgb-{i}.raw"))).unwrap();
+        assert_eq!(ours, theirs, "RGB frame {i}");
+    }
+    // The exported raw disparity is the recorded packed payload, unpacked.
+    let recorded = messages_on(&repo("recordings/desk-sim.mcap"), "/kinect/depth/raw");
+    let first = <kinectd::record::schema::RawFrameMessage as prost::Message>::decode(
+        recorded[0].as_slice(),
+    )
+    .unwrap();
+    let mut unpacked = vec![0u16; 640 * 480];
+    kinectd::process::raw::unpack_11bit(&first.payload, &mut unpacked).unwrap();
+    let (_, _, exported) =
+        kinectd::fakenect::read_depth(&folder.join(&depth[0].file_name)).unwrap();
+    assert_eq!(unpacked, exported);
+}
