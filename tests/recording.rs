@@ -259,7 +259,7 @@ fn a_recording_killed_mid_stream_is_recovered_and_replays() {
 fn ctrl_c_finishes_the_recording_properly() {
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("stopped.mcap");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
+    let child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
         .args([
             "run",
             "--source",

@@ -59,7 +59,12 @@ pub fn demosaic_grbg(
     method: DemosaicMethod,
     out: &mut [u8],
 ) -> Result<(), DemosaicError> {
-    if width < 8 || height < 4 || width % 2 != 0 || height % 2 != 0 || width > MAX_WIDTH {
+    if width < 8
+        || height < 4
+        || !width.is_multiple_of(2)
+        || !height.is_multiple_of(2)
+        || width > MAX_WIDTH
+    {
         return Err(DemosaicError::Size { width, height });
     }
     if bayer.len() != width * height {

@@ -33,7 +33,7 @@ fn check_lengths(
     group_pixels: usize,
     group_bytes: usize,
 ) -> Result<(), RawFormatError> {
-    if pixels % group_pixels != 0 {
+    if !pixels.is_multiple_of(group_pixels) {
         return Err(RawFormatError::PixelCount {
             pixels,
             group: group_pixels,

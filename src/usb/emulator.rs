@@ -39,7 +39,7 @@ pub struct Personality {
 }
 
 fn hex(text: &str) -> Result<Vec<u8>, String> {
-    if text.len() % 2 != 0 {
+    if !text.len().is_multiple_of(2) {
         return Err(format!("odd-length hex `{text}`"));
     }
     (0..text.len())
