@@ -8,7 +8,6 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use prost::Message;
 use thiserror::Error;
 
 use crate::fakenect::{FakenectError, FakenectWriter};
@@ -143,11 +142,8 @@ fn write_fakenect_entry(
     let wall = wall_seconds(p.log_time);
     match p.topic.as_str() {
         schema::TOPIC_DEPTH_RAW => {
-            let frame = match schema::RawFrameMessage::decode(p.data.as_slice())
-                .map_err(|e| e.to_string())
-                .and_then(|m| codec::decode_depth(m).map_err(|e| e.to_string()))
-            {
-                Ok(f) => f,
+            let frame = match codec::depth_from_message(&p.data) {
+                Ok((f, _)) => f,
                 Err(e) => {
                     report
                         .skipped
@@ -182,10 +178,7 @@ fn write_fakenect_entry(
             report.depth_frames += 1;
         }
         schema::TOPIC_VIDEO_RAW => {
-            let frame = match schema::RawFrameMessage::decode(p.data.as_slice())
-                .map_err(|e| e.to_string())
-                .and_then(|m| codec::decode_video(m).map_err(|e| e.to_string()))
-            {
+            let frame = match codec::video_from_message(&p.data) {
                 Ok(f) => f,
                 Err(e) => {
                     report

@@ -2,7 +2,6 @@
 //! kinectd MCAP file with its calibration and metadata, nothing processed, nothing skipped
 //! without saying so.
 
-use std::collections::BTreeMap;
 use std::path::Path;
 
 use crate::record::codec;
@@ -44,20 +43,11 @@ pub fn import(
     transforms: &[TimedTransform],
     mut each: impl FnMut(u64, &mut Recorder),
 ) -> Result<ImportReport, ImportError> {
-    let mut metadata = BTreeMap::new();
-    metadata.insert("kinectd_version".into(), env!("CARGO_PKG_VERSION").into());
-    metadata.insert("source".into(), source.name().to_string());
-    metadata.insert("imported_from".into(), dataset.to_string());
-    metadata.insert(
-        "calibration_origin".into(),
-        source.calibration().origin.clone(),
-    );
-    let header = RecordingHeader {
-        calibration: source.calibration().clone(),
-        device: source.device_record(),
-        metadata,
-        start_nanos: 0,
-    };
+    let mut header =
+        RecordingHeader::new(source.name(), source.calibration(), source.device_record());
+    header
+        .metadata
+        .insert("imported_from".into(), dataset.to_string());
     let options = RecorderOptions {
         products: RecordedProducts::RAW_ONLY,
         queue_captures: 4,

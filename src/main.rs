@@ -414,33 +414,6 @@ fn stop_flag() -> Result<Arc<AtomicBool>, Box<dyn Error>> {
     Ok(flag)
 }
 
-fn recording_metadata(
-    source: &dyn FrameSource,
-    calibration: &kinectd::calib::KinectCalibration,
-) -> std::collections::BTreeMap<String, String> {
-    let mut m = std::collections::BTreeMap::new();
-    m.insert("kinectd_version".into(), env!("CARGO_PKG_VERSION").into());
-    m.insert("source".into(), source.name().to_string());
-    m.insert(
-        "command_line".into(),
-        std::env::args().collect::<Vec<_>>().join(" "),
-    );
-    m.insert("calibration_origin".into(), calibration.origin.clone());
-    if let Some(d) = source.device_record() {
-        m.insert("device_model".into(), d.model);
-        m.insert("device_serial".into(), d.serial);
-        m.insert(
-            "device_firmware".into(),
-            d.firmware_words
-                .iter()
-                .map(|w| format!("{w:04x}"))
-                .collect::<Vec<_>>()
-                .join(" "),
-        );
-    }
-    m
-}
-
 fn open_source(args: &RunArgs) -> Result<Box<dyn FrameSource>, Box<dyn Error>> {
     let calibration = load_calibration(&args.calib)?;
     if args.source.extension().is_some_and(|e| e == "mcap") {
@@ -492,12 +465,12 @@ fn run(args: RunArgs) -> CliResult {
     let stop = stop_flag()?;
     let mut recorder = match &args.record {
         Some(path) => {
-            let header = RecordingHeader {
-                calibration: source.calibration().clone(),
-                device: source.device_record(),
-                metadata: recording_metadata(source.as_ref(), source.calibration()),
-                start_nanos: 0,
-            };
+            let mut header =
+                RecordingHeader::new(source.name(), source.calibration(), source.device_record());
+            header.metadata.insert(
+                "command_line".into(),
+                std::env::args().collect::<Vec<_>>().join(" "),
+            );
             let mut options = recorder_options(&args);
             options.wait_for_disk = !source.is_live();
             Some(Recorder::create(path, &header, &options, false)?)

@@ -1,32 +1,13 @@
 //! The `kinectd` binary, used the way a user would.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
 use kinectd::calib::KinectCalibration;
 use kinectd::fakenect::{self, EntryKind};
 use kinectd::sim::render::Renderer;
 use kinectd::sim::scene::Scene;
 
-fn kinectd(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_kinectd"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("kinectd runs")
-}
+mod common;
 
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
-fn repo(p: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
-}
+use common::{kinectd, repo, text};
 
 #[test]
 fn every_subcommand_has_help() {

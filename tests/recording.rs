@@ -1,31 +1,15 @@
 //! Recording, replay, recovery, import and export, used the way a user would: through the
 //! `kinectd` binary, checked against what went in.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::path::Path;
+use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use kinectd::record::reader::{Item, RecordingReader};
 
-fn kinectd(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_kinectd"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("kinectd runs")
-}
+mod common;
 
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
-fn repo(p: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
-}
+use common::{kinectd, repo, text};
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
@@ -207,11 +191,17 @@ fn info_describes_a_recording_in_text_and_json() {
     assert!(t.contains("/kinect/motor"), "{t}");
 }
 
-#[test]
-fn a_recording_killed_mid_stream_is_recovered_and_replays() {
-    let dir = tempfile::tempdir().unwrap();
-    let rec = dir.path().join("cut.mcap");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
+/// Starts recording an endless scene to `rec` (its output captured when `capture`) and
+/// returns once the file holds `bytes`.
+fn start_recording(rec: &Path, capture: bool, bytes: u64) -> Child {
+    let output = || {
+        if capture {
+            Stdio::piped()
+        } else {
+            Stdio::null()
+        }
+    };
+    let child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
         .args([
             "run",
             "--source",
@@ -219,19 +209,27 @@ fn a_recording_killed_mid_stream_is_recovered_and_replays() {
             "--frames",
             "100000",
             "--record",
-            s(&rec),
+            s(rec),
         ])
         .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
+        .stdout(output())
+        .stderr(output())
         .spawn()
         .unwrap();
-    // Several 4 MiB chunks, then SIGKILL (Child::kill sends SIGKILL on Unix).
     let deadline = Instant::now() + Duration::from_secs(120);
-    while std::fs::metadata(&rec).map(|m| m.len()).unwrap_or(0) < 3_000_000 {
+    while std::fs::metadata(rec).map(|m| m.len()).unwrap_or(0) < bytes {
         assert!(Instant::now() < deadline, "the recording did not grow");
         std::thread::sleep(Duration::from_millis(20));
     }
+    child
+}
+
+#[test]
+fn a_recording_killed_mid_stream_is_recovered_and_replays() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("cut.mcap");
+    // Several 4 MiB chunks, then SIGKILL (Child::kill sends SIGKILL on Unix).
+    let mut child = start_recording(&rec, false, 3_000_000);
     child.kill().unwrap();
     child.wait().unwrap();
     let info = kinectd(&["info", s(&rec)]);
@@ -259,26 +257,7 @@ fn a_recording_killed_mid_stream_is_recovered_and_replays() {
 fn ctrl_c_finishes_the_recording_properly() {
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("stopped.mcap");
-    let child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
-        .args([
-            "run",
-            "--source",
-            "config/scenes/plane-1m.toml",
-            "--frames",
-            "100000",
-            "--record",
-            s(&rec),
-        ])
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(120);
-    while std::fs::metadata(&rec).map(|m| m.len()).unwrap_or(0) < 1_000_000 {
-        assert!(Instant::now() < deadline, "the recording did not grow");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let child = start_recording(&rec, true, 1_000_000);
     let status = Command::new("kill")
         .args(["-INT", &child.id().to_string()])
         .status()

@@ -9,6 +9,7 @@ use foxglove::messages::{
     PointCloud as FoxglovePointCloud, Pose, Quaternion, RawImage, Timestamp, Vector3,
 };
 use nalgebra::Isometry3;
+use prost::Message;
 use thiserror::Error;
 
 use crate::calib::camera::PinholeCamera;
@@ -47,6 +48,11 @@ pub enum DecodeError {
     },
     #[error("metric_u16 depth without units_per_metre")]
     NoUnits,
+    #[error("not a {schema} message: {message}")]
+    Protobuf {
+        schema: &'static str,
+        message: String,
+    },
 }
 
 /// Nanoseconds since the Unix epoch (0 before it).
@@ -95,11 +101,29 @@ fn info_fields(info: &FrameInfo, frame_id: &str, m: &mut RawFrameMessage) {
     m.source = info.source.to_string();
 }
 
+/// Appends the `kinectd.RawFrame` encoding of `header` with `payload` and `source` to `out`:
+/// the same bytes prost gives for the whole message (fields in tag order, empty ones left
+/// out), with the payload copied once, straight from the frame.
+fn encode_raw_frame(mut header: RawFrameMessage, payload: &Vec<u8>, out: &mut Vec<u8>) {
+    let source = std::mem::take(&mut header.source);
+    header.payload.clear();
+    out.reserve(header.encoded_len() + payload.len() + source.len() + 16);
+    header.encode(out).expect("a Vec grows to fit any message");
+    if !payload.is_empty() {
+        prost::encoding::bytes::encode(16, payload, out);
+    }
+    if !source.is_empty() {
+        prost::encoding::string::encode(17, &source, out);
+    }
+}
+
+/// Appends a depth frame's `kinectd.RawFrame` message to `out`.
 pub fn encode_depth(
     frame: &RawDepthFrame,
     paired_video: Option<u64>,
     dropped_before: u64,
-) -> RawFrameMessage {
+    out: &mut Vec<u8>,
+) {
     let mut m = RawFrameMessage {
         format: depth_format_name(frame.mode.format).to_string(),
         width: frame.mode.resolution.width,
@@ -112,40 +136,36 @@ pub fn encode_depth(
         has_paired_video: paired_video.is_some(),
         paired_video_sequence: paired_video.unwrap_or(0),
         dropped_before,
-        payload: frame.payload.clone(),
         ..Default::default()
     };
     info_fields(&frame.info, schema::FRAME_DEPTH, &mut m);
-    m
+    encode_raw_frame(m, &frame.payload, out);
 }
 
-pub fn encode_video(frame: &RawVideoFrame, dropped_before: u64) -> RawFrameMessage {
+/// Appends a video frame's `kinectd.RawFrame` message to `out`.
+pub fn encode_video(frame: &RawVideoFrame, dropped_before: u64, out: &mut Vec<u8>) {
     let mut m = RawFrameMessage {
         format: video_format_name(frame.mode.format).to_string(),
         width: frame.mode.resolution.width,
         height: frame.mode.resolution.height,
         fps: frame.mode.fps,
         dropped_before,
-        payload: frame.payload.clone(),
         ..Default::default()
     };
     info_fields(&frame.info, schema::FRAME_RGB, &mut m);
-    m
+    encode_raw_frame(m, &frame.payload, out);
 }
 
-fn check_size(stream: &'static str, m: &RawFrameMessage) -> Result<Resolution, DecodeError> {
+fn check_size(stream: &'static str, width: u32, height: u32) -> Result<Resolution, DecodeError> {
     // Kinect v1 modes top out at 1280x1024; anything far beyond is a damaged record.
-    if m.width == 0 || m.height == 0 || m.width > 4096 || m.height > 4096 {
+    if width == 0 || height == 0 || width > 4096 || height > 4096 {
         return Err(DecodeError::Size {
             stream,
-            width: m.width,
-            height: m.height,
+            width,
+            height,
         });
     }
-    Ok(Resolution {
-        width: m.width,
-        height: m.height,
-    })
+    Ok(Resolution { width, height })
 }
 
 fn info_from(m: &RawFrameMessage) -> FrameInfo {
@@ -180,7 +200,7 @@ fn check_payload(
 }
 
 pub fn decode_depth(m: RawFrameMessage) -> Result<RawDepthFrame, DecodeError> {
-    let resolution = check_size("depth", &m)?;
+    let resolution = check_size("depth", m.width, m.height)?;
     let format = match m.format.as_str() {
         "packed11" => DepthFormat::Packed11,
         "packed10" => DepthFormat::Packed10,
@@ -211,7 +231,7 @@ pub fn decode_depth(m: RawFrameMessage) -> Result<RawDepthFrame, DecodeError> {
 }
 
 pub fn decode_video(m: RawFrameMessage) -> Result<RawVideoFrame, DecodeError> {
-    let resolution = check_size("video", &m)?;
+    let resolution = check_size("video", m.width, m.height)?;
     let format = match m.format.as_str() {
         "bayer_grbg" => VideoFormat::BayerGrbg,
         "ir10_packed" => VideoFormat::Ir10Packed,
@@ -267,6 +287,53 @@ pub fn rgb_image(image: &RgbImage, nanos: u64) -> RawImage {
     }
 }
 
+fn protobuf(schema: &'static str) -> impl FnOnce(prost::DecodeError) -> DecodeError {
+    move |e| DecodeError::Protobuf {
+        schema,
+        message: e.to_string(),
+    }
+}
+
+/// A recorded `/kinect/depth/raw` message: the frame and the sequence number of the video
+/// frame it was captured with.
+pub fn depth_from_message(data: &[u8]) -> Result<(RawDepthFrame, Option<u64>), DecodeError> {
+    let m = RawFrameMessage::decode(data).map_err(protobuf(schema::SCHEMA_RAW_FRAME))?;
+    let paired = m.has_paired_video.then_some(m.paired_video_sequence);
+    Ok((decode_depth(m)?, paired))
+}
+
+/// A recorded `/kinect/video/raw` message.
+pub fn video_from_message(data: &[u8]) -> Result<RawVideoFrame, DecodeError> {
+    decode_video(RawFrameMessage::decode(data).map_err(protobuf(schema::SCHEMA_RAW_FRAME))?)
+}
+
+/// An image's rows without their padding, checked against its size and step.
+fn image_rows(
+    stream: &'static str,
+    image: &RawImage,
+    bytes_per_pixel: usize,
+) -> Result<(Resolution, Vec<u8>), DecodeError> {
+    let resolution = check_size(stream, image.width, image.height)?;
+    let row = image.width as usize * bytes_per_pixel;
+    let step = image.step as usize;
+    let h = image.height as usize;
+    if step < row || image.data.len() < step * (h - 1) + row {
+        return Err(DecodeError::PayloadLength {
+            stream,
+            format: image.encoding.clone(),
+            width: image.width,
+            height: image.height,
+            expected: step.max(row) * h,
+            got: image.data.len(),
+        });
+    }
+    let mut rows = Vec::with_capacity(row * h);
+    for y in 0..h {
+        rows.extend_from_slice(&image.data[y * step..y * step + row]);
+    }
+    Ok((resolution, rows))
+}
+
 /// Rebuilds a depth frame from a `32FC1` or `16UC1` (millimetre) image, for recordings that
 /// hold only metric depth.
 pub fn depth_from_image(image: &RawImage, info: FrameInfo) -> Result<RawDepthFrame, DecodeError> {
@@ -285,34 +352,31 @@ pub fn depth_from_image(image: &RawImage, info: FrameInfo) -> Result<RawDepthFra
             })
         }
     };
-    let m = RawFrameMessage {
-        width: image.width,
-        height: image.height,
-        format: image.encoding.clone(),
-        ..Default::default()
-    };
-    let resolution = check_size("depth image", &m)?;
-    let row = image.width as usize * bytes_per_pixel;
-    let step = image.step as usize;
-    let h = image.height as usize;
-    if step < row || image.data.len() < step * (h - 1) + row {
-        return Err(DecodeError::PayloadLength {
-            stream: "depth image",
-            format: image.encoding.clone(),
-            width: image.width,
-            height: image.height,
-            expected: step.max(row) * h,
-            got: image.data.len(),
-        });
-    }
-    let mut payload = Vec::with_capacity(row * h);
-    for y in 0..h {
-        payload.extend_from_slice(&image.data[y * step..y * step + row]);
-    }
+    let (resolution, payload) = image_rows("depth image", image, bytes_per_pixel)?;
     Ok(RawDepthFrame {
         mode: DepthMode {
             resolution,
             format,
+            fps: 30,
+        },
+        payload,
+        info,
+    })
+}
+
+/// Rebuilds a video frame from an `rgb8` image, for recordings without raw video.
+pub fn video_from_image(image: &RawImage, info: FrameInfo) -> Result<RawVideoFrame, DecodeError> {
+    if image.encoding != "rgb8" {
+        return Err(DecodeError::UnknownFormat {
+            stream: "RGB image",
+            format: image.encoding.clone(),
+        });
+    }
+    let (resolution, payload) = image_rows("RGB image", image, 3)?;
+    Ok(RawVideoFrame {
+        mode: VideoMode {
+            resolution,
+            format: VideoFormat::Rgb8,
             fps: 30,
         },
         payload,
@@ -455,22 +519,51 @@ mod tests {
                 .collect(),
             info: info(),
         };
-        let back = decode_depth(encode_depth(&frame, Some(4), 0)).unwrap();
+        let mut bytes = Vec::new();
+        encode_depth(&frame, Some(4), 0, &mut bytes);
+        let (back, paired) = depth_from_message(&bytes).unwrap();
+        assert_eq!(paired, Some(4));
         assert_eq!(back.mode, frame.mode);
         assert_eq!(back.payload, frame.payload);
         assert_eq!(back.info, frame.info);
     }
 
     #[test]
+    fn frames_encode_to_the_same_bytes_as_the_whole_message() {
+        let frame = RawVideoFrame {
+            mode: VideoMode::DEFAULT,
+            payload: (0..VideoMode::DEFAULT.frame_bytes())
+                .map(|i| i as u8)
+                .collect(),
+            info: info(),
+        };
+        let mut streamed = Vec::new();
+        encode_video(&frame, 2, &mut streamed);
+        let mut whole = RawFrameMessage::decode(streamed.as_slice()).unwrap();
+        assert_eq!(whole.payload, frame.payload);
+        assert_eq!(whole.source, "test");
+        assert_eq!(whole.encode_to_vec(), streamed);
+        whole.source.clear();
+        whole.payload.clear();
+        assert!(
+            whole.encode_to_vec().len() < 200,
+            "the payload was not encoded twice"
+        );
+    }
+
+    #[test]
     fn a_payload_of_the_wrong_length_is_refused() {
-        let mut m = encode_video(
+        let mut bytes = Vec::new();
+        encode_video(
             &RawVideoFrame {
                 mode: VideoMode::DEFAULT,
                 payload: vec![0; VideoMode::DEFAULT.frame_bytes()],
                 info: info(),
             },
             0,
+            &mut bytes,
         );
+        let mut m = RawFrameMessage::decode(bytes.as_slice()).unwrap();
         m.payload.pop();
         assert!(matches!(
             decode_video(m),

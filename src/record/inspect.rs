@@ -203,16 +203,9 @@ fn scan_message(
         schema::TOPIC_DEVICE_CALIBRATION => {
             if let Ok(d) = DeviceCalibrationMessage::decode(data) {
                 let mut map = BTreeMap::new();
-                map.insert("model".into(), d.model);
-                map.insert("serial".into(), d.serial);
-                map.insert(
-                    "firmware".into(),
-                    d.firmware_words
-                        .iter()
-                        .map(|w| format!("{w:04x}"))
-                        .collect::<Vec<_>>()
-                        .join(" "),
-                );
+                map.insert("model".into(), d.model.clone());
+                map.insert("serial".into(), d.serial.clone());
+                map.insert("firmware".into(), d.firmware_text());
                 map.insert("const_shift".into(), d.const_shift.to_string());
                 map.insert(
                     "zero_plane".into(),

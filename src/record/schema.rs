@@ -132,6 +132,17 @@ pub struct DeviceCalibrationMessage {
     pub reference_pixel_size_mm: f32,
 }
 
+impl DeviceCalibrationMessage {
+    /// The firmware words as hex, the way `kinectd info` shows them.
+    pub fn firmware_text(&self) -> String {
+        self.firmware_words
+            .iter()
+            .map(|w| format!("{w:04x}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    }
+}
+
 /// The calibration the pipeline used, in kinectd's TOML format (config/calibration.toml).
 #[derive(Clone, PartialEq, prost::Message)]
 pub struct AppliedCalibrationMessage {

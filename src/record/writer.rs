@@ -103,6 +103,32 @@ pub struct RecordingHeader {
     pub start_nanos: u64,
 }
 
+impl RecordingHeader {
+    /// A header whose `kinectd` metadata record names the kinectd version, the source, the
+    /// calibration's origin and, when there is one, the device; callers add their own keys.
+    pub fn new(
+        source_name: &str,
+        calibration: &KinectCalibration,
+        device: Option<DeviceCalibrationMessage>,
+    ) -> RecordingHeader {
+        let mut metadata = BTreeMap::new();
+        metadata.insert("kinectd_version".into(), env!("CARGO_PKG_VERSION").into());
+        metadata.insert("source".into(), source_name.to_string());
+        metadata.insert("calibration_origin".into(), calibration.origin.clone());
+        if let Some(d) = &device {
+            metadata.insert("device_model".into(), d.model.clone());
+            metadata.insert("device_serial".into(), d.serial.clone());
+            metadata.insert("device_firmware".into(), d.firmware_text());
+        }
+        RecordingHeader {
+            calibration: calibration.clone(),
+            device,
+            metadata,
+            start_nanos: 0,
+        }
+    }
+}
+
 /// Per-topic totals of a finished recording.
 #[derive(Clone, Debug, Default)]
 pub struct RecordingReport {
@@ -253,6 +279,8 @@ struct WriterThread {
     /// Written just before the first message, at that message's log time, so a recording's
     /// time span is that of its frames.
     pending_header: Option<RecordingHeader>,
+    /// Reused for every raw frame's encoding, so frames cost no allocation here.
+    frame_buffer: Vec<u8>,
     report: RecordingReport,
 }
 
@@ -304,26 +332,32 @@ impl WriterThread {
 
     /// Writes a video frame unless it is the one written last.
     fn video(&mut self, video: &RawVideoFrame) -> Result<(), RecordError> {
-        use prost::Message;
         if self.last_video != Some(video.info.sequence) {
             let nanos = codec::unix_nanos(video.info.host_wall);
-            let m = codec::encode_video(video, 0);
-            self.write(TOPIC_VIDEO_RAW, nanos, &m.encode_to_vec())?;
+            let mut buf = std::mem::take(&mut self.frame_buffer);
+            buf.clear();
+            codec::encode_video(video, 0, &mut buf);
+            let written = self.write(TOPIC_VIDEO_RAW, nanos, &buf);
+            self.frame_buffer = buf;
+            written?;
             self.last_video = Some(video.info.sequence);
         }
         Ok(())
     }
 
     fn capture(&mut self, capture: &Capture, dropped_before: u64) -> Result<(), RecordError> {
-        use prost::Message;
         let nanos = codec::unix_nanos(capture.depth.info.host_wall);
         // A video frame can be paired with several depth frames; it is written once, first.
         let paired = capture.video.as_ref().map(|v| v.info.sequence);
         if let Some(video) = &capture.video {
             self.video(video)?;
         }
-        let m = codec::encode_depth(&capture.depth, paired, dropped_before);
-        self.write(TOPIC_DEPTH_RAW, nanos, &m.encode_to_vec())?;
+        let mut buf = std::mem::take(&mut self.frame_buffer);
+        buf.clear();
+        codec::encode_depth(&capture.depth, paired, dropped_before, &mut buf);
+        let written = self.write(TOPIC_DEPTH_RAW, nanos, &buf);
+        self.frame_buffer = buf;
+        written?;
         let p = &capture.products;
         if self.products.images {
             if let Some(d) = p.metric_depth.get() {
@@ -440,6 +474,7 @@ impl Recorder {
             sequence: BTreeMap::new(),
             last_video: None,
             pending_header: Some(header.clone()),
+            frame_buffer: Vec::new(),
             report: RecordingReport {
                 path: path.to_path_buf(),
                 ..Default::default()

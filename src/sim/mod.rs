@@ -196,23 +196,11 @@ pub fn simulate_to_mcap(
     use crate::source::FrameSource;
     let scene = Scene::load(scene_path)?;
     let mut source = crate::source::sim::SimSource::open(scene_path, None, frames)?;
-    let mut metadata = std::collections::BTreeMap::new();
-    metadata.insert("kinectd_version".into(), env!("CARGO_PKG_VERSION").into());
-    metadata.insert("source".into(), source.name().to_string());
-    metadata.insert(
+    let mut header = RecordingHeader::new(source.name(), source.calibration(), None);
+    header.metadata.insert(
         "scene_toml".into(),
         toml::to_string(&scene).expect("a parsed scene serializes"),
     );
-    metadata.insert(
-        "calibration_origin".into(),
-        source.calibration().origin.clone(),
-    );
-    let header = RecordingHeader {
-        calibration: source.calibration().clone(),
-        device: None,
-        metadata,
-        start_nanos: 0,
-    };
     let options = RecorderOptions {
         products: RecordedProducts::RAW_ONLY,
         wait_for_disk: true,

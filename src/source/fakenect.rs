@@ -11,7 +11,7 @@ use crate::frame::{
     Capture, DepthFormat, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, Resolution, SourceId,
     VideoFormat, VideoMode,
 };
-use crate::source::{FrameSource, MotorReading, SideEvent, SourceError};
+use crate::source::{FrameSource, MotorReading, SideEvent, SourceError, VideoPairing};
 
 /// A file name's wall time (whole microseconds) as a clock reading; rounding to the
 /// microsecond keeps names exact through import and export.
@@ -26,10 +26,7 @@ pub struct FakenectSource {
     source: SourceId,
     entries: std::vec::IntoIter<IndexEntry>,
     calibration: KinectCalibration,
-    last_video: Option<Arc<RawVideoFrame>>,
-    /// Whether `last_video` has gone out with a capture.
-    last_video_paired: bool,
-    side: Vec<SideEvent>,
+    video: VideoPairing,
     first_wall: Option<f64>,
     depth_count: u64,
     video_count: u64,
@@ -67,24 +64,12 @@ impl FakenectSource {
             name,
             entries: entries.into_iter(),
             calibration,
-            last_video: None,
-            last_video_paired: true,
-            side: Vec::new(),
+            video: VideoPairing::default(),
             first_wall: None,
             depth_count: 0,
             video_count: 0,
             dropped: Vec::new(),
         })
-    }
-
-    /// A video frame about to be replaced without ever being paired goes out on its own.
-    fn flush_unpaired_video(&mut self) {
-        if !self.last_video_paired {
-            if let Some(v) = &self.last_video {
-                self.side.push(SideEvent::Video(Arc::clone(v)));
-            }
-            self.last_video_paired = true;
-        }
     }
 
     fn info(&mut self, entry: &IndexEntry, sequence: u64) -> FrameInfo {
@@ -120,7 +105,7 @@ impl FrameSource for FakenectSource {
                             format!("{} bytes, not {}", b.len(), TiltState::DUMP_BYTES)
                         })
                     }) {
-                    Ok(state) => self.side.push(SideEvent::Motor(MotorReading {
+                    Ok(state) => self.video.push_side_event(SideEvent::Motor(MotorReading {
                         host_wall: wall_clock(entry.wall_time),
                         device_timestamp: entry.timestamp,
                         state,
@@ -131,8 +116,7 @@ impl FrameSource for FakenectSource {
                     Ok((w, h, rgb)) => {
                         let info = self.info(&entry, self.video_count);
                         self.video_count += 1;
-                        self.flush_unpaired_video();
-                        self.last_video = Some(Arc::new(RawVideoFrame {
+                        self.video.replace(Arc::new(RawVideoFrame {
                             mode: VideoMode {
                                 resolution: Resolution {
                                     width: w as u32,
@@ -144,7 +128,6 @@ impl FrameSource for FakenectSource {
                             payload: rgb,
                             info,
                         }));
-                        self.last_video_paired = false;
                     }
                     Err(e) => self.dropped.push(e.to_string()),
                 },
@@ -164,14 +147,13 @@ impl FrameSource for FakenectSource {
                             payload: raw.iter().flat_map(|v| v.to_le_bytes()).collect(),
                             info,
                         };
-                        self.last_video_paired = true;
-                        return Ok(Some(Capture::new(Arc::new(depth), self.last_video.clone())));
+                        return Ok(Some(Capture::new(Arc::new(depth), self.video.take())));
                     }
                     Err(e) => self.dropped.push(e.to_string()),
                 },
             }
         }
-        self.flush_unpaired_video();
+        self.video.flush();
         Ok(None)
     }
 
@@ -180,6 +162,6 @@ impl FrameSource for FakenectSource {
     }
 
     fn side_events(&mut self) -> Vec<SideEvent> {
-        std::mem::take(&mut self.side)
+        self.video.take_side_events()
     }
 }

@@ -68,6 +68,64 @@ pub trait FrameSource {
     }
 }
 
+/// The latest video frame of a source that pairs each depth frame with the video frame
+/// before it, and the side events the source has not handed over yet. A video frame
+/// replaced before any depth frame took it becomes a side event, so none is lost.
+#[derive(Debug, Default)]
+pub struct VideoPairing {
+    last: Option<Arc<crate::frame::RawVideoFrame>>,
+    /// Whether `last` has gone out with a capture (or as a side event).
+    taken: bool,
+    side: Vec<SideEvent>,
+}
+
+impl VideoPairing {
+    /// A new video frame; the previous one goes out on its own if no depth frame took it.
+    pub fn replace(&mut self, frame: Arc<crate::frame::RawVideoFrame>) {
+        self.flush();
+        self.last = Some(frame);
+        self.taken = false;
+    }
+
+    /// The latest video frame, if any, for a depth frame being delivered now.
+    pub fn take(&mut self) -> Option<Arc<crate::frame::RawVideoFrame>> {
+        self.taken = true;
+        self.last.clone()
+    }
+
+    /// The latest video frame, if it is the one with this sequence number.
+    pub fn take_sequence(&mut self, sequence: u64) -> Option<Arc<crate::frame::RawVideoFrame>> {
+        match &self.last {
+            Some(v) if v.info.sequence == sequence => self.take(),
+            _ => None,
+        }
+    }
+
+    /// At the end of a stream: an untaken video frame goes out on its own.
+    pub fn flush(&mut self) {
+        if !self.taken {
+            if let Some(v) = &self.last {
+                self.side.push(SideEvent::Video(Arc::clone(v)));
+            }
+            self.taken = true;
+        }
+    }
+
+    /// Forgets the latest frame (a replay starting over).
+    pub fn reset(&mut self) {
+        self.last = None;
+        self.taken = true;
+    }
+
+    pub fn push_side_event(&mut self, event: SideEvent) {
+        self.side.push(event);
+    }
+
+    pub fn take_side_events(&mut self) -> Vec<SideEvent> {
+        std::mem::take(&mut self.side)
+    }
+}
+
 /// Something a source delivers outside a capture.
 #[derive(Clone, Debug)]
 pub enum SideEvent {

@@ -10,11 +10,11 @@ use std::time::{Duration, Instant};
 use prost::Message;
 
 use crate::calib::KinectCalibration;
-use crate::frame::{Capture, FrameInfo, RawVideoFrame, SourceId};
+use crate::frame::{Capture, FrameInfo, SourceId};
 use crate::record::codec;
 use crate::record::reader::{Item, ReadError, RecordingReader};
 use crate::record::schema::{self, AppliedCalibrationMessage, DeviceCalibrationMessage};
-use crate::source::{FrameSource, SourceError};
+use crate::source::{FrameSource, SourceError, VideoPairing};
 
 /// How fast a replay runs.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -68,9 +68,7 @@ pub struct ReplaySource {
     metadata: std::collections::BTreeMap<String, String>,
     depth_channel: DepthChannel,
     first_log_time: u64,
-    last_video: Option<Arc<RawVideoFrame>>,
-    last_video_paired: bool,
-    side: Vec<crate::source::SideEvent>,
+    video: VideoPairing,
     /// Wall instant and log time the pacing is anchored to.
     pace_anchor: Option<(Instant, u64)>,
     image_sequence: u64,
@@ -183,9 +181,7 @@ impl ReplaySource {
             metadata: preamble.metadata,
             depth_channel,
             first_log_time: preamble.first_log_time.unwrap_or(0),
-            last_video: None,
-            last_video_paired: true,
-            side: Vec::new(),
+            video: VideoPairing::default(),
             pace_anchor: None,
             image_sequence: 0,
             passes: 0,
@@ -212,6 +208,18 @@ impl ReplaySource {
         (before, after)
     }
 
+    /// Timing of a frame rebuilt from an image message (images carry no device clock).
+    fn image_info(&self, log_time: u64) -> FrameInfo {
+        FrameInfo {
+            device_timestamp: 0,
+            sequence: self.image_sequence,
+            host_monotonic: Duration::from_nanos(log_time.saturating_sub(self.first_log_time)),
+            host_wall: std::time::SystemTime::UNIX_EPOCH + Duration::from_nanos(log_time),
+            host_estimate: None,
+            source: self.source.clone(),
+        }
+    }
+
     fn pace(&mut self, log_time: u64) {
         let ReplayRate::Factor(factor) = self.options.rate else {
             return;
@@ -225,19 +233,9 @@ impl ReplaySource {
         }
     }
 
-    fn flush_unpaired_video(&mut self) {
-        if !self.last_video_paired {
-            if let Some(v) = &self.last_video {
-                self.side
-                    .push(crate::source::SideEvent::Video(Arc::clone(v)));
-            }
-            self.last_video_paired = true;
-        }
-    }
-
     fn restart(&mut self) -> Result<(), SourceError> {
         self.reader = RecordingReader::open(&self.path)?;
-        self.last_video = None;
+        self.video.reset();
         self.pace_anchor = None;
         self.passes += 1;
         Ok(())
@@ -248,12 +246,12 @@ impl ReplaySource {
             let item = match self.reader.next_item() {
                 Ok(Some(item)) => item,
                 Ok(None) => {
-                    self.flush_unpaired_video();
+                    self.video.flush();
                     return Ok(None);
                 }
                 Err(e) => {
                     // Everything before a cut or damage has been delivered; say what stopped it.
-                    self.flush_unpaired_video();
+                    self.video.flush();
                     self.dropped.push(format!("replay stopped early: {e}"));
                     return Ok(None);
                 }
@@ -261,41 +259,26 @@ impl ReplaySource {
             let Item::Message(m) = item else { continue };
             let (before, after) = self.window(m.log_time);
             if after {
-                self.flush_unpaired_video();
+                self.video.flush();
                 return Ok(None);
             }
             match (m.channel.topic.as_str(), self.depth_channel) {
-                (schema::TOPIC_VIDEO_RAW, _) => {
-                    match schema::RawFrameMessage::decode(m.data.as_slice())
-                        .map_err(|e| e.to_string())
-                        .and_then(|f| codec::decode_video(f).map_err(|e| e.to_string()))
-                    {
-                        Ok(v) => {
-                            if before {
-                                continue;
-                            }
-                            self.flush_unpaired_video();
-                            self.last_video = Some(Arc::new(v));
-                            self.last_video_paired = false;
+                (schema::TOPIC_VIDEO_RAW, _) => match codec::video_from_message(&m.data) {
+                    Ok(v) => {
+                        if before {
+                            continue;
                         }
-                        Err(e) => self.dropped.push(format!(
-                            "{}: video message {} at {} ns: {e}",
-                            self.path.display(),
-                            m.sequence,
-                            m.log_time
-                        )),
+                        self.video.replace(Arc::new(v));
                     }
-                }
+                    Err(e) => self.dropped.push(format!(
+                        "{}: video message {} at {} ns: {e}",
+                        self.path.display(),
+                        m.sequence,
+                        m.log_time
+                    )),
+                },
                 (schema::TOPIC_DEPTH_RAW, DepthChannel::Raw) => {
-                    let decoded = schema::RawFrameMessage::decode(m.data.as_slice())
-                        .map_err(|e| e.to_string())
-                        .and_then(|f| {
-                            let pairing = f.has_paired_video.then_some(f.paired_video_sequence);
-                            codec::decode_depth(f)
-                                .map(|d| (d, pairing))
-                                .map_err(|e| e.to_string())
-                        });
-                    let (depth, pairing) = match decoded {
+                    let (depth, pairing) = match codec::depth_from_message(&m.data) {
                         Ok(d) => d,
                         Err(e) => {
                             self.dropped.push(format!(
@@ -311,19 +294,16 @@ impl ReplaySource {
                         continue;
                     }
                     let video = match pairing {
-                        Some(seq) => match &self.last_video {
-                            Some(v) if v.info.sequence == seq => {
-                                self.last_video_paired = true;
-                                Some(Arc::clone(v))
-                            }
-                            _ => {
+                        Some(seq) => {
+                            let video = self.video.take_sequence(seq);
+                            if video.is_none() {
                                 self.dropped.push(format!(
                                     "depth frame {} was paired with video frame {seq}, which the recording does not hold; replayed without colour",
                                     depth.info.sequence
                                 ));
-                                None
                             }
-                        },
+                            video
+                        }
                         None => None,
                     };
                     self.pace(m.log_time);
@@ -334,7 +314,7 @@ impl ReplaySource {
                         .ok()
                         .and_then(|v| schema::motor_from_json(&v));
                     match reading {
-                        Some((device_timestamp, state)) => self.side.push(
+                        Some((device_timestamp, state)) => self.video.push_side_event(
                             crate::source::SideEvent::Motor(crate::source::MotorReading {
                                 host_wall: std::time::SystemTime::UNIX_EPOCH
                                     + Duration::from_nanos(m.log_time),
@@ -348,13 +328,14 @@ impl ReplaySource {
                     }
                 }
                 (schema::TOPIC_RGB_IMAGE, DepthChannel::MetricImage) => {
+                    let info = self.image_info(m.log_time);
                     let frame = foxglove::messages::RawImage::decode(m.data.as_slice())
                         .map_err(|e| e.to_string())
                         .and_then(|image| {
-                            rgb_from_image(&image, self.image_sequence, &self.source, m.log_time)
+                            codec::video_from_image(&image, info).map_err(|e| e.to_string())
                         });
                     match frame {
-                        Ok(v) => self.last_video = Some(Arc::new(v)),
+                        Ok(v) => self.video.replace(Arc::new(v)),
                         Err(e) => self
                             .dropped
                             .push(format!("RGB image at {} ns: {e}", m.log_time)),
@@ -372,25 +353,12 @@ impl ReplaySource {
                     if before {
                         continue;
                     }
-                    let info = FrameInfo {
-                        device_timestamp: 0,
-                        sequence: self.image_sequence,
-                        host_monotonic: Duration::from_nanos(
-                            m.log_time.saturating_sub(self.first_log_time),
-                        ),
-                        host_wall: std::time::SystemTime::UNIX_EPOCH
-                            + Duration::from_nanos(m.log_time),
-                        host_estimate: None,
-                        source: self.source.clone(),
-                    };
+                    let info = self.image_info(m.log_time);
                     self.image_sequence += 1;
                     match codec::depth_from_image(&image, info) {
                         Ok(depth) => {
                             self.pace(m.log_time);
-                            return Ok(Some(Capture::new(
-                                Arc::new(depth),
-                                self.last_video.clone(),
-                            )));
+                            return Ok(Some(Capture::new(Arc::new(depth), self.video.take())));
                         }
                         Err(e) => self
                             .dropped
@@ -401,56 +369,6 @@ impl ReplaySource {
             }
         }
     }
-}
-
-/// An `rgb8` image as a video frame (for recordings without raw video).
-fn rgb_from_image(
-    image: &foxglove::messages::RawImage,
-    sequence: u64,
-    source: &SourceId,
-    log_time: u64,
-) -> Result<RawVideoFrame, String> {
-    if image.encoding != "rgb8" {
-        return Err(format!("encoding `{}` is not rgb8", image.encoding));
-    }
-    let (w, h) = (image.width as usize, image.height as usize);
-    let row = w * 3;
-    let step = image.step as usize;
-    if w == 0
-        || h == 0
-        || w > 4096
-        || h > 4096
-        || step < row
-        || image.data.len() < step * (h - 1) + row
-    {
-        return Err(format!(
-            "{w}x{h} rgb8 with step {step} does not fit its {} bytes",
-            image.data.len()
-        ));
-    }
-    let mut payload = Vec::with_capacity(row * h);
-    for y in 0..h {
-        payload.extend_from_slice(&image.data[y * step..y * step + row]);
-    }
-    Ok(RawVideoFrame {
-        mode: crate::frame::VideoMode {
-            resolution: crate::frame::Resolution {
-                width: w as u32,
-                height: h as u32,
-            },
-            format: crate::frame::VideoFormat::Rgb8,
-            fps: 30,
-        },
-        payload,
-        info: FrameInfo {
-            device_timestamp: 0,
-            sequence,
-            host_monotonic: Duration::ZERO,
-            host_wall: std::time::SystemTime::UNIX_EPOCH + Duration::from_nanos(log_time),
-            host_estimate: None,
-            source: source.clone(),
-        },
-    })
 }
 
 impl FrameSource for ReplaySource {
@@ -481,7 +399,7 @@ impl FrameSource for ReplaySource {
     }
 
     fn side_events(&mut self) -> Vec<crate::source::SideEvent> {
-        std::mem::take(&mut self.side)
+        self.video.take_side_events()
     }
 
     fn device_record(&self) -> Option<DeviceCalibrationMessage> {

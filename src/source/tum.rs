@@ -49,15 +49,19 @@ fn read_text(path: &Path) -> Result<String, SourceError> {
     fs::read_to_string(path).map_err(|e| SourceError::Dataset(format!("{}: {e}", path.display())))
 }
 
-/// Parses `rgb.txt` / `depth.txt` (comments start with `#`).
+/// The non-empty, non-comment (`#`) lines of a TUM text file, with 0-based line indexes.
+fn data_lines(text: &str) -> impl Iterator<Item = (usize, &str)> {
+    text.lines()
+        .map(str::trim)
+        .enumerate()
+        .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'))
+}
+
+/// Parses `rgb.txt` / `depth.txt`.
 pub fn parse_list(path: &Path) -> Result<Vec<ListEntry>, SourceError> {
     let text = read_text(path)?;
     let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') {
-            continue;
-        }
+    for (i, line) in data_lines(&text) {
         let mut parts = line.split_whitespace();
         let (Some(t), Some(file)) = (parts.next(), parts.next()) else {
             return Err(content(path, i + 1, "expected `timestamp filename`"));
@@ -86,11 +90,7 @@ pub fn parse_list(path: &Path) -> Result<Vec<ListEntry>, SourceError> {
 pub fn parse_ground_truth(path: &Path) -> Result<Vec<GroundTruthPose>, SourceError> {
     let text = read_text(path)?;
     let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') {
-            continue;
-        }
+    for (i, line) in data_lines(&text) {
         let v: Vec<f64> = line
             .split_whitespace()
             .map(|w| w.parse::<f64>())
