@@ -151,6 +151,11 @@ struct RunArgs {
     /// Keep every N-th row and column of the recorded point cloud.
     #[arg(long, value_name = "N", default_value_t = 4, requires = "record")]
     cloud_decimation: usize,
+    /// The depth camera's pose on the robot: X,Y,Z in metres and ROLL,PITCH,YAW in degrees
+    /// (ROS fixed-axis convention) of `kinect_depth_optical_frame` in `base_link`. Recorded
+    /// as a base_link → camera transform on /tf.
+    #[arg(long, value_name = "X,Y,Z,ROLL,PITCH,YAW", value_parser = parse_pose, allow_hyphen_values = true, requires = "record")]
+    camera_pose: Option<nalgebra::Isometry3<f64>>,
     /// Chunk compression of the recording.
     #[arg(long, value_enum, default_value_t = Compression::Zstd, requires = "record")]
     compression: Compression,
@@ -204,6 +209,29 @@ fn parse_rate(text: &str) -> Result<ReplayRate, String> {
     match text.parse::<f64>() {
         Ok(f) if f.is_finite() && f > 0.0 => Ok(ReplayRate::Factor(f)),
         _ => Err(format!("`{text}` is neither `max` nor a positive number")),
+    }
+}
+
+fn parse_pose(text: &str) -> Result<nalgebra::Isometry3<f64>, String> {
+    let v: Vec<f64> = text
+        .split(',')
+        .map(|p| p.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("`{text}` is not six comma-separated numbers"))?;
+    match v[..] {
+        [x, y, z, roll, pitch, yaw] if v.iter().all(|n| n.is_finite()) => {
+            Ok(nalgebra::Isometry3::from_parts(
+                nalgebra::Translation3::new(x, y, z),
+                nalgebra::UnitQuaternion::from_euler_angles(
+                    roll.to_radians(),
+                    pitch.to_radians(),
+                    yaw.to_radians(),
+                ),
+            ))
+        }
+        _ => Err(format!(
+            "`{text}` is not X,Y,Z,ROLL,PITCH,YAW (six finite numbers)"
+        )),
     }
 }
 
@@ -471,6 +499,7 @@ fn run(args: RunArgs) -> CliResult {
                 "command_line".into(),
                 std::env::args().collect::<Vec<_>>().join(" "),
             );
+            header.base_from_camera = args.camera_pose;
             let mut options = recorder_options(&args);
             options.wait_for_disk = !source.is_live();
             Some(Recorder::create(path, &header, &options, false)?)

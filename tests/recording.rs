@@ -107,6 +107,54 @@ fn re_recording_a_replay_keeps_every_raw_frame_byte_for_byte() {
 }
 
 #[test]
+fn a_configured_camera_pose_is_recorded_as_a_base_transform() {
+    use prost::Message;
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("posed.mcap");
+    let out = kinectd(&[
+        "run",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--rate",
+        "max",
+        "--record",
+        s(&rec),
+        "--camera-pose",
+        "0.1,-0.2,0.5,0,0,90",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let transforms: Vec<_> = messages_on(&rec, "/tf")
+        .iter()
+        .map(|m| foxglove::messages::FrameTransform::decode(m.as_slice()).unwrap())
+        .collect();
+    let base = transforms
+        .iter()
+        .find(|t| t.parent_frame_id == "base_link")
+        .expect("a base_link transform");
+    assert_eq!(base.child_frame_id, "kinect_depth_optical_frame");
+    let t = base.translation.as_ref().unwrap();
+    assert_eq!((t.x, t.y, t.z), (0.1, -0.2, 0.5));
+    let q = base.rotation.as_ref().unwrap();
+    let half = std::f64::consts::FRAC_PI_4;
+    assert!((q.z - half.sin()).abs() < 1e-12 && (q.w - half.cos()).abs() < 1e-12);
+    let bad = kinectd(&[
+        "run",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--record",
+        s(&rec),
+        "--camera-pose",
+        "1,2,3",
+    ]);
+    assert!(!bad.status.success());
+    assert!(
+        text(&bad).contains("X,Y,Z,ROLL,PITCH,YAW"),
+        "{}",
+        text(&bad)
+    );
+}
+
+#[test]
 fn replay_at_the_recorded_rate_takes_the_recorded_time() {
     // desk-sim.mcap spans 4 frame periods (133 ms); at rate 0.5 that is 267 ms.
     let start = Instant::now();

@@ -101,6 +101,8 @@ pub struct RecordingHeader {
     pub metadata: BTreeMap<String, String>,
     /// Log time of the header messages (the first frame's time when known).
     pub start_nanos: u64,
+    /// The depth camera's pose in the robot's `base_link` frame, when configured.
+    pub base_from_camera: Option<nalgebra::Isometry3<f64>>,
 }
 
 impl RecordingHeader {
@@ -125,6 +127,7 @@ impl RecordingHeader {
             device,
             metadata,
             start_nanos: 0,
+            base_from_camera: None,
         }
     }
 }
@@ -281,6 +284,10 @@ struct WriterThread {
     pending_header: Option<RecordingHeader>,
     /// Reused for every raw frame's encoding, so frames cost no allocation here.
     frame_buffer: Vec<u8>,
+    /// The same file, for pushing finished chunks to the disk now and then (power loss
+    /// then costs at most the last second or so, not whatever the OS had cached).
+    sync_handle: Option<File>,
+    last_sync: Instant,
     report: RecordingReport,
 }
 
@@ -397,6 +404,9 @@ impl WriterThread {
                 Job::Video(video) => self.video(&video)?,
                 Job::Message { topic, nanos, data } => self.write(topic, nanos, &data)?,
             }
+            if self.last_sync.elapsed() >= SYNC_INTERVAL {
+                self.sync();
+            }
             self.report.busy += start.elapsed();
         }
         let start = Instant::now();
@@ -407,6 +417,20 @@ impl WriterThread {
         self.report.busy += start.elapsed();
         self.report.file_bytes = std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0);
         Ok(self.report)
+    }
+}
+
+/// How often finished chunks are forced to the disk.
+const SYNC_INTERVAL: Duration = Duration::from_secs(1);
+
+impl WriterThread {
+    fn sync(&mut self) {
+        if let Some(file) = &self.sync_handle {
+            if let Err(e) = file.sync_data() {
+                log::warn!("{}: cannot sync to disk: {e}", self.path.display());
+            }
+        }
+        self.last_sync = Instant::now();
     }
 }
 
@@ -439,6 +463,7 @@ impl Recorder {
             path: path.to_path_buf(),
             source,
         })?;
+        let sync_handle = file.try_clone().ok();
         let mcap_err = |what: &'static str| {
             let path = path.to_path_buf();
             move |source| RecordError::Mcap { path, what, source }
@@ -475,6 +500,8 @@ impl Recorder {
             last_video: None,
             pending_header: Some(header.clone()),
             frame_buffer: Vec::new(),
+            sync_handle,
+            last_sync: Instant::now(),
             report: RecordingReport {
                 path: path.to_path_buf(),
                 ..Default::default()
@@ -659,6 +686,10 @@ impl WriterThread {
         self.write_encoded(TOPIC_RGB_CAMERA_INFO, t, &rgb_info)?;
         let tf = codec::depth_to_rgb_transform(calib, t);
         self.write_encoded(TOPIC_TF, t, &tf)?;
+        if let Some(pose) = &header.base_from_camera {
+            let tf = codec::frame_transform(FRAME_BASE, FRAME_DEPTH, pose, t);
+            self.write_encoded(TOPIC_TF, t, &tf)?;
+        }
         Ok(())
     }
 }
