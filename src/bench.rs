@@ -175,6 +175,19 @@ pub fn run(
             organized_cloud(&reg, black_box(&metric), Some(&colours), &mut cloud);
         },
     ));
+    let fused_name = format!(
+        "kinectd register+colour+cloud, one pass ({})",
+        reg.kernel().name()
+    );
+    record(selected_then(&selected, &fused_name, iterations, || {
+        reg.register_and_build_cloud(
+            black_box(&metric),
+            Some(&rgb),
+            &mut registered,
+            &mut cloud,
+            &mut proj,
+        );
+    }));
 
     let source = SourceId::new("bench");
     let info = FrameInfo {

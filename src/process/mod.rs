@@ -4,6 +4,7 @@
 pub mod chain;
 pub mod demosaic;
 pub mod image;
+pub mod kernel;
 pub mod pointcloud;
 pub mod raw;
 pub mod registration;

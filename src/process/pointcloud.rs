@@ -5,7 +5,7 @@
 
 use crate::process::registration::{Registration, Rgba};
 
-#[repr(C)]
+#[repr(C, align(16))]
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct PointXyzRgba {
     pub x: f32,

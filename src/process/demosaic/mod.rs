@@ -5,7 +5,12 @@
 //! almost the same cost. Borders use mirror indexing without repeating the edge pixel, which
 //! keeps the colour pattern intact, so a flat-colour mosaic demosaics to that colour everywhere.
 
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+
 use thiserror::Error;
+
+use crate::process::kernel::Kernel;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -51,7 +56,8 @@ fn site(x: usize, y: usize) -> Site {
     }
 }
 
-/// Demosaics `bayer` (GRBG, `width`×`height`) into interleaved RGB `out`.
+/// Demosaics `bayer` (GRBG, `width`×`height`) into interleaved RGB `out`, with the fastest
+/// kernel the CPU runs.
 pub fn demosaic_grbg(
     bayer: &[u8],
     width: usize,
@@ -59,6 +65,24 @@ pub fn demosaic_grbg(
     method: DemosaicMethod,
     out: &mut [u8],
 ) -> Result<(), DemosaicError> {
+    demosaic_grbg_with(bayer, width, height, method, Kernel::detect(), out)
+}
+
+/// [`demosaic_grbg`] with a chosen kernel (the results are the same; this is for tests and
+/// benchmarks). A kernel the CPU cannot run falls back to the portable one.
+pub fn demosaic_grbg_with(
+    bayer: &[u8],
+    width: usize,
+    height: usize,
+    method: DemosaicMethod,
+    kernel: Kernel,
+    out: &mut [u8],
+) -> Result<(), DemosaicError> {
+    let kernel = if kernel.is_available() {
+        kernel
+    } else {
+        Kernel::Portable
+    };
     if width < 8
         || height < 4
         || !width.is_multiple_of(2)
@@ -82,8 +106,8 @@ pub fn demosaic_grbg(
         });
     }
     match method {
-        DemosaicMethod::Bilinear => run::<Bilinear>(bayer, width, height, out),
-        DemosaicMethod::MalvarHeCutler => run::<MalvarHeCutler>(bayer, width, height, out),
+        DemosaicMethod::Bilinear => run::<Bilinear>(bayer, width, height, kernel, out),
+        DemosaicMethod::MalvarHeCutler => run::<MalvarHeCutler>(bayer, width, height, kernel, out),
     }
     Ok(())
 }
@@ -91,16 +115,22 @@ pub fn demosaic_grbg(
 /// A demosaicing method: the RGB value at one site from its neighbourhood (`apply`, used at
 /// the borders), and the same filters over a whole interior row at once (`row`), written as
 /// plain loops over contiguous columns so they vectorise.
-trait Kernel {
+trait Filter {
     fn apply<F: Fn(isize, isize) -> i32>(p: &F, s: Site) -> [u8; 3];
     /// `rows` are the five rows centred on the one being demosaiced.
     fn row(rows: &[&[u8]; 5], out: &mut RowResponses);
+    /// Writes RGB for columns `2..width-2` of an interior row straight from the mosaic with
+    /// `kernel`'s vector code, if the method has such code; `false` if it has not.
+    fn row_rgb_simd(kernel: Kernel, rows: &[&[u8]; 5], red_row: bool, out: &mut [u8]) -> bool {
+        let _ = (kernel, rows, red_row, out);
+        false
+    }
 }
 
 struct Bilinear;
 struct MalvarHeCutler;
 
-fn run<K: Kernel>(bayer: &[u8], width: usize, height: usize, out: &mut [u8]) {
+fn run<K: Filter>(bayer: &[u8], width: usize, height: usize, kernel: Kernel, out: &mut [u8]) {
     let border = 2;
     let at_border = |x: usize, y: usize, row_out: &mut [u8]| {
         let px = K::apply(
@@ -125,8 +155,10 @@ fn run<K: Kernel>(bayer: &[u8], width: usize, height: usize, out: &mut [u8]) {
             &bayer[(y + 1) * width..(y + 2) * width],
             &bayer[(y + 2) * width..(y + 3) * width],
         ];
-        K::row(&rows, &mut scratch);
-        scratch.interleave(rows[2], y % 2 == 0, border, row_out);
+        if !K::row_rgb_simd(kernel, &rows, y % 2 == 0, row_out) {
+            K::row(&rows, &mut scratch);
+            scratch.interleave(rows[2], y % 2 == 0, border, row_out);
+        }
         for x in (0..border).chain(width - border..width) {
             at_border(x, y, row_out);
         }
@@ -212,7 +244,7 @@ fn clamp8(v: i32) -> u8 {
     v.clamp(0, 255) as u8
 }
 
-impl Kernel for Bilinear {
+impl Filter for Bilinear {
     #[inline(always)]
     fn apply<F: Fn(isize, isize) -> i32>(p: &F, s: Site) -> [u8; 3] {
         let c = p(0, 0);
@@ -227,6 +259,18 @@ impl Kernel for Bilinear {
             Site::GreenOnBlueRow => (vert(), c, horiz()),
         };
         [r as u8, g as u8, b as u8]
+    }
+
+    fn row_rgb_simd(kernel: Kernel, rows: &[&[u8]; 5], red_row: bool, out: &mut [u8]) -> bool {
+        match kernel {
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 => {
+                // SAFETY: `Kernel::Avx2` is only selected when the CPU has AVX2.
+                unsafe { avx2::bilinear_row(rows[1], rows[2], rows[3], red_row, out) };
+                true
+            }
+            _ => false,
+        }
     }
 
     fn row(rows: &[&[u8]; 5], out: &mut RowResponses) {
@@ -249,7 +293,7 @@ impl Kernel for Bilinear {
     }
 }
 
-impl Kernel for MalvarHeCutler {
+impl Filter for MalvarHeCutler {
     #[inline(always)]
     fn apply<F: Fn(isize, isize) -> i32>(p: &F, s: Site) -> [u8; 3] {
         let c = p(0, 0);
@@ -346,7 +390,17 @@ mod tests {
 
     #[test]
     fn row_filters_equal_the_per_site_kernels_on_random_mosaics() {
-        let (w, h) = (64, 24);
+        // 64 and 38 columns: whole 16-pixel blocks and columns left after them.
+        for (w, h) in [(64, 24), (38, 10), (8, 4)] {
+            for kernel in [Kernel::Portable, Kernel::Avx2] {
+                if kernel.is_available() {
+                    row_filters_match_per_site_kernels(w, h, kernel);
+                }
+            }
+        }
+    }
+
+    fn row_filters_match_per_site_kernels(w: usize, h: usize, kernel: Kernel) {
         let mut state = 12345u32;
         let bayer: Vec<u8> = (0..w * h)
             .map(|_| {
@@ -356,7 +410,7 @@ mod tests {
             .collect();
         for method in [DemosaicMethod::Bilinear, DemosaicMethod::MalvarHeCutler] {
             let mut out = vec![0; w * h * 3];
-            demosaic_grbg(&bayer, w, h, method, &mut out).unwrap();
+            demosaic_grbg_with(&bayer, w, h, method, kernel, &mut out).unwrap();
             for y in 0..h {
                 for x in 0..w {
                     let fetch = |dx, dy| mirrored(&bayer, w, h, x, y, dx, dy);
@@ -367,7 +421,7 @@ mod tests {
                     assert_eq!(
                         &out[(y * w + x) * 3..(y * w + x) * 3 + 3],
                         &expected,
-                        "{method:?} ({x}, {y})"
+                        "{method:?} {kernel:?} {w}x{h} ({x}, {y})"
                     );
                 }
             }

@@ -9,8 +9,12 @@
 //!
 //! All per-frame work is on slices with tables computed once, in `f32`.
 
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+
 use crate::calib::camera::blend_2x2;
 use crate::calib::KinectCalibration;
+use crate::process::kernel::Kernel;
 use crate::process::pointcloud::{PointCloud, PointXyzRgba};
 
 /// Colour of a depth pixel: RGB plus alpha 255, or all zero where the RGB camera does not see it.
@@ -36,6 +40,8 @@ pub struct Registration {
     k3: f32,
     p1: f32,
     p2: f32,
+    /// Which implementation runs the fused pass.
+    kernel: Kernel,
 }
 
 /// Where a depth pixel lands in the RGB camera.
@@ -72,7 +78,21 @@ impl Registration {
             k3: d.k3 as f32,
             p1: d.p1 as f32,
             p2: d.p2 as f32,
+            kernel: Kernel::detect(),
         }
+    }
+
+    /// The kernel the fused pass runs (the fastest the CPU has, unless set).
+    pub fn kernel(&self) -> Kernel {
+        self.kernel
+    }
+
+    /// Runs the fused pass with `kernel`; `None` if this CPU cannot run it.
+    pub fn with_kernel(mut self, kernel: Kernel) -> Option<Registration> {
+        kernel.is_available().then(|| {
+            self.kernel = kernel;
+            self
+        })
     }
 
     /// Number of depth pixels this mapping covers.
@@ -203,6 +223,22 @@ impl Registration {
         cloud
             .points
             .resize(self.depth_pixels(), PointXyzRgba::INVALID);
+        let rgb_bytes = self.rgb_width * self.rgb_height * 3;
+        if let Some(rgb) = rgb {
+            assert_eq!(
+                rgb.len(),
+                rgb_bytes,
+                "RGB image size does not match the calibration"
+            );
+        }
+        #[cfg(target_arch = "x86_64")]
+        if self.kernel == Kernel::Avx2 && w.is_multiple_of(8) {
+            // SAFETY: `with_kernel`/`detect` only select AVX2 when the CPU has it; the RGB
+            // image was checked to be whole; the width is a multiple of 8 and the cloud was
+            // sized to the depth image just above.
+            unsafe { self.register_frame_avx2(metric, rgb, registered, &mut cloud.points) };
+            return;
+        }
         let rows = metric.chunks_exact(w).zip(cloud.points.chunks_exact_mut(w));
         for (row, (metric_row, points)) in rows.enumerate().take(self.depth_height) {
             self.project_row(row, metric_row, proj);

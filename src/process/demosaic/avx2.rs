@@ -1,0 +1,127 @@
+//! Bilinear GRBG demosaicing of interior rows, sixteen pixels at a time with AVX2, straight
+//! from the mosaic into interleaved RGB. The integer formulas are those of `Bilinear::row`
+//! and `RowResponses::interleave`, so the bytes are the same.
+
+use std::arch::x86_64::*;
+
+/// Pixels per block.
+const BLOCK: usize = 16;
+
+/// `pshufb` masks that interleave 16 red, 16 green and 16 blue bytes into 48 RGB bytes:
+/// `INTERLEAVE[o][plane]` places `plane`'s bytes into output vector `o` (0x80 = zero).
+const INTERLEAVE: [[[u8; 16]; 3]; 3] = interleave_masks();
+
+const fn interleave_masks() -> [[[u8; 16]; 3]; 3] {
+    let mut masks = [[[0x80u8; 16]; 3]; 3];
+    let mut byte = 0;
+    while byte < 3 * BLOCK {
+        masks[byte / 16][byte % 3][byte % 16] = (byte / 3) as u8;
+        byte += 1;
+    }
+    masks
+}
+
+/// Writes RGB for columns `2..width-2` of an interior row of a GRBG mosaic. `red_row` is a
+/// G R G R… row (its even columns are green), otherwise B G B G….
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn bilinear_row(
+    up: &[u8],
+    centre: &[u8],
+    down: &[u8],
+    red_row: bool,
+    out: &mut [u8],
+) {
+    let w = centre.len();
+    assert!(up.len() == w && down.len() == w && out.len() == 3 * w && w >= 4);
+    let mut x = 2;
+    // A block reads columns x−1 ..= x+16 and writes x .. x+16, all before the right border.
+    while x + BLOCK + 2 <= w {
+        // SAFETY: as above, every read and write is inside the rows (x ≥ 2, x + 18 ≤ w).
+        unsafe { block(up, centre, down, x, red_row, out) };
+        x += BLOCK;
+    }
+    for x in x..w - 2 {
+        out[3 * x..3 * x + 3].copy_from_slice(&pixel(up, centre, down, x, red_row));
+    }
+}
+
+/// One block of sixteen pixels starting at column `x` (even).
+///
+/// # Safety
+/// Columns `x − 1 ..= x + 16` exist in the three rows and `out` holds them.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn block(up: &[u8], centre: &[u8], down: &[u8], x: usize, red_row: bool, out: &mut [u8]) {
+    // SAFETY: the caller guarantees columns x − 1 ..= x + 16; each load reads 16 of them.
+    let load = |row: &[u8], at: usize| unsafe {
+        _mm256_cvtepu8_epi16(_mm_loadu_si128(row.as_ptr().add(at).cast()))
+    };
+    let (left, c, right) = (load(centre, x - 1), load(centre, x), load(centre, x + 1));
+    let (above, below) = (load(up, x), load(down, x));
+    let (above_left, above_right) = (load(up, x - 1), load(up, x + 1));
+    let (below_left, below_right) = (load(down, x - 1), load(down, x + 1));
+    let two = _mm256_set1_epi16(2);
+    let add = _mm256_add_epi16;
+    // (a + b + 1) >> 1 is exactly `avg`; the four-term means are (sum + 2) >> 2.
+    let along_row = _mm256_avg_epu16(left, right);
+    let along_column = _mm256_avg_epu16(above, below);
+    let cross = _mm256_srli_epi16::<2>(add(add(left, right), add(add(above, below), two)));
+    let diagonal = _mm256_srli_epi16::<2>(add(
+        add(above_left, above_right),
+        add(add(below_left, below_right), two),
+    ));
+    // Even lanes from the first operand, odd lanes from the second.
+    let sites = |even: __m256i, odd: __m256i| _mm256_blend_epi16::<0xAA>(even, odd);
+    let (r, g, b) = if red_row {
+        (
+            sites(along_row, c),
+            sites(c, cross),
+            sites(along_column, diagonal),
+        )
+    } else {
+        (
+            sites(diagonal, along_column),
+            sites(cross, c),
+            sites(c, along_row),
+        )
+    };
+    let bytes = |v: __m256i| {
+        _mm256_castsi256_si128(_mm256_permute4x64_epi64::<0x08>(_mm256_packus_epi16(v, v)))
+    };
+    let planes = [bytes(r), bytes(g), bytes(b)];
+    // SAFETY: column x is in the row, so its first byte is in `out`.
+    let dst = unsafe { out.as_mut_ptr().add(3 * x) };
+    for (o, masks) in INTERLEAVE.iter().enumerate() {
+        // SAFETY: the masks are 16 bytes each; `out` holds columns x .. x + 16, 48 bytes.
+        unsafe {
+            let mask = |plane: usize| _mm_loadu_si128(masks[plane].as_ptr().cast());
+            let v = _mm_or_si128(
+                _mm_or_si128(
+                    _mm_shuffle_epi8(planes[0], mask(0)),
+                    _mm_shuffle_epi8(planes[1], mask(1)),
+                ),
+                _mm_shuffle_epi8(planes[2], mask(2)),
+            );
+            _mm_storeu_si128(dst.add(16 * o).cast(), v);
+        }
+    }
+}
+
+/// One interior pixel, for the columns after the last whole block.
+fn pixel(up: &[u8], centre: &[u8], down: &[u8], x: usize, red_row: bool) -> [u8; 3] {
+    let p = |row: &[u8], i: usize| u16::from(row[i]);
+    let (h, v) = (p(centre, x - 1) + p(centre, x + 1), p(up, x) + p(down, x));
+    let d = p(up, x - 1) + p(up, x + 1) + p(down, x - 1) + p(down, x + 1);
+    let (along_row, along_column) = ((h + 1) >> 1, (v + 1) >> 1);
+    let (cross, diagonal, c) = ((h + v + 2) >> 2, (d + 2) >> 2, p(centre, x));
+    let rgb = match (red_row, x.is_multiple_of(2)) {
+        (true, true) => [along_row, c, along_column],
+        (true, false) => [c, cross, diagonal],
+        (false, true) => [diagonal, cross, c],
+        (false, false) => [along_column, c, along_row],
+    };
+    rgb.map(|v| v as u8)
+}

@@ -1,0 +1,350 @@
+//! The fused registration pass (projection, z-buffer, bilinear colour, cloud) eight depth
+//! pixels at a time with AVX2. Every float operation mirrors `Registration::project` and the
+//! portable loop in the same order, and the colour blend is `blend_2x2`'s integer arithmetic
+//! in 16-bit lanes, so the output is bit-identical to the portable path.
+
+use std::arch::x86_64::*;
+
+use super::Registration;
+use crate::process::pointcloud::PointXyzRgba;
+
+/// Lanes per vector.
+const LANES: usize = 8;
+
+impl Registration {
+    /// Runs the fused pass over a whole frame; see `register_and_build_cloud`.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2. `rgb`, when given, must hold the whole RGB image
+    /// (`rgb_width · rgb_height · 3` bytes): colour taps are gathered without bounds checks.
+    /// The depth width must be a multiple of 8 and `metric`, `registered` and `points` must
+    /// cover the depth (or RGB) image.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn register_frame_avx2(
+        &self,
+        metric: &[f32],
+        rgb: Option<&[u8]>,
+        registered: &mut [f32],
+        points: &mut [PointXyzRgba],
+    ) {
+        let w = self.depth_width;
+        debug_assert!(w.is_multiple_of(LANES));
+        let pixels = self.depth_pixels();
+        assert!(metric.len() >= pixels && points.len() >= pixels);
+        assert!(registered.len() >= self.rgb_width * self.rgb_height);
+        assert!(self.ray_x.len() >= pixels && self.ray_y.len() >= pixels);
+        if let Some(rgb) = rgb {
+            assert!(rgb.len() >= self.rgb_width * self.rgb_height * 3);
+        }
+        let c = Constants::new(self);
+        for k in (0..pixels).step_by(LANES) {
+            // SAFETY: k + 8 ≤ pixels, and every slice was checked to hold `pixels` values;
+            // the colour taps stay inside the RGB image (see `sample_colour`), which the caller
+            // guarantees is whole.
+            unsafe {
+                let z = _mm256_loadu_ps(metric.as_ptr().add(k));
+                let x = _mm256_loadu_ps(self.ray_x.as_ptr().add(k));
+                let y = _mm256_loadu_ps(self.ray_y.as_ptr().add(k));
+                let hit = project(&c, x, y, z);
+                let valid = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GT_OQ>(z, c.zero));
+
+                let target = _mm256_blendv_epi8(c.minus_one, hit.nearest, valid);
+                keep_nearest_lanes(registered, target, hit.z);
+
+                let colour = match rgb {
+                    Some(rgb) => sample_colour(&c, rgb, &hit, _mm256_and_si256(hit.inside, valid)),
+                    None => c.zero_i,
+                };
+                let valid_ps = _mm256_castsi256_ps(valid);
+                let px = _mm256_blendv_ps(c.nan, _mm256_mul_ps(x, z), valid_ps);
+                let py = _mm256_blendv_ps(c.nan, _mm256_mul_ps(y, z), valid_ps);
+                let pz = _mm256_blendv_ps(c.nan, z, valid_ps);
+                store_points(points.as_mut_ptr().add(k), px, py, pz, colour);
+            }
+        }
+    }
+}
+
+/// Calibration values and constants splatted into vectors once per frame.
+struct Constants {
+    r: [__m256; 9],
+    t: [__m256; 3],
+    fx: __m256,
+    fy: __m256,
+    cx: __m256,
+    cy: __m256,
+    k1: __m256,
+    k2: __m256,
+    k3: __m256,
+    p1: __m256,
+    p2: __m256,
+    zero: __m256,
+    one: __m256,
+    two: __m256,
+    nan: __m256,
+    zero_i: __m256i,
+    minus_one: __m256i,
+    rgb_width: __m256i,
+    rgb_height: __m256i,
+    /// Bytes per RGB row.
+    stride: i32,
+}
+
+impl Constants {
+    #[target_feature(enable = "avx2")]
+    fn new(reg: &Registration) -> Constants {
+        let s = |v: f32| _mm256_set1_ps(v);
+        Constants {
+            r: reg.r.map(s),
+            t: reg.t.map(s),
+            fx: s(reg.fx),
+            fy: s(reg.fy),
+            cx: s(reg.cx),
+            cy: s(reg.cy),
+            k1: s(reg.k1),
+            k2: s(reg.k2),
+            k3: s(reg.k3),
+            p1: s(reg.p1),
+            p2: s(reg.p2),
+            zero: s(0.0),
+            one: s(1.0),
+            two: s(2.0),
+            nan: s(f32::NAN),
+            zero_i: _mm256_setzero_si256(),
+            minus_one: _mm256_set1_epi32(-1),
+            rgb_width: _mm256_set1_epi32(reg.rgb_width as i32),
+            rgb_height: _mm256_set1_epi32(reg.rgb_height as i32),
+            stride: (reg.rgb_width * 3) as i32,
+        }
+    }
+}
+
+/// Eight depth pixels projected into the RGB camera (the vector form of `project_row`).
+struct Hit {
+    /// RGB pixel index (nearest centre), −1 if none.
+    nearest: __m256i,
+    /// Byte offset of the top-left pixel of the 2×2 colour block.
+    sample: __m256i,
+    /// All ones where the 2×2 block lies inside the RGB image.
+    inside: __m256i,
+    /// Bilinear weights in sixteenths.
+    fx: __m256i,
+    fy: __m256i,
+    /// Depth along the RGB camera's axis.
+    z: __m256,
+}
+
+#[inline]
+#[target_feature(enable = "avx2")]
+fn project(c: &Constants, x: __m256, y: __m256, z: __m256) -> Hit {
+    let (add, mul) = (_mm256_add_ps, _mm256_mul_ps);
+    let r = &c.r;
+    let row = |a: __m256, b: __m256, d: __m256, t: __m256| {
+        add(mul(z, add(add(mul(a, x), mul(b, y)), d)), t)
+    };
+    let qx = row(r[0], r[1], r[2], c.t[0]);
+    let qy = row(r[3], r[4], r[5], c.t[1]);
+    let qz = row(r[6], r[7], r[8], c.t[2]);
+    let inv = _mm256_div_ps(c.one, qz);
+    let xn = mul(qx, inv);
+    let yn = mul(qy, inv);
+    let r2 = add(mul(xn, xn), mul(yn, yn));
+    let radial = add(c.one, mul(r2, add(c.k1, mul(r2, add(c.k2, mul(r2, c.k3))))));
+    let two_xy = mul(mul(c.two, xn), yn);
+    let xd = add(
+        add(mul(xn, radial), mul(c.p1, two_xy)),
+        mul(c.p2, add(r2, mul(mul(c.two, xn), xn))),
+    );
+    let yd = add(
+        add(mul(yn, radial), mul(c.p1, add(r2, mul(mul(c.two, yn), yn)))),
+        mul(c.p2, two_xy),
+    );
+    let u256 = to_fixed_256(add(mul(c.fx, xd), c.cx));
+    let v256 = to_fixed_256(add(mul(c.fy, yd), c.cy));
+
+    let in_front = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GT_OQ>(qz, c.zero));
+    let (and, gt) = (_mm256_and_si256, _mm256_cmpgt_epi32);
+    let within = |px: __m256i, py: __m256i, margin: i32| {
+        let w = _mm256_sub_epi32(c.rgb_width, _mm256_set1_epi32(margin));
+        let h = _mm256_sub_epi32(c.rgb_height, _mm256_set1_epi32(margin));
+        and(
+            and(gt(px, c.minus_one), gt(py, c.minus_one)),
+            and(gt(w, px), gt(h, py)),
+        )
+    };
+    let half = _mm256_set1_epi32(128);
+    let nu = _mm256_srai_epi32::<8>(_mm256_add_epi32(u256, half));
+    let nv = _mm256_srai_epi32::<8>(_mm256_add_epi32(v256, half));
+    let on_image = and(in_front, within(nu, nv, 0));
+    let index = _mm256_add_epi32(_mm256_mullo_epi32(nv, c.rgb_width), nu);
+    let nearest = _mm256_blendv_epi8(c.minus_one, index, on_image);
+
+    let x0 = _mm256_srai_epi32::<8>(u256);
+    let y0 = _mm256_srai_epi32::<8>(v256);
+    // The last column and row have no right/lower neighbour to blend with.
+    let inside = and(in_front, within(x0, y0, 1));
+    let block = _mm256_add_epi32(_mm256_mullo_epi32(y0, c.rgb_width), x0);
+    let sample = _mm256_add_epi32(_mm256_add_epi32(block, block), block);
+    let fifteen = _mm256_set1_epi32(15);
+    Hit {
+        nearest,
+        sample,
+        inside,
+        fx: and(_mm256_srai_epi32::<4>(u256), fifteen),
+        fy: and(_mm256_srai_epi32::<4>(v256), fifteen),
+        z: qz,
+    }
+}
+
+/// `registration::to_fixed_256` on eight lanes. `max` with the bound second returns the bound
+/// for NaN lanes, as `f32::max` does.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn to_fixed_256(u: __m256) -> __m256i {
+    let scaled = _mm256_mul_ps(u, _mm256_set1_ps(256.0));
+    let bounded = _mm256_min_ps(
+        _mm256_max_ps(scaled, _mm256_set1_ps(-2_000_000.0)),
+        _mm256_set1_ps(2_000_000.0),
+    );
+    let shifted = _mm256_add_ps(bounded, _mm256_set1_ps(12_582_912.0));
+    _mm256_sub_epi32(_mm256_castps_si256(shifted), _mm256_set1_epi32(0x4B40_0000))
+}
+
+/// The z-buffer update (`keep_nearest`) for eight pixels, in lane order; lanes with a
+/// negative target are skipped. Branch-free: skipped lanes update a local slot instead, so
+/// the unpredictable valid/invalid pattern at surface edges costs no mispredictions.
+///
+/// # Safety
+/// Every non-negative target is an index into `registered`; depths of those lanes are not NaN.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn keep_nearest_lanes(registered: &mut [f32], target: __m256i, depth: __m256) {
+    let mut targets = [0i32; LANES];
+    let mut depths = [0f32; LANES];
+    let mut spare = f32::NAN;
+    let (base, spare): (*mut f32, *mut f32) = (registered.as_mut_ptr(), &mut spare);
+    // SAFETY: the arrays hold eight lanes each; a slot pointer is either `spare` or
+    // `base + j` with j a valid index (the caller's guarantee).
+    unsafe {
+        _mm256_storeu_si256(targets.as_mut_ptr().cast(), target);
+        _mm256_storeu_ps(depths.as_mut_ptr(), depth);
+        for (&j, &z) in targets.iter().zip(&depths) {
+            let slot = if j >= 0 { base.add(j as usize) } else { spare };
+            // minss returns its second operand when the first is NaN (an empty slot), as
+            // `f32::min` does; z itself is never NaN here.
+            *slot = _mm_cvtss_f32(_mm_min_ss(_mm_set_ss(*slot), _mm_set_ss(z)));
+        }
+    }
+}
+
+/// Bilinear colour of eight pixels, RGBA with alpha 255, zero in lanes not in `want`.
+///
+/// Each tap is one 32-bit gather. The top taps read the pixel and the first byte of the
+/// next, which exists because a row follows. The bottom taps start one byte early (the last
+/// byte of the previous pixel, which exists because a row precedes) and shift it out, so the
+/// bottom-right tap of the image's last block ends exactly at the image's last byte.
+///
+/// # Safety
+/// `rgb` holds the whole RGB image and `want` is set only where `hit.inside` is.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn sample_colour(c: &Constants, rgb: &[u8], hit: &Hit, want: __m256i) -> __m256i {
+    let base = rgb.as_ptr().cast::<i64>();
+    let (first, last) = (
+        _mm256_castsi256_si128(hit.sample),
+        _mm256_extracti128_si256::<1>(hit.sample),
+    );
+    let (want_first, want_last) = (
+        _mm256_cvtepi32_epi64(_mm256_castsi256_si128(want)),
+        _mm256_cvtepi32_epi64(_mm256_extracti128_si256::<1>(want)),
+    );
+    let below = _mm_set1_epi32(c.stride - 2);
+    // SAFETY: for lanes in `want`, the 2×2 block lies inside the image (x0 < width − 1,
+    // y0 < height − 1), so each eight-byte read below covers bytes of the image only; other
+    // lanes are masked and read nothing.
+    let (top, bottom) = unsafe {
+        let gather =
+            |at: __m128i, mask: __m256i| _mm256_mask_i32gather_epi64::<1>(c.zero_i, base, at, mask);
+        (
+            [gather(first, want_first), gather(last, want_last)],
+            [
+                _mm256_srli_epi64::<16>(gather(_mm_add_epi32(first, below), want_first)),
+                _mm256_srli_epi64::<16>(gather(_mm_add_epi32(last, below), want_last)),
+            ],
+        )
+    };
+    // Low 32 bits of each 64-bit lane, pixels back in order.
+    let low_halves = |pair: [__m256i; 2]| {
+        let mixed =
+            _mm256_shuffle_ps::<0x88>(_mm256_castsi256_ps(pair[0]), _mm256_castsi256_ps(pair[1]));
+        _mm256_permute4x64_epi64::<0xD8>(_mm256_castps_si256(mixed))
+    };
+    let second = |pair: [__m256i; 2]| pair.map(|p| _mm256_srli_epi64::<24>(p));
+    let (top_left, top_right) = (low_halves(top), low_halves(second(top)));
+    let (bottom_left, bottom_right) = (low_halves(bottom), low_halves(second(bottom)));
+    let sixteen = _mm256_set1_epi32(16);
+    let (fx, fy) = (hit.fx, hit.fy);
+    let (gx, gy) = (_mm256_sub_epi32(sixteen, fx), _mm256_sub_epi32(sixteen, fy));
+    // Products of values ≤ 16 fit the low 16 bits; copied into both halves of each lane so
+    // one 16-bit multiply weighs red and blue (or green and the spare byte) together.
+    let weight = |a: __m256i, b: __m256i| {
+        let w = _mm256_mullo_epi16(a, b);
+        _mm256_or_si256(w, _mm256_slli_epi32::<16>(w))
+    };
+    let taps = [
+        (top_left, weight(gx, gy)),
+        (top_right, weight(fx, gy)),
+        (bottom_left, weight(gx, fy)),
+        (bottom_right, weight(fx, fy)),
+    ];
+    let low_bytes = _mm256_set1_epi32(0x00FF_00FF);
+    let rounding = _mm256_set1_epi32(0x0080_0080);
+    let (mut red_blue, mut green) = (rounding, rounding);
+    for (tap, w) in taps {
+        // Sums stay below 2¹⁶ per 16-bit lane: the weights add up to 256.
+        let rb = _mm256_and_si256(tap, low_bytes);
+        let g = _mm256_and_si256(_mm256_srli_epi32::<8>(tap), low_bytes);
+        red_blue = _mm256_add_epi16(red_blue, _mm256_mullo_epi16(rb, w));
+        green = _mm256_add_epi16(green, _mm256_mullo_epi16(g, w));
+    }
+    let rgba = _mm256_or_si256(
+        _mm256_or_si256(
+            _mm256_srli_epi16::<8>(red_blue),
+            _mm256_and_si256(green, _mm256_set1_epi32(0xFF00)),
+        ),
+        _mm256_set1_epi32(0xFF00_0000_u32 as i32),
+    );
+    _mm256_and_si256(rgba, want)
+}
+
+/// Writes eight points (x, y, z, rgba columns) as 16-byte records.
+///
+/// # Safety
+/// `out` points at eight writable `PointXyzRgba`.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn store_points(out: *mut PointXyzRgba, x: __m256, y: __m256, z: __m256, rgba: __m256i) {
+    let c = _mm256_castsi256_ps(rgba);
+    let xy_lo = _mm256_unpacklo_ps(x, y);
+    let xy_hi = _mm256_unpackhi_ps(x, y);
+    let zc_lo = _mm256_unpacklo_ps(z, c);
+    let zc_hi = _mm256_unpackhi_ps(z, c);
+    // Points (0, 4), (1, 5), (2, 6), (3, 7): one per 128-bit half.
+    let p04 = _mm256_shuffle_ps::<0x44>(xy_lo, zc_lo);
+    let p15 = _mm256_shuffle_ps::<0xEE>(xy_lo, zc_lo);
+    let p26 = _mm256_shuffle_ps::<0x44>(xy_hi, zc_hi);
+    let p37 = _mm256_shuffle_ps::<0xEE>(xy_hi, zc_hi);
+    let out = out.cast::<f32>();
+    // SAFETY: the caller guarantees eight points (32 floats) are writable at `out`;
+    // `PointXyzRgba` is `repr(C)` x, y, z, rgba with no padding.
+    unsafe {
+        _mm_stream_ps(out, _mm256_castps256_ps128(p04));
+        _mm_stream_ps(out.add(4), _mm256_castps256_ps128(p15));
+        _mm_stream_ps(out.add(8), _mm256_castps256_ps128(p26));
+        _mm_stream_ps(out.add(12), _mm256_castps256_ps128(p37));
+        _mm_stream_ps(out.add(16), _mm256_extractf128_ps::<1>(p04));
+        _mm_stream_ps(out.add(20), _mm256_extractf128_ps::<1>(p15));
+        _mm_stream_ps(out.add(24), _mm256_extractf128_ps::<1>(p26));
+        _mm_stream_ps(out.add(28), _mm256_extractf128_ps::<1>(p37));
+    }
+}

@@ -1,0 +1,187 @@
+//! The AVX2 kernels against the portable code: the same input must give the same bytes, so
+//! products (and their digests) do not depend on the CPU that computed them.
+//!
+//! On a CPU without AVX2 these tests have nothing to compare and say so; CI sets
+//! `KINECTD_REQUIRE_AVX2=1` so that there they fail instead.
+
+use std::path::Path;
+
+use kinectd::calib::camera::Distortion;
+use kinectd::calib::KinectCalibration;
+use kinectd::process::demosaic::DemosaicMethod;
+use kinectd::process::kernel::Kernel;
+use kinectd::process::pointcloud::PointCloud;
+use kinectd::process::registration::Registration;
+use kinectd::sim::render::Renderer;
+use kinectd::sim::scene::Scene;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+
+/// Whether the AVX2 side can run here; panics when CI requires it and it cannot.
+fn avx2_here() -> bool {
+    let available = Kernel::Avx2.is_available();
+    if !available {
+        assert!(
+            std::env::var_os("KINECTD_REQUIRE_AVX2").is_none(),
+            "KINECTD_REQUIRE_AVX2 is set but this CPU has no AVX2"
+        );
+        eprintln!("this CPU has no AVX2: nothing to compare");
+    }
+    available
+}
+
+/// A small deterministic generator (xorshift64*), so failures reproduce.
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
+    }
+
+    fn unit(&mut self) -> f32 {
+        (self.next() >> 40) as f32 / (1u64 << 24) as f32
+    }
+}
+
+fn desk_frame(calib: &KinectCalibration) -> (Vec<f32>, Vec<u8>) {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes/desk.toml");
+    let frame = Renderer::new(&Scene::load(&path).unwrap(), calib)
+        .unwrap()
+        .render(0);
+    let lut = calib.depth_model.lut(calib.depth_range).unwrap();
+    let mut metric = vec![0.0; frame.raw_depth.len()];
+    lut.apply(&frame.raw_depth, &mut metric);
+    let mut rgb = vec![0; 640 * 480 * 3];
+    kinectd::process::demosaic::demosaic_grbg(
+        &frame.bayer,
+        640,
+        480,
+        DemosaicMethod::Bilinear,
+        &mut rgb,
+    )
+    .unwrap();
+    (metric, rgb)
+}
+
+/// Registered depth and cloud from one kernel, as bytes.
+fn fused_pass(
+    calib: &KinectCalibration,
+    kernel: Kernel,
+    metric: &[f32],
+    rgb: Option<&[u8]>,
+) -> (Vec<u32>, Vec<u8>) {
+    let reg = Registration::new(calib).with_kernel(kernel).unwrap();
+    let mut proj = reg.row_projection();
+    let mut registered = vec![0.0f32; reg.rgb_width * reg.rgb_height];
+    let mut cloud = PointCloud::organized(reg.depth_width, reg.depth_height);
+    reg.register_and_build_cloud(metric, rgb, &mut registered, &mut cloud, &mut proj);
+    let bytes = cloud
+        .points
+        .iter()
+        .flat_map(|p| {
+            let mut b = Vec::with_capacity(16);
+            for v in [p.x, p.y, p.z] {
+                b.extend_from_slice(&v.to_bits().to_le_bytes());
+            }
+            b.extend_from_slice(&p.rgba);
+            b
+        })
+        .collect();
+    (registered.iter().map(|z| z.to_bits()).collect(), bytes)
+}
+
+fn assert_kernels_agree(calib: &KinectCalibration, metric: &[f32], rgb: Option<&[u8]>) {
+    let (reg_portable, cloud_portable) = fused_pass(calib, Kernel::Portable, metric, rgb);
+    let (reg_avx2, cloud_avx2) = fused_pass(calib, Kernel::Avx2, metric, rgb);
+    let first_reg = reg_portable.iter().zip(&reg_avx2).position(|(a, b)| a != b);
+    assert_eq!(
+        first_reg, None,
+        "registered depth differs at this RGB pixel"
+    );
+    let first_point = cloud_portable
+        .chunks(16)
+        .zip(cloud_avx2.chunks(16))
+        .position(|(a, b)| a != b);
+    assert_eq!(first_point, None, "cloud differs at this depth pixel");
+    // Something was actually registered and coloured, or the comparison proves little.
+    assert!(
+        reg_portable
+            .iter()
+            .filter(|z| f32::from_bits(**z).is_finite())
+            .count()
+            > 10_000
+    );
+    if rgb.is_some() {
+        let coloured = cloud_portable.chunks(16).filter(|p| p[15] == 255).count();
+        assert!(coloured > 10_000, "only {coloured} coloured points");
+    }
+}
+
+/// The default calibration turned and shifted, with strong distortion, so every term of the
+/// projection matters.
+fn skewed_calibration() -> KinectCalibration {
+    let mut calib = KinectCalibration::kinect_v1_default();
+    calib.depth_to_rgb = Isometry3::from_parts(
+        Translation3::new(-0.024, 0.003, -0.002),
+        UnitQuaternion::from_euler_angles(0.01, -0.02, 0.015),
+    );
+    calib.rgb_camera.distortion = Distortion {
+        k1: 0.21,
+        k2: -0.55,
+        k3: 0.4,
+        p1: 0.004,
+        p2: -0.003,
+    };
+    calib
+}
+
+#[test]
+fn fused_registration_pass_gives_the_same_bytes_on_a_rendered_scene() {
+    if !avx2_here() {
+        return;
+    }
+    let calib = KinectCalibration::kinect_v1_default();
+    let (metric, rgb) = desk_frame(&calib);
+    assert_kernels_agree(&calib, &metric, Some(&rgb));
+}
+
+#[test]
+fn fused_registration_pass_gives_the_same_bytes_without_colour() {
+    if !avx2_here() {
+        return;
+    }
+    let calib = KinectCalibration::kinect_v1_default();
+    let (metric, _) = desk_frame(&calib);
+    assert_kernels_agree(&calib, &metric, None);
+}
+
+#[test]
+fn fused_registration_pass_gives_the_same_bytes_for_hostile_depths_and_a_skewed_calibration() {
+    if !avx2_here() {
+        return;
+    }
+    let calib = skewed_calibration();
+    let mut rng = Rng(0x9E37_79B9_7F4A_7C15);
+    let specials = [
+        f32::NAN,
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+        0.0,
+        -0.0,
+        -1.0,
+        1e-30,
+        1e30,
+        f32::MIN_POSITIVE,
+        f32::MAX,
+    ];
+    let metric: Vec<f32> = (0..640 * 480)
+        .map(|_| match rng.next() % 8 {
+            0 => specials[(rng.next() % specials.len() as u64) as usize],
+            _ => 0.3 + 9.0 * rng.unit(),
+        })
+        .collect();
+    let rgb: Vec<u8> = (0..640 * 480 * 3).map(|_| rng.next() as u8).collect();
+    assert_kernels_agree(&calib, &metric, Some(&rgb));
+}
