@@ -13,8 +13,9 @@ use crate::calib::KinectCalibration;
 use crate::frame::{DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoMode};
 use crate::process::chain::Chain;
 use crate::process::demosaic::{demosaic_grbg, DemosaicMethod};
+use crate::process::kernel::Kernel;
 use crate::process::pointcloud::{organized_cloud, PointCloud};
-use crate::process::raw::{pack_11bit, unpack_11bit};
+use crate::process::raw::{pack_11bit, unpack_11bit, unpack_11bit_lookup};
 use crate::process::registration::{Registration, Rgba};
 use crate::sim::render::Renderer;
 use crate::sim::scene::Scene;
@@ -139,6 +140,13 @@ pub fn run(
             lut.apply(black_box(&raw), &mut metric);
         },
     ));
+    let unpack_name = format!(
+        "kinectd unpack + metres, one pass ({})",
+        Kernel::detect().name()
+    );
+    record(selected_then(&selected, &unpack_name, iterations, || {
+        unpack_11bit_lookup(black_box(&packed), lut.table(), &mut metric).expect("sizes match");
+    }));
     for (name, method) in [
         ("kinectd demosaic GRBG bilinear", DemosaicMethod::Bilinear),
         (

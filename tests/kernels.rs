@@ -185,3 +185,51 @@ fn fused_registration_pass_gives_the_same_bytes_for_hostile_depths_and_a_skewed_
     let rgb: Vec<u8> = (0..640 * 480 * 3).map(|_| rng.next() as u8).collect();
     assert_kernels_agree(&calib, &metric, Some(&rgb));
 }
+
+#[test]
+fn unpacking_with_the_depth_lookup_gives_the_same_values_for_every_raw_value() {
+    if !avx2_here() {
+        return;
+    }
+    use kinectd::process::raw::{pack_11bit, unpack_11bit_lookup_with};
+    let calib = KinectCalibration::kinect_v1_default();
+    let lut = calib.depth_model.lut(calib.depth_range).unwrap();
+    let mut rng = Rng(7);
+    // Every 11-bit value, then random ones, in a 640×480 frame.
+    let raw: Vec<u16> = (0..640 * 480u32)
+        .map(|i| match i {
+            0..2048 => i as u16,
+            _ => (rng.next() % 2048) as u16,
+        })
+        .collect();
+    let mut packed = vec![0; raw.len() / 8 * 11];
+    pack_11bit(&raw, &mut packed).unwrap();
+    let mut portable = vec![0.0f32; raw.len()];
+    let mut avx2 = vec![1.0f32; raw.len()];
+    unpack_11bit_lookup_with(Kernel::Portable, &packed, lut.table(), &mut portable).unwrap();
+    unpack_11bit_lookup_with(Kernel::Avx2, &packed, lut.table(), &mut avx2).unwrap();
+    for (i, (a, b)) in portable.iter().zip(&avx2).enumerate() {
+        assert_eq!(a.to_bits(), b.to_bits(), "pixel {i} (raw {})", raw[i]);
+        assert_eq!(a.to_bits(), lut.metres(raw[i]).to_bits(), "pixel {i}");
+    }
+}
+
+#[test]
+fn unpacking_short_streams_uses_the_vector_path_only_where_it_may_read() {
+    if !avx2_here() {
+        return;
+    }
+    use kinectd::process::raw::{pack_11bit, unpack_11bit_lookup_with};
+    let calib = KinectCalibration::kinect_v1_default();
+    let lut = calib.depth_model.lut(calib.depth_range).unwrap();
+    for groups in 0..6 {
+        let raw: Vec<u16> = (0..groups * 8).map(|i| (i * 97 % 2048) as u16).collect();
+        let mut packed = vec![0; groups * 11];
+        pack_11bit(&raw, &mut packed).unwrap();
+        let mut out = vec![0.0f32; raw.len()];
+        unpack_11bit_lookup_with(Kernel::Avx2, &packed, lut.table(), &mut out).unwrap();
+        for (r, z) in raw.iter().zip(&out) {
+            assert_eq!(z.to_bits(), lut.metres(*r).to_bits(), "{groups} groups");
+        }
+    }
+}

@@ -142,7 +142,7 @@ impl Chain {
         let metric = self.metric.fill(|m: &mut DepthImage| {
             match format {
                 DepthFormat::Packed11 => {
-                    raw::unpack_11bit_map(&depth.payload, &mut m.metres, |r| lut.metres(r))
+                    raw::unpack_11bit_lookup(&depth.payload, lut.table(), &mut m.metres)
                 }
                 DepthFormat::Unpacked11 => raw::read_unpacked_le(&depth.payload, raw).map(|()| {
                     lut.apply(raw, &mut m.metres);

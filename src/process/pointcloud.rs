@@ -5,7 +5,7 @@
 
 use crate::process::registration::{Registration, Rgba};
 
-#[repr(C, align(16))]
+#[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct PointXyzRgba {
     pub x: f32,

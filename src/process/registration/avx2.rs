@@ -338,13 +338,9 @@ unsafe fn store_points(out: *mut PointXyzRgba, x: __m256, y: __m256, z: __m256, 
     // SAFETY: the caller guarantees eight points (32 floats) are writable at `out`;
     // `PointXyzRgba` is `repr(C)` x, y, z, rgba with no padding.
     unsafe {
-        _mm_stream_ps(out, _mm256_castps256_ps128(p04));
-        _mm_stream_ps(out.add(4), _mm256_castps256_ps128(p15));
-        _mm_stream_ps(out.add(8), _mm256_castps256_ps128(p26));
-        _mm_stream_ps(out.add(12), _mm256_castps256_ps128(p37));
-        _mm_stream_ps(out.add(16), _mm256_extractf128_ps::<1>(p04));
-        _mm_stream_ps(out.add(20), _mm256_extractf128_ps::<1>(p15));
-        _mm_stream_ps(out.add(24), _mm256_extractf128_ps::<1>(p26));
-        _mm_stream_ps(out.add(28), _mm256_extractf128_ps::<1>(p37));
+        _mm256_storeu_ps(out, _mm256_permute2f128_ps::<0x20>(p04, p15));
+        _mm256_storeu_ps(out.add(8), _mm256_permute2f128_ps::<0x20>(p26, p37));
+        _mm256_storeu_ps(out.add(16), _mm256_permute2f128_ps::<0x31>(p04, p15));
+        _mm256_storeu_ps(out.add(24), _mm256_permute2f128_ps::<0x31>(p26, p37));
     }
 }

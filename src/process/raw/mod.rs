@@ -4,7 +4,12 @@
 //! Bit order (protocol sheet §4.1): 8 pixels per 11 bytes, pixel 0 in the top bits of byte 0;
 //! 10-bit streams pack 4 pixels per 5 bytes the same way.
 
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+
 use thiserror::Error;
+
+use crate::process::kernel::Kernel;
 
 /// Largest 11-bit value; the sensor uses it for "no measurement".
 pub const DEPTH_NO_DATA: u16 = 2047;
@@ -77,6 +82,36 @@ pub fn unpack_11bit_map<T>(
         p[7] = convert((b[9] & 0x07) << 8 | b[10]);
     }
     Ok(())
+}
+
+/// Unpacks an 11-bit stream and looks every value up in `table` (raw → metres), with the
+/// fastest kernel the CPU runs.
+pub fn unpack_11bit_lookup(
+    packed: &[u8],
+    table: &[f32; 2048],
+    out: &mut [f32],
+) -> Result<(), RawFormatError> {
+    unpack_11bit_lookup_with(Kernel::detect(), packed, table, out)
+}
+
+/// [`unpack_11bit_lookup`] with a chosen kernel (same results; for tests and benchmarks). A
+/// kernel the CPU cannot run falls back to the portable one.
+pub fn unpack_11bit_lookup_with(
+    kernel: Kernel,
+    packed: &[u8],
+    table: &[f32; 2048],
+    out: &mut [f32],
+) -> Result<(), RawFormatError> {
+    check_lengths(packed.len(), out.len(), 8, 11)?;
+    match kernel {
+        #[cfg(target_arch = "x86_64")]
+        Kernel::Avx2 if kernel.is_available() => {
+            // SAFETY: the CPU has AVX2 (checked just above); lengths were checked.
+            unsafe { avx2::unpack_11bit_lookup(packed, table, out) };
+            Ok(())
+        }
+        _ => unpack_11bit_map(packed, out, |raw| table[usize::from(raw)]),
+    }
 }
 
 /// Packs 11-bit values into the sensor's bit stream; values above 2047 are refused.
