@@ -29,6 +29,20 @@ fn avx2_here() -> bool {
     available
 }
 
+/// The vector kernels of the fused pass this CPU runs (AVX2 first).
+fn vector_kernels_here() -> Vec<Kernel> {
+    if !avx2_here() {
+        return Vec::new();
+    }
+    let mut kernels = vec![Kernel::Avx2];
+    if Kernel::Avx512.is_available() {
+        kernels.push(Kernel::Avx512);
+    } else {
+        eprintln!("this CPU has no AVX-512: only AVX2 compared");
+    }
+    kernels
+}
+
 /// A small deterministic generator (xorshift64*), so failures reproduce.
 struct Rng(u64);
 
@@ -94,17 +108,6 @@ fn fused_pass(
 
 fn assert_kernels_agree(calib: &KinectCalibration, metric: &[f32], rgb: Option<&[u8]>) {
     let (reg_portable, cloud_portable) = fused_pass(calib, Kernel::Portable, metric, rgb);
-    let (reg_avx2, cloud_avx2) = fused_pass(calib, Kernel::Avx2, metric, rgb);
-    let first_reg = reg_portable.iter().zip(&reg_avx2).position(|(a, b)| a != b);
-    assert_eq!(
-        first_reg, None,
-        "registered depth differs at this RGB pixel"
-    );
-    let first_point = cloud_portable
-        .chunks(16)
-        .zip(cloud_avx2.chunks(16))
-        .position(|(a, b)| a != b);
-    assert_eq!(first_point, None, "cloud differs at this depth pixel");
     // Something was actually registered and coloured, or the comparison proves little.
     assert!(
         reg_portable
@@ -116,6 +119,25 @@ fn assert_kernels_agree(calib: &KinectCalibration, metric: &[f32], rgb: Option<&
     if rgb.is_some() {
         let coloured = cloud_portable.chunks(16).filter(|p| p[15] == 255).count();
         assert!(coloured > 10_000, "only {coloured} coloured points");
+    }
+    for kernel in vector_kernels_here() {
+        let (reg_vector, cloud_vector) = fused_pass(calib, kernel, metric, rgb);
+        let first_reg = reg_portable
+            .iter()
+            .zip(&reg_vector)
+            .position(|(a, b)| a != b);
+        assert_eq!(
+            first_reg, None,
+            "{kernel:?}: registered depth differs at this RGB pixel"
+        );
+        let first_point = cloud_portable
+            .chunks(16)
+            .zip(cloud_vector.chunks(16))
+            .position(|(a, b)| a != b);
+        assert_eq!(
+            first_point, None,
+            "{kernel:?}: cloud differs at this depth pixel"
+        );
     }
 }
 
@@ -139,9 +161,6 @@ fn skewed_calibration() -> KinectCalibration {
 
 #[test]
 fn fused_registration_pass_gives_the_same_bytes_on_a_rendered_scene() {
-    if !avx2_here() {
-        return;
-    }
     let calib = KinectCalibration::kinect_v1_default();
     let (metric, rgb) = desk_frame(&calib);
     assert_kernels_agree(&calib, &metric, Some(&rgb));
@@ -149,9 +168,6 @@ fn fused_registration_pass_gives_the_same_bytes_on_a_rendered_scene() {
 
 #[test]
 fn fused_registration_pass_gives_the_same_bytes_without_colour() {
-    if !avx2_here() {
-        return;
-    }
     let calib = KinectCalibration::kinect_v1_default();
     let (metric, _) = desk_frame(&calib);
     assert_kernels_agree(&calib, &metric, None);
@@ -159,9 +175,6 @@ fn fused_registration_pass_gives_the_same_bytes_without_colour() {
 
 #[test]
 fn fused_registration_pass_gives_the_same_bytes_for_hostile_depths_and_a_skewed_calibration() {
-    if !avx2_here() {
-        return;
-    }
     let calib = skewed_calibration();
     let mut rng = Rng(0x9E37_79B9_7F4A_7C15);
     let specials = [

@@ -1,7 +1,7 @@
-//! Which implementation of the per-pixel loops runs: the portable Rust code, or the AVX2
-//! versions of the hottest ones, chosen at run time from what the CPU reports.
+//! Which implementation of the per-pixel loops runs: the portable Rust code, or the AVX2 or
+//! AVX-512 versions of the hottest ones, chosen at run time from what the CPU reports.
 //!
-//! The AVX2 code performs the same IEEE operations in the same order as the portable code
+//! The vector code performs the same IEEE operations in the same order as the portable code
 //! (no fused multiply-add, exact division), so both give the same bytes: a recording digested
 //! on one machine digests the same on another. Tests check that equality frame by frame.
 
@@ -12,16 +12,23 @@ pub enum Kernel {
     Portable,
     /// Hand-written AVX2 (x86-64 only).
     Avx2,
+    /// Hand-written AVX-512 (F and BW) where it pays (the fused registration pass), AVX2 for
+    /// the other loops (x86-64 only; every AVX-512 CPU has AVX2).
+    Avx512,
 }
 
 impl Kernel {
     /// The fastest kernel this CPU runs.
     pub fn detect() -> Kernel {
-        if Kernel::Avx2.is_available() {
-            Kernel::Avx2
-        } else {
-            Kernel::Portable
-        }
+        [Kernel::Avx512, Kernel::Avx2]
+            .into_iter()
+            .find(|k| k.is_available())
+            .unwrap_or(Kernel::Portable)
+    }
+
+    /// Whether the AVX2 loops may run (AVX2 itself, or AVX-512, which implies it).
+    pub fn has_avx2(self) -> bool {
+        matches!(self, Kernel::Avx2 | Kernel::Avx512) && self.is_available()
     }
 
     /// Whether this CPU can run the kernel.
@@ -29,6 +36,7 @@ impl Kernel {
         match self {
             Kernel::Portable => true,
             Kernel::Avx2 => avx2_available(),
+            Kernel::Avx512 => avx512_available(),
         }
     }
 
@@ -36,6 +44,7 @@ impl Kernel {
         match self {
             Kernel::Portable => "portable",
             Kernel::Avx2 => "avx2",
+            Kernel::Avx512 => "avx512",
         }
     }
 }
@@ -45,7 +54,19 @@ fn avx2_available() -> bool {
     std::arch::is_x86_feature_detected!("avx2")
 }
 
+#[cfg(target_arch = "x86_64")]
+fn avx512_available() -> bool {
+    std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512bw")
+        && avx2_available()
+}
+
 #[cfg(not(target_arch = "x86_64"))]
 fn avx2_available() -> bool {
+    false
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn avx512_available() -> bool {
     false
 }

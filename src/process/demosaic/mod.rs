@@ -262,15 +262,13 @@ impl Filter for Bilinear {
     }
 
     fn row_rgb_simd(kernel: Kernel, rows: &[&[u8]; 5], red_row: bool, out: &mut [u8]) -> bool {
-        match kernel {
-            #[cfg(target_arch = "x86_64")]
-            Kernel::Avx2 => {
-                // SAFETY: `Kernel::Avx2` is only selected when the CPU has AVX2.
-                unsafe { avx2::bilinear_row(rows[1], rows[2], rows[3], red_row, out) };
-                true
-            }
-            _ => false,
+        #[cfg(target_arch = "x86_64")]
+        if kernel.has_avx2() {
+            // SAFETY: `has_avx2` checked that the CPU has AVX2.
+            unsafe { avx2::bilinear_row(rows[1], rows[2], rows[3], red_row, out) };
+            return true;
         }
+        false
     }
 
     fn row(rows: &[&[u8]; 5], out: &mut RowResponses) {

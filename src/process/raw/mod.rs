@@ -103,15 +103,13 @@ pub fn unpack_11bit_lookup_with(
     out: &mut [f32],
 ) -> Result<(), RawFormatError> {
     check_lengths(packed.len(), out.len(), 8, 11)?;
-    match kernel {
-        #[cfg(target_arch = "x86_64")]
-        Kernel::Avx2 if kernel.is_available() => {
-            // SAFETY: the CPU has AVX2 (checked just above); lengths were checked.
-            unsafe { avx2::unpack_11bit_lookup(packed, table, out) };
-            Ok(())
-        }
-        _ => unpack_11bit_map(packed, out, |raw| table[usize::from(raw)]),
+    #[cfg(target_arch = "x86_64")]
+    if kernel.has_avx2() {
+        // SAFETY: `has_avx2` checked that the CPU has AVX2; lengths were checked.
+        unsafe { avx2::unpack_11bit_lookup(packed, table, out) };
+        return Ok(());
     }
+    unpack_11bit_map(packed, out, |raw| table[usize::from(raw)])
 }
 
 /// Packs 11-bit values into the sensor's bit stream; values above 2047 are refused.

@@ -11,6 +11,8 @@
 
 #[cfg(target_arch = "x86_64")]
 mod avx2;
+#[cfg(target_arch = "x86_64")]
+mod avx512;
 
 use crate::calib::camera::blend_2x2;
 use crate::calib::KinectCalibration;
@@ -231,11 +233,16 @@ impl Registration {
                 "RGB image size does not match the calibration"
             );
         }
+        // SAFETY (both): `with_kernel`/`detect` only select a kernel the CPU has; the RGB
+        // image was checked to be whole; the width is a multiple of the lane count and the
+        // cloud was sized to the depth image just above.
         #[cfg(target_arch = "x86_64")]
-        if self.kernel == Kernel::Avx2 && w.is_multiple_of(8) {
-            // SAFETY: `with_kernel`/`detect` only select AVX2 when the CPU has it; the RGB
-            // image was checked to be whole; the width is a multiple of 8 and the cloud was
-            // sized to the depth image just above.
+        if self.kernel == Kernel::Avx512 && w.is_multiple_of(16) {
+            unsafe { self.register_frame_avx512(metric, rgb, registered, &mut cloud.points) };
+            return;
+        }
+        #[cfg(target_arch = "x86_64")]
+        if self.kernel.has_avx2() && w.is_multiple_of(8) {
             unsafe { self.register_frame_avx2(metric, rgb, registered, &mut cloud.points) };
             return;
         }

@@ -1,0 +1,341 @@
+//! The fused registration pass (projection, z-buffer, bilinear colour, cloud) sixteen depth
+//! pixels at a time with AVX-512 (F and BW). The arithmetic is the AVX2 pass's, operation
+//! for operation, in registers twice as wide, with mask registers instead of blends; the
+//! output is bit-identical to the portable path.
+
+use std::arch::x86_64::*;
+
+use super::Registration;
+use crate::process::pointcloud::PointXyzRgba;
+
+/// Lanes per vector.
+const LANES: usize = 16;
+
+impl Registration {
+    /// Runs the fused pass over a whole frame; see `register_and_build_cloud`.
+    ///
+    /// # Safety
+    /// The CPU must support AVX-512 F and BW. `rgb`, when given, must hold the whole RGB
+    /// image (`rgb_width · rgb_height · 3` bytes): colour taps are gathered without bounds
+    /// checks. The depth width must be a multiple of 16.
+    #[target_feature(enable = "avx512f,avx512bw")]
+    pub(super) unsafe fn register_frame_avx512(
+        &self,
+        metric: &[f32],
+        rgb: Option<&[u8]>,
+        registered: &mut [f32],
+        points: &mut [PointXyzRgba],
+    ) {
+        debug_assert!(self.depth_width.is_multiple_of(LANES));
+        let pixels = self.depth_pixels();
+        assert!(metric.len() >= pixels && points.len() >= pixels);
+        assert!(registered.len() >= self.rgb_width * self.rgb_height);
+        assert!(self.ray_x.len() >= pixels && self.ray_y.len() >= pixels);
+        if let Some(rgb) = rgb {
+            assert!(rgb.len() >= self.rgb_width * self.rgb_height * 3);
+        }
+        let c = Constants::new(self);
+        for k in (0..pixels).step_by(LANES) {
+            // SAFETY: k + 16 ≤ pixels, and every slice was checked to hold `pixels` values;
+            // z-buffer targets are RGB pixel indices inside the image (`within`); the colour
+            // taps stay inside the RGB image (see `sample_colour`), which is whole.
+            unsafe {
+                let z = _mm512_loadu_ps(metric.as_ptr().add(k));
+                let x = _mm512_loadu_ps(self.ray_x.as_ptr().add(k));
+                let y = _mm512_loadu_ps(self.ray_y.as_ptr().add(k));
+                let hit = project(&c, x, y, z);
+                let valid = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(z, c.zero);
+                keep_nearest_lanes(registered, valid & hit.on_image, hit.nearest, hit.z);
+                let colour = match rgb {
+                    Some(rgb) => sample_colour(&c, rgb, &hit, valid & hit.inside),
+                    None => _mm512_setzero_si512(),
+                };
+                let px = _mm512_mask_mul_ps(c.nan, valid, x, z);
+                let py = _mm512_mask_mul_ps(c.nan, valid, y, z);
+                let pz = _mm512_mask_mov_ps(c.nan, valid, z);
+                store_points(points.as_mut_ptr().add(k), px, py, pz, colour);
+            }
+        }
+    }
+}
+
+/// Calibration values and constants splatted into vectors once per frame.
+struct Constants {
+    r: [__m512; 9],
+    t: [__m512; 3],
+    fx: __m512,
+    fy: __m512,
+    cx: __m512,
+    cy: __m512,
+    k1: __m512,
+    k2: __m512,
+    k3: __m512,
+    p1: __m512,
+    p2: __m512,
+    zero: __m512,
+    one: __m512,
+    two: __m512,
+    nan: __m512,
+    minus_one: __m512i,
+    rgb_width: __m512i,
+    rgb_height: __m512i,
+    /// Bytes per RGB row.
+    stride: i32,
+}
+
+impl Constants {
+    #[target_feature(enable = "avx512f,avx512bw")]
+    fn new(reg: &Registration) -> Constants {
+        let s = |v: f32| _mm512_set1_ps(v);
+        Constants {
+            r: reg.r.map(s),
+            t: reg.t.map(s),
+            fx: s(reg.fx),
+            fy: s(reg.fy),
+            cx: s(reg.cx),
+            cy: s(reg.cy),
+            k1: s(reg.k1),
+            k2: s(reg.k2),
+            k3: s(reg.k3),
+            p1: s(reg.p1),
+            p2: s(reg.p2),
+            zero: s(0.0),
+            one: s(1.0),
+            two: s(2.0),
+            nan: s(f32::NAN),
+            minus_one: _mm512_set1_epi32(-1),
+            rgb_width: _mm512_set1_epi32(reg.rgb_width as i32),
+            rgb_height: _mm512_set1_epi32(reg.rgb_height as i32),
+            stride: (reg.rgb_width * 3) as i32,
+        }
+    }
+}
+
+/// Sixteen depth pixels projected into the RGB camera.
+struct Hit {
+    /// RGB pixel index (nearest centre), meaningful where `on_image`.
+    nearest: __m512i,
+    on_image: __mmask16,
+    /// Byte offset of the top-left pixel of the 2×2 colour block, meaningful where `inside`.
+    sample: __m512i,
+    inside: __mmask16,
+    /// Bilinear weights in sixteenths.
+    fx: __m512i,
+    fy: __m512i,
+    /// Depth along the RGB camera's axis.
+    z: __m512,
+}
+
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw")]
+fn project(c: &Constants, x: __m512, y: __m512, z: __m512) -> Hit {
+    let (add, mul) = (_mm512_add_ps, _mm512_mul_ps);
+    let r = &c.r;
+    let row = |a: __m512, b: __m512, d: __m512, t: __m512| {
+        add(mul(z, add(add(mul(a, x), mul(b, y)), d)), t)
+    };
+    let qx = row(r[0], r[1], r[2], c.t[0]);
+    let qy = row(r[3], r[4], r[5], c.t[1]);
+    let qz = row(r[6], r[7], r[8], c.t[2]);
+    let inv = _mm512_div_ps(c.one, qz);
+    let xn = mul(qx, inv);
+    let yn = mul(qy, inv);
+    let r2 = add(mul(xn, xn), mul(yn, yn));
+    let radial = add(c.one, mul(r2, add(c.k1, mul(r2, add(c.k2, mul(r2, c.k3))))));
+    let two_xy = mul(mul(c.two, xn), yn);
+    let xd = add(
+        add(mul(xn, radial), mul(c.p1, two_xy)),
+        mul(c.p2, add(r2, mul(mul(c.two, xn), xn))),
+    );
+    let yd = add(
+        add(mul(yn, radial), mul(c.p1, add(r2, mul(mul(c.two, yn), yn)))),
+        mul(c.p2, two_xy),
+    );
+    let u256 = to_fixed_256(add(mul(c.fx, xd), c.cx));
+    let v256 = to_fixed_256(add(mul(c.fy, yd), c.cy));
+
+    let in_front = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(qz, c.zero);
+    let within = |k: __mmask16, px: __m512i, py: __m512i, margin: i32| {
+        let w = _mm512_sub_epi32(c.rgb_width, _mm512_set1_epi32(margin));
+        let h = _mm512_sub_epi32(c.rgb_height, _mm512_set1_epi32(margin));
+        let k = _mm512_mask_cmpgt_epi32_mask(k, px, c.minus_one);
+        let k = _mm512_mask_cmpgt_epi32_mask(k, py, c.minus_one);
+        let k = _mm512_mask_cmplt_epi32_mask(k, px, w);
+        _mm512_mask_cmplt_epi32_mask(k, py, h)
+    };
+    let half = _mm512_set1_epi32(128);
+    let nu = _mm512_srai_epi32::<8>(_mm512_add_epi32(u256, half));
+    let nv = _mm512_srai_epi32::<8>(_mm512_add_epi32(v256, half));
+    let x0 = _mm512_srai_epi32::<8>(u256);
+    let y0 = _mm512_srai_epi32::<8>(v256);
+    let block = _mm512_add_epi32(_mm512_mullo_epi32(y0, c.rgb_width), x0);
+    let fifteen = _mm512_set1_epi32(15);
+    Hit {
+        nearest: _mm512_add_epi32(_mm512_mullo_epi32(nv, c.rgb_width), nu),
+        on_image: within(in_front, nu, nv, 0),
+        sample: _mm512_add_epi32(_mm512_add_epi32(block, block), block),
+        // The last column and row have no right/lower neighbour to blend with.
+        inside: within(in_front, x0, y0, 1),
+        fx: _mm512_and_si512(_mm512_srai_epi32::<4>(u256), fifteen),
+        fy: _mm512_and_si512(_mm512_srai_epi32::<4>(v256), fifteen),
+        z: qz,
+    }
+}
+
+/// `registration::to_fixed_256` on sixteen lanes (NaN lanes take the lower bound).
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw")]
+fn to_fixed_256(u: __m512) -> __m512i {
+    let scaled = _mm512_mul_ps(u, _mm512_set1_ps(256.0));
+    let bounded = _mm512_min_ps(
+        _mm512_max_ps(scaled, _mm512_set1_ps(-2_000_000.0)),
+        _mm512_set1_ps(2_000_000.0),
+    );
+    let shifted = _mm512_add_ps(bounded, _mm512_set1_ps(12_582_912.0));
+    _mm512_sub_epi32(_mm512_castps_si512(shifted), _mm512_set1_epi32(0x4B40_0000))
+}
+
+/// The z-buffer update (`keep_nearest`) for the lanes in `lanes`, in lane order.
+///
+/// # Safety
+/// Every target in `lanes` is an index into `registered`; their depths are not NaN.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn keep_nearest_lanes(
+    registered: &mut [f32],
+    lanes: __mmask16,
+    target: __m512i,
+    depth: __m512,
+) {
+    let mut targets = [0i32; LANES];
+    let mut depths = [0f32; LANES];
+    let base = registered.as_mut_ptr();
+    // SAFETY: the arrays hold sixteen lanes; the caller guarantees each selected target
+    // indexes `registered`.
+    unsafe {
+        _mm512_storeu_si512(targets.as_mut_ptr().cast(), target);
+        _mm512_storeu_ps(depths.as_mut_ptr(), depth);
+        let mut left = lanes;
+        while left != 0 {
+            let lane = left.trailing_zeros() as usize;
+            let slot = base.add(targets[lane] as usize);
+            // minss returns its second operand when the first is NaN (an empty slot), as
+            // `f32::min` does.
+            *slot = _mm_cvtss_f32(_mm_min_ss(_mm_set_ss(*slot), _mm_set_ss(depths[lane])));
+            left &= left - 1;
+        }
+    }
+}
+
+/// Bilinear colour of sixteen pixels, RGBA with alpha 255, zero in lanes not in `want`.
+///
+/// Each pixel's top pair of taps is one eight-byte gather (the pixel and its right
+/// neighbour, with two bytes of the next pixel that a following row guarantees exist); the
+/// bottom pair starts two bytes early (a preceding row exists) and shifts them out, so the
+/// image's last block ends its read at the image's last byte.
+///
+/// # Safety
+/// `rgb` holds the whole RGB image and `want` is set only where `hit.inside` is.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn sample_colour(c: &Constants, rgb: &[u8], hit: &Hit, want: __mmask16) -> __m512i {
+    let base = rgb.as_ptr().cast::<i64>();
+    let (first, last) = (
+        _mm512_castsi512_si256(hit.sample),
+        _mm512_extracti64x4_epi64::<1>(hit.sample),
+    );
+    let (want_first, want_last) = (want as u8, (want >> 8) as u8);
+    let below = _mm256_set1_epi32(c.stride - 2);
+    let zero = _mm512_setzero_si512();
+    // SAFETY: for lanes in `want`, the 2×2 block lies inside the image (x0 < width − 1,
+    // y0 < height − 1), so each eight-byte read covers bytes of the image only; other lanes
+    // are masked and read nothing.
+    let (top, bottom) = unsafe {
+        let gather = |at: __m256i, k: __mmask8| _mm512_mask_i32gather_epi64::<1>(zero, k, at, base);
+        (
+            [gather(first, want_first), gather(last, want_last)],
+            [
+                _mm512_srli_epi64::<16>(gather(_mm256_add_epi32(first, below), want_first)),
+                _mm512_srli_epi64::<16>(gather(_mm256_add_epi32(last, below), want_last)),
+            ],
+        )
+    };
+    // Low 32 bits of each 64-bit lane of the two halves, in pixel order.
+    let even_dwords = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+    let low_halves = |pair: [__m512i; 2]| _mm512_permutex2var_epi32(pair[0], even_dwords, pair[1]);
+    let second = |pair: [__m512i; 2]| pair.map(|p| _mm512_srli_epi64::<24>(p));
+    let (top_left, top_right) = (low_halves(top), low_halves(second(top)));
+    let (bottom_left, bottom_right) = (low_halves(bottom), low_halves(second(bottom)));
+
+    let sixteen = _mm512_set1_epi32(16);
+    let (fx, fy) = (hit.fx, hit.fy);
+    let (gx, gy) = (_mm512_sub_epi32(sixteen, fx), _mm512_sub_epi32(sixteen, fy));
+    // Products of values ≤ 16 fit the low 16 bits; copied into both halves of each lane so
+    // one 16-bit multiply weighs red and blue (or green and the spare byte) together.
+    let weight = |a: __m512i, b: __m512i| {
+        let w = _mm512_mullo_epi16(a, b);
+        _mm512_or_si512(w, _mm512_slli_epi32::<16>(w))
+    };
+    let taps = [
+        (top_left, weight(gx, gy)),
+        (top_right, weight(fx, gy)),
+        (bottom_left, weight(gx, fy)),
+        (bottom_right, weight(fx, fy)),
+    ];
+    let low_bytes = _mm512_set1_epi32(0x00FF_00FF);
+    let rounding = _mm512_set1_epi32(0x0080_0080);
+    let (mut red_blue, mut green) = (rounding, rounding);
+    for (tap, w) in taps {
+        // Sums stay below 2¹⁶ per 16-bit lane: the weights add up to 256.
+        let rb = _mm512_and_si512(tap, low_bytes);
+        let g = _mm512_and_si512(_mm512_srli_epi32::<8>(tap), low_bytes);
+        red_blue = _mm512_add_epi16(red_blue, _mm512_mullo_epi16(rb, w));
+        green = _mm512_add_epi16(green, _mm512_mullo_epi16(g, w));
+    }
+    let rgba = _mm512_or_si512(
+        _mm512_or_si512(
+            _mm512_srli_epi16::<8>(red_blue),
+            _mm512_and_si512(green, _mm512_set1_epi32(0xFF00)),
+        ),
+        _mm512_set1_epi32(0xFF00_0000_u32 as i32),
+    );
+    _mm512_maskz_mov_epi32(want, rgba)
+}
+
+/// Writes sixteen points (x, y, z, rgba columns) as 16-byte records.
+///
+/// # Safety
+/// `out` points at sixteen writable `PointXyzRgba`.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn store_points(out: *mut PointXyzRgba, x: __m512, y: __m512, z: __m512, rgba: __m512i) {
+    let c = _mm512_castsi512_ps(rgba);
+    let xy_lo = _mm512_unpacklo_ps(x, y);
+    let xy_hi = _mm512_unpackhi_ps(x, y);
+    let zc_lo = _mm512_unpacklo_ps(z, c);
+    let zc_hi = _mm512_unpackhi_ps(z, c);
+    // 128-bit lane j of p_i holds point 4j + i.
+    let p0 = _mm512_shuffle_ps::<0x44>(xy_lo, zc_lo);
+    let p1 = _mm512_shuffle_ps::<0xEE>(xy_lo, zc_lo);
+    let p2 = _mm512_shuffle_ps::<0x44>(xy_hi, zc_hi);
+    let p3 = _mm512_shuffle_ps::<0xEE>(xy_hi, zc_hi);
+    let p01_low = _mm512_shuffle_f32x4::<0x44>(p0, p1);
+    let p01_high = _mm512_shuffle_f32x4::<0xEE>(p0, p1);
+    let p23_low = _mm512_shuffle_f32x4::<0x44>(p2, p3);
+    let p23_high = _mm512_shuffle_f32x4::<0xEE>(p2, p3);
+    let out = out.cast::<f32>();
+    // SAFETY: the caller guarantees sixteen points (64 floats) are writable at `out`;
+    // `PointXyzRgba` is `repr(C)` x, y, z, rgba with no padding.
+    unsafe {
+        _mm512_storeu_ps(out, _mm512_shuffle_f32x4::<0x88>(p01_low, p23_low));
+        _mm512_storeu_ps(out.add(16), _mm512_shuffle_f32x4::<0xDD>(p01_low, p23_low));
+        _mm512_storeu_ps(
+            out.add(32),
+            _mm512_shuffle_f32x4::<0x88>(p01_high, p23_high),
+        );
+        _mm512_storeu_ps(
+            out.add(48),
+            _mm512_shuffle_f32x4::<0xDD>(p01_high, p23_high),
+        );
+    }
+}
