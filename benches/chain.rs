@@ -6,5 +6,10 @@ fn main() {
         .and_then(|v| v.parse().ok())
         .unwrap_or(300);
     println!("# cargo bench: 640x480, one thread, {iterations} runs per stage");
-    kinectd::bench::run(iterations, None, |t| println!("{}", t.result_line()));
+    let kernel = kinectd::process::kernel::Kernel::detect();
+    println!("# per-pixel kernels: {}", kernel.name());
+    kinectd::bench::run(iterations, None, kernel, |t| {
+        println!("{}", t.result_line())
+    })
+    .expect("the detected kernel runs here");
 }

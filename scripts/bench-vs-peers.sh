@@ -1,9 +1,18 @@
 #!/usr/bin/env bash
-# Runs kinectd's per-stage benchmarks and OpenCV's (the peer scripts in ../shared/peers) in the
-# same run on the same machine, one thread each, and prints the ratio per stage.
+# Runs kinectd's per-stage benchmarks, OpenCV's (the peer scripts in ../shared/peers) and
+# libfreenect's conversions in the same run on the same machine, one thread each, and prints
+# the ratios.
 #
-#   scripts/bench-vs-peers.sh            # needs python3 + pip (installs numpy, opencv-python-headless)
+#   scripts/bench-vs-peers.sh            # needs python3 + pip (installs numpy, opencv-python-headless),
+#                                        # gcc, libfreenect-dev and perf for the libfreenect part
 #   KINECTD_PEERS=/path/to/peers scripts/bench-vs-peers.sh
+#
+# libfreenect (Debian's 0.5.3, unmodified) runs on kinectd's libusb stand-in (usbshim), fed a
+# real depth frame and a real Bayer mosaic from tests/data. Its conversions are not exported,
+# so their cost is the difference in CPU time (perf task-clock) between a run asking for
+# registered depth + demosaiced RGB (unpack, mm, registration, demosaic) and one asking for
+# packed depth + Bayer (no conversion), each at 30 and 150 frames so start-up cancels;
+# median of three.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 peers=${KINECTD_PEERS:-../shared/peers}
@@ -18,7 +27,26 @@ cargo build --release --quiet
 target/release/kinectd bench --iterations "${ITERATIONS:-1000}" | tee "$out/kinectd.txt"
 OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 python3 "$peers/bench_opencv.py" 1 | tee "$out/opencv.txt"
 
-python3 - "$out/kinectd.txt" "$out/opencv.txt" <<'PY'
+# libfreenect's whole chain, ms per frame (empty if libfreenect-dev or perf is missing).
+libfreenect_chain() {
+    command -v perf >/dev/null && [ -f /usr/include/libfreenect.h ] || return 0
+    cargo build --release --quiet --manifest-path usbshim/Cargo.toml
+    gcc -O2 -o "$out/lf_harness" usbshim/tests/lf_harness.c -lfreenect
+    cpu_ms() { # mode frames → CPU ms of one run
+        KINECTD_SHIM_DEPTH_FILES=$PWD/tests/data/openiss-d-1513096835.219278-2320228015.pgm \
+        KINECTD_SHIM_BAYER_FILE=$PWD/tests/data/libfreenect-2010-bayer-grbg-640x480.raw \
+        LD_PRELOAD=$PWD/usbshim/target/release/libkinectd_usbshim.so \
+            perf stat -x, -e task-clock "$out/lf_harness" - "$2" "$1" camera 2>&1 >/dev/null |
+            awk -F, '/task-clock/ {print $1}'
+    }
+    for _ in 1 2 3; do
+        echo "$(cpu_ms packed 30) $(cpu_ms packed 150) $(cpu_ms chain 30) $(cpu_ms chain 150)"
+    done | awk '{print ((($4 - $3) - ($2 - $1)) / 120)}' | sort -g | sed -n 2p
+}
+echo "libfreenect 0.5.3 on the libusb stand-in (about 40 s)..."
+lf_ms=$(libfreenect_chain)
+
+python3 - "$out/kinectd.txt" "$out/opencv.txt" "${lf_ms:-}" <<'PY'
 import re, sys
 def medians(path):
     m = {}
@@ -45,6 +73,11 @@ steps = ["cv2.LUT u16 raw -> f32 m (65536-entry) [1t]", "cv2.cvtColor BayerGRBG2
 if chain in k and all(s in cv for s in steps):
     total = sum(cv[s] for s in steps)
     print(f"{'whole chain vs OpenCV LUT+demosaic+register+depthTo3d':<48} {k[chain]:9.3f}   {total:9.3f}   {total/k[chain]:6.2f}x")
-    print(f"(libfreenect 0.5.3, unpack+mm+registration+demosaic, from ../shared/peers/README.md: 1.62 ms; "
-          f"ratio {1.62/k[chain]:.2f}x, not measured in this run)")
+if chain in k and len(sys.argv) > 3 and sys.argv[3]:
+    lf = float(sys.argv[3])
+    print(f"{'whole chain vs libfreenect 0.5.3 (registered+RGB)':<48} {k[chain]:9.3f}   {lf:9.3f}   {lf/k[chain]:6.2f}x")
+    print("(libfreenect's chain: unpack, mm, table registration, demosaic; kinectd's also undistorts")
+    print(" exactly, colours every depth pixel and builds the cloud)")
+elif chain in k:
+    print("(libfreenect not timed: needs gcc, libfreenect-dev and perf)")
 PY

@@ -12,10 +12,10 @@ use std::time::Instant;
 use crate::calib::KinectCalibration;
 use crate::frame::{DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoMode};
 use crate::process::chain::Chain;
-use crate::process::demosaic::{demosaic_grbg, DemosaicMethod};
+use crate::process::demosaic::{demosaic_grbg, demosaic_grbg_with, DemosaicMethod};
 use crate::process::kernel::Kernel;
 use crate::process::pointcloud::{organized_cloud, PointCloud};
-use crate::process::raw::{pack_11bit, unpack_11bit, unpack_11bit_lookup};
+use crate::process::raw::{pack_11bit, unpack_11bit, unpack_11bit_lookup_with};
 use crate::process::registration::{Registration, Rgba};
 use crate::sim::render::Renderer;
 use crate::sim::scene::Scene;
@@ -80,13 +80,18 @@ fn selected_then(
     selected(name).then(|| time_stage(name, iterations, f))
 }
 
-/// Runs every stage (or those whose name contains `only`) `iterations` times and reports
-/// each through `report` as it finishes.
+/// Runs every stage (or those whose name contains `only`) `iterations` times with `kernel`'s
+/// per-pixel loops and reports each through `report` as it finishes. `None` if the CPU cannot
+/// run `kernel`.
 pub fn run(
     iterations: usize,
     only: Option<&str>,
+    kernel: Kernel,
     mut report: impl FnMut(&StageTiming),
-) -> Vec<StageTiming> {
+) -> Option<Vec<StageTiming>> {
+    if !kernel.is_available() {
+        return None;
+    }
     let iterations = iterations.max(5);
     let scene = Scene::parse(Path::new("config/scenes/desk.toml"), BENCH_SCENE)
         .expect("the bundled bench scene is valid");
@@ -108,7 +113,9 @@ pub fn run(
         .depth_model
         .lut(calib.depth_range)
         .expect("valid model");
-    let reg = Registration::new(&calib);
+    let reg = Registration::new(&calib)
+        .with_kernel(kernel)
+        .expect("checked above");
     let mut proj = reg.row_projection();
     // Every stage's input exists before any is timed, so stages can be run on their own.
     unpack_11bit(&packed, &mut raw).expect("sizes match");
@@ -140,12 +147,10 @@ pub fn run(
             lut.apply(black_box(&raw), &mut metric);
         },
     ));
-    let unpack_name = format!(
-        "kinectd unpack + metres, one pass ({})",
-        Kernel::detect().name()
-    );
+    let unpack_name = format!("kinectd unpack + metres, one pass ({})", kernel.name());
     record(selected_then(&selected, &unpack_name, iterations, || {
-        unpack_11bit_lookup(black_box(&packed), lut.table(), &mut metric).expect("sizes match");
+        unpack_11bit_lookup_with(kernel, black_box(&packed), lut.table(), &mut metric)
+            .expect("sizes match");
     }));
     for (name, method) in [
         ("kinectd demosaic GRBG bilinear", DemosaicMethod::Bilinear),
@@ -155,7 +160,7 @@ pub fn run(
         ),
     ] {
         record(selected_then(&selected, name, iterations, || {
-            demosaic_grbg(black_box(&frame.bayer), 640, 480, method, &mut rgb)
+            demosaic_grbg_with(black_box(&frame.bayer), 640, 480, method, kernel, &mut rgb)
                 .expect("sizes match");
         }));
     }
@@ -226,7 +231,7 @@ pub fn run(
             DemosaicMethod::MalvarHeCutler,
         ),
     ] {
-        let mut chain = Chain::new(&calib, method).expect("valid calibration");
+        let mut chain = Chain::with_kernel(&calib, method, kernel).expect("valid calibration");
         record(selected_then(&selected, name, iterations, || {
             let out = chain
                 .process(black_box(&depth), Some(&video))
@@ -259,5 +264,5 @@ pub fn run(
             }
         },
     ));
-    results
+    Some(results)
 }

@@ -380,6 +380,28 @@ struct BenchArgs {
     /// Only the stages whose name contains this text (e.g. "chain", "demosaic").
     #[arg(long, value_name = "TEXT")]
     only: Option<String>,
+    /// Per-pixel kernels to time: the portable code, AVX2 or AVX-512 (all give the same
+    /// results). The fastest this CPU runs unless told.
+    #[arg(long, value_name = "KERNEL")]
+    kernel: Option<KernelArg>,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum KernelArg {
+    Portable,
+    Avx2,
+    Avx512,
+}
+
+impl From<KernelArg> for kinectd::process::kernel::Kernel {
+    fn from(k: KernelArg) -> Self {
+        use kinectd::process::kernel::Kernel;
+        match k {
+            KernelArg::Portable => Kernel::Portable,
+            KernelArg::Avx2 => Kernel::Avx2,
+            KernelArg::Avx512 => Kernel::Avx512,
+        }
+    }
 }
 
 fn main() -> ExitCode {
@@ -1030,13 +1052,20 @@ fn head(index: usize, tilt: Option<f64>, led: Option<kinectd::usb::motor::LedMod
 }
 
 fn bench(args: BenchArgs) -> CliResult {
+    use kinectd::process::kernel::Kernel;
+    let kernel = args.kernel.map_or_else(Kernel::detect, Kernel::from);
     println!(
-        "# kinectd {} bench: 640x480, one thread, {} runs per stage",
+        "# kinectd {} bench: 640x480, one thread, {} runs per stage, {} kernels",
         env!("CARGO_PKG_VERSION"),
-        args.iterations
+        args.iterations,
+        kernel.name()
     );
-    kinectd::bench::run(args.iterations, args.only.as_deref(), |t| {
+    let ran = kinectd::bench::run(args.iterations, args.only.as_deref(), kernel, |t| {
         println!("{}", t.result_line())
     });
+    if ran.is_none() {
+        eprintln!("kinectd: this CPU cannot run the {} kernels", kernel.name());
+        return Ok(ExitCode::from(2));
+    }
     Ok(ExitCode::SUCCESS)
 }

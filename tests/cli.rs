@@ -312,3 +312,31 @@ fn a_fakenect_folder_with_an_empty_index_says_the_recording_was_cut_off() {
         "{t}"
     );
 }
+
+#[test]
+fn bench_times_the_chain_with_the_kernels_asked_for() {
+    let out = kinectd(&[
+        "bench",
+        "--iterations",
+        "5",
+        "--only",
+        "unpack + metres",
+        "--kernel",
+        "portable",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("portable kernels"), "{stdout}");
+    let line = stdout
+        .lines()
+        .find(|l| l.starts_with("RESULT kinectd unpack + metres, one pass (portable)"))
+        .unwrap_or_else(|| panic!("no result line in {stdout}"));
+    let median: f64 = line
+        .split_whitespace()
+        .skip_while(|w| *w != "median")
+        .nth(1)
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(median > 0.0 && median < 1000.0, "{line}");
+}

@@ -8,6 +8,8 @@ use std::path::Path;
 
 use kinectd::calib::camera::Distortion;
 use kinectd::calib::KinectCalibration;
+use kinectd::frame::{DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoMode};
+use kinectd::process::chain::Chain;
 use kinectd::process::demosaic::DemosaicMethod;
 use kinectd::process::kernel::Kernel;
 use kinectd::process::pointcloud::PointCloud;
@@ -243,6 +245,68 @@ fn unpacking_short_streams_uses_the_vector_path_only_where_it_may_read() {
         unpack_11bit_lookup_with(Kernel::Avx2, &packed, lut.table(), &mut out).unwrap();
         for (r, z) in raw.iter().zip(&out) {
             assert_eq!(z.to_bits(), lut.metres(*r).to_bits(), "{groups} groups");
+        }
+    }
+}
+
+/// Every product of one chain pass, as bytes.
+fn chain_products(kernel: Kernel, depth: &RawDepthFrame, video: &RawVideoFrame) -> Vec<Vec<u8>> {
+    let calib = KinectCalibration::kinect_v1_default();
+    let mut chain = Chain::with_kernel(&calib, DemosaicMethod::Bilinear, kernel).unwrap();
+    let out = chain.process(depth, Some(video)).unwrap();
+    let floats = |v: &[f32]| v.iter().flat_map(|z| z.to_bits().to_le_bytes()).collect();
+    vec![
+        floats(&out.metric_depth.metres),
+        floats(&out.registered_depth.metres),
+        out.rgb.unwrap().data.clone(),
+        out.cloud
+            .points
+            .iter()
+            .flat_map(|p| {
+                let mut b = floats(&[p.x, p.y, p.z]);
+                b.extend_from_slice(&p.rgba);
+                b
+            })
+            .collect(),
+    ]
+}
+
+#[test]
+fn the_whole_chain_gives_the_same_products_with_every_kernel() {
+    let calib = KinectCalibration::kinect_v1_default();
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes/desk.toml");
+    let frame = Renderer::new(&Scene::load(&path).unwrap(), &calib)
+        .unwrap()
+        .render(3);
+    let mut packed = vec![0; DepthMode::DEFAULT.frame_bytes()];
+    kinectd::process::raw::pack_11bit(&frame.raw_depth, &mut packed).unwrap();
+    let info = FrameInfo {
+        device_timestamp: 0,
+        sequence: 0,
+        host_monotonic: std::time::Duration::ZERO,
+        host_wall: std::time::SystemTime::UNIX_EPOCH,
+        host_estimate: None,
+        source: SourceId::new("kernels"),
+    };
+    let depth = RawDepthFrame {
+        mode: DepthMode::DEFAULT,
+        payload: packed,
+        info: info.clone(),
+    };
+    let video = RawVideoFrame {
+        mode: VideoMode::DEFAULT,
+        payload: frame.bayer.clone(),
+        info,
+    };
+    let portable = chain_products(Kernel::Portable, &depth, &video);
+    for kernel in vector_kernels_here() {
+        let vector = chain_products(kernel, &depth, &video);
+        for (name, (a, b)) in ["metric depth", "registered depth", "rgb", "cloud"]
+            .iter()
+            .zip(portable.iter().zip(&vector))
+        {
+            let first = a.iter().zip(b).position(|(x, y)| x != y);
+            assert_eq!(first, None, "{kernel:?}: {name} differs at byte");
         }
     }
 }

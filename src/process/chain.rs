@@ -9,8 +9,9 @@ use crate::calib::depth_model::{DepthLut, DepthModelError};
 use crate::calib::KinectCalibration;
 use crate::frame::{Capture, DepthFormat, RawDepthFrame, RawVideoFrame, Resolution, VideoFormat};
 use crate::pool::Pool;
-use crate::process::demosaic::{demosaic_grbg, DemosaicError, DemosaicMethod};
+use crate::process::demosaic::{demosaic_grbg_with, DemosaicError, DemosaicMethod};
 use crate::process::image::{DepthImage, RgbImage};
+use crate::process::kernel::Kernel;
 use crate::process::pointcloud::PointCloud;
 use crate::process::raw::{self, RawFormatError};
 use crate::process::registration::{Registration, RowProjection};
@@ -35,6 +36,8 @@ pub enum ProcessError {
     NotColour { format: VideoFormat },
     #[error("10-bit depth has no calibrated disparity model; use the 11-bit mode")]
     TenBitDepth,
+    #[error("this CPU cannot run the {} kernels", kernel.name())]
+    KernelUnavailable { kernel: Kernel },
 }
 
 /// What one pass of the chain produced.
@@ -48,6 +51,7 @@ pub struct ChainOutput {
 
 /// The processing chain for one calibration.
 pub struct Chain {
+    kernel: Kernel,
     lut: DepthLut,
     registration: Registration,
     demosaic: DemosaicMethod,
@@ -63,13 +67,26 @@ pub struct Chain {
 }
 
 impl Chain {
+    /// The chain for `calib`, running the fastest kernels the CPU has.
     pub fn new(calib: &KinectCalibration, demosaic: DemosaicMethod) -> Result<Chain, ProcessError> {
+        Chain::with_kernel(calib, demosaic, Kernel::detect())
+    }
+
+    /// The chain with chosen per-pixel kernels (the products are the same whichever runs).
+    pub fn with_kernel(
+        calib: &KinectCalibration,
+        demosaic: DemosaicMethod,
+        kernel: Kernel,
+    ) -> Result<Chain, ProcessError> {
         let lut = calib.depth_model.lut(calib.depth_range)?;
-        let registration = Registration::new(calib);
+        let registration = Registration::new(calib)
+            .with_kernel(kernel)
+            .ok_or(ProcessError::KernelUnavailable { kernel })?;
         let projection = registration.row_projection();
         let (dw, dh) = (registration.depth_width, registration.depth_height);
         let (rw, rh) = (registration.rgb_width, registration.rgb_height);
         Ok(Chain {
+            kernel,
             lut,
             registration,
             demosaic,
@@ -88,6 +105,11 @@ impl Chain {
             rgb: Pool::new(move || RgbImage::new(rw, rh)),
             cloud: Pool::new(move || PointCloud::organized(dw, dh)),
         })
+    }
+
+    /// The per-pixel kernels this chain runs.
+    pub fn kernel(&self) -> Kernel {
+        self.kernel
     }
 
     pub fn registration(&self) -> &Registration {
@@ -137,13 +159,16 @@ impl Chain {
             Some(frame) => Some(self.colour_image(frame)?),
             None => None,
         };
-        let (lut, raw) = (&self.lut, &mut self.raw);
+        let (kernel, lut, raw) = (self.kernel, &self.lut, &mut self.raw);
         let format = depth.mode.format;
         let metric = self.metric.fill(|m: &mut DepthImage| {
             match format {
-                DepthFormat::Packed11 => {
-                    raw::unpack_11bit_lookup(&depth.payload, lut.table(), &mut m.metres)
-                }
+                DepthFormat::Packed11 => raw::unpack_11bit_lookup_with(
+                    kernel,
+                    &depth.payload,
+                    lut.table(),
+                    &mut m.metres,
+                ),
                 DepthFormat::Unpacked11 => raw::read_unpacked_le(&depth.payload, raw).map(|()| {
                     lut.apply(raw, &mut m.metres);
                 }),
@@ -203,7 +228,7 @@ impl Chain {
             self.rgb_resolution.width as usize,
             self.rgb_resolution.height as usize,
         );
-        let method = self.demosaic;
+        let (method, kernel) = (self.demosaic, self.kernel);
         let format = frame.mode.format;
         let expected = format.frame_bytes(frame.mode.resolution);
         if frame.payload.len() != expected {
@@ -215,7 +240,8 @@ impl Chain {
         }
         self.rgb.fill(|img: &mut RgbImage| match format {
             VideoFormat::BayerGrbg => {
-                demosaic_grbg(&frame.payload, w, h, method, &mut img.data).map_err(Into::into)
+                demosaic_grbg_with(&frame.payload, w, h, method, kernel, &mut img.data)
+                    .map_err(Into::into)
             }
             VideoFormat::Rgb8 => {
                 img.data.copy_from_slice(&frame.payload);

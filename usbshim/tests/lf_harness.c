@@ -1,8 +1,11 @@
 /* Runs Debian's unmodified libfreenect against whatever libusb-1.0 the process gets (under
  * LD_PRELOAD, kinectd's stand-in) and captures what libfreenect delivers.
- * Usage: lf_harness OUTDIR FRAMES [11bit|mm|registered|rgb] [camera]
+ * Usage: lf_harness OUTDIR FRAMES [11bit|mm|registered|rgb|packed|chain] [camera]
  * ("rgb": 11-bit depth and libfreenect's demosaiced RGB, saved as rgb-N.raw)
+ * ("packed": packed 11-bit depth and Bayer, no conversion at all; "chain": registered depth
+ *  and demosaiced RGB, every conversion libfreenect has; both for timing)
  * ("camera": open the camera alone, no motor commands)
+ * OUTDIR "-" saves nothing (for timing: only libfreenect's own work differs between modes).
  * Writes OUTDIR/depth-N.raw (640x480 unpacked 11-bit, host-order u16), OUTDIR/bayer-N.raw
  * (640x480 GRBG), and prints device count, tilt state and frame counts. */
 #include <libfreenect.h>
@@ -13,6 +16,7 @@ static int depth_count, video_count, want;
 static const char *outdir;
 
 static void save(const char *kind, int index, uint32_t ts, const void *data, size_t size) {
+    if (outdir[0] == '-' && outdir[1] == 0) return;
     char path[1024];
     snprintf(path, sizeof path, "%s/%s-%d.raw", outdir, kind, index);
     FILE *f = fopen(path, "wb");
@@ -24,9 +28,12 @@ static void save(const char *kind, int index, uint32_t ts, const void *data, siz
     printf("%s %d ts %u\n", kind, index, ts);
 }
 
+static int packed_depth;
+
 static void depth_cb(freenect_device *dev, void *depth, uint32_t ts) {
     (void)dev;
-    if (depth_count < want) save("depth", depth_count++, ts, depth, 640 * 480 * 2);
+    if (depth_count < want)
+        save("depth", depth_count++, ts, depth, packed_depth ? 640 * 480 * 11 / 8 : 640 * 480 * 2);
 }
 
 static int rgb_video;
@@ -48,7 +55,10 @@ int main(int argc, char **argv) {
     freenect_depth_format format = FREENECT_DEPTH_11BIT;
     if (argc > 3 && argv[3][0] == 'm') format = FREENECT_DEPTH_MM;
     if (argc > 3 && argv[3][0] == 'r' && argv[3][1] == 'e') format = FREENECT_DEPTH_REGISTERED;
-    rgb_video = argc > 3 && argv[3][0] == 'r' && argv[3][1] == 'g';
+    if (argc > 3 && argv[3][0] == 'c') format = FREENECT_DEPTH_REGISTERED;
+    packed_depth = argc > 3 && argv[3][0] == 'p';
+    if (packed_depth) format = FREENECT_DEPTH_11BIT_PACKED;
+    rgb_video = argc > 3 && ((argv[3][0] == 'r' && argv[3][1] == 'g') || argv[3][0] == 'c');
     freenect_context *ctx;
     if (freenect_init(&ctx, NULL) < 0) return 2;
     freenect_set_log_level(ctx, FREENECT_LOG_WARNING);

@@ -1,5 +1,5 @@
-//! Bilinear GRBG demosaicing of interior rows, sixteen pixels at a time with AVX2, straight
-//! from the mosaic into interleaved RGB. The integer formulas are those of `Bilinear::row`
+//! Bilinear GRBG demosaicing, sixteen pixels at a time with AVX2, straight from the mosaic
+//! into interleaved RGB. The integer formulas are those of `Bilinear::row`
 //! and `RowResponses::interleave`, so the bytes are the same.
 
 use std::arch::x86_64::*;
@@ -21,8 +21,10 @@ const fn interleave_masks() -> [[[u8; 16]; 3]; 3] {
     masks
 }
 
-/// Writes RGB for columns `2..width-2` of an interior row of a GRBG mosaic. `red_row` is a
-/// G R G R… row (its even columns are green), otherwise B G B G….
+/// Writes RGB for columns `1..width-1` of a row of a GRBG mosaic, given the rows above and
+/// below it (mirrored by the caller at the top and bottom). `red_row` is a G R G R… row (its
+/// even columns are green), otherwise B G B G…. The first and last columns, whose
+/// neighbours are mirrored sideways, are the caller's.
 ///
 /// # Safety
 /// The CPU must support AVX2.
@@ -36,14 +38,15 @@ pub(super) unsafe fn bilinear_row(
 ) {
     let w = centre.len();
     assert!(up.len() == w && down.len() == w && out.len() == 3 * w && w >= 4);
+    out[3..6].copy_from_slice(&pixel(up, centre, down, 1, red_row));
     let mut x = 2;
-    // A block reads columns x−1 ..= x+16 and writes x .. x+16, all before the right border.
+    // A block reads columns x−1 ..= x+16 and writes x .. x+16, all before the last column.
     while x + BLOCK + 2 <= w {
         // SAFETY: as above, every read and write is inside the rows (x ≥ 2, x + 18 ≤ w).
         unsafe { block(up, centre, down, x, red_row, out) };
         x += BLOCK;
     }
-    for x in x..w - 2 {
+    for x in x..w - 1 {
         out[3 * x..3 * x + 3].copy_from_slice(&pixel(up, centre, down, x, red_row));
     }
 }
@@ -110,7 +113,7 @@ unsafe fn block(up: &[u8], centre: &[u8], down: &[u8], x: usize, red_row: bool, 
     }
 }
 
-/// One interior pixel, for the columns after the last whole block.
+/// One pixel with all eight neighbours in the given rows, outside whole blocks.
 fn pixel(up: &[u8], centre: &[u8], down: &[u8], x: usize, red_row: bool) -> [u8; 3] {
     let p = |row: &[u8], i: usize| u16::from(row[i]);
     let (h, v) = (p(centre, x - 1) + p(centre, x + 1), p(up, x) + p(down, x));

@@ -119,10 +119,16 @@ trait Filter {
     fn apply<F: Fn(isize, isize) -> i32>(p: &F, s: Site) -> [u8; 3];
     /// `rows` are the five rows centred on the one being demosaiced.
     fn row(rows: &[&[u8]; 5], out: &mut RowResponses);
-    /// Writes RGB for columns `2..width-2` of an interior row straight from the mosaic with
-    /// `kernel`'s vector code, if the method has such code; `false` if it has not.
-    fn row_rgb_simd(kernel: Kernel, rows: &[&[u8]; 5], red_row: bool, out: &mut [u8]) -> bool {
-        let _ = (kernel, rows, red_row, out);
+    /// Demosaics the whole mosaic with `kernel`'s vector code, if the method has such code
+    /// for this CPU; `false` if it has not (nothing is written then).
+    fn frame_simd(
+        kernel: Kernel,
+        bayer: &[u8],
+        width: usize,
+        height: usize,
+        out: &mut [u8],
+    ) -> bool {
+        let _ = (kernel, bayer, width, height, out);
         false
     }
 }
@@ -131,6 +137,9 @@ struct Bilinear;
 struct MalvarHeCutler;
 
 fn run<K: Filter>(bayer: &[u8], width: usize, height: usize, kernel: Kernel, out: &mut [u8]) {
+    if K::frame_simd(kernel, bayer, width, height, out) {
+        return;
+    }
     let border = 2;
     let at_border = |x: usize, y: usize, row_out: &mut [u8]| {
         let px = K::apply(
@@ -155,10 +164,8 @@ fn run<K: Filter>(bayer: &[u8], width: usize, height: usize, kernel: Kernel, out
             &bayer[(y + 1) * width..(y + 2) * width],
             &bayer[(y + 2) * width..(y + 3) * width],
         ];
-        if !K::row_rgb_simd(kernel, &rows, y % 2 == 0, row_out) {
-            K::row(&rows, &mut scratch);
-            scratch.interleave(rows[2], y % 2 == 0, border, row_out);
-        }
+        K::row(&rows, &mut scratch);
+        scratch.interleave(rows[2], y % 2 == 0, border, row_out);
         for x in (0..border).chain(width - border..width) {
             at_border(x, y, row_out);
         }
@@ -261,13 +268,31 @@ impl Filter for Bilinear {
         [r as u8, g as u8, b as u8]
     }
 
-    fn row_rgb_simd(kernel: Kernel, rows: &[&[u8]; 5], red_row: bool, out: &mut [u8]) -> bool {
+    fn frame_simd(
+        kernel: Kernel,
+        bayer: &[u8],
+        width: usize,
+        height: usize,
+        out: &mut [u8],
+    ) -> bool {
         #[cfg(target_arch = "x86_64")]
         if kernel.has_avx2() {
-            // SAFETY: `has_avx2` checked that the CPU has AVX2.
-            unsafe { avx2::bilinear_row(rows[1], rows[2], rows[3], red_row, out) };
+            let row = |r: usize| &bayer[r * width..(r + 1) * width];
+            for y in 0..height {
+                // The top and bottom rows see their neighbours mirrored, as `mirrored` does.
+                let up = reflect(y as isize - 1, height);
+                let down = reflect(y as isize + 1, height);
+                let row_out = &mut out[y * width * 3..(y + 1) * width * 3];
+                // SAFETY: `has_avx2` checked that the CPU has AVX2.
+                unsafe { avx2::bilinear_row(row(up), row(y), row(down), y % 2 == 0, row_out) };
+                for x in [0, width - 1] {
+                    let fetch = |dx, dy| mirrored(bayer, width, height, x, y, dx, dy);
+                    row_out[3 * x..3 * x + 3].copy_from_slice(&Bilinear::apply(&fetch, site(x, y)));
+                }
+            }
             return true;
         }
+        let _ = (kernel, bayer, width, height, out);
         false
     }
 
