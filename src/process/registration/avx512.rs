@@ -1,5 +1,5 @@
-//! The fused registration pass (projection, z-buffer, bilinear colour, cloud) sixteen depth
-//! pixels at a time with AVX-512 (F and BW). The arithmetic is the AVX2 pass's, operation
+//! The fused registration pass (projection, bilinear colour, cloud) sixteen depth pixels at
+//! a time with AVX-512 (F and BW), rows z-buffered from the row scratch as in the AVX2 pass. The arithmetic is the AVX2 pass's, operation
 //! for operation, in registers twice as wide, with mask registers instead of blends; the
 //! output is bit-identical to the portable path.
 
@@ -25,8 +25,11 @@ impl Registration {
         rgb: Option<&[u8]>,
         registered: &mut [f32],
         points: &mut [PointXyzRgba],
+        proj: &mut super::RowProjection,
     ) {
         debug_assert!(self.depth_width.is_multiple_of(LANES));
+        let w = self.depth_width;
+        assert!(proj.nearest.len() >= w && proj.z.len() >= w);
         let pixels = self.depth_pixels();
         assert!(metric.len() >= pixels && points.len() >= pixels);
         assert!(registered.len() >= self.rgb_width * self.rgb_height);
@@ -36,16 +39,23 @@ impl Registration {
         }
         let c = Constants::new(self);
         for k in (0..pixels).step_by(LANES) {
+            let column = k % w;
+            if column == 0 && k > 0 {
+                proj.register_row(w, registered);
+            }
             // SAFETY: k + 16 ≤ pixels, and every slice was checked to hold `pixels` values;
-            // z-buffer targets are RGB pixel indices inside the image (`within`); the colour
-            // taps stay inside the RGB image (see `sample_colour`), which is whole.
+            // column + 16 ≤ w, the row scratch's length; the colour taps stay inside the RGB
+            // image (see `sample_colour`), which is whole.
             unsafe {
                 let z = _mm512_loadu_ps(metric.as_ptr().add(k));
                 let x = _mm512_loadu_ps(self.ray_x.as_ptr().add(k));
                 let y = _mm512_loadu_ps(self.ray_y.as_ptr().add(k));
                 let hit = project(&c, x, y, z);
                 let valid = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(z, c.zero);
-                keep_nearest_lanes(registered, valid & hit.on_image, hit.nearest, hit.z);
+                let target =
+                    _mm512_mask_blend_epi32(valid & hit.on_image, c.minus_one, hit.nearest);
+                _mm512_storeu_si512(proj.nearest.as_mut_ptr().add(column).cast(), target);
+                _mm512_storeu_ps(proj.z.as_mut_ptr().add(column), hit.z);
                 let colour = match rgb {
                     Some(rgb) => sample_colour(&c, rgb, &hit, valid & hit.inside),
                     None => _mm512_setzero_si512(),
@@ -56,6 +66,7 @@ impl Registration {
                 store_points(points.as_mut_ptr().add(k), px, py, pz, colour);
             }
         }
+        proj.register_row(w, registered);
     }
 }
 
@@ -193,38 +204,6 @@ fn to_fixed_256(u: __m512) -> __m512i {
     );
     let shifted = _mm512_add_ps(bounded, _mm512_set1_ps(12_582_912.0));
     _mm512_sub_epi32(_mm512_castps_si512(shifted), _mm512_set1_epi32(0x4B40_0000))
-}
-
-/// The z-buffer update (`keep_nearest`) for the lanes in `lanes`, in lane order.
-///
-/// # Safety
-/// Every target in `lanes` is an index into `registered`; their depths are not NaN.
-#[inline]
-#[target_feature(enable = "avx512f,avx512bw")]
-unsafe fn keep_nearest_lanes(
-    registered: &mut [f32],
-    lanes: __mmask16,
-    target: __m512i,
-    depth: __m512,
-) {
-    let mut targets = [0i32; LANES];
-    let mut depths = [0f32; LANES];
-    let base = registered.as_mut_ptr();
-    // SAFETY: the arrays hold sixteen lanes; the caller guarantees each selected target
-    // indexes `registered`.
-    unsafe {
-        _mm512_storeu_si512(targets.as_mut_ptr().cast(), target);
-        _mm512_storeu_ps(depths.as_mut_ptr(), depth);
-        let mut left = lanes;
-        while left != 0 {
-            let lane = left.trailing_zeros() as usize;
-            let slot = base.add(targets[lane] as usize);
-            // minss returns its second operand when the first is NaN (an empty slot), as
-            // `f32::min` does.
-            *slot = _mm_cvtss_f32(_mm_min_ss(_mm_set_ss(*slot), _mm_set_ss(depths[lane])));
-            left &= left - 1;
-        }
-    }
 }
 
 /// Bilinear colour of sixteen pixels, RGBA with alpha 255, zero in lanes not in `want`.

@@ -238,7 +238,7 @@ impl Registration {
         // cloud was sized to the depth image just above.
         #[cfg(target_arch = "x86_64")]
         if self.kernel == Kernel::Avx512 && w.is_multiple_of(16) {
-            unsafe { self.register_frame_avx512(metric, rgb, registered, &mut cloud.points) };
+            unsafe { self.register_frame_avx512(metric, rgb, registered, &mut cloud.points, proj) };
             return;
         }
         #[cfg(target_arch = "x86_64")]
@@ -283,6 +283,15 @@ pub struct RowProjection {
 }
 
 impl RowProjection {
+    /// z-buffers the first `w` pixels of the row into the registered image.
+    fn register_row(&self, w: usize, registered: &mut [f32]) {
+        for (&j, &z) in self.nearest[..w].iter().zip(&self.z[..w]) {
+            if let Ok(j) = usize::try_from(j) {
+                keep_nearest(&mut registered[j], z);
+            }
+        }
+    }
+
     /// z-buffers pixel `k` into the registered image.
     #[inline(always)]
     fn register(&self, k: usize, registered: &mut [f32]) {
