@@ -3,7 +3,8 @@
 # Counts come from valgrind's callgrind, so they do not depend on the machine's load (this
 # workplace's clock is noisy). libfreenect is Debian's 0.5.3 running on kinectd's libusb
 # stand-in, fed a real depth frame and a real Bayer mosaic (tests/data). Each side is
-# measured at two frame counts and differenced, so start-up work cancels out.
+# measured at two frame counts and differenced, so start-up work cancels out. Valgrind's CPU
+# has no AVX-512, so kinectd runs its AVX2 kernels here (the portable ones without AVX2).
 #
 #   scripts/bench-instructions.sh      # needs valgrind, gcc, libfreenect-dev
 set -euo pipefail
