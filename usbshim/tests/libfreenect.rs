@@ -554,3 +554,66 @@ fn libfreenect_and_kinectd_bilinear_demosaic_of_a_real_mosaic_agree() {
     );
     assert!(mean < 1.0, "mean difference {mean}");
 }
+
+/// The harness's timing modes (scripts/bench-vs-peers.sh): "packed" hands over the sensor's
+/// own bit stream, "chain" registered depth and demosaiced RGB together.
+#[test]
+fn libfreenect_packed_mode_delivers_the_sensor_stream_and_chain_mode_every_conversion() {
+    let dir = tempfile::tempdir().unwrap();
+    let Some(exe) = harness(dir.path()) else {
+        return;
+    };
+    let depth = real_data("openiss-d-1513096835.219278-2320228015.pgm");
+    let run = |mode: &str, out: &Path| {
+        std::fs::create_dir_all(out).unwrap();
+        let output = Command::new(&exe)
+            .arg(out)
+            .arg("2")
+            .arg(mode)
+            .arg("camera")
+            .env("LD_PRELOAD", shim_path())
+            .env("KINECTD_SHIM_DEPTH_FILES", &depth)
+            .env(
+                "KINECTD_SHIM_BAYER_FILE",
+                real_data("libfreenect-2010-bayer-grbg-640x480.raw"),
+            )
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
+        assert!(output.status.success(), "{mode}: {stdout}");
+        assert!(
+            stdout.contains("frames depth 2 video 2"),
+            "{mode}: {stdout}"
+        );
+    };
+
+    let packed_dir = dir.path().join("packed");
+    run("packed", &packed_dir);
+    let raw = kinectd::fakenect::read_depth(&depth).unwrap().2;
+    let mut expected = vec![0u8; raw.len() / 8 * 11];
+    kinectd::process::raw::pack_11bit(&raw, &mut expected).unwrap();
+    assert_eq!(
+        std::fs::read(packed_dir.join("depth-0.raw")).unwrap(),
+        expected
+    );
+    assert_eq!(
+        std::fs::read(packed_dir.join("bayer-0.raw")).unwrap().len(),
+        640 * 480
+    );
+
+    let chain_dir = dir.path().join("chain");
+    run("chain", &chain_dir);
+    let registered = std::fs::read(chain_dir.join("depth-0.raw")).unwrap();
+    assert_eq!(registered.len(), 640 * 480 * 2);
+    // Registered depth is in millimetres: far more than 11-bit raw values reach.
+    let max_mm = registered
+        .chunks_exact(2)
+        .map(|b| u16::from_ne_bytes([b[0], b[1]]))
+        .max()
+        .unwrap();
+    assert!(max_mm > 2047, "largest registered depth {max_mm}");
+    assert_eq!(
+        std::fs::read(chain_dir.join("rgb-0.raw")).unwrap().len(),
+        640 * 480 * 3
+    );
+}
