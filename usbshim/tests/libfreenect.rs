@@ -501,6 +501,31 @@ fn on_real_kinect_frames_kinectd_matches_libfreenect_mm_and_registration() {
     }
 }
 
+/// Runs the harness (camera only) on a real depth frame and the real Bayer mosaic, writing to
+/// `out`; returns its stdout.
+fn run_on_real_frames(exe: &Path, out: &Path, frames: usize, mode: &str, depth: &Path) -> String {
+    let output = Command::new(exe)
+        .arg(out)
+        .arg(frames.to_string())
+        .arg(mode)
+        .arg("camera")
+        .env("LD_PRELOAD", shim_path())
+        .env("KINECTD_SHIM_DEPTH_FILES", depth)
+        .env(
+            "KINECTD_SHIM_BAYER_FILE",
+            real_data("libfreenect-2010-bayer-grbg-640x480.raw"),
+        )
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
+    assert!(
+        output.status.success(),
+        "{mode}: {stdout}{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    stdout
+}
+
 #[test]
 fn libfreenect_and_kinectd_bilinear_demosaic_of_a_real_mosaic_agree() {
     use kinectd::process::demosaic::{demosaic_grbg, DemosaicMethod};
@@ -509,21 +534,7 @@ fn libfreenect_and_kinectd_bilinear_demosaic_of_a_real_mosaic_agree() {
         return;
     };
     let mosaic = real_data("libfreenect-2010-bayer-grbg-640x480.raw");
-    let output = Command::new(&exe)
-        .arg(dir.path())
-        .arg("1")
-        .arg("rgb")
-        .arg("camera")
-        .env("LD_PRELOAD", shim_path())
-        .env("KINECTD_SHIM_DEPTH_FILES", real_data("nyu-raw-depth.pgm"))
-        .env("KINECTD_SHIM_BAYER_FILE", &mosaic)
-        .output()
-        .unwrap();
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
+    run_on_real_frames(&exe, dir.path(), 1, "rgb", &real_data("nyu-raw-depth.pgm"));
     let theirs = std::fs::read(dir.path().join("rgb-0.raw")).unwrap();
     let mut ours = vec![0u8; 640 * 480 * 3];
     demosaic_grbg(
@@ -566,21 +577,7 @@ fn libfreenect_packed_mode_delivers_the_sensor_stream_and_chain_mode_every_conve
     let depth = real_data("openiss-d-1513096835.219278-2320228015.pgm");
     let run = |mode: &str, out: &Path| {
         std::fs::create_dir_all(out).unwrap();
-        let output = Command::new(&exe)
-            .arg(out)
-            .arg("2")
-            .arg(mode)
-            .arg("camera")
-            .env("LD_PRELOAD", shim_path())
-            .env("KINECTD_SHIM_DEPTH_FILES", &depth)
-            .env(
-                "KINECTD_SHIM_BAYER_FILE",
-                real_data("libfreenect-2010-bayer-grbg-640x480.raw"),
-            )
-            .output()
-            .unwrap();
-        let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
-        assert!(output.status.success(), "{mode}: {stdout}");
+        let stdout = run_on_real_frames(&exe, out, 2, mode, &depth);
         assert!(
             stdout.contains("frames depth 2 video 2"),
             "{mode}: {stdout}"
