@@ -84,18 +84,9 @@ pub fn unpack_11bit_map<T>(
     Ok(())
 }
 
-/// Unpacks an 11-bit stream and looks every value up in `table` (raw → metres), with the
-/// fastest kernel the CPU runs.
-pub fn unpack_11bit_lookup(
-    packed: &[u8],
-    table: &[f32; 2048],
-    out: &mut [f32],
-) -> Result<(), RawFormatError> {
-    unpack_11bit_lookup_with(Kernel::detect(), packed, table, out)
-}
-
-/// [`unpack_11bit_lookup`] with a chosen kernel (same results; for tests and benchmarks). A
-/// kernel the CPU cannot run falls back to the portable one.
+/// Unpacks an 11-bit stream and looks every value up in `table` (raw → metres) with
+/// `kernel`'s loops (every kernel gives the same values); a kernel the CPU cannot run falls
+/// back to the portable one.
 pub fn unpack_11bit_lookup_with(
     kernel: Kernel,
     packed: &[u8],

@@ -5,7 +5,10 @@
 //! the RGB camera's distortion and intrinsics. From that one mapping:
 //! - [`Registration::register_depth`] writes depth into the RGB pixel grid, keeping the nearest
 //!   surface where several depth pixels land on one RGB pixel (z-buffer);
-//! - [`Registration::colour_depth`] samples the RGB image bilinearly for every depth pixel.
+//! - [`Registration::colour_depth`] samples the RGB image bilinearly for every depth pixel;
+//! - [`Registration::register_and_build_cloud`] does both and builds the organized cloud in
+//!   one pass (the chain's), with the portable code here or the AVX2 / AVX-512 versions in
+//!   `avx2.rs` / `avx512.rs`, which give the same bytes.
 //!
 //! All per-frame work is on slices with tables computed once, in `f32`.
 
