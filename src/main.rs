@@ -638,7 +638,10 @@ fn run(args: RunArgs) -> CliResult {
         100.0 * coloured / n
     );
     if let Some(median) = times.get(times.len() / 2) {
-        println!("processing: median {median:.3} ms per capture (one core)");
+        println!(
+            "processing: median {median:.3} ms per capture (one core, {} kernels)",
+            chain.kernel().name()
+        );
     }
     if !skews.is_empty() {
         skews.sort_by(f64::total_cmp);

@@ -118,6 +118,13 @@ fn sim_writes_a_fakenect_folder_with_the_rendered_frames_and_ground_truth() {
         "{}",
         text(&run)
     );
+    // The summary says which per-pixel kernels ran.
+    let kernel = kinectd::process::kernel::Kernel::detect().name();
+    assert!(
+        text(&run).contains(&format!("one core, {kernel} kernels")),
+        "{}",
+        text(&run)
+    );
 }
 
 #[test]
