@@ -76,25 +76,89 @@ unsafe fn block(up: &[u8], centre: &[u8], down: &[u8], x: usize, red_row: bool, 
         add(above_left, above_right),
         add(add(below_left, below_right), two),
     ));
+    let planes = sites(c, along_row, along_column, cross, diagonal, red_row);
+    // SAFETY: `out` holds columns x .. x + 16 (the caller's guarantee).
+    unsafe { store_interleaved(planes, out, x) };
+}
+
+/// Writes RGB for the columns of an interior row from its filter responses (Malvar–He–Cutler
+/// or any method with the same four responses), sixteen at a time from column 2 on, and
+/// returns the first column left for the portable `interleave` (even, before `width - 2`).
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn interleave_responses(
+    responses: [&[u8]; 4],
+    centre: &[u8],
+    red_row: bool,
+    out: &mut [u8],
+) -> usize {
+    let w = centre.len();
+    let [along_row, along_column, cross, diagonal] = responses;
+    assert!(responses.iter().all(|r| r.len() >= w) && out.len() == 3 * w);
+    let mut x = 2;
+    while x + BLOCK + 2 <= w {
+        // SAFETY: columns x .. x + 16 lie inside every row and `out` (x + 18 ≤ w).
+        unsafe {
+            let load =
+                |row: &[u8]| _mm256_cvtepu8_epi16(_mm_loadu_si128(row.as_ptr().add(x).cast()));
+            let planes = sites(
+                load(centre),
+                load(along_row),
+                load(along_column),
+                load(cross),
+                load(diagonal),
+                red_row,
+            );
+            store_interleaved(planes, out, x);
+        }
+        x += BLOCK;
+    }
+    x
+}
+
+/// Each site keeps its own value and takes the others from the responses, by colour: on a
+/// G R G R… row even columns are green, on B G B G… even columns are blue. Returns the R,
+/// G and B bytes of the sixteen pixels.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn sites(
+    c: __m256i,
+    along_row: __m256i,
+    along_column: __m256i,
+    cross: __m256i,
+    diagonal: __m256i,
+    red_row: bool,
+) -> [__m128i; 3] {
     // Even lanes from the first operand, odd lanes from the second.
-    let sites = |even: __m256i, odd: __m256i| _mm256_blend_epi16::<0xAA>(even, odd);
+    let by_parity = |even: __m256i, odd: __m256i| _mm256_blend_epi16::<0xAA>(even, odd);
     let (r, g, b) = if red_row {
         (
-            sites(along_row, c),
-            sites(c, cross),
-            sites(along_column, diagonal),
+            by_parity(along_row, c),
+            by_parity(c, cross),
+            by_parity(along_column, diagonal),
         )
     } else {
         (
-            sites(diagonal, along_column),
-            sites(cross, c),
-            sites(c, along_row),
+            by_parity(diagonal, along_column),
+            by_parity(cross, c),
+            by_parity(c, along_row),
         )
     };
     let bytes = |v: __m256i| {
         _mm256_castsi256_si128(_mm256_permute4x64_epi64::<0x08>(_mm256_packus_epi16(v, v)))
     };
-    let planes = [bytes(r), bytes(g), bytes(b)];
+    [bytes(r), bytes(g), bytes(b)]
+}
+
+/// Stores sixteen pixels' R, G, B planes as interleaved RGB at column `x`.
+///
+/// # Safety
+/// `out` holds columns `x .. x + 16`.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn store_interleaved(planes: [__m128i; 3], out: &mut [u8], x: usize) {
     // SAFETY: column x is in the row, so its first byte is in `out`.
     let dst = unsafe { out.as_mut_ptr().add(3 * x) };
     for (o, masks) in INTERLEAVE.iter().enumerate() {

@@ -151,25 +151,57 @@ fn run<K: Filter>(bayer: &[u8], width: usize, height: usize, kernel: Kernel, out
     let mut scratch = RowResponses::new(width);
     for y in 0..height {
         let row_out = &mut out[y * width * 3..(y + 1) * width * 3];
-        if y < border || y >= height - border {
-            for x in 0..width {
-                at_border(x, y, row_out);
-            }
-            continue;
+        // Rows beyond the top and bottom are mirrored, as `mirrored` does, so the row
+        // filters serve those rows too; only the side columns need the per-site kernels.
+        let rows: [&[u8]; 5] = std::array::from_fn(|k| {
+            let r = reflect(y as isize + k as isize - 2, height);
+            &bayer[r * width..(r + 1) * width]
+        });
+        let red_row = y % 2 == 0;
+        #[cfg(target_arch = "x86_64")]
+        if kernel.has_avx2() {
+            // SAFETY: `has_avx2` checked that the CPU has AVX2.
+            unsafe { interior_row_avx2::<K>(&rows, red_row, &mut scratch, row_out) };
+        } else {
+            K::row(&rows, &mut scratch);
+            scratch.interleave(rows[2], red_row, border, border, row_out);
         }
-        let rows: [&[u8]; 5] = [
-            &bayer[(y - 2) * width..(y - 1) * width],
-            &bayer[(y - 1) * width..y * width],
-            &bayer[y * width..(y + 1) * width],
-            &bayer[(y + 1) * width..(y + 2) * width],
-            &bayer[(y + 2) * width..(y + 3) * width],
-        ];
-        K::row(&rows, &mut scratch);
-        scratch.interleave(rows[2], y % 2 == 0, border, row_out);
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            K::row(&rows, &mut scratch);
+            scratch.interleave(rows[2], red_row, border, border, row_out);
+        }
         for x in (0..border).chain(width - border..width) {
             at_border(x, y, row_out);
         }
     }
+}
+
+/// An interior row with the method's row filter compiled for AVX2 (the compiler vectorises
+/// it twice as wide; integer code, so the same bytes) and the responses interleaved by the
+/// AVX2 kernel.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn interior_row_avx2<K: Filter>(
+    rows: &[&[u8]; 5],
+    red_row: bool,
+    scratch: &mut RowResponses,
+    out: &mut [u8],
+) {
+    K::row(rows, scratch);
+    let w = scratch.width;
+    let responses = [
+        &scratch.along_row[..w],
+        &scratch.along_column[..w],
+        &scratch.green[..w],
+        &scratch.diagonal[..w],
+    ];
+    // SAFETY: the caller guarantees AVX2.
+    let done = unsafe { avx2::interleave_responses(responses, rows[2], red_row, out) };
+    scratch.interleave(rows[2], red_row, done, 2, out);
 }
 
 /// Per-column filter responses of one interior row, each clamped to 0..=255. A site keeps its
@@ -197,8 +229,9 @@ impl RowResponses {
         }
     }
 
-    /// Writes RGB for columns `border..width-border` of a row (`red_row`: G R G R…).
-    fn interleave(&self, centre: &[u8], red_row: bool, border: usize, out: &mut [u8]) {
+    /// Writes RGB for columns `from..width-border` (`from` even) of a row (`red_row`:
+    /// G R G R…).
+    fn interleave(&self, centre: &[u8], red_row: bool, from: usize, border: usize, out: &mut [u8]) {
         let w = self.width;
         let (ar, ac, g, d) = (
             &self.along_row[..w],
@@ -206,8 +239,8 @@ impl RowResponses {
             &self.green[..w],
             &self.diagonal[..w],
         );
-        let pairs = out[border * 3..(w - border) * 3].chunks_exact_mut(6);
-        for (pair, x) in pairs.zip((border..w - border).step_by(2)) {
+        let pairs = out[from * 3..(w - border) * 3].chunks_exact_mut(6);
+        for (pair, x) in pairs.zip((from..w - border).step_by(2)) {
             let px: [u8; 6] = if red_row {
                 // G (red along the row) then R.
                 [ar[x], centre[x], ac[x], centre[x + 1], g[x + 1], d[x + 1]]
@@ -296,6 +329,8 @@ impl Filter for Bilinear {
         false
     }
 
+    // Inlined so that `interior_row_avx2` compiles it with AVX2.
+    #[inline(always)]
     fn row(rows: &[&[u8]; 5], out: &mut RowResponses) {
         let w = out.width;
         let (up, c, down) = (&rows[1][..w], &rows[2][..w], &rows[3][..w]);
@@ -346,6 +381,8 @@ impl Filter for MalvarHeCutler {
         }
     }
 
+    // Inlined so that `interior_row_avx2` compiles it with AVX2.
+    #[inline(always)]
     fn row(rows: &[&[u8]; 5], out: &mut RowResponses) {
         let w = out.width;
         let [r0, r1, r2, r3, r4] = rows.map(|r| &r[..w]);
