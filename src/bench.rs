@@ -202,15 +202,7 @@ pub fn run(
         );
     }));
 
-    let source = SourceId::new("bench");
-    let info = FrameInfo {
-        device_timestamp: 0,
-        sequence: 0,
-        host_monotonic: std::time::Duration::ZERO,
-        host_wall: std::time::SystemTime::UNIX_EPOCH,
-        host_estimate: None,
-        source,
-    };
+    let info = FrameInfo::untimed(SourceId::new("bench"));
     let depth = RawDepthFrame {
         mode: DepthMode::DEFAULT,
         payload: packed.clone(),

@@ -197,6 +197,20 @@ pub struct FrameInfo {
     pub source: SourceId,
 }
 
+impl FrameInfo {
+    /// A frame made with no clock at all (benchmarks, tests): every time zero, sequence 0.
+    pub fn untimed(source: SourceId) -> FrameInfo {
+        FrameInfo {
+            device_timestamp: 0,
+            sequence: 0,
+            host_monotonic: Duration::ZERO,
+            host_wall: SystemTime::UNIX_EPOCH,
+            host_estimate: None,
+            source,
+        }
+    }
+}
+
 /// The ticks per second of the sensor clock.
 pub const DEVICE_CLOCK_HZ: u32 = 60_000_000;
 

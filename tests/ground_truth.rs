@@ -22,14 +22,7 @@ fn scene(name: &str) -> Scene {
 }
 
 fn info() -> FrameInfo {
-    FrameInfo {
-        device_timestamp: 0,
-        sequence: 0,
-        host_monotonic: std::time::Duration::ZERO,
-        host_wall: std::time::SystemTime::UNIX_EPOCH,
-        host_estimate: None,
-        source: SourceId::new("test"),
-    }
+    FrameInfo::untimed(SourceId::new("test"))
 }
 
 /// The raw frame the sensor would send for these disparities.

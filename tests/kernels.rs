@@ -280,14 +280,7 @@ fn the_whole_chain_gives_the_same_products_with_every_kernel() {
         .render(3);
     let mut packed = vec![0; DepthMode::DEFAULT.frame_bytes()];
     kinectd::process::raw::pack_11bit(&frame.raw_depth, &mut packed).unwrap();
-    let info = FrameInfo {
-        device_timestamp: 0,
-        sequence: 0,
-        host_monotonic: std::time::Duration::ZERO,
-        host_wall: std::time::SystemTime::UNIX_EPOCH,
-        host_estimate: None,
-        source: SourceId::new("kernels"),
-    };
+    let info = FrameInfo::untimed(SourceId::new("kernels"));
     let depth = RawDepthFrame {
         mode: DepthMode::DEFAULT,
         payload: packed,

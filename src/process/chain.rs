@@ -51,7 +51,6 @@ pub struct ChainOutput {
 
 /// The processing chain for one calibration.
 pub struct Chain {
-    kernel: Kernel,
     lut: DepthLut,
     registration: Registration,
     demosaic: DemosaicMethod,
@@ -86,7 +85,6 @@ impl Chain {
         let (dw, dh) = (registration.depth_width, registration.depth_height);
         let (rw, rh) = (registration.rgb_width, registration.rgb_height);
         Ok(Chain {
-            kernel,
             lut,
             registration,
             demosaic,
@@ -109,7 +107,7 @@ impl Chain {
 
     /// The per-pixel kernels this chain runs.
     pub fn kernel(&self) -> Kernel {
-        self.kernel
+        self.registration.kernel()
     }
 
     pub fn registration(&self) -> &Registration {
@@ -159,7 +157,7 @@ impl Chain {
             Some(frame) => Some(self.colour_image(frame)?),
             None => None,
         };
-        let (kernel, lut, raw) = (self.kernel, &self.lut, &mut self.raw);
+        let (kernel, lut, raw) = (self.kernel(), &self.lut, &mut self.raw);
         let format = depth.mode.format;
         let metric = self.metric.fill(|m: &mut DepthImage| {
             match format {
@@ -228,7 +226,7 @@ impl Chain {
             self.rgb_resolution.width as usize,
             self.rgb_resolution.height as usize,
         );
-        let (method, kernel) = (self.demosaic, self.kernel);
+        let (method, kernel) = (self.demosaic, self.kernel());
         let format = frame.mode.format;
         let expected = format.frame_bytes(frame.mode.resolution);
         if frame.payload.len() != expected {
