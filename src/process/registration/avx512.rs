@@ -74,10 +74,11 @@ impl Registration {
 struct Constants {
     r: [__m512; 9],
     t: [__m512; 3],
-    fx: __m512,
-    fy: __m512,
-    cx: __m512,
-    cy: __m512,
+    /// Intrinsics in 1/256 pixel.
+    fx256: __m512,
+    fy256: __m512,
+    cx256: __m512,
+    cy256: __m512,
     k1: __m512,
     k2: __m512,
     k3: __m512,
@@ -90,6 +91,8 @@ struct Constants {
     minus_one: __m512i,
     rgb_width: __m512i,
     rgb_height: __m512i,
+    last_column: __m512i,
+    last_row: __m512i,
     /// Bytes per RGB row.
     stride: i32,
 }
@@ -101,10 +104,10 @@ impl Constants {
         Constants {
             r: reg.r.map(s),
             t: reg.t.map(s),
-            fx: s(reg.fx),
-            fy: s(reg.fy),
-            cx: s(reg.cx),
-            cy: s(reg.cy),
+            fx256: s(reg.fx * 256.0),
+            fy256: s(reg.fy * 256.0),
+            cx256: s(reg.cx * 256.0),
+            cy256: s(reg.cy * 256.0),
             k1: s(reg.k1),
             k2: s(reg.k2),
             k3: s(reg.k3),
@@ -117,6 +120,8 @@ impl Constants {
             minus_one: _mm512_set1_epi32(-1),
             rgb_width: _mm512_set1_epi32(reg.rgb_width as i32),
             rgb_height: _mm512_set1_epi32(reg.rgb_height as i32),
+            last_column: _mm512_set1_epi32(reg.rgb_width as i32 - 1),
+            last_row: _mm512_set1_epi32(reg.rgb_height as i32 - 1),
             stride: (reg.rgb_width * 3) as i32,
         }
     }
@@ -162,48 +167,38 @@ fn project(c: &Constants, x: __m512, y: __m512, z: __m512) -> Hit {
         add(mul(yn, radial), mul(c.p1, add(r2, mul(mul(c.two, yn), yn)))),
         mul(c.p2, two_xy),
     );
-    let u256 = to_fixed_256(add(mul(c.fx, xd), c.cx));
-    let v256 = to_fixed_256(add(mul(c.fy, yd), c.cy));
+    // The intrinsics carry the 1/256-pixel scale (exact: a power of two), and the conversion
+    // rounds half to even as the portable code does; lanes too far off or NaN become
+    // i32::MIN, which every test below puts outside the image.
+    let u256 = _mm512_cvtps_epi32(add(mul(c.fx256, xd), c.cx256));
+    let v256 = _mm512_cvtps_epi32(add(mul(c.fy256, yd), c.cy256));
 
     let in_front = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(qz, c.zero);
-    let within = |k: __mmask16, px: __m512i, py: __m512i, margin: i32| {
-        let w = _mm512_sub_epi32(c.rgb_width, _mm512_set1_epi32(margin));
-        let h = _mm512_sub_epi32(c.rgb_height, _mm512_set1_epi32(margin));
-        let k = _mm512_mask_cmpgt_epi32_mask(k, px, c.minus_one);
-        let k = _mm512_mask_cmpgt_epi32_mask(k, py, c.minus_one);
-        let k = _mm512_mask_cmplt_epi32_mask(k, px, w);
-        _mm512_mask_cmplt_epi32_mask(k, py, h)
+    // Unsigned comparisons: a negative coordinate is a huge unsigned one.
+    let within = |k: __mmask16, px: __m512i, py: __m512i, w: __m512i, h: __m512i| {
+        _mm512_mask_cmplt_epu32_mask(_mm512_mask_cmplt_epu32_mask(k, px, w), py, h)
     };
     let half = _mm512_set1_epi32(128);
+    // Wrapping add: a lane near i32::MAX wraps negative, still outside.
     let nu = _mm512_srai_epi32::<8>(_mm512_add_epi32(u256, half));
     let nv = _mm512_srai_epi32::<8>(_mm512_add_epi32(v256, half));
     let x0 = _mm512_srai_epi32::<8>(u256);
     let y0 = _mm512_srai_epi32::<8>(v256);
-    let block = _mm512_add_epi32(_mm512_mullo_epi32(y0, c.rgb_width), x0);
+    // Row times width in one 16-bit multiply-add: exact for rows inside the image (the only
+    // lanes whose index is used); the width sits in the low half of each lane.
+    let row_start = |row: __m512i| _mm512_madd_epi16(row, c.rgb_width);
+    let block = _mm512_add_epi32(row_start(y0), x0);
     let fifteen = _mm512_set1_epi32(15);
     Hit {
-        nearest: _mm512_add_epi32(_mm512_mullo_epi32(nv, c.rgb_width), nu),
-        on_image: within(in_front, nu, nv, 0),
+        nearest: _mm512_add_epi32(row_start(nv), nu),
+        on_image: within(in_front, nu, nv, c.rgb_width, c.rgb_height),
         sample: _mm512_add_epi32(_mm512_add_epi32(block, block), block),
         // The last column and row have no right/lower neighbour to blend with.
-        inside: within(in_front, x0, y0, 1),
+        inside: within(in_front, x0, y0, c.last_column, c.last_row),
         fx: _mm512_and_si512(_mm512_srai_epi32::<4>(u256), fifteen),
         fy: _mm512_and_si512(_mm512_srai_epi32::<4>(v256), fifteen),
         z: qz,
     }
-}
-
-/// `registration::to_fixed_256` on sixteen lanes (NaN lanes take the lower bound).
-#[inline]
-#[target_feature(enable = "avx512f,avx512bw")]
-fn to_fixed_256(u: __m512) -> __m512i {
-    let scaled = _mm512_mul_ps(u, _mm512_set1_ps(256.0));
-    let bounded = _mm512_min_ps(
-        _mm512_max_ps(scaled, _mm512_set1_ps(-2_000_000.0)),
-        _mm512_set1_ps(2_000_000.0),
-    );
-    let shifted = _mm512_add_ps(bounded, _mm512_set1_ps(12_582_912.0));
-    _mm512_sub_epi32(_mm512_castps_si512(shifted), _mm512_set1_epi32(0x4B40_0000))
 }
 
 /// Bilinear colour of sixteen pixels, RGBA with alpha 255, zero in lanes not in `want`.
@@ -289,32 +284,34 @@ unsafe fn sample_colour(c: &Constants, rgb: &[u8], hit: &Hit, want: __mmask16) -
 #[target_feature(enable = "avx512f,avx512bw")]
 unsafe fn store_points(out: *mut PointXyzRgba, x: __m512, y: __m512, z: __m512, rgba: __m512i) {
     let c = _mm512_castsi512_ps(rgba);
-    let xy_lo = _mm512_unpacklo_ps(x, y);
-    let xy_hi = _mm512_unpackhi_ps(x, y);
-    let zc_lo = _mm512_unpacklo_ps(z, c);
-    let zc_hi = _mm512_unpackhi_ps(z, c);
-    // 128-bit lane j of p_i holds point 4j + i.
-    let p0 = _mm512_shuffle_ps::<0x44>(xy_lo, zc_lo);
-    let p1 = _mm512_shuffle_ps::<0xEE>(xy_lo, zc_lo);
-    let p2 = _mm512_shuffle_ps::<0x44>(xy_hi, zc_hi);
-    let p3 = _mm512_shuffle_ps::<0xEE>(xy_hi, zc_hi);
-    let p01_low = _mm512_shuffle_f32x4::<0x44>(p0, p1);
-    let p01_high = _mm512_shuffle_f32x4::<0xEE>(p0, p1);
-    let p23_low = _mm512_shuffle_f32x4::<0x44>(p2, p3);
-    let p23_high = _mm512_shuffle_f32x4::<0xEE>(p2, p3);
+    // Two rounds of two-source permutes: pairs (x, y) and (z, rgba) of eight points each,
+    // then the pairs of four points into each record block.
+    let first_pairs = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
+    let last_pairs = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
+    let xy = [
+        _mm512_permutex2var_ps(x, first_pairs, y),
+        _mm512_permutex2var_ps(x, last_pairs, y),
+    ];
+    let zc = [
+        _mm512_permutex2var_ps(z, first_pairs, c),
+        _mm512_permutex2var_ps(z, last_pairs, c),
+    ];
+    let first_records = _mm512_setr_epi64(0, 8, 1, 9, 2, 10, 3, 11);
+    let last_records = _mm512_setr_epi64(4, 12, 5, 13, 6, 14, 7, 15);
+    let records = |half: usize, order: __m512i| {
+        _mm512_castpd_ps(_mm512_permutex2var_pd(
+            _mm512_castps_pd(xy[half]),
+            order,
+            _mm512_castps_pd(zc[half]),
+        ))
+    };
     let out = out.cast::<f32>();
     // SAFETY: the caller guarantees sixteen points (64 floats) are writable at `out`;
     // `PointXyzRgba` is `repr(C)` x, y, z, rgba with no padding.
     unsafe {
-        _mm512_storeu_ps(out, _mm512_shuffle_f32x4::<0x88>(p01_low, p23_low));
-        _mm512_storeu_ps(out.add(16), _mm512_shuffle_f32x4::<0xDD>(p01_low, p23_low));
-        _mm512_storeu_ps(
-            out.add(32),
-            _mm512_shuffle_f32x4::<0x88>(p01_high, p23_high),
-        );
-        _mm512_storeu_ps(
-            out.add(48),
-            _mm512_shuffle_f32x4::<0xDD>(p01_high, p23_high),
-        );
+        _mm512_storeu_ps(out, records(0, first_records));
+        _mm512_storeu_ps(out.add(16), records(0, last_records));
+        _mm512_storeu_ps(out.add(32), records(1, first_records));
+        _mm512_storeu_ps(out.add(48), records(1, last_records));
     }
 }
