@@ -95,6 +95,10 @@ struct Constants {
     last_row: __m512i,
     /// Bytes per RGB row.
     stride: i32,
+    /// Byte shuffles of a gathered tap pair into (left, right) pairs per channel, for the
+    /// top row and for the bottom row's read that starts two bytes early.
+    top_taps: __m512i,
+    bottom_taps: __m512i,
 }
 
 impl Constants {
@@ -123,8 +127,24 @@ impl Constants {
             last_column: _mm512_set1_epi32(reg.rgb_width as i32 - 1),
             last_row: _mm512_set1_epi32(reg.rgb_height as i32 - 1),
             stride: (reg.rgb_width * 3) as i32,
+            top_taps: tap_shuffle(0),
+            bottom_taps: tap_shuffle(2),
         }
     }
+}
+
+/// The byte shuffle that takes, in each 64-bit lane, left and right taps of red, green and
+/// blue from a pixel pair starting `skip` bytes in (zero in the last two bytes).
+#[target_feature(enable = "avx512f,avx512bw")]
+fn tap_shuffle(skip: i8) -> __m512i {
+    let lane = |first: i8| {
+        let at = |k: i8| first + skip + k;
+        [at(0), at(3), at(1), at(4), at(2), at(5), -1, -1]
+    };
+    let bytes: [i8; 16] = std::array::from_fn(|i| lane(8 * (i / 8) as i8)[i % 8]);
+    // SAFETY: `bytes` is sixteen readable bytes.
+    let within_lane = unsafe { _mm_loadu_si128(bytes.as_ptr().cast()) };
+    _mm512_broadcast_i32x4(within_lane)
 }
 
 /// Sixteen depth pixels projected into the RGB camera.
@@ -205,75 +225,76 @@ fn project(c: &Constants, x: __m512, y: __m512, z: __m512) -> Hit {
 ///
 /// Each pixel's top pair of taps is one eight-byte gather (the pixel and its right
 /// neighbour, with two bytes of the next pixel that a following row guarantees exist); the
-/// bottom pair starts two bytes early (a preceding row exists) and shifts them out, so the
-/// image's last block ends its read at the image's last byte.
+/// bottom pair starts two bytes early (a preceding row exists), so the image's last block
+/// ends its read at the image's last byte. A byte shuffle puts each channel's left and right
+/// taps side by side, one multiply-add of bytes weighs them horizontally, a 16-bit multiply
+/// vertically: `((L·gx + R·fx)·gy + (L'·gx + R'·fx)·fy + 128) >> 8`, the same integer as
+/// `blend_2x2`'s sum of four products.
 ///
 /// # Safety
 /// `rgb` holds the whole RGB image and `want` is set only where `hit.inside` is.
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw")]
 unsafe fn sample_colour(c: &Constants, rgb: &[u8], hit: &Hit, want: __mmask16) -> __m512i {
-    let base = rgb.as_ptr().cast::<i64>();
-    let (first, last) = (
+    let top_row = rgb.as_ptr().cast::<i64>();
+    let bottom_row = rgb.as_ptr().wrapping_add(c.stride as usize - 2).cast::<i64>();
+    let halves = [
         _mm512_castsi512_si256(hit.sample),
         _mm512_extracti64x4_epi64::<1>(hit.sample),
-    );
-    let (want_first, want_last) = (want as u8, (want >> 8) as u8);
-    let below = _mm256_set1_epi32(c.stride - 2);
+    ];
+    let masks = [want as u8, (want >> 8) as u8];
     let zero = _mm512_setzero_si512();
-    // SAFETY: for lanes in `want`, the 2×2 block lies inside the image (x0 < width − 1,
-    // y0 < height − 1), so each eight-byte read covers bytes of the image only; other lanes
-    // are masked and read nothing.
-    let (top, bottom) = unsafe {
-        let gather = |at: __m256i, k: __mmask8| _mm512_mask_i32gather_epi64::<1>(zero, k, at, base);
-        (
-            [gather(first, want_first), gather(last, want_last)],
-            [
-                _mm512_srli_epi64::<16>(gather(_mm256_add_epi32(first, below), want_first)),
-                _mm512_srli_epi64::<16>(gather(_mm256_add_epi32(last, below), want_last)),
-            ],
-        )
-    };
-    // Low 32 bits of each 64-bit lane of the two halves, in pixel order.
-    let even_dwords = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
-    let low_halves = |pair: [__m512i; 2]| _mm512_permutex2var_epi32(pair[0], even_dwords, pair[1]);
-    let second = |pair: [__m512i; 2]| pair.map(|p| _mm512_srli_epi64::<24>(p));
-    let (top_left, top_right) = (low_halves(top), low_halves(second(top)));
-    let (bottom_left, bottom_right) = (low_halves(bottom), low_halves(second(bottom)));
 
     let sixteen = _mm512_set1_epi32(16);
     let (fx, fy) = (hit.fx, hit.fy);
-    let (gx, gy) = (_mm512_sub_epi32(sixteen, fx), _mm512_sub_epi32(sixteen, fy));
-    // Products of values ≤ 16 fit the low 16 bits; copied into both halves of each lane so
-    // one 16-bit multiply weighs red and blue (or green and the spare byte) together.
-    let weight = |a: __m512i, b: __m512i| {
-        let w = _mm512_mullo_epi16(a, b);
-        _mm512_or_si512(w, _mm512_slli_epi32::<16>(w))
-    };
-    let taps = [
-        (top_left, weight(gx, gy)),
-        (top_right, weight(fx, gy)),
-        (bottom_left, weight(gx, fy)),
-        (bottom_right, weight(fx, fy)),
-    ];
-    let low_bytes = _mm512_set1_epi32(0x00FF_00FF);
-    let rounding = _mm512_set1_epi32(0x0080_0080);
-    let (mut red_blue, mut green) = (rounding, rounding);
-    for (tap, w) in taps {
-        // Sums stay below 2¹⁶ per 16-bit lane: the weights add up to 256.
-        let rb = _mm512_and_si512(tap, low_bytes);
-        let g = _mm512_and_si512(_mm512_srli_epi32::<8>(tap), low_bytes);
-        red_blue = _mm512_add_epi16(red_blue, _mm512_mullo_epi16(rb, w));
-        green = _mm512_add_epi16(green, _mm512_mullo_epi16(g, w));
-    }
-    let rgba = _mm512_or_si512(
-        _mm512_or_si512(
-            _mm512_srli_epi16::<8>(red_blue),
-            _mm512_and_si512(green, _mm512_set1_epi32(0xFF00)),
-        ),
-        _mm512_set1_epi32(0xFF00_0000_u32 as i32),
+    // Per pixel: bytes (16 − fx, fx) in the low word, 16 − fy in the high word.
+    let horizontal = _mm512_add_epi32(_mm512_sub_epi32(_mm512_slli_epi32::<8>(fx), fx), sixteen);
+    let weights = _mm512_or_si512(
+        horizontal,
+        _mm512_slli_epi32::<16>(_mm512_sub_epi32(sixteen, fy)),
     );
-    _mm512_maskz_mov_epi32(want, rgba)
+    let sixteen_words = _mm512_set1_epi16(16);
+    let rounding = _mm512_set1_epi16(128);
+    let blend_half = |half: usize, top: __m512i, bottom: __m512i| {
+        // Word 2p of `weights` is pixel p's horizontal pair, word 2p + 1 its 16 − fy;
+        // each spread over the four words of the pixel's 64-bit lane.
+        let first = 16 * half as i16;
+        let spread = |odd: i16| {
+            let w = |p: i16| first + 2 * p + odd;
+            _mm512_set_epi16(
+                w(7), w(7), w(7), w(7), w(6), w(6), w(6), w(6), w(5), w(5), w(5), w(5), w(4),
+                w(4), w(4), w(4), w(3), w(3), w(3), w(3), w(2), w(2), w(2), w(2), w(1), w(1),
+                w(1), w(1), w(0), w(0), w(0), w(0),
+            )
+        };
+        let across = _mm512_permutexvar_epi16(spread(0), weights);
+        let gy = _mm512_permutexvar_epi16(spread(1), weights);
+        let fy = _mm512_sub_epi16(sixteen_words, gy);
+        let upper = _mm512_maddubs_epi16(_mm512_shuffle_epi8(top, c.top_taps), across);
+        let lower = _mm512_maddubs_epi16(_mm512_shuffle_epi8(bottom, c.bottom_taps), across);
+        let sum = _mm512_add_epi16(
+            _mm512_add_epi16(_mm512_mullo_epi16(upper, gy), _mm512_mullo_epi16(lower, fy)),
+            rounding,
+        );
+        // At most 16·4080 + 128 < 2¹⁶: unsigned 16-bit lanes hold it.
+        _mm512_srli_epi16::<8>(sum)
+    };
+    // SAFETY: for lanes in `want`, the 2×2 block lies inside the image (x0 < width − 1,
+    // y0 < height − 1), so each eight-byte read covers bytes of the image only; other lanes
+    // are masked and read nothing.
+    let blended = unsafe {
+        let gather = |half: usize, row: *const i64| {
+            _mm512_mask_i32gather_epi64::<1>(zero, masks[half], halves[half], row)
+        };
+        [0, 1].map(|half| blend_half(half, gather(half, top_row), gather(half, bottom_row)))
+    };
+    // Words to bytes: each 128-bit lane then holds pixels 2j, 2j + 1, 8 + 2j, 8 + 2j + 1.
+    let packed = _mm512_packus_epi16(blended[0], blended[1]);
+    let in_order = _mm512_permutexvar_epi32(
+        _mm512_setr_epi32(0, 1, 4, 5, 8, 9, 12, 13, 2, 3, 6, 7, 10, 11, 14, 15),
+        packed,
+    );
+    _mm512_maskz_or_epi32(want, in_order, _mm512_set1_epi32(0xFF00_0000_u32 as i32))
 }
 
 /// Writes sixteen points (x, y, z, rgba columns) as 16-byte records.
