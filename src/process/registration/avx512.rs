@@ -37,36 +37,64 @@ impl Registration {
         if let Some(rgb) = rgb {
             assert!(rgb.len() >= self.rgb_width * self.rgb_height * 3);
         }
+        assert!(proj.sample.len() >= w && proj.fraction.len() >= w);
         let c = Constants::new(self);
-        for k in (0..pixels).step_by(LANES) {
-            let column = k % w;
-            if column == 0 && k > 0 {
-                proj.register_row(w, registered);
+        // Each row in three short loops rather than one long one: the projection's chain of
+        // dependent operations (a division among them) then overlaps across many vectors,
+        // where one loop body carrying the colour taps too left the core waiting.
+        for row in 0..self.depth_height {
+            let start = row * w;
+            for column in (0..w).step_by(LANES) {
+                let k = start + column;
+                // SAFETY: k + 16 ≤ pixels, and every slice was checked to hold `pixels`
+                // values; column + 16 ≤ w, the row scratch's length.
+                unsafe {
+                    let z = _mm512_loadu_ps(metric.as_ptr().add(k));
+                    let x = _mm512_loadu_ps(self.ray_x.as_ptr().add(k));
+                    let y = _mm512_loadu_ps(self.ray_y.as_ptr().add(k));
+                    let hit = project(&c, x, y, z);
+                    let valid = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(z, c.zero);
+                    let target =
+                        _mm512_mask_blend_epi32(valid & hit.on_image, c.minus_one, hit.nearest);
+                    let sample =
+                        _mm512_mask_blend_epi32(valid & hit.inside, c.minus_one, hit.sample);
+                    let at = |v: &mut Vec<i32>| v.as_mut_ptr().add(column).cast::<__m512i>();
+                    _mm512_storeu_si512(at(&mut proj.nearest), target);
+                    _mm512_storeu_si512(at(&mut proj.sample), sample);
+                    _mm512_storeu_si512(
+                        proj.fraction.as_mut_ptr().add(column).cast(),
+                        bilinear_weights(hit.fx, hit.fy),
+                    );
+                    _mm512_storeu_ps(proj.z.as_mut_ptr().add(column), hit.z);
+                }
             }
-            // SAFETY: k + 16 ≤ pixels, and every slice was checked to hold `pixels` values;
-            // column + 16 ≤ w, the row scratch's length; the colour taps stay inside the RGB
-            // image (see `sample_colour`), which is whole.
-            unsafe {
-                let z = _mm512_loadu_ps(metric.as_ptr().add(k));
-                let x = _mm512_loadu_ps(self.ray_x.as_ptr().add(k));
-                let y = _mm512_loadu_ps(self.ray_y.as_ptr().add(k));
-                let hit = project(&c, x, y, z);
-                let valid = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(z, c.zero);
-                let target =
-                    _mm512_mask_blend_epi32(valid & hit.on_image, c.minus_one, hit.nearest);
-                _mm512_storeu_si512(proj.nearest.as_mut_ptr().add(column).cast(), target);
-                _mm512_storeu_ps(proj.z.as_mut_ptr().add(column), hit.z);
-                let colour = match rgb {
-                    Some(rgb) => sample_colour(&c, rgb, &hit, valid & hit.inside),
-                    None => _mm512_setzero_si512(),
-                };
-                let px = _mm512_mask_mul_ps(c.nan, valid, x, z);
-                let py = _mm512_mask_mul_ps(c.nan, valid, y, z);
-                let pz = _mm512_mask_mov_ps(c.nan, valid, z);
-                store_points(points.as_mut_ptr().add(k), px, py, pz, colour);
+            for column in (0..w).step_by(LANES) {
+                let k = start + column;
+                // SAFETY: as above; the colour taps stay inside the RGB image (see
+                // `sample_colour`), which is whole.
+                unsafe {
+                    let colour = match rgb {
+                        Some(rgb) => {
+                            let sample =
+                                _mm512_loadu_si512(proj.sample.as_ptr().add(column).cast());
+                            let weights =
+                                _mm512_loadu_si512(proj.fraction.as_ptr().add(column).cast());
+                            sample_colour(&c, rgb, sample, weights)
+                        }
+                        None => _mm512_setzero_si512(),
+                    };
+                    let z = _mm512_loadu_ps(metric.as_ptr().add(k));
+                    let x = _mm512_loadu_ps(self.ray_x.as_ptr().add(k));
+                    let y = _mm512_loadu_ps(self.ray_y.as_ptr().add(k));
+                    let valid = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(z, c.zero);
+                    let px = _mm512_mask_mul_ps(c.nan, valid, x, z);
+                    let py = _mm512_mask_mul_ps(c.nan, valid, y, z);
+                    let pz = _mm512_mask_mov_ps(c.nan, valid, z);
+                    store_points(points.as_mut_ptr().add(k), px, py, pz, colour);
+                }
             }
+            proj.register_row(w, registered);
         }
-        proj.register_row(w, registered);
     }
 }
 
@@ -231,28 +259,24 @@ fn project(c: &Constants, x: __m512, y: __m512, z: __m512) -> Hit {
 /// vertically: `((L·gx + R·fx)·gy + (L'·gx + R'·fx)·fy + 128) >> 8`, the same integer as
 /// `blend_2x2`'s sum of four products.
 ///
+/// `sample` is each pixel's block offset, −1 where it has no colour; `weights` are
+/// `bilinear_weights`.
+///
 /// # Safety
-/// `rgb` holds the whole RGB image and `want` is set only where `hit.inside` is.
+/// `rgb` holds the whole RGB image and every non-negative `sample` is the offset of a 2×2
+/// block inside it.
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw")]
-unsafe fn sample_colour(c: &Constants, rgb: &[u8], hit: &Hit, want: __mmask16) -> __m512i {
+unsafe fn sample_colour(c: &Constants, rgb: &[u8], sample: __m512i, weights: __m512i) -> __m512i {
+    let want = _mm512_cmpgt_epi32_mask(sample, c.minus_one);
     let top_row = rgb.as_ptr().cast::<i64>();
     let bottom_row = rgb.as_ptr().wrapping_add(c.stride as usize - 2).cast::<i64>();
     let halves = [
-        _mm512_castsi512_si256(hit.sample),
-        _mm512_extracti64x4_epi64::<1>(hit.sample),
+        _mm512_castsi512_si256(sample),
+        _mm512_extracti64x4_epi64::<1>(sample),
     ];
     let masks = [want as u8, (want >> 8) as u8];
     let zero = _mm512_setzero_si512();
-
-    let sixteen = _mm512_set1_epi32(16);
-    let (fx, fy) = (hit.fx, hit.fy);
-    // Per pixel: bytes (16 − fx, fx) in the low word, 16 − fy in the high word.
-    let horizontal = _mm512_add_epi32(_mm512_sub_epi32(_mm512_slli_epi32::<8>(fx), fx), sixteen);
-    let weights = _mm512_or_si512(
-        horizontal,
-        _mm512_slli_epi32::<16>(_mm512_sub_epi32(sixteen, fy)),
-    );
     let sixteen_words = _mm512_set1_epi16(16);
     let rounding = _mm512_set1_epi16(128);
     let blend_half = |half: usize, top: __m512i, bottom: __m512i| {
@@ -295,6 +319,16 @@ unsafe fn sample_colour(c: &Constants, rgb: &[u8], hit: &Hit, want: __mmask16) -
         packed,
     );
     _mm512_maskz_or_epi32(want, in_order, _mm512_set1_epi32(0xFF00_0000_u32 as i32))
+}
+
+/// Per pixel, the bytes (16 − fx, fx) in the low word and 16 − fy in the high word: the
+/// colour blend's weights across and down.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw")]
+fn bilinear_weights(fx: __m512i, fy: __m512i) -> __m512i {
+    let sixteen = _mm512_set1_epi32(16);
+    let across = _mm512_add_epi32(_mm512_sub_epi32(_mm512_slli_epi32::<8>(fx), fx), sixteen);
+    _mm512_or_si512(across, _mm512_slli_epi32::<16>(_mm512_sub_epi32(sixteen, fy)))
 }
 
 /// Writes sixteen points (x, y, z, rgba columns) as 16-byte records.
