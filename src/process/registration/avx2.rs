@@ -26,6 +26,7 @@ impl Registration {
         rgb: Option<&[u8]>,
         registered: &mut [f32],
         points: &mut [PointXyzRgba],
+        proj: &mut super::RowProjection,
     ) {
         let w = self.depth_width;
         debug_assert!(w.is_multiple_of(LANES));
@@ -33,34 +34,63 @@ impl Registration {
         assert!(metric.len() >= pixels && points.len() >= pixels);
         assert!(registered.len() >= self.rgb_width * self.rgb_height);
         assert!(self.ray_x.len() >= pixels && self.ray_y.len() >= pixels);
+        assert!(proj.nearest.len() >= w && proj.z.len() >= w);
+        assert!(proj.sample.len() >= w && proj.fraction.len() >= w);
         if let Some(rgb) = rgb {
             assert!(rgb.len() >= self.rgb_width * self.rgb_height * 3);
         }
         let c = Constants::new(self);
-        for k in (0..pixels).step_by(LANES) {
-            // SAFETY: k + 8 ≤ pixels, and every slice was checked to hold `pixels` values;
-            // the colour taps stay inside the RGB image (see `sample_colour`), which the caller
-            // guarantees is whole.
-            unsafe {
-                let z = _mm256_loadu_ps(metric.as_ptr().add(k));
-                let x = _mm256_loadu_ps(self.ray_x.as_ptr().add(k));
-                let y = _mm256_loadu_ps(self.ray_y.as_ptr().add(k));
-                let hit = project(&c, x, y, z);
-                let valid = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GT_OQ>(z, c.zero));
-
-                let target = _mm256_blendv_epi8(c.minus_one, hit.nearest, valid);
-                keep_nearest_lanes(registered, target, hit.z);
-
-                let colour = match rgb {
-                    Some(rgb) => sample_colour(&c, rgb, &hit, _mm256_and_si256(hit.inside, valid)),
-                    None => c.zero_i,
-                };
-                let valid_ps = _mm256_castsi256_ps(valid);
-                let px = _mm256_blendv_ps(c.nan, _mm256_mul_ps(x, z), valid_ps);
-                let py = _mm256_blendv_ps(c.nan, _mm256_mul_ps(y, z), valid_ps);
-                let pz = _mm256_blendv_ps(c.nan, z, valid_ps);
-                store_points(points.as_mut_ptr().add(k), px, py, pz, colour);
+        // Each row in three short loops, as in the AVX-512 pass: projection into the row
+        // scratch, colour and cloud records, z-buffer.
+        for row in 0..self.depth_height {
+            let start = row * w;
+            for column in (0..w).step_by(LANES) {
+                let k = start + column;
+                // SAFETY: k + 8 ≤ pixels, and every slice was checked to hold `pixels`
+                // values; column + 8 ≤ w, the row scratch's length.
+                unsafe {
+                    let z = _mm256_loadu_ps(metric.as_ptr().add(k));
+                    let x = _mm256_loadu_ps(self.ray_x.as_ptr().add(k));
+                    let y = _mm256_loadu_ps(self.ray_y.as_ptr().add(k));
+                    let hit = project(&c, x, y, z);
+                    let valid = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GT_OQ>(z, c.zero));
+                    let target = _mm256_blendv_epi8(c.minus_one, hit.nearest, valid);
+                    let wanted = _mm256_and_si256(hit.inside, valid);
+                    let sample = _mm256_blendv_epi8(c.minus_one, hit.sample, wanted);
+                    let fraction = _mm256_or_si256(hit.fx, _mm256_slli_epi32::<8>(hit.fy));
+                    let at = |v: &mut Vec<i32>| v.as_mut_ptr().add(column).cast::<__m256i>();
+                    _mm256_storeu_si256(at(&mut proj.nearest), target);
+                    _mm256_storeu_si256(at(&mut proj.sample), sample);
+                    _mm256_storeu_si256(proj.fraction.as_mut_ptr().add(column).cast(), fraction);
+                    _mm256_storeu_ps(proj.z.as_mut_ptr().add(column), hit.z);
+                }
             }
+            for column in (0..w).step_by(LANES) {
+                let k = start + column;
+                // SAFETY: as above; the colour taps stay inside the RGB image (see
+                // `sample_colour`), which is whole.
+                unsafe {
+                    let colour = match rgb {
+                        Some(rgb) => {
+                            let sample =
+                                _mm256_loadu_si256(proj.sample.as_ptr().add(column).cast());
+                            let fraction =
+                                _mm256_loadu_si256(proj.fraction.as_ptr().add(column).cast());
+                            sample_colour(&c, rgb, sample, fraction)
+                        }
+                        None => c.zero_i,
+                    };
+                    let z = _mm256_loadu_ps(metric.as_ptr().add(k));
+                    let x = _mm256_loadu_ps(self.ray_x.as_ptr().add(k));
+                    let y = _mm256_loadu_ps(self.ray_y.as_ptr().add(k));
+                    let valid = _mm256_cmp_ps::<_CMP_GT_OQ>(z, c.zero);
+                    let px = _mm256_blendv_ps(c.nan, _mm256_mul_ps(x, z), valid);
+                    let py = _mm256_blendv_ps(c.nan, _mm256_mul_ps(y, z), valid);
+                    let pz = _mm256_blendv_ps(c.nan, z, valid);
+                    store_points(points.as_mut_ptr().add(k), px, py, pz, colour);
+                }
+            }
+            proj.register_row(w, registered);
         }
     }
 }
@@ -69,10 +99,11 @@ impl Registration {
 struct Constants {
     r: [__m256; 9],
     t: [__m256; 3],
-    fx: __m256,
-    fy: __m256,
-    cx: __m256,
-    cy: __m256,
+    /// Intrinsics in 1/256 pixel.
+    fx256: __m256,
+    fy256: __m256,
+    cx256: __m256,
+    cy256: __m256,
     k1: __m256,
     k2: __m256,
     k3: __m256,
@@ -97,10 +128,10 @@ impl Constants {
         Constants {
             r: reg.r.map(s),
             t: reg.t.map(s),
-            fx: s(reg.fx),
-            fy: s(reg.fy),
-            cx: s(reg.cx),
-            cy: s(reg.cy),
+            fx256: s(reg.fx * 256.0),
+            fy256: s(reg.fy * 256.0),
+            cx256: s(reg.cx * 256.0),
+            cy256: s(reg.cy * 256.0),
             k1: s(reg.k1),
             k2: s(reg.k2),
             k3: s(reg.k3),
@@ -159,8 +190,11 @@ fn project(c: &Constants, x: __m256, y: __m256, z: __m256) -> Hit {
         add(mul(yn, radial), mul(c.p1, add(r2, mul(mul(c.two, yn), yn)))),
         mul(c.p2, two_xy),
     );
-    let u256 = to_fixed_256(add(mul(c.fx, xd), c.cx));
-    let v256 = to_fixed_256(add(mul(c.fy, yd), c.cy));
+    // The intrinsics carry the 1/256-pixel scale (exact: a power of two), and the conversion
+    // rounds half to even as the portable code does; lanes too far off or NaN become
+    // i32::MIN, which the tests below put outside the image.
+    let u256 = _mm256_cvtps_epi32(add(mul(c.fx256, xd), c.cx256));
+    let v256 = _mm256_cvtps_epi32(add(mul(c.fy256, yd), c.cy256));
 
     let in_front = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GT_OQ>(qz, c.zero));
     let (and, gt) = (_mm256_and_si256, _mm256_cmpgt_epi32);
@@ -172,18 +206,22 @@ fn project(c: &Constants, x: __m256, y: __m256, z: __m256) -> Hit {
             and(gt(w, px), gt(h, py)),
         )
     };
+    // Row times width in one 16-bit multiply-add: exact for rows inside the image (the only
+    // lanes whose index is used); the width sits in the low half of each lane.
+    let row_start = |row: __m256i| _mm256_madd_epi16(row, c.rgb_width);
     let half = _mm256_set1_epi32(128);
+    // Wrapping add: a lane near i32::MAX wraps negative, still outside.
     let nu = _mm256_srai_epi32::<8>(_mm256_add_epi32(u256, half));
     let nv = _mm256_srai_epi32::<8>(_mm256_add_epi32(v256, half));
     let on_image = and(in_front, within(nu, nv, 0));
-    let index = _mm256_add_epi32(_mm256_mullo_epi32(nv, c.rgb_width), nu);
+    let index = _mm256_add_epi32(row_start(nv), nu);
     let nearest = _mm256_blendv_epi8(c.minus_one, index, on_image);
 
     let x0 = _mm256_srai_epi32::<8>(u256);
     let y0 = _mm256_srai_epi32::<8>(v256);
     // The last column and row have no right/lower neighbour to blend with.
     let inside = and(in_front, within(x0, y0, 1));
-    let block = _mm256_add_epi32(_mm256_mullo_epi32(y0, c.rgb_width), x0);
+    let block = _mm256_add_epi32(row_start(y0), x0);
     let sample = _mm256_add_epi32(_mm256_add_epi32(block, block), block);
     let fifteen = _mm256_set1_epi32(15);
     Hit {
@@ -196,47 +234,6 @@ fn project(c: &Constants, x: __m256, y: __m256, z: __m256) -> Hit {
     }
 }
 
-/// `registration::to_fixed_256` on eight lanes. `max` with the bound second returns the bound
-/// for NaN lanes, as `f32::max` does.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn to_fixed_256(u: __m256) -> __m256i {
-    let scaled = _mm256_mul_ps(u, _mm256_set1_ps(256.0));
-    let bounded = _mm256_min_ps(
-        _mm256_max_ps(scaled, _mm256_set1_ps(-2_000_000.0)),
-        _mm256_set1_ps(2_000_000.0),
-    );
-    let shifted = _mm256_add_ps(bounded, _mm256_set1_ps(12_582_912.0));
-    _mm256_sub_epi32(_mm256_castps_si256(shifted), _mm256_set1_epi32(0x4B40_0000))
-}
-
-/// The z-buffer update (`keep_nearest`) for eight pixels, in lane order; lanes with a
-/// negative target are skipped. Branch-free: skipped lanes update a local slot instead, so
-/// the unpredictable valid/invalid pattern at surface edges costs no mispredictions.
-///
-/// # Safety
-/// Every non-negative target is an index into `registered`; depths of those lanes are not NaN.
-#[inline]
-#[target_feature(enable = "avx2")]
-unsafe fn keep_nearest_lanes(registered: &mut [f32], target: __m256i, depth: __m256) {
-    let mut targets = [0i32; LANES];
-    let mut depths = [0f32; LANES];
-    let mut spare = f32::NAN;
-    let (base, spare): (*mut f32, *mut f32) = (registered.as_mut_ptr(), &mut spare);
-    // SAFETY: the arrays hold eight lanes each; a slot pointer is either `spare` or
-    // `base + j` with j a valid index (the caller's guarantee).
-    unsafe {
-        _mm256_storeu_si256(targets.as_mut_ptr().cast(), target);
-        _mm256_storeu_ps(depths.as_mut_ptr(), depth);
-        for (&j, &z) in targets.iter().zip(&depths) {
-            let slot = if j >= 0 { base.add(j as usize) } else { spare };
-            // minss returns its second operand when the first is NaN (an empty slot), as
-            // `f32::min` does; z itself is never NaN here.
-            *slot = _mm_cvtss_f32(_mm_min_ss(_mm_set_ss(*slot), _mm_set_ss(z)));
-        }
-    }
-}
-
 /// Bilinear colour of eight pixels, RGBA with alpha 255, zero in lanes not in `want`.
 ///
 /// Each tap is one 32-bit gather. The top taps read the pixel and the first byte of the
@@ -244,15 +241,20 @@ unsafe fn keep_nearest_lanes(registered: &mut [f32], target: __m256i, depth: __m
 /// byte of the previous pixel, which exists because a row precedes) and shift it out, so the
 /// bottom-right tap of the image's last block ends exactly at the image's last byte.
 ///
+/// `sample` is each pixel's block offset, −1 where it has no colour; `fraction` its
+/// bilinear weights in sixteenths, x in bits 0–7 and y in bits 8–15.
+///
 /// # Safety
-/// `rgb` holds the whole RGB image and `want` is set only where `hit.inside` is.
+/// `rgb` holds the whole RGB image and every non-negative `sample` is the offset of a 2×2
+/// block inside it.
 #[inline]
 #[target_feature(enable = "avx2")]
-unsafe fn sample_colour(c: &Constants, rgb: &[u8], hit: &Hit, want: __m256i) -> __m256i {
+unsafe fn sample_colour(c: &Constants, rgb: &[u8], sample: __m256i, fraction: __m256i) -> __m256i {
+    let want = _mm256_cmpgt_epi32(sample, c.minus_one);
     let base = rgb.as_ptr().cast::<i64>();
     let (first, last) = (
-        _mm256_castsi256_si128(hit.sample),
-        _mm256_extracti128_si256::<1>(hit.sample),
+        _mm256_castsi256_si128(sample),
+        _mm256_extracti128_si256::<1>(sample),
     );
     let (want_first, want_last) = (
         _mm256_cvtepi32_epi64(_mm256_castsi256_si128(want)),
@@ -283,7 +285,9 @@ unsafe fn sample_colour(c: &Constants, rgb: &[u8], hit: &Hit, want: __m256i) -> 
     let (top_left, top_right) = (low_halves(top), low_halves(second(top)));
     let (bottom_left, bottom_right) = (low_halves(bottom), low_halves(second(bottom)));
     let sixteen = _mm256_set1_epi32(16);
-    let (fx, fy) = (hit.fx, hit.fy);
+    let fifteen = _mm256_set1_epi32(15);
+    let fx = _mm256_and_si256(fraction, fifteen);
+    let fy = _mm256_srli_epi32::<8>(fraction);
     let (gx, gy) = (_mm256_sub_epi32(sixteen, fx), _mm256_sub_epi32(sixteen, fy));
     // Products of values ≤ 16 fit the low 16 bits; copied into both halves of each lane so
     // one 16-bit multiply weighs red and blue (or green and the spare byte) together.

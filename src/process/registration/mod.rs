@@ -236,17 +236,21 @@ impl Registration {
                 "RGB image size does not match the calibration"
             );
         }
-        // SAFETY (both): `with_kernel`/`detect` only select a kernel the CPU has; the RGB
-        // image was checked to be whole; the width is a multiple of the lane count and the
-        // cloud was sized to the depth image just above.
+        // The vector kernels compute RGB row offsets with 16-bit multiplies and byte offsets
+        // in 32-bit lanes; every Kinect mode is far inside both limits.
         #[cfg(target_arch = "x86_64")]
-        if self.kernel == Kernel::Avx512 && w.is_multiple_of(16) {
+        let offsets_fit = self.rgb_width < 1 << 15 && rgb_bytes < i32::MAX as usize;
+        // SAFETY (both): `with_kernel`/`detect` only select a kernel the CPU has; the RGB
+        // image was checked to be whole; the width is a multiple of the lane count, the
+        // offsets fit, and the cloud was sized to the depth image just above.
+        #[cfg(target_arch = "x86_64")]
+        if self.kernel == Kernel::Avx512 && w.is_multiple_of(16) && offsets_fit {
             unsafe { self.register_frame_avx512(metric, rgb, registered, &mut cloud.points, proj) };
             return;
         }
         #[cfg(target_arch = "x86_64")]
-        if self.kernel.has_avx2() && w.is_multiple_of(8) {
-            unsafe { self.register_frame_avx2(metric, rgb, registered, &mut cloud.points) };
+        if self.kernel.has_avx2() && w.is_multiple_of(8) && offsets_fit {
+            unsafe { self.register_frame_avx2(metric, rgb, registered, &mut cloud.points, proj) };
             return;
         }
         let rows = metric.chunks_exact(w).zip(cloud.points.chunks_exact_mut(w));
