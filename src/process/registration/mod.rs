@@ -332,12 +332,14 @@ fn to_fixed_256(u: f32) -> i32 {
     (scaled + 12_582_912.0).to_bits() as i32 - 0x4B40_0000
 }
 
-/// z-buffer update: keeps the smaller depth; an empty (`NaN`) slot takes any depth.
+/// z-buffer update: keeps the smaller depth; an empty (`NaN`) slot takes any depth. `z` is
+/// never NaN (only points in front of the RGB camera are registered).
 #[inline(always)]
 pub fn keep_nearest(slot: &mut f32, z: f32) {
-    // `min` returns the other operand when one is NaN, and compiles to a branch-free minss:
-    // which surface wins is unpredictable, a branch here would mispredict often.
-    *slot = slot.min(z);
+    // This select is exactly one `minss` (which answers its second operand when the first is
+    // NaN); `f32::min` would add a NaN fix-up for `z` that cannot occur. Branch-free: which
+    // surface wins is unpredictable, a branch here would mispredict often.
+    *slot = if *slot < z { *slot } else { z };
 }
 
 #[cfg(test)]
