@@ -109,9 +109,11 @@ struct Constants {
     k3: __m256,
     p1: __m256,
     p2: __m256,
+    /// 2·p1 and 2·p2 (exact).
+    two_p1: __m256,
+    two_p2: __m256,
     zero: __m256,
     one: __m256,
-    two: __m256,
     nan: __m256,
     zero_i: __m256i,
     minus_one: __m256i,
@@ -137,9 +139,10 @@ impl Constants {
             k3: s(reg.k3),
             p1: s(reg.p1),
             p2: s(reg.p2),
+            two_p1: s(2.0 * reg.p1),
+            two_p2: s(2.0 * reg.p2),
             zero: s(0.0),
             one: s(1.0),
-            two: s(2.0),
             nan: s(f32::NAN),
             zero_i: _mm256_setzero_si256(),
             minus_one: _mm256_set1_epi32(-1),
@@ -181,15 +184,9 @@ fn project(c: &Constants, x: __m256, y: __m256, z: __m256) -> Hit {
     let yn = mul(qy, inv);
     let r2 = add(mul(xn, xn), mul(yn, yn));
     let radial = add(c.one, mul(r2, add(c.k1, mul(r2, add(c.k2, mul(r2, c.k3))))));
-    let two_xy = mul(mul(c.two, xn), yn);
-    let xd = add(
-        add(mul(xn, radial), mul(c.p1, two_xy)),
-        mul(c.p2, add(r2, mul(mul(c.two, xn), xn))),
-    );
-    let yd = add(
-        add(mul(yn, radial), mul(c.p1, add(r2, mul(mul(c.two, yn), yn)))),
-        mul(c.p2, two_xy),
-    );
+    let s = add(add(radial, mul(c.two_p1, yn)), mul(c.two_p2, xn));
+    let xd = add(mul(xn, s), mul(c.p2, r2));
+    let yd = add(mul(yn, s), mul(c.p1, r2));
     // The intrinsics carry the 1/256-pixel scale (exact: a power of two), and the conversion
     // rounds half to even as the portable code does; lanes too far off or NaN become
     // i32::MIN, which the tests below put outside the image.

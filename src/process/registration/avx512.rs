@@ -112,9 +112,11 @@ struct Constants {
     k3: __m512,
     p1: __m512,
     p2: __m512,
+    /// 2·p1 and 2·p2 (exact).
+    two_p1: __m512,
+    two_p2: __m512,
     zero: __m512,
     one: __m512,
-    two: __m512,
     nan: __m512,
     minus_one: __m512i,
     rgb_width: __m512i,
@@ -145,9 +147,10 @@ impl Constants {
             k3: s(reg.k3),
             p1: s(reg.p1),
             p2: s(reg.p2),
+            two_p1: s(2.0 * reg.p1),
+            two_p2: s(2.0 * reg.p2),
             zero: s(0.0),
             one: s(1.0),
-            two: s(2.0),
             nan: s(f32::NAN),
             minus_one: _mm512_set1_epi32(-1),
             rgb_width: _mm512_set1_epi32(reg.rgb_width as i32),
@@ -206,15 +209,9 @@ fn project(c: &Constants, x: __m512, y: __m512, z: __m512) -> Hit {
     let yn = mul(qy, inv);
     let r2 = add(mul(xn, xn), mul(yn, yn));
     let radial = add(c.one, mul(r2, add(c.k1, mul(r2, add(c.k2, mul(r2, c.k3))))));
-    let two_xy = mul(mul(c.two, xn), yn);
-    let xd = add(
-        add(mul(xn, radial), mul(c.p1, two_xy)),
-        mul(c.p2, add(r2, mul(mul(c.two, xn), xn))),
-    );
-    let yd = add(
-        add(mul(yn, radial), mul(c.p1, add(r2, mul(mul(c.two, yn), yn)))),
-        mul(c.p2, two_xy),
-    );
+    let s = add(add(radial, mul(c.two_p1, yn)), mul(c.two_p2, xn));
+    let xd = add(mul(xn, s), mul(c.p2, r2));
+    let yd = add(mul(yn, s), mul(c.p1, r2));
     // The intrinsics carry the 1/256-pixel scale (exact: a power of two), and the conversion
     // rounds half to even as the portable code does; lanes too far off or NaN become
     // i32::MIN, which every test below puts outside the image.

@@ -124,9 +124,11 @@ impl Registration {
         let yn = qy * inv;
         let r2 = xn * xn + yn * yn;
         let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
-        let two_xy = 2.0 * xn * yn;
-        let xd = xn * radial + self.p1 * two_xy + self.p2 * (r2 + 2.0 * xn * xn);
-        let yd = yn * radial + self.p1 * (r2 + 2.0 * yn * yn) + self.p2 * two_xy;
+        // Brown–Conrady's tangential terms regrouped around one shared factor:
+        // xd = xn·radial + 2·p1·xn·yn + p2·(r² + 2·xn²) = xn·s + p2·r², and likewise yd.
+        let s = radial + (2.0 * self.p1) * yn + (2.0 * self.p2) * xn;
+        let xd = xn * s + self.p2 * r2;
+        let yd = yn * s + self.p1 * r2;
         (self.fx * xd + self.cx, self.fy * yd + self.cy, qz)
     }
 
