@@ -202,6 +202,21 @@ fn fused_registration_pass_gives_the_same_bytes_for_hostile_depths_and_a_skewed_
 }
 
 #[test]
+fn fused_registration_pass_gives_the_same_bytes_for_an_rgb_image_too_wide_for_16_bit_offsets() {
+    // The vector kernels compute row offsets with 16-bit multiplies; wider images must take
+    // the portable path rather than read the wrong pixels.
+    let mut calib = KinectCalibration::kinect_v1_default();
+    let rgb_camera = &mut calib.rgb_camera;
+    (rgb_camera.width, rgb_camera.height) = (33_000, 16);
+    (rgb_camera.fx, rgb_camera.cx) = (530.09 * 52.0, 16_500.0);
+    (rgb_camera.fy, rgb_camera.cy) = (526.36 / 30.0, 8.0);
+    let (metric, _) = desk_frame(&KinectCalibration::kinect_v1_default());
+    let mut rng = Rng(11);
+    let rgb: Vec<u8> = (0..33_000 * 16 * 3).map(|_| rng.next() as u8).collect();
+    assert_kernels_agree(&calib, &metric, Some(&rgb));
+}
+
+#[test]
 fn unpacking_with_the_depth_lookup_gives_the_same_values_for_every_raw_value() {
     if !avx2_here() {
         return;

@@ -267,7 +267,10 @@ fn project(c: &Constants, x: __m512, y: __m512, z: __m512) -> Hit {
 unsafe fn sample_colour(c: &Constants, rgb: &[u8], sample: __m512i, weights: __m512i) -> __m512i {
     let want = _mm512_cmpgt_epi32_mask(sample, c.minus_one);
     let top_row = rgb.as_ptr().cast::<i64>();
-    let bottom_row = rgb.as_ptr().wrapping_add(c.stride as usize - 2).cast::<i64>();
+    let bottom_row = rgb
+        .as_ptr()
+        .wrapping_add(c.stride as usize - 2)
+        .cast::<i64>();
     let halves = [
         _mm512_castsi512_si256(sample),
         _mm512_extracti64x4_epi64::<1>(sample),
@@ -283,9 +286,38 @@ unsafe fn sample_colour(c: &Constants, rgb: &[u8], sample: __m512i, weights: __m
         let spread = |odd: i16| {
             let w = |p: i16| first + 2 * p + odd;
             _mm512_set_epi16(
-                w(7), w(7), w(7), w(7), w(6), w(6), w(6), w(6), w(5), w(5), w(5), w(5), w(4),
-                w(4), w(4), w(4), w(3), w(3), w(3), w(3), w(2), w(2), w(2), w(2), w(1), w(1),
-                w(1), w(1), w(0), w(0), w(0), w(0),
+                w(7),
+                w(7),
+                w(7),
+                w(7),
+                w(6),
+                w(6),
+                w(6),
+                w(6),
+                w(5),
+                w(5),
+                w(5),
+                w(5),
+                w(4),
+                w(4),
+                w(4),
+                w(4),
+                w(3),
+                w(3),
+                w(3),
+                w(3),
+                w(2),
+                w(2),
+                w(2),
+                w(2),
+                w(1),
+                w(1),
+                w(1),
+                w(1),
+                w(0),
+                w(0),
+                w(0),
+                w(0),
             )
         };
         let across = _mm512_permutexvar_epi16(spread(0), weights);
@@ -325,7 +357,10 @@ unsafe fn sample_colour(c: &Constants, rgb: &[u8], sample: __m512i, weights: __m
 fn bilinear_weights(fx: __m512i, fy: __m512i) -> __m512i {
     let sixteen = _mm512_set1_epi32(16);
     let across = _mm512_add_epi32(_mm512_sub_epi32(_mm512_slli_epi32::<8>(fx), fx), sixteen);
-    _mm512_or_si512(across, _mm512_slli_epi32::<16>(_mm512_sub_epi32(sixteen, fy)))
+    _mm512_or_si512(
+        across,
+        _mm512_slli_epi32::<16>(_mm512_sub_epi32(sixteen, fy)),
+    )
 }
 
 /// Writes sixteen points (x, y, z, rgba columns) as 16-byte records.
@@ -339,7 +374,8 @@ unsafe fn store_points(out: *mut PointXyzRgba, x: __m512, y: __m512, z: __m512, 
     // Two rounds of two-source permutes: pairs (x, y) and (z, rgba) of eight points each,
     // then the pairs of four points into each record block.
     let first_pairs = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
-    let last_pairs = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
+    let last_pairs =
+        _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
     let xy = [
         _mm512_permutex2var_ps(x, first_pairs, y),
         _mm512_permutex2var_ps(x, last_pairs, y),
