@@ -33,6 +33,10 @@ impl Registration {
         let pixels = self.depth_pixels();
         assert!(metric.len() >= pixels && points.len() >= pixels);
         assert!(registered.len() >= self.rgb_width * self.rgb_height);
+        // Row offsets come from 16-bit multiplies, byte offsets live in 32-bit lanes.
+        assert!(
+            self.rgb_width < 1 << 15 && self.rgb_width * self.rgb_height * 3 < i32::MAX as usize
+        );
         assert!(self.ray_x.len() >= pixels && self.ray_y.len() >= pixels);
         assert!(proj.nearest.len() >= w && proj.z.len() >= w);
         assert!(proj.sample.len() >= w && proj.fraction.len() >= w);

@@ -1,7 +1,9 @@
-//! The fused registration pass (projection, bilinear colour, cloud) sixteen depth pixels at
-//! a time with AVX-512 (F and BW), rows z-buffered from the row scratch as in the AVX2 pass. The arithmetic is the AVX2 pass's, operation
-//! for operation, in registers twice as wide, with mask registers instead of blends; the
-//! output is bit-identical to the portable path.
+//! The fused registration pass (projection, z-buffer, bilinear colour, cloud) sixteen depth
+//! pixels at a time with AVX-512 (F and BW). The float operations are `Registration::project`'s
+//! in the same order, as in the AVX2 pass, with mask registers instead of blends; the colour
+//! blend regroups `blend_2x2`'s integer sum (horizontal then vertical weights) to suit byte
+//! multiply-adds, which gives the same integers. The output is bit-identical to the portable
+//! path.
 
 use std::arch::x86_64::*;
 
@@ -33,6 +35,10 @@ impl Registration {
         let pixels = self.depth_pixels();
         assert!(metric.len() >= pixels && points.len() >= pixels);
         assert!(registered.len() >= self.rgb_width * self.rgb_height);
+        // Row offsets come from 16-bit multiplies, byte offsets live in 32-bit lanes.
+        assert!(
+            self.rgb_width < 1 << 15 && self.rgb_width * self.rgb_height * 3 < i32::MAX as usize
+        );
         assert!(self.ray_x.len() >= pixels && self.ray_y.len() >= pixels);
         if let Some(rgb) = rgb {
             assert!(rgb.len() >= self.rgb_width * self.rgb_height * 3);
