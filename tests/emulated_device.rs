@@ -9,7 +9,8 @@ use kinectd::calib::KinectCalibration;
 use kinectd::frame::{DepthMode, Resolution, VideoFormat, VideoMode};
 use kinectd::sim::render::Renderer;
 use kinectd::sim::scene::Scene;
-use kinectd::source::device::SceneSupplier;
+use kinectd::source::device::{DeviceSource, SceneSupplier};
+use kinectd::source::{FrameSource, SideEvent};
 use kinectd::usb::camera::{Camera, CameraError, CommandTiming, StreamFrame};
 use kinectd::usb::emulated_bus::EmulatedBus;
 use kinectd::usb::emulator::{
@@ -781,4 +782,64 @@ fn every_personality_and_model_variant_opens_and_reports_its_calibration() {
         "not recorded by fakenect"
     );
     assert!(Personality::by_name("xbox-1414-2010+1999").is_none());
+}
+
+#[test]
+fn frames_completed_in_one_poll_are_all_delivered_each_with_its_nearest_video_frame() {
+    // At frame period 3 the host finds four periods' frames completed at once.
+    let options = EmulatorOptions {
+        backlog: Some((3, 4)),
+        ..Default::default()
+    };
+    let mut source = DeviceSource::open_emulated(None, None, 10, options).unwrap();
+    let (mut depth, mut paired) = (Vec::new(), Vec::new());
+    while let Some(capture) = source.next_capture().unwrap() {
+        depth.push(capture.depth.info.sequence);
+        paired.push(capture.video.as_ref().map(|v| v.info.sequence));
+    }
+    assert_eq!(
+        depth,
+        (0..10).collect::<Vec<u64>>(),
+        "no depth frame skipped"
+    );
+    // Each period sends depth then video 13.5 ms later, nearer than the previous period's
+    // video (19.9 ms before): depth k pairs with video k, in a backlog as in a single period.
+    assert_eq!(paired, (0..10).map(Some).collect::<Vec<_>>());
+    let unpaired = source
+        .side_events()
+        .into_iter()
+        .filter(|e| matches!(e, SideEvent::Video(_)))
+        .count();
+    assert_eq!(unpaired, 0);
+    assert!(source.dropped().is_empty(), "{:?}", source.dropped());
+}
+
+#[test]
+fn a_video_frame_whose_depth_frame_was_lost_goes_out_on_its_own() {
+    let options = EmulatorOptions {
+        faults: vec![FaultAt {
+            stream: StreamKind::Depth,
+            frame: 2,
+            packet: 30,
+            fault: Fault::Drop,
+        }],
+        ..Default::default()
+    };
+    let mut source = DeviceSource::open_emulated(None, None, 4, options).unwrap();
+    let mut paired = Vec::new();
+    let mut unpaired = Vec::new();
+    while let Some(capture) = source.next_capture().unwrap() {
+        paired.push(capture.video.as_ref().map(|v| v.info.sequence));
+        unpaired.extend(source.side_events().into_iter().filter_map(|e| match e {
+            SideEvent::Video(v) => Some(v.info.sequence),
+            SideEvent::Motor(_) => None,
+        }));
+    }
+    assert_eq!(paired, vec![Some(0), Some(1), Some(3), Some(4)]);
+    assert_eq!(
+        unpaired,
+        vec![2],
+        "video 2 lost its depth frame, not itself"
+    );
+    assert_eq!(source.dropped().len(), 1, "{:?}", source.dropped());
 }

@@ -2,12 +2,13 @@
 //! reconnection): a real one through libusb, or the emulated one, which renders a synthetic
 //! scene and goes through exactly the same code, minus the wire.
 
+use std::collections::VecDeque;
 use std::path::Path;
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime};
 
 use crate::calib::KinectCalibration;
-use crate::clock::DeviceClock;
+use crate::clock::{skew_ms, DeviceClock};
 use crate::frame::{
     Capture, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoFormat, VideoMode,
 };
@@ -15,7 +16,7 @@ use crate::process::raw::pack_11bit;
 use crate::sim::render::{Renderer, SimFrame};
 use crate::sim::scene::Scene;
 use crate::sim::scene_calibration;
-use crate::source::{FrameSource, SourceError};
+use crate::source::{FrameSource, SideEvent, SourceError, VideoPairing};
 use crate::usb::calibration::DeviceCalibration;
 use crate::usb::camera::StreamFrame;
 use crate::usb::emulated_bus::EmulatedBus;
@@ -76,9 +77,14 @@ pub struct DeviceSource {
     session: KinectSession,
     calibration: KinectCalibration,
     frames: u64,
+    /// Depth frames received so far (the sequence of the next one).
     depth_count: u64,
     video_count: u64,
-    last_video: Option<Arc<RawVideoFrame>>,
+    /// Captures received but not yet handed out: one poll can complete several frames when
+    /// the host fell behind, and every one of them is delivered.
+    ready: VecDeque<Arc<Capture>>,
+    delivered: u64,
+    video: VideoPairing,
     started: Instant,
     dropped: Vec<String>,
     dropped_seen: (u64, u64),
@@ -175,7 +181,9 @@ impl DeviceSource {
             frames,
             depth_count: 0,
             video_count: 0,
-            last_video: None,
+            ready: VecDeque::new(),
+            delivered: 0,
+            video: VideoPairing::default(),
             started: Instant::now(),
             dropped: Vec::new(),
             dropped_seen: (0, 0),
@@ -207,6 +215,37 @@ impl DeviceSource {
             host_wall: SystemTime::now(),
             host_estimate: Some(clock.observe(frame.timestamp, arrival).host),
             source: self.source.clone(),
+        }
+    }
+
+    /// Pairs each depth frame of one poll with the video frame nearest to it in device time,
+    /// from the latest one before the poll and those of the poll (colour may complete just
+    /// after its depth frame), and queues the captures; video frames no depth frame took go
+    /// out as side events.
+    fn pair_and_queue(&mut self, depths: Vec<RawDepthFrame>, videos: Vec<Arc<RawVideoFrame>>) {
+        let previous = self.video.latest().cloned();
+        let candidates: Vec<&Arc<RawVideoFrame>> = previous.iter().chain(&videos).collect();
+        let mut chosen = vec![false; candidates.len()];
+        for depth in depths {
+            let at = depth.info.device_timestamp;
+            let skew = |v: &Arc<RawVideoFrame>| skew_ms(at, v.info.device_timestamp).abs();
+            let nearest = (0..candidates.len())
+                .min_by(|&a, &b| skew(candidates[a]).total_cmp(&skew(candidates[b])));
+            if let Some(i) = nearest {
+                chosen[i] = true;
+            }
+            let video = nearest.map(|i| Arc::clone(candidates[i]));
+            self.ready.push_back(Capture::new(Arc::new(depth), video));
+        }
+        let mut chosen = chosen.into_iter();
+        if previous.is_some() && chosen.next() == Some(true) {
+            self.video.take();
+        }
+        for (video, taken) in videos.into_iter().zip(chosen) {
+            self.video.replace(video);
+            if taken {
+                self.video.take();
+            }
         }
     }
 
@@ -273,22 +312,31 @@ impl FrameSource for DeviceSource {
     }
 
     fn next_capture(&mut self) -> Result<Option<Arc<Capture>>, SourceError> {
-        if self.depth_count >= self.frames {
+        if self.delivered >= self.frames {
+            if !self.ready.is_empty() {
+                self.dropped.push(format!(
+                    "{} depth frames arrived after the {} asked for and were not delivered",
+                    self.ready.len(),
+                    self.frames
+                ));
+                self.ready.clear();
+            }
+            self.video.flush();
             return Ok(None);
         }
-        loop {
+        while self.ready.is_empty() {
             let frames = self
                 .session
                 .poll(Duration::from_millis(100))
                 .map_err(|e| SourceError::Device(e.to_string()))?;
             self.note_losses();
-            let mut depth = None;
+            let (mut depths, mut videos) = (Vec::new(), Vec::new());
             for frame in frames {
                 match frame.stream {
                     StreamKind::Video => {
                         let info = self.info(&frame, self.video_count);
                         self.video_count += 1;
-                        self.last_video = Some(Arc::new(RawVideoFrame {
+                        videos.push(Arc::new(RawVideoFrame {
                             mode: VideoMode::DEFAULT,
                             payload: frame.data,
                             info,
@@ -297,7 +345,7 @@ impl FrameSource for DeviceSource {
                     StreamKind::Depth => {
                         let info = self.info(&frame, self.depth_count);
                         self.depth_count += 1;
-                        depth = Some(RawDepthFrame {
+                        depths.push(RawDepthFrame {
                             mode: DepthMode::DEFAULT,
                             payload: frame.data,
                             info,
@@ -305,10 +353,14 @@ impl FrameSource for DeviceSource {
                     }
                 }
             }
-            if let Some(depth) = depth {
-                return Ok(Some(Capture::new(Arc::new(depth), self.last_video.clone())));
-            }
+            self.pair_and_queue(depths, videos);
         }
+        self.delivered += 1;
+        Ok(self.ready.pop_front())
+    }
+
+    fn side_events(&mut self) -> Vec<SideEvent> {
+        self.video.take_side_events()
     }
 
     fn dropped(&self) -> &[String] {

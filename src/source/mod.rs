@@ -87,6 +87,11 @@ impl VideoPairing {
         self.taken = false;
     }
 
+    /// The latest video frame, without taking it.
+    pub fn latest(&self) -> Option<&Arc<crate::frame::RawVideoFrame>> {
+        self.last.as_ref()
+    }
+
     /// The latest video frame, if any, for a depth frame being delivered now.
     pub fn take(&mut self) -> Option<Arc<crate::frame::RawVideoFrame>> {
         self.taken = true;

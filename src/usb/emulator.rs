@@ -296,6 +296,9 @@ pub struct EmulatorOptions {
     pub keep_sent_frames: bool,
     /// The stream stalls (nothing arrives) for this long before this frame period.
     pub stall: Option<(u64, Duration)>,
+    /// At this frame period, one poll delivers this many frame periods at once, as a host
+    /// that fell behind finds several frames completed when it next looks.
+    pub backlog: Option<(u64, u32)>,
     /// While set, claiming the interface fails as busy, as when a killed process left the
     /// device claimed; a USB reset clears it. Shared, so it outlives one open handle.
     pub stale_claim: Option<Arc<std::sync::atomic::AtomicBool>>,
@@ -310,6 +313,7 @@ impl Default for EmulatorOptions {
             disconnect_after_frames: None,
             keep_sent_frames: false,
             stall: None,
+            backlog: None,
             stale_claim: None,
         }
     }
@@ -824,7 +828,14 @@ impl UsbDevice for EmulatedKinect {
             std::thread::sleep(due.saturating_duration_since(now));
             self.next_frame_at = Some(due + Duration::from_secs(1) / 30);
         }
-        Ok(self.send_frame_period(sink))
+        let periods = match self.options.backlog {
+            Some((frame, periods)) if frame == self.frame_index => {
+                self.options.backlog = None;
+                periods.max(1)
+            }
+            _ => 1,
+        };
+        Ok((0..periods).map(|_| self.send_frame_period(sink)).sum())
     }
 }
 
