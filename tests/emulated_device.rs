@@ -843,3 +843,23 @@ fn a_video_frame_whose_depth_frame_was_lost_goes_out_on_its_own() {
     );
     assert_eq!(source.dropped().len(), 1, "{:?}", source.dropped());
 }
+
+#[test]
+fn the_device_source_refills_its_frame_buffers_instead_of_allocating() {
+    let mut source =
+        DeviceSource::open_emulated(None, None, 12, EmulatorOptions::default()).unwrap();
+    let mut payloads = Vec::new();
+    for _ in 0..4 {
+        let capture = source.next_capture().unwrap().unwrap();
+        payloads.push(capture.depth.payload.clone());
+    }
+    let warmed = source.frame_buffers_allocated();
+    while let Some(capture) = source.next_capture().unwrap() {
+        payloads.push(capture.depth.payload.clone());
+    }
+    assert_eq!(source.frame_buffers_allocated(), warmed);
+    assert!(warmed.0 <= 2 && warmed.1 <= 3, "{warmed:?}");
+    // Refilled buffers carry each frame's own data: the scene's noise differs frame to frame.
+    assert_eq!(payloads.len(), 12);
+    assert!(payloads.windows(2).all(|w| w[0] != w[1]));
+}

@@ -12,17 +12,69 @@ use crate::clock::{skew_ms, DeviceClock};
 use crate::frame::{
     Capture, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoFormat, VideoMode,
 };
+use crate::pool::Pool;
 use crate::process::raw::pack_11bit;
 use crate::sim::render::{Renderer, SimFrame};
 use crate::sim::scene::Scene;
 use crate::sim::scene_calibration;
 use crate::source::{FrameSource, SideEvent, SourceError, VideoPairing};
 use crate::usb::calibration::DeviceCalibration;
-use crate::usb::camera::StreamFrame;
 use crate::usb::emulated_bus::EmulatedBus;
 use crate::usb::emulator::{EmulatedKinect, EmulatorOptions, FrameSupplier, Personality, Plug};
 use crate::usb::iso::StreamKind;
 use crate::usb::session::{DeviceSelector, KinectSession, SessionEvent, StreamConfig};
+
+/// The timing of a frame that arrived now: its device stamp, the host clocks, and the host
+/// time the stamp maps to on the stream's clock.
+fn arrival_info(
+    clock: &mut DeviceClock,
+    started: Instant,
+    source: &SourceId,
+    device_timestamp: u32,
+    sequence: u64,
+) -> FrameInfo {
+    let arrival = started.elapsed();
+    FrameInfo {
+        device_timestamp,
+        sequence,
+        host_monotonic: arrival,
+        host_wall: SystemTime::now(),
+        host_estimate: Some(clock.observe(device_timestamp, arrival).host),
+        source: source.clone(),
+    }
+}
+
+/// A pooled frame refilled with `payload` (its buffer grows once, then is reused).
+fn refill<T: PayloadFrame>(pool: &mut Pool<T>, payload: &[u8], set: impl FnOnce(&mut T)) -> Arc<T> {
+    let filled = pool.fill(|frame| {
+        let buffer = frame.payload_mut();
+        buffer.clear();
+        buffer.extend_from_slice(payload);
+        set(frame);
+        Ok::<(), std::convert::Infallible>(())
+    });
+    match filled {
+        Ok(frame) => frame,
+        Err(never) => match never {},
+    }
+}
+
+/// A raw frame whose payload buffer can be refilled.
+trait PayloadFrame {
+    fn payload_mut(&mut self) -> &mut Vec<u8>;
+}
+
+impl PayloadFrame for RawDepthFrame {
+    fn payload_mut(&mut self) -> &mut Vec<u8> {
+        &mut self.payload
+    }
+}
+
+impl PayloadFrame for RawVideoFrame {
+    fn payload_mut(&mut self) -> &mut Vec<u8> {
+        &mut self.payload
+    }
+}
 
 /// Renders a scene for the emulator, one render per frame index for both streams.
 pub struct SceneSupplier {
@@ -85,6 +137,12 @@ pub struct DeviceSource {
     ready: VecDeque<Arc<Capture>>,
     delivered: u64,
     video: VideoPairing,
+    /// Frame buffers, refilled once every consumer let go: no allocation per frame.
+    depth_frames: Pool<RawDepthFrame>,
+    video_frames: Pool<RawVideoFrame>,
+    /// The frames of the current poll, in arrival order.
+    depth_batch: Vec<Arc<RawDepthFrame>>,
+    video_batch: Vec<Arc<RawVideoFrame>>,
     started: Instant,
     dropped: Vec<String>,
     dropped_seen: (u64, u64),
@@ -135,7 +193,12 @@ impl DeviceSource {
         let session = KinectSession::open(bus, selector, StreamConfig::default())
             .map_err(|e| SourceError::Device(e.to_string()))?;
         let calibration = calibration.unwrap_or_else(KinectCalibration::kinect_v1_default);
-        Ok(DeviceSource::from_session(session, calibration, frames))
+        Ok(DeviceSource::from_session(
+            "live",
+            session,
+            calibration,
+            frames,
+        ))
     }
 
     /// Emulates a Kinect rendering `scene` (the bundled desk scene when `None`), opens it with
@@ -161,20 +224,28 @@ impl DeviceSource {
         let (bus, _plug) = scene_bus(scene, calibration.clone(), options)?;
         let session = KinectSession::open(bus, &DeviceSelector::First, StreamConfig::default())
             .map_err(|e| SourceError::Device(e.to_string()))?;
-        Ok(DeviceSource::from_session(session, calibration, frames))
+        Ok(DeviceSource::from_session(
+            "emulated",
+            session,
+            calibration,
+            frames,
+        ))
     }
 
-    /// Captures `frames` frames from a session; the depth model is the one the device reported.
+    /// Captures `frames` frames from a session, named `KIND:SERIAL` (`live` or `emulated`); the
+    /// depth model is the one the device reported.
     pub fn from_session(
+        kind: &str,
         session: KinectSession,
         mut calibration: KinectCalibration,
         frames: u64,
     ) -> DeviceSource {
         calibration.depth_model = session.calibration().depth_model();
         calibration.origin = format!("{} (depth model from the device)", calibration.origin);
-        let name = format!("emulated:{}", session.serial());
+        let name = format!("{kind}:{}", session.serial());
+        let source = SourceId::new(&name);
         DeviceSource {
-            source: SourceId::new(&name),
+            source: source.clone(),
             name,
             session,
             calibration,
@@ -184,6 +255,24 @@ impl DeviceSource {
             ready: VecDeque::new(),
             delivered: 0,
             video: VideoPairing::default(),
+            depth_frames: Pool::new({
+                let source = source.clone();
+                move || RawDepthFrame {
+                    mode: DepthMode::DEFAULT,
+                    payload: Vec::new(),
+                    info: FrameInfo::untimed(source.clone()),
+                }
+            }),
+            video_frames: Pool::new({
+                let source = source.clone();
+                move || RawVideoFrame {
+                    mode: VideoMode::DEFAULT,
+                    payload: Vec::new(),
+                    info: FrameInfo::untimed(source.clone()),
+                }
+            }),
+            depth_batch: Vec::new(),
+            video_batch: Vec::new(),
             started: Instant::now(),
             dropped: Vec::new(),
             dropped_seen: (0, 0),
@@ -202,46 +291,42 @@ impl DeviceSource {
         &self.session
     }
 
-    fn info(&mut self, frame: &StreamFrame, sequence: u64) -> FrameInfo {
-        let arrival = self.started.elapsed();
-        let clock = match frame.stream {
-            StreamKind::Depth => &mut self.depth_clock,
-            StreamKind::Video => &mut self.video_clock,
-        };
-        FrameInfo {
-            device_timestamp: frame.timestamp,
-            sequence,
-            host_monotonic: arrival,
-            host_wall: SystemTime::now(),
-            host_estimate: Some(clock.observe(frame.timestamp, arrival).host),
-            source: self.source.clone(),
-        }
+    /// Depth and video frame buffers allocated so far (constant in steady state).
+    pub fn frame_buffers_allocated(&self) -> (usize, usize) {
+        (
+            self.depth_frames.allocations(),
+            self.video_frames.allocations(),
+        )
     }
 
     /// Pairs each depth frame of one poll with the video frame nearest to it in device time,
     /// from the latest one before the poll and those of the poll (colour may complete just
     /// after its depth frame), and queues the captures; video frames no depth frame took go
     /// out as side events.
-    fn pair_and_queue(&mut self, depths: Vec<RawDepthFrame>, videos: Vec<Arc<RawVideoFrame>>) {
+    fn pair_and_queue(&mut self) {
         let previous = self.video.latest().cloned();
-        let candidates: Vec<&Arc<RawVideoFrame>> = previous.iter().chain(&videos).collect();
-        let mut chosen = vec![false; candidates.len()];
-        for depth in depths {
+        // Bit k: candidate k (the previous frame if any, then the poll's in arrival order)
+        // went out with a capture. A poll completes only a few frames.
+        let mut chosen = 0u64;
+        for depth in self.depth_batch.drain(..) {
             let at = depth.info.device_timestamp;
             let skew = |v: &Arc<RawVideoFrame>| skew_ms(at, v.info.device_timestamp).abs();
-            let nearest = (0..candidates.len())
-                .min_by(|&a, &b| skew(candidates[a]).total_cmp(&skew(candidates[b])));
-            if let Some(i) = nearest {
-                chosen[i] = true;
+            let nearest = previous
+                .iter()
+                .chain(&self.video_batch)
+                .enumerate()
+                .min_by(|a, b| skew(a.1).total_cmp(&skew(b.1)));
+            if let Some((k, _)) = nearest {
+                chosen |= 1 << k.min(63);
             }
-            let video = nearest.map(|i| Arc::clone(candidates[i]));
-            self.ready.push_back(Capture::new(Arc::new(depth), video));
+            let video = nearest.map(|(_, v)| Arc::clone(v));
+            self.ready.push_back(Capture::new(depth, video));
         }
-        let mut chosen = chosen.into_iter();
-        if previous.is_some() && chosen.next() == Some(true) {
+        let mut taken = (0..).map(|k: usize| chosen & (1 << k.min(63)) != 0);
+        if previous.is_some() && taken.next() == Some(true) {
             self.video.take();
         }
-        for (video, taken) in videos.into_iter().zip(chosen) {
+        for (video, taken) in self.video_batch.drain(..).zip(taken) {
             self.video.replace(video);
             if taken {
                 self.video.take();
@@ -325,35 +410,51 @@ impl FrameSource for DeviceSource {
             return Ok(None);
         }
         while self.ready.is_empty() {
-            let frames = self
-                .session
-                .poll(Duration::from_millis(100))
+            let Self {
+                session,
+                depth_frames,
+                video_frames,
+                depth_batch,
+                video_batch,
+                depth_clock,
+                video_clock,
+                depth_count,
+                video_count,
+                started,
+                source,
+                ..
+            } = self;
+            session
+                .poll_with(
+                    Duration::from_millis(100),
+                    &mut |frame| match frame.stream {
+                        StreamKind::Video => {
+                            let info = arrival_info(
+                                video_clock,
+                                *started,
+                                source,
+                                frame.timestamp,
+                                *video_count,
+                            );
+                            *video_count += 1;
+                            video_batch.push(refill(video_frames, frame.data, |f| f.info = info));
+                        }
+                        StreamKind::Depth => {
+                            let info = arrival_info(
+                                depth_clock,
+                                *started,
+                                source,
+                                frame.timestamp,
+                                *depth_count,
+                            );
+                            *depth_count += 1;
+                            depth_batch.push(refill(depth_frames, frame.data, |f| f.info = info));
+                        }
+                    },
+                )
                 .map_err(|e| SourceError::Device(e.to_string()))?;
             self.note_losses();
-            let (mut depths, mut videos) = (Vec::new(), Vec::new());
-            for frame in frames {
-                match frame.stream {
-                    StreamKind::Video => {
-                        let info = self.info(&frame, self.video_count);
-                        self.video_count += 1;
-                        videos.push(Arc::new(RawVideoFrame {
-                            mode: VideoMode::DEFAULT,
-                            payload: frame.data,
-                            info,
-                        }));
-                    }
-                    StreamKind::Depth => {
-                        let info = self.info(&frame, self.depth_count);
-                        self.depth_count += 1;
-                        depths.push(RawDepthFrame {
-                            mode: DepthMode::DEFAULT,
-                            payload: frame.data,
-                            info,
-                        });
-                    }
-                }
-            }
-            self.pair_and_queue(depths, videos);
+            self.pair_and_queue();
         }
         self.delivered += 1;
         Ok(self.ready.pop_front())
@@ -389,10 +490,12 @@ impl FrameSource for DeviceSource {
             .iter()
             .filter(|e| matches!(e, SessionEvent::Reopened { .. }))
             .count();
+        let (depth_buffers, video_buffers) = self.frame_buffers_allocated();
         vec![
             line("depth stream", d),
             line("video stream", v),
             format!("device reconnections: {reconnects}"),
+            format!("frame buffers allocated: {depth_buffers} depth, {video_buffers} video"),
         ]
     }
 }

@@ -121,6 +121,29 @@ pub struct StreamFrame {
     pub damaged: bool,
 }
 
+/// A frame as the driver reassembled it, borrowed from the reassembly buffer for the
+/// duration of a [`Camera::poll_frames_with`] callback.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct AssembledFrame<'a> {
+    pub stream: StreamKind,
+    pub data: &'a [u8],
+    pub timestamp: u32,
+    /// Set only when damaged frames are delivered marked.
+    pub damaged: bool,
+}
+
+impl AssembledFrame<'_> {
+    /// An owned copy.
+    pub fn to_owned(&self) -> StreamFrame {
+        StreamFrame {
+            stream: self.stream,
+            data: self.data.to_vec(),
+            timestamp: self.timestamp,
+            damaged: self.damaged,
+        }
+    }
+}
+
 /// An opened Kinect camera.
 pub struct Camera {
     device: Box<dyn UsbDevice>,
@@ -425,6 +448,17 @@ impl Camera {
     /// Waits up to `timeout` for iso packets and returns the frames they completed.
     pub fn poll_frames(&mut self, timeout: Duration) -> Result<Vec<StreamFrame>, CameraError> {
         let mut frames = Vec::new();
+        self.poll_frames_with(timeout, &mut |frame| frames.push(frame.to_owned()))?;
+        Ok(frames)
+    }
+
+    /// Waits up to `timeout` for iso packets and hands each frame they complete to `sink`,
+    /// in arrival order, straight from the reassembly buffer (no copy, no allocation).
+    pub fn poll_frames_with(
+        &mut self,
+        timeout: Duration,
+        sink: &mut dyn FnMut(AssembledFrame<'_>),
+    ) -> Result<(), CameraError> {
         let (depth, video, iso_errors) = (&mut self.depth, &mut self.video, &mut self.iso_errors);
         self.device
             .poll_iso(timeout, &mut |endpoint, status, data| {
@@ -447,18 +481,20 @@ impl Camera {
                 }
                 let stream = assembler.layout().stream;
                 let dropped_before = assembler.stats().frames_dropped;
-                let completed = assembler.push(data).map(|frame| StreamFrame {
+                let completed = assembler.push(data).map(|frame| AssembledFrame {
                     stream,
-                    data: frame.data.to_vec(),
+                    data: frame.data,
                     timestamp: frame.timestamp,
                     damaged: frame.damage.is_some(),
                 });
+                if let Some(frame) = completed {
+                    sink(frame);
+                }
                 if assembler.stats().frames_dropped != dropped_before {
                     log::debug!("{stream:?} frame dropped: {:?}", assembler.stats());
                 }
-                frames.extend(completed);
             })?;
-        Ok(frames)
+        Ok(())
     }
 
     /// Counts frames half-received as dropped (the device vanished mid-frame).

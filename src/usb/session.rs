@@ -11,7 +11,7 @@ use thiserror::Error;
 use crate::frame::{DepthMode, VideoMode};
 use crate::usb::audio::{AudioError, AudioMotor, PRODUCTS_AUDIO};
 use crate::usb::calibration::DeviceCalibration;
-use crate::usb::camera::{Camera, CameraError, Model, StreamFrame};
+use crate::usb::camera::{AssembledFrame, Camera, CameraError, Model, StreamFrame};
 use crate::usb::iso::{AssemblerStats, DamagePolicy};
 use crate::usb::motor::LedMode;
 use crate::usb::transport::{DeviceInfo, UsbBus, UsbError, BCD_DEVICE_1414, PRODUCT_CAMERA_K4W};
@@ -301,12 +301,23 @@ impl KinectSession {
     /// Frames that arrived within `timeout`. While the device is gone this returns no frames
     /// and looks for it again; errors other than a vanished device are returned.
     pub fn poll(&mut self, timeout: Duration) -> Result<Vec<StreamFrame>, SessionError> {
+        let mut frames = Vec::new();
+        self.poll_with(timeout, &mut |frame| frames.push(frame.to_owned()))?;
+        Ok(frames)
+    }
+
+    /// As [`KinectSession::poll`], handing each frame to `sink` borrowed from the driver's
+    /// reassembly buffer instead of returning copies.
+    pub fn poll_with(
+        &mut self,
+        timeout: Duration,
+        sink: &mut dyn FnMut(AssembledFrame<'_>),
+    ) -> Result<(), SessionError> {
         let Some(camera) = self.camera.as_mut() else {
-            self.try_reopen(timeout)?;
-            return Ok(Vec::new());
+            return self.try_reopen(timeout);
         };
-        match camera.poll_frames(timeout) {
-            Ok(frames) => Ok(frames),
+        match camera.poll_frames_with(timeout, sink) {
+            Ok(()) => Ok(()),
             Err(CameraError::Usb(UsbError::NoDevice)) => {
                 // A frame in progress when the device vanished is lost, and counted.
                 camera.abandon_frames_in_progress();
@@ -318,7 +329,7 @@ impl KinectSession {
                     serial: self.serial.clone(),
                     reason: UsbError::NoDevice.to_string(),
                 });
-                Ok(Vec::new())
+                Ok(())
             }
             Err(e) => Err(e.into()),
         }
