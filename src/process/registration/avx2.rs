@@ -1,7 +1,8 @@
 //! The fused registration pass (projection, z-buffer, bilinear colour, cloud) eight depth
 //! pixels at a time with AVX2. Every float operation mirrors `Registration::project` and the
-//! portable loop in the same order, and the colour blend is `blend_2x2`'s integer arithmetic
-//! in 16-bit lanes, so the output is bit-identical to the portable path.
+//! portable loop in the same order; the colour blend regroups `blend_2x2`'s integer sum
+//! (weights across, then down) to suit byte multiply-adds, which gives the same integers. The
+//! output is bit-identical to the portable path.
 
 use std::arch::x86_64::*;
 
@@ -61,11 +62,11 @@ impl Registration {
                     let target = _mm256_blendv_epi8(c.minus_one, hit.nearest, valid);
                     let wanted = _mm256_and_si256(hit.inside, valid);
                     let sample = _mm256_blendv_epi8(c.minus_one, hit.sample, wanted);
-                    let fraction = _mm256_or_si256(hit.fx, _mm256_slli_epi32::<8>(hit.fy));
+                    let weights = bilinear_weights(hit.fx, hit.fy);
                     let at = |v: &mut Vec<i32>| v.as_mut_ptr().add(column).cast::<__m256i>();
                     _mm256_storeu_si256(at(&mut proj.nearest), target);
                     _mm256_storeu_si256(at(&mut proj.sample), sample);
-                    _mm256_storeu_si256(proj.fraction.as_mut_ptr().add(column).cast(), fraction);
+                    _mm256_storeu_si256(proj.fraction.as_mut_ptr().add(column).cast(), weights);
                     _mm256_storeu_ps(proj.z.as_mut_ptr().add(column), hit.z);
                 }
             }
@@ -78,9 +79,9 @@ impl Registration {
                         Some(rgb) => {
                             let sample =
                                 _mm256_loadu_si256(proj.sample.as_ptr().add(column).cast());
-                            let fraction =
+                            let weights =
                                 _mm256_loadu_si256(proj.fraction.as_ptr().add(column).cast());
-                            sample_colour(&c, rgb, sample, fraction)
+                            sample_colour(&c, rgb, sample, weights)
                         }
                         None => c.zero_i,
                     };
@@ -125,6 +126,10 @@ struct Constants {
     rgb_height: __m256i,
     /// Bytes per RGB row.
     stride: i32,
+    /// Byte shuffles of a gathered tap pair into (left, right) pairs per channel, for the
+    /// top row and for the bottom row's read that starts two bytes early.
+    top_taps: __m256i,
+    bottom_taps: __m256i,
 }
 
 impl Constants {
@@ -153,8 +158,24 @@ impl Constants {
             rgb_width: _mm256_set1_epi32(reg.rgb_width as i32),
             rgb_height: _mm256_set1_epi32(reg.rgb_height as i32),
             stride: (reg.rgb_width * 3) as i32,
+            top_taps: tap_shuffle(0),
+            bottom_taps: tap_shuffle(2),
         }
     }
+}
+
+/// The byte shuffle that takes, in each 64-bit lane, left and right taps of red, green and
+/// blue from a pixel pair starting `skip` bytes in (zero in the last two bytes).
+#[target_feature(enable = "avx2")]
+fn tap_shuffle(skip: i8) -> __m256i {
+    let lane = |first: i8| {
+        let at = |k: i8| first + skip + k;
+        [at(0), at(3), at(1), at(4), at(2), at(5), -1, -1]
+    };
+    let bytes: [i8; 16] = std::array::from_fn(|i| lane(8 * (i / 8) as i8)[i % 8]);
+    // SAFETY: `bytes` is sixteen readable bytes.
+    let within_lane = unsafe { _mm_loadu_si128(bytes.as_ptr().cast()) };
+    _mm256_broadcastsi128_si256(within_lane)
 }
 
 /// Eight depth pixels projected into the RGB camera (the vector form of `project_row`).
@@ -235,91 +256,93 @@ fn project(c: &Constants, x: __m256, y: __m256, z: __m256) -> Hit {
     }
 }
 
-/// Bilinear colour of eight pixels, RGBA with alpha 255, zero in lanes not in `want`.
+/// Per pixel, the bytes (16 − fx, fx) in the low word and 16 − fy in the high word: the
+/// colour blend's weights across and down.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn bilinear_weights(fx: __m256i, fy: __m256i) -> __m256i {
+    let sixteen = _mm256_set1_epi32(16);
+    let across = _mm256_add_epi32(_mm256_sub_epi32(_mm256_slli_epi32::<8>(fx), fx), sixteen);
+    _mm256_or_si256(
+        across,
+        _mm256_slli_epi32::<16>(_mm256_sub_epi32(sixteen, fy)),
+    )
+}
+
+/// Bilinear colour of eight pixels, RGBA with alpha 255, zero in lanes without colour.
 ///
-/// Each tap is one 32-bit gather. The top taps read the pixel and the first byte of the
-/// next, which exists because a row follows. The bottom taps start one byte early (the last
-/// byte of the previous pixel, which exists because a row precedes) and shift it out, so the
-/// bottom-right tap of the image's last block ends exactly at the image's last byte.
+/// As in the AVX-512 pass: each pixel's top pair of taps is one eight-byte gather (the pixel
+/// and its right neighbour, with two bytes of the next pixel that a following row guarantees
+/// exist), the bottom pair starts two bytes early (a preceding row exists), so the image's
+/// last block ends its read at the image's last byte; a byte shuffle pairs each channel's
+/// left and right taps, a byte multiply-add weighs them across and a 16-bit multiply down:
+/// `((L·gx + R·fx)·gy + (L'·gx + R'·fx)·fy + 128) >> 8`, `blend_2x2`'s integer.
 ///
-/// `sample` is each pixel's block offset, −1 where it has no colour; `fraction` its
-/// bilinear weights in sixteenths, x in bits 0–7 and y in bits 8–15.
+/// `sample` is each pixel's block offset, −1 where it has no colour; `weights` are
+/// `bilinear_weights`.
 ///
 /// # Safety
 /// `rgb` holds the whole RGB image and every non-negative `sample` is the offset of a 2×2
 /// block inside it.
 #[inline]
 #[target_feature(enable = "avx2")]
-unsafe fn sample_colour(c: &Constants, rgb: &[u8], sample: __m256i, fraction: __m256i) -> __m256i {
+unsafe fn sample_colour(c: &Constants, rgb: &[u8], sample: __m256i, weights: __m256i) -> __m256i {
     let want = _mm256_cmpgt_epi32(sample, c.minus_one);
-    let base = rgb.as_ptr().cast::<i64>();
-    let (first, last) = (
+    let top_row = rgb.as_ptr().cast::<i64>();
+    let bottom_row = rgb
+        .as_ptr()
+        .wrapping_add(c.stride as usize - 2)
+        .cast::<i64>();
+    let halves = [
         _mm256_castsi256_si128(sample),
         _mm256_extracti128_si256::<1>(sample),
-    );
-    let (want_first, want_last) = (
+    ];
+    let masks = [
         _mm256_cvtepi32_epi64(_mm256_castsi256_si128(want)),
         _mm256_cvtepi32_epi64(_mm256_extracti128_si256::<1>(want)),
-    );
-    let below = _mm_set1_epi32(c.stride - 2);
-    // SAFETY: for lanes in `want`, the 2×2 block lies inside the image (x0 < width − 1,
-    // y0 < height − 1), so each eight-byte read below covers bytes of the image only; other
-    // lanes are masked and read nothing.
-    let (top, bottom) = unsafe {
-        let gather =
-            |at: __m128i, mask: __m256i| _mm256_mask_i32gather_epi64::<1>(c.zero_i, base, at, mask);
-        (
-            [gather(first, want_first), gather(last, want_last)],
-            [
-                _mm256_srli_epi64::<16>(gather(_mm_add_epi32(first, below), want_first)),
-                _mm256_srli_epi64::<16>(gather(_mm_add_epi32(last, below), want_last)),
-            ],
-        )
-    };
-    // Low 32 bits of each 64-bit lane, pixels back in order.
-    let low_halves = |pair: [__m256i; 2]| {
-        let mixed =
-            _mm256_shuffle_ps::<0x88>(_mm256_castsi256_ps(pair[0]), _mm256_castsi256_ps(pair[1]));
-        _mm256_permute4x64_epi64::<0xD8>(_mm256_castps_si256(mixed))
-    };
-    let second = |pair: [__m256i; 2]| pair.map(|p| _mm256_srli_epi64::<24>(p));
-    let (top_left, top_right) = (low_halves(top), low_halves(second(top)));
-    let (bottom_left, bottom_right) = (low_halves(bottom), low_halves(second(bottom)));
-    let sixteen = _mm256_set1_epi32(16);
-    let fifteen = _mm256_set1_epi32(15);
-    let fx = _mm256_and_si256(fraction, fifteen);
-    let fy = _mm256_srli_epi32::<8>(fraction);
-    let (gx, gy) = (_mm256_sub_epi32(sixteen, fx), _mm256_sub_epi32(sixteen, fy));
-    // Products of values ≤ 16 fit the low 16 bits; copied into both halves of each lane so
-    // one 16-bit multiply weighs red and blue (or green and the spare byte) together.
-    let weight = |a: __m256i, b: __m256i| {
-        let w = _mm256_mullo_epi16(a, b);
-        _mm256_or_si256(w, _mm256_slli_epi32::<16>(w))
-    };
-    let taps = [
-        (top_left, weight(gx, gy)),
-        (top_right, weight(fx, gy)),
-        (bottom_left, weight(gx, fy)),
-        (bottom_right, weight(fx, fy)),
     ];
-    let low_bytes = _mm256_set1_epi32(0x00FF_00FF);
-    let rounding = _mm256_set1_epi32(0x0080_0080);
-    let (mut red_blue, mut green) = (rounding, rounding);
-    for (tap, w) in taps {
-        // Sums stay below 2¹⁶ per 16-bit lane: the weights add up to 256.
-        let rb = _mm256_and_si256(tap, low_bytes);
-        let g = _mm256_and_si256(_mm256_srli_epi32::<8>(tap), low_bytes);
-        red_blue = _mm256_add_epi16(red_blue, _mm256_mullo_epi16(rb, w));
-        green = _mm256_add_epi16(green, _mm256_mullo_epi16(g, w));
-    }
-    let rgba = _mm256_or_si256(
-        _mm256_or_si256(
-            _mm256_srli_epi16::<8>(red_blue),
-            _mm256_and_si256(green, _mm256_set1_epi32(0xFF00)),
-        ),
-        _mm256_set1_epi32(0xFF00_0000_u32 as i32),
+    let pixel_weights = [
+        _mm256_cvtepu32_epi64(_mm256_castsi256_si128(weights)),
+        _mm256_cvtepu32_epi64(_mm256_extracti128_si256::<1>(weights)),
+    ];
+    // Within each 64-bit lane: the low word four times, the next word four times.
+    let spread_across = _mm256_setr_epi8(
+        0, 1, 0, 1, 0, 1, 0, 1, 8, 9, 8, 9, 8, 9, 8, 9, 0, 1, 0, 1, 0, 1, 0, 1, 8, 9, 8, 9, 8, 9,
+        8, 9,
     );
-    _mm256_and_si256(rgba, want)
+    let spread_down = _mm256_setr_epi8(
+        2, 3, 2, 3, 2, 3, 2, 3, 10, 11, 10, 11, 10, 11, 10, 11, 2, 3, 2, 3, 2, 3, 2, 3, 10, 11, 10,
+        11, 10, 11, 10, 11,
+    );
+    let sixteen_words = _mm256_set1_epi16(16);
+    let rounding = _mm256_set1_epi16(128);
+    let blend_half = |half: usize, top: __m256i, bottom: __m256i| {
+        let across = _mm256_shuffle_epi8(pixel_weights[half], spread_across);
+        let gy = _mm256_shuffle_epi8(pixel_weights[half], spread_down);
+        let fy = _mm256_sub_epi16(sixteen_words, gy);
+        let upper = _mm256_maddubs_epi16(_mm256_shuffle_epi8(top, c.top_taps), across);
+        let lower = _mm256_maddubs_epi16(_mm256_shuffle_epi8(bottom, c.bottom_taps), across);
+        let sum = _mm256_add_epi16(
+            _mm256_add_epi16(_mm256_mullo_epi16(upper, gy), _mm256_mullo_epi16(lower, fy)),
+            rounding,
+        );
+        // At most 16·4080 + 128 < 2¹⁶: unsigned 16-bit lanes hold it.
+        _mm256_srli_epi16::<8>(sum)
+    };
+    // SAFETY: for lanes in `want`, the 2×2 block lies inside the image (x0 < width − 1,
+    // y0 < height − 1), so each eight-byte read covers bytes of the image only; other lanes
+    // are masked and read nothing.
+    let blended = unsafe {
+        let gather = |half: usize, row: *const i64| {
+            _mm256_mask_i32gather_epi64::<1>(c.zero_i, row, halves[half], masks[half])
+        };
+        [0, 1].map(|half| blend_half(half, gather(half, top_row), gather(half, bottom_row)))
+    };
+    // Words to bytes: 128-bit lane j then holds pixels 2j, 2j + 1, 4 + 2j, 4 + 2j + 1.
+    let packed = _mm256_packus_epi16(blended[0], blended[1]);
+    let in_order = _mm256_permute4x64_epi64::<0xD8>(packed);
+    let alpha = _mm256_set1_epi32(0xFF00_0000_u32 as i32);
+    _mm256_and_si256(_mm256_or_si256(in_order, alpha), want)
 }
 
 /// Writes eight points (x, y, z, rgba columns) as 16-byte records.
