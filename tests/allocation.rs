@@ -5,15 +5,14 @@
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-use std::path::Path;
 
 use kinectd::calib::KinectCalibration;
-use kinectd::frame::{DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoMode};
 use kinectd::process::chain::Chain;
 use kinectd::process::demosaic::DemosaicMethod;
 use kinectd::process::kernel::Kernel;
-use kinectd::sim::render::Renderer;
-use kinectd::sim::scene::Scene;
+
+mod desk;
+use desk::desk_capture;
 
 struct CountingAllocator;
 
@@ -51,32 +50,9 @@ fn allocations_during(f: impl FnOnce()) -> usize {
     ALLOCATIONS.with(Cell::get) - before
 }
 
-/// A rendered desk scene as the device would send it: packed depth and a Bayer mosaic.
-fn desk_capture() -> (RawDepthFrame, RawVideoFrame) {
-    let calib = KinectCalibration::kinect_v1_default();
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes/desk.toml");
-    let frame = Renderer::new(&Scene::load(&path).unwrap(), &calib)
-        .unwrap()
-        .render(0);
-    let mut packed = vec![0; DepthMode::DEFAULT.frame_bytes()];
-    kinectd::process::raw::pack_11bit(&frame.raw_depth, &mut packed).unwrap();
-    let info = FrameInfo::untimed(SourceId::new("allocation"));
-    let depth = RawDepthFrame {
-        mode: DepthMode::DEFAULT,
-        payload: packed,
-        info: info.clone(),
-    };
-    let video = RawVideoFrame {
-        mode: VideoMode::DEFAULT,
-        payload: frame.bayer,
-        info,
-    };
-    (depth, video)
-}
-
 #[test]
 fn processing_a_capture_allocates_nothing_once_the_pools_are_filled() {
-    let (depth, video) = desk_capture();
+    let (depth, video) = desk_capture(0);
     let calib = KinectCalibration::kinect_v1_default();
     let kernels = [Kernel::Portable, Kernel::Avx2, Kernel::Avx512];
     for kernel in kernels.into_iter().filter(|k| k.is_available()) {

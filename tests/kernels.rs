@@ -8,7 +8,7 @@ use std::path::Path;
 
 use kinectd::calib::camera::Distortion;
 use kinectd::calib::KinectCalibration;
-use kinectd::frame::{DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoMode};
+use kinectd::frame::{RawDepthFrame, RawVideoFrame};
 use kinectd::process::chain::Chain;
 use kinectd::process::demosaic::DemosaicMethod;
 use kinectd::process::kernel::Kernel;
@@ -17,6 +17,9 @@ use kinectd::process::registration::Registration;
 use kinectd::sim::render::Renderer;
 use kinectd::sim::scene::Scene;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+
+mod desk;
+use desk::desk_capture;
 
 /// Whether the AVX2 side can run here; panics when CI requires it and it cannot.
 fn avx2_here() -> bool {
@@ -288,24 +291,7 @@ fn chain_products(kernel: Kernel, depth: &RawDepthFrame, video: &RawVideoFrame) 
 
 #[test]
 fn the_whole_chain_gives_the_same_products_with_every_kernel() {
-    let calib = KinectCalibration::kinect_v1_default();
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes/desk.toml");
-    let frame = Renderer::new(&Scene::load(&path).unwrap(), &calib)
-        .unwrap()
-        .render(3);
-    let mut packed = vec![0; DepthMode::DEFAULT.frame_bytes()];
-    kinectd::process::raw::pack_11bit(&frame.raw_depth, &mut packed).unwrap();
-    let info = FrameInfo::untimed(SourceId::new("kernels"));
-    let depth = RawDepthFrame {
-        mode: DepthMode::DEFAULT,
-        payload: packed,
-        info: info.clone(),
-    };
-    let video = RawVideoFrame {
-        mode: VideoMode::DEFAULT,
-        payload: frame.bayer.clone(),
-        info,
-    };
+    let (depth, video) = desk_capture(3);
     let portable = chain_products(Kernel::Portable, &depth, &video);
     for kernel in vector_kernels_here() {
         let vector = chain_products(kernel, &depth, &video);

@@ -44,35 +44,24 @@ fn arrival_info(
     }
 }
 
-/// A pooled frame refilled with `payload` (its buffer grows once, then is reused).
-fn refill<T: PayloadFrame>(pool: &mut Pool<T>, payload: &[u8], set: impl FnOnce(&mut T)) -> Arc<T> {
+/// A pooled frame whose payload (`payload_of`) is refilled with `data`: the buffer grows
+/// once, then is reused.
+fn refill<T>(
+    pool: &mut Pool<T>,
+    payload_of: fn(&mut T) -> &mut Vec<u8>,
+    data: &[u8],
+    set: impl FnOnce(&mut T),
+) -> Arc<T> {
     let filled = pool.fill(|frame| {
-        let buffer = frame.payload_mut();
+        let buffer = payload_of(frame);
         buffer.clear();
-        buffer.extend_from_slice(payload);
+        buffer.extend_from_slice(data);
         set(frame);
         Ok::<(), std::convert::Infallible>(())
     });
     match filled {
         Ok(frame) => frame,
         Err(never) => match never {},
-    }
-}
-
-/// A raw frame whose payload buffer can be refilled.
-trait PayloadFrame {
-    fn payload_mut(&mut self) -> &mut Vec<u8>;
-}
-
-impl PayloadFrame for RawDepthFrame {
-    fn payload_mut(&mut self) -> &mut Vec<u8> {
-        &mut self.payload
-    }
-}
-
-impl PayloadFrame for RawVideoFrame {
-    fn payload_mut(&mut self) -> &mut Vec<u8> {
-        &mut self.payload
     }
 }
 
@@ -437,7 +426,12 @@ impl FrameSource for DeviceSource {
                                 *video_count,
                             );
                             *video_count += 1;
-                            video_batch.push(refill(video_frames, frame.data, |f| f.info = info));
+                            video_batch.push(refill(
+                                video_frames,
+                                |f| &mut f.payload,
+                                frame.data,
+                                |f| f.info = info,
+                            ));
                         }
                         StreamKind::Depth => {
                             let info = arrival_info(
@@ -448,7 +442,12 @@ impl FrameSource for DeviceSource {
                                 *depth_count,
                             );
                             *depth_count += 1;
-                            depth_batch.push(refill(depth_frames, frame.data, |f| f.info = info));
+                            depth_batch.push(refill(
+                                depth_frames,
+                                |f| &mut f.payload,
+                                frame.data,
+                                |f| f.info = info,
+                            ));
                         }
                     },
                 )
