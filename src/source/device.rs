@@ -19,49 +19,75 @@ use crate::sim::scene::Scene;
 use crate::sim::scene_calibration;
 use crate::source::{FrameSource, SideEvent, SourceError, VideoPairing};
 use crate::usb::calibration::DeviceCalibration;
+use crate::usb::camera::AssembledFrame;
 use crate::usb::emulated_bus::EmulatedBus;
 use crate::usb::emulator::{EmulatedKinect, EmulatorOptions, FrameSupplier, Personality, Plug};
 use crate::usb::iso::StreamKind;
 use crate::usb::session::{DeviceSelector, KinectSession, SessionEvent, StreamConfig};
 
-/// The timing of a frame that arrived now: its device stamp, the host clocks, and the host
-/// time the stamp maps to on the stream's clock.
-fn arrival_info(
-    clock: &mut DeviceClock,
-    started: Instant,
-    source: &SourceId,
-    device_timestamp: u32,
-    sequence: u64,
-) -> FrameInfo {
-    let arrival = started.elapsed();
-    FrameInfo {
-        device_timestamp,
-        sequence,
-        host_monotonic: arrival,
-        host_wall: SystemTime::now(),
-        host_estimate: Some(clock.observe(device_timestamp, arrival).host),
-        source: source.clone(),
+/// One stream's side of the device source: its clock, how many frames arrived, the pooled
+/// frame buffers and the frames of the current poll.
+struct StreamIntake<T> {
+    clock: DeviceClock,
+    count: u64,
+    /// Refilled once every consumer let go: no allocation per frame.
+    frames: Pool<T>,
+    /// This poll's frames, in arrival order.
+    batch: Vec<Arc<T>>,
+}
+
+/// A raw frame type the intake can refill.
+trait RawFrame {
+    fn refill(&mut self, payload: &[u8], info: FrameInfo);
+}
+
+impl RawFrame for RawDepthFrame {
+    fn refill(&mut self, payload: &[u8], info: FrameInfo) {
+        self.payload.clear();
+        self.payload.extend_from_slice(payload);
+        self.info = info;
     }
 }
 
-/// A pooled frame whose payload (`payload_of`) is refilled with `data`: the buffer grows
-/// once, then is reused.
-fn refill<T>(
-    pool: &mut Pool<T>,
-    payload_of: fn(&mut T) -> &mut Vec<u8>,
-    data: &[u8],
-    set: impl FnOnce(&mut T),
-) -> Arc<T> {
-    let filled = pool.fill(|frame| {
-        let buffer = payload_of(frame);
-        buffer.clear();
-        buffer.extend_from_slice(data);
-        set(frame);
-        Ok::<(), std::convert::Infallible>(())
-    });
-    match filled {
-        Ok(frame) => frame,
-        Err(never) => match never {},
+impl RawFrame for RawVideoFrame {
+    fn refill(&mut self, payload: &[u8], info: FrameInfo) {
+        self.payload.clear();
+        self.payload.extend_from_slice(payload);
+        self.info = info;
+    }
+}
+
+impl<T: RawFrame> StreamIntake<T> {
+    fn new(empty: impl Fn() -> T + Send + 'static) -> StreamIntake<T> {
+        StreamIntake {
+            clock: DeviceClock::new(),
+            count: 0,
+            frames: Pool::new(empty),
+            batch: Vec::new(),
+        }
+    }
+
+    /// Takes in a frame that arrived now: timed on the stream's clock, numbered, copied into a
+    /// free pooled buffer (which grows once, then is reused).
+    fn take(&mut self, frame: &AssembledFrame<'_>, started: Instant, source: &SourceId) {
+        let arrival = started.elapsed();
+        let info = FrameInfo {
+            device_timestamp: frame.timestamp,
+            sequence: self.count,
+            host_monotonic: arrival,
+            host_wall: SystemTime::now(),
+            host_estimate: Some(self.clock.observe(frame.timestamp, arrival).host),
+            source: source.clone(),
+        };
+        self.count += 1;
+        let filled = self.frames.fill(|f| {
+            f.refill(frame.data, info);
+            Ok::<(), std::convert::Infallible>(())
+        });
+        match filled {
+            Ok(f) => self.batch.push(f),
+            Err(never) => match never {},
+        }
     }
 }
 
@@ -118,26 +144,17 @@ pub struct DeviceSource {
     session: KinectSession,
     calibration: KinectCalibration,
     frames: u64,
-    /// Depth frames received so far (the sequence of the next one).
-    depth_count: u64,
-    video_count: u64,
     /// Captures received but not yet handed out: one poll can complete several frames when
     /// the host fell behind, and every one of them is delivered.
     ready: VecDeque<Arc<Capture>>,
     delivered: u64,
-    video: VideoPairing,
-    /// Frame buffers, refilled once every consumer let go: no allocation per frame.
-    depth_frames: Pool<RawDepthFrame>,
-    video_frames: Pool<RawVideoFrame>,
-    /// The frames of the current poll, in arrival order.
-    depth_batch: Vec<Arc<RawDepthFrame>>,
-    video_batch: Vec<Arc<RawVideoFrame>>,
+    pairing: VideoPairing,
+    depth: StreamIntake<RawDepthFrame>,
+    video: StreamIntake<RawVideoFrame>,
     started: Instant,
     dropped: Vec<String>,
     dropped_seen: (u64, u64),
     events_seen: usize,
-    depth_clock: DeviceClock,
-    video_clock: DeviceClock,
 }
 
 /// A bus holding one emulated Kinect that renders `scene` with `calibration`, its depth
@@ -239,12 +256,10 @@ impl DeviceSource {
             session,
             calibration,
             frames,
-            depth_count: 0,
-            video_count: 0,
             ready: VecDeque::new(),
             delivered: 0,
-            video: VideoPairing::default(),
-            depth_frames: Pool::new({
+            pairing: VideoPairing::default(),
+            depth: StreamIntake::new({
                 let source = source.clone();
                 move || RawDepthFrame {
                     mode: DepthMode::DEFAULT,
@@ -252,7 +267,7 @@ impl DeviceSource {
                     info: FrameInfo::untimed(source.clone()),
                 }
             }),
-            video_frames: Pool::new({
+            video: StreamIntake::new({
                 let source = source.clone();
                 move || RawVideoFrame {
                     mode: VideoMode::DEFAULT,
@@ -260,14 +275,10 @@ impl DeviceSource {
                     info: FrameInfo::untimed(source.clone()),
                 }
             }),
-            depth_batch: Vec::new(),
-            video_batch: Vec::new(),
             started: Instant::now(),
             dropped: Vec::new(),
             dropped_seen: (0, 0),
             events_seen: 0,
-            depth_clock: DeviceClock::new(),
-            video_clock: DeviceClock::new(),
         }
     }
 
@@ -283,8 +294,8 @@ impl DeviceSource {
     /// Depth and video frame buffers allocated so far (constant in steady state).
     pub fn frame_buffers_allocated(&self) -> (usize, usize) {
         (
-            self.depth_frames.allocations(),
-            self.video_frames.allocations(),
+            self.depth.frames.allocations(),
+            self.video.frames.allocations(),
         )
     }
 
@@ -293,16 +304,16 @@ impl DeviceSource {
     /// after its depth frame), and queues the captures; video frames no depth frame took go
     /// out as side events.
     fn pair_and_queue(&mut self) {
-        let previous = self.video.latest().cloned();
+        let previous = self.pairing.latest().cloned();
         // Bit k: candidate k (the previous frame if any, then the poll's in arrival order)
         // went out with a capture. A poll completes only a few frames.
         let mut chosen = 0u64;
-        for depth in self.depth_batch.drain(..) {
+        for depth in self.depth.batch.drain(..) {
             let at = depth.info.device_timestamp;
             let skew = |v: &Arc<RawVideoFrame>| skew_ms(at, v.info.device_timestamp).abs();
             let nearest = previous
                 .iter()
-                .chain(&self.video_batch)
+                .chain(&self.video.batch)
                 .enumerate()
                 .min_by(|a, b| skew(a.1).total_cmp(&skew(b.1)));
             if let Some((k, _)) = nearest {
@@ -313,12 +324,12 @@ impl DeviceSource {
         }
         let mut taken = (0..).map(|k: usize| chosen & (1 << k.min(63)) != 0);
         if previous.is_some() && taken.next() == Some(true) {
-            self.video.take();
+            self.pairing.take();
         }
-        for (video, taken) in self.video_batch.drain(..).zip(taken) {
-            self.video.replace(video);
+        for (video, taken) in self.video.batch.drain(..).zip(taken) {
+            self.pairing.replace(video);
             if taken {
-                self.video.take();
+                self.pairing.take();
             }
         }
     }
@@ -395,20 +406,14 @@ impl FrameSource for DeviceSource {
                 ));
                 self.ready.clear();
             }
-            self.video.flush();
+            self.pairing.flush();
             return Ok(None);
         }
         while self.ready.is_empty() {
             let Self {
                 session,
-                depth_frames,
-                video_frames,
-                depth_batch,
-                video_batch,
-                depth_clock,
-                video_clock,
-                depth_count,
-                video_count,
+                depth,
+                video,
                 started,
                 source,
                 ..
@@ -417,38 +422,8 @@ impl FrameSource for DeviceSource {
                 .poll_with(
                     Duration::from_millis(100),
                     &mut |frame| match frame.stream {
-                        StreamKind::Video => {
-                            let info = arrival_info(
-                                video_clock,
-                                *started,
-                                source,
-                                frame.timestamp,
-                                *video_count,
-                            );
-                            *video_count += 1;
-                            video_batch.push(refill(
-                                video_frames,
-                                |f| &mut f.payload,
-                                frame.data,
-                                |f| f.info = info,
-                            ));
-                        }
-                        StreamKind::Depth => {
-                            let info = arrival_info(
-                                depth_clock,
-                                *started,
-                                source,
-                                frame.timestamp,
-                                *depth_count,
-                            );
-                            *depth_count += 1;
-                            depth_batch.push(refill(
-                                depth_frames,
-                                |f| &mut f.payload,
-                                frame.data,
-                                |f| f.info = info,
-                            ));
-                        }
+                        StreamKind::Video => video.take(&frame, *started, source),
+                        StreamKind::Depth => depth.take(&frame, *started, source),
                     },
                 )
                 .map_err(|e| SourceError::Device(e.to_string()))?;
@@ -460,7 +435,7 @@ impl FrameSource for DeviceSource {
     }
 
     fn side_events(&mut self) -> Vec<SideEvent> {
-        self.video.take_side_events()
+        self.pairing.take_side_events()
     }
 
     fn dropped(&self) -> &[String] {
