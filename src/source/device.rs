@@ -149,6 +149,8 @@ pub struct DeviceSource {
     ready: VecDeque<Arc<Capture>>,
     delivered: u64,
     pairing: VideoPairing,
+    /// Per pairing candidate of the current poll: whether a depth frame took it.
+    taken: Vec<bool>,
     depth: StreamIntake<RawDepthFrame>,
     video: StreamIntake<RawVideoFrame>,
     started: Instant,
@@ -259,6 +261,7 @@ impl DeviceSource {
             ready: VecDeque::new(),
             delivered: 0,
             pairing: VideoPairing::default(),
+            taken: Vec::new(),
             depth: StreamIntake::new({
                 let source = source.clone();
                 move || RawDepthFrame {
@@ -305,9 +308,10 @@ impl DeviceSource {
     /// out as side events.
     fn pair_and_queue(&mut self) {
         let previous = self.pairing.latest().cloned();
-        // Bit k: candidate k (the previous frame if any, then the poll's in arrival order)
-        // went out with a capture. A poll completes only a few frames.
-        let mut chosen = 0u64;
+        // Candidate k: the previous frame (if any), then the poll's in arrival order.
+        let candidates = usize::from(previous.is_some()) + self.video.batch.len();
+        self.taken.clear();
+        self.taken.resize(candidates, false);
         for depth in self.depth.batch.drain(..) {
             let at = depth.info.device_timestamp;
             let skew = |v: &Arc<RawVideoFrame>| skew_ms(at, v.info.device_timestamp).abs();
@@ -317,12 +321,12 @@ impl DeviceSource {
                 .enumerate()
                 .min_by(|a, b| skew(a.1).total_cmp(&skew(b.1)));
             if let Some((k, _)) = nearest {
-                chosen |= 1 << k.min(63);
+                self.taken[k] = true;
             }
             let video = nearest.map(|(_, v)| Arc::clone(v));
             self.ready.push_back(Capture::new(depth, video));
         }
-        let mut taken = (0..).map(|k: usize| chosen & (1 << k.min(63)) != 0);
+        let mut taken = self.taken.iter().copied();
         if previous.is_some() && taken.next() == Some(true) {
             self.pairing.take();
         }

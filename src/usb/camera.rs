@@ -134,7 +134,7 @@ pub struct AssembledFrame<'a> {
 
 impl AssembledFrame<'_> {
     /// An owned copy.
-    pub fn to_owned(&self) -> StreamFrame {
+    pub fn to_stream_frame(&self) -> StreamFrame {
         StreamFrame {
             stream: self.stream,
             data: self.data.to_vec(),
@@ -448,7 +448,7 @@ impl Camera {
     /// Waits up to `timeout` for iso packets and returns the frames they completed.
     pub fn poll_frames(&mut self, timeout: Duration) -> Result<Vec<StreamFrame>, CameraError> {
         let mut frames = Vec::new();
-        self.poll_frames_with(timeout, &mut |frame| frames.push(frame.to_owned()))?;
+        self.poll_frames_with(timeout, &mut |frame| frames.push(frame.to_stream_frame()))?;
         Ok(frames)
     }
 

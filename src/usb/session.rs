@@ -302,7 +302,7 @@ impl KinectSession {
     /// and looks for it again; errors other than a vanished device are returned.
     pub fn poll(&mut self, timeout: Duration) -> Result<Vec<StreamFrame>, SessionError> {
         let mut frames = Vec::new();
-        self.poll_with(timeout, &mut |frame| frames.push(frame.to_owned()))?;
+        self.poll_with(timeout, &mut |frame| frames.push(frame.to_stream_frame()))?;
         Ok(frames)
     }
 

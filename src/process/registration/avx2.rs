@@ -40,7 +40,7 @@ impl Registration {
         );
         assert!(self.ray_x.len() >= pixels && self.ray_y.len() >= pixels);
         assert!(proj.nearest.len() >= w && proj.z.len() >= w);
-        assert!(proj.sample.len() >= w && proj.fraction.len() >= w);
+        assert!(proj.sample.len() >= w && proj.weights.len() >= w);
         if let Some(rgb) = rgb {
             assert!(rgb.len() >= self.rgb_width * self.rgb_height * 3);
         }
@@ -66,7 +66,7 @@ impl Registration {
                     let at = |v: &mut Vec<i32>| v.as_mut_ptr().add(column).cast::<__m256i>();
                     _mm256_storeu_si256(at(&mut proj.nearest), target);
                     _mm256_storeu_si256(at(&mut proj.sample), sample);
-                    _mm256_storeu_si256(proj.fraction.as_mut_ptr().add(column).cast(), weights);
+                    _mm256_storeu_si256(proj.weights.as_mut_ptr().add(column).cast(), weights);
                     _mm256_storeu_ps(proj.z.as_mut_ptr().add(column), hit.z);
                 }
             }
@@ -80,7 +80,7 @@ impl Registration {
                             let sample =
                                 _mm256_loadu_si256(proj.sample.as_ptr().add(column).cast());
                             let weights =
-                                _mm256_loadu_si256(proj.fraction.as_ptr().add(column).cast());
+                                _mm256_loadu_si256(proj.weights.as_ptr().add(column).cast());
                             sample_colour(&c, rgb, sample, weights)
                         }
                         None => c.zero_i,

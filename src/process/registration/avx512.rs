@@ -43,7 +43,7 @@ impl Registration {
         if let Some(rgb) = rgb {
             assert!(rgb.len() >= self.rgb_width * self.rgb_height * 3);
         }
-        assert!(proj.sample.len() >= w && proj.fraction.len() >= w);
+        assert!(proj.sample.len() >= w && proj.weights.len() >= w);
         let c = Constants::new(self);
         // Each row in three short loops rather than one long one: the projection's chain of
         // dependent operations (a division among them) then overlaps across many vectors,
@@ -68,7 +68,7 @@ impl Registration {
                     _mm512_storeu_si512(at(&mut proj.nearest), target);
                     _mm512_storeu_si512(at(&mut proj.sample), sample);
                     _mm512_storeu_si512(
-                        proj.fraction.as_mut_ptr().add(column).cast(),
+                        proj.weights.as_mut_ptr().add(column).cast(),
                         bilinear_weights(hit.fx, hit.fy),
                     );
                     _mm512_storeu_ps(proj.z.as_mut_ptr().add(column), hit.z);
@@ -84,7 +84,7 @@ impl Registration {
                             let sample =
                                 _mm512_loadu_si512(proj.sample.as_ptr().add(column).cast());
                             let weights =
-                                _mm512_loadu_si512(proj.fraction.as_ptr().add(column).cast());
+                                _mm512_loadu_si512(proj.weights.as_ptr().add(column).cast());
                             sample_colour(&c, rgb, sample, weights)
                         }
                         None => _mm512_setzero_si512(),

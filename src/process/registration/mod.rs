@@ -177,6 +177,7 @@ impl Registration {
             nearest: vec![-1; w],
             sample: vec![-1; w],
             fraction: vec![0; w],
+            weights: vec![0; w],
             z: vec![0.0; w],
         }
     }
@@ -287,6 +288,9 @@ pub struct RowProjection {
     sample: Vec<i32>,
     /// Bilinear weights in sixteenths: x in bits 0–7, y in bits 8–15.
     fraction: Vec<u32>,
+    /// The vector kernels' form of the bilinear weights: bytes (16 − fx, fx) in the low
+    /// word, 16 − fy in the high word.
+    weights: Vec<u32>,
     /// Depth along the RGB camera's axis (not positive, or NaN, when not in front of it).
     z: Vec<f32>,
 }
