@@ -10,8 +10,10 @@ use std::path::{Path, PathBuf};
 
 use thiserror::Error;
 
+use crate::calib::KinectCalibration;
 use crate::fakenect::{FakenectError, FakenectWriter};
 use crate::frame::{Capture, DepthFormat, VideoFormat};
+use crate::output::{Input, OutputError, OutputKind, PendingOutput};
 use crate::process::chain::{Chain, ProcessError};
 use crate::process::demosaic::{demosaic_grbg, DemosaicMethod};
 use crate::process::raw;
@@ -38,6 +40,8 @@ pub enum ExportError {
     },
     #[error("{}: {problem}", path.display())]
     Content { path: PathBuf, problem: String },
+    #[error(transparent)]
+    Output(#[from] OutputError),
 }
 
 /// What an export wrote and what it could not.
@@ -84,23 +88,79 @@ fn wall_seconds(nanos: u64) -> f64 {
     ((nanos + 500) / 1000) as f64 / 1e6
 }
 
-/// Writes the raw depth, video and motor channels of `input` as a fakenect folder.
+/// Whether a folder holds only what a fakenect export writes (so `--force` may replace it).
+pub fn is_fakenect_folder(dir: &Path) -> Result<(), String> {
+    if !dir.join("INDEX.txt").is_file() {
+        return Err("is not a fakenect folder (no INDEX.txt)".into());
+    }
+    only_files_named(dir, |name| {
+        name == "INDEX.txt" || crate::fakenect::parse_file_name(name).is_some()
+    })
+}
+
+/// Whether a folder holds only what a PNG export writes (so `--force` may replace it).
+pub fn is_png_export_folder(dir: &Path) -> Result<(), String> {
+    only_files_named(dir, |name| {
+        let stem = name
+            .strip_prefix("depth-")
+            .or_else(|| name.strip_prefix("registered-"))
+            .or_else(|| name.strip_prefix("rgb-"));
+        stem.and_then(|s| s.strip_suffix(".png"))
+            .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
+    })
+}
+
+fn only_files_named(dir: &Path, ours: impl Fn(&str) -> bool) -> Result<(), String> {
+    let entries = std::fs::read_dir(dir).map_err(|e| format!("cannot be listed ({e})"))?;
+    for entry in entries {
+        let entry = entry.map_err(|e| format!("cannot be listed ({e})"))?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let is_file = entry.file_type().is_ok_and(|t| t.is_file());
+        if !is_file || !ours(&name) {
+            return Err(format!("holds `{name}`, which kinectd did not write"));
+        }
+    }
+    Ok(())
+}
+
+/// Writes the raw depth, video and motor channels of `input` as a fakenect folder `out`
+/// (a new one, or with `force` one an earlier export wrote).
 pub fn export_fakenect(
     input: &Path,
     out: &Path,
+    force: bool,
     mut progress: impl FnMut(u64),
 ) -> Result<ExportReport, ExportError> {
     let mut reader = RecordingReader::open(input)?;
-    let mut writer = FakenectWriter::create(out)?;
+    let pending = PendingOutput::plan(
+        out,
+        OutputKind::Folder,
+        &[Input::new(input)],
+        force,
+        Some(is_fakenect_folder),
+    )?;
+    let mut writer = FakenectWriter::create(pending.path())?;
     let mut report = ExportReport::default();
     let mut window = BinaryHeap::new();
     let mut arrival = 0u64;
     let mut rgb = Vec::new();
-    let stop = loop {
-        let item = match reader.next_item() {
+    let mut stop = None;
+    let mut skipped_seen = 0;
+    loop {
+        // At the end, or where the file is cut off or damaged, the window is emptied: every
+        // message read before it is exported.
+        let read = reader.next_item();
+        for skipped in &reader.skipped()[skipped_seen..] {
+            report.skipped.push(skipped.to_string());
+        }
+        skipped_seen = reader.skipped().len();
+        let item = match read {
             Ok(Some(item)) => Some(item),
             Ok(None) => None,
-            Err(e) => break Some(e),
+            Err(e) => {
+                stop = Some(e);
+                None
+            }
         };
         let end = item.is_none();
         if let Some(Item::Message(m)) = item {
@@ -123,10 +183,11 @@ pub fn export_fakenect(
             progress(report.depth_frames);
         }
         if end {
-            break None;
+            break;
         }
-    };
+    }
     writer.finish()?;
+    pending.commit()?;
     if let Some(e) = stop {
         report.skipped.push(format!("export stopped early: {e}"));
     }
@@ -235,25 +296,36 @@ fn write_fakenect_entry(
     Ok(())
 }
 
-/// Replays `input` through the pipeline and hands each processed capture (with its index) to
-/// `each` until it returns `false`.
+/// What a replay-driven export went through: the captures it read and what the replay had to
+/// skip (damaged messages, a cut-off or damaged file), so nothing is lost silently.
+#[derive(Debug, Default)]
+pub struct ProcessedReport {
+    pub captures: u64,
+    pub skipped: Vec<String>,
+}
+
+/// Replays `input` through the pipeline and hands each processed capture (with its index and
+/// the calibration it was processed with) to `each` until it returns `false`.
 pub fn for_each_processed(
     input: &Path,
     options: ReplayOptions,
-    mut each: impl FnMut(u64, &Capture) -> Result<bool, ExportError>,
-) -> Result<u64, ExportError> {
+    mut each: impl FnMut(u64, &Capture, &KinectCalibration) -> Result<bool, ExportError>,
+) -> Result<ProcessedReport, ExportError> {
     let mut source = ReplaySource::open(input, options)?;
     let mut chain = Chain::new(source.calibration(), DemosaicMethod::MalvarHeCutler)?;
     let mut index = 0;
     while let Some(capture) = source.next_capture()? {
         chain.attach(&capture)?;
-        let more = each(index, &capture)?;
+        let more = each(index, &capture, source.calibration())?;
         index += 1;
         if !more {
             break;
         }
     }
-    Ok(index)
+    Ok(ProcessedReport {
+        captures: index,
+        skipped: source.dropped().to_vec(),
+    })
 }
 
 fn create(path: &Path) -> Result<BufWriter<File>, ExportError> {
@@ -265,45 +337,114 @@ fn create(path: &Path) -> Result<BufWriter<File>, ExportError> {
         })
 }
 
-/// Writes the valid points of capture `frame` as a binary little-endian PLY (x y z float
-/// metres in the depth camera frame, red green blue uchar). Returns the number of points.
-pub fn export_ply(input: &Path, frame: u64, out: &Path) -> Result<usize, ExportError> {
+/// Which points a PLY export holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PlyLayout {
+    /// The valid points only, in pixel order.
+    ValidPoints,
+    /// Every depth pixel in row order, each with its column and row; invalid ones NaN.
+    Organized,
+}
+
+/// Writes capture `frame`'s cloud as a binary little-endian PLY: x y z float metres in the
+/// depth camera frame, red green blue alpha uchar (alpha 0: the RGB camera did not see the
+/// point, so its colour means nothing), and for an organized cloud the pixel's column and
+/// row. The header's comments name the capture, the depth camera's intrinsics and the image
+/// size. Returns the number of points written.
+pub fn export_ply(
+    input: &Path,
+    frame: u64,
+    out: &Path,
+    layout: PlyLayout,
+    force: bool,
+) -> Result<usize, ExportError> {
+    let pending = PendingOutput::plan(out, OutputKind::File, &[Input::new(input)], force, None)?;
     let mut written = None;
-    let seen = for_each_processed(input, ReplayOptions::default(), |i, capture| {
+    let seen = for_each_processed(input, ReplayOptions::default(), |i, capture, calib| {
         if i < frame {
             return Ok(true);
         }
         let cloud = capture.products.cloud.get().expect("attached by the chain");
-        let points: Vec<_> = cloud.points.iter().filter(|p| p.is_valid()).collect();
-        let mut f = create(out)?;
+        let path = pending.path();
         let io = |source| ExportError::Io {
-            path: out.to_path_buf(),
+            path: path.to_path_buf(),
             source,
         };
-        write!(
-            f,
-            "ply\nformat binary_little_endian 1.0\ncomment kinectd {} capture {frame} of {}\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
+        let mut f = create(path)?;
+        let count = match layout {
+            PlyLayout::ValidPoints => cloud.valid_count(),
+            PlyLayout::Organized => cloud.points.len(),
+        };
+        let camera = &calib.depth_camera;
+        let mut header = format!(
+            "ply\nformat binary_little_endian 1.0\ncomment kinectd {} capture {frame} of {}\n\
+             comment frame_id {}\ncomment depth camera {}x{} fx {} fy {} cx {} cy {}\n\
+             comment alpha 0: not seen by the RGB camera\n",
             env!("CARGO_PKG_VERSION"),
             input.display(),
-            points.len()
-        )
-        .map_err(io)?;
-        for p in &points {
-            let mut rec = [0u8; 15];
+            schema::FRAME_DEPTH,
+            camera.width,
+            camera.height,
+            camera.fx,
+            camera.fy,
+            camera.cx,
+            camera.cy,
+        );
+        if layout == PlyLayout::Organized {
+            header.push_str(&format!(
+                "comment organized {} columns by {} rows, invalid points NaN\n",
+                cloud.width, cloud.height
+            ));
+        }
+        header.push_str(&format!(
+            "element vertex {count}\nproperty float x\nproperty float y\nproperty float z\n\
+             property uchar red\nproperty uchar green\nproperty uchar blue\nproperty uchar alpha\n"
+        ));
+        if layout == PlyLayout::Organized {
+            header.push_str("property ushort u\nproperty ushort v\n");
+        }
+        header.push_str("end_header\n");
+        f.write_all(header.as_bytes()).map_err(io)?;
+        for (k, p) in cloud.points.iter().enumerate() {
+            if layout == PlyLayout::ValidPoints && !p.is_valid() {
+                continue;
+            }
+            let mut rec = [0u8; 20];
             rec[0..4].copy_from_slice(&p.x.to_le_bytes());
             rec[4..8].copy_from_slice(&p.y.to_le_bytes());
             rec[8..12].copy_from_slice(&p.z.to_le_bytes());
-            rec[12..15].copy_from_slice(&p.rgba[..3]);
-            f.write_all(&rec).map_err(io)?;
+            rec[12..16].copy_from_slice(&p.rgba);
+            let len = if layout == PlyLayout::Organized {
+                let (u, v) = (k % cloud.width.max(1), k / cloud.width.max(1));
+                rec[16..18].copy_from_slice(&(u as u16).to_le_bytes());
+                rec[18..20].copy_from_slice(&(v as u16).to_le_bytes());
+                20
+            } else {
+                16
+            };
+            f.write_all(&rec[..len]).map_err(io)?;
         }
         f.flush().map_err(io)?;
-        written = Some(points.len());
+        written = Some(count);
         Ok(false)
     })?;
-    written.ok_or_else(|| ExportError::Content {
-        path: input.to_path_buf(),
-        problem: format!("has {seen} captures; there is no capture {frame} (they count from 0)"),
-    })
+    match written {
+        Some(n) => {
+            pending.commit()?;
+            Ok(n)
+        }
+        None => Err(ExportError::Content {
+            path: input.to_path_buf(),
+            problem: format!(
+                "has {} captures; there is no capture {frame} (they count from 0){}",
+                seen.captures,
+                seen.skipped
+                    .first()
+                    .map(|s| format!("; {s}"))
+                    .unwrap_or_default()
+            ),
+        }),
+    }
 }
 
 fn write_png(
@@ -340,23 +481,39 @@ fn millimetre_png_samples(metres: &[f32]) -> Vec<u8> {
     out
 }
 
+/// What a PNG export wrote, and what the replay skipped.
+#[derive(Debug)]
+pub struct PngReport {
+    pub captures: u64,
+    pub skipped: Vec<String>,
+}
+
 /// Writes `depth-NNNNNN.png` (16-bit mm, depth camera grid), `registered-NNNNNN.png` (16-bit
-/// mm, RGB grid) and `rgb-NNNNNN.png` for every capture, or only capture `frame`. Returns the
-/// number of captures written.
-pub fn export_png(input: &Path, frame: Option<u64>, out: &Path) -> Result<u64, ExportError> {
-    std::fs::create_dir_all(out).map_err(|source| ExportError::Io {
-        path: out.to_path_buf(),
-        source,
-    })?;
+/// mm, RGB grid) and `rgb-NNNNNN.png` for every capture, or only capture `frame`, into the
+/// folder `out` (a new one, or with `force` one an earlier PNG export wrote).
+pub fn export_png(
+    input: &Path,
+    frame: Option<u64>,
+    out: &Path,
+    force: bool,
+) -> Result<PngReport, ExportError> {
+    let pending = PendingOutput::plan(
+        out,
+        OutputKind::Folder,
+        &[Input::new(input)],
+        force,
+        Some(is_png_export_folder),
+    )?;
+    let dir = pending.path().to_path_buf();
     let mut written = 0;
-    let seen = for_each_processed(input, ReplayOptions::default(), |i, capture| {
+    let seen = for_each_processed(input, ReplayOptions::default(), |i, capture, _| {
         if frame.is_some_and(|f| i < f) {
             return Ok(true);
         }
         let p = &capture.products;
         let depth = p.metric_depth.get().expect("attached by the chain");
         write_png(
-            &out.join(format!("depth-{i:06}.png")),
+            &dir.join(format!("depth-{i:06}.png")),
             depth.width,
             depth.height,
             png::ColorType::Grayscale,
@@ -365,7 +522,7 @@ pub fn export_png(input: &Path, frame: Option<u64>, out: &Path) -> Result<u64, E
         )?;
         let registered = p.registered_depth.get().expect("attached by the chain");
         write_png(
-            &out.join(format!("registered-{i:06}.png")),
+            &dir.join(format!("registered-{i:06}.png")),
             registered.width,
             registered.height,
             png::ColorType::Grayscale,
@@ -374,7 +531,7 @@ pub fn export_png(input: &Path, frame: Option<u64>, out: &Path) -> Result<u64, E
         )?;
         if let Some(rgb) = p.rgb.get() {
             write_png(
-                &out.join(format!("rgb-{i:06}.png")),
+                &dir.join(format!("rgb-{i:06}.png")),
                 rgb.width,
                 rgb.height,
                 png::ColorType::Rgb,
@@ -388,8 +545,19 @@ pub fn export_png(input: &Path, frame: Option<u64>, out: &Path) -> Result<u64, E
     if written == 0 {
         return Err(ExportError::Content {
             path: input.to_path_buf(),
-            problem: format!("has {seen} captures; nothing to export"),
+            problem: format!(
+                "has {} captures; nothing to export{}",
+                seen.captures,
+                seen.skipped
+                    .first()
+                    .map(|s| format!("; {s}"))
+                    .unwrap_or_default()
+            ),
         });
     }
-    Ok(written)
+    pending.commit()?;
+    Ok(PngReport {
+        captures: written,
+        skipped: seen.skipped,
+    })
 }

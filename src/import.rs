@@ -4,6 +4,7 @@
 
 use std::path::Path;
 
+use crate::output::{Input, OutputKind, PendingOutput};
 use crate::record::codec;
 use crate::record::writer::{
     RecordError, RecordedProducts, Recorder, RecorderOptions, RecordingHeader, RecordingReport,
@@ -34,12 +35,15 @@ pub struct ImportReport {
     pub dropped: Vec<String>,
 }
 
-/// Records every capture and side event of `source` into `out`. An import waits for the
-/// disk rather than dropping anything.
+/// Records every capture and side event of `source` into `out` (which must not be one of
+/// `inputs`, and replaces an existing file only with `force`). An import waits for the disk
+/// rather than dropping anything; the recording takes its name when it is complete.
 pub fn import(
     source: &mut dyn FrameSource,
     dataset: &str,
     out: &Path,
+    inputs: &[Input],
+    force: bool,
     transforms: &[TimedTransform],
     mut each: impl FnMut(u64, &mut Recorder),
 ) -> Result<ImportReport, ImportError> {
@@ -52,9 +56,12 @@ pub fn import(
         products: RecordedProducts::RAW_ONLY,
         queue_captures: 4,
         wait_for_disk: true,
+        keep_if_dropped: false,
         ..RecorderOptions::default()
     };
-    let mut recorder = Recorder::create(out, &header, &options, false)?;
+    let pending = PendingOutput::plan(out, OutputKind::File, inputs, force, None)
+        .map_err(RecordError::from)?;
+    let mut recorder = Recorder::create(pending, &header, &options, false)?;
     let mut captures = 0;
     let mut pending = transforms.iter().peekable();
     loop {

@@ -3,8 +3,6 @@
 use std::error::Error;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use clap::{Parser, Subcommand, ValueEnum};
@@ -82,9 +80,12 @@ enum Command {
     Recover {
         /// The damaged or unfinished recording.
         input: PathBuf,
-        /// The recording to write.
+        /// The recording to write (never the input).
         #[arg(short, long, value_name = "OUT.mcap")]
         output: PathBuf,
+        /// Replace OUT.mcap if it exists.
+        #[arg(long)]
+        force: bool,
     },
     /// Turn a dataset into a kinectd recording (raw channels, calibration, metadata).
     #[command(subcommand)]
@@ -145,6 +146,13 @@ struct RunArgs {
     /// with --record-products. Ctrl-C (SIGINT) or SIGTERM finishes the file properly.
     #[arg(long, value_name = "OUT.mcap")]
     record: Option<PathBuf>,
+    /// Replace the --record file if it exists (never one of the run's inputs).
+    #[arg(long, requires = "record")]
+    force: bool,
+    /// What to do when the recording cannot be written (a full disk, a failing drive): stop
+    /// the run, or go on processing without recording. Either way it is reported at once.
+    #[arg(long, value_enum, value_name = "POLICY", default_value_t = OnRecordError::Stop, requires = "record")]
+    on_record_error: OnRecordError,
     /// Processed products to record beside the raw frames.
     #[arg(long, value_enum, default_value_t = Products::Raw, requires = "record")]
     record_products: Products,
@@ -183,6 +191,14 @@ struct RunArgs {
     /// compare runs bit for bit.
     #[arg(long)]
     digest: bool,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum OnRecordError {
+    /// End the run; the file keeps what reached the disk.
+    Stop,
+    /// Keep processing (and reporting) without recording.
+    Continue,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -267,9 +283,12 @@ enum ImportCommand {
 struct ImportArgs {
     /// The dataset folder.
     dir: PathBuf,
-    /// The recording to write.
+    /// The recording to write; it takes this name when the import is complete.
     #[arg(short, long, value_name = "OUT.mcap")]
     output: PathBuf,
+    /// Replace OUT.mcap if it exists.
+    #[arg(long)]
+    force: bool,
     /// The data's calibration: kinectd TOML, OpenCV YAML, or ROS camera_info. Repeatable.
     #[arg(long = "calib", value_name = "FILE")]
     calib: Vec<PathBuf>,
@@ -280,29 +299,59 @@ enum ExportCommand {
     /// A libfreenect fakenect folder that libfreenect's fakenect library can play:
     /// raw disparity (d-*.pgm), RGB (r-*.ppm; Bayer is demosaiced bilinearly, as
     /// libfreenect does), accelerometer (a-*.dump), listed in time order in INDEX.txt.
+    ///
+    /// A cut-off or damaged recording exports everything readable and says where it
+    /// stopped (exit status 3).
     Fakenect {
+        /// The kinectd recording to export.
         input: PathBuf,
+        /// The folder to write; it takes this name when the export is complete.
         #[arg(short, long, value_name = "DIR")]
         output: PathBuf,
+        /// Replace DIR if an earlier fakenect export wrote it (a folder holding anything
+        /// else is never replaced).
+        #[arg(long)]
+        force: bool,
     },
-    /// One capture's coloured point cloud as binary PLY (valid points, metres, depth camera
-    /// frame).
+    /// One capture's coloured point cloud as binary PLY (metres, depth camera frame).
+    ///
+    /// By default the valid points only; with --organized every pixel in row order, each
+    /// with its pixel column and row, invalid ones as NaN, and the depth camera's intrinsics
+    /// in the header comments.
     Ply {
+        /// The kinectd recording to export from.
         input: PathBuf,
         /// The capture, counting from 0.
         #[arg(long, value_name = "N", default_value_t = 0)]
         frame: u64,
+        /// The PLY file to write.
         #[arg(short, long, value_name = "OUT.ply")]
         output: PathBuf,
+        /// Every pixel, in row order, with its pixel index (an organized cloud).
+        #[arg(long)]
+        organized: bool,
+        /// Replace OUT.ply if it exists.
+        #[arg(long)]
+        force: bool,
     },
     /// Depth (16-bit millimetres), registered depth and RGB of every capture (or one) as PNG.
+    ///
+    /// Writes depth-NNNNNN.png (depth camera grid), registered-NNNNNN.png (RGB camera grid)
+    /// and rgb-NNNNNN.png; 0 means no depth. A cut-off or damaged recording exports what is
+    /// readable and says where it stopped (exit status 3).
     Png {
+        /// The kinectd recording to export.
         input: PathBuf,
         /// Only this capture, counting from 0.
         #[arg(long, value_name = "N")]
         frame: Option<u64>,
+        /// The folder to write; it takes this name when the export is complete.
         #[arg(short, long, value_name = "DIR")]
         output: PathBuf,
+        /// Replace DIR if an earlier PNG export wrote it (a folder holding anything else is
+        /// never replaced).
+        #[arg(long)]
+        force: bool,
     },
 }
 
@@ -330,9 +379,13 @@ struct SimArgs {
     /// Number of frames to render.
     #[arg(long, value_name = "N", default_value_t = 30)]
     frames: u64,
-    /// Output folder; must not already hold a recording.
-    #[arg(short, long, value_name = "DIR")]
+    /// Output folder (or .mcap file with --format mcap); it takes this name when every frame
+    /// is written.
+    #[arg(short, long, value_name = "OUT")]
     output: PathBuf,
+    /// Replace OUT if an earlier simulation wrote it.
+    #[arg(long)]
+    force: bool,
     /// Output format.
     #[arg(long, value_enum, default_value_t = SimFormat::Fakenect)]
     format: SimFormat,
@@ -366,9 +419,12 @@ enum CalibCommand {
         /// kinectd TOML, OpenCV FileStorage YAML, or ROS camera_info YAML.
         #[arg(required = true)]
         files: Vec<PathBuf>,
-        /// The TOML file to write.
+        /// The TOML file to write (never one of the inputs).
         #[arg(short, long, value_name = "OUT.toml")]
         output: PathBuf,
+        /// Replace OUT.toml if it exists.
+        #[arg(long)]
+        force: bool,
     },
 }
 
@@ -404,6 +460,32 @@ impl From<KernelArg> for kinectd::process::kernel::Kernel {
     }
 }
 
+/// Standard output went away (`kinectd info x.mcap | head`): output stops, the work (a
+/// recording in progress) goes on and finishes.
+static STDOUT_CLOSED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Writes to standard output, without panicking when it is a closed pipe.
+fn out(args: std::fmt::Arguments) {
+    use std::io::Write;
+    use std::sync::atomic::Ordering;
+    if STDOUT_CLOSED.load(Ordering::Relaxed) {
+        return;
+    }
+    let mut stdout = std::io::stdout().lock();
+    if let Err(e) = stdout.write_fmt(args).and_then(|()| stdout.flush()) {
+        if e.kind() == std::io::ErrorKind::BrokenPipe {
+            STDOUT_CLOSED.store(true, Ordering::Relaxed);
+        }
+    }
+}
+
+/// `println!` through [`out`].
+macro_rules! outln {
+    ($($arg:tt)*) => {
+        out(format_args!("{}\n", format_args!($($arg)*)))
+    };
+}
+
 fn main() -> ExitCode {
     // RUST_LOG=kinectd=trace shows every camera command and reply; warnings by default.
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
@@ -412,14 +494,22 @@ fn main() -> ExitCode {
         Command::Run(args) => run(args),
         Command::Sim(args) => sim(args),
         Command::Calib(CalibCommand::Show { files }) => calib_show(&files),
-        Command::Calib(CalibCommand::Convert { files, output }) => calib_convert(&files, &output),
+        Command::Calib(CalibCommand::Convert {
+            files,
+            output,
+            force,
+        }) => calib_convert(&files, &output, force),
         Command::Bench(args) => bench(args),
         Command::Info { file: None, .. } => info(),
         Command::Info {
             file: Some(file),
             json,
         } => info_recording(&file, json),
-        Command::Recover { input, output } => recover(&input, &output),
+        Command::Recover {
+            input,
+            output,
+            force,
+        } => recover(&input, &output, force),
         Command::Import(cmd) => import(cmd),
         Command::Export(cmd) => export(cmd),
         Command::Tilt { degrees, device } => head(device, Some(degrees), None),
@@ -428,12 +518,10 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("kinectd: error: {e}");
-            let mut cause = e.source();
-            while let Some(c) = cause {
-                eprintln!("  caused by: {c}");
-                cause = c.source();
-            }
+            eprintln!(
+                "kinectd: error: {}",
+                kinectd::errors::full_message(e.as_ref())
+            );
             ExitCode::FAILURE
         }
     }
@@ -452,16 +540,6 @@ fn load_calibration(
         eprintln!("kinectd: note: {note}");
     }
     Ok(Some(loaded.calibration))
-}
-
-/// SIGINT and SIGTERM set the returned flag instead of killing the process, so a recording
-/// in progress is finished properly.
-fn stop_flag() -> Result<Arc<AtomicBool>, Box<dyn Error>> {
-    let flag = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, Arc::clone(&flag))?;
-    }
-    Ok(flag)
 }
 
 fn open_source(args: &RunArgs) -> Result<Box<dyn FrameSource>, Box<dyn Error>> {
@@ -507,14 +585,37 @@ struct StatusClock {
     last_video: Option<u64>,
 }
 
+/// The files a run reads, which its recording must never replace.
+fn run_inputs(args: &RunArgs) -> Vec<kinectd::output::Input> {
+    let mut inputs: Vec<_> = args.calib.iter().map(kinectd::output::Input::new).collect();
+    let text = args.source.to_string_lossy();
+    match text.strip_prefix("emulated:") {
+        Some(scene) => inputs.push(kinectd::output::Input::new(scene)),
+        None => inputs.push(kinectd::output::Input::new(&args.source)),
+    }
+    inputs
+}
+
 fn run(args: RunArgs) -> CliResult {
+    // Before anything can wait: a stop request must end every wait and finish the outputs.
+    let stop = kinectd::stop::StopSignal::on_termination_signals()?;
+    let pending_record = match &args.record {
+        Some(path) => Some(kinectd::output::PendingOutput::plan(
+            path,
+            kinectd::output::OutputKind::File,
+            &run_inputs(&args),
+            args.force,
+            None,
+        )?),
+        None => None,
+    };
     let mut source = open_source(&args)?;
+    source.stop_on(stop.clone());
     let mut chain = Chain::new(source.calibration(), args.demosaic.into())?;
-    println!("source: {}", source.name());
-    println!("calibration: {}", source.calibration().origin);
-    let stop = stop_flag()?;
-    let mut recorder = match &args.record {
-        Some(path) => {
+    outln!("source: {}", source.name());
+    outln!("calibration: {}", source.calibration().origin);
+    let mut recorder = match pending_record {
+        Some(pending) => {
             let mut header =
                 RecordingHeader::new(source.name(), source.calibration(), source.device_record());
             header.metadata.insert(
@@ -524,7 +625,7 @@ fn run(args: RunArgs) -> CliResult {
             header.base_from_camera = args.camera_pose;
             let mut options = recorder_options(&args);
             options.wait_for_disk = !source.is_live();
-            Some(Recorder::create(path, &header, &options, false)?)
+            Some(Recorder::create(pending, &header, &options, false)?)
         }
         None => None,
     };
@@ -544,21 +645,11 @@ fn run(args: RunArgs) -> CliResult {
         last_video: None,
     };
     let mut first_time = None::<u64>;
-    let mut interrupted = false;
+    let input_lines = args.step.then(kinectd::stop::InputLines::stdin);
+    let mut record_failed = false;
     loop {
-        if stop.load(Ordering::Relaxed) {
-            interrupted = true;
+        if stop.is_raised() || args.frames.is_some_and(|n| captures >= n) {
             break;
-        }
-        if args.frames.is_some_and(|n| captures >= n) {
-            break;
-        }
-        if args.step {
-            let mut line = String::new();
-            eprint!("kinectd: Enter for capture {captures}: ");
-            if std::io::stdin().read_line(&mut line)? == 0 {
-                break;
-            }
         }
         let next = source.next_capture()?;
         if let Some(rec) = recorder.as_mut() {
@@ -567,6 +658,16 @@ fn run(args: RunArgs) -> CliResult {
             }
         }
         let Some(capture) = next else { break };
+        if let Some(lines) = &input_lines {
+            eprint!("kinectd: Enter for capture {captures}: ");
+            match lines.next(&stop)? {
+                kinectd::stop::LineWait::Line => {}
+                kinectd::stop::LineWait::EndOfInput | kinectd::stop::LineWait::Stopped => {
+                    eprintln!();
+                    break;
+                }
+            }
+        }
         skews.extend(capture.skew_ms());
         let start = Instant::now();
         chain.attach(&capture)?;
@@ -605,6 +706,23 @@ fn run(args: RunArgs) -> CliResult {
             }
         }
         dropped_seen = dropped_now;
+        if !record_failed {
+            if let Some(failure) = recorder.as_ref().and_then(|r| r.failure()) {
+                eprintln!("kinectd: error: recording failed: {failure}");
+                match args.on_record_error {
+                    OnRecordError::Stop => {
+                        eprintln!("kinectd: stopping the run (--on-record-error continue keeps it going without recording)");
+                        break;
+                    }
+                    OnRecordError::Continue => {
+                        eprintln!(
+                            "kinectd: going on without recording (--on-record-error continue)"
+                        );
+                        record_failed = true;
+                    }
+                }
+            }
+        }
         let p = &capture.products;
         let metric = p.metric_depth.get().expect("attached by the chain");
         let pixels = metric.metres.len() as f64;
@@ -619,59 +737,67 @@ fn run(args: RunArgs) -> CliResult {
         }
         captures += 1;
     }
-    if interrupted {
-        println!("interrupted: stopping and finishing every output");
+    if stop.is_raised() {
+        outln!("interrupted: stopping and finishing every output");
     }
     let n = captures.max(1) as f64;
     times.sort_by(f64::total_cmp);
-    println!("captures processed: {captures} ({with_video} with colour)");
-    println!(
+    outln!("captures processed: {captures} ({with_video} with colour)");
+    outln!(
         "valid depth: {:.1} % of pixels (mean)",
         100.0 * valid_depth / n
     );
-    println!(
+    outln!(
         "registered depth: {:.1} % of RGB pixels (mean)",
         100.0 * registered / n
     );
-    println!(
+    outln!(
         "coloured points: {:.1} % of valid points (mean)",
         100.0 * coloured / n
     );
     if let Some(median) = times.get(times.len() / 2) {
-        println!(
+        outln!(
             "processing: median {median:.3} ms per capture (one core, {} kernels)",
             chain.kernel().name()
         );
     }
     if !skews.is_empty() {
         skews.sort_by(f64::total_cmp);
-        println!(
+        outln!(
             "depth→colour skew: median {:+.2} ms (device clock)",
             skews[skews.len() / 2]
         );
     }
-    println!("buffers allocated: {}", chain.allocations());
+    outln!("buffers allocated: {}", chain.allocations());
     if args.digest {
-        println!(
+        outln!(
             "output digest: fnv1a64 {:016x} over {captures} captures",
             digest.value()
         );
     }
     let mut recorder_dropped = 0;
+    let mut record_error = None;
     if let Some(rec) = recorder {
-        let report = rec.finish()?;
-        recorder_dropped = report.captures_dropped + report.messages_dropped;
-        print_recording_report(&report);
+        match rec.finish() {
+            Ok(report) => {
+                recorder_dropped = report.captures_dropped + report.messages_dropped;
+                print_recording_report(&report);
+            }
+            Err(e) => record_error = Some(e),
+        }
     }
     let dropped = source.dropped();
     for line in source.statistics() {
-        println!("{line}");
+        outln!("{line}");
     }
-    println!("dropped by the source: {}", dropped.len());
+    outln!("dropped by the source: {}", dropped.len());
     for reason in dropped {
-        println!("  {reason}");
+        outln!("  {reason}");
     }
-    if captures == 0 {
+    if let Some(e) = record_error {
+        return Err(e.into());
+    }
+    if captures == 0 && !stop.is_raised() {
         return Err(format!("{}: no depth frames", source.name()).into());
     }
     Ok(if dropped.is_empty() && recorder_dropped == 0 {
@@ -683,7 +809,7 @@ fn run(args: RunArgs) -> CliResult {
 
 fn print_recording_report(report: &kinectd::record::writer::RecordingReport) {
     let busy = report.busy.as_secs_f64();
-    println!(
+    outln!(
         "recorded: {} ({} bytes, {} captures, {} messages; writer busy {:.3} s, {:.1} MB/s of messages)",
         report.path.display(),
         report.file_bytes,
@@ -693,12 +819,13 @@ fn print_recording_report(report: &kinectd::record::writer::RecordingReport) {
         if busy > 0.0 { report.message_bytes as f64 / busy / 1e6 } else { 0.0 },
     );
     for (topic, count) in &report.messages {
-        println!("  {topic}: {count}");
+        outln!("  {topic}: {count}");
     }
     if report.captures_dropped + report.messages_dropped > 0 {
-        println!(
+        outln!(
             "NOT RECORDED (the disk was behind): {} captures, {} other messages",
-            report.captures_dropped, report.messages_dropped
+            report.captures_dropped,
+            report.messages_dropped
         );
     }
 }
@@ -726,6 +853,7 @@ fn sim(args: SimArgs) -> CliResult {
             &args.scene,
             args.frames,
             &args.output,
+            args.force,
             with_truth,
             |n| bar.set_position(n),
         )?,
@@ -733,13 +861,17 @@ fn sim(args: SimArgs) -> CliResult {
             if args.without_ground_truth {
                 return Err("--without-ground-truth applies to fakenect output; an MCAP simulation carries its ground truth on /groundtruth/depth".into());
             }
-            kinectd::sim::simulate_to_mcap(&args.scene, args.frames, &args.output, |n| {
-                bar.set_position(n)
-            })?
+            kinectd::sim::simulate_to_mcap(
+                &args.scene,
+                args.frames,
+                &args.output,
+                args.force,
+                |n| bar.set_position(n),
+            )?
         }
     };
     bar.finish_and_clear();
-    println!(
+    outln!(
         "wrote {} frames to {} ({:.1} % valid depth)",
         summary.frames,
         summary.output.display(),
@@ -747,11 +879,11 @@ fn sim(args: SimArgs) -> CliResult {
     );
     if with_truth {
         match args.format {
-            SimFormat::Fakenect => println!(
+            SimFormat::Fakenect => outln!(
                 "ground truth in {}",
                 summary.output.join("groundtruth").display()
             ),
-            SimFormat::Mcap => println!(
+            SimFormat::Mcap => outln!(
                 "ground truth on {}",
                 kinectd::record::schema::TOPIC_GROUND_TRUTH_DEPTH
             ),
@@ -763,9 +895,9 @@ fn sim(args: SimArgs) -> CliResult {
 fn info_recording(path: &std::path::Path, json: bool) -> CliResult {
     let info = kinectd::record::inspect::inspect(path)?;
     if json {
-        println!("{}", serde_json::to_string_pretty(&info)?);
+        outln!("{}", serde_json::to_string_pretty(&info)?);
     } else {
-        print!("{}", info.describe());
+        out(format_args!("{}", info.describe()));
     }
     Ok(if info.finished {
         ExitCode::SUCCESS
@@ -774,12 +906,9 @@ fn info_recording(path: &std::path::Path, json: bool) -> CliResult {
     })
 }
 
-fn recover(input: &std::path::Path, output: &std::path::Path) -> CliResult {
-    if input == output {
-        return Err("the recovered file must not overwrite its input".into());
-    }
-    let report = kinectd::record::recover::recover(input, output)?;
-    println!(
+fn recover(input: &std::path::Path, output: &std::path::Path, force: bool) -> CliResult {
+    let report = kinectd::record::recover::recover(input, output, force)?;
+    outln!(
         "recovered {} messages from {} ({} of {} bytes readable) into {}",
         report.total_messages(),
         input.display(),
@@ -788,11 +917,17 @@ fn recover(input: &std::path::Path, output: &std::path::Path) -> CliResult {
         report.output.display()
     );
     for (topic, n) in &report.messages {
-        println!("  {topic}: {n}");
+        outln!("  {topic}: {n}");
     }
-    match &report.stopped_by {
-        Some(e) => println!("input ended: {e}"),
-        None => println!("input was a finished recording; copied whole"),
+    for skipped in &report.skipped {
+        outln!("skipped: {skipped}");
+    }
+    match (&report.stopped_by, report.skipped.is_empty()) {
+        (Some(e), _) => outln!("input ended: {e}"),
+        (None, true) => outln!("input was a finished recording; copied whole"),
+        (None, false) => {
+            outln!("input was a finished recording with damaged parts; every intact chunk copied")
+        }
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -840,15 +975,19 @@ fn import(cmd: ImportCommand) -> CliResult {
     };
     let bar = progress_bar(None, "importing");
     let dataset = format!("{kind}:{}", args.dir.display());
+    let mut inputs = vec![kinectd::output::Input::new(&args.dir)];
+    inputs.extend(args.calib.iter().map(kinectd::output::Input::new));
     let report = kinectd::import::import(
         source.as_mut(),
         &dataset,
         &args.output,
+        &inputs,
+        args.force,
         &transforms,
         |n, _| bar.set_position(n + 1),
     )?;
     bar.finish_and_clear();
-    println!(
+    outln!(
         "imported {} captures from {} into {} (calibration: {})",
         report.captures,
         args.dir.display(),
@@ -856,9 +995,9 @@ fn import(cmd: ImportCommand) -> CliResult {
         source.calibration().origin
     );
     print_recording_report(&report.recording);
-    println!("skipped by the reader: {}", report.dropped.len());
+    outln!("skipped by the reader: {}", report.dropped.len());
     for reason in &report.dropped {
-        println!("  {reason}");
+        outln!("  {reason}");
     }
     if report.captures == 0 {
         return Err(format!("{}: no depth frames to import", args.dir.display()).into());
@@ -872,21 +1011,25 @@ fn import(cmd: ImportCommand) -> CliResult {
 
 fn export(cmd: ExportCommand) -> CliResult {
     match cmd {
-        ExportCommand::Fakenect { input, output } => {
+        ExportCommand::Fakenect {
+            input,
+            output,
+            force,
+        } => {
             let bar = progress_bar(None, "exporting");
             let report =
-                kinectd::export::export_fakenect(&input, &output, |n| bar.set_position(n))?;
+                kinectd::export::export_fakenect(&input, &output, force, |n| bar.set_position(n))?;
             bar.finish_and_clear();
-            println!(
+            outln!(
                 "wrote {} depth, {} RGB and {} accelerometer files to {}",
                 report.depth_frames,
                 report.video_frames,
                 report.motor_readings,
                 output.display()
             );
-            println!("not exported: {}", report.skipped.len());
+            outln!("not exported: {}", report.skipped.len());
             for reason in &report.skipped {
-                println!("  {reason}");
+                outln!("  {reason}");
             }
             Ok(if report.skipped.is_empty() {
                 ExitCode::SUCCESS
@@ -898,9 +1041,16 @@ fn export(cmd: ExportCommand) -> CliResult {
             input,
             frame,
             output,
+            organized,
+            force,
         } => {
-            let points = kinectd::export::export_ply(&input, frame, &output)?;
-            println!(
+            let layout = if organized {
+                kinectd::export::PlyLayout::Organized
+            } else {
+                kinectd::export::PlyLayout::ValidPoints
+            };
+            let points = kinectd::export::export_ply(&input, frame, &output, layout, force)?;
+            outln!(
                 "wrote {points} points of capture {frame} to {}",
                 output.display()
             );
@@ -910,31 +1060,43 @@ fn export(cmd: ExportCommand) -> CliResult {
             input,
             frame,
             output,
+            force,
         } => {
-            let n = kinectd::export::export_png(&input, frame, &output)?;
-            println!("wrote {n} captures as PNG to {}", output.display());
-            Ok(ExitCode::SUCCESS)
+            let report = kinectd::export::export_png(&input, frame, &output, force)?;
+            outln!(
+                "wrote {} captures as PNG to {}",
+                report.captures,
+                output.display()
+            );
+            outln!("not exported: {}", report.skipped.len());
+            for reason in &report.skipped {
+                outln!("  {reason}");
+            }
+            Ok(if report.skipped.is_empty() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(3)
+            })
         }
     }
 }
 
 fn calib_show(paths: &[PathBuf]) -> CliResult {
     let loaded = files::load(paths)?;
-    print!("{}", files::describe(&loaded.calibration));
+    out(format_args!("{}", files::describe(&loaded.calibration)));
     for note in &loaded.notes {
-        println!("note: {note}");
+        outln!("note: {note}");
     }
     Ok(ExitCode::SUCCESS)
 }
 
-fn calib_convert(paths: &[PathBuf], output: &PathBuf) -> CliResult {
+fn calib_convert(paths: &[PathBuf], output: &std::path::Path, force: bool) -> CliResult {
     let loaded = files::load(paths)?;
     for note in &loaded.notes {
         eprintln!("kinectd: note: {note}");
     }
-    std::fs::write(output, files::to_toml(&loaded.calibration))
-        .map_err(|e| format!("{}: cannot write: {e}", output.display()))?;
-    println!("wrote {}", output.display());
+    files::write_toml(&loaded.calibration, output, paths, force)?;
+    outln!("wrote {}", output.display());
     Ok(ExitCode::SUCCESS)
 }
 
@@ -948,9 +1110,13 @@ fn info() -> CliResult {
         );
         return Ok(ExitCode::FAILURE);
     }
-    println!(
+    outln!(
         "{:<5} {:<18} {:<20} {:>3}:{:<3} firmware",
-        "index", "model", "serial", "bus", "adr"
+        "index",
+        "model",
+        "serial",
+        "bus",
+        "adr"
     );
     let mut unreadable = false;
     use kinectd::usb::transport::UsbBus;
@@ -970,7 +1136,7 @@ fn info() -> CliResult {
                     .join(" ")
             })
             .unwrap_or_else(|e| format!("unreadable ({e})"));
-        println!(
+        outln!(
             "{:<5} {:<18} {:<20} {:>3}:{:<3} {firmware}",
             i,
             format!("{:?}", k.model),
@@ -1044,7 +1210,7 @@ fn head(index: usize, tilt: Option<f64>, led: Option<kinectd::usb::motor::LedMod
         }
     };
     let [ax, ay, az] = state.acceleration();
-    println!(
+    outln!(
         "tilt {:+.1}° ({:?}); accelerometer [{ax:+.2}, {ay:+.2}, {az:+.2}] m/s², pitch {:+.1}°, roll {:+.1}°",
         state.tilt_deg,
         state.status,
@@ -1057,14 +1223,14 @@ fn head(index: usize, tilt: Option<f64>, led: Option<kinectd::usb::motor::LedMod
 fn bench(args: BenchArgs) -> CliResult {
     use kinectd::process::kernel::Kernel;
     let kernel = args.kernel.map_or_else(Kernel::detect, Kernel::from);
-    println!(
+    outln!(
         "# kinectd {} bench: 640x480, one thread, {} runs per stage, {} kernels",
         env!("CARGO_PKG_VERSION"),
         args.iterations,
         kernel.name()
     );
     let ran = kinectd::bench::run(args.iterations, args.only.as_deref(), kernel, |t| {
-        println!("{}", t.result_line())
+        outln!("{}", t.result_line())
     });
     if ran.is_none() {
         eprintln!("kinectd: this CPU cannot run the {} kernels", kernel.name());

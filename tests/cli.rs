@@ -106,7 +106,7 @@ fn sim_writes_a_fakenect_folder_with_the_rendered_frames_and_ground_truth() {
     ]);
     assert!(!again.status.success());
     assert!(
-        text(&again).contains("already holds a recording"),
+        text(&again).contains("already exists; pass --force"),
         "{}",
         text(&again)
     );

@@ -239,8 +239,15 @@ fn info_describes_a_recording_in_text_and_json() {
     assert!(t.contains("/kinect/motor"), "{t}");
 }
 
+/// The name a recording has while it is being written.
+fn partial(rec: &Path) -> std::path::PathBuf {
+    let mut name = rec.file_name().unwrap().to_os_string();
+    name.push(".partial");
+    rec.with_file_name(name)
+}
+
 /// Starts recording an endless scene to `rec` (its output captured when `capture`) and
-/// returns once the file holds `bytes`.
+/// returns once the file being written (`REC.partial` until it is finished) holds `bytes`.
 fn start_recording(rec: &Path, capture: bool, bytes: u64) -> Child {
     let output = || {
         if capture {
@@ -265,7 +272,11 @@ fn start_recording(rec: &Path, capture: bool, bytes: u64) -> Child {
         .spawn()
         .unwrap();
     let deadline = Instant::now() + Duration::from_secs(120);
-    while std::fs::metadata(rec).map(|m| m.len()).unwrap_or(0) < bytes {
+    while std::fs::metadata(partial(rec))
+        .map(|m| m.len())
+        .unwrap_or(0)
+        < bytes
+    {
         assert!(Instant::now() < deadline, "the recording did not grow");
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -280,6 +291,11 @@ fn a_recording_killed_mid_stream_is_recovered_and_replays() {
     let mut child = start_recording(&rec, false, 3_000_000);
     child.kill().unwrap();
     child.wait().unwrap();
+    assert!(
+        !rec.exists(),
+        "an unfinished recording never takes the final name"
+    );
+    let rec = partial(&rec);
     let info = kinectd(&["info", s(&rec)]);
     assert_eq!(info.status.code(), Some(3), "{}", text(&info));
     assert!(text(&info).contains("cut off"), "{}", text(&info));
@@ -366,7 +382,13 @@ fn hostile_recordings_get_clear_errors_never_panics() {
         for args in [
             vec!["info", s(&path)],
             vec!["run", "--source", s(&path), "--rate", "max"],
-            vec!["recover", s(&path), "-o", s(&dir.path().join("out.mcap"))],
+            vec![
+                "recover",
+                s(&path),
+                "-o",
+                s(&dir.path().join("out.mcap")),
+                "--force",
+            ],
         ] {
             let out = kinectd(&args);
             let t = text(&out);
@@ -557,12 +579,16 @@ fn ply_export_writes_the_valid_points_of_a_capture() {
         .parse()
         .unwrap();
     assert!(count > 250_000, "{count}");
-    assert_eq!(bytes.len() - end, count * 15);
+    assert_eq!(bytes.len() - end, count * 16, "x y z float, r g b a uchar");
     // Every point lies in front of the camera within the scene (the wall is at 3.5 m).
-    for rec in bytes[end..].chunks_exact(15).step_by(97) {
+    for rec in bytes[end..].chunks_exact(16).step_by(97) {
         let z = f32::from_le_bytes(rec[8..12].try_into().unwrap());
         assert!(z > 0.3 && z < 3.6, "{z}");
     }
+    assert!(
+        header.contains("comment depth camera 640x480 fx "),
+        "{header}"
+    );
     let out = kinectd(&[
         "export",
         "ply",
@@ -571,6 +597,7 @@ fn ply_export_writes_the_valid_points_of_a_capture() {
         "9",
         "-o",
         s(&ply),
+        "--force",
     ]);
     assert!(!out.status.success());
     assert!(

@@ -39,6 +39,13 @@ pub enum CalibError {
     },
     #[error("{}: cannot tell whether this camera_info is the RGB or the depth camera (camera_name `{name}`); name it rgb_… or depth_…/ir_…", path.display())]
     CameraRole { path: PathBuf, name: String },
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
+    #[error("{}: cannot write: {source}", path.display())]
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
 }
 
 /// A calibration read from files, with remarks on what was assumed.
@@ -180,6 +187,25 @@ pub fn parse_toml(path: &Path, text: &str) -> Result<KinectCalibration, CalibErr
         projector_offset_m: file.projector_offset_m,
         origin: file.origin.unwrap_or_else(|| path.display().to_string()),
     })
+}
+
+/// Writes `c` as our TOML to `output`, which must not be one of the files it was read from
+/// and replaces an existing file only with `force`.
+pub fn write_toml(
+    c: &KinectCalibration,
+    output: &Path,
+    inputs: &[PathBuf],
+    force: bool,
+) -> Result<(), CalibError> {
+    use crate::output::{Input, OutputKind, PendingOutput};
+    let inputs: Vec<Input> = inputs.iter().map(Input::new).collect();
+    let pending = PendingOutput::plan(output, OutputKind::File, &inputs, force, None)?;
+    std::fs::write(pending.path(), to_toml(c)).map_err(|source| CalibError::Write {
+        path: output.to_path_buf(),
+        source,
+    })?;
+    pending.commit()?;
+    Ok(())
 }
 
 /// Writes a calibration in our TOML format, with a header naming its origin.

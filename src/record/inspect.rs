@@ -59,6 +59,8 @@ pub struct RecordingInfo {
     pub calibration: Option<String>,
     /// Captures the recorder could not write (the last status message's count).
     pub dropped_by_recorder: Option<u64>,
+    /// Damaged parts the reader skipped (it read on after each).
+    pub skipped: Vec<String>,
 }
 
 #[derive(Default)]
@@ -159,10 +161,12 @@ pub fn inspect(path: &Path) -> Result<RecordingInfo, ReadError> {
             Item::Schema(_) | Item::Attachment { .. } => {}
         }
     };
-    info.finished = stop.is_none() && reader.finished_cleanly();
-    info.state = match &stop {
-        None => "finished".into(),
-        Some(e) => e.to_string(),
+    info.skipped = reader.skipped().iter().map(|e| e.to_string()).collect();
+    info.finished = stop.is_none() && reader.finished_cleanly() && info.skipped.is_empty();
+    info.state = match (&stop, info.skipped.len()) {
+        (None, 0) => "finished".into(),
+        (None, n) => format!("finished, but damaged: {n} parts skipped (listed below; `kinectd recover` copies the rest)"),
+        (Some(e), _) => e.to_string(),
     };
     if let (Some(s), Some(e)) = (info.start_ns, info.end_ns) {
         info.duration_s = (e - s) as f64 * 1e-9;
@@ -301,6 +305,9 @@ impl RecordingInfo {
                 st.dropped_by_transport,
                 st.undecodable
             );
+        }
+        for skipped in &self.skipped {
+            let _ = writeln!(s, "skipped: {skipped}");
         }
         if let Some(n) = self.dropped_by_recorder {
             let _ = writeln!(s, "captures the recorder could not write: {n}");

@@ -5,6 +5,7 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::path::{Path, PathBuf};
 
+use crate::output::{Input, OutputKind, PendingOutput};
 use crate::record::reader::{Item, ReadError, RecordingReader};
 use crate::record::writer::RecordError;
 
@@ -18,6 +19,8 @@ pub struct RecoveryReport {
     pub messages: BTreeMap<String, u64>,
     /// Why reading stopped early, if it did (`None`: the input was a finished file).
     pub stopped_by: Option<ReadError>,
+    /// Damaged stretches skipped on the way (reading went on after each).
+    pub skipped: Vec<String>,
 }
 
 impl RecoveryReport {
@@ -36,8 +39,9 @@ pub enum RecoverError {
     Nothing { path: PathBuf, reason: String },
 }
 
-/// Copies everything readable from `input` into a finished recording at `output`.
-pub fn recover(input: &Path, output: &Path) -> Result<RecoveryReport, RecoverError> {
+/// Copies everything readable from `input` into a finished recording at `output`, which
+/// must not be the input and replaces an existing file only with `force`.
+pub fn recover(input: &Path, output: &Path, force: bool) -> Result<RecoveryReport, RecoverError> {
     let input_bytes = std::fs::metadata(input)
         .map(|m| m.len())
         .map_err(|source| {
@@ -47,10 +51,15 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoveryReport, RecoverErr
             })
         })?;
     let mut reader = RecordingReader::open(input).map_err(RecoverError::Read)?;
-    let file = File::create(output).map_err(|source| RecordError::Create {
-        path: output.to_path_buf(),
-        source,
-    })?;
+    let pending = PendingOutput::plan(output, OutputKind::File, &[Input::new(input)], force, None)
+        .map_err(RecordError::from)?;
+    let file = File::options()
+        .write(true)
+        .open(pending.path())
+        .map_err(|source| RecordError::Create {
+            path: pending.path().to_path_buf(),
+            source,
+        })?;
     let mcap_err = |what: &'static str| {
         let path = output.to_path_buf();
         move |source| RecordError::Mcap { path, what, source }
@@ -119,8 +128,6 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoveryReport, RecoverErr
         }
     };
     if messages.is_empty() {
-        drop(writer);
-        let _ = std::fs::remove_file(output);
         return Err(RecoverError::Nothing {
             path: input.to_path_buf(),
             reason: stopped_by
@@ -129,11 +136,14 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoveryReport, RecoverErr
         });
     }
     writer.finish().map_err(mcap_err("finishing"))?;
+    drop(writer);
+    pending.commit().map_err(RecordError::from)?;
     Ok(RecoveryReport {
         output: output.to_path_buf(),
         input_bytes,
         bytes_used: reader.offset(),
         messages,
         stopped_by,
+        skipped: reader.skipped().iter().map(|e| e.to_string()).collect(),
     })
 }

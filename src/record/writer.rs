@@ -9,7 +9,7 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -18,6 +18,7 @@ use thiserror::Error;
 
 use crate::calib::KinectCalibration;
 use crate::frame::{Capture, RawVideoFrame};
+use crate::output::PendingOutput;
 use crate::record::codec;
 use crate::record::schema::{self, *};
 use crate::source::SideEvent;
@@ -37,6 +38,15 @@ pub enum RecordError {
     },
     #[error("{}: the writer thread stopped unexpectedly", path.display())]
     WriterGone { path: PathBuf },
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
+    #[error("{}: recording stopped by a write error: {source}; the file keeps the {kept_captures} captures ({kept_messages} messages) that reached the disk before it; `kinectd recover` makes a finished file of them", path.display())]
+    Failed {
+        path: PathBuf,
+        source: Box<RecordError>,
+        kept_captures: u64,
+        kept_messages: u64,
+    },
 }
 
 /// How chunks are compressed.
@@ -76,6 +86,10 @@ pub struct RecorderOptions {
     pub products: RecordedProducts,
     /// Wait for the disk instead of dropping (offline sources: replays, imports, scenes).
     pub wait_for_disk: bool,
+    /// A recorder dropped without [`Recorder::finish`] (the run failed) still finishes its
+    /// file and gives it its name: a capture keeps what it recorded. Conversions, which can
+    /// simply be run again, set this to false and leave nothing half done behind.
+    pub keep_if_dropped: bool,
 }
 
 impl Default for RecorderOptions {
@@ -86,6 +100,7 @@ impl Default for RecorderOptions {
             queue_captures: 30,
             products: RecordedProducts::RAW_ONLY,
             wait_for_disk: false,
+            keep_if_dropped: true,
         }
     }
 }
@@ -165,12 +180,17 @@ enum Job {
 
 pub struct Recorder {
     path: PathBuf,
+    /// The recording's temporary name until it is finished.
+    output: Option<PendingOutput>,
+    /// The writer thread's first error, the moment it happens.
+    failure: Arc<Mutex<Option<String>>>,
     sender: Option<SyncSender<Job>>,
     thread: Option<JoinHandle<Result<RecordingReport, RecordError>>>,
     captures_dropped: u64,
     messages_dropped: u64,
     last_warning: Option<Instant>,
     wait_for_disk: bool,
+    keep_if_dropped: bool,
 }
 
 /// The channels every recording declares, with their schemas.
@@ -273,7 +293,10 @@ impl Channels {
 }
 
 struct WriterThread {
+    /// The name errors give (the recording's real name).
     path: PathBuf,
+    /// Where the bytes go until the recording is finished.
+    file_path: PathBuf,
     writer: mcap::Writer<File>,
     channels: Channels,
     products: RecordedProducts,
@@ -390,6 +413,21 @@ impl WriterThread {
         Ok(())
     }
 
+    /// Writes every job until the queue closes; the first error is published at once in
+    /// `failure` (the capture loop reports it and applies its policy) and ends the thread.
+    fn run_reporting(
+        self,
+        jobs: Receiver<Job>,
+        failure: Arc<Mutex<Option<String>>>,
+    ) -> Result<RecordingReport, RecordError> {
+        let result = self.run(jobs);
+        if let Err(e) = &result {
+            *failure.lock().unwrap_or_else(|p| p.into_inner()) =
+                Some(crate::errors::full_message(e));
+        }
+        result
+    }
+
     fn run(mut self, jobs: Receiver<Job>) -> Result<RecordingReport, RecordError> {
         while let Ok(job) = jobs.recv() {
             let start = Instant::now();
@@ -415,7 +453,9 @@ impl WriterThread {
         }
         self.writer.finish().map_err(self.mcap("finishing"))?;
         self.report.busy += start.elapsed();
-        self.report.file_bytes = std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0);
+        self.report.file_bytes = std::fs::metadata(&self.file_path)
+            .map(|m| m.len())
+            .unwrap_or(0);
         Ok(self.report)
     }
 }
@@ -450,19 +490,26 @@ fn job_time(job: &Job) -> u64 {
 }
 
 impl Recorder {
-    /// Creates `path` and writes the channels and metadata before returning, so a file that
-    /// cannot be written fails here, not mid-run. The calibration messages follow at the log
-    /// time of the first frame.
+    /// Starts the recording planned as `output` (written under its temporary name, given its
+    /// real name by [`Recorder::finish`]) and writes the channels and metadata before
+    /// returning, so a file that cannot be written fails here, not mid-run. The calibration
+    /// messages follow at the log time of the first frame.
     pub fn create(
-        path: &Path,
+        output: PendingOutput,
         header: &RecordingHeader,
         options: &RecorderOptions,
         ground_truth: bool,
     ) -> Result<Recorder, RecordError> {
-        let file = File::create(path).map_err(|source| RecordError::Create {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let path = output.target().to_path_buf();
+        let path = path.as_path();
+        let file = File::options()
+            .write(true)
+            .truncate(true)
+            .open(output.path())
+            .map_err(|source| RecordError::Create {
+                path: output.path().to_path_buf(),
+                source,
+            })?;
         let sync_handle = file.try_clone().ok();
         let mcap_err = |what: &'static str| {
             let path = path.to_path_buf();
@@ -493,6 +540,7 @@ impl Recorder {
             .map_err(mcap_err("writing metadata"))?;
         let mut thread = WriterThread {
             path: path.to_path_buf(),
+            file_path: output.path().to_path_buf(),
             writer,
             channels,
             products: options.products,
@@ -513,21 +561,26 @@ impl Recorder {
             .flush()
             .map_err(mcap_err("writing the header chunk"))?;
         let (sender, jobs) = mpsc::sync_channel(options.queue_captures.max(1));
+        let failure = Arc::new(Mutex::new(None));
+        let thread_failure = Arc::clone(&failure);
         let handle = std::thread::Builder::new()
             .name("kinectd-recorder".into())
-            .spawn(move || thread.run(jobs))
+            .spawn(move || thread.run_reporting(jobs, thread_failure))
             .map_err(|source| RecordError::Create {
                 path: path.to_path_buf(),
                 source,
             })?;
         Ok(Recorder {
             path: path.to_path_buf(),
+            output: Some(output),
+            failure,
             sender: Some(sender),
             thread: Some(handle),
             captures_dropped: 0,
             messages_dropped: 0,
             last_warning: None,
             wait_for_disk: options.wait_for_disk,
+            keep_if_dropped: options.keep_if_dropped,
         })
     }
 
@@ -624,6 +677,10 @@ impl Recorder {
     }
 
     fn warn(&mut self) {
+        if self.failure().is_some() {
+            // The capture loop reports a failed writer itself, once.
+            return;
+        }
         let now = Instant::now();
         if self
             .last_warning
@@ -639,30 +696,87 @@ impl Recorder {
         }
     }
 
+    /// The writer's error, as soon as it has one: nothing more is recorded after it.
+    pub fn failure(&self) -> Option<String> {
+        self.failure
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
+    }
+
     /// Captures dropped because the queue was full, so far.
     pub fn captures_dropped(&self) -> u64 {
         self.captures_dropped
     }
 
-    /// Waits for the queue to drain and finishes the file (summary, indexes, footer).
+    /// Waits for the queue to drain, finishes the file (summary, indexes, footer) and gives
+    /// it its real name. When the writer failed (a full disk), the file keeps its real name
+    /// with what reached the disk, and the error says how much that is.
     pub fn finish(mut self) -> Result<RecordingReport, RecordError> {
+        self.close()
+    }
+
+    fn close(&mut self) -> Result<RecordingReport, RecordError> {
         drop(self.sender.take());
         let handle = self.thread.take().expect("finish is called once");
-        let mut report = handle.join().map_err(|_| RecordError::WriterGone {
+        let joined = handle.join().map_err(|_| RecordError::WriterGone {
             path: self.path.clone(),
-        })??;
-        report.captures_dropped = self.captures_dropped;
-        report.messages_dropped = self.messages_dropped;
-        Ok(report)
+        });
+        let output = self.output.take().expect("the output is kept until closed");
+        match joined.and_then(|r| r) {
+            Ok(mut report) => {
+                output.commit()?;
+                report.captures_dropped = self.captures_dropped;
+                report.messages_dropped = self.messages_dropped;
+                Ok(report)
+            }
+            Err(error) => {
+                let (kept_captures, kept_messages) = readable_contents(output.path());
+                output.keep_as_is()?;
+                Err(RecordError::Failed {
+                    path: self.path.clone(),
+                    source: Box::new(error),
+                    kept_captures,
+                    kept_messages,
+                })
+            }
+        }
     }
+}
+
+/// Depth frames and messages a reader finds in a file the writer could not finish.
+fn readable_contents(path: &Path) -> (u64, u64) {
+    let Ok(mut reader) = crate::record::reader::RecordingReader::open(path) else {
+        return (0, 0);
+    };
+    let mut captures = 0;
+    while let Ok(Some(item)) = reader.next_item() {
+        if let crate::record::reader::Item::Message(m) = item {
+            if m.channel.topic == TOPIC_DEPTH_RAW {
+                captures += 1;
+            }
+        }
+    }
+    (captures, reader.messages())
 }
 
 impl Drop for Recorder {
     fn drop(&mut self) {
-        // A recorder dropped without finish() (an error path) still finishes its file.
-        drop(self.sender.take());
-        if let Some(handle) = self.thread.take() {
-            let _ = handle.join();
+        if self.thread.is_none() {
+            return;
+        }
+        if self.keep_if_dropped {
+            // An error path of a capture: the file is finished and kept.
+            if let Err(e) = self.close() {
+                log::error!("{e}");
+            }
+        } else {
+            drop(self.sender.take());
+            if let Some(handle) = self.thread.take() {
+                let _ = handle.join();
+            }
+            // Dropping the pending output removes the unfinished file.
+            self.output.take();
         }
     }
 }

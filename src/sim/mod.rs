@@ -15,6 +15,7 @@ use crate::calib::files::{self, CalibError};
 use crate::calib::KinectCalibration;
 use crate::fakenect::{FakenectError, FakenectWriter, TiltState};
 use crate::frame::DEVICE_CLOCK_HZ;
+use crate::output::{Input, OutputError, OutputKind, PendingOutput};
 use crate::process::demosaic::{demosaic_grbg, DemosaicMethod};
 use render::{Renderer, SimFrame};
 use scene::{Scene, SceneError};
@@ -49,6 +50,8 @@ pub enum SimError {
     Record(#[from] crate::record::writer::RecordError),
     #[error("{0}")]
     Source(String),
+    #[error(transparent)]
+    Destination(#[from] OutputError),
 }
 
 /// The calibration a scene asks for.
@@ -90,18 +93,29 @@ pub struct SimSummary {
 
 /// Renders `frames` frames of the scene at `scene_path` into `out`: a fakenect folder, plus
 /// `groundtruth/` when `with_truth`. `progress` is called after each frame.
+///
+/// `out` is a new folder, or with `force` one an earlier simulation wrote; it takes its name
+/// only when every frame is written.
 pub fn simulate_to_fakenect(
     scene_path: &Path,
     frames: u64,
     out: &Path,
+    force: bool,
     with_truth: bool,
     mut progress: impl FnMut(u64),
 ) -> Result<SimSummary, SimError> {
     let scene = Scene::load(scene_path)?;
     let calib = scene_calibration(&scene)?;
     let renderer = Renderer::new(&scene, &calib)?;
-    let mut writer = FakenectWriter::create(out)?;
-    let truth_dir = out.join("groundtruth");
+    let pending = PendingOutput::plan(
+        out,
+        OutputKind::Folder,
+        &scene_inputs(scene_path, &scene),
+        force,
+        Some(is_simulation_folder),
+    )?;
+    let mut writer = FakenectWriter::create(pending.path())?;
+    let truth_dir = pending.path().join("groundtruth");
     if with_truth {
         fs::create_dir_all(&truth_dir).map_err(|source| SimError::Io {
             path: truth_dir.clone(),
@@ -176,6 +190,7 @@ pub fn simulate_to_fakenect(
     }
     write("frames.toml", &[index_toml.as_bytes()])?;
     writer.finish()?;
+    pending.commit()?;
     Ok(SimSummary {
         frames,
         valid_depth_fraction: valid as f64 / (frames.max(1) as f64 * (w * h) as f64),
@@ -190,11 +205,19 @@ pub fn simulate_to_mcap(
     scene_path: &Path,
     frames: u64,
     out: &Path,
+    force: bool,
     mut progress: impl FnMut(u64),
 ) -> Result<SimSummary, SimError> {
     use crate::record::writer::{RecordedProducts, Recorder, RecorderOptions, RecordingHeader};
     use crate::source::FrameSource;
     let scene = Scene::load(scene_path)?;
+    let pending = PendingOutput::plan(
+        out,
+        OutputKind::File,
+        &scene_inputs(scene_path, &scene),
+        force,
+        None,
+    )?;
     let mut source = crate::source::sim::SimSource::open(scene_path, None, frames)?;
     let mut header = RecordingHeader::new(source.name(), source.calibration(), None);
     header.metadata.insert(
@@ -204,9 +227,10 @@ pub fn simulate_to_mcap(
     let options = RecorderOptions {
         products: RecordedProducts::RAW_ONLY,
         wait_for_disk: true,
+        keep_if_dropped: false,
         ..RecorderOptions::default()
     };
-    let mut recorder = Recorder::create(out, &header, &options, true)?;
+    let mut recorder = Recorder::create(pending, &header, &options, true)?;
     let (mut count, mut valid) = (0u64, 0usize);
     let mut pixels = 0usize;
     while let Some(capture) = source
@@ -237,6 +261,33 @@ pub fn simulate_to_mcap(
         valid_depth_fraction: valid as f64 / pixels.max(1) as f64,
         output: out.to_path_buf(),
     })
+}
+
+/// The files a simulation reads: the scene and the calibration it names.
+fn scene_inputs(scene_path: &Path, scene: &Scene) -> Vec<Input> {
+    let mut inputs = vec![Input::new(scene_path)];
+    if let Some(c) = &scene.sensor.calibration {
+        inputs.push(Input::new(c));
+    }
+    inputs
+}
+
+/// Whether a folder holds only what a simulation writes (so `--force` may replace it).
+fn is_simulation_folder(dir: &Path) -> Result<(), String> {
+    if !dir.join("INDEX.txt").is_file() {
+        return Err("is not a fakenect folder (no INDEX.txt)".into());
+    }
+    for entry in fs::read_dir(dir).map_err(|e| format!("cannot be listed ({e})"))? {
+        let entry = entry.map_err(|e| format!("cannot be listed ({e})"))?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let ours = name == "INDEX.txt"
+            || (name == "groundtruth" && entry.path().is_dir())
+            || crate::fakenect::parse_file_name(&name).is_some();
+        if !ours {
+            return Err(format!("holds `{name}`, which kinectd did not write"));
+        }
+    }
+    Ok(())
 }
 
 /// Portable Float Map, little-endian (negative scale), rows bottom to top as the format says.

@@ -157,6 +157,7 @@ pub struct DeviceSource {
     dropped: Vec<String>,
     dropped_seen: (u64, u64),
     events_seen: usize,
+    stop: crate::stop::StopSignal,
 }
 
 /// A bus holding one emulated Kinect that renders `scene` with `calibration`, its depth
@@ -282,6 +283,7 @@ impl DeviceSource {
             dropped: Vec::new(),
             dropped_seen: (0, 0),
             events_seen: 0,
+            stop: crate::stop::StopSignal::new(),
         }
     }
 
@@ -414,6 +416,12 @@ impl FrameSource for DeviceSource {
             return Ok(None);
         }
         while self.ready.is_empty() {
+            // Polls last 100 ms at most, so a stop request is seen even while the device is
+            // gone and being waited for.
+            if self.stop.is_raised() {
+                self.pairing.flush();
+                return Ok(None);
+            }
             let Self {
                 session,
                 depth,
@@ -440,6 +448,10 @@ impl FrameSource for DeviceSource {
 
     fn side_events(&mut self) -> Vec<SideEvent> {
         self.pairing.take_side_events()
+    }
+
+    fn stop_on(&mut self, stop: crate::stop::StopSignal) {
+        self.stop = stop;
     }
 
     fn dropped(&self) -> &[String] {

@@ -66,6 +66,12 @@ pub trait FrameSource {
     fn side_events(&mut self) -> Vec<SideEvent> {
         Vec::new()
     }
+    /// Makes every wait of the source (pacing, a device that went away) end when `stop` is
+    /// raised: `next_capture` then returns `None` within a fraction of a second. Sources that
+    /// never wait ignore it.
+    fn stop_on(&mut self, stop: crate::stop::StopSignal) {
+        let _ = stop;
+    }
 }
 
 /// The latest video frame of a source that pairs each depth frame with the video frame

@@ -74,7 +74,14 @@ pub struct ReplaySource {
     image_sequence: u64,
     passes: u64,
     dropped: Vec<String>,
+    /// The first pass's drops, so a loop does not list them once per pass.
+    first_pass_drops: std::collections::HashSet<String>,
+    /// Drops of later passes that repeated one of the first pass.
+    repeated_drops: u64,
+    /// Entries of the reader's skip list already noted.
+    skipped_seen: usize,
     captures: u64,
+    stop: crate::stop::StopSignal,
 }
 
 /// What the first pass over a recording learns before any frame is delivered.
@@ -186,7 +193,11 @@ impl ReplaySource {
             image_sequence: 0,
             passes: 0,
             dropped: Vec::new(),
+            first_pass_drops: Default::default(),
+            repeated_drops: 0,
+            skipped_seen: 0,
             captures: 0,
+            stop: crate::stop::StopSignal::new(),
             options,
         })
     }
@@ -220,30 +231,57 @@ impl ReplaySource {
         }
     }
 
-    fn pace(&mut self, log_time: u64) {
+    /// Waits until the frame at `log_time` is due; `false` when a stop request ended the wait.
+    fn pace(&mut self, log_time: u64) -> bool {
         let ReplayRate::Factor(factor) = self.options.rate else {
-            return;
+            return !self.stop.is_raised();
         };
         let (anchor, anchor_time) = *self.pace_anchor.get_or_insert((Instant::now(), log_time));
         let recorded = log_time.saturating_sub(anchor_time) as f64 * 1e-9 / factor.max(1e-6);
         let due = anchor + Duration::from_secs_f64(recorded.min(1e6));
-        let now = Instant::now();
-        if due > now {
-            std::thread::sleep(due - now);
-        }
+        self.stop
+            .sleep(due.saturating_duration_since(Instant::now()))
     }
 
     fn restart(&mut self) -> Result<(), SourceError> {
         self.reader = RecordingReader::open(&self.path)?;
+        self.skipped_seen = 0;
         self.video.reset();
         self.pace_anchor = None;
         self.passes += 1;
         Ok(())
     }
 
+    /// Records a drop; a loop's later passes over the same file repeat the first pass's drops,
+    /// which are then counted, not listed again.
+    fn note_drop(&mut self, text: String) {
+        if self.passes == 0 {
+            self.first_pass_drops.insert(text.clone());
+            self.dropped.push(text);
+        } else if self.first_pass_drops.contains(&text) {
+            self.repeated_drops += 1;
+        } else {
+            self.dropped.push(text);
+        }
+    }
+
+    /// Drops what the reader skipped since the last look (damaged chunks and the like).
+    fn note_skipped(&mut self) {
+        let fresh: Vec<String> = self.reader.skipped()[self.skipped_seen..]
+            .iter()
+            .map(|e| e.to_string())
+            .collect();
+        self.skipped_seen += fresh.len();
+        for text in fresh {
+            self.note_drop(text);
+        }
+    }
+
     fn next_from_file(&mut self) -> Result<Option<Arc<Capture>>, SourceError> {
         loop {
-            let item = match self.reader.next_item() {
+            let read = self.reader.next_item();
+            self.note_skipped();
+            let item = match read {
                 Ok(Some(item)) => item,
                 Ok(None) => {
                     self.video.flush();
@@ -252,7 +290,7 @@ impl ReplaySource {
                 Err(e) => {
                     // Everything before a cut or damage has been delivered; say what stopped it.
                     self.video.flush();
-                    self.dropped.push(format!("replay stopped early: {e}"));
+                    self.note_drop(format!("replay stopped early: {e}"));
                     return Ok(None);
                 }
             };
@@ -270,7 +308,7 @@ impl ReplaySource {
                         }
                         self.video.replace(Arc::new(v));
                     }
-                    Err(e) => self.dropped.push(format!(
+                    Err(e) => self.note_drop(format!(
                         "{}: video message {} at {} ns: {e}",
                         self.path.display(),
                         m.sequence,
@@ -281,7 +319,7 @@ impl ReplaySource {
                     let (depth, pairing) = match codec::depth_from_message(&m.data) {
                         Ok(d) => d,
                         Err(e) => {
-                            self.dropped.push(format!(
+                            self.note_drop(format!(
                                 "{}: depth message {} at {} ns: {e}",
                                 self.path.display(),
                                 m.sequence,
@@ -297,7 +335,7 @@ impl ReplaySource {
                         Some(seq) => {
                             let video = self.video.take_sequence(seq);
                             if video.is_none() {
-                                self.dropped.push(format!(
+                                self.note_drop(format!(
                                     "depth frame {} was paired with video frame {seq}, which the recording does not hold; replayed without colour",
                                     depth.info.sequence
                                 ));
@@ -306,7 +344,9 @@ impl ReplaySource {
                         }
                         None => None,
                     };
-                    self.pace(m.log_time);
+                    if !self.pace(m.log_time) {
+                        return Ok(None);
+                    }
                     return Ok(Some(Capture::new(Arc::new(depth), video)));
                 }
                 (schema::TOPIC_MOTOR, _) if !before => {
@@ -323,8 +363,7 @@ impl ReplaySource {
                             }),
                         ),
                         None => self
-                            .dropped
-                            .push(format!("motor message at {} ns is malformed", m.log_time)),
+                            .note_drop(format!("motor message at {} ns is malformed", m.log_time)),
                     }
                 }
                 (schema::TOPIC_RGB_IMAGE, DepthChannel::MetricImage) => {
@@ -336,17 +375,14 @@ impl ReplaySource {
                         });
                     match frame {
                         Ok(v) => self.video.replace(Arc::new(v)),
-                        Err(e) => self
-                            .dropped
-                            .push(format!("RGB image at {} ns: {e}", m.log_time)),
+                        Err(e) => self.note_drop(format!("RGB image at {} ns: {e}", m.log_time)),
                     }
                 }
                 (schema::TOPIC_DEPTH_IMAGE, DepthChannel::MetricImage) => {
                     let image = match foxglove::messages::RawImage::decode(m.data.as_slice()) {
                         Ok(i) => i,
                         Err(e) => {
-                            self.dropped
-                                .push(format!("depth image at {} ns: {e}", m.log_time));
+                            self.note_drop(format!("depth image at {} ns: {e}", m.log_time));
                             continue;
                         }
                     };
@@ -357,12 +393,12 @@ impl ReplaySource {
                     self.image_sequence += 1;
                     match codec::depth_from_image(&image, info) {
                         Ok(depth) => {
-                            self.pace(m.log_time);
+                            if !self.pace(m.log_time) {
+                                return Ok(None);
+                            }
                             return Ok(Some(Capture::new(Arc::new(depth), self.video.take())));
                         }
-                        Err(e) => self
-                            .dropped
-                            .push(format!("depth image at {} ns: {e}", m.log_time)),
+                        Err(e) => self.note_drop(format!("depth image at {} ns: {e}", m.log_time)),
                     }
                 }
                 _ => {}
@@ -387,7 +423,7 @@ impl FrameSource for ReplaySource {
                 return Ok(Some(capture));
             }
             // A loop over a recording without a single frame in the window would spin forever.
-            if !self.options.looped || self.captures == 0 {
+            if !self.options.looped || self.captures == 0 || self.stop.is_raised() {
                 return Ok(None);
             }
             self.restart()?;
@@ -396,6 +432,10 @@ impl FrameSource for ReplaySource {
 
     fn dropped(&self) -> &[String] {
         &self.dropped
+    }
+
+    fn stop_on(&mut self, stop: crate::stop::StopSignal) {
+        self.stop = stop;
     }
 
     fn side_events(&mut self) -> Vec<crate::source::SideEvent> {
@@ -407,11 +447,18 @@ impl FrameSource for ReplaySource {
     }
 
     fn statistics(&self) -> Vec<String> {
-        vec![format!(
+        let mut lines = vec![format!(
             "replay: {} captures, {} passes over {}",
             self.captures,
             self.passes + 1,
             self.path.display()
-        )]
+        )];
+        if self.repeated_drops > 0 {
+            lines.push(format!(
+                "replay: the first pass's drops came again on later passes ({} times, not listed again)",
+                self.repeated_drops
+            ));
+        }
+        lines
     }
 }

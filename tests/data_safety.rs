@@ -1,0 +1,591 @@
+//! No command destroys a recording: outputs never replace inputs, existing outputs need
+//! `--force`, a stop request finishes the file at any moment, a full disk is reported at
+//! once with what was kept, and damage in the middle of a file costs only the damaged part.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use kinectd::record::reader::{Item, RecordingReader};
+
+mod common;
+
+use common::{kinectd, repo, text};
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// A fresh copy of the bundled sample recording.
+fn sample_copy(dir: &Path, name: &str) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::copy(repo("recordings/desk-sim.mcap"), &path).unwrap();
+    path
+}
+
+fn depth_frames(path: &Path) -> usize {
+    let mut reader = RecordingReader::open(path).unwrap();
+    let mut n = 0;
+    while let Ok(Some(item)) = reader.next_item() {
+        if let Item::Message(m) = item {
+            n += usize::from(m.channel.topic == "/kinect/depth/raw");
+        }
+    }
+    n
+}
+
+#[test]
+fn recover_refuses_its_input_under_every_spelling() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = sample_copy(dir.path(), "x.mcap");
+    let before = std::fs::read(&input).unwrap();
+    let link = dir.path().join("link.mcap");
+    std::fs::hard_link(&input, &link).unwrap();
+    let dotted = format!("{}/./x.mcap", dir.path().display());
+    for output in [s(&input), dotted.as_str(), s(&link)] {
+        let out = kinectd(&["recover", s(&input), "-o", output, "--force"]);
+        assert_eq!(out.status.code(), Some(1), "{output}: {}", text(&out));
+        assert!(
+            text(&out).contains("never replaces an input"),
+            "{}",
+            text(&out)
+        );
+    }
+    // Relative to the working directory, as a user types it.
+    let out = Command::new(env!("CARGO_BIN_EXE_kinectd"))
+        .args(["recover", "x.mcap", "-o", "./x.mcap"])
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    assert!(!out.status.success(), "{}", text(&out));
+    assert_eq!(
+        std::fs::read(&input).unwrap(),
+        before,
+        "the input is intact"
+    );
+}
+
+#[test]
+fn run_never_records_onto_its_source_or_its_calibration() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = sample_copy(dir.path(), "x.mcap");
+    let before = std::fs::read(&input).unwrap();
+    let out = kinectd(&[
+        "run",
+        "--source",
+        s(&input),
+        "--rate",
+        "max",
+        "--record",
+        s(&input),
+        "--force",
+    ]);
+    assert!(!out.status.success(), "{}", text(&out));
+    assert!(
+        text(&out).contains("never replaces an input"),
+        "{}",
+        text(&out)
+    );
+    assert_eq!(std::fs::read(&input).unwrap(), before);
+
+    let calib = dir.path().join("kinect.toml");
+    std::fs::copy(repo("config/calibration.toml"), &calib).unwrap();
+    let out = kinectd(&[
+        "run",
+        "--source",
+        s(&input),
+        "--rate",
+        "max",
+        "--calib",
+        s(&calib),
+        "--record",
+        s(&calib),
+        "--force",
+    ]);
+    assert!(!out.status.success(), "{}", text(&out));
+    assert_eq!(
+        std::fs::read(&calib).unwrap(),
+        std::fs::read(repo("config/calibration.toml")).unwrap()
+    );
+}
+
+#[test]
+fn an_existing_output_is_kept_unless_force_is_given() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = sample_copy(dir.path(), "x.mcap");
+    let scene = repo("config/scenes/box-on-floor.toml");
+    let existing = dir.path().join("precious.mcap");
+    let folder = dir.path().join("precious");
+    let cases: Vec<Vec<String>> = vec![
+        vec![
+            "recover".into(),
+            s(&input).into(),
+            "-o".into(),
+            s(&existing).into(),
+        ],
+        vec![
+            "run".into(),
+            "--source".into(),
+            s(&input).into(),
+            "--rate".into(),
+            "max".into(),
+            "--record".into(),
+            s(&existing).into(),
+        ],
+        vec![
+            "sim".into(),
+            s(&scene).into(),
+            "--frames".into(),
+            "1".into(),
+            "--format".into(),
+            "mcap".into(),
+            "-o".into(),
+            s(&existing).into(),
+        ],
+        vec![
+            "export".into(),
+            "ply".into(),
+            s(&input).into(),
+            "-o".into(),
+            s(&existing).into(),
+        ],
+        vec![
+            "calib".into(),
+            "convert".into(),
+            s(&repo("config/calibration.toml")).into(),
+            "-o".into(),
+            s(&existing).into(),
+        ],
+    ];
+    for args in &cases {
+        std::fs::write(&existing, b"precious").unwrap();
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let out = kinectd(&args);
+        assert!(!out.status.success(), "{args:?}: {}", text(&out));
+        assert!(text(&out).contains("--force"), "{args:?}: {}", text(&out));
+        assert_eq!(std::fs::read(&existing).unwrap(), b"precious", "{args:?}");
+        let mut forced = args.clone();
+        forced.push("--force");
+        let out = kinectd(&forced);
+        assert!(out.status.success(), "{forced:?}: {}", text(&out));
+        assert_ne!(std::fs::read(&existing).unwrap(), b"precious", "{forced:?}");
+    }
+    for kind in ["fakenect", "png"] {
+        std::fs::create_dir_all(&folder).unwrap();
+        std::fs::write(folder.join("notes.txt"), b"precious").unwrap();
+        let out = kinectd(&["export", kind, s(&input), "-o", s(&folder), "--force"]);
+        assert!(!out.status.success(), "{kind}: {}", text(&out));
+        assert!(
+            text(&out).contains("kinectd only replaces its own outputs"),
+            "{}",
+            text(&out)
+        );
+        assert_eq!(
+            std::fs::read(folder.join("notes.txt")).unwrap(),
+            b"precious"
+        );
+        std::fs::remove_dir_all(&folder).unwrap();
+        let first = kinectd(&["export", kind, s(&input), "-o", s(&folder)]);
+        assert!(first.status.success(), "{kind}: {}", text(&first));
+        let again = kinectd(&["export", kind, s(&input), "-o", s(&folder)]);
+        assert!(!again.status.success(), "{kind}: {}", text(&again));
+        let forced = kinectd(&["export", kind, s(&input), "-o", s(&folder), "--force"]);
+        assert!(forced.status.success(), "{kind}: {}", text(&forced));
+        std::fs::remove_dir_all(&folder).unwrap();
+    }
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(".partial") || n.contains(".replaced"))
+        .collect();
+    assert!(
+        leftovers.is_empty(),
+        "temporary outputs left: {leftovers:?}"
+    );
+}
+
+/// Sends SIGINT to `child` once `ready` holds, and returns the time from signal to exit.
+fn interrupt_when(child: &mut std::process::Child, ready: impl Fn() -> bool) -> Duration {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !ready() {
+        assert!(Instant::now() < deadline, "the run never got going");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let sent = Instant::now();
+    let status = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    while child.try_wait().unwrap().is_none() {
+        assert!(
+            sent.elapsed() < Duration::from_secs(20),
+            "SIGINT was ignored while the source waited"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    sent.elapsed()
+}
+
+/// Collects a child's standard error as it comes.
+fn collect_stderr(child: &mut std::process::Child) -> std::sync::Arc<std::sync::Mutex<String>> {
+    use std::io::Read;
+    let seen = std::sync::Arc::new(std::sync::Mutex::new(String::new()));
+    let mut stderr = child.stderr.take().unwrap();
+    let into = std::sync::Arc::clone(&seen);
+    std::thread::spawn(move || {
+        let mut buf = [0u8; 256];
+        while let Ok(n) = stderr.read(&mut buf) {
+            if n == 0 {
+                break;
+            }
+            into.lock()
+                .unwrap()
+                .push_str(&String::from_utf8_lossy(&buf[..n]));
+        }
+    });
+    seen
+}
+
+#[test]
+fn ctrl_c_during_a_long_replay_wait_finishes_the_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("slow.mcap");
+    // At a thousandth of the recorded rate, the second frame is due 33 s after the first;
+    // the first is announced by the prompt of --step (answered at once).
+    let mut child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
+        .args([
+            "run",
+            "--source",
+            "recordings/desk-sim.mcap",
+            "--rate",
+            "0.001",
+        ])
+        .args(["--record", s(&rec), "--step"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    stdin.write_all("\n".repeat(10).as_bytes()).unwrap();
+    let stderr = collect_stderr(&mut child);
+    let took = interrupt_when(&mut child, || {
+        let prompted = stderr.lock().unwrap().contains("Enter for capture 0");
+        if prompted {
+            // Capture 0 is processed at once; then the replay waits for capture 1.
+            std::thread::sleep(Duration::from_millis(500));
+        }
+        prompted
+    });
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}{}",
+        text(&out),
+        stderr.lock().unwrap()
+    );
+    assert!(took < Duration::from_secs(5), "stopped after {took:?}");
+    let info = kinectd(&["info", s(&rec)]);
+    assert!(info.status.success(), "{}", text(&info));
+    assert!(text(&info).contains("state: finished"), "{}", text(&info));
+    assert_eq!(depth_frames(&rec), 1);
+}
+
+#[test]
+fn ctrl_c_while_step_waits_for_enter_finishes_the_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("stepped.mcap");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
+        .args(["run", "--source", "recordings/desk-sim.mcap", "--step"])
+        .args(["--record", s(&rec)])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    stdin.write_all(b"\n\n").unwrap();
+    let stderr = collect_stderr(&mut child);
+    // Two captures taken; the third waits for an Enter that never comes.
+    let took = interrupt_when(&mut child, || {
+        stderr.lock().unwrap().contains("Enter for capture 2")
+    });
+    drop(stdin);
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(took < Duration::from_secs(5), "stopped after {took:?}");
+    assert!(
+        text(&out).contains("captures processed: 2 "),
+        "{}",
+        text(&out)
+    );
+    assert_eq!(depth_frames(&rec), 2);
+}
+
+#[test]
+fn step_asks_once_per_capture_and_not_after_the_last() {
+    let out = Command::new(env!("CARGO_BIN_EXE_kinectd"))
+        .args(["run", "--source", "recordings/desk-sim.mcap", "--step"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .and_then(|mut child| {
+            child
+                .stdin
+                .take()
+                .unwrap()
+                .write_all("\n".repeat(50).as_bytes())?;
+            child.wait_with_output()
+        })
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let captures = text(&out)
+        .lines()
+        .find_map(|l| l.strip_prefix("captures processed: "))
+        .and_then(|l| l.split_whitespace().next())
+        .and_then(|n| n.parse::<usize>().ok())
+        .unwrap();
+    let asked = String::from_utf8_lossy(&out.stderr)
+        .matches("Enter for capture")
+        .count();
+    assert_eq!(asked, captures, "{}", text(&out));
+}
+
+#[test]
+fn a_stop_request_ends_the_wait_for_an_unplugged_kinect() {
+    use kinectd::source::FrameSource;
+    let options = kinectd::usb::emulator::EmulatorOptions {
+        disconnect_after_frames: Some(3),
+        ..Default::default()
+    };
+    let mut source =
+        kinectd::source::device::DeviceSource::open_emulated(None, None, 1000, options).unwrap();
+    let stop = kinectd::stop::StopSignal::new();
+    source.stop_on(stop.clone());
+    let raiser = stop.clone();
+    let mut delivered = 0;
+    let started = Instant::now();
+    let raise_at = Duration::from_millis(800);
+    std::thread::spawn(move || {
+        std::thread::sleep(raise_at);
+        raiser.raise();
+    });
+    while source.next_capture().unwrap().is_some() {
+        delivered += 1;
+        assert!(started.elapsed() < Duration::from_secs(20), "never stopped");
+    }
+    assert!(
+        delivered <= 3,
+        "{delivered} captures from a device gone after 3"
+    );
+    assert!(
+        started.elapsed() < raise_at + Duration::from_secs(2),
+        "{:?}",
+        started.elapsed()
+    );
+}
+
+/// Runs `kinectd ARGS` with `dir` a fresh tmpfs of `size` in a mount namespace of its own,
+/// or `None` where this machine does not allow that.
+fn on_small_disk(dir: &Path, size: &str, args: &[&str]) -> Option<std::process::Output> {
+    let probe = Command::new("unshare")
+        .args(["-m", "--propagation", "private", "true"])
+        .output();
+    if !probe.is_ok_and(|o| o.status.success()) {
+        assert!(
+            std::env::var_os("KINECTD_REQUIRE_UNSHARE").is_none(),
+            "unshare -m is required here"
+        );
+        eprintln!("skipped: unshare -m is not permitted on this machine");
+        return None;
+    }
+    let script = format!(
+        "mount -t tmpfs -o size={size} kinectd-test {} && exec \"$0\" \"$@\"",
+        dir.display()
+    );
+    Some(
+        Command::new("unshare")
+            .args(["-m", "--propagation", "private", "sh", "-c", &script])
+            .arg(env!("CARGO_BIN_EXE_kinectd"))
+            .args(args)
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .output()
+            .unwrap(),
+    )
+}
+
+/// The numbers after `key` in `text`'s first line that has it.
+fn number_after(text: &str, key: &str) -> u64 {
+    let at = text
+        .find(key)
+        .unwrap_or_else(|| panic!("no `{key}` in {text}"))
+        + key.len();
+    text[at..]
+        .trim_start()
+        .split(|c: char| !c.is_ascii_digit())
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap_or_else(|_| panic!("no number after `{key}` in {text}"))
+}
+
+#[test]
+fn a_full_disk_stops_the_run_at_once_and_says_what_was_kept() {
+    let dir = tempfile::tempdir().unwrap();
+    let disk = dir.path().join("disk");
+    std::fs::create_dir(&disk).unwrap();
+    let rec = disk.join("full.mcap");
+    // The shell reports the recording's contents while the tmpfs is still mounted.
+    let Some(out) = on_small_disk(
+        &disk,
+        "2m",
+        &[
+            "run",
+            "--source",
+            "config/scenes/plane-1m.toml",
+            "--frames",
+            "400",
+            "--record",
+            s(&rec),
+        ],
+    ) else {
+        return;
+    };
+    let t = text(&out);
+    assert_eq!(out.status.code(), Some(1), "{t}");
+    assert!(t.contains("recording failed"), "{t}");
+    assert!(t.contains("No space left on device"), "{t}");
+    assert!(t.contains("stopping the run"), "{t}");
+    let processed = number_after(&t, "captures processed:");
+    assert!(
+        processed < 400,
+        "the run went on after the disk filled: {t}"
+    );
+    let kept = number_after(&t, "the file keeps the");
+    assert!(kept > 0 && kept <= processed, "{t}");
+}
+
+#[test]
+fn a_full_disk_with_continue_keeps_processing_without_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let disk = dir.path().join("disk");
+    std::fs::create_dir(&disk).unwrap();
+    let rec = disk.join("full.mcap");
+    let Some(out) = on_small_disk(
+        &disk,
+        "2m",
+        &[
+            "run",
+            "--source",
+            "config/scenes/plane-1m.toml",
+            "--frames",
+            "120",
+            "--record",
+            s(&rec),
+            "--on-record-error",
+            "continue",
+        ],
+    ) else {
+        return;
+    };
+    let t = text(&out);
+    assert!(!out.status.success(), "{t}");
+    assert!(t.contains("going on without recording"), "{t}");
+    assert_eq!(number_after(&t, "captures processed:"), 120, "{t}");
+    assert!(t.contains("the file keeps the"), "{t}");
+}
+
+/// Offsets and lengths of the chunk records of an MCAP file.
+fn chunks(bytes: &[u8]) -> Vec<(usize, usize)> {
+    let mut at = 8;
+    let mut out = Vec::new();
+    while at + 9 <= bytes.len() {
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+        match bytes[at] {
+            0x06 => out.push((at, len)),
+            0x0f => break,
+            _ => {}
+        }
+        at += 9 + len;
+    }
+    out
+}
+
+#[test]
+fn recover_and_replay_go_on_past_a_damaged_chunk() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = std::fs::read(repo("recordings/desk-sim.mcap")).unwrap();
+    let total = depth_frames(&repo("recordings/desk-sim.mcap"));
+    let list = chunks(&good);
+    assert!(list.len() >= 4, "{} chunks", list.len());
+    let (at, len) = list[1];
+    for (name, damage) in [
+        ("payload", at + 9 + len / 2),
+        // A length field: the framing is lost and only the summary's index finds the rest.
+        ("length", at + 3),
+    ] {
+        let mut bad = good.clone();
+        bad[damage] ^= 0x5a;
+        let path = dir.path().join(format!("{name}.mcap"));
+        std::fs::write(&path, &bad).unwrap();
+        let fixed = dir.path().join(format!("{name}-fixed.mcap"));
+        let out = kinectd(&["recover", s(&path), "-o", s(&fixed)]);
+        assert!(out.status.success(), "{name}: {}", text(&out));
+        assert!(text(&out).contains("skipped"), "{name}: {}", text(&out));
+        let recovered = depth_frames(&fixed);
+        assert!(
+            recovered > 0 && recovered < total && recovered >= total - 5,
+            "{name}: {recovered} of {total} frames"
+        );
+        let out = kinectd(&["run", "--source", s(&path), "--rate", "max"]);
+        assert_eq!(out.status.code(), Some(3), "{name}: {}", text(&out));
+        assert_eq!(
+            number_after(&text(&out), "captures processed:") as usize,
+            recovered,
+            "{name}: replay reads what recover saved"
+        );
+        let info = kinectd(&["info", s(&path)]);
+        assert_eq!(info.status.code(), Some(3), "{name}: {}", text(&info));
+        assert!(text(&info).contains("damaged"), "{name}: {}", text(&info));
+    }
+}
+
+#[test]
+fn fakenect_export_of_a_cut_off_recording_keeps_its_last_readable_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = std::fs::read(repo("recordings/desk-sim.mcap")).unwrap();
+    let list = chunks(&good);
+    let (at, len) = *list.last().unwrap();
+    // Cut inside the summary: every chunk is whole.
+    let cut = &good[..at + 9 + len + 10];
+    let path = dir.path().join("cut.mcap");
+    std::fs::write(&path, cut).unwrap();
+    let folder = dir.path().join("out");
+    let out = kinectd(&["export", "fakenect", s(&path), "-o", s(&folder)]);
+    assert_eq!(out.status.code(), Some(3), "{}", text(&out));
+    let index = kinectd::fakenect::read_index(&folder).unwrap();
+    let depth = index
+        .iter()
+        .filter(|e| e.kind == kinectd::fakenect::EntryKind::Depth)
+        .count();
+    assert_eq!(depth, depth_frames(&path), "{}", text(&out));
+}
+
+#[test]
+fn png_export_of_a_damaged_recording_says_so_in_its_exit_status() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut bad = std::fs::read(repo("recordings/desk-sim.mcap")).unwrap();
+    let (at, len) = chunks(&bad)[2];
+    bad[at + 9 + len / 2] ^= 0x5a;
+    let path = dir.path().join("bad.mcap");
+    std::fs::write(&path, &bad).unwrap();
+    let out = kinectd(&["export", "png", s(&path), "-o", s(&dir.path().join("png"))]);
+    assert_eq!(out.status.code(), Some(3), "{}", text(&out));
+    assert!(text(&out).contains("damaged chunk"), "{}", text(&out));
+}
