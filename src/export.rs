@@ -314,17 +314,27 @@ pub fn for_each_processed(
     let mut source = ReplaySource::open(input, options)?;
     let mut chain = Chain::new(source.calibration(), DemosaicMethod::MalvarHeCutler)?;
     let mut index = 0;
+    let mut unprocessed = Vec::new();
     while let Some(capture) = source.next_capture()? {
-        chain.attach(&capture)?;
+        // A frame the chain cannot process (an unexpected mode) is counted, not fatal.
+        if let Err(e) = chain.attach(&capture) {
+            unprocessed.push(format!(
+                "depth frame {}: {e}; not exported",
+                capture.depth.info.sequence
+            ));
+            continue;
+        }
         let more = each(index, &capture, source.calibration())?;
         index += 1;
         if !more {
             break;
         }
     }
+    let mut skipped = source.dropped().to_vec();
+    skipped.extend(unprocessed);
     Ok(ProcessedReport {
         captures: index,
-        skipped: source.dropped().to_vec(),
+        skipped,
     })
 }
 

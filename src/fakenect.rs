@@ -89,6 +89,19 @@ pub struct IndexEntry {
     pub file_name: String,
 }
 
+/// File-name times at or past this (the year 2286) are refused.
+pub const MAX_WALL_TIME_S: f64 = 1e10;
+
+/// An INDEX.txt listing more than this is not a recording's (an hour at 30 fps is 400 KB).
+const INDEX_LIMIT: u64 = 256 << 20;
+
+/// The largest image a Kinect v1 mode delivers, 1280×1024; PNM headers claiming more are
+/// refused before anything is allocated.
+pub const MAX_IMAGE: (usize, usize) = (1280, 1024);
+
+/// A PNM header line is short; the longest file is a 1280×1024 RGB image.
+const PNM_HEADER_LIMIT: usize = 64;
+
 /// Parses a file name such as `d-1513096835.219278-2320228015.pgm`.
 pub fn parse_file_name(name: &str) -> Option<IndexEntry> {
     let (stem, ext) = name.rsplit_once('.')?;
@@ -99,7 +112,12 @@ pub fn parse_file_name(name: &str) -> Option<IndexEntry> {
         ("a", "dump") => EntryKind::Accelerometer,
         _ => return None,
     };
-    let wall_time = parts.next()?.parse().ok()?;
+    let wall_time: f64 = parts.next()?.parse().ok()?;
+    // Seconds since 1970 as a clock reading: negative, infinite or centuries-away times are
+    // not a recording's (and would not fit a clock).
+    if !(0.0..MAX_WALL_TIME_S).contains(&wall_time) {
+        return None;
+    }
     let timestamp = parts.next()?.parse().ok()?;
     Some(IndexEntry {
         kind,
@@ -112,7 +130,7 @@ pub fn parse_file_name(name: &str) -> Option<IndexEntry> {
 /// Reads `INDEX.txt` of a recording folder.
 pub fn read_index(dir: &Path) -> Result<Vec<IndexEntry>, FakenectError> {
     let path = dir.join("INDEX.txt");
-    let text = fs::read_to_string(&path).map_err(io(&path))?;
+    let text = crate::input_file::read_text(&path, INDEX_LIMIT).map_err(io(&path))?;
     text.lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
@@ -138,7 +156,7 @@ fn split_header<'a>(
     };
     let end = bytes
         .iter()
-        .take(64)
+        .take(PNM_HEADER_LIMIT)
         .position(|&b| b == b'\n')
         .ok_or_else(|| bad("no header line".into()))?;
     let header =
@@ -160,12 +178,38 @@ fn split_header<'a>(
             "header `{header}` needs width, height and maximum"
         )));
     }
+    let (w, h) = (numbers[0] as usize, numbers[1] as usize);
+    if w == 0 || h == 0 || w > MAX_IMAGE.0 || h > MAX_IMAGE.1 {
+        return Err(bad(format!(
+            "header `{header}`: {w}x{h} is not a Kinect v1 image size (at most {}x{})",
+            MAX_IMAGE.0, MAX_IMAGE.1
+        )));
+    }
     Ok((numbers, &bytes[end + 1..]))
 }
 
-/// Reads a fakenect depth file: (width, height, raw values).
-pub fn read_depth(path: &Path) -> Result<(usize, usize, Vec<u16>), FakenectError> {
-    let bytes = fs::read(path).map_err(io(path))?;
+/// Reads a PNM file of at most `bytes_per_pixel` bytes per pixel of the largest mode.
+fn read_pnm(path: &Path, bytes_per_pixel: usize) -> Result<Vec<u8>, FakenectError> {
+    let limit = PNM_HEADER_LIMIT + MAX_IMAGE.0 * MAX_IMAGE.1 * bytes_per_pixel;
+    crate::input_file::read_bounded(path, limit as u64).map_err(io(path))
+}
+
+/// A fakenect depth file as read.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DepthFile {
+    pub width: usize,
+    pub height: usize,
+    pub raw: Vec<u16>,
+    /// The samples were big-endian (the PGM standard's order, not fakenect's) and were read
+    /// as such.
+    pub big_endian: bool,
+}
+
+/// Reads a fakenect depth file. fakenect writes 16-bit samples little-endian against the
+/// PGM standard; a standard big-endian file is recognised (raw disparity never exceeds
+/// 2047, so only one of the two orders gives 11-bit values) and read in its own order.
+pub fn read_depth_file(path: &Path) -> Result<DepthFile, FakenectError> {
+    let bytes = read_pnm(path, 2)?;
     let (dims, data) = split_header(path, &bytes, "P5")?;
     let (w, h) = (dims[0] as usize, dims[1] as usize);
     if data.len() != w * h * 2 {
@@ -178,16 +222,43 @@ pub fn read_depth(path: &Path) -> Result<(usize, usize, Vec<u16>), FakenectError
             ),
         });
     }
-    let values = data
+    let little: Vec<u16> = data
         .chunks_exact(2)
         .map(|b| u16::from_le_bytes([b[0], b[1]]))
         .collect();
-    Ok((w, h, values))
+    if little.iter().all(|&v| v <= 2047) {
+        return Ok(DepthFile {
+            width: w,
+            height: h,
+            raw: little,
+            big_endian: false,
+        });
+    }
+    let big: Vec<u16> = little.iter().map(|v| v.swap_bytes()).collect();
+    if big.iter().all(|&v| v <= 2047) {
+        return Ok(DepthFile {
+            width: w,
+            height: h,
+            raw: big,
+            big_endian: true,
+        });
+    }
+    Err(FakenectError::Content {
+        path: path.to_path_buf(),
+        problem: "samples above 2047 in either byte order: not raw 11-bit Kinect disparity"
+            .into(),
+    })
+}
+
+/// Reads a fakenect depth file: (width, height, raw values), in whichever byte order it has.
+pub fn read_depth(path: &Path) -> Result<(usize, usize, Vec<u16>), FakenectError> {
+    let file = read_depth_file(path)?;
+    Ok((file.width, file.height, file.raw))
 }
 
 /// Reads a fakenect RGB file: (width, height, interleaved RGB).
 pub fn read_rgb(path: &Path) -> Result<(usize, usize, Vec<u8>), FakenectError> {
-    let bytes = fs::read(path).map_err(io(path))?;
+    let bytes = read_pnm(path, 3)?;
     let (dims, data) = split_header(path, &bytes, "P6")?;
     let (w, h) = (dims[0] as usize, dims[1] as usize);
     if data.len() != w * h * 3 {
@@ -201,6 +272,74 @@ pub fn read_rgb(path: &Path) -> Result<(usize, usize, Vec<u8>), FakenectError> {
         });
     }
     Ok((w, h, data.to_vec()))
+}
+
+/// The device record an OpenISS-style fakenect folder keeps in `device.json` (its
+/// registration block, padding, zero plane and const shift), as kinectd records a device's;
+/// `Ok(None)` when the folder has none.
+pub fn read_device_json(
+    dir: &Path,
+) -> Result<Option<crate::record::schema::DeviceCalibrationMessage>, FakenectError> {
+    let path = dir.join("device.json");
+    if !path.exists() {
+        return Ok(None);
+    }
+    let bad = |problem: String| FakenectError::Content {
+        path: path.clone(),
+        problem,
+    };
+    let text = crate::input_file::read_text(&path, 1 << 20).map_err(io(&path))?;
+    let json: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| bad(format!("not JSON: {e}")))?;
+    let reg = json
+        .get("reg_info")
+        .ok_or_else(|| bad("no `reg_info`".into()))?;
+    let integer = |v: &serde_json::Value, key: &str| -> Result<i64, FakenectError> {
+        v.get(key)
+            .and_then(serde_json::Value::as_i64)
+            .ok_or_else(|| bad(format!("`{key}` is missing or not an integer")))
+    };
+    let number = |v: &serde_json::Value, key: &str| -> Result<f32, FakenectError> {
+        v.get(key)
+            .and_then(serde_json::Value::as_f64)
+            .filter(|x| x.is_finite())
+            .map(|x| x as f32)
+            .ok_or_else(|| bad(format!("`{key}` is missing or not a number")))
+    };
+    let mut registration = Vec::with_capacity(29 * 4);
+    for field in crate::usb::calibration::REGISTRATION_FIELDS {
+        // fakenect records only the fields libfreenect uses; the others are zero.
+        let value = match reg.get(field) {
+            Some(_) => integer(reg, field)?,
+            None => 0,
+        };
+        let value = i32::try_from(value).map_err(|_| bad(format!("`{field}` = {value} is out of range")))?;
+        registration.extend_from_slice(&value.to_le_bytes());
+    }
+    let pad = reg.get("pad_info").ok_or_else(|| bad("no `pad_info`".into()))?;
+    let zero = reg
+        .get("zero_plane_info")
+        .ok_or_else(|| bad("no `zero_plane_info`".into()))?;
+    let small = |v: &serde_json::Value, key: &str| -> Result<u32, FakenectError> {
+        let n = integer(v, key)?;
+        u16::try_from(n)
+            .map(u32::from)
+            .map_err(|_| bad(format!("`{key}` = {n} is out of range")))
+    };
+    Ok(Some(crate::record::schema::DeviceCalibrationMessage {
+        model: "Kinect v1 (from the fakenect device.json)".into(),
+        serial: String::new(),
+        firmware_words: Vec::new(),
+        registration_info: registration,
+        pad_start_lines: small(pad, "start_lines")?,
+        pad_end_lines: small(pad, "end_lines")?,
+        pad_cropping_lines: small(pad, "cropping_lines")?,
+        const_shift: small(&json, "const_shift")?,
+        emitter_distance_cm: number(zero, "dcmos_emitter_distance")?,
+        rgb_distance_cm: number(zero, "dcmos_rcmos_distance")?,
+        reference_distance_mm: number(zero, "reference_distance")?,
+        reference_pixel_size_mm: number(zero, "reference_pixel_size")?,
+    }))
 }
 
 /// Writes a fakenect folder the way `fakenect-record` does.

@@ -252,13 +252,29 @@ pub struct Capture {
 }
 
 impl Capture {
-    /// Video stamp minus depth stamp in milliseconds (device clock), if both are present.
+    /// Video time minus depth time in milliseconds, if both frames are present: from the
+    /// device clock when both carry one, else from the host times (datasets such as TUM
+    /// keep only those).
     pub fn skew_ms(&self) -> Option<f64> {
         let video = self.video.as_ref()?;
-        Some(crate::clock::skew_ms(
-            self.depth.info.device_timestamp,
-            video.info.device_timestamp,
-        ))
+        if self.has_device_clock() {
+            return Some(crate::clock::skew_ms(
+                self.depth.info.device_timestamp,
+                video.info.device_timestamp,
+            ));
+        }
+        let ms = |t: std::time::SystemTime| {
+            t.duration_since(std::time::SystemTime::UNIX_EPOCH)
+                .map_or(0.0, |d| d.as_secs_f64() * 1e3)
+        };
+        Some(ms(video.info.host_wall) - ms(self.depth.info.host_wall))
+    }
+
+    /// Whether both frames carry device timestamps (a device clock reads 0 only by chance,
+    /// while datasets without one leave it 0).
+    pub fn has_device_clock(&self) -> bool {
+        let video = self.video.as_ref().map_or(0, |v| v.info.device_timestamp);
+        self.depth.info.device_timestamp != 0 && video != 0
     }
 
     pub fn new(depth: Arc<RawDepthFrame>, video: Option<Arc<RawVideoFrame>>) -> Arc<Capture> {

@@ -75,7 +75,7 @@ pub fn import(
             let tf = codec::frame_transform(&t.parent, &t.child, &t.parent_from_child, t.nanos);
             recorder.record_transform(t.nanos, &tf);
         }
-        recorder.record(&capture, 0);
+        recorder.record(&capture, Default::default());
         each(captures, &mut recorder);
         captures += 1;
     }

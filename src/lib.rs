@@ -12,6 +12,7 @@ pub mod export;
 pub mod fakenect;
 pub mod frame;
 pub mod import;
+pub mod input_file;
 pub mod output;
 pub mod pool;
 pub mod process;

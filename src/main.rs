@@ -68,8 +68,9 @@ enum Command {
     Info {
         /// A kinectd MCAP recording.
         file: Option<PathBuf>,
-        /// Print the recording's description as JSON.
-        #[arg(long, requires = "file")]
+        /// Print the description as JSON (of the recording, or an array of the attached
+        /// Kinects).
+        #[arg(long)]
         json: bool,
     },
     /// Rebuild a finished recording from one that was cut off (kill -9, power loss, full disk).
@@ -137,7 +138,7 @@ struct RunArgs {
     calib: Vec<PathBuf>,
     /// Stop after N captures. Scene and emulated sources capture 30 unless told; recordings
     /// and folders play to their end.
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     frames: Option<u64>,
     /// Demosaicing method for Bayer video.
     #[arg(long, value_enum, default_value_t = Demosaic::Mhc)]
@@ -266,8 +267,10 @@ enum ImportCommand {
     /// Depth (16-bit PNG, 5000 per metre, pre-registered to RGB) is paired with the RGB
     /// image nearest in time (within 20 ms, as TUM's associate.py). Ground-truth poses become
     /// world → RGB camera transforms. Without --calib, the published intrinsics of the
-    /// sequence family (freiburg1/2/3, from the folder name) apply, else ROS's default.
-    Tum(ImportArgs),
+    /// sequence's camera apply: --camera, else the camera the folder's own name names
+    /// (rgbd_dataset_freiburg2_desk, or a fr1/fr2/fr3 word), else ROS's default (said so).
+    /// Colour may be PNG or JPEG; accelerometer.txt, when present, goes on the motor channel.
+    Tum(TumImportArgs),
     /// NYU Depth V2 raw dumps: fakenect-style folders (INDEX.txt, d-*.pgm raw disparity,
     /// r-*.ppm RGB, a-*.dump) or folders of .pgm/.ppm pairs.
     ///
@@ -292,6 +295,39 @@ struct ImportArgs {
     /// The data's calibration: kinectd TOML, OpenCV YAML, or ROS camera_info. Repeatable.
     #[arg(long = "calib", value_name = "FILE")]
     calib: Vec<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct TumImportArgs {
+    #[command(flatten)]
+    common: ImportArgs,
+    /// The camera the sequence was recorded with, when its folder name does not say.
+    #[arg(long, value_enum, value_name = "CAMERA")]
+    camera: Option<TumCameraArg>,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum TumCameraArg {
+    /// TUM's freiburg1 Kinect.
+    Fr1,
+    /// TUM's freiburg2 Kinect.
+    Fr2,
+    /// TUM's freiburg3 Kinect (factory-calibrated by the device).
+    Fr3,
+    /// ROS's default OpenNI intrinsics (525, 525, 319.5, 239.5).
+    Ros,
+}
+
+impl From<TumCameraArg> for kinectd::source::tum::TumCamera {
+    fn from(c: TumCameraArg) -> Self {
+        use kinectd::source::tum::TumCamera;
+        match c {
+            TumCameraArg::Fr1 => TumCamera::Freiburg1,
+            TumCameraArg::Fr2 => TumCamera::Freiburg2,
+            TumCameraArg::Fr3 => TumCamera::Freiburg3,
+            TumCameraArg::Ros => TumCamera::RosDefault,
+        }
+    }
 }
 
 #[derive(Subcommand)]
@@ -377,7 +413,7 @@ struct SimArgs {
     /// The scene description (TOML).
     scene: PathBuf,
     /// Number of frames to render.
-    #[arg(long, value_name = "N", default_value_t = 30)]
+    #[arg(long, value_name = "N", default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..))]
     frames: u64,
     /// Output folder (or .mcap file with --format mcap); it takes this name when every frame
     /// is written.
@@ -500,7 +536,7 @@ fn main() -> ExitCode {
             force,
         }) => calib_convert(&files, &output, force),
         Command::Bench(args) => bench(args),
-        Command::Info { file: None, .. } => info(),
+        Command::Info { file: None, json } => info(json),
         Command::Info {
             file: Some(file),
             json,
@@ -544,7 +580,20 @@ fn load_calibration(
 
 fn open_source(args: &RunArgs) -> Result<Box<dyn FrameSource>, Box<dyn Error>> {
     let calibration = load_calibration(&args.calib)?;
+    if let (Some(start), Some(end)) = (args.start, args.end) {
+        if end <= start {
+            return Err(format!(
+                "--end {} s is not after --start {} s",
+                end.as_secs_f64(),
+                start.as_secs_f64()
+            )
+            .into());
+        }
+    }
     if args.source.extension().is_some_and(|e| e == "mcap") {
+        if !args.source.exists() {
+            return Err(source::unknown_source(&args.source).into());
+        }
         let options = ReplayOptions {
             rate: args.rate,
             looped: args.looped,
@@ -625,7 +674,12 @@ fn run(args: RunArgs) -> CliResult {
             header.base_from_camera = args.camera_pose;
             let mut options = recorder_options(&args);
             options.wait_for_disk = !source.is_live();
-            Some(Recorder::create(pending, &header, &options, false)?)
+            Some(Recorder::create(
+                pending,
+                &header,
+                &options,
+                source.has_ground_truth(),
+            )?)
         }
         None => None,
     };
@@ -637,7 +691,7 @@ fn run(args: RunArgs) -> CliResult {
     let mut times = Vec::new();
     let mut skews = Vec::new();
     let mut digest = kinectd::digest::OutputDigest::default();
-    let mut dropped_seen = 0usize;
+    let mut frames_dropped_seen = kinectd::source::FramesDropped::default();
     let mut status = StatusClock {
         window_start: None,
         depth: 0,
@@ -647,8 +701,10 @@ fn run(args: RunArgs) -> CliResult {
     let mut first_time = None::<u64>;
     let input_lines = args.step.then(kinectd::stop::InputLines::stdin);
     let mut record_failed = false;
+    let mut unprocessed = Vec::new();
+    let mut host_clock_skews = false;
     loop {
-        if stop.is_raised() || args.frames.is_some_and(|n| captures >= n) {
+        if stop.is_raised() || args.frames.is_some_and(|n| captures + unprocessed.len() as u64 >= n) {
             break;
         }
         let next = source.next_capture()?;
@@ -669,17 +725,33 @@ fn run(args: RunArgs) -> CliResult {
             }
         }
         skews.extend(capture.skew_ms());
+        host_clock_skews |= capture.video.is_some() && !capture.has_device_clock();
         let start = Instant::now();
-        chain.attach(&capture)?;
-        times.push(start.elapsed().as_secs_f64() * 1e3);
-        if args.digest {
-            digest.add_capture(&capture);
+        // A frame the chain cannot process (an unexpected mode) is counted and recorded
+        // raw; the run goes on.
+        let processed = match chain.attach(&capture) {
+            Ok(()) => true,
+            Err(e) => {
+                unprocessed.push(format!(
+                    "capture {} (depth frame {}): {e}; recorded raw, not processed",
+                    captures + unprocessed.len() as u64,
+                    capture.depth.info.sequence
+                ));
+                false
+            }
+        };
+        if processed {
+            times.push(start.elapsed().as_secs_f64() * 1e3);
+            if args.digest {
+                digest.add_capture(&capture);
+            }
         }
         let nanos = kinectd::record::codec::unix_nanos(capture.depth.info.host_wall);
         let first = *first_time.get_or_insert(nanos);
         let dropped_now = source.dropped().len();
+        let frames_dropped = source.frames_dropped();
         if let Some(rec) = recorder.as_mut() {
-            rec.record(&capture, (dropped_now - dropped_seen) as u64);
+            rec.record(&capture, frames_dropped.since(frames_dropped_seen));
             status.depth += 1;
             if let Some(v) = &capture.video {
                 if status.last_video != Some(v.info.sequence) {
@@ -705,7 +777,7 @@ fn run(args: RunArgs) -> CliResult {
                 status.video = u64::from(capture.video.is_some());
             }
         }
-        dropped_seen = dropped_now;
+        frames_dropped_seen = frames_dropped;
         if !record_failed {
             if let Some(failure) = recorder.as_ref().and_then(|r| r.failure()) {
                 eprintln!("kinectd: error: recording failed: {failure}");
@@ -722,6 +794,9 @@ fn run(args: RunArgs) -> CliResult {
                     }
                 }
             }
+        }
+        if !processed {
+            continue;
         }
         let p = &capture.products;
         let metric = p.metric_depth.get().expect("attached by the chain");
@@ -764,8 +839,13 @@ fn run(args: RunArgs) -> CliResult {
     if !skews.is_empty() {
         skews.sort_by(f64::total_cmp);
         outln!(
-            "depth→colour skew: median {:+.2} ms (device clock)",
-            skews[skews.len() / 2]
+            "depth→colour skew: median {:+.2} ms ({})",
+            skews[skews.len() / 2],
+            if host_clock_skews {
+                "host times: the source has no device clock"
+            } else {
+                "device clock"
+            }
         );
     }
     outln!("buffers allocated: {}", chain.allocations());
@@ -794,13 +874,19 @@ fn run(args: RunArgs) -> CliResult {
     for reason in dropped {
         outln!("  {reason}");
     }
+    if !unprocessed.is_empty() {
+        outln!("not processed: {}", unprocessed.len());
+        for reason in &unprocessed {
+            outln!("  {reason}");
+        }
+    }
     if let Some(e) = record_error {
         return Err(e.into());
     }
-    if captures == 0 && !stop.is_raised() {
+    if captures == 0 && unprocessed.is_empty() && !stop.is_raised() {
         return Err(format!("{}: no depth frames", source.name()).into());
     }
-    Ok(if dropped.is_empty() && recorder_dropped == 0 {
+    Ok(if dropped.is_empty() && recorder_dropped == 0 && unprocessed.is_empty() {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(3)
@@ -934,16 +1020,16 @@ fn recover(input: &std::path::Path, output: &std::path::Path, force: bool) -> Cl
 
 fn import(cmd: ImportCommand) -> CliResult {
     use kinectd::import::TimedTransform;
-    let (kind, args) = match cmd {
-        ImportCommand::Tum(a) => ("tum", a),
-        ImportCommand::Nyu(a) => ("nyu", a),
-        ImportCommand::Fakenect(a) => ("fakenect", a),
+    let (kind, args, camera) = match cmd {
+        ImportCommand::Tum(a) => ("tum", a.common, a.camera.map(Into::into)),
+        ImportCommand::Nyu(a) => ("nyu", a, None),
+        ImportCommand::Fakenect(a) => ("fakenect", a, None),
     };
     let calibration = load_calibration(&args.calib)?;
     let mut transforms = Vec::new();
     let mut source: Box<dyn FrameSource> = match kind {
         "tum" => {
-            let tum = kinectd::source::tum::TumSource::open(&args.dir, calibration)?;
+            let tum = kinectd::source::tum::TumSource::open(&args.dir, calibration, camera)?;
             for pose in tum.ground_truth() {
                 transforms.push(TimedTransform {
                     nanos: (pose.time * 1e6).round() as u64 * 1000,
@@ -995,6 +1081,9 @@ fn import(cmd: ImportCommand) -> CliResult {
         source.calibration().origin
     );
     print_recording_report(&report.recording);
+    for line in source.statistics() {
+        outln!("{line}");
+    }
     outln!("skipped by the reader: {}", report.dropped.len());
     for reason in &report.dropped {
         outln!("  {reason}");
@@ -1100,26 +1189,19 @@ fn calib_convert(paths: &[PathBuf], output: &std::path::Path, force: bool) -> Cl
     Ok(ExitCode::SUCCESS)
 }
 
-fn info() -> CliResult {
+fn info(json: bool) -> CliResult {
     let bus = kinectd::usb::libusb::LibusbBus::new()?;
     let kinects = kinectd::usb::session::list_kinects(&bus)?;
-    if kinects.is_empty() {
+    if kinects.is_empty() && !json {
         eprintln!(
             "kinectd: no Kinect found. Check that it is plugged in and powered (the Xbox 360 \
              Kinect needs its 12 V adapter); on Linux the kernel should list 045e:02ae in lsusb."
         );
         return Ok(ExitCode::FAILURE);
     }
-    outln!(
-        "{:<5} {:<18} {:<20} {:>3}:{:<3} firmware",
-        "index",
-        "model",
-        "serial",
-        "bus",
-        "adr"
-    );
     let mut unreadable = false;
     use kinectd::usb::transport::UsbBus;
+    let mut listed = Vec::new();
     for (i, k) in kinects.iter().enumerate() {
         unreadable |= k.device.serial.is_none();
         // The camera's GET_VERSION reply; its layout is not documented, so shown as words.
@@ -1134,16 +1216,38 @@ fn info() -> CliResult {
                     .map(|w| format!("{w:04x}"))
                     .collect::<Vec<_>>()
                     .join(" ")
-            })
-            .unwrap_or_else(|e| format!("unreadable ({e})"));
+            });
+        listed.push(serde_json::json!({
+            "index": i,
+            "model": format!("{:?}", k.model),
+            "serial": k.serial,
+            "serial_readable": k.device.serial.is_some(),
+            "bus": k.bus,
+            "address": k.address,
+            "firmware": firmware.as_ref().ok(),
+            "firmware_error": firmware.as_ref().err().map(|e| e.to_string()),
+        }));
+    }
+    if json {
+        outln!("{}", serde_json::to_string_pretty(&listed)?);
+    } else {
         outln!(
-            "{:<5} {:<18} {:<20} {:>3}:{:<3} {firmware}",
-            i,
-            format!("{:?}", k.model),
-            k.serial,
-            k.bus,
-            k.address
+            "{:<5} {:<18} {:<20} {:>3}:{:<3} firmware",
+            "index", "model", "serial", "bus", "adr"
         );
+        for k in &listed {
+            let firmware = k["firmware"].as_str().map(str::to_string).unwrap_or_else(|| {
+                format!("unreadable ({})", k["firmware_error"].as_str().unwrap_or("?"))
+            });
+            outln!(
+                "{:<5} {:<18} {:<20} {:>3}:{:<3} {firmware}",
+                k["index"],
+                k["model"].as_str().unwrap_or(""),
+                k["serial"].as_str().unwrap_or(""),
+                k["bus"],
+                k["address"]
+            );
+        }
     }
     if unreadable {
         eprintln!(
@@ -1151,7 +1255,11 @@ fn info() -> CliResult {
              sudo cp udev/51-kinect.rules /etc/udev/rules.d/ && sudo udevadm control --reload, then replug"
         );
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(if kinects.is_empty() {
+        ExitCode::FAILURE
+    } else {
+        ExitCode::SUCCESS
+    })
 }
 
 /// Tilt/LED control of whichever motor the Kinect has.

@@ -56,6 +56,32 @@ pub enum DepthModel {
     Device(ZeroPlane),
 }
 
+impl std::fmt::Display for DepthModel {
+    /// The formula with its constants, as `calib show` and `info` print it.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            DepthModel::Reciprocal { c1, c2 } => {
+                write!(f, "reciprocal: z = 1 / ({c1} · raw + {c2}) m")
+            }
+            DepthModel::Tangent { k1, k2, k3, offset } => {
+                write!(f, "tangent: z = {k1} · tan(raw / {k2} + {k3}) + {offset} m")
+            }
+            DepthModel::Inverse {
+                numerator,
+                denominator,
+            } => write!(f, "inverse: z = {numerator} / ({denominator} − raw) m"),
+            DepthModel::Device(zp) => write!(
+                f,
+                "the device's zero plane: emitter {} cm, reference {} mm, pixel {} mm, const shift {}",
+                zp.emitter_distance_cm,
+                zp.reference_distance_mm,
+                zp.reference_pixel_size_mm,
+                zp.const_shift
+            ),
+        }
+    }
+}
+
 #[derive(Debug, Error, PartialEq)]
 pub enum DepthModelError {
     #[error("depth range {min_m}..{max_m} m is empty or not positive")]

@@ -15,6 +15,9 @@ use super::depth_model::{DepthModel, DepthRange};
 use super::yaml::{self, Node, YamlError};
 use super::{isometry_from_rt, KinectCalibration};
 
+/// Calibration files are a few kilobytes; anything past this is not one.
+const CALIBRATION_FILE_LIMIT: u64 = 1 << 20;
+
 /// The value of `format` in our TOML files.
 pub const TOML_FORMAT: &str = "kinectd-calibration/1";
 
@@ -85,9 +88,11 @@ pub fn load(paths: &[PathBuf]) -> Result<LoadedCalibration, CalibError> {
     let mut origins = Vec::new();
     let mut has_depth_model = false;
     for path in paths {
-        let text = std::fs::read_to_string(path).map_err(|source| CalibError::Io {
-            path: path.clone(),
-            source,
+        let text = crate::input_file::read_text(path, CALIBRATION_FILE_LIMIT).map_err(|source| {
+            CalibError::Io {
+                path: path.clone(),
+                source,
+            }
         })?;
         match detect_format(&text) {
             FileFormat::KinectdToml => {
@@ -100,6 +105,14 @@ pub fn load(paths: &[PathBuf]) -> Result<LoadedCalibration, CalibError> {
             FileFormat::RosCameraInfo => apply_ros(path, &text, &mut loaded)?,
         }
         origins.push(path.display().to_string());
+        loaded
+            .calibration
+            .validate()
+            .map_err(|p| CalibError::Invalid {
+                path: path.clone(),
+                key: p.key,
+                problem: p.problem,
+            })?;
     }
     if !has_depth_model {
         loaded
@@ -177,7 +190,7 @@ pub fn parse_toml(path: &Path, text: &str) -> Result<KinectCalibration, CalibErr
             format!("not a rotation matrix (‖RᵀR − I‖ = {error:.3e})"),
         )
     })?;
-    Ok(KinectCalibration {
+    let calibration = KinectCalibration {
         depth_camera: file.depth_camera,
         rgb_camera: file.rgb_camera,
         depth_to_rgb,
@@ -186,7 +199,11 @@ pub fn parse_toml(path: &Path, text: &str) -> Result<KinectCalibration, CalibErr
         ir_offset_px: file.ir_offset_px,
         projector_offset_m: file.projector_offset_m,
         origin: file.origin.unwrap_or_else(|| path.display().to_string()),
-    })
+    };
+    calibration
+        .validate()
+        .map_err(|p| invalid(&p.key, p.problem))?;
+    Ok(calibration)
 }
 
 /// Writes `c` as our TOML to `output`, which must not be one of the files it was read from
@@ -530,9 +547,11 @@ fn apply_ros(path: &Path, text: &str, loaded: &mut LoadedCalibration) -> Result<
 
 /// Reads the camera a ROS camera_info YAML file describes.
 pub fn parse_ros_camera_file(path: &Path) -> Result<PinholeCamera, CalibError> {
-    let text = std::fs::read_to_string(path).map_err(|source| CalibError::Io {
-        path: path.to_path_buf(),
-        source,
+    let text = crate::input_file::read_text(path, CALIBRATION_FILE_LIMIT).map_err(|source| {
+        CalibError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
     })?;
     parse_ros_camera(&YamlDoc::parse(path, &text)?)
 }
@@ -604,7 +623,7 @@ pub fn describe(c: &KinectCalibration) -> String {
         t.z,
         t.norm() * 1000.0
     );
-    let _ = writeln!(s, "depth model: {:?}", c.depth_model);
+    let _ = writeln!(s, "depth model: {}", c.depth_model);
     let _ = writeln!(
         s,
         "depth range: {} .. {} m",

@@ -78,6 +78,97 @@ impl KinectCalibration {
     pub fn translation(&self) -> Vector3<f64> {
         self.depth_to_rgb.translation.vector
     }
+
+    /// Checks that the calibration can drive the pipeline: every number finite, focal lengths
+    /// positive, image sizes among the sensor's modes (so no buffer is ever sized by a
+    /// hostile file), a usable depth model and range. Returns the first problem, naming the
+    /// key as the TOML file spells it.
+    pub fn validate(&self) -> Result<(), CalibrationProblem> {
+        let problem = |key: &str, text: String| CalibrationProblem {
+            key: key.to_string(),
+            problem: text,
+        };
+        for (name, cam, sizes) in [
+            ("depth_camera", &self.depth_camera, DEPTH_CAMERA_SIZES),
+            ("rgb_camera", &self.rgb_camera, RGB_CAMERA_SIZES),
+        ] {
+            if !sizes.contains(&(cam.width, cam.height)) {
+                let list: Vec<String> = sizes.iter().map(|(w, h)| format!("{w}x{h}")).collect();
+                return Err(problem(
+                    &format!("{name}.width/height"),
+                    format!(
+                        "{}x{} is not a Kinect v1 image size (the sensor's modes: {})",
+                        cam.width,
+                        cam.height,
+                        list.join(", ")
+                    ),
+                ));
+            }
+            let d = &cam.distortion;
+            for (key, value, positive) in [
+                ("fx", cam.fx, true),
+                ("fy", cam.fy, true),
+                ("cx", cam.cx, false),
+                ("cy", cam.cy, false),
+                ("distortion.k1", d.k1, false),
+                ("distortion.k2", d.k2, false),
+                ("distortion.p1", d.p1, false),
+                ("distortion.p2", d.p2, false),
+                ("distortion.k3", d.k3, false),
+            ] {
+                if !value.is_finite() || (positive && value <= 0.0) {
+                    return Err(problem(
+                        &format!("{name}.{key}"),
+                        format!("{value} is not a usable value"),
+                    ));
+                }
+            }
+        }
+        let t = self.translation();
+        let q = self.depth_to_rgb.rotation.quaternion();
+        if t.iter().chain(q.coords.iter()).any(|v| !v.is_finite()) {
+            return Err(problem(
+                "depth_to_rgb",
+                format!("rotation or translation is not finite (translation {t:?})"),
+            ));
+        }
+        if t.norm() > 1.0 {
+            return Err(problem(
+                "depth_to_rgb.translation",
+                format!(
+                    "the cameras are {:.3} m apart; a Kinect's are a few centimetres",
+                    t.norm()
+                ),
+            ));
+        }
+        for (key, values) in [
+            ("ir_offset_px", &self.ir_offset_px[..]),
+            ("projector_offset_m", &self.projector_offset_m[..]),
+        ] {
+            if values.iter().any(|v| !v.is_finite()) {
+                return Err(problem(key, format!("{values:?} is not finite")));
+            }
+        }
+        self.depth_model
+            .validate()
+            .map_err(|e| problem("depth_model", e.to_string()))?;
+        self.depth_range
+            .validate()
+            .map_err(|e| problem("depth_range", e.to_string()))
+    }
+}
+
+/// Image sizes of the IR/depth camera's modes: depth, IR, and IR at high resolution.
+pub const DEPTH_CAMERA_SIZES: &[(u32, u32)] = &[(640, 480), (640, 488), (1280, 1024)];
+/// Image sizes of the RGB camera's modes.
+pub const RGB_CAMERA_SIZES: &[(u32, u32)] = &[(640, 480), (1280, 1024)];
+
+/// Why a calibration cannot be used.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("key `{key}`: {problem}")]
+pub struct CalibrationProblem {
+    pub key: String,
+    pub problem: String,
 }
 
 /// Builds an isometry from a rotation matrix and translation, refusing matrices that are not

@@ -83,7 +83,7 @@ pub fn parse(source: &str) -> Result<Node, YamlError> {
     }
     let mut pos = 0;
     let root_indent = lines.first().map_or(0, |l| l.indent);
-    let entries = parse_map(&lines, &mut pos, root_indent)?;
+    let entries = parse_map(&lines, &mut pos, root_indent, 0)?;
     if let Some(line) = lines.get(pos) {
         return Err(YamlError {
             line: line.number,
@@ -114,7 +114,14 @@ fn parse_map(
     lines: &[Line<'_>],
     pos: &mut usize,
     indent: usize,
+    depth: usize,
 ) -> Result<Vec<(String, Node)>, YamlError> {
+    if depth > MAX_NESTING {
+        return Err(YamlError {
+            line: lines.get(*pos).map_or(0, |l| l.number),
+            message: format!("nested more than {MAX_NESTING} levels deep"),
+        });
+    }
     let mut entries: Vec<(String, Node)> = Vec::new();
     while let Some(line) = lines.get(*pos) {
         if line.indent < indent {
@@ -148,7 +155,7 @@ fn parse_map(
                     Node {
                         line: next.number,
                         tag,
-                        value: Value::Map(parse_map(lines, pos, child_indent)?),
+                        value: Value::Map(parse_map(lines, pos, child_indent, depth + 1)?),
                     }
                 }
                 _ => Node {
@@ -174,6 +181,7 @@ fn parse_map(
                 chars: text.chars().collect(),
                 i: 0,
                 line: number,
+                depth: depth + 1,
             };
             let mut value = flow.value()?;
             flow.skip_spaces();
@@ -254,7 +262,13 @@ struct Flow {
     chars: Vec<char>,
     i: usize,
     line: usize,
+    /// Brackets open around the value being read.
+    depth: usize,
 }
+
+/// Calibration files nest two or three levels; deeper nesting is refused before it can
+/// exhaust the stack.
+const MAX_NESTING: usize = 32;
 
 impl Flow {
     fn error(&self, message: &str) -> YamlError {
@@ -271,6 +285,18 @@ impl Flow {
     }
 
     fn value(&mut self) -> Result<Node, YamlError> {
+        self.depth += 1;
+        let value = self.nested_value();
+        self.depth -= 1;
+        value
+    }
+
+    fn nested_value(&mut self) -> Result<Node, YamlError> {
+        if self.depth > MAX_NESTING {
+            return Err(self.error(&format!(
+                "nested more than {MAX_NESTING} levels deep"
+            )));
+        }
         self.skip_spaces();
         let line = self.line;
         match self.chars.get(self.i) {

@@ -40,6 +40,9 @@ pub enum ProcessError {
     KernelUnavailable { kernel: Kernel },
 }
 
+/// Metric depth beyond this is no measurement any Kinect made (its range ends near 10 m).
+pub const MAX_METRIC_DEPTH_M: f32 = 100.0;
+
 /// What one pass of the chain produced.
 #[derive(Clone, Debug)]
 pub struct ChainOutput {
@@ -179,7 +182,9 @@ impl Chain {
                 DepthFormat::MetricF32 => {
                     raw::read_f32_le(&depth.payload, &mut m.metres).map(|()| {
                         for z in m.metres.iter_mut() {
-                            if *z <= 0.0 {
+                            // Written so that NaN fails too: no depth, infinite or absurd
+                            // depth (a damaged or hostile image) is no depth.
+                            if !(*z > 0.0 && *z <= MAX_METRIC_DEPTH_M) {
                                 *z = f32::NAN;
                             }
                         }

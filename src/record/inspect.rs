@@ -56,7 +56,12 @@ pub struct RecordingInfo {
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
     pub device: Option<BTreeMap<String, String>>,
     pub calibration_origin: Option<String>,
-    pub calibration: Option<String>,
+    /// The applied calibration in the fields of kinectd's calibration TOML
+    /// (`config/calibration.toml` documents them).
+    pub calibration: Option<serde_json::Value>,
+    /// The same, as `kinectd calib show` prints it.
+    #[serde(skip)]
+    pub calibration_text: Option<String>,
     /// Captures the recorder could not write (the last status message's count).
     pub dropped_by_recorder: Option<u64>,
     /// Damaged parts the reader skipped (it read on after each).
@@ -228,9 +233,16 @@ fn scan_message(
             if let Ok(c) = AppliedCalibrationMessage::decode(data) {
                 info.calibration_origin = Some(c.origin);
                 let parsed = crate::calib::files::parse_toml(Path::new(topic), &c.toml);
+                info.calibration_text = Some(match &parsed {
+                    Ok(calib) => crate::calib::files::describe(calib),
+                    Err(e) => format!("unusable: {e}"),
+                });
                 info.calibration = Some(match parsed {
-                    Ok(calib) => crate::calib::files::describe(&calib),
-                    Err(e) => format!("unreadable: {e}"),
+                    Ok(_) => toml::from_str::<toml::Value>(&c.toml)
+                        .ok()
+                        .and_then(|v| serde_json::to_value(v).ok())
+                        .unwrap_or(serde_json::Value::Null),
+                    Err(e) => serde_json::json!({ "unusable": e.to_string() }),
                 });
             }
         }
@@ -315,7 +327,7 @@ impl RecordingInfo {
         if let Some(origin) = &self.calibration_origin {
             let _ = writeln!(s, "calibration applied: {origin}");
         }
-        if let Some(c) = &self.calibration {
+        if let Some(c) = &self.calibration_text {
             for line in c.lines() {
                 let _ = writeln!(s, "  {line}");
             }

@@ -21,7 +21,7 @@ use crate::frame::{Capture, RawVideoFrame};
 use crate::output::PendingOutput;
 use crate::record::codec;
 use crate::record::schema::{self, *};
-use crate::source::SideEvent;
+use crate::source::{FramesDropped, SideEvent};
 
 #[derive(Debug, Error)]
 pub enum RecordError {
@@ -169,7 +169,7 @@ enum Job {
     Video(Arc<RawVideoFrame>),
     Capture {
         capture: Arc<Capture>,
-        dropped_before: u64,
+        dropped_before: FramesDropped,
     },
     Message {
         topic: &'static str,
@@ -302,6 +302,8 @@ struct WriterThread {
     products: RecordedProducts,
     sequence: BTreeMap<u16, u32>,
     last_video: Option<u64>,
+    /// Video frames lost since the last video frame written.
+    video_dropped: u64,
     /// Written just before the first message, at that message's log time, so a recording's
     /// time span is that of its frames.
     pending_header: Option<RecordingHeader>,
@@ -366,17 +368,20 @@ impl WriterThread {
             let nanos = codec::unix_nanos(video.info.host_wall);
             let mut buf = std::mem::take(&mut self.frame_buffer);
             buf.clear();
-            codec::encode_video(video, 0, &mut buf);
+            codec::encode_video(video, self.video_dropped, &mut buf);
             let written = self.write(TOPIC_VIDEO_RAW, nanos, &buf);
             self.frame_buffer = buf;
             written?;
+            self.video_dropped = 0;
             self.last_video = Some(video.info.sequence);
         }
         Ok(())
     }
 
-    fn capture(&mut self, capture: &Capture, dropped_before: u64) -> Result<(), RecordError> {
+    fn capture(&mut self, capture: &Capture, dropped_before: FramesDropped) -> Result<(), RecordError> {
         let nanos = codec::unix_nanos(capture.depth.info.host_wall);
+        // Video losses go with the next video frame written.
+        self.video_dropped += dropped_before.video;
         // A video frame can be paired with several depth frames; it is written once, first.
         let paired = capture.video.as_ref().map(|v| v.info.sequence);
         if let Some(video) = &capture.video {
@@ -384,7 +389,7 @@ impl WriterThread {
         }
         let mut buf = std::mem::take(&mut self.frame_buffer);
         buf.clear();
-        codec::encode_depth(&capture.depth, paired, dropped_before, &mut buf);
+        codec::encode_depth(&capture.depth, paired, dropped_before.depth, &mut buf);
         let written = self.write(TOPIC_DEPTH_RAW, nanos, &buf);
         self.frame_buffer = buf;
         written?;
@@ -546,6 +551,7 @@ impl Recorder {
             products: options.products,
             sequence: BTreeMap::new(),
             last_video: None,
+            video_dropped: 0,
             pending_header: Some(header.clone()),
             frame_buffer: Vec::new(),
             sync_handle,
@@ -589,9 +595,9 @@ impl Recorder {
     }
 
     /// Queues a capture (and whatever products are attached to it). Never blocks: when the
-    /// writer is behind, the capture is dropped, counted and reported. `dropped_before` is the
-    /// number of frames the source lost since the previous capture.
-    pub fn record(&mut self, capture: &Arc<Capture>, dropped_before: u64) -> bool {
+    /// writer is behind, the capture is dropped, counted and reported. `dropped_before` is
+    /// what the source lost since the previous capture, per stream.
+    pub fn record(&mut self, capture: &Arc<Capture>, dropped_before: FramesDropped) -> bool {
         let job = Job::Capture {
             capture: Arc::clone(capture),
             dropped_before,
@@ -616,6 +622,7 @@ impl Recorder {
                 }
                 queued
             }
+            SideEvent::Message(m) => self.queue_message(m.topic, m.nanos, m.data.clone()),
             SideEvent::Motor(m) => {
                 let json = schema::motor_json(m.device_timestamp, &m.state);
                 self.queue_message(

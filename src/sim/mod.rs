@@ -233,6 +233,7 @@ pub fn simulate_to_mcap(
     let mut recorder = Recorder::create(pending, &header, &options, true)?;
     let (mut count, mut valid) = (0u64, 0usize);
     let mut pixels = 0usize;
+    let mut raw = vec![0u16; 640 * 480];
     while let Some(capture) = source
         .next_capture()
         .map_err(|e| SimError::Source(e.to_string()))?
@@ -246,12 +247,15 @@ pub fn simulate_to_mcap(
             height: 480,
             metres: source.true_depth().to_vec(),
         };
-        valid += truth.valid_count();
-        pixels += truth.metres.len();
+        // Coverage as the sensor delivered it (the raw frame), not of the ground truth.
+        crate::process::raw::unpack_11bit(&capture.depth.payload, &mut raw)
+            .map_err(|e| SimError::Source(e.to_string()))?;
+        valid += raw.iter().filter(|&&r| r < 2047).count();
+        pixels += raw.len();
         let image =
             crate::record::codec::depth_image(&truth, crate::record::schema::FRAME_DEPTH, nanos);
         recorder.record_ground_truth(nanos, &image);
-        recorder.record(&capture, 0);
+        recorder.record(&capture, Default::default());
         count += 1;
         progress(count);
     }

@@ -225,7 +225,8 @@ fn default_background() -> [u8; 3] {
 impl Scene {
     /// Reads and checks a scene file; relative calibration paths are made relative to it.
     pub fn load(path: &Path) -> Result<Scene, SceneError> {
-        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io {
+        // Scenes are a few kilobytes.
+        let text = crate::input_file::read_text(path, 4 << 20).map_err(|source| SceneError::Io {
             path: path.to_path_buf(),
             source,
         })?;
@@ -264,6 +265,15 @@ impl Scene {
         }
         if self.sensor.dead_columns > 640 {
             return Err(invalid("sensor.dead_columns".into(), "must be at most 640"));
+        }
+        if !self
+            .camera
+            .position
+            .iter()
+            .chain(&self.camera.rpy_deg)
+            .all(|v| v.is_finite())
+        {
+            return Err(invalid("camera".into(), "position and rpy_deg must be finite"));
         }
         for (i, o) in self.objects.iter().enumerate() {
             let key = |k: &str| format!("object[{i}] ({}).{k}", o.name);

@@ -454,6 +454,14 @@ impl FrameSource for DeviceSource {
         self.stop = stop;
     }
 
+    fn frames_dropped(&self) -> crate::source::FramesDropped {
+        let (depth, video) = self.session.stream_stats();
+        crate::source::FramesDropped {
+            depth: depth.frames_dropped,
+            video: video.frames_dropped,
+        }
+    }
+
     fn dropped(&self) -> &[String] {
         &self.dropped
     }

@@ -31,6 +31,12 @@ pub struct FakenectSource {
     depth_count: u64,
     video_count: u64,
     dropped: Vec<String>,
+    /// Depth files in the PGM standard's byte order (big-endian), read as such.
+    big_endian_depth: u64,
+    /// What INDEX.txt's order says about the recording, for the report.
+    index_notes: Vec<String>,
+    /// The device record of `device.json`, when the folder has one.
+    device: Option<crate::record::schema::DeviceCalibrationMessage>,
 }
 
 impl FakenectSource {
@@ -38,8 +44,10 @@ impl FakenectSource {
         dir: &Path,
         calibration: KinectCalibration,
     ) -> Result<FakenectSource, FakenectError> {
-        let entries = fakenect::read_index(dir)?;
-        if entries.is_empty() {
+        let listed = fakenect::read_index(dir)?;
+        let device = fakenect::read_device_json(dir)?;
+        let (entries, dropped, index_notes) = check_order(listed);
+        if entries.is_empty() && dropped.is_empty() {
             let data_files = std::fs::read_dir(dir)
                 .map(|d| {
                     d.filter_map(Result::ok)
@@ -68,7 +76,10 @@ impl FakenectSource {
             first_wall: None,
             depth_count: 0,
             video_count: 0,
-            dropped: Vec::new(),
+            dropped,
+            big_endian_depth: 0,
+            index_notes,
+            device,
         })
     }
 
@@ -98,8 +109,11 @@ impl FrameSource for FakenectSource {
         while let Some(entry) = self.entries.next() {
             let path = self.dir.join(&entry.file_name);
             match entry.kind {
-                EntryKind::Accelerometer => match std::fs::read(&path)
-                    .map_err(|e| e.to_string())
+                EntryKind::Accelerometer => match crate::input_file::read_bounded(
+                    &path,
+                    TiltState::DUMP_BYTES as u64,
+                )
+                .map_err(|e| e.to_string())
                     .and_then(|b| {
                         TiltState::from_bytes(&b).ok_or_else(|| {
                             format!("{} bytes, not {}", b.len(), TiltState::DUMP_BYTES)
@@ -131,8 +145,10 @@ impl FrameSource for FakenectSource {
                     }
                     Err(e) => self.dropped.push(e.to_string()),
                 },
-                EntryKind::Depth => match fakenect::read_depth(&path) {
-                    Ok((w, h, raw)) => {
+                EntryKind::Depth => match fakenect::read_depth_file(&path) {
+                    Ok(file) => {
+                        self.big_endian_depth += u64::from(file.big_endian);
+                        let (w, h, raw) = (file.width, file.height, file.raw);
                         let info = self.info(&entry, self.depth_count);
                         self.depth_count += 1;
                         let depth = RawDepthFrame {
@@ -164,4 +180,57 @@ impl FrameSource for FakenectSource {
     fn side_events(&mut self) -> Vec<SideEvent> {
         self.video.take_side_events()
     }
+
+    fn device_record(&self) -> Option<crate::record::schema::DeviceCalibrationMessage> {
+        self.device.clone()
+    }
+
+    fn statistics(&self) -> Vec<String> {
+        let mut lines = self.index_notes.clone();
+        if self.device.is_some() {
+            lines.push(format!(
+                "fakenect: the device record of {} is kept (registration block, zero plane, const shift)",
+                self.dir.join("device.json").display()
+            ));
+        }
+        if self.big_endian_depth > 0 {
+            lines.push(format!(
+                "fakenect: {} depth files were big-endian (standard PGM, not fakenect's order) and were read as such",
+                self.big_endian_depth
+            ));
+        }
+        lines
+    }
+}
+
+/// Entries a recording lists twice are dropped (the second one, said so); entries whose
+/// times go backwards are kept in the index's order (fakenect plays them so) and counted.
+fn check_order(listed: Vec<IndexEntry>) -> (Vec<IndexEntry>, Vec<String>, Vec<String>) {
+    let mut seen = std::collections::HashSet::new();
+    let mut last_wall = std::collections::HashMap::new();
+    let (mut entries, mut dropped) = (Vec::new(), Vec::new());
+    let mut backwards = 0u64;
+    for entry in listed {
+        if !seen.insert((entry.kind as u8, entry.wall_time.to_bits(), entry.timestamp)) {
+            dropped.push(format!(
+                "INDEX.txt lists {} a second time (same kind and times); the repeat is skipped",
+                entry.file_name
+            ));
+            continue;
+        }
+        if let Some(&previous) = last_wall.get(&(entry.kind as u8)) {
+            if entry.wall_time < previous {
+                backwards += 1;
+            }
+        }
+        last_wall.insert(entry.kind as u8, entry.wall_time);
+        entries.push(entry);
+    }
+    let mut notes = Vec::new();
+    if backwards > 0 {
+        notes.push(format!(
+            "fakenect: {backwards} INDEX.txt entries are earlier than the one of their kind before them; played in the index's order, as fakenect does"
+        ));
+    }
+    (entries, dropped, notes)
 }

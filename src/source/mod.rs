@@ -22,7 +22,7 @@ pub enum SourceError {
     Fakenect(#[from] crate::fakenect::FakenectError),
     #[error(transparent)]
     Sim(#[from] crate::sim::SimError),
-    #[error("{}: not a fakenect folder (no INDEX.txt), a scene file (.toml), live[:SERIAL] or emulated[:SCENE]", path.display())]
+    #[error("{}: {}", path.display(), unknown_source_hint(path))]
     Unknown { path: PathBuf },
     #[error("camera: {0}")]
     Camera(#[from] crate::usb::camera::CameraError),
@@ -34,6 +34,41 @@ pub enum SourceError {
     Replay(String),
     #[error("{0}")]
     Dataset(String),
+}
+
+/// The error for a SOURCE that names nothing usable.
+pub fn unknown_source(path: &Path) -> SourceError {
+    SourceError::Unknown {
+        path: path.to_path_buf(),
+    }
+}
+
+/// What a SOURCE that is none of the kinds is, and what to do about it.
+fn unknown_source_hint(path: &Path) -> String {
+    const KINDS: &str = "SOURCE is a kinectd recording (.mcap), a fakenect folder (with INDEX.txt), \
+                         a scene (.toml), emulated[:SCENE.toml] or live[:SERIAL|INDEX]; \
+                         datasets (TUM, NYU) become recordings with `kinectd import`";
+    if !path.exists() {
+        return format!("no such file or folder; {KINDS}");
+    }
+    if path.join("depth.txt").is_file() && path.join("rgb.txt").is_file() {
+        return format!(
+            "a TUM RGB-D sequence; turn it into a recording first: kinectd import tum {} -o OUT.mcap, then kinectd run --source OUT.mcap",
+            path.display()
+        );
+    }
+    let has_pnm = path.is_dir()
+        && std::fs::read_dir(path).is_ok_and(|d| {
+            d.filter_map(Result::ok)
+                .any(|e| e.file_name().to_string_lossy().ends_with(".pgm"))
+        });
+    if has_pnm {
+        return format!(
+            "a folder of PGM frames without INDEX.txt (an NYU Depth V2 dump?); turn it into a recording first: kinectd import nyu {} -o OUT.mcap",
+            path.display()
+        );
+    }
+    format!("not a source kinectd knows; {KINDS}")
 }
 
 /// A stream of captures.
@@ -71,6 +106,20 @@ pub trait FrameSource {
     /// never wait ignore it.
     fn stop_on(&mut self, stop: crate::stop::StopSignal) {
         let _ = stop;
+    }
+    /// Frames lost so far, per stream (the transport's drops, by stream), so a recording
+    /// books each loss with the stream that lost it. By default everything the source
+    /// dropped counts as depth.
+    fn frames_dropped(&self) -> FramesDropped {
+        FramesDropped {
+            depth: self.dropped().len() as u64,
+            video: 0,
+        }
+    }
+    /// Whether the source passes on ground truth (`/groundtruth/depth`) as side events, so
+    /// a recorder declares that channel.
+    fn has_ground_truth(&self) -> bool {
+        false
     }
 }
 
@@ -144,6 +193,34 @@ pub enum SideEvent {
     Video(Arc<crate::frame::RawVideoFrame>),
     /// A motor/accelerometer reading.
     Motor(MotorReading),
+    /// A recorded message the pipeline does not make itself (ground truth, transforms of a
+    /// replayed recording), passed on so that recording a replay keeps it.
+    Message(PassedMessage),
+}
+
+/// Frames a source lost, per stream.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct FramesDropped {
+    pub depth: u64,
+    pub video: u64,
+}
+
+impl FramesDropped {
+    /// What was lost since `earlier`.
+    pub fn since(self, earlier: FramesDropped) -> FramesDropped {
+        FramesDropped {
+            depth: self.depth.saturating_sub(earlier.depth),
+            video: self.video.saturating_sub(earlier.video),
+        }
+    }
+}
+
+/// A message passed through from a recording, already encoded.
+#[derive(Clone, Debug)]
+pub struct PassedMessage {
+    pub topic: &'static str,
+    pub nanos: u64,
+    pub data: Vec<u8>,
 }
 
 /// The tilt motor and accelerometer state at a moment.

@@ -82,15 +82,23 @@ pub struct ReplaySource {
     skipped_seen: usize,
     captures: u64,
     stop: crate::stop::StopSignal,
+    /// Added to every time of a loop's later passes, so a recording of a looped replay
+    /// stays in time order: each pass starts one frame period after the last one ended.
+    time_shift: Duration,
+    /// The latest log time of this pass.
+    last_log_time: u64,
+    /// Ground truth and transforms seen, passed on as side events so a re-recording keeps them.
+    has_ground_truth: bool,
 }
 
 /// What the first pass over a recording learns before any frame is delivered.
 struct Preamble {
-    calibration: Option<KinectCalibration>,
+    calibration: Option<Result<KinectCalibration, crate::calib::files::CalibError>>,
     device: Option<DeviceCalibrationMessage>,
     metadata: std::collections::BTreeMap<String, String>,
     first_log_time: Option<u64>,
     depth_channel: Option<DepthChannel>,
+    has_ground_truth: bool,
 }
 
 fn scan_preamble(path: &Path) -> Result<Preamble, ReadError> {
@@ -103,6 +111,7 @@ fn scan_preamble(path: &Path) -> Result<Preamble, ReadError> {
         metadata: Default::default(),
         first_log_time: None,
         depth_channel: None,
+        has_ground_truth: false,
     };
     let mut has_image = false;
     loop {
@@ -121,18 +130,27 @@ fn scan_preamble(path: &Path) -> Result<Preamble, ReadError> {
         match item {
             Item::Channel(c) if c.topic == schema::TOPIC_DEPTH_RAW => {}
             Item::Channel(c) if c.topic == schema::TOPIC_DEPTH_IMAGE => has_image = true,
+            Item::Channel(c) if c.topic == schema::TOPIC_GROUND_TRUTH_DEPTH => {
+                p.has_ground_truth = true
+            }
             Item::Metadata(m) if m.name == schema::METADATA_NAME => p.metadata = m.metadata,
             Item::Message(m) => {
                 p.first_log_time = Some(p.first_log_time.map_or(m.log_time, |t| t.min(m.log_time)));
                 match m.channel.topic.as_str() {
                     schema::TOPIC_APPLIED_CALIBRATION if p.calibration.is_none() => {
-                        if let Ok(c) = AppliedCalibrationMessage::decode(m.data.as_slice()) {
-                            p.calibration = crate::calib::files::parse_toml(
-                                &path.join(schema::TOPIC_APPLIED_CALIBRATION),
-                                &c.toml,
-                            )
-                            .ok();
-                        }
+                        p.calibration = Some(
+                            AppliedCalibrationMessage::decode(m.data.as_slice())
+                                .map_err(|e| crate::calib::files::CalibError::Toml {
+                                    path: path.join(schema::TOPIC_APPLIED_CALIBRATION),
+                                    message: format!("undecodable message: {e}"),
+                                })
+                                .and_then(|c| {
+                                    crate::calib::files::parse_toml(
+                                        &path.join(schema::TOPIC_APPLIED_CALIBRATION),
+                                        &c.toml,
+                                    )
+                                }),
+                        );
                     }
                     schema::TOPIC_DEVICE_CALIBRATION => {
                         p.device = DeviceCalibrationMessage::decode(m.data.as_slice()).ok();
@@ -154,6 +172,23 @@ fn scan_preamble(path: &Path) -> Result<Preamble, ReadError> {
     Ok(p)
 }
 
+/// A loop's next pass starts this long after the previous one's last message (a frame
+/// period at 30 fps).
+const LOOP_GAP_NS: u64 = 33_333_333;
+
+/// Whether a `/tf` message is one of those every recording starts with (depth → RGB from the
+/// calibration, base → depth from the camera pose), which a re-recording writes anew.
+fn is_header_transform(data: &[u8]) -> bool {
+    match foxglove::messages::FrameTransform::decode(data) {
+        Ok(t) => {
+            (t.parent_frame_id == schema::FRAME_DEPTH && t.child_frame_id == schema::FRAME_RGB)
+                || (t.parent_frame_id == schema::FRAME_BASE
+                    && t.child_frame_id == schema::FRAME_DEPTH)
+        }
+        Err(_) => false,
+    }
+}
+
 impl ReplaySource {
     pub fn open(path: &Path, options: ReplayOptions) -> Result<ReplaySource, SourceError> {
         let preamble = scan_preamble(path)?;
@@ -167,7 +202,12 @@ impl ReplaySource {
         };
         let calibration = match (&options.calibration, preamble.calibration) {
             (Some(c), _) => c.clone(),
-            (None, Some(c)) => c,
+            (None, Some(Ok(c))) => c,
+            (None, Some(Err(e))) => {
+                return Err(SourceError::Replay(format!(
+                    "the calibration recorded in the file is unusable ({e}); pass --calib to replay it with another"
+                )))
+            }
             (None, None) => {
                 let mut c = KinectCalibration::kinect_v1_default();
                 c.origin = format!(
@@ -198,6 +238,9 @@ impl ReplaySource {
             skipped_seen: 0,
             captures: 0,
             stop: crate::stop::StopSignal::new(),
+            time_shift: Duration::ZERO,
+            last_log_time: 0,
+            has_ground_truth: preamble.has_ground_truth,
             options,
         })
     }
@@ -221,14 +264,27 @@ impl ReplaySource {
 
     /// Timing of a frame rebuilt from an image message (images carry no device clock).
     fn image_info(&self, log_time: u64) -> FrameInfo {
-        FrameInfo {
+        let mut info = FrameInfo {
             device_timestamp: 0,
             sequence: self.image_sequence,
             host_monotonic: Duration::from_nanos(log_time.saturating_sub(self.first_log_time)),
             host_wall: std::time::SystemTime::UNIX_EPOCH + Duration::from_nanos(log_time),
             host_estimate: None,
             source: self.source.clone(),
-        }
+        };
+        self.shift(&mut info);
+        info
+    }
+
+    /// Moves a frame of a later loop pass after the pass before.
+    fn shift(&self, info: &mut FrameInfo) {
+        info.host_wall += self.time_shift;
+        info.host_monotonic += self.time_shift;
+    }
+
+    /// A log time of this pass on the replay's own time line.
+    fn shifted_nanos(&self, log_time: u64) -> u64 {
+        log_time.saturating_add(self.time_shift.as_nanos() as u64)
     }
 
     /// Waits until the frame at `log_time` is due; `false` when a stop request ended the wait.
@@ -244,6 +300,9 @@ impl ReplaySource {
     }
 
     fn restart(&mut self) -> Result<(), SourceError> {
+        self.time_shift += Duration::from_nanos(
+            self.last_log_time.saturating_sub(self.first_log_time) + LOOP_GAP_NS,
+        );
         self.reader = RecordingReader::open(&self.path)?;
         self.skipped_seen = 0;
         self.video.reset();
@@ -295,6 +354,7 @@ impl ReplaySource {
                 }
             };
             let Item::Message(m) = item else { continue };
+            self.last_log_time = self.last_log_time.max(m.log_time);
             let (before, after) = self.window(m.log_time);
             if after {
                 self.video.flush();
@@ -302,10 +362,11 @@ impl ReplaySource {
             }
             match (m.channel.topic.as_str(), self.depth_channel) {
                 (schema::TOPIC_VIDEO_RAW, _) => match codec::video_from_message(&m.data) {
-                    Ok(v) => {
+                    Ok(mut v) => {
                         if before {
                             continue;
                         }
+                        self.shift(&mut v.info);
                         self.video.replace(Arc::new(v));
                     }
                     Err(e) => self.note_drop(format!(
@@ -316,7 +377,7 @@ impl ReplaySource {
                     )),
                 },
                 (schema::TOPIC_DEPTH_RAW, DepthChannel::Raw) => {
-                    let (depth, pairing) = match codec::depth_from_message(&m.data) {
+                    let (mut depth, pairing) = match codec::depth_from_message(&m.data) {
                         Ok(d) => d,
                         Err(e) => {
                             self.note_drop(format!(
@@ -331,6 +392,7 @@ impl ReplaySource {
                     if before {
                         continue;
                     }
+                    self.shift(&mut depth.info);
                     let video = match pairing {
                         Some(seq) => {
                             let video = self.video.take_sequence(seq);
@@ -357,7 +419,7 @@ impl ReplaySource {
                         Some((device_timestamp, state)) => self.video.push_side_event(
                             crate::source::SideEvent::Motor(crate::source::MotorReading {
                                 host_wall: std::time::SystemTime::UNIX_EPOCH
-                                    + Duration::from_nanos(m.log_time),
+                                    + Duration::from_nanos(self.shifted_nanos(m.log_time)),
                                 device_timestamp,
                                 state,
                             }),
@@ -365,6 +427,26 @@ impl ReplaySource {
                         None => self
                             .note_drop(format!("motor message at {} ns is malformed", m.log_time)),
                     }
+                }
+                (schema::TOPIC_GROUND_TRUTH_DEPTH, _) | (schema::TOPIC_TF, _) if !before => {
+                    if m.channel.topic == schema::TOPIC_TF && is_header_transform(&m.data) {
+                        // The recorder writes these from the calibration it applies.
+                        continue;
+                    }
+                    let topic = if m.channel.topic == schema::TOPIC_TF {
+                        schema::TOPIC_TF
+                    } else {
+                        schema::TOPIC_GROUND_TRUTH_DEPTH
+                    };
+                    let nanos = self.shifted_nanos(m.log_time);
+                    self.video
+                        .push_side_event(crate::source::SideEvent::Message(
+                            crate::source::PassedMessage {
+                                topic,
+                                nanos,
+                                data: m.data,
+                            },
+                        ));
                 }
                 (schema::TOPIC_RGB_IMAGE, DepthChannel::MetricImage) => {
                     let info = self.image_info(m.log_time);
@@ -422,6 +504,21 @@ impl FrameSource for ReplaySource {
                 self.captures += 1;
                 return Ok(Some(capture));
             }
+            if self.captures == 0 && !self.stop.is_raised() {
+                if let Some(start) = self.options.start {
+                    let span = Duration::from_nanos(
+                        self.last_log_time.saturating_sub(self.first_log_time),
+                    );
+                    if start > span {
+                        return Err(SourceError::Replay(format!(
+                            "{}: --start {:.3} s is past the recording's end ({:.3} s after its first message)",
+                            self.path.display(),
+                            start.as_secs_f64(),
+                            span.as_secs_f64()
+                        )));
+                    }
+                }
+            }
             // A loop over a recording without a single frame in the window would spin forever.
             if !self.options.looped || self.captures == 0 || self.stop.is_raised() {
                 return Ok(None);
@@ -436,6 +533,10 @@ impl FrameSource for ReplaySource {
 
     fn stop_on(&mut self, stop: crate::stop::StopSignal) {
         self.stop = stop;
+    }
+
+    fn has_ground_truth(&self) -> bool {
+        self.has_ground_truth
     }
 
     fn side_events(&mut self) -> Vec<crate::source::SideEvent> {

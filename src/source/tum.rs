@@ -3,7 +3,6 @@
 //! 0 = no data, already registered to the RGB camera; `groundtruth.txt` holds
 //! `timestamp tx ty tz qx qy qz qw` poses of the RGB camera's optical centre in the world.
 
-use std::fs;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, SystemTime};
@@ -45,8 +44,12 @@ fn content(path: &Path, line: usize, problem: impl Into<String>) -> SourceError 
     ))
 }
 
+/// TUM's longest list (fr3/long_office, 2 585 frames) is 90 KB; its ground truth a few MB.
+const TEXT_FILE_LIMIT: u64 = 256 << 20;
+
 fn read_text(path: &Path) -> Result<String, SourceError> {
-    fs::read_to_string(path).map_err(|e| SourceError::Dataset(format!("{}: {e}", path.display())))
+    crate::input_file::read_text(path, TEXT_FILE_LIMIT)
+        .map_err(|e| SourceError::Dataset(format!("{}: {e}", path.display())))
 }
 
 /// The non-empty, non-comment (`#`) lines of a TUM text file, with 0-based line indexes.
@@ -69,7 +72,7 @@ pub fn parse_list(path: &Path) -> Result<Vec<ListEntry>, SourceError> {
         let time: f64 = t
             .parse()
             .ok()
-            .filter(|t: &f64| t.is_finite() && *t >= 0.0)
+            .filter(|t: &f64| (0.0..crate::fakenect::MAX_WALL_TIME_S).contains(t))
             .ok_or_else(|| content(path, i + 1, format!("`{t}` is not a timestamp")))?;
         if file.contains("..") || file.starts_with('/') {
             return Err(content(
@@ -114,6 +117,73 @@ pub fn parse_ground_truth(path: &Path) -> Result<Vec<GroundTruthPose>, SourceErr
     Ok(out)
 }
 
+/// Puts a list in time order and drops entries whose timestamp repeats an earlier one;
+/// returns what it did, for the report: (notes, entries skipped).
+pub fn order_list(name: &str, list: &mut Vec<ListEntry>) -> (Vec<String>, Vec<String>) {
+    let mut notes = Vec::new();
+    let mut skipped = Vec::new();
+    let backwards = list.windows(2).filter(|w| w[1].time < w[0].time).count();
+    if backwards > 0 {
+        notes.push(format!(
+            "{name}: {backwards} entries are earlier than the one before them; imported in time order"
+        ));
+        list.sort_by(|a, b| a.time.total_cmp(&b.time));
+    }
+    let before = list.len();
+    let mut repeated = Vec::new();
+    list.dedup_by(|later, earlier| {
+        let same = later.time == earlier.time;
+        if same {
+            repeated.push(later.file.clone());
+        }
+        same
+    });
+    if list.len() < before {
+        skipped.push(format!(
+            "{name}: {} entries repeat an earlier timestamp and were skipped ({})",
+            before - list.len(),
+            repeated.join(", ")
+        ));
+    }
+    (notes, skipped)
+}
+
+/// One `timestamp ax ay az` line of `accelerometer.txt` (m/s², the Kinect's accelerometer).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Acceleration {
+    pub time: f64,
+    pub metres_per_s2: [f64; 3],
+}
+
+/// Parses `accelerometer.txt`.
+pub fn parse_accelerometer(path: &Path) -> Result<Vec<Acceleration>, SourceError> {
+    let text = read_text(path)?;
+    let mut out = Vec::new();
+    for (i, line) in data_lines(&text) {
+        let v: Vec<f64> = line
+            .split_whitespace()
+            .map(|w| w.parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| content(path, i + 1, "expected `timestamp ax ay az`"))?;
+        if v.len() != 4
+            || v.iter().any(|x| !x.is_finite())
+            || !(0.0..crate::fakenect::MAX_WALL_TIME_S).contains(&v[0])
+        {
+            return Err(content(path, i + 1, "expected `timestamp ax ay az`"));
+        }
+        out.push(Acceleration {
+            time: v[0],
+            metres_per_s2: [v[1], v[2], v[3]],
+        });
+    }
+    out.sort_by(|a, b| a.time.total_cmp(&b.time));
+    Ok(out)
+}
+
+/// libfreenect's accelerometer scale: raw counts per g.
+const COUNTS_PER_G: f64 = 819.0;
+const STANDARD_GRAVITY: f64 = 9.80665;
+
 /// For each depth entry, the RGB entry nearest in time within `MAX_PAIR_GAP_S`.
 pub fn associate(depth: &[ListEntry], rgb: &[ListEntry]) -> Vec<Option<usize>> {
     depth
@@ -129,65 +199,129 @@ pub fn associate(depth: &[ListEntry], rgb: &[ListEntry]) -> Vec<Option<usize>> {
         .collect()
 }
 
-/// The published calibration of a sequence family, chosen by the folder name.
-pub fn published_calibration(dir: &Path) -> KinectCalibration {
-    let name = dir
-        .canonicalize()
-        .unwrap_or_else(|_| dir.to_path_buf())
-        .display()
-        .to_string()
-        .to_lowercase();
-    let (family, fx, fy, cx, cy, d) = if name.contains("freiburg1") || name.contains("fr1") {
-        (
-            "freiburg1",
-            517.3,
-            516.5,
-            318.6,
-            255.3,
-            [0.2624, -0.9531, -0.0054, 0.0026, 1.1633],
-        )
-    } else if name.contains("freiburg2") || name.contains("fr2") {
-        (
-            "freiburg2",
-            520.9,
-            521.0,
-            325.1,
-            249.7,
-            [0.2312, -0.7849, -0.0033, -0.0001, 0.9172],
-        )
-    } else if name.contains("freiburg3") || name.contains("fr3") {
-        ("freiburg3", 535.4, 539.2, 320.1, 247.6, [0.0; 5])
-    } else {
-        ("ROS OpenNI default", 525.0, 525.0, 319.5, 239.5, [0.0; 5])
-    };
-    let camera = PinholeCamera {
-        width: 640,
-        height: 480,
-        fx,
-        fy,
-        cx,
-        cy,
-        distortion: Distortion::from_opencv(&d),
-    };
-    let mut c = KinectCalibration::kinect_v1_default();
-    c.depth_camera = camera;
-    c.rgb_camera = camera;
-    // TUM depth is registered to RGB by OpenNI: one camera, no offset between the grids.
-    c.depth_to_rgb = Isometry3::identity();
-    c.origin = format!(
-        "TUM RGB-D published {family} intrinsics (depth pre-registered to RGB; same camera)"
-    );
-    c
+/// The camera a TUM sequence was recorded with: the benchmark's three Kinects, or ROS's
+/// default intrinsics for data from none of them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TumCamera {
+    Freiburg1,
+    Freiburg2,
+    Freiburg3,
+    RosDefault,
+}
+
+impl TumCamera {
+    /// The camera a sequence folder's own name (not its parents') names:
+    /// `rgbd_dataset_freiburg2_desk`, or a `fr1`/`freiburg1` word of a shorter name.
+    pub fn from_folder_name(dir: &Path) -> Option<TumCamera> {
+        let name = dir
+            .canonicalize()
+            .unwrap_or_else(|_| dir.to_path_buf())
+            .file_name()?
+            .to_string_lossy()
+            .to_lowercase();
+        name.split(|c: char| !c.is_ascii_alphanumeric())
+            .find_map(|word| match word {
+                "freiburg1" | "fr1" => Some(TumCamera::Freiburg1),
+                "freiburg2" | "fr2" => Some(TumCamera::Freiburg2),
+                "freiburg3" | "fr3" => Some(TumCamera::Freiburg3),
+                _ => None,
+            })
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            TumCamera::Freiburg1 => "freiburg1",
+            TumCamera::Freiburg2 => "freiburg2",
+            TumCamera::Freiburg3 => "freiburg3",
+            TumCamera::RosDefault => "ROS OpenNI default",
+        }
+    }
+
+    /// The published intrinsics (TUM's "intrinsic_calibration" page), as a calibration with
+    /// one camera: TUM depth is registered to RGB by OpenNI.
+    pub fn calibration(self, how: &str) -> KinectCalibration {
+        let (fx, fy, cx, cy, d) = match self {
+            TumCamera::Freiburg1 => (
+                517.3,
+                516.5,
+                318.6,
+                255.3,
+                [0.2624, -0.9531, -0.0054, 0.0026, 1.1633],
+            ),
+            TumCamera::Freiburg2 => (
+                520.9,
+                521.0,
+                325.1,
+                249.7,
+                [0.2312, -0.7849, -0.0033, -0.0001, 0.9172],
+            ),
+            TumCamera::Freiburg3 => (535.4, 539.2, 320.1, 247.6, [0.0; 5]),
+            TumCamera::RosDefault => (525.0, 525.0, 319.5, 239.5, [0.0; 5]),
+        };
+        let camera = PinholeCamera {
+            width: 640,
+            height: 480,
+            fx,
+            fy,
+            cx,
+            cy,
+            distortion: Distortion::from_opencv(&d),
+        };
+        let mut c = KinectCalibration::kinect_v1_default();
+        c.depth_camera = camera;
+        c.rgb_camera = camera;
+        c.depth_to_rgb = Isometry3::identity();
+        c.origin = match self {
+            TumCamera::RosDefault => format!(
+                "ROS OpenNI default intrinsics ({how}; not a TUM camera's; depth pre-registered to RGB)"
+            ),
+            family => format!(
+                "TUM RGB-D published {} intrinsics ({how}; depth pre-registered to RGB; same camera)",
+                family.name()
+            ),
+        };
+        c
+    }
+}
+
+/// The calibration of a sequence: the camera asked for, else the one its folder's name
+/// names, else ROS's default, saying which and why.
+pub fn published_calibration(dir: &Path, camera: Option<TumCamera>) -> KinectCalibration {
+    match (camera, TumCamera::from_folder_name(dir)) {
+        (Some(c), _) => c.calibration("chosen with --camera"),
+        (None, Some(c)) => c.calibration("named by the folder"),
+        (None, None) => TumCamera::RosDefault.calibration(
+            "the folder's name names no TUM camera; --camera fr1|fr2|fr3|ros chooses one",
+        ),
+    }
+}
+
+/// An image file of a Kinect dataset (at most 1280×1024, 16-bit RGBA uncompressed) is far
+/// below this.
+const IMAGE_FILE_LIMIT: u64 = 64 << 20;
+
+/// Refuses image sizes no Kinect v1 mode has, before anything is allocated for them.
+fn check_image_size(width: u32, height: u32) -> Result<(), String> {
+    let (max_w, max_h) = crate::fakenect::MAX_IMAGE;
+    if width == 0 || height == 0 || width as usize > max_w || height as usize > max_h {
+        return Err(format!(
+            "{width}x{height} is not a Kinect v1 image size (at most {max_w}x{max_h})"
+        ));
+    }
+    Ok(())
 }
 
 fn decode_png(path: &Path) -> Result<(png::OutputInfo, Vec<u8>), SourceError> {
     let bad = |e: String| SourceError::Dataset(format!("{}: {e}", path.display()));
-    let file = fs::File::open(path).map_err(|e| bad(e.to_string()))?;
+    let (file, _) = crate::input_file::open_regular(path, IMAGE_FILE_LIMIT)
+        .map_err(|e| bad(e.to_string()))?;
     let mut decoder = png::Decoder::new(std::io::BufReader::new(file));
     decoder.set_transformations(png::Transformations::IDENTITY);
     // A PNG header can claim any size; Kinect frames are small.
     decoder.set_limits(png::Limits { bytes: 64 << 20 });
     let mut reader = decoder.read_info().map_err(|e| bad(e.to_string()))?;
+    let (width, height) = (reader.info().width, reader.info().height);
+    check_image_size(width, height).map_err(bad)?;
     let mut buf = vec![0; reader.output_buffer_size()];
     let info = reader
         .next_frame(&mut buf)
@@ -218,6 +352,41 @@ pub fn read_depth_png(path: &Path) -> Result<(Resolution, Vec<u8>), SourceError>
             height: info.height,
         },
         payload,
+    ))
+}
+
+/// An RGB image, PNG or JPEG (datasets derived from TUM often re-encode colour as JPEG),
+/// told apart by its content.
+pub fn read_rgb_image(path: &Path) -> Result<(Resolution, Vec<u8>), SourceError> {
+    let bad = |e: String| SourceError::Dataset(format!("{}: {e}", path.display()));
+    let (file, _) =
+        crate::input_file::open_regular(path, IMAGE_FILE_LIMIT).map_err(|e| bad(e.to_string()))?;
+    let mut magic = [0u8; 3];
+    let is_jpeg = std::io::Read::read_exact(&mut &file, &mut magic).is_ok()
+        && magic == [0xFF, 0xD8, 0xFF];
+    if !is_jpeg {
+        return read_rgb_png(path);
+    }
+    let mut reader = image::ImageReader::with_format(
+        std::io::BufReader::new(
+            std::fs::File::open(path).map_err(|e| bad(e.to_string()))?,
+        ),
+        image::ImageFormat::Jpeg,
+    );
+    let (max_w, max_h) = crate::fakenect::MAX_IMAGE;
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(max_w as u32);
+    limits.max_image_height = Some(max_h as u32);
+    limits.max_alloc = Some(64 << 20);
+    reader.limits(limits);
+    let decoded = reader.decode().map_err(|e| bad(format!("JPEG: {e}")))?;
+    let rgb = decoded.to_rgb8();
+    Ok((
+        Resolution {
+            width: rgb.width(),
+            height: rgb.height(),
+        },
+        rgb.into_raw(),
     ))
 }
 
@@ -258,15 +427,38 @@ pub struct TumSource {
     next: usize,
     last_rgb: Option<(usize, Arc<RawVideoFrame>)>,
     dropped: Vec<String>,
+    accelerations: std::vec::IntoIter<Acceleration>,
+    /// Motor readings due before the capture being delivered.
+    side: Vec<crate::source::SideEvent>,
+    notes: Vec<String>,
 }
 
 impl TumSource {
+    /// Opens a sequence folder with `calibration`, else the published intrinsics of
+    /// `camera`, else of the camera the folder's name names.
     pub fn open(
         dir: &Path,
         calibration: Option<KinectCalibration>,
+        camera: Option<TumCamera>,
     ) -> Result<TumSource, SourceError> {
-        let depth = parse_list(&dir.join("depth.txt"))?;
-        let rgb = parse_list(&dir.join("rgb.txt"))?;
+        let mut depth = parse_list(&dir.join("depth.txt"))?;
+        let mut rgb = parse_list(&dir.join("rgb.txt"))?;
+        let (mut notes, mut dropped) = order_list("depth.txt", &mut depth);
+        let (rgb_notes, rgb_dropped) = order_list("rgb.txt", &mut rgb);
+        notes.extend(rgb_notes);
+        dropped.extend(rgb_dropped);
+        let accel_path = dir.join("accelerometer.txt");
+        let accelerations = if accel_path.is_file() {
+            parse_accelerometer(&accel_path)?
+        } else {
+            Vec::new()
+        };
+        if !accelerations.is_empty() {
+            notes.push(format!(
+                "tum: {} accelerometer readings of accelerometer.txt go on the motor channel",
+                accelerations.len()
+            ));
+        }
         if depth.is_empty() {
             return Err(SourceError::Dataset(format!(
                 "{}: depth.txt lists no frames",
@@ -280,7 +472,6 @@ impl TumSource {
             Vec::new()
         };
         let pairs = associate(&depth, &rgb);
-        let mut dropped = Vec::new();
         let paired: std::collections::BTreeSet<usize> = pairs.iter().flatten().copied().collect();
         if paired.len() < rgb.len() {
             dropped.push(format!(
@@ -295,7 +486,7 @@ impl TumSource {
             dir: dir.to_path_buf(),
             source: SourceId::new(&name),
             name,
-            calibration: calibration.unwrap_or_else(|| published_calibration(dir)),
+            calibration: calibration.unwrap_or_else(|| published_calibration(dir, camera)),
             depth,
             rgb,
             pairs,
@@ -303,6 +494,9 @@ impl TumSource {
             next: 0,
             last_rgb: None,
             dropped,
+            accelerations: accelerations.into_iter(),
+            side: Vec::new(),
+            notes,
         })
     }
 
@@ -338,7 +532,7 @@ impl TumSource {
             }
         }
         let entry = &self.rgb[index];
-        match read_rgb_png(&self.dir.join(&entry.file)) {
+        match read_rgb_image(&self.dir.join(&entry.file)) {
             Ok((resolution, payload)) => {
                 let frame = Arc::new(RawVideoFrame {
                     mode: VideoMode {
@@ -374,6 +568,7 @@ impl FrameSource for TumSource {
             let index = self.next;
             self.next += 1;
             let entry = self.depth[index].clone();
+            self.readings_until(Some(entry.time));
             let (resolution, payload) = match read_depth_png(&self.dir.join(&entry.file)) {
                 Ok(d) => d,
                 Err(e) => {
@@ -398,10 +593,48 @@ impl FrameSource for TumSource {
             };
             return Ok(Some(Capture::new(Arc::new(depth), video)));
         }
+        self.readings_until(None);
         Ok(None)
     }
 
     fn dropped(&self) -> &[String] {
         &self.dropped
+    }
+
+    fn side_events(&mut self) -> Vec<crate::source::SideEvent> {
+        std::mem::take(&mut self.side)
+    }
+
+    fn statistics(&self) -> Vec<String> {
+        let mut lines = self.notes.clone();
+        lines.push(format!("calibration: {}", self.calibration.origin));
+        lines
+    }
+}
+
+impl TumSource {
+    /// Queues the accelerometer readings up to `time` (all that are left with `None`) as
+    /// motor readings in libfreenect's raw counts.
+    fn readings_until(&mut self, time: Option<f64>) {
+        while let Some(a) = self.accelerations.as_slice().first() {
+            if time.is_some_and(|t| a.time > t) {
+                break;
+            }
+            let a = self.accelerations.next().expect("peeked");
+            let counts = a
+                .metres_per_s2
+                .map(|v| (v / STANDARD_GRAVITY * COUNTS_PER_G).round().clamp(-32768.0, 32767.0) as i16);
+            self.side
+                .push(crate::source::SideEvent::Motor(crate::source::MotorReading {
+                    host_wall: SystemTime::UNIX_EPOCH
+                        + Duration::from_micros((a.time * 1e6).round() as u64),
+                    device_timestamp: 0,
+                    state: crate::fakenect::TiltState {
+                        accelerometer: counts,
+                        tilt_angle: 0,
+                        tilt_status: 0,
+                    },
+                }));
+        }
     }
 }
