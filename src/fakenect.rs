@@ -245,8 +245,7 @@ pub fn read_depth_file(path: &Path) -> Result<DepthFile, FakenectError> {
     }
     Err(FakenectError::Content {
         path: path.to_path_buf(),
-        problem: "samples above 2047 in either byte order: not raw 11-bit Kinect disparity"
-            .into(),
+        problem: "samples above 2047 in either byte order: not raw 11-bit Kinect disparity".into(),
     })
 }
 
@@ -313,10 +312,13 @@ pub fn read_device_json(
             Some(_) => integer(reg, field)?,
             None => 0,
         };
-        let value = i32::try_from(value).map_err(|_| bad(format!("`{field}` = {value} is out of range")))?;
+        let value = i32::try_from(value)
+            .map_err(|_| bad(format!("`{field}` = {value} is out of range")))?;
         registration.extend_from_slice(&value.to_le_bytes());
     }
-    let pad = reg.get("pad_info").ok_or_else(|| bad("no `pad_info`".into()))?;
+    let pad = reg
+        .get("pad_info")
+        .ok_or_else(|| bad("no `pad_info`".into()))?;
     let zero = reg
         .get("zero_plane_info")
         .ok_or_else(|| bad("no `zero_plane_info`".into()))?;

@@ -704,7 +704,11 @@ fn run(args: RunArgs) -> CliResult {
     let mut unprocessed = Vec::new();
     let mut host_clock_skews = false;
     loop {
-        if stop.is_raised() || args.frames.is_some_and(|n| captures + unprocessed.len() as u64 >= n) {
+        if stop.is_raised()
+            || args
+                .frames
+                .is_some_and(|n| captures + unprocessed.len() as u64 >= n)
+        {
             break;
         }
         let next = source.next_capture()?;
@@ -886,11 +890,13 @@ fn run(args: RunArgs) -> CliResult {
     if captures == 0 && unprocessed.is_empty() && !stop.is_raised() {
         return Err(format!("{}: no depth frames", source.name()).into());
     }
-    Ok(if dropped.is_empty() && recorder_dropped == 0 && unprocessed.is_empty() {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(3)
-    })
+    Ok(
+        if dropped.is_empty() && recorder_dropped == 0 && unprocessed.is_empty() {
+            ExitCode::SUCCESS
+        } else {
+            ExitCode::from(3)
+        },
+    )
 }
 
 fn print_recording_report(report: &kinectd::record::writer::RecordingReport) {
@@ -1233,12 +1239,22 @@ fn info(json: bool) -> CliResult {
     } else {
         outln!(
             "{:<5} {:<18} {:<20} {:>3}:{:<3} firmware",
-            "index", "model", "serial", "bus", "adr"
+            "index",
+            "model",
+            "serial",
+            "bus",
+            "adr"
         );
         for k in &listed {
-            let firmware = k["firmware"].as_str().map(str::to_string).unwrap_or_else(|| {
-                format!("unreadable ({})", k["firmware_error"].as_str().unwrap_or("?"))
-            });
+            let firmware = k["firmware"]
+                .as_str()
+                .map(str::to_string)
+                .unwrap_or_else(|| {
+                    format!(
+                        "unreadable ({})",
+                        k["firmware_error"].as_str().unwrap_or("?")
+                    )
+                });
             outln!(
                 "{:<5} {:<18} {:<20} {:>3}:{:<3} {firmware}",
                 k["index"],

@@ -88,12 +88,13 @@ pub fn load(paths: &[PathBuf]) -> Result<LoadedCalibration, CalibError> {
     let mut origins = Vec::new();
     let mut has_depth_model = false;
     for path in paths {
-        let text = crate::input_file::read_text(path, CALIBRATION_FILE_LIMIT).map_err(|source| {
-            CalibError::Io {
-                path: path.clone(),
-                source,
-            }
-        })?;
+        let text =
+            crate::input_file::read_text(path, CALIBRATION_FILE_LIMIT).map_err(|source| {
+                CalibError::Io {
+                    path: path.clone(),
+                    source,
+                }
+            })?;
         match detect_format(&text) {
             FileFormat::KinectdToml => {
                 loaded.calibration = parse_toml(path, &text)?;

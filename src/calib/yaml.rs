@@ -293,9 +293,7 @@ impl Flow {
 
     fn nested_value(&mut self) -> Result<Node, YamlError> {
         if self.depth > MAX_NESTING {
-            return Err(self.error(&format!(
-                "nested more than {MAX_NESTING} levels deep"
-            )));
+            return Err(self.error(&format!("nested more than {MAX_NESTING} levels deep")));
         }
         self.skip_spaces();
         let line = self.line;

@@ -378,7 +378,11 @@ impl WriterThread {
         Ok(())
     }
 
-    fn capture(&mut self, capture: &Capture, dropped_before: FramesDropped) -> Result<(), RecordError> {
+    fn capture(
+        &mut self,
+        capture: &Capture,
+        dropped_before: FramesDropped,
+    ) -> Result<(), RecordError> {
         let nanos = codec::unix_nanos(capture.depth.info.host_wall);
         // Video losses go with the next video frame written.
         self.video_dropped += dropped_before.video;

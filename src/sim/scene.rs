@@ -226,10 +226,11 @@ impl Scene {
     /// Reads and checks a scene file; relative calibration paths are made relative to it.
     pub fn load(path: &Path) -> Result<Scene, SceneError> {
         // Scenes are a few kilobytes.
-        let text = crate::input_file::read_text(path, 4 << 20).map_err(|source| SceneError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let text =
+            crate::input_file::read_text(path, 4 << 20).map_err(|source| SceneError::Io {
+                path: path.to_path_buf(),
+                source,
+            })?;
         let mut scene = Scene::parse(path, &text)?;
         if let Some(c) = &scene.sensor.calibration {
             if c.is_relative() {
@@ -273,7 +274,10 @@ impl Scene {
             .chain(&self.camera.rpy_deg)
             .all(|v| v.is_finite())
         {
-            return Err(invalid("camera".into(), "position and rpy_deg must be finite"));
+            return Err(invalid(
+                "camera".into(),
+                "position and rpy_deg must be finite",
+            ));
         }
         for (i, o) in self.objects.iter().enumerate() {
             let key = |k: &str| format!("object[{i}] ({}).{k}", o.name);

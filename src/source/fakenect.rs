@@ -109,23 +109,22 @@ impl FrameSource for FakenectSource {
         while let Some(entry) = self.entries.next() {
             let path = self.dir.join(&entry.file_name);
             match entry.kind {
-                EntryKind::Accelerometer => match crate::input_file::read_bounded(
-                    &path,
-                    TiltState::DUMP_BYTES as u64,
-                )
-                .map_err(|e| e.to_string())
-                    .and_then(|b| {
-                        TiltState::from_bytes(&b).ok_or_else(|| {
-                            format!("{} bytes, not {}", b.len(), TiltState::DUMP_BYTES)
-                        })
-                    }) {
-                    Ok(state) => self.video.push_side_event(SideEvent::Motor(MotorReading {
-                        host_wall: wall_clock(entry.wall_time),
-                        device_timestamp: entry.timestamp,
-                        state,
-                    })),
-                    Err(e) => self.dropped.push(format!("{}: {e}", path.display())),
-                },
+                EntryKind::Accelerometer => {
+                    match crate::input_file::read_bounded(&path, TiltState::DUMP_BYTES as u64)
+                        .map_err(|e| e.to_string())
+                        .and_then(|b| {
+                            TiltState::from_bytes(&b).ok_or_else(|| {
+                                format!("{} bytes, not {}", b.len(), TiltState::DUMP_BYTES)
+                            })
+                        }) {
+                        Ok(state) => self.video.push_side_event(SideEvent::Motor(MotorReading {
+                            host_wall: wall_clock(entry.wall_time),
+                            device_timestamp: entry.timestamp,
+                            state,
+                        })),
+                        Err(e) => self.dropped.push(format!("{}: {e}", path.display())),
+                    }
+                }
                 EntryKind::Rgb => match fakenect::read_rgb(&path) {
                     Ok((w, h, rgb)) => {
                         let info = self.info(&entry, self.video_count);

@@ -45,7 +45,8 @@ pub fn unknown_source(path: &Path) -> SourceError {
 
 /// What a SOURCE that is none of the kinds is, and what to do about it.
 fn unknown_source_hint(path: &Path) -> String {
-    const KINDS: &str = "SOURCE is a kinectd recording (.mcap), a fakenect folder (with INDEX.txt), \
+    const KINDS: &str =
+        "SOURCE is a kinectd recording (.mcap), a fakenect folder (with INDEX.txt), \
                          a scene (.toml), emulated[:SCENE.toml] or live[:SERIAL|INDEX]; \
                          datasets (TUM, NYU) become recordings with `kinectd import`";
     if !path.exists() {

@@ -313,8 +313,8 @@ fn check_image_size(width: u32, height: u32) -> Result<(), String> {
 
 fn decode_png(path: &Path) -> Result<(png::OutputInfo, Vec<u8>), SourceError> {
     let bad = |e: String| SourceError::Dataset(format!("{}: {e}", path.display()));
-    let (file, _) = crate::input_file::open_regular(path, IMAGE_FILE_LIMIT)
-        .map_err(|e| bad(e.to_string()))?;
+    let (file, _) =
+        crate::input_file::open_regular(path, IMAGE_FILE_LIMIT).map_err(|e| bad(e.to_string()))?;
     let mut decoder = png::Decoder::new(std::io::BufReader::new(file));
     decoder.set_transformations(png::Transformations::IDENTITY);
     // A PNG header can claim any size; Kinect frames are small.
@@ -362,15 +362,13 @@ pub fn read_rgb_image(path: &Path) -> Result<(Resolution, Vec<u8>), SourceError>
     let (file, _) =
         crate::input_file::open_regular(path, IMAGE_FILE_LIMIT).map_err(|e| bad(e.to_string()))?;
     let mut magic = [0u8; 3];
-    let is_jpeg = std::io::Read::read_exact(&mut &file, &mut magic).is_ok()
-        && magic == [0xFF, 0xD8, 0xFF];
+    let is_jpeg =
+        std::io::Read::read_exact(&mut &file, &mut magic).is_ok() && magic == [0xFF, 0xD8, 0xFF];
     if !is_jpeg {
         return read_rgb_png(path);
     }
     let mut reader = image::ImageReader::with_format(
-        std::io::BufReader::new(
-            std::fs::File::open(path).map_err(|e| bad(e.to_string()))?,
-        ),
+        std::io::BufReader::new(std::fs::File::open(path).map_err(|e| bad(e.to_string()))?),
         image::ImageFormat::Jpeg,
     );
     let (max_w, max_h) = crate::fakenect::MAX_IMAGE;
@@ -621,11 +619,13 @@ impl TumSource {
                 break;
             }
             let a = self.accelerations.next().expect("peeked");
-            let counts = a
-                .metres_per_s2
-                .map(|v| (v / STANDARD_GRAVITY * COUNTS_PER_G).round().clamp(-32768.0, 32767.0) as i16);
-            self.side
-                .push(crate::source::SideEvent::Motor(crate::source::MotorReading {
+            let counts = a.metres_per_s2.map(|v| {
+                (v / STANDARD_GRAVITY * COUNTS_PER_G)
+                    .round()
+                    .clamp(-32768.0, 32767.0) as i16
+            });
+            self.side.push(crate::source::SideEvent::Motor(
+                crate::source::MotorReading {
                     host_wall: SystemTime::UNIX_EPOCH
                         + Duration::from_micros((a.time * 1e6).round() as u64),
                     device_timestamp: 0,
@@ -634,7 +634,8 @@ impl TumSource {
                         tilt_angle: 0,
                         tilt_status: 0,
                     },
-                }));
+                },
+            ));
         }
     }
 }
