@@ -1122,15 +1122,7 @@ fn export(cmd: ExportCommand) -> CliResult {
                 report.motor_readings,
                 output.display()
             );
-            outln!("not exported: {}", report.skipped.len());
-            for reason in &report.skipped {
-                outln!("  {reason}");
-            }
-            Ok(if report.skipped.is_empty() {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::from(3)
-            })
+            Ok(report_not_exported(&report.skipped))
         }
         ExportCommand::Ply {
             input,
@@ -1163,16 +1155,21 @@ fn export(cmd: ExportCommand) -> CliResult {
                 report.captures,
                 output.display()
             );
-            outln!("not exported: {}", report.skipped.len());
-            for reason in &report.skipped {
-                outln!("  {reason}");
-            }
-            Ok(if report.skipped.is_empty() {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::from(3)
-            })
+            Ok(report_not_exported(&report.skipped))
         }
+    }
+}
+
+/// Lists what an export skipped; exit status 3 when it skipped anything.
+fn report_not_exported(skipped: &[String]) -> ExitCode {
+    outln!("not exported: {}", skipped.len());
+    for reason in skipped {
+        outln!("  {reason}");
+    }
+    if skipped.is_empty() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(3)
     }
 }
 

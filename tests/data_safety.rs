@@ -435,26 +435,29 @@ fn number_after(text: &str, key: &str) -> u64 {
         .unwrap_or_else(|_| panic!("no number after `{key}` in {text}"))
 }
 
-#[test]
-fn a_full_disk_stops_the_run_at_once_and_says_what_was_kept() {
+/// Records `frames` captures of the plane scene onto a 2 MB disk, with `extra` arguments.
+fn record_onto_a_small_disk(frames: &str, extra: &[&str]) -> Option<std::process::Output> {
     let dir = tempfile::tempdir().unwrap();
     let disk = dir.path().join("disk");
     std::fs::create_dir(&disk).unwrap();
     let rec = disk.join("full.mcap");
-    // The shell reports the recording's contents while the tmpfs is still mounted.
-    let Some(out) = on_small_disk(
-        &disk,
-        "2m",
-        &[
-            "run",
-            "--source",
-            "config/scenes/plane-1m.toml",
-            "--frames",
-            "400",
-            "--record",
-            s(&rec),
-        ],
-    ) else {
+    // kinectd reports the recording's contents while the tmpfs is still mounted.
+    let mut args = vec![
+        "run",
+        "--source",
+        "config/scenes/plane-1m.toml",
+        "--frames",
+        frames,
+        "--record",
+        s(&rec),
+    ];
+    args.extend_from_slice(extra);
+    on_small_disk(&disk, "2m", &args)
+}
+
+#[test]
+fn a_full_disk_stops_the_run_at_once_and_says_what_was_kept() {
+    let Some(out) = record_onto_a_small_disk("400", &[]) else {
         return;
     };
     let t = text(&out);
@@ -473,25 +476,7 @@ fn a_full_disk_stops_the_run_at_once_and_says_what_was_kept() {
 
 #[test]
 fn a_full_disk_with_continue_keeps_processing_without_recording() {
-    let dir = tempfile::tempdir().unwrap();
-    let disk = dir.path().join("disk");
-    std::fs::create_dir(&disk).unwrap();
-    let rec = disk.join("full.mcap");
-    let Some(out) = on_small_disk(
-        &disk,
-        "2m",
-        &[
-            "run",
-            "--source",
-            "config/scenes/plane-1m.toml",
-            "--frames",
-            "120",
-            "--record",
-            s(&rec),
-            "--on-record-error",
-            "continue",
-        ],
-    ) else {
+    let Some(out) = record_onto_a_small_disk("120", &["--on-record-error", "continue"]) else {
         return;
     };
     let t = text(&out);
@@ -588,4 +573,28 @@ fn png_export_of_a_damaged_recording_says_so_in_its_exit_status() {
     let out = kinectd(&["export", "png", s(&path), "-o", s(&dir.path().join("png"))]);
     assert_eq!(out.status.code(), Some(3), "{}", text(&out));
     assert!(text(&out).contains("damaged chunk"), "{}", text(&out));
+}
+
+#[test]
+fn a_loop_over_a_damaged_recording_lists_the_damage_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut bad = std::fs::read(repo("recordings/desk-sim.mcap")).unwrap();
+    let (at, len) = chunks(&bad)[1];
+    bad[at + 9 + len / 2] ^= 0x5a;
+    let path = dir.path().join("bad.mcap");
+    std::fs::write(&path, &bad).unwrap();
+    let out = kinectd(&[
+        "run",
+        "--source",
+        s(&path),
+        "--rate",
+        "max",
+        "--loop",
+        "--frames",
+        "30",
+    ]);
+    let t = text(&out);
+    assert_eq!(out.status.code(), Some(3), "{t}");
+    assert_eq!(t.matches("damaged chunk at byte").count(), 1, "{t}");
+    assert!(t.contains("not listed again"), "{t}");
 }

@@ -863,3 +863,37 @@ fn the_device_source_refills_its_frame_buffers_instead_of_allocating() {
     assert_eq!(payloads.len(), 12);
     assert!(payloads.windows(2).all(|w| w[0] != w[1]));
 }
+
+#[test]
+fn a_recording_books_each_lost_frame_under_the_stream_that_lost_it() {
+    use kinectd::output::{OutputKind, PendingOutput};
+    use kinectd::record::writer::{Recorder, RecorderOptions, RecordingHeader};
+    let options = EmulatorOptions {
+        faults: vec![FaultAt {
+            stream: StreamKind::Video,
+            frame: 2,
+            packet: 30,
+            fault: Fault::Drop,
+        }],
+        ..Default::default()
+    };
+    let mut source = DeviceSource::open_emulated(None, None, 6, options).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("lost.mcap");
+    let header = RecordingHeader::new(source.name(), source.calibration(), None);
+    let pending = PendingOutput::plan(&path, OutputKind::File, &[], false, None).unwrap();
+    let mut rec = Recorder::create(pending, &header, &RecorderOptions::default(), false).unwrap();
+    let mut seen = Default::default();
+    while let Some(capture) = source.next_capture().unwrap() {
+        for event in source.side_events() {
+            rec.record_side_event(&event);
+        }
+        let now = source.frames_dropped();
+        rec.record(&capture, now.since(seen));
+        seen = now;
+    }
+    rec.finish().unwrap();
+    let info = kinectd::record::inspect::inspect(&path).unwrap();
+    assert_eq!(info.video.dropped_by_transport, 1, "{:?}", info.video);
+    assert_eq!(info.depth.dropped_by_transport, 0, "{:?}", info.depth);
+}

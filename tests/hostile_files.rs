@@ -27,12 +27,32 @@ struct Measured {
     took: Duration,
 }
 
-/// Runs `kinectd ARGS`, killed after 30 s, and measures its own peak resident memory.
+/// The address space a measured run may use: a claimed length that is merely reserved (and
+/// so never shows in resident memory) still fails under it.
+const ADDRESS_SPACE_LIMIT: u64 = 3 << 30;
+
+/// Runs `kinectd ARGS`, killed after 30 s, within [`ADDRESS_SPACE_LIMIT`], and measures its
+/// own peak resident memory.
 fn measured(args: &[&str]) -> Measured {
     use std::io::Read;
-    use std::os::unix::process::ExitStatusExt;
+    use std::os::unix::process::{CommandExt, ExitStatusExt};
     let started = Instant::now();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
+    let mut command = Command::new(env!("CARGO_BIN_EXE_kinectd"));
+    // SAFETY: the closure runs in the forked child before exec and calls only setrlimit,
+    // which is async-signal-safe; it allocates nothing.
+    unsafe {
+        command.pre_exec(|| {
+            let limit = libc::rlimit {
+                rlim_cur: ADDRESS_SPACE_LIMIT,
+                rlim_max: ADDRESS_SPACE_LIMIT,
+            };
+            if libc::setrlimit(libc::RLIMIT_AS, &limit) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let mut child = command
         .args(args)
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .stdin(Stdio::null())
@@ -269,6 +289,24 @@ fn a_tiny_mcap_claiming_a_huge_record_costs_no_memory() {
         assert_clear_failure(&m, &format!("{args:?}"));
         assert!(m.peak_kb < 40_000, "{args:?}: {} kB", m.peak_kb);
     }
+}
+
+#[test]
+fn a_field_length_claiming_more_than_its_record_costs_no_memory() {
+    // A schema record of 25 bytes whose name claims 4 GB (found by the mcap_reader fuzzer:
+    // the MCAP parser reserves a string's claimed length before reading it).
+    let mut body = 1u16.to_le_bytes().to_vec();
+    body.extend_from_slice(&u32::MAX.to_le_bytes());
+    body.extend_from_slice(b"name-and-more-bytes");
+    let mut record = vec![0x03];
+    record.extend_from_slice(&(body.len() as u64).to_le_bytes());
+    record.extend_from_slice(&body);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("claim.mcap");
+    std::fs::write(&path, mcap_with(&record)).unwrap();
+    let m = measured(&["info", s(&path)]);
+    assert_clear_failure(&m, "string claim");
+    assert!(m.peak_kb < 100_000, "{} kB", m.peak_kb);
 }
 
 #[test]

@@ -78,6 +78,35 @@ pub fn detect_format(text: &str) -> FileFormat {
     }
 }
 
+/// Applies one calibration file's text (any of the formats) to `loaded` and checks the
+/// result; returns whether the text carried a depth model. `path` names it in errors.
+pub fn apply_text(
+    path: &Path,
+    text: &str,
+    loaded: &mut LoadedCalibration,
+) -> Result<bool, CalibError> {
+    let has_depth_model = match detect_format(text) {
+        FileFormat::KinectdToml => {
+            loaded.calibration = parse_toml(path, text)?;
+            true
+        }
+        FileFormat::OpenCvYaml => apply_opencv(path, text, loaded)?,
+        FileFormat::RosCameraInfo => {
+            apply_ros(path, text, loaded)?;
+            false
+        }
+    };
+    loaded
+        .calibration
+        .validate()
+        .map_err(|p| CalibError::Invalid {
+            path: path.to_path_buf(),
+            key: p.key,
+            problem: p.problem,
+        })?;
+    Ok(has_depth_model)
+}
+
 /// Reads one or more files into one calibration. Starts from the Kinect v1 default; each
 /// file replaces what it carries (a ROS camera_info file carries one camera).
 pub fn load(paths: &[PathBuf]) -> Result<LoadedCalibration, CalibError> {
@@ -95,25 +124,8 @@ pub fn load(paths: &[PathBuf]) -> Result<LoadedCalibration, CalibError> {
                     source,
                 }
             })?;
-        match detect_format(&text) {
-            FileFormat::KinectdToml => {
-                loaded.calibration = parse_toml(path, &text)?;
-                has_depth_model = true;
-            }
-            FileFormat::OpenCvYaml => {
-                has_depth_model |= apply_opencv(path, &text, &mut loaded)?;
-            }
-            FileFormat::RosCameraInfo => apply_ros(path, &text, &mut loaded)?,
-        }
+        has_depth_model |= apply_text(path, &text, &mut loaded)?;
         origins.push(path.display().to_string());
-        loaded
-            .calibration
-            .validate()
-            .map_err(|p| CalibError::Invalid {
-                path: path.clone(),
-                key: p.key,
-                problem: p.problem,
-            })?;
     }
     if !has_depth_model {
         loaded

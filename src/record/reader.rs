@@ -334,7 +334,10 @@ impl RecordingReader {
                 }
                 continue;
             }
-            let record = match mcap::parse_record(opcode, data) {
+            if !WANTED.contains(&opcode) {
+                continue;
+            }
+            let record = match parse_checked(opcode, data) {
                 Ok(r) => r,
                 Err(source) => {
                     self.resume_after_damage(source)?;
@@ -357,7 +360,10 @@ impl RecordingReader {
                 // its record holds then ends in an error).
                 LinearReadEvent::ReadRequest(_) => chunk.notify_read(0),
                 LinearReadEvent::Record { opcode, data } => {
-                    let record = mcap::parse_record(opcode, data)?;
+                    if !WANTED.contains(&opcode) {
+                        continue;
+                    }
+                    let record = parse_checked(opcode, data)?;
                     match self.declared.convert(&self.path, record, at) {
                         Ok(Some(item)) => self.pending.push_back(item),
                         Ok(None) => {}
@@ -468,7 +474,12 @@ fn read_summary(file: &mut dyn RecordingBytes) -> std::io::Result<Option<Summary
         else {
             break;
         };
-        match mcap::parse_record(opcode, body) {
+        let parsed = if [op::CHUNK_INDEX, op::SCHEMA, op::CHANNEL].contains(&opcode) {
+            parse_checked(opcode, body)
+        } else {
+            Err(mcap::McapError::UnexpectedEoc)
+        };
+        match parsed {
             Ok(Record::ChunkIndex(ci)) => summary.chunk_starts.push(ci.chunk_start_offset),
             Ok(Record::Schema { header, data }) => summary.schemas.push(SchemaInfo {
                 id: header.id,
@@ -552,6 +563,92 @@ impl Declared {
             },
             _ => return Ok(None),
         }))
+    }
+}
+
+/// The records the reader turns into items; the others (indexes, statistics, the footer) are
+/// not even parsed.
+const WANTED: [u8; 5] = [
+    op::SCHEMA,
+    op::CHANNEL,
+    op::MESSAGE,
+    op::METADATA,
+    op::ATTACHMENT,
+];
+
+/// `mcap::parse_record`, after checking that every length-prefixed field of the record lies
+/// inside it: the parser reserves what a string's length claims before reading it, so a
+/// 100-byte record claiming a 2 GB name would otherwise allocate 2 GB.
+fn parse_checked(opcode: u8, data: &[u8]) -> Result<Record<'_>, mcap::McapError> {
+    if !fields_fit(opcode, data) {
+        return Err(mcap::McapError::UnexpectedEoc);
+    }
+    mcap::parse_record(opcode, data)
+}
+
+/// Walks a record's layout (MCAP specification) checking each length against what is left.
+fn fields_fit(opcode: u8, data: &[u8]) -> bool {
+    let mut r = Fields { rest: data };
+    match opcode {
+        op::SCHEMA => r.skip(2) && r.string() && r.prefixed(4),
+        op::CHANNEL => r.skip(4) && r.string() && r.string() && r.string_map(),
+        op::MESSAGE => r.skip(2 + 4 + 8 + 8),
+        op::METADATA => r.string() && r.string_map(),
+        op::ATTACHMENT => r.skip(16) && r.string() && r.string() && r.prefixed(8) && r.skip(4),
+        op::CHUNK_INDEX => r.skip(32) && r.prefixed(4) && r.skip(8) && r.string() && r.skip(16),
+        _ => false,
+    }
+}
+
+/// The unread part of a record being checked.
+struct Fields<'a> {
+    rest: &'a [u8],
+}
+
+impl Fields<'_> {
+    fn skip(&mut self, n: u64) -> bool {
+        match usize::try_from(n).ok().filter(|&n| n <= self.rest.len()) {
+            Some(n) => {
+                self.rest = &self.rest[n..];
+                true
+            }
+            None => false,
+        }
+    }
+
+    fn length(&mut self, width: usize) -> Option<u64> {
+        let bytes = self.rest.get(..width)?;
+        let mut le = [0u8; 8];
+        le[..width].copy_from_slice(bytes);
+        self.rest = &self.rest[width..];
+        Some(u64::from_le_bytes(le))
+    }
+
+    /// A length of `width` bytes, then that many bytes.
+    fn prefixed(&mut self, width: usize) -> bool {
+        self.length(width).is_some_and(|n| self.skip(n))
+    }
+
+    fn string(&mut self) -> bool {
+        self.prefixed(4)
+    }
+
+    /// A byte length, then string keys and values filling exactly that many bytes.
+    fn string_map(&mut self) -> bool {
+        let Some(n) = self.length(4) else {
+            return false;
+        };
+        let Some(body) = usize::try_from(n).ok().and_then(|n| self.rest.get(..n)) else {
+            return false;
+        };
+        self.rest = &self.rest[body.len()..];
+        let mut map = Fields { rest: body };
+        while !map.rest.is_empty() {
+            if !(map.string() && map.string()) {
+                return false;
+            }
+        }
+        true
     }
 }
 

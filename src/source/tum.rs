@@ -89,22 +89,36 @@ pub fn parse_list(path: &Path) -> Result<Vec<ListEntry>, SourceError> {
     Ok(out)
 }
 
-/// Parses `groundtruth.txt`.
-pub fn parse_ground_truth(path: &Path) -> Result<Vec<GroundTruthPose>, SourceError> {
+/// The data lines of a text file of numbers, each with `count` finite numbers (`what` names
+/// the layout in errors), with their 1-based line numbers.
+fn number_rows(
+    path: &Path,
+    count: usize,
+    what: &str,
+) -> Result<Vec<(usize, Vec<f64>)>, SourceError> {
     let text = read_text(path)?;
-    let mut out = Vec::new();
+    let mut rows = Vec::new();
     for (i, line) in data_lines(&text) {
         let v: Vec<f64> = line
             .split_whitespace()
             .map(|w| w.parse::<f64>())
             .collect::<Result<_, _>>()
-            .map_err(|_| content(path, i + 1, "expected 8 numbers"))?;
-        if v.len() != 8 || v.iter().any(|x| !x.is_finite()) {
-            return Err(content(path, i + 1, "expected `t tx ty tz qx qy qz qw`"));
+            .map_err(|_| content(path, i + 1, format!("expected `{what}`")))?;
+        if v.len() != count || v.iter().any(|x| !x.is_finite()) {
+            return Err(content(path, i + 1, format!("expected `{what}`")));
         }
+        rows.push((i + 1, v));
+    }
+    Ok(rows)
+}
+
+/// Parses `groundtruth.txt`.
+pub fn parse_ground_truth(path: &Path) -> Result<Vec<GroundTruthPose>, SourceError> {
+    let mut out = Vec::new();
+    for (line, v) in number_rows(path, 8, "t tx ty tz qx qy qz qw")? {
         let q = Quaternion::new(v[7], v[4], v[5], v[6]);
         if q.norm() < 1e-6 {
-            return Err(content(path, i + 1, "the quaternion is zero"));
+            return Err(content(path, line, "the quaternion is zero"));
         }
         out.push(GroundTruthPose {
             time: v[0],
@@ -157,19 +171,14 @@ pub struct Acceleration {
 
 /// Parses `accelerometer.txt`.
 pub fn parse_accelerometer(path: &Path) -> Result<Vec<Acceleration>, SourceError> {
-    let text = read_text(path)?;
     let mut out = Vec::new();
-    for (i, line) in data_lines(&text) {
-        let v: Vec<f64> = line
-            .split_whitespace()
-            .map(|w| w.parse::<f64>())
-            .collect::<Result<_, _>>()
-            .map_err(|_| content(path, i + 1, "expected `timestamp ax ay az`"))?;
-        if v.len() != 4
-            || v.iter().any(|x| !x.is_finite())
-            || !(0.0..crate::fakenect::MAX_WALL_TIME_S).contains(&v[0])
-        {
-            return Err(content(path, i + 1, "expected `timestamp ax ay az`"));
+    for (line, v) in number_rows(path, 4, "timestamp ax ay az")? {
+        if !(0.0..crate::fakenect::MAX_WALL_TIME_S).contains(&v[0]) {
+            return Err(content(
+                path,
+                line,
+                format!("`{}` is not a timestamp", v[0]),
+            ));
         }
         out.push(Acceleration {
             time: v[0],
