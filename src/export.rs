@@ -360,14 +360,15 @@ pub enum PlyLayout {
 /// depth camera frame, red green blue alpha uchar (alpha 0: the RGB camera did not see the
 /// point, so its colour means nothing), and for an organized cloud the pixel's column and
 /// row. The header's comments name the capture, the depth camera's intrinsics and the image
-/// size. Returns the number of points written.
+/// size. Returns the number of points written and what the replay skipped on its way to the
+/// capture (the file is read only that far).
 pub fn export_ply(
     input: &Path,
     frame: u64,
     out: &Path,
     layout: PlyLayout,
     force: bool,
-) -> Result<usize, ExportError> {
+) -> Result<(usize, Vec<String>), ExportError> {
     let pending = PendingOutput::plan(out, OutputKind::File, &[Input::new(input)], force, None)?;
     let mut written = None;
     let seen = for_each_processed(input, ReplayOptions::default(), |i, capture, calib| {
@@ -441,7 +442,7 @@ pub fn export_ply(
     match written {
         Some(n) => {
             pending.commit()?;
-            Ok(n)
+            Ok((n, seen.skipped))
         }
         None => Err(ExportError::Content {
             path: input.to_path_buf(),

@@ -42,7 +42,9 @@ enum Command {
     /// Every capture goes through unpack → metres → demosaic → depth-to-RGB registration →
     /// coloured point cloud. At the end kinectd prints how many captures it processed, how
     /// much of each frame held valid depth, the per-frame processing time, and every frame
-    /// the source had to skip (with the reason). Exit status 0 when all went through.
+    /// the source had to skip (with the reason). Exit status 0 when all went through, 3 when
+    /// the source dropped frames, some were not processed or not recorded (each is listed),
+    /// 1 on an error (a recording that could not be written among them).
     Run(RunArgs),
     /// Render a synthetic scene as a Kinect v1 would deliver it, with ground truth.
     ///
@@ -138,7 +140,7 @@ struct RunArgs {
     calib: Vec<PathBuf>,
     /// Stop after N captures. Scene and emulated sources capture 30 unless told; recordings
     /// and folders play to their end.
-    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, value_name = "N", value_parser = parse_count)]
     frames: Option<u64>,
     /// Demosaicing method for Bayer video.
     #[arg(long, value_enum, default_value_t = Demosaic::Mhc)]
@@ -249,6 +251,13 @@ fn parse_pose(text: &str) -> Result<nalgebra::Isometry3<f64>, String> {
         _ => Err(format!(
             "`{text}` is not X,Y,Z,ROLL,PITCH,YAW (six finite numbers)"
         )),
+    }
+}
+
+fn parse_count(text: &str) -> Result<u64, String> {
+    match text.parse::<u64>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err(format!("`{text}` is not a count of frames (1 or more)")),
     }
 }
 
@@ -413,7 +422,7 @@ struct SimArgs {
     /// The scene description (TOML).
     scene: PathBuf,
     /// Number of frames to render.
-    #[arg(long, value_name = "N", default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, value_name = "N", default_value_t = 30, value_parser = parse_count)]
     frames: u64,
     /// Output folder (or .mcap file with --format mcap); it takes this name when every frame
     /// is written.
@@ -885,6 +894,11 @@ fn run(args: RunArgs) -> CliResult {
         }
     }
     if let Some(e) = record_error {
+        if let kinectd::record::writer::RecordError::Failed { .. } = e {
+            // The write error itself was reported when it happened.
+            outln!("recorded: {e}");
+            return Ok(ExitCode::FAILURE);
+        }
         return Err(e.into());
     }
     if captures == 0 && unprocessed.is_empty() && !stop.is_raised() {
@@ -1136,12 +1150,13 @@ fn export(cmd: ExportCommand) -> CliResult {
             } else {
                 kinectd::export::PlyLayout::ValidPoints
             };
-            let points = kinectd::export::export_ply(&input, frame, &output, layout, force)?;
+            let (points, skipped) =
+                kinectd::export::export_ply(&input, frame, &output, layout, force)?;
             outln!(
                 "wrote {points} points of capture {frame} to {}",
                 output.display()
             );
-            Ok(ExitCode::SUCCESS)
+            Ok(report_not_exported(&skipped))
         }
         ExportCommand::Png {
             input,

@@ -30,6 +30,8 @@ pub enum OutputError {
         path: PathBuf,
         source: std::io::Error,
     },
+    #[error("{}: the folder {} does not exist", path.display(), folder.display())]
+    NoFolder { path: PathBuf, folder: PathBuf },
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> OutputError + '_ {
@@ -179,8 +181,13 @@ impl PendingOutput {
             Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
             _ => PathBuf::from("."),
         };
-        if kind == OutputKind::Folder {
-            fs::create_dir_all(&parent).map_err(io(&parent))?;
+        // Files and folders alike go into a folder that exists: a mistyped path is an error,
+        // not a new tree of folders.
+        if !parent.is_dir() {
+            return Err(OutputError::NoFolder {
+                path: target.to_path_buf(),
+                folder: parent,
+            });
         }
         let temp = create_temp(target, kind)?;
         Ok(PendingOutput {
@@ -293,8 +300,11 @@ fn create_temp(target: &Path, kind: OutputKind) -> Result<PathBuf, OutputError> 
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
             Err(source) => {
                 return Err(OutputError::Io {
-                    path: candidate,
-                    source,
+                    path: target.to_path_buf(),
+                    source: std::io::Error::new(
+                        source.kind(),
+                        format!("cannot create {}: {source}", candidate.display()),
+                    ),
                 })
             }
         }
@@ -382,6 +392,16 @@ mod tests {
             fs::read(&earlier).unwrap(),
             b"an earlier run's unfinished recording"
         );
+    }
+
+    #[test]
+    fn an_output_in_a_missing_folder_is_refused_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("typo").join("out.mcap");
+        let err = plan_file(&out, &[], false).unwrap_err();
+        assert!(matches!(err, OutputError::NoFolder { .. }), "{err}");
+        assert!(err.to_string().contains("typo"), "{err}");
+        assert!(!dir.path().join("typo").exists());
     }
 
     #[test]

@@ -470,7 +470,7 @@ fn a_full_disk_stops_the_run_at_once_and_says_what_was_kept() {
         processed < 400,
         "the run went on after the disk filled: {t}"
     );
-    let kept = number_after(&t, "the file keeps the");
+    let kept = number_after(&t, "and keeps the");
     assert!(kept > 0 && kept <= processed, "{t}");
 }
 
@@ -483,7 +483,7 @@ fn a_full_disk_with_continue_keeps_processing_without_recording() {
     assert!(!out.status.success(), "{t}");
     assert!(t.contains("going on without recording"), "{t}");
     assert_eq!(number_after(&t, "captures processed:"), 120, "{t}");
-    assert!(t.contains("the file keeps the"), "{t}");
+    assert!(t.contains("and keeps the"), "{t}");
 }
 
 /// Offsets and lengths of the chunk records of an MCAP file.

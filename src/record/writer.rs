@@ -38,12 +38,19 @@ pub enum RecordError {
     },
     #[error("{}: the writer thread stopped unexpectedly", path.display())]
     WriterGone { path: PathBuf },
+    #[error("{}: cannot write: {source}", path.display())]
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error(transparent)]
     Output(#[from] crate::output::OutputError),
-    #[error("{}: recording stopped by a write error: {source}; the file keeps the {kept_captures} captures ({kept_messages} messages) that reached the disk before it; `kinectd recover` makes a finished file of them", path.display())]
+    #[error("{}: the recording stopped at a write error and keeps the {kept_captures} captures ({kept_messages} messages) that reached the disk before it; `kinectd recover` makes a finished file of them", path.display())]
     Failed {
         path: PathBuf,
-        source: Box<RecordError>,
+        /// Reported the moment it happened ([`Recorder::failure`]), so not part of this
+        /// message.
+        error: Box<RecordError>,
         kept_captures: u64,
         kept_messages: u64,
     },
@@ -339,10 +346,17 @@ impl WriterThread {
         *seq = seq.wrapping_add(1);
         self.writer
             .write_to_known_channel(&header, data)
-            .map_err(|source| RecordError::Mcap {
-                path: self.path.clone(),
-                what: "writing a message",
-                source,
+            .map_err(|source| match source {
+                // The disk's own words (no space left, an I/O error), not the library's.
+                mcap::McapError::Io(source) => RecordError::Write {
+                    path: self.path.clone(),
+                    source,
+                },
+                source => RecordError::Mcap {
+                    path: self.path.clone(),
+                    what: "writing a message",
+                    source,
+                },
             })?;
         *self.report.messages.entry(topic.to_string()).or_insert(0) += 1;
         self.report.message_bytes += data.len() as u64;
@@ -746,7 +760,7 @@ impl Recorder {
                 output.keep_as_is()?;
                 Err(RecordError::Failed {
                     path: self.path.clone(),
-                    source: Box::new(error),
+                    error: Box::new(error),
                     kept_captures,
                     kept_messages,
                 })

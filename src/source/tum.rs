@@ -613,9 +613,7 @@ impl FrameSource for TumSource {
     }
 
     fn statistics(&self) -> Vec<String> {
-        let mut lines = self.notes.clone();
-        lines.push(format!("calibration: {}", self.calibration.origin));
-        lines
+        self.notes.clone()
     }
 }
 
