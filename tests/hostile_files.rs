@@ -536,12 +536,7 @@ fn absurd_metric_depth_is_no_depth() {
     let out = common::kinectd(&["export", "ply", s(&path), "-o", s(&ply)]);
     assert!(out.status.success(), "{}", text(&out));
     let bytes = std::fs::read(&ply).unwrap();
-    let end = bytes
-        .windows(11)
-        .position(|w| w == b"end_header\n")
-        .unwrap()
-        + 11;
-    let points = &bytes[end..];
+    let (_, points) = common::ply_parts(&bytes);
     assert_eq!(
         points.len() / 16,
         640 * 480 / 2,

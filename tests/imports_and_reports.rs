@@ -482,15 +482,9 @@ fn an_organized_ply_holds_every_pixel_with_its_index() {
     ]);
     assert!(out.status.success(), "{}", text(&out));
     let bytes = std::fs::read(&ply).unwrap();
-    let end = bytes
-        .windows(11)
-        .position(|w| w == b"end_header\n")
-        .unwrap()
-        + 11;
-    let header = String::from_utf8_lossy(&bytes[..end]);
+    let (header, records) = common::ply_parts(&bytes);
     assert!(header.contains("element vertex 307200"), "{header}");
     assert!(header.contains("property ushort u"), "{header}");
-    let records = &bytes[end..];
     assert_eq!(records.len(), 307200 * 20);
     for k in [0usize, 639, 640, 307199] {
         let r = &records[k * 20..k * 20 + 20];

@@ -566,12 +566,7 @@ fn ply_export_writes_the_valid_points_of_a_capture() {
     ]);
     assert!(out.status.success(), "{}", text(&out));
     let bytes = std::fs::read(&ply).unwrap();
-    let end = bytes
-        .windows(11)
-        .position(|w| w == b"end_header\n")
-        .unwrap()
-        + 11;
-    let header = String::from_utf8_lossy(&bytes[..end]);
+    let (header, records) = common::ply_parts(&bytes);
     let count: usize = header
         .lines()
         .find_map(|l| l.strip_prefix("element vertex "))
@@ -579,9 +574,9 @@ fn ply_export_writes_the_valid_points_of_a_capture() {
         .parse()
         .unwrap();
     assert!(count > 250_000, "{count}");
-    assert_eq!(bytes.len() - end, count * 16, "x y z float, r g b a uchar");
+    assert_eq!(records.len(), count * 16, "x y z float, r g b a uchar");
     // Every point lies in front of the camera within the scene (the wall is at 3.5 m).
-    for rec in bytes[end..].chunks_exact(16).step_by(97) {
+    for rec in records.chunks_exact(16).step_by(97) {
         let z = f32::from_le_bytes(rec[8..12].try_into().unwrap());
         assert!(z > 0.3 && z < 3.6, "{z}");
     }

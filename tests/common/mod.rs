@@ -25,3 +25,17 @@ pub fn text(o: &Output) -> String {
 pub fn repo(p: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
 }
+
+/// A PLY file's text header and the binary records after it.
+#[allow(dead_code)]
+pub fn ply_parts(bytes: &[u8]) -> (String, &[u8]) {
+    let end = bytes
+        .windows(11)
+        .position(|w| w == b"end_header\n")
+        .expect("a PLY header")
+        + 11;
+    (
+        String::from_utf8_lossy(&bytes[..end]).into_owned(),
+        &bytes[end..],
+    )
+}
