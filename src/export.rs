@@ -22,6 +22,7 @@ use crate::record::reader::{Item, ReadError, RecordingReader};
 use crate::record::schema;
 use crate::source::replay::{ReplayOptions, ReplaySource};
 use crate::source::{FrameSource, SourceError};
+use crate::stop::Progress;
 
 #[derive(Debug, Error)]
 pub enum ExportError {
@@ -42,6 +43,8 @@ pub enum ExportError {
     Content { path: PathBuf, problem: String },
     #[error(transparent)]
     Output(#[from] OutputError),
+    #[error("interrupted: nothing was written (the output would have been incomplete)")]
+    Interrupted,
 }
 
 /// What an export wrote and what it could not.
@@ -129,7 +132,7 @@ pub fn export_fakenect(
     input: &Path,
     out: &Path,
     force: bool,
-    mut progress: impl FnMut(u64),
+    mut progress: impl FnMut(u64) -> Progress,
 ) -> Result<ExportReport, ExportError> {
     let mut reader = RecordingReader::open(input)?;
     let pending = PendingOutput::plan(
@@ -180,7 +183,9 @@ pub fn export_fakenect(
         while window.len() > REORDER_WINDOW || (end && !window.is_empty()) {
             let Reverse(p) = window.pop().expect("not empty");
             write_fakenect_entry(&mut writer, &p, &mut rgb, &mut report)?;
-            progress(report.depth_frames);
+            if progress(report.depth_frames) == Progress::Stop {
+                return Err(ExportError::Interrupted);
+            }
         }
         if end {
             break;
@@ -507,6 +512,7 @@ pub fn export_png(
     frame: Option<u64>,
     out: &Path,
     force: bool,
+    mut progress: impl FnMut(u64) -> Progress,
 ) -> Result<PngReport, ExportError> {
     let pending = PendingOutput::plan(
         out,
@@ -551,6 +557,9 @@ pub fn export_png(
             )?;
         }
         written += 1;
+        if progress(written) == Progress::Stop {
+            return Err(ExportError::Interrupted);
+        }
         Ok(frame.is_none())
     })?;
     if written == 0 {

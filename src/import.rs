@@ -17,6 +17,8 @@ pub enum ImportError {
     Source(#[from] SourceError),
     #[error(transparent)]
     Record(#[from] RecordError),
+    #[error("interrupted: nothing was written (the recording would have been incomplete)")]
+    Interrupted,
 }
 
 /// A pose to record on `/tf` at its own time.
@@ -45,7 +47,7 @@ pub fn import(
     inputs: &[Input],
     force: bool,
     transforms: &[TimedTransform],
-    mut each: impl FnMut(u64, &mut Recorder),
+    mut each: impl FnMut(u64, &mut Recorder) -> crate::stop::Progress,
 ) -> Result<ImportReport, ImportError> {
     let mut header =
         RecordingHeader::new(source.name(), source.calibration(), source.device_record());
@@ -76,7 +78,10 @@ pub fn import(
             recorder.record_transform(t.nanos, &tf);
         }
         recorder.record(&capture, Default::default());
-        each(captures, &mut recorder);
+        if each(captures, &mut recorder) == crate::stop::Progress::Stop {
+            // Dropped unfinished, the recorder removes its file (keep_if_dropped is off).
+            return Err(ImportError::Interrupted);
+        }
         captures += 1;
     }
     for t in pending {

@@ -952,6 +952,8 @@ fn progress_bar(len: Option<u64>, message: &'static str) -> ProgressBar {
 }
 
 fn sim(args: SimArgs) -> CliResult {
+    // Ctrl-C ends the job without leaving a half-written output.
+    let stop = kinectd::stop::StopSignal::on_termination_signals()?;
     let bar = progress_bar(Some(args.frames), "rendering");
     let with_truth = !args.without_ground_truth;
     let summary = match args.format {
@@ -961,7 +963,10 @@ fn sim(args: SimArgs) -> CliResult {
             &args.output,
             args.force,
             with_truth,
-            |n| bar.set_position(n),
+            |n| {
+                bar.set_position(n);
+                stop.progress()
+            },
         )?,
         SimFormat::Mcap => {
             if args.without_ground_truth {
@@ -972,7 +977,10 @@ fn sim(args: SimArgs) -> CliResult {
                 args.frames,
                 &args.output,
                 args.force,
-                |n| bar.set_position(n),
+                |n| {
+                    bar.set_position(n);
+                    stop.progress()
+                },
             )?
         }
     };
@@ -1040,6 +1048,8 @@ fn recover(input: &std::path::Path, output: &std::path::Path, force: bool) -> Cl
 
 fn import(cmd: ImportCommand) -> CliResult {
     use kinectd::import::TimedTransform;
+    // Ctrl-C ends the import without leaving a half-written recording.
+    let stop = kinectd::stop::StopSignal::on_termination_signals()?;
     let (kind, args, camera) = match cmd {
         ImportCommand::Tum(a) => ("tum", a.common, a.camera.map(Into::into)),
         ImportCommand::Nyu(a) => ("nyu", a, None),
@@ -1090,7 +1100,10 @@ fn import(cmd: ImportCommand) -> CliResult {
         &inputs,
         args.force,
         &transforms,
-        |n, _| bar.set_position(n + 1),
+        |n, _| {
+            bar.set_position(n + 1);
+            stop.progress()
+        },
     )?;
     bar.finish_and_clear();
     outln!(
@@ -1119,6 +1132,8 @@ fn import(cmd: ImportCommand) -> CliResult {
 }
 
 fn export(cmd: ExportCommand) -> CliResult {
+    // Ctrl-C ends the export without leaving a half-written output.
+    let stop = kinectd::stop::StopSignal::on_termination_signals()?;
     match cmd {
         ExportCommand::Fakenect {
             input,
@@ -1126,8 +1141,10 @@ fn export(cmd: ExportCommand) -> CliResult {
             force,
         } => {
             let bar = progress_bar(None, "exporting");
-            let report =
-                kinectd::export::export_fakenect(&input, &output, force, |n| bar.set_position(n))?;
+            let report = kinectd::export::export_fakenect(&input, &output, force, |n| {
+                bar.set_position(n);
+                stop.progress()
+            })?;
             bar.finish_and_clear();
             outln!(
                 "wrote {} depth, {} RGB and {} accelerometer files to {}",
@@ -1164,7 +1181,12 @@ fn export(cmd: ExportCommand) -> CliResult {
             output,
             force,
         } => {
-            let report = kinectd::export::export_png(&input, frame, &output, force)?;
+            let bar = progress_bar(None, "exporting");
+            let report = kinectd::export::export_png(&input, frame, &output, force, |n| {
+                bar.set_position(n);
+                stop.progress()
+            })?;
+            bar.finish_and_clear();
             outln!(
                 "wrote {} captures as PNG to {}",
                 report.captures,

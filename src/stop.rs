@@ -58,6 +58,25 @@ impl StopSignal {
     }
 }
 
+/// What a long offline job's progress callback answers: go on, or stop (the job then ends
+/// with an error and leaves no half-written output).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Progress {
+    Continue,
+    Stop,
+}
+
+impl StopSignal {
+    /// The answer for a progress callback: stop once a stop was requested.
+    pub fn progress(&self) -> Progress {
+        if self.is_raised() {
+            Progress::Stop
+        } else {
+            Progress::Continue
+        }
+    }
+}
+
 /// What a wait for a line of input ended with.
 #[derive(Debug, PartialEq, Eq)]
 pub enum LineWait {

@@ -207,9 +207,17 @@ fn an_existing_output_is_kept_unless_force_is_given() {
 
 /// Sends SIGINT to `child` once `ready` holds, and returns the time from signal to exit.
 fn interrupt_when(child: &mut std::process::Child, ready: impl Fn() -> bool) -> Duration {
+    // A failed test must not leave a long run behind.
+    fn give_up(child: &mut std::process::Child, why: &str) -> ! {
+        let _ = child.kill();
+        let _ = child.wait();
+        panic!("{why}");
+    }
     let deadline = Instant::now() + Duration::from_secs(60);
     while !ready() {
-        assert!(Instant::now() < deadline, "the run never got going");
+        if Instant::now() >= deadline {
+            give_up(child, "the run never got going");
+        }
         std::thread::sleep(Duration::from_millis(20));
     }
     let sent = Instant::now();
@@ -219,10 +227,9 @@ fn interrupt_when(child: &mut std::process::Child, ready: impl Fn() -> bool) -> 
         .unwrap();
     assert!(status.success());
     while child.try_wait().unwrap().is_none() {
-        assert!(
-            sent.elapsed() < Duration::from_secs(20),
-            "SIGINT was ignored while the source waited"
-        );
+        if sent.elapsed() >= Duration::from_secs(20) {
+            give_up(child, "SIGINT was ignored while the source waited");
+        }
         std::thread::sleep(Duration::from_millis(10));
     }
     sent.elapsed()
@@ -597,4 +604,32 @@ fn a_loop_over_a_damaged_recording_lists_the_damage_once() {
     assert_eq!(out.status.code(), Some(3), "{t}");
     assert_eq!(t.matches("damaged chunk at byte").count(), 1, "{t}");
     assert!(t.contains("not listed again"), "{t}");
+}
+
+#[test]
+fn ctrl_c_of_a_conversion_leaves_no_half_written_output() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("long.mcap");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
+        .args(["sim", "config/scenes/plane-1m.toml", "--frames", "100000"])
+        .args(["--format", "mcap", "-o", s(&out)])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let partial = out.with_file_name("long.mcap.partial");
+    let took = interrupt_when(&mut child, || {
+        std::fs::metadata(&partial).is_ok_and(|m| m.len() > 0)
+    });
+    let result = child.wait_with_output().unwrap();
+    assert!(!result.status.success(), "{}", text(&result));
+    assert!(
+        text(&result).contains("interrupted: nothing was written"),
+        "{}",
+        text(&result)
+    );
+    assert!(took < Duration::from_secs(5), "stopped after {took:?}");
+    let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
+    assert!(left.is_empty(), "{left:?}");
 }

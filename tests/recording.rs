@@ -271,13 +271,19 @@ fn start_recording(rec: &Path, capture: bool, bytes: u64) -> Child {
         .stderr(output())
         .spawn()
         .unwrap();
+    let mut child = child;
     let deadline = Instant::now() + Duration::from_secs(120);
     while std::fs::metadata(partial(rec))
         .map(|m| m.len())
         .unwrap_or(0)
         < bytes
     {
-        assert!(Instant::now() < deadline, "the recording did not grow");
+        if Instant::now() >= deadline {
+            // A failed test must not leave an endless recording running.
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("the recording did not grow");
+        }
         std::thread::sleep(Duration::from_millis(20));
     }
     child

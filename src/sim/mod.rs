@@ -17,6 +17,7 @@ use crate::fakenect::{FakenectError, FakenectWriter, TiltState};
 use crate::frame::DEVICE_CLOCK_HZ;
 use crate::output::{Input, OutputError, OutputKind, PendingOutput};
 use crate::process::demosaic::{demosaic_grbg, DemosaicMethod};
+use crate::stop::Progress;
 use render::{Renderer, SimFrame};
 use scene::{Scene, SceneError};
 
@@ -52,6 +53,8 @@ pub enum SimError {
     Source(String),
     #[error(transparent)]
     Destination(#[from] OutputError),
+    #[error("interrupted: nothing was written (the output would have been incomplete)")]
+    Interrupted,
 }
 
 /// The calibration a scene asks for.
@@ -102,7 +105,7 @@ pub fn simulate_to_fakenect(
     out: &Path,
     force: bool,
     with_truth: bool,
-    mut progress: impl FnMut(u64),
+    mut progress: impl FnMut(u64) -> Progress,
 ) -> Result<SimSummary, SimError> {
     let scene = Scene::load(scene_path)?;
     let calib = scene_calibration(&scene)?;
@@ -186,7 +189,9 @@ pub fn simulate_to_fakenect(
             "\n[[frame]]\nindex = {index}\ndepth_timestamp = {depth_ts}\nrgb_timestamp = {rgb_ts}\n\
              true_depth = \"{depth_name}\"\nlabels = \"{label_name}\"\nbayer = \"{bayer_name}\"\nrgb = \"{rgb_name}\"\n"
         ));
-        progress(index + 1);
+        if progress(index + 1) == Progress::Stop {
+            return Err(SimError::Interrupted);
+        }
     }
     write("frames.toml", &[index_toml.as_bytes()])?;
     writer.finish()?;
@@ -206,7 +211,7 @@ pub fn simulate_to_mcap(
     frames: u64,
     out: &Path,
     force: bool,
-    mut progress: impl FnMut(u64),
+    mut progress: impl FnMut(u64) -> Progress,
 ) -> Result<SimSummary, SimError> {
     use crate::record::writer::{RecordedProducts, Recorder, RecorderOptions, RecordingHeader};
     use crate::source::FrameSource;
@@ -257,7 +262,9 @@ pub fn simulate_to_mcap(
         recorder.record_ground_truth(nanos, &image);
         recorder.record(&capture, Default::default());
         count += 1;
-        progress(count);
+        if progress(count) == Progress::Stop {
+            return Err(SimError::Interrupted);
+        }
     }
     recorder.finish()?;
     Ok(SimSummary {
