@@ -493,3 +493,32 @@ fn an_organized_ply_holds_every_pixel_with_its_index() {
         assert_eq!((u, v), (k % 640, k / 640));
     }
 }
+
+#[test]
+fn an_nyu_dump_in_standard_byte_order_is_recognised() {
+    let dir = tempfile::tempdir().unwrap();
+    let folder = dir.path().join("basement");
+    std::fs::create_dir(&folder).unwrap();
+    let mut pgm = std::fs::read(data("nyu-raw-depth.pgm")).unwrap();
+    let header = pgm.iter().position(|&b| b == b'\n').unwrap() + 1;
+    for pair in pgm[header..].chunks_exact_mut(2) {
+        pair.swap(0, 1);
+    }
+    std::fs::write(folder.join("frame-0001.pgm"), pgm).unwrap();
+    let mut ppm = b"P6 640 480 255\n".to_vec();
+    ppm.resize(ppm.len() + 640 * 480 * 3, 90);
+    std::fs::write(folder.join("frame-0001.ppm"), ppm).unwrap();
+    let out = kinectd(&[
+        "import",
+        "nyu",
+        s(&folder),
+        "-o",
+        s(&dir.path().join("n.mcap")),
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        text(&out).contains("1 depth files were big-endian"),
+        "{}",
+        text(&out)
+    );
+}

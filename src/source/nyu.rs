@@ -98,6 +98,8 @@ pub struct NyuSource {
     calibration: KinectCalibration,
     layout: Layout,
     dropped: Vec<String>,
+    /// Depth files of a pairs folder in the PGM standard's byte order, read as such.
+    big_endian_depth: u64,
 }
 
 impl NyuSource {
@@ -142,6 +144,7 @@ impl NyuSource {
             calibration,
             layout,
             dropped: Vec::new(),
+            big_endian_depth: 0,
         })
     }
 }
@@ -161,14 +164,17 @@ impl FrameSource for NyuSource {
             Layout::Pairs { pairs, sequence } => (pairs, sequence),
         };
         for (pgm, ppm) in pairs.by_ref() {
-            let read = fakenect::read_depth(&pgm).and_then(|d| Ok((d, fakenect::read_rgb(&ppm)?)));
-            let ((dw, dh, raw), (rw, rh, rgb)) = match read {
+            let read =
+                fakenect::read_depth_file(&pgm).and_then(|d| Ok((d, fakenect::read_rgb(&ppm)?)));
+            let (depth_file, (rw, rh, rgb)) = match read {
                 Ok(r) => r,
                 Err(e) => {
                     self.dropped.push(e.to_string());
                     continue;
                 }
             };
+            self.big_endian_depth += u64::from(depth_file.big_endian);
+            let (dw, dh, raw) = (depth_file.width, depth_file.height, depth_file.raw);
             let info = FrameInfo {
                 device_timestamp: 0,
                 sequence: *sequence,
@@ -218,6 +224,24 @@ impl FrameSource for NyuSource {
         match &mut self.layout {
             Layout::Fakenect(f) => f.side_events(),
             Layout::Pairs { .. } => Vec::new(),
+        }
+    }
+
+    fn statistics(&self) -> Vec<String> {
+        match &self.layout {
+            Layout::Fakenect(f) => f.statistics(),
+            Layout::Pairs { .. } if self.big_endian_depth > 0 => vec![format!(
+                "nyu: {} depth files were big-endian (standard PGM, not the dumps' order) and were read as such",
+                self.big_endian_depth
+            )],
+            Layout::Pairs { .. } => Vec::new(),
+        }
+    }
+
+    fn device_record(&self) -> Option<crate::record::schema::DeviceCalibrationMessage> {
+        match &self.layout {
+            Layout::Fakenect(f) => f.device_record(),
+            Layout::Pairs { .. } => None,
         }
     }
 }
