@@ -13,7 +13,7 @@ use thiserror::Error;
 use crate::calib::KinectCalibration;
 use crate::fakenect::{FakenectError, FakenectWriter};
 use crate::frame::{Capture, DepthFormat, VideoFormat};
-use crate::output::{Input, OutputError, OutputKind, PendingOutput};
+use crate::output::{holds_only, OutputError, OutputKind, PendingOutput};
 use crate::process::chain::{Chain, ProcessError};
 use crate::process::demosaic::{demosaic_grbg, DemosaicMethod};
 use crate::process::raw;
@@ -93,37 +93,21 @@ fn wall_seconds(nanos: u64) -> f64 {
 
 /// Whether a folder holds only what a fakenect export writes (so `--force` may replace it).
 pub fn is_fakenect_folder(dir: &Path) -> Result<(), String> {
-    if !dir.join("INDEX.txt").is_file() {
-        return Err("is not a fakenect folder (no INDEX.txt)".into());
-    }
-    only_files_named(dir, |name| {
-        name == "INDEX.txt" || crate::fakenect::parse_file_name(name).is_some()
-    })
+    crate::fakenect::holds_only_a_recording(dir, None)
 }
 
 /// Whether a folder holds only what a PNG export writes (so `--force` may replace it).
 pub fn is_png_export_folder(dir: &Path) -> Result<(), String> {
-    only_files_named(dir, |name| {
+    holds_only(dir, |name, kind| {
         let stem = name
             .strip_prefix("depth-")
             .or_else(|| name.strip_prefix("registered-"))
             .or_else(|| name.strip_prefix("rgb-"));
-        stem.and_then(|s| s.strip_suffix(".png"))
-            .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
+        kind.is_file()
+            && stem
+                .and_then(|s| s.strip_suffix(".png"))
+                .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
     })
-}
-
-fn only_files_named(dir: &Path, ours: impl Fn(&str) -> bool) -> Result<(), String> {
-    let entries = std::fs::read_dir(dir).map_err(|e| format!("cannot be listed ({e})"))?;
-    for entry in entries {
-        let entry = entry.map_err(|e| format!("cannot be listed ({e})"))?;
-        let name = entry.file_name().to_string_lossy().into_owned();
-        let is_file = entry.file_type().is_ok_and(|t| t.is_file());
-        if !is_file || !ours(&name) {
-            return Err(format!("holds `{name}`, which kinectd did not write"));
-        }
-    }
-    Ok(())
 }
 
 /// Writes the raw depth, video and motor channels of `input` as a fakenect folder `out`
@@ -138,7 +122,7 @@ pub fn export_fakenect(
     let pending = PendingOutput::plan(
         out,
         OutputKind::Folder,
-        &[Input::new(input)],
+        &[input.to_path_buf()],
         force,
         Some(is_fakenect_folder),
     )?;
@@ -148,15 +132,13 @@ pub fn export_fakenect(
     let mut arrival = 0u64;
     let mut rgb = Vec::new();
     let mut stop = None;
-    let mut skipped_seen = 0;
     loop {
         // At the end, or where the file is cut off or damaged, the window is emptied: every
         // message read before it is exported.
         let read = reader.next_item();
-        for skipped in &reader.skipped()[skipped_seen..] {
-            report.skipped.push(skipped.to_string());
-        }
-        skipped_seen = reader.skipped().len();
+        report
+            .skipped
+            .extend(reader.take_skipped().iter().map(|e| e.to_string()));
         let item = match read {
             Ok(Some(item)) => Some(item),
             Ok(None) => None,
@@ -374,7 +356,7 @@ pub fn export_ply(
     layout: PlyLayout,
     force: bool,
 ) -> Result<(usize, Vec<String>), ExportError> {
-    let pending = PendingOutput::plan(out, OutputKind::File, &[Input::new(input)], force, None)?;
+    let pending = PendingOutput::plan(out, OutputKind::File, &[input.to_path_buf()], force, None)?;
     let mut written = None;
     let seen = for_each_processed(input, ReplayOptions::default(), |i, capture, calib| {
         if i < frame {
@@ -517,7 +499,7 @@ pub fn export_png(
     let pending = PendingOutput::plan(
         out,
         OutputKind::Folder,
-        &[Input::new(input)],
+        &[input.to_path_buf()],
         force,
         Some(is_png_export_folder),
     )?;

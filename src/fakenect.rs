@@ -344,6 +344,21 @@ pub fn read_device_json(
     }))
 }
 
+/// Whether `dir` holds a fakenect recording and nothing else (INDEX.txt and the files it
+/// names by their pattern, plus the sub-folder `extra_folder` when given), so that `--force`
+/// may replace it whole.
+pub fn holds_only_a_recording(dir: &Path, extra_folder: Option<&str>) -> Result<(), String> {
+    if !dir.join("INDEX.txt").is_file() {
+        return Err("is not a fakenect folder (no INDEX.txt)".into());
+    }
+    crate::output::holds_only(dir, |name, kind| {
+        if kind.is_dir() {
+            return extra_folder == Some(name);
+        }
+        kind.is_file() && (name == "INDEX.txt" || parse_file_name(name).is_some())
+    })
+}
+
 /// Writes a fakenect folder the way `fakenect-record` does.
 pub struct FakenectWriter {
     dir: PathBuf,

@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use crate::output::{Input, OutputKind, PendingOutput};
+use crate::output::{OutputKind, PendingOutput};
 use crate::record::codec;
 use crate::record::writer::{
     RecordError, RecordedProducts, Recorder, RecorderOptions, RecordingHeader, RecordingReport,
@@ -44,7 +44,7 @@ pub fn import(
     source: &mut dyn FrameSource,
     dataset: &str,
     out: &Path,
-    inputs: &[Input],
+    inputs: &[std::path::PathBuf],
     force: bool,
     transforms: &[TimedTransform],
     mut each: impl FnMut(u64, &mut Recorder) -> crate::stop::Progress,

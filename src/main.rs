@@ -644,12 +644,12 @@ struct StatusClock {
 }
 
 /// The files a run reads, which its recording must never replace.
-fn run_inputs(args: &RunArgs) -> Vec<kinectd::output::Input> {
-    let mut inputs: Vec<_> = args.calib.iter().map(kinectd::output::Input::new).collect();
+fn run_inputs(args: &RunArgs) -> Vec<PathBuf> {
+    let mut inputs = args.calib.clone();
     let text = args.source.to_string_lossy();
     match text.strip_prefix("emulated:") {
-        Some(scene) => inputs.push(kinectd::output::Input::new(scene)),
-        None => inputs.push(kinectd::output::Input::new(&args.source)),
+        Some(scene) => inputs.push(PathBuf::from(scene)),
+        None => inputs.push(args.source.clone()),
     }
     inputs
 }
@@ -1091,8 +1091,8 @@ fn import(cmd: ImportCommand) -> CliResult {
     };
     let bar = progress_bar(None, "importing");
     let dataset = format!("{kind}:{}", args.dir.display());
-    let mut inputs = vec![kinectd::output::Input::new(&args.dir)];
-    inputs.extend(args.calib.iter().map(kinectd::output::Input::new));
+    let mut inputs = vec![args.dir.clone()];
+    inputs.extend(args.calib.iter().cloned());
     let report = kinectd::import::import(
         source.as_mut(),
         &dataset,

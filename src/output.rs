@@ -48,18 +48,6 @@ pub enum OutputKind {
     Folder,
 }
 
-/// A file or folder a command reads, checked against its outputs.
-#[derive(Clone, Debug)]
-pub struct Input {
-    pub path: PathBuf,
-}
-
-impl Input {
-    pub fn new(path: impl Into<PathBuf>) -> Input {
-        Input { path: path.into() }
-    }
-}
-
 /// The same file or folder on disk (device and inode), whatever the spelling.
 pub fn same_file(a: &Path, b: &Path) -> bool {
     match (fs::metadata(a), fs::metadata(b)) {
@@ -103,34 +91,35 @@ pub struct PendingOutput {
 pub type ReplaceableCheck = fn(&Path) -> Result<(), String>;
 
 impl PendingOutput {
-    /// Plans `target`: refuses an input, an existing output without `force`, and an existing
-    /// folder that `replaceable` rejects; then creates the temporary sibling.
+    /// Plans `target`: refuses one of `inputs` (the files and folders the command reads), an
+    /// existing output without `force`, and an existing folder that `replaceable` rejects;
+    /// then creates the temporary sibling.
     pub fn plan(
         target: &Path,
         kind: OutputKind,
-        inputs: &[Input],
+        inputs: &[PathBuf],
         force: bool,
         replaceable: Option<ReplaceableCheck>,
     ) -> Result<PendingOutput, OutputError> {
         for input in inputs {
-            if same_file(target, &input.path) {
+            if same_file(target, input) {
                 return Err(OutputError::IsInput {
                     output: target.to_path_buf(),
-                    input: input.path.clone(),
+                    input: input.clone(),
                     input_role: "the same file as the input",
                 });
             }
-            if is_within(target, &input.path) && target.exists() {
+            if is_within(target, input) && target.exists() {
                 return Err(OutputError::IsInput {
                     output: target.to_path_buf(),
-                    input: input.path.clone(),
+                    input: input.clone(),
                     input_role: "part of the input",
                 });
             }
-            if kind == OutputKind::Folder && is_within(&input.path, target) {
+            if kind == OutputKind::Folder && is_within(input, target) {
                 return Err(OutputError::HoldsInput {
                     output: target.to_path_buf(),
-                    input: input.path.clone(),
+                    input: input.clone(),
                 });
             }
         }
@@ -241,12 +230,6 @@ impl PendingOutput {
         }
         Ok(self.target.clone())
     }
-
-    /// Gives an unfinished output its real name anyway (a recording cut short by a write
-    /// error keeps what reached the disk where the user expects it).
-    pub fn keep_as_is(self) -> Result<PathBuf, OutputError> {
-        self.commit()
-    }
 }
 
 impl Drop for PendingOutput {
@@ -259,6 +242,23 @@ impl Drop for PendingOutput {
             OutputKind::Folder => fs::remove_dir_all(&self.temp),
         };
     }
+}
+
+/// For a [`ReplaceableCheck`]: whether every entry of `dir` is one `ours` accepts (by name
+/// and type), naming the first that is not.
+pub fn holds_only(dir: &Path, ours: impl Fn(&str, fs::FileType) -> bool) -> Result<(), String> {
+    let entries = fs::read_dir(dir).map_err(|e| format!("cannot be listed ({e})"))?;
+    for entry in entries {
+        let entry = entry.map_err(|e| format!("cannot be listed ({e})"))?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let kind = entry
+            .file_type()
+            .map_err(|e| format!("cannot be listed ({e})"))?;
+        if !ours(&name, kind) {
+            return Err(format!("holds `{name}`, which kinectd did not write"));
+        }
+    }
+    Ok(())
 }
 
 /// `NAME.TAG`, or `NAME.TAG.2`, … : a sibling name nothing uses yet.
@@ -324,7 +324,7 @@ mod tests {
         inputs: &[&Path],
         force: bool,
     ) -> Result<PendingOutput, OutputError> {
-        let inputs: Vec<Input> = inputs.iter().map(|p| Input::new(*p)).collect();
+        let inputs: Vec<PathBuf> = inputs.iter().map(|p| p.to_path_buf()).collect();
         PendingOutput::plan(target, OutputKind::File, &inputs, force, None)
     }
 
@@ -414,7 +414,7 @@ mod tests {
         let err = PendingOutput::plan(
             &folder,
             OutputKind::Folder,
-            &[Input::new(&input)],
+            std::slice::from_ref(&input),
             true,
             None,
         )

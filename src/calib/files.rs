@@ -87,8 +87,9 @@ pub fn apply_text(
 ) -> Result<bool, CalibError> {
     let has_depth_model = match detect_format(text) {
         FileFormat::KinectdToml => {
+            // parse_toml validates what it returns.
             loaded.calibration = parse_toml(path, text)?;
-            true
+            return Ok(true);
         }
         FileFormat::OpenCvYaml => apply_opencv(path, text, loaded)?,
         FileFormat::RosCameraInfo => {
@@ -227,9 +228,8 @@ pub fn write_toml(
     inputs: &[PathBuf],
     force: bool,
 ) -> Result<(), CalibError> {
-    use crate::output::{Input, OutputKind, PendingOutput};
-    let inputs: Vec<Input> = inputs.iter().map(Input::new).collect();
-    let pending = PendingOutput::plan(output, OutputKind::File, &inputs, force, None)?;
+    use crate::output::{OutputKind, PendingOutput};
+    let pending = PendingOutput::plan(output, OutputKind::File, inputs, force, None)?;
     std::fs::write(pending.path(), to_toml(c)).map_err(|source| CalibError::Write {
         path: output.to_path_buf(),
         source,

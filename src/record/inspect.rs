@@ -166,7 +166,11 @@ pub fn inspect(path: &Path) -> Result<RecordingInfo, ReadError> {
             Item::Schema(_) | Item::Attachment { .. } => {}
         }
     };
-    info.skipped = reader.skipped().iter().map(|e| e.to_string()).collect();
+    info.skipped = reader
+        .take_skipped()
+        .iter()
+        .map(|e| e.to_string())
+        .collect();
     info.finished = stop.is_none() && reader.finished_cleanly() && info.skipped.is_empty();
     info.state = match (&stop, info.skipped.len()) {
         (None, 0) => "finished".into(),

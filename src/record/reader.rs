@@ -247,10 +247,10 @@ impl RecordingReader {
         self.finished_cleanly
     }
 
-    /// What was skipped so far (damaged chunks, unreadable stretches, messages of undeclared
-    /// channels), in file order. Everything else was read.
-    pub fn skipped(&self) -> &[ReadError] {
-        &self.skipped
+    /// What was skipped since the last call (damaged chunks, unreadable stretches, messages
+    /// of undeclared channels), in file order. Everything else was read.
+    pub fn take_skipped(&mut self) -> Vec<ReadError> {
+        std::mem::take(&mut self.skipped)
     }
 
     pub fn channels(&self) -> impl Iterator<Item = &Arc<ChannelInfo>> {

@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::path::{Path, PathBuf};
 
-use crate::output::{Input, OutputKind, PendingOutput};
+use crate::output::{OutputKind, PendingOutput};
 use crate::record::reader::{Item, ReadError, RecordingReader};
 use crate::record::writer::RecordError;
 
@@ -51,8 +51,14 @@ pub fn recover(input: &Path, output: &Path, force: bool) -> Result<RecoveryRepor
             })
         })?;
     let mut reader = RecordingReader::open(input).map_err(RecoverError::Read)?;
-    let pending = PendingOutput::plan(output, OutputKind::File, &[Input::new(input)], force, None)
-        .map_err(RecordError::from)?;
+    let pending = PendingOutput::plan(
+        output,
+        OutputKind::File,
+        &[input.to_path_buf()],
+        force,
+        None,
+    )
+    .map_err(RecordError::from)?;
     let file = File::options()
         .write(true)
         .open(pending.path())
@@ -144,6 +150,10 @@ pub fn recover(input: &Path, output: &Path, force: bool) -> Result<RecoveryRepor
         bytes_used: reader.offset(),
         messages,
         stopped_by,
-        skipped: reader.skipped().iter().map(|e| e.to_string()).collect(),
+        skipped: reader
+            .take_skipped()
+            .iter()
+            .map(|e| e.to_string())
+            .collect(),
     })
 }

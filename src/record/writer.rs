@@ -756,8 +756,10 @@ impl Recorder {
                 Ok(report)
             }
             Err(error) => {
-                let (kept_captures, kept_messages) = readable_contents(output.path());
-                output.keep_as_is()?;
+                // What reached the disk keeps the real name, where the user looks for it.
+                let (kept_captures, kept_messages) = crate::record::inspect::inspect(output.path())
+                    .map_or((0, 0), |info| (info.depth.frames, info.messages));
+                output.commit()?;
                 Err(RecordError::Failed {
                     path: self.path.clone(),
                     error: Box::new(error),
@@ -767,22 +769,6 @@ impl Recorder {
             }
         }
     }
-}
-
-/// Depth frames and messages a reader finds in a file the writer could not finish.
-fn readable_contents(path: &Path) -> (u64, u64) {
-    let Ok(mut reader) = crate::record::reader::RecordingReader::open(path) else {
-        return (0, 0);
-    };
-    let mut captures = 0;
-    while let Ok(Some(item)) = reader.next_item() {
-        if let crate::record::reader::Item::Message(m) = item {
-            if m.channel.topic == TOPIC_DEPTH_RAW {
-                captures += 1;
-            }
-        }
-    }
-    (captures, reader.messages())
 }
 
 impl Drop for Recorder {

@@ -15,7 +15,7 @@ use crate::calib::files::{self, CalibError};
 use crate::calib::KinectCalibration;
 use crate::fakenect::{FakenectError, FakenectWriter, TiltState};
 use crate::frame::DEVICE_CLOCK_HZ;
-use crate::output::{Input, OutputError, OutputKind, PendingOutput};
+use crate::output::{OutputError, OutputKind, PendingOutput};
 use crate::process::demosaic::{demosaic_grbg, DemosaicMethod};
 use crate::stop::Progress;
 use render::{Renderer, SimFrame};
@@ -275,30 +275,15 @@ pub fn simulate_to_mcap(
 }
 
 /// The files a simulation reads: the scene and the calibration it names.
-fn scene_inputs(scene_path: &Path, scene: &Scene) -> Vec<Input> {
-    let mut inputs = vec![Input::new(scene_path)];
-    if let Some(c) = &scene.sensor.calibration {
-        inputs.push(Input::new(c));
-    }
+fn scene_inputs(scene_path: &Path, scene: &Scene) -> Vec<PathBuf> {
+    let mut inputs = vec![scene_path.to_path_buf()];
+    inputs.extend(scene.sensor.calibration.clone());
     inputs
 }
 
 /// Whether a folder holds only what a simulation writes (so `--force` may replace it).
 fn is_simulation_folder(dir: &Path) -> Result<(), String> {
-    if !dir.join("INDEX.txt").is_file() {
-        return Err("is not a fakenect folder (no INDEX.txt)".into());
-    }
-    for entry in fs::read_dir(dir).map_err(|e| format!("cannot be listed ({e})"))? {
-        let entry = entry.map_err(|e| format!("cannot be listed ({e})"))?;
-        let name = entry.file_name().to_string_lossy().into_owned();
-        let ours = name == "INDEX.txt"
-            || (name == "groundtruth" && entry.path().is_dir())
-            || crate::fakenect::parse_file_name(&name).is_some();
-        if !ours {
-            return Err(format!("holds `{name}`, which kinectd did not write"));
-        }
-    }
-    Ok(())
+    crate::fakenect::holds_only_a_recording(dir, Some("groundtruth"))
 }
 
 /// Portable Float Map, little-endian (negative scale), rows bottom to top as the format says.

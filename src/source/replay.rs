@@ -78,8 +78,6 @@ pub struct ReplaySource {
     first_pass_drops: std::collections::HashSet<String>,
     /// Drops of later passes that repeated one of the first pass.
     repeated_drops: u64,
-    /// Entries of the reader's skip list already noted.
-    skipped_seen: usize,
     captures: u64,
     stop: crate::stop::StopSignal,
     /// Added to every time of a loop's later passes, so a recording of a looped replay
@@ -87,7 +85,8 @@ pub struct ReplaySource {
     time_shift: Duration,
     /// The latest log time of this pass.
     last_log_time: u64,
-    /// Ground truth and transforms seen, passed on as side events so a re-recording keeps them.
+    /// Whether the recording has a ground-truth channel (passed on as side events, so a
+    /// re-recording declares and keeps it).
     has_ground_truth: bool,
 }
 
@@ -235,7 +234,6 @@ impl ReplaySource {
             dropped: Vec::new(),
             first_pass_drops: Default::default(),
             repeated_drops: 0,
-            skipped_seen: 0,
             captures: 0,
             stop: crate::stop::StopSignal::new(),
             time_shift: Duration::ZERO,
@@ -304,7 +302,6 @@ impl ReplaySource {
             self.last_log_time.saturating_sub(self.first_log_time) + LOOP_GAP_NS,
         );
         self.reader = RecordingReader::open(&self.path)?;
-        self.skipped_seen = 0;
         self.video.reset();
         self.pace_anchor = None;
         self.passes += 1;
@@ -326,13 +323,8 @@ impl ReplaySource {
 
     /// Drops what the reader skipped since the last look (damaged chunks and the like).
     fn note_skipped(&mut self) {
-        let fresh: Vec<String> = self.reader.skipped()[self.skipped_seen..]
-            .iter()
-            .map(|e| e.to_string())
-            .collect();
-        self.skipped_seen += fresh.len();
-        for text in fresh {
-            self.note_drop(text);
+        for skipped in self.reader.take_skipped() {
+            self.note_drop(skipped.to_string());
         }
     }
 
