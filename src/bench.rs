@@ -202,6 +202,27 @@ pub fn run(
         );
     }));
 
+    // The device's own calibration (the default for a Kinect): registration by its tables.
+    let device = crate::usb::emulator::Personality::xbox_1414_2010()
+        .device_calibration()
+        .expect("the bundled personality's calibration parses");
+    let device_calib = KinectCalibration::from_device(&device, "bench");
+    let mut tables = crate::process::registration::table::TableRegistration::new(&device_calib)
+        .expect("a device calibration at 640x480");
+    record(selected_then(
+        &selected,
+        "kinectd register+colour+cloud, device tables",
+        iterations,
+        || {
+            tables.register_and_build_cloud(
+                black_box(&metric),
+                Some(&rgb),
+                &mut registered,
+                &mut cloud,
+            );
+        },
+    ));
+
     let info = FrameInfo::untimed(SourceId::new("bench"));
     let depth = RawDepthFrame {
         mode: DepthMode::DEFAULT,
@@ -231,6 +252,19 @@ pub fn run(
             black_box(out);
         }));
     }
+    let mut device_chain = Chain::with_kernel(&device_calib, DemosaicMethod::Bilinear, kernel)
+        .expect("valid calibration");
+    record(selected_then(
+        &selected,
+        "kinectd chain, device tables (bilinear demosaic)",
+        iterations,
+        || {
+            let out = device_chain
+                .process(black_box(&depth), Some(&video))
+                .expect("valid frames");
+            black_box(out);
+        },
+    ));
     // Reassembly: one depth frame's 242 packets and one Bayer frame's 162 through the
     // assemblers, as the driver feeds them.
     let depth_layout = StreamLayout::new(StreamKind::Depth, packed.len());

@@ -45,7 +45,7 @@ enum Command {
     /// the source had to skip (with the reason). Exit status 0 when all went through, 3 when
     /// the source dropped frames, some were not processed or not recorded (each is listed),
     /// 1 on an error (a recording that could not be written among them).
-    Run(RunArgs),
+    Run(Box<RunArgs>),
     /// Render a synthetic scene as a Kinect v1 would deliver it, with ground truth.
     ///
     /// Writes a libfreenect fakenect folder (INDEX.txt, d-*.pgm raw disparity, r-*.ppm
@@ -194,6 +194,97 @@ struct RunArgs {
     /// compare runs bit for bit.
     #[arg(long)]
     digest: bool,
+    #[command(flatten)]
+    emulator: EmulatorArgs,
+}
+
+/// How `--source emulated` behaves: the driver runs unchanged against it.
+#[derive(clap::Args)]
+#[command(next_help_heading = "Emulated Kinect (--source emulated)")]
+struct EmulatorArgs {
+    /// Whose Kinect to emulate: its stored calibration and model. xbox-1414-2010 (the
+    /// replies transcribed from a 2010 Xbox Kinect) or openiss-2017 (OpenISS's device), each
+    /// optionally as a model 1473 or Kinect for Windows: NAME+1473, NAME+k4w.
+    #[arg(long, value_name = "NAME", value_parser = parse_personality)]
+    personality: Option<kinectd::usb::emulator::Personality>,
+    /// Stream these real raw-disparity frames (640x480 PGM, as fakenect and NYU dumps keep
+    /// them) in turn instead of rendering a scene. Repeatable.
+    #[arg(long = "emulated-depth", value_name = "FILE.pgm")]
+    emulated_depth: Vec<PathBuf>,
+    /// Stream this raw 640x480 GRBG mosaic as every video frame (with --emulated-depth).
+    #[arg(
+        long = "emulated-bayer",
+        value_name = "FILE",
+        requires = "emulated_depth"
+    )]
+    emulated_bayer: Option<PathBuf>,
+    /// Damage one USB packet: STREAM:FRAME:PACKET:KIND, KIND one of drop, corrupt,
+    /// truncate=BYTES, swap, duplicate, slot-error (frames and packets from 0). Repeatable.
+    #[arg(long, value_name = "SPEC")]
+    fault: Vec<kinectd::usb::emulator::FaultAt>,
+    /// Stall the stream: nothing arrives for SECONDS before frame period FRAME.
+    #[arg(long, value_name = "FRAME:SECONDS", value_parser = parse_stall)]
+    stall: Option<(u64, Duration)>,
+    /// Unplug the emulated Kinect after it sent this many frame periods.
+    #[arg(long, value_name = "N", value_parser = parse_count)]
+    unplug_after: Option<u64>,
+    /// Plug it back in this long after the driver noticed it was gone (with --unplug-after).
+    #[arg(long, value_name = "SECONDS", value_parser = parse_seconds, requires = "unplug_after")]
+    replug_after: Option<Duration>,
+    /// Send frames at the sensor's 30 fps instead of as fast as the driver takes them.
+    #[arg(long)]
+    real_time: bool,
+}
+
+impl EmulatorArgs {
+    /// Whether any option was given (they apply only to `--source emulated`).
+    fn any(&self) -> bool {
+        self.personality.is_some()
+            || !self.emulated_depth.is_empty()
+            || !self.fault.is_empty()
+            || self.stall.is_some()
+            || self.unplug_after.is_some()
+            || self.real_time
+    }
+
+    fn setup(&self) -> Result<kinectd::source::device::EmulatedSetup, Box<dyn Error>> {
+        use kinectd::source::device::{EmulatedFrames, EmulatedSetup};
+        let mut setup = EmulatedSetup::default();
+        if let Some(p) = &self.personality {
+            setup.personality = p.clone();
+        }
+        if !self.emulated_depth.is_empty() {
+            setup.frames =
+                EmulatedFrames::Recorded(kinectd::usb::recorded_frames::RecordedFrames::load(
+                    &self.emulated_depth,
+                    self.emulated_bayer.as_deref(),
+                )?);
+        }
+        setup.options.faults = self.fault.clone();
+        setup.options.stall = self.stall;
+        setup.options.disconnect_after_frames = self.unplug_after;
+        if self.real_time {
+            setup.options.pacing = kinectd::usb::emulator::Pacing::RealTime;
+        }
+        setup.replug_after = self.replug_after;
+        Ok(setup)
+    }
+}
+
+fn parse_personality(name: &str) -> Result<kinectd::usb::emulator::Personality, String> {
+    kinectd::usb::emulator::Personality::by_name(name).ok_or_else(|| {
+        format!(
+            "no such personality; known: {}",
+            kinectd::usb::emulator::Personality::NAMES.join(", ")
+        )
+    })
+}
+
+fn parse_stall(text: &str) -> Result<(u64, Duration), String> {
+    let (frame, seconds) = text
+        .split_once(':')
+        .ok_or("expected FRAME:SECONDS, e.g. 10:0.5")?;
+    Ok((parse_count(frame)?, parse_seconds(seconds)?))
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -536,7 +627,7 @@ fn main() -> ExitCode {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Run(args) => run(args),
+        Command::Run(args) => run(*args),
         Command::Sim(args) => sim(args),
         Command::Calib(CalibCommand::Show { files }) => calib_show(&files),
         Command::Calib(CalibCommand::Convert {
@@ -615,7 +706,19 @@ fn open_source(args: &RunArgs) -> Result<Box<dyn FrameSource>, Box<dyn Error>> {
     if args.looped || args.start.is_some() || args.end.is_some() {
         return Err("--loop, --start and --end apply to .mcap recordings".into());
     }
-    Ok(source::open(&args.source, calibration, args.frames)?)
+    let emulated = args.source.to_string_lossy().starts_with("emulated");
+    if args.emulator.any() && !emulated {
+        return Err(
+            "--personality, --emulated-depth, --fault, --stall, --unplug-after and --real-time apply to --source emulated"
+                .into(),
+        );
+    }
+    let setup = if emulated {
+        args.emulator.setup()?
+    } else {
+        Default::default()
+    };
+    Ok(source::open(&args.source, calibration, args.frames, setup)?)
 }
 
 fn recorder_options(args: &RunArgs) -> RecorderOptions {
@@ -646,6 +749,8 @@ struct StatusClock {
 /// The files a run reads, which its recording must never replace.
 fn run_inputs(args: &RunArgs) -> Vec<PathBuf> {
     let mut inputs = args.calib.clone();
+    inputs.extend(args.emulator.emulated_depth.iter().cloned());
+    inputs.extend(args.emulator.emulated_bayer.iter().cloned());
     let text = args.source.to_string_lossy();
     match text.strip_prefix("emulated:") {
         Some(scene) => inputs.push(PathBuf::from(scene)),
@@ -672,6 +777,7 @@ fn run(args: RunArgs) -> CliResult {
     let mut chain = Chain::new(source.calibration(), args.demosaic.into())?;
     outln!("source: {}", source.name());
     outln!("calibration: {}", source.calibration().origin);
+    outln!("registration: {}", chain.registration_method().name());
     let mut recorder = match pending_record {
         Some(pending) => {
             let mut header =
@@ -1082,10 +1188,9 @@ fn import(cmd: ImportCommand) -> CliResult {
                 )
                 .into());
             }
-            let calib =
-                calibration.unwrap_or_else(kinectd::calib::KinectCalibration::kinect_v1_default);
             Box::new(kinectd::source::fakenect::FakenectSource::open(
-                &args.dir, calib,
+                &args.dir,
+                calibration,
             )?)
         }
     };

@@ -257,7 +257,14 @@ fn run_against_the_emulated_kinect_goes_through_the_driver() {
     assert!(out.status.success(), "{}", text(&out));
     let t = text(&out);
     assert!(t.contains("source: emulated:"), "{t}");
-    assert!(t.contains("depth model from the device"), "{t}");
+    assert!(
+        t.contains("the device's factory calibration"),
+        "a device with no --calib uses its own: {t}"
+    );
+    assert!(
+        t.contains("registration: the device's registration tables"),
+        "{t}"
+    );
     assert!(
         t.contains("depth stream: 726 packets, 3 frames delivered"),
         "{t}"

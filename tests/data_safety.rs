@@ -371,8 +371,15 @@ fn a_stop_request_ends_the_wait_for_an_unplugged_kinect() {
         disconnect_after_frames: Some(3),
         ..Default::default()
     };
-    let mut source =
-        kinectd::source::device::DeviceSource::open_emulated(None, None, 1000, options).unwrap();
+    let mut source = kinectd::source::device::DeviceSource::open_emulated(
+        kinectd::source::device::EmulatedSetup {
+            options,
+            ..Default::default()
+        },
+        None,
+        1000,
+    )
+    .unwrap();
     let stop = kinectd::stop::StopSignal::new();
     source.stop_on(stop.clone());
     let raiser = stop.clone();

@@ -791,7 +791,15 @@ fn frames_completed_in_one_poll_are_all_delivered_each_with_its_nearest_video_fr
         backlog: Some((3, 4)),
         ..Default::default()
     };
-    let mut source = DeviceSource::open_emulated(None, None, 10, options).unwrap();
+    let mut source = DeviceSource::open_emulated(
+        kinectd::source::device::EmulatedSetup {
+            options,
+            ..Default::default()
+        },
+        None,
+        10,
+    )
+    .unwrap();
     let (mut depth, mut paired) = (Vec::new(), Vec::new());
     while let Some(capture) = source.next_capture().unwrap() {
         depth.push(capture.depth.info.sequence);
@@ -825,7 +833,15 @@ fn a_video_frame_whose_depth_frame_was_lost_goes_out_on_its_own() {
         }],
         ..Default::default()
     };
-    let mut source = DeviceSource::open_emulated(None, None, 4, options).unwrap();
+    let mut source = DeviceSource::open_emulated(
+        kinectd::source::device::EmulatedSetup {
+            options,
+            ..Default::default()
+        },
+        None,
+        4,
+    )
+    .unwrap();
     let mut paired = Vec::new();
     let mut unpaired = Vec::new();
     while let Some(capture) = source.next_capture().unwrap() {
@@ -846,8 +862,7 @@ fn a_video_frame_whose_depth_frame_was_lost_goes_out_on_its_own() {
 
 #[test]
 fn the_device_source_refills_its_frame_buffers_instead_of_allocating() {
-    let mut source =
-        DeviceSource::open_emulated(None, None, 12, EmulatorOptions::default()).unwrap();
+    let mut source = DeviceSource::open_emulated(Default::default(), None, 12).unwrap();
     let mut payloads = Vec::new();
     for _ in 0..4 {
         let capture = source.next_capture().unwrap().unwrap();
@@ -877,7 +892,15 @@ fn a_recording_books_each_lost_frame_under_the_stream_that_lost_it() {
         }],
         ..Default::default()
     };
-    let mut source = DeviceSource::open_emulated(None, None, 6, options).unwrap();
+    let mut source = DeviceSource::open_emulated(
+        kinectd::source::device::EmulatedSetup {
+            options,
+            ..Default::default()
+        },
+        None,
+        6,
+    )
+    .unwrap();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("lost.mcap");
     let header = RecordingHeader::new(source.name(), source.calibration(), None);

@@ -92,6 +92,108 @@ impl DeviceRegistration {
         &self.mm
     }
 
+    /// Per depth pixel (row-major, 640×480): rectified x × 256 (2·640·256 when outside the
+    /// image) and rectified row.
+    pub fn rectified(&self) -> &[(i32, i32)] {
+        &self.table
+    }
+
+    /// Per millimetre below [`MAX_MM`]: the depth-dependent horizontal shift × 256.
+    pub fn shift_table(&self) -> &[i32] {
+        &self.shift
+    }
+
+    /// Rows the registered image is offset by (the pad's start lines).
+    pub fn start_lines(&self) -> u16 {
+        self.start_lines
+    }
+
+    /// Where depth pixel `i` at `mm` millimetres lands on the 640×480 RGB grid, before
+    /// truncation to a pixel: (column, row) in libfreenect's convention, in which pixel n
+    /// covers [n, n + 1). `None` outside the image or without a depth.
+    pub fn rgb_position(&self, i: usize, mm: usize) -> Option<(f64, f64)> {
+        let (tx, ty) = *self.table.get(i)?;
+        let shift = *self.shift.get(mm).filter(|_| mm > 0)?;
+        let x = f64::from(tx + shift) / X_SCALE;
+        let y = f64::from(ty) - f64::from(self.start_lines);
+        ((0.0..WIDTH as f64).contains(&x) && (0.0..HEIGHT as f64).contains(&y)).then_some((x, y))
+    }
+
+    /// The pinhole cameras these tables amount to, fitted by least squares (see
+    /// [`PinholeFit`]). `depth_focal_px` and the depth principal point (320, 240) are the
+    /// depth camera's, as libfreenect's `freenect_camera_to_world` derives them from the
+    /// zero plane.
+    pub fn fit_pinhole(&self, depth_focal_px: f64) -> PinholeFit {
+        use nalgebra::{Matrix3, Vector3};
+        // u_rgb = A·(u − 320) + B + C/z and v_rgb = D·(v − 240) + E, in kinectd's pixel
+        // convention (pixel n centred on n, so half a pixel less than libfreenect's).
+        let (mut nu, mut bu) = (Matrix3::<f64>::zeros(), Vector3::<f64>::zeros());
+        let (mut nv, mut bv) = (
+            nalgebra::Matrix2::<f64>::zeros(),
+            nalgebra::Vector2::zeros(),
+        );
+        let mut samples = Vec::new();
+        for z_mm in [600usize, 800, 1000, 1400, 2000, 3000, 4500] {
+            for v in (4..HEIGHT).step_by(8) {
+                for u in (4..WIDTH).step_by(8) {
+                    let Some((x, y)) = self.rgb_position(v * WIDTH + u, z_mm) else {
+                        continue;
+                    };
+                    let (du, dv, inv_z) =
+                        (u as f64 - 320.0, v as f64 - 240.0, 1000.0 / z_mm as f64);
+                    let (ur, vr) = (x - 0.5, y);
+                    let a = Vector3::new(du, 1.0, inv_z);
+                    nu += a * a.transpose();
+                    bu += a * ur;
+                    let b = nalgebra::Vector2::new(dv, 1.0);
+                    nv += b * b.transpose();
+                    bv += b * vr;
+                    samples.push((du, dv, inv_z, ur, vr));
+                }
+            }
+        }
+        let pu = nu.lu().solve(&bu).unwrap_or_else(Vector3::zeros);
+        let pv = nv.lu().solve(&bv).unwrap_or_else(nalgebra::Vector2::zeros);
+        let mut worst: f64 = 0.0;
+        let mut sum = 0.0;
+        for &(du, dv, inv_z, ur, vr) in &samples {
+            let eu = pu[0] * du + pu[1] + pu[2] * inv_z - ur;
+            let ev = pv[0] * dv + pv[1] - vr;
+            let e2 = eu * eu + ev * ev;
+            sum += e2;
+            worst = worst.max(e2.sqrt());
+        }
+        let fx = pu[0] * depth_focal_px;
+        PinholeFit {
+            fx,
+            fy: pv[0] * depth_focal_px,
+            cx: pu[1],
+            cy: pv[1],
+            baseline_m: pu[2] / fx,
+            rms_px: (sum / samples.len().max(1) as f64).sqrt(),
+            worst_px: worst,
+        }
+    }
+}
+
+/// The RGB camera and the depth→RGB translation that best reproduce a device's table
+/// registration with a pinhole model (no distortion, no rotation), and how far the tables
+/// are from it: the tables also undo the lenses' distortion, which a pinhole cannot.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PinholeFit {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    /// x of the depth→RGB translation, metres.
+    pub baseline_m: f64,
+    /// Root-mean-square and largest distance, in RGB pixels, between the table's position
+    /// and the pinhole's over a grid of pixels at 0.6–4.5 m.
+    pub rms_px: f64,
+    pub worst_px: f64,
+}
+
+impl DeviceRegistration {
     /// Registers raw depth onto the RGB grid in millimetres (0 = no data), nearest surface
     /// winning. Rows are offset by the pad's start lines (libfreenect multiplies them by the
     /// image height instead, which only agrees when they are 0, as on every known device).
@@ -194,5 +296,30 @@ mod tests {
         assert_eq!(sign_extend(2_096_139, 21), -1_013);
         assert_eq!(sign_extend(134_215_349, 27), -2_379);
         assert_eq!(sign_extend(3269, 19), 3269);
+    }
+}
+
+#[cfg(test)]
+mod fit_tests {
+    use crate::calib::KinectCalibration;
+    use crate::usb::emulator::Personality;
+
+    #[test]
+    fn a_devices_tables_amount_to_a_plausible_rgb_camera_beside_the_ir_camera() {
+        for p in [Personality::xbox_1414_2010(), Personality::openiss_2017()] {
+            let c = KinectCalibration::from_device(&p.device_calibration().unwrap(), "test");
+            // 120 mm / (2 · 0.1042 mm): libfreenect's camera_to_world focal length.
+            assert!(
+                (c.depth_camera.fx - 575.816).abs() < 0.01,
+                "{}",
+                c.depth_camera.fx
+            );
+            let rgb = c.rgb_camera;
+            assert!((500.0..560.0).contains(&rgb.fx) && (500.0..560.0).contains(&rgb.fy));
+            assert!((300.0..340.0).contains(&rgb.cx) && (240.0..290.0).contains(&rgb.cy));
+            let t = c.translation();
+            assert!((-0.03..-0.02).contains(&t.x), "baseline {}", t.x);
+            assert!(c.validate().is_ok());
+        }
     }
 }

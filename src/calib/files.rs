@@ -126,6 +126,12 @@ pub fn load(paths: &[PathBuf]) -> Result<LoadedCalibration, CalibError> {
                 }
             })?;
         has_depth_model |= apply_text(path, &text, &mut loaded)?;
+        if toml_uses_device_tables(&text) {
+            loaded.notes.push(format!(
+                "{}: its device's registration tables are not in the file; registering with its pinhole cameras",
+                path.display()
+            ));
+        }
         origins.push(path.display().to_string());
     }
     if !has_depth_model {
@@ -157,6 +163,22 @@ struct CalibrationToml {
     ir_offset_px: [f64; 2],
     #[serde(default = "default_projector")]
     projector_offset_m: [f64; 3],
+    /// `device-tables` when the calibration registered with a device's stored tables (which
+    /// the file cannot hold: a recording keeps them on its device channel), `pinhole`
+    /// (the default) when with the cameras above.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    registration: Option<String>,
+}
+
+/// The `registration` value of a calibration that used a device's tables.
+pub const REGISTRATION_DEVICE_TABLES: &str = "device-tables";
+const REGISTRATION_PINHOLE: &str = "pinhole";
+
+/// Whether a kinectd TOML calibration says it registered with the device's tables (a
+/// recording's applied calibration then needs the device record beside it).
+pub fn toml_uses_device_tables(text: &str) -> bool {
+    toml::from_str::<CalibrationToml>(text)
+        .is_ok_and(|f| f.registration.as_deref() == Some(REGISTRATION_DEVICE_TABLES))
 }
 
 fn default_projector() -> [f64; 3] {
@@ -188,6 +210,16 @@ pub fn parse_toml(path: &Path, text: &str) -> Result<KinectCalibration, CalibErr
             format!("`{}` is not `{TOML_FORMAT}`", file.format),
         ));
     }
+    if let Some(r) = &file.registration {
+        if r != REGISTRATION_DEVICE_TABLES && r != REGISTRATION_PINHOLE {
+            return Err(invalid(
+                "registration",
+                format!(
+                    "`{r}` is neither `{REGISTRATION_PINHOLE}` nor `{REGISTRATION_DEVICE_TABLES}`"
+                ),
+            ));
+        }
+    }
     check_camera(path, "depth_camera", &file.depth_camera)?;
     check_camera(path, "rgb_camera", &file.rgb_camera)?;
     file.depth_model
@@ -213,6 +245,7 @@ pub fn parse_toml(path: &Path, text: &str) -> Result<KinectCalibration, CalibErr
         ir_offset_px: file.ir_offset_px,
         projector_offset_m: file.projector_offset_m,
         origin: file.origin.unwrap_or_else(|| path.display().to_string()),
+        device: None,
     };
     calibration
         .validate()
@@ -254,6 +287,10 @@ pub fn to_toml(c: &KinectCalibration) -> String {
         depth_range: c.depth_range,
         ir_offset_px: c.ir_offset_px,
         projector_offset_m: c.projector_offset_m,
+        registration: c
+            .device
+            .as_ref()
+            .map(|_| REGISTRATION_DEVICE_TABLES.to_string()),
     };
     let body = toml::to_string(&file).expect("calibration values serialize to TOML");
     format!("# kinectd calibration (format documented in config/calibration.toml)\n{body}")

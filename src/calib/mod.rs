@@ -10,6 +10,7 @@ pub mod yaml;
 
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
+use crate::usb::calibration::DeviceCalibration;
 use camera::{Distortion, PinholeCamera};
 use depth_model::{DepthModel, DepthRange};
 
@@ -31,6 +32,11 @@ pub struct KinectCalibration {
     pub projector_offset_m: [f64; 3],
     /// Where these values came from, for metadata and `calib show`.
     pub origin: String,
+    /// The device's stored calibration when this is the device's own (see
+    /// [`KinectCalibration::from_device`]): registration then uses its tables, exactly as
+    /// libfreenect's `FREENECT_DEPTH_REGISTERED` does, and the cameras above are the pinhole
+    /// models fitted to them.
+    pub device: Option<DeviceCalibration>,
 }
 
 impl KinectCalibration {
@@ -67,7 +73,67 @@ impl KinectCalibration {
             ir_offset_px: [0.0, 0.0],
             projector_offset_m: [0.075, 0.0, 0.0],
             origin: "kinectd default Kinect v1 calibration".to_string(),
+            device: None,
         }
+    }
+
+    /// A device's own calibration, from the factory data it stores: the zero-plane depth
+    /// model; the depth camera as libfreenect's `freenect_camera_to_world` derives it (focal
+    /// length reference distance / (2 · reference pixel size), principal point (320, 240));
+    /// registration by the device's tables, with the IR↔RGB distance libfreenect and OpenNI
+    /// use ([`LIBFREENECT_RGB_DISTANCE_CM`]); and, for camera_info, rendering and 1280×1024
+    /// colour, the RGB pinhole camera and baseline fitted to those tables.
+    ///
+    /// [`LIBFREENECT_RGB_DISTANCE_CM`]: device_registration::LIBFREENECT_RGB_DISTANCE_CM
+    pub fn from_device(device: &DeviceCalibration, origin: &str) -> KinectCalibration {
+        let zp = device.zero_plane;
+        // Zero-plane pixels are the 1280-wide sensor's; the depth image is binned 2×2.
+        let focal =
+            f64::from(zp.reference_distance_mm) / (2.0 * f64::from(zp.reference_pixel_size_mm));
+        let tables = device_registration::DeviceRegistration::new(
+            device,
+            Some(device_registration::LIBFREENECT_RGB_DISTANCE_CM),
+        );
+        let fit = tables.fit_pinhole(focal);
+        let default = KinectCalibration::kinect_v1_default();
+        KinectCalibration {
+            depth_camera: PinholeCamera {
+                width: 640,
+                height: 480,
+                fx: focal,
+                fy: focal,
+                cx: 320.0,
+                cy: 240.0,
+                distortion: Distortion::NONE,
+            },
+            rgb_camera: PinholeCamera {
+                width: 640,
+                height: 480,
+                fx: fit.fx,
+                fy: fit.fy,
+                cx: fit.cx,
+                cy: fit.cy,
+                distortion: Distortion::NONE,
+            },
+            depth_to_rgb: Isometry3::from_parts(
+                Translation3::new(fit.baseline_m, 0.0, 0.0),
+                UnitQuaternion::identity(),
+            ),
+            depth_model: device.depth_model(),
+            depth_range: default.depth_range,
+            ir_offset_px: [0.0, 0.0],
+            projector_offset_m: [f64::from(zp.emitter_distance_cm) / 100.0, 0.0, 0.0],
+            origin: format!(
+                "{origin}: the device's factory calibration (zero-plane depth model, registration tables; RGB pinhole fitted to the tables, {:.2} px rms)",
+                fit.rms_px
+            ),
+            device: Some(device.clone()),
+        }
+    }
+
+    /// Whether registration uses the device's tables.
+    pub fn registers_with_device_tables(&self) -> bool {
+        self.device.is_some()
     }
 
     /// The rotation of `depth_to_rgb` as a row-major matrix.

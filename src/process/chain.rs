@@ -14,6 +14,7 @@ use crate::process::image::{DepthImage, RgbImage};
 use crate::process::kernel::Kernel;
 use crate::process::pointcloud::PointCloud;
 use crate::process::raw::{self, RawFormatError};
+use crate::process::registration::table::TableRegistration;
 use crate::process::registration::{Registration, RowProjection};
 
 #[derive(Debug, Error)]
@@ -52,10 +53,30 @@ pub struct ChainOutput {
     pub cloud: Arc<PointCloud>,
 }
 
+/// How depth is registered to colour.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RegistrationMethod {
+    /// The device's stored tables (a device's own calibration).
+    DeviceTables,
+    /// The calibration's pinhole cameras and extrinsics.
+    Pinhole,
+}
+
+impl RegistrationMethod {
+    pub fn name(self) -> &'static str {
+        match self {
+            RegistrationMethod::DeviceTables => "the device's registration tables",
+            RegistrationMethod::Pinhole => "the calibration's pinhole cameras",
+        }
+    }
+}
+
 /// The processing chain for one calibration.
 pub struct Chain {
     lut: DepthLut,
     registration: Registration,
+    /// Set when the calibration is a device's own: registration by its tables.
+    tables: Option<TableRegistration>,
     demosaic: DemosaicMethod,
     depth_resolution: Resolution,
     rgb_resolution: Resolution,
@@ -81,6 +102,13 @@ impl Chain {
         kernel: Kernel,
     ) -> Result<Chain, ProcessError> {
         let lut = calib.depth_model.lut(calib.depth_range)?;
+        let tables = match TableRegistration::new(calib) {
+            Some(t) => Some(
+                t.with_kernel(kernel)
+                    .ok_or(ProcessError::KernelUnavailable { kernel })?,
+            ),
+            None => None,
+        };
         let registration = Registration::new(calib)
             .with_kernel(kernel)
             .ok_or(ProcessError::KernelUnavailable { kernel })?;
@@ -90,6 +118,7 @@ impl Chain {
         Ok(Chain {
             lut,
             registration,
+            tables,
             demosaic,
             depth_resolution: Resolution {
                 width: dw as u32,
@@ -115,6 +144,15 @@ impl Chain {
 
     pub fn registration(&self) -> &Registration {
         &self.registration
+    }
+
+    /// Which registration this chain runs: the device's tables for a device's own
+    /// calibration (at 640×480 colour), the pinhole cameras otherwise.
+    pub fn registration_method(&self) -> RegistrationMethod {
+        match self.tables {
+            Some(_) => RegistrationMethod::DeviceTables,
+            None => RegistrationMethod::Pinhole,
+        }
     }
 
     pub fn lut(&self) -> &DepthLut {
@@ -194,16 +232,23 @@ impl Chain {
             .map_err(ProcessError::DepthPayload)
         })?;
         let (reg, proj, cloud_pool) = (&self.registration, &mut self.projection, &mut self.cloud);
+        let tables = &mut self.tables;
         let mut cloud = None;
         let registered = self.registered.fill(|registered: &mut DepthImage| {
             let filled = cloud_pool.fill(|c: &mut PointCloud| {
-                reg.register_and_build_cloud(
-                    &metric.metres,
-                    rgb.as_deref().map(|i| i.data.as_slice()),
-                    &mut registered.metres,
-                    c,
-                    proj,
-                );
+                let rgb = rgb.as_deref().map(|i| i.data.as_slice());
+                match tables {
+                    Some(t) => {
+                        t.register_and_build_cloud(&metric.metres, rgb, &mut registered.metres, c)
+                    }
+                    None => reg.register_and_build_cloud(
+                        &metric.metres,
+                        rgb,
+                        &mut registered.metres,
+                        c,
+                        proj,
+                    ),
+                }
                 Ok::<_, ProcessError>(())
             })?;
             cloud = Some(filled);

@@ -158,16 +158,65 @@ pub struct DeviceSource {
     dropped_seen: (u64, u64),
     events_seen: usize,
     stop: crate::stop::StopSignal,
+    /// An emulated device to plug back in after it unplugged itself.
+    replug: Option<Replug>,
+    /// Waits longer than a frame period between depth frames, as reported.
+    stalls: Vec<String>,
 }
 
-/// A bus holding one emulated Kinect that renders `scene` with `calibration`, its depth
-/// model replaced by the personality's stored one (the sensor computes disparity with it).
+/// The emulated device's plug, and when to push it back in.
+struct Replug {
+    plug: Plug,
+    after: Duration,
+    lost_at: Option<Instant>,
+}
+
+/// Longer than this between depth frames is a stall worth reporting: one frame period at
+/// 30 fps plus the slack of a host's scheduling.
+const STALL_REPORT_AFTER: Duration = Duration::from_millis(50);
+
+/// What `--source emulated` emulates: whose Kinect, what it sees, and what goes wrong.
+#[derive(Clone)]
+pub struct EmulatedSetup {
+    /// Whose calibration replies and model the emulated Kinect has.
+    pub personality: Personality,
+    pub frames: EmulatedFrames,
+    /// Serial, pacing, packet faults, stalls, unplugging.
+    pub options: EmulatorOptions,
+    /// When the device unplugged itself (`options.disconnect_after_frames`), it is plugged
+    /// back in this long after the driver noticed.
+    pub replug_after: Option<Duration>,
+}
+
+impl Default for EmulatedSetup {
+    fn default() -> EmulatedSetup {
+        EmulatedSetup {
+            personality: Personality::xbox_1414_2010(),
+            frames: EmulatedFrames::Scene(None),
+            options: EmulatorOptions::default(),
+            replug_after: None,
+        }
+    }
+}
+
+/// What the emulated Kinect streams.
+#[derive(Clone)]
+pub enum EmulatedFrames {
+    /// A scene rendered frame by frame (the bundled desk scene when `None`).
+    Scene(Option<std::path::PathBuf>),
+    /// Real recorded frames, in turn.
+    Recorded(crate::usb::recorded_frames::RecordedFrames),
+}
+
+/// A bus holding one emulated Kinect of `personality` that renders `scene` with
+/// `calibration`, its depth model replaced by the personality's stored one (the sensor
+/// computes disparity with it).
 pub fn scene_bus(
     scene: Scene,
     calibration: KinectCalibration,
+    personality: Personality,
     options: EmulatorOptions,
 ) -> Result<(Arc<EmulatedBus>, Plug), SourceError> {
-    let personality = Personality::xbox_1414_2010();
     let stored = personality
         .device_calibration()
         .map_err(|e| SourceError::Device(e.to_string()))?;
@@ -187,6 +236,23 @@ pub fn scene_bus(
     Ok((bus, plug))
 }
 
+/// A bus holding one emulated Kinect of `personality` streaming recorded frames.
+fn recorded_bus(
+    frames: crate::usb::recorded_frames::RecordedFrames,
+    personality: Personality,
+    options: EmulatorOptions,
+) -> (Arc<EmulatedBus>, Plug) {
+    let bus = Arc::new(EmulatedBus::new());
+    let plug = bus.attach(Box::new(move || {
+        EmulatedKinect::new(
+            personality.clone(),
+            Box::new(frames.clone()),
+            options.clone(),
+        )
+    }));
+    (bus, plug)
+}
+
 impl DeviceSource {
     #[cfg(feature = "libusb")]
     /// A real Kinect through libusb, chosen by `selector`, with `calibration` (or the
@@ -201,7 +267,6 @@ impl DeviceSource {
         );
         let session = KinectSession::open(bus, selector, StreamConfig::default())
             .map_err(|e| SourceError::Device(e.to_string()))?;
-        let calibration = calibration.unwrap_or_else(KinectCalibration::kinect_v1_default);
         Ok(DeviceSource::from_session(
             "live",
             session,
@@ -210,48 +275,74 @@ impl DeviceSource {
         ))
     }
 
-    /// Emulates a Kinect rendering `scene` (the bundled desk scene when `None`), opens it with
-    /// the real driver, reads its calibration and starts depth and Bayer video.
+    /// Emulates a Kinect as `setup` says, opens it with the real driver, reads its
+    /// calibration and starts depth and Bayer video. A rendered scene is drawn with the
+    /// scene's calibration if it names one, else with the device's own (the emulated sensor
+    /// is that device); frames are processed with `calibration`, or the device's own.
     pub fn open_emulated(
-        scene_path: Option<&Path>,
+        setup: EmulatedSetup,
         calibration: Option<KinectCalibration>,
         frames: u64,
-        options: EmulatorOptions,
     ) -> Result<DeviceSource, SourceError> {
-        let scene = match scene_path {
-            Some(p) => Scene::load(p).map_err(crate::sim::SimError::from)?,
-            None => Scene::parse(
-                Path::new("config/scenes/desk.toml"),
-                crate::bench::BENCH_SCENE,
-            )
-            .map_err(crate::sim::SimError::from)?,
+        let EmulatedSetup {
+            personality,
+            frames: supply,
+            options,
+            replug_after,
+        } = setup;
+        let (bus, plug) = match supply {
+            EmulatedFrames::Scene(path) => {
+                let scene = match &path {
+                    Some(p) => Scene::load(p).map_err(crate::sim::SimError::from)?,
+                    None => Scene::parse(
+                        Path::new("config/scenes/desk.toml"),
+                        crate::bench::BENCH_SCENE,
+                    )
+                    .map_err(crate::sim::SimError::from)?,
+                };
+                let render = match (&calibration, scene.sensor.calibration.is_some()) {
+                    (_, true) => scene_calibration(&scene)?,
+                    (Some(c), false) => c.clone(),
+                    (None, false) => {
+                        let stored = personality
+                            .device_calibration()
+                            .map_err(|e| SourceError::Device(e.to_string()))?;
+                        KinectCalibration::from_device(&stored, &personality.name)
+                    }
+                };
+                scene_bus(scene, render, personality, options)?
+            }
+            EmulatedFrames::Recorded(recorded) => recorded_bus(recorded, personality, options),
         };
-        let calibration = match calibration {
-            Some(c) => c,
-            None => scene_calibration(&scene)?,
-        };
-        let (bus, _plug) = scene_bus(scene, calibration.clone(), options)?;
         let session = KinectSession::open(bus, &DeviceSelector::First, StreamConfig::default())
             .map_err(|e| SourceError::Device(e.to_string()))?;
-        Ok(DeviceSource::from_session(
-            "emulated",
-            session,
-            calibration,
-            frames,
-        ))
+        let mut source = DeviceSource::from_session("emulated", session, calibration, frames);
+        source.replug = replug_after.map(|after| Replug {
+            plug,
+            after,
+            lost_at: None,
+        });
+        Ok(source)
     }
 
-    /// Captures `frames` frames from a session, named `KIND:SERIAL` (`live` or `emulated`); the
-    /// depth model is the one the device reported.
+    /// Captures `frames` frames from a session, named `KIND:SERIAL` (`live` or `emulated`),
+    /// processed with the device's own calibration, or with `calibration` and the depth
+    /// model the device reported.
     pub fn from_session(
         kind: &str,
         session: KinectSession,
-        mut calibration: KinectCalibration,
+        calibration: Option<KinectCalibration>,
         frames: u64,
     ) -> DeviceSource {
-        calibration.depth_model = session.calibration().depth_model();
-        calibration.origin = format!("{} (depth model from the device)", calibration.origin);
         let name = format!("{kind}:{}", session.serial());
+        let calibration = match calibration {
+            Some(mut c) => {
+                c.depth_model = session.calibration().depth_model();
+                c.origin = format!("{} (depth model from the device)", c.origin);
+                c
+            }
+            None => KinectCalibration::from_device(session.calibration(), &name),
+        };
         let source = SourceId::new(&name);
         DeviceSource {
             source: source.clone(),
@@ -284,6 +375,8 @@ impl DeviceSource {
             dropped_seen: (0, 0),
             events_seen: 0,
             stop: crate::stop::StopSignal::new(),
+            replug: None,
+            stalls: Vec::new(),
         }
     }
 
@@ -337,6 +430,41 @@ impl DeviceSource {
             if taken {
                 self.pairing.take();
             }
+        }
+    }
+
+    /// A depth frame that kept the pipeline waiting longer than a frame period (the time
+    /// the source was asked and had nothing): the stall is reported, in the log as it
+    /// happens and in the statistics, never silent.
+    fn note_stall(&mut self, waited: Duration) {
+        let Some(first) = self.ready.front() else {
+            return;
+        };
+        if waited > STALL_REPORT_AFTER {
+            let line = format!(
+                "depth stream stalled: waited {:.3} s for depth frame {}",
+                waited.as_secs_f64(),
+                first.depth.info.sequence
+            );
+            log::warn!("{}: {line}", self.name);
+            self.stalls.push(line);
+        }
+    }
+
+    /// Plugs an emulated device that unplugged itself back in, once it has been gone for
+    /// the set time.
+    fn replug_when_due(&mut self) {
+        let Some(replug) = &mut self.replug else {
+            return;
+        };
+        if self.session.is_connected() {
+            replug.lost_at = None;
+            return;
+        }
+        let lost_at = *replug.lost_at.get_or_insert_with(Instant::now);
+        if lost_at.elapsed() >= replug.after {
+            replug.plug.replug();
+            replug.lost_at = None;
         }
     }
 
@@ -415,6 +543,11 @@ impl FrameSource for DeviceSource {
             self.pairing.flush();
             return Ok(None);
         }
+        // Since when polls have come back empty-handed: a device that sends nothing for
+        // longer than a frame period stalled (a poll that brings frames may itself take long,
+        // as the emulator renders; that is not the device's stall).
+        let mut empty_since = None::<Instant>;
+        let mut stalled = Duration::ZERO;
         while self.ready.is_empty() {
             // Polls last 100 ms at most, so a stop request is seen even while the device is
             // gone and being waited for.
@@ -430,6 +563,8 @@ impl FrameSource for DeviceSource {
                 source,
                 ..
             } = self;
+            let poll_start = Instant::now();
+            let before = depth.count + video.count;
             session
                 .poll_with(
                     Duration::from_millis(100),
@@ -439,9 +574,16 @@ impl FrameSource for DeviceSource {
                     },
                 )
                 .map_err(|e| SourceError::Device(e.to_string()))?;
+            if self.depth.count + self.video.count == before {
+                empty_since.get_or_insert(poll_start);
+            } else if let Some(since) = empty_since.take() {
+                stalled = stalled.max(poll_start.duration_since(since));
+            }
             self.note_losses();
+            self.replug_when_due();
             self.pair_and_queue();
         }
+        self.note_stall(stalled);
         self.delivered += 1;
         Ok(self.ready.pop_front())
     }
@@ -489,11 +631,18 @@ impl FrameSource for DeviceSource {
             .filter(|e| matches!(e, SessionEvent::Reopened { .. }))
             .count();
         let (depth_buffers, video_buffers) = self.frame_buffers_allocated();
-        vec![
+        let mut lines = vec![
             line("depth stream", d),
             line("video stream", v),
             format!("device reconnections: {reconnects}"),
             format!("frame buffers allocated: {depth_buffers} depth, {video_buffers} video"),
-        ]
+            format!(
+                "stalls longer than {} ms: {}",
+                STALL_REPORT_AFTER.as_millis(),
+                self.stalls.len()
+            ),
+        ];
+        lines.extend(self.stalls.iter().map(|s| format!("  {s}")));
+        lines
     }
 }

@@ -40,12 +40,28 @@ pub struct FakenectSource {
 }
 
 impl FakenectSource {
+    /// Opens a fakenect folder. Its frames are processed with `calibration`; without one,
+    /// with the recorded device's own calibration when the folder keeps its `device.json`,
+    /// else with the Kinect v1 default.
     pub fn open(
         dir: &Path,
-        calibration: KinectCalibration,
+        calibration: Option<KinectCalibration>,
     ) -> Result<FakenectSource, FakenectError> {
         let listed = fakenect::read_index(dir)?;
         let device = fakenect::read_device_json(dir)?;
+        let calibration = match (calibration, &device) {
+            (Some(c), _) => c,
+            (None, Some(record)) => {
+                let json = dir.join("device.json");
+                let stored = crate::usb::calibration::DeviceCalibration::from_record(record)
+                    .map_err(|e| FakenectError::Content {
+                        path: json.clone(),
+                        problem: e.to_string(),
+                    })?;
+                KinectCalibration::from_device(&stored, &json.display().to_string())
+            }
+            (None, None) => KinectCalibration::kinect_v1_default(),
+        };
         let (entries, dropped, index_notes) = check_order(listed);
         if entries.is_empty() && dropped.is_empty() {
             let data_files = std::fs::read_dir(dir)

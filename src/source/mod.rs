@@ -236,28 +236,37 @@ pub struct MotorReading {
 /// Opens a source: `live` or `live:SERIAL` / `live:INDEX` (a Kinect on USB), `emulated` or
 /// `emulated:SCENE.toml` (the same driver against an emulated Kinect), a fakenect folder, or a
 /// scene file rendered by the simulator.
+/// `emulated` says what the emulated Kinect is; it must be the default for other sources.
 pub fn open(
     path: &Path,
     calibration: Option<KinectCalibration>,
     frames: Option<u64>,
+    emulated: device::EmulatedSetup,
 ) -> Result<Box<dyn FrameSource>, SourceError> {
     let text = path.to_string_lossy();
     if let Some(rest) = text.strip_prefix("emulated") {
-        let scene = match rest.strip_prefix(':') {
-            Some(scene) => Some(Path::new(scene)),
-            None if rest.is_empty() => None,
+        let mut setup = emulated;
+        match rest.strip_prefix(':') {
+            Some(scene) => {
+                if matches!(setup.frames, device::EmulatedFrames::Recorded(_)) {
+                    return Err(SourceError::Device(format!(
+                        "{}: a scene and recorded frames were both given; the emulated Kinect streams one of them",
+                        path.display()
+                    )));
+                }
+                setup.frames = device::EmulatedFrames::Scene(Some(scene.into()));
+            }
+            None if rest.is_empty() => {}
             None => {
                 return Err(SourceError::Unknown {
                     path: path.to_path_buf(),
                 })
             }
-        };
-        let options = crate::usb::emulator::EmulatorOptions::default();
+        }
         return Ok(Box::new(device::DeviceSource::open_emulated(
-            scene,
+            setup,
             calibration,
             frames.unwrap_or(30),
-            options,
         )?));
     }
     #[cfg(feature = "libusb")]
@@ -280,8 +289,7 @@ pub fn open(
         )?));
     }
     if path.is_dir() && path.join("INDEX.txt").is_file() {
-        let calib = calibration.unwrap_or_else(KinectCalibration::kinect_v1_default);
-        Ok(Box::new(fakenect::FakenectSource::open(path, calib)?))
+        Ok(Box::new(fakenect::FakenectSource::open(path, calibration)?))
     } else if path.extension().is_some_and(|e| e == "toml") && path.is_file() {
         Ok(Box::new(sim::SimSource::open(
             path,

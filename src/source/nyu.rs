@@ -110,7 +110,10 @@ impl NyuSource {
         let calibration = calibration.unwrap_or_else(nyu_toolbox_calibration);
         let name = format!("nyu:{}", dir.display());
         let layout = if dir.join("INDEX.txt").is_file() {
-            Layout::Fakenect(Box::new(FakenectSource::open(dir, calibration.clone())?))
+            Layout::Fakenect(Box::new(FakenectSource::open(
+                dir,
+                Some(calibration.clone()),
+            )?))
         } else {
             let listing = std::fs::read_dir(dir)
                 .map_err(|e| SourceError::Dataset(format!("{}: {e}", dir.display())))?;

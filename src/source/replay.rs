@@ -15,6 +15,7 @@ use crate::record::codec;
 use crate::record::reader::{Item, ReadError, RecordingReader};
 use crate::record::schema::{self, AppliedCalibrationMessage, DeviceCalibrationMessage};
 use crate::source::{FrameSource, SourceError, VideoPairing};
+use crate::usb::calibration::DeviceCalibration;
 
 /// How fast a replay runs.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -93,6 +94,8 @@ pub struct ReplaySource {
 /// What the first pass over a recording learns before any frame is delivered.
 struct Preamble {
     calibration: Option<Result<KinectCalibration, crate::calib::files::CalibError>>,
+    /// The applied calibration registered with the device's tables (recorded beside it).
+    calibration_uses_tables: bool,
     device: Option<DeviceCalibrationMessage>,
     metadata: std::collections::BTreeMap<String, String>,
     first_log_time: Option<u64>,
@@ -106,6 +109,7 @@ fn scan_preamble(path: &Path) -> Result<Preamble, ReadError> {
     let mut reader = RecordingReader::open(path)?;
     let mut p = Preamble {
         calibration: None,
+        calibration_uses_tables: false,
         device: None,
         metadata: Default::default(),
         first_log_time: None,
@@ -144,6 +148,8 @@ fn scan_preamble(path: &Path) -> Result<Preamble, ReadError> {
                                     message: format!("undecodable message: {e}"),
                                 })
                                 .and_then(|c| {
+                                    p.calibration_uses_tables =
+                                        crate::calib::files::toml_uses_device_tables(&c.toml);
                                     crate::calib::files::parse_toml(
                                         &path.join(schema::TOPIC_APPLIED_CALIBRATION),
                                         &c.toml,
@@ -199,13 +205,46 @@ impl ReplaySource {
                 schema::TOPIC_DEPTH_IMAGE
             )));
         };
+        let stored = preamble.device.as_ref().map(|record| {
+            DeviceCalibration::from_record(record).map_err(|e| {
+                SourceError::Replay(format!(
+                    "{}: the device calibration recorded in the file is unusable ({e})",
+                    path.display()
+                ))
+            })
+        });
+        let device_calibration = |stored: Option<Result<DeviceCalibration, SourceError>>| {
+            stored.map(|d| {
+                d.map(|d| {
+                    KinectCalibration::from_device(
+                        &d,
+                        &format!("{} ({})", path.display(), schema::TOPIC_DEVICE_CALIBRATION),
+                    )
+                })
+            })
+        };
         let calibration = match (&options.calibration, preamble.calibration) {
             (Some(c), _) => c.clone(),
+            (None, Some(Ok(_))) if preamble.calibration_uses_tables => {
+                match device_calibration(stored) {
+                    Some(c) => c?,
+                    None => {
+                        return Err(SourceError::Replay(format!(
+                            "{}: the calibration registered with the device's tables, but the file has no {} message; pass --calib to replay it with another",
+                            path.display(),
+                            schema::TOPIC_DEVICE_CALIBRATION
+                        )))
+                    }
+                }
+            }
             (None, Some(Ok(c))) => c,
             (None, Some(Err(e))) => {
                 return Err(SourceError::Replay(format!(
                     "the calibration recorded in the file is unusable ({e}); pass --calib to replay it with another"
                 )))
+            }
+            (None, None) if stored.is_some() => {
+                device_calibration(stored).expect("a device record is there")?
             }
             (None, None) => {
                 let mut c = KinectCalibration::kinect_v1_default();

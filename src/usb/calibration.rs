@@ -57,6 +57,8 @@ pub enum CalibrationReadError {
         expected: usize,
         got: usize,
     },
+    #[error("{item} = {value} does not fit the device's 16-bit field")]
+    OutOfRange { item: &'static str, value: u32 },
     #[error("zero-plane value {name} = {value} is not a positive finite number")]
     ZeroPlane { name: &'static str, value: String },
 }
@@ -155,11 +157,17 @@ impl ZeroPlaneInfo {
             reference_distance_mm: f(2),
             reference_pixel_size_mm: f(3),
         };
+        info.check()?;
+        Ok(info)
+    }
+
+    /// Every value must be a positive finite number (the depth model divides by them).
+    fn check(&self) -> Result<(), CalibrationReadError> {
         for (name, value) in [
-            ("dcmos_emitter_distance", info.emitter_distance_cm),
-            ("dcmos_rcmos_distance", info.rgb_distance_cm),
-            ("reference_distance", info.reference_distance_mm),
-            ("reference_pixel_size", info.reference_pixel_size_mm),
+            ("dcmos_emitter_distance", self.emitter_distance_cm),
+            ("dcmos_rcmos_distance", self.rgb_distance_cm),
+            ("reference_distance", self.reference_distance_mm),
+            ("reference_pixel_size", self.reference_pixel_size_mm),
         ] {
             if !(value.is_finite() && value > 0.0) {
                 return Err(CalibrationReadError::ZeroPlane {
@@ -168,7 +176,7 @@ impl ZeroPlaneInfo {
                 });
             }
         }
-        Ok(info)
+        Ok(())
     }
 }
 
@@ -182,6 +190,34 @@ pub struct DeviceCalibration {
 }
 
 impl DeviceCalibration {
+    /// The calibration a recording or a fakenect `device.json` keeps for its device, checked
+    /// as the device's own replies are (a registration block of 29 values, a usable zero
+    /// plane), so a damaged record is refused rather than registering with garbage.
+    pub fn from_record(
+        record: &crate::record::schema::DeviceCalibrationMessage,
+    ) -> Result<DeviceCalibration, CalibrationReadError> {
+        let small = |item: &'static str, value: u32| {
+            u16::try_from(value).map_err(|_| CalibrationReadError::OutOfRange { item, value })
+        };
+        let zero_plane = ZeroPlaneInfo {
+            emitter_distance_cm: record.emitter_distance_cm,
+            rgb_distance_cm: record.rgb_distance_cm,
+            reference_distance_mm: record.reference_distance_mm,
+            reference_pixel_size_mm: record.reference_pixel_size_mm,
+        };
+        zero_plane.check()?;
+        Ok(DeviceCalibration {
+            registration: RegistrationInfo::parse(&record.registration_info)?,
+            pad: PadInfo {
+                start_lines: small("pad start lines", record.pad_start_lines)?,
+                end_lines: small("pad end lines", record.pad_end_lines)?,
+                cropping_lines: small("pad cropping lines", record.pad_cropping_lines)?,
+            },
+            const_shift: small("const shift", record.const_shift)?,
+            zero_plane,
+        })
+    }
+
     /// The per-device raw → metres model (libfreenect's `FREENECT_DEPTH_MM` arithmetic).
     pub fn depth_model(&self) -> DepthModel {
         DepthModel::Device(ZeroPlane {

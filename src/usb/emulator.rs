@@ -85,6 +85,16 @@ impl Personality {
             .expect("the bundled device record parses")
     }
 
+    /// The names [`Personality::by_name`] knows.
+    pub const NAMES: [&'static str; 6] = [
+        "xbox-1414-2010",
+        "openiss-2017",
+        "xbox-1414-2010+1473",
+        "openiss-2017+1473",
+        "xbox-1414-2010+k4w",
+        "openiss-2017+k4w",
+    ];
+
     /// Every bundled personality by name.
     pub fn by_name(name: &str) -> Option<Personality> {
         let (base, model) = match name.rsplit_once('+') {
@@ -274,6 +284,54 @@ pub struct FaultAt {
     pub frame: u64,
     pub packet: usize,
     pub fault: Fault,
+}
+
+/// The names `FaultAt`'s text form gives each fault.
+pub const FAULT_KINDS: &str = "drop, corrupt, truncate=BYTES, swap, duplicate, slot-error";
+
+impl std::str::FromStr for FaultAt {
+    type Err = String;
+
+    /// `STREAM:FRAME:PACKET:KIND`, e.g. `depth:3:10:drop` or `video:0:5:truncate=100`
+    /// (frames and packets counted from 0; kinds in [`FAULT_KINDS`]).
+    fn from_str(text: &str) -> Result<FaultAt, String> {
+        let bad = |why: &str| format!("`{text}`: {why} (expected STREAM:FRAME:PACKET:KIND)");
+        let parts: Vec<&str> = text.split(':').collect();
+        let [stream, frame, packet, kind] = parts[..] else {
+            return Err(bad("four fields separated by `:`"));
+        };
+        let stream = match stream {
+            "depth" => StreamKind::Depth,
+            "video" => StreamKind::Video,
+            _ => return Err(bad("STREAM is `depth` or `video`")),
+        };
+        let frame = frame.parse().map_err(|_| bad("FRAME is a frame number"))?;
+        let packet = packet
+            .parse()
+            .map_err(|_| bad("PACKET is a packet number within the frame"))?;
+        let fault = match kind.split_once('=') {
+            None => match kind {
+                "drop" => Fault::Drop,
+                "corrupt" => Fault::CorruptHeader,
+                "swap" => Fault::SwapWithNext,
+                "duplicate" => Fault::Duplicate,
+                "slot-error" => Fault::SlotError,
+                _ => return Err(bad(&format!("KIND is one of {FAULT_KINDS}"))),
+            },
+            Some(("truncate", bytes)) => Fault::Truncate(
+                bytes
+                    .parse()
+                    .map_err(|_| bad("truncate=BYTES takes a byte count"))?,
+            ),
+            Some(_) => return Err(bad(&format!("KIND is one of {FAULT_KINDS}"))),
+        };
+        Ok(FaultAt {
+            stream,
+            frame,
+            packet,
+            fault,
+        })
+    }
 }
 
 /// How fast frames come.

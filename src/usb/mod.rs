@@ -12,5 +12,6 @@ pub mod iso;
 pub mod libusb;
 pub mod motor;
 pub mod protocol;
+pub mod recorded_frames;
 pub mod session;
 pub mod transport;

@@ -39,7 +39,7 @@ impl Registration {
             self.rgb_width < 1 << 15 && self.rgb_width * self.rgb_height * 3 < i32::MAX as usize
         );
         assert!(self.ray_x.len() >= pixels && self.ray_y.len() >= pixels);
-        assert!(proj.nearest.len() >= w && proj.z.len() >= w);
+        assert!(proj.nearest.len() >= pixels && proj.z.len() >= pixels);
         assert!(proj.sample.len() >= w && proj.weights.len() >= w);
         if let Some(rgb) = rgb {
             assert!(rgb.len() >= self.rgb_width * self.rgb_height * 3);
@@ -64,10 +64,10 @@ impl Registration {
                     let sample = _mm256_blendv_epi8(c.minus_one, hit.sample, wanted);
                     let weights = bilinear_weights(hit.fx, hit.fy);
                     let at = |v: &mut Vec<i32>| v.as_mut_ptr().add(column).cast::<__m256i>();
-                    _mm256_storeu_si256(at(&mut proj.nearest), target);
+                    _mm256_storeu_si256(proj.nearest.as_mut_ptr().add(k).cast(), target);
                     _mm256_storeu_si256(at(&mut proj.sample), sample);
                     _mm256_storeu_si256(proj.weights.as_mut_ptr().add(column).cast(), weights);
-                    _mm256_storeu_ps(proj.z.as_mut_ptr().add(column), hit.z);
+                    _mm256_storeu_ps(proj.z.as_mut_ptr().add(k), hit.z);
                 }
             }
             for column in (0..w).step_by(LANES) {
@@ -95,7 +95,7 @@ impl Registration {
                     store_points(points.as_mut_ptr().add(k), px, py, pz, colour);
                 }
             }
-            proj.register_row(w, registered);
+            proj.register_row(start, w, registered);
         }
     }
 }
@@ -371,4 +371,54 @@ unsafe fn store_points(out: *mut PointXyzRgba, x: __m256, y: __m256, z: __m256, 
         _mm256_storeu_ps(out.add(16), _mm256_permute2f128_ps::<0x31>(p04, p15));
         _mm256_storeu_ps(out.add(24), _mm256_permute2f128_ps::<0x31>(p26, p37));
     }
+}
+
+/// The occlusion pass eight points at a time: gathers the registered depth at each point's
+/// RGB pixel and takes the colour off the points a nearer surface hides (see
+/// `super::occluded`, whose expression this computes in the same order). Returns how many
+/// leading points it handled (a multiple of 8); the caller does the rest.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn uncolour_occluded_avx2(
+    target: &[i32],
+    z: &[f32],
+    registered: &[f32],
+    points: &mut [PointXyzRgba],
+) -> usize {
+    let n = target.len().min(z.len()).min(points.len());
+    let whole = n - n % LANES;
+    // Targets are i32 lanes: a registered image beyond i32::MAX pixels cannot be gathered.
+    assert!(registered.len() < i32::MAX as usize);
+    let size = _mm256_set1_epi32(registered.len() as i32);
+    let minus_one = _mm256_set1_epi32(-1);
+    let keep = _mm256_set1_ps(super::OCCLUSION_KEEP);
+    let margin = _mm256_set1_ps(super::OCCLUSION_MARGIN_M);
+    for c in (0..whole).step_by(LANES) {
+        // SAFETY: c + 8 ≤ n, the length of `target` and `z`; the gather is masked to
+        // targets in 0..registered.len(), so it reads nothing outside `registered`.
+        let hidden = unsafe {
+            let j = _mm256_loadu_si256(target.as_ptr().add(c).cast());
+            let inside = _mm256_and_si256(
+                _mm256_cmpgt_epi32(j, minus_one),
+                _mm256_cmpgt_epi32(size, j),
+            );
+            let nearest = _mm256_mask_i32gather_ps::<4>(
+                _mm256_set1_ps(f32::INFINITY),
+                registered.as_ptr(),
+                j,
+                _mm256_castsi256_ps(inside),
+            );
+            let depth = _mm256_loadu_ps(z.as_ptr().add(c));
+            let limit = _mm256_sub_ps(_mm256_mul_ps(depth, keep), margin);
+            _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(nearest, limit)) as u32
+        };
+        let mut bits = hidden;
+        while bits != 0 {
+            points[c + bits.trailing_zeros() as usize].rgba = [0; 4];
+            bits &= bits - 1;
+        }
+    }
+    whole
 }

@@ -31,8 +31,8 @@ impl Registration {
     ) {
         debug_assert!(self.depth_width.is_multiple_of(LANES));
         let w = self.depth_width;
-        assert!(proj.nearest.len() >= w && proj.z.len() >= w);
         let pixels = self.depth_pixels();
+        assert!(proj.nearest.len() >= pixels && proj.z.len() >= pixels);
         assert!(metric.len() >= pixels && points.len() >= pixels);
         assert!(registered.len() >= self.rgb_width * self.rgb_height);
         // Row offsets come from 16-bit multiplies, byte offsets live in 32-bit lanes.
@@ -65,13 +65,13 @@ impl Registration {
                     let sample =
                         _mm512_mask_blend_epi32(valid & hit.inside, c.minus_one, hit.sample);
                     let at = |v: &mut Vec<i32>| v.as_mut_ptr().add(column).cast::<__m512i>();
-                    _mm512_storeu_si512(at(&mut proj.nearest), target);
+                    _mm512_storeu_si512(proj.nearest.as_mut_ptr().add(k).cast(), target);
                     _mm512_storeu_si512(at(&mut proj.sample), sample);
                     _mm512_storeu_si512(
                         proj.weights.as_mut_ptr().add(column).cast(),
                         bilinear_weights(hit.fx, hit.fy),
                     );
-                    _mm512_storeu_ps(proj.z.as_mut_ptr().add(column), hit.z);
+                    _mm512_storeu_ps(proj.z.as_mut_ptr().add(k), hit.z);
                 }
             }
             for column in (0..w).step_by(LANES) {
@@ -99,7 +99,7 @@ impl Registration {
                     store_points(points.as_mut_ptr().add(k), px, py, pz, colour);
                 }
             }
-            proj.register_row(w, registered);
+            proj.register_row(start, w, registered);
         }
     }
 }

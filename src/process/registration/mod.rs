@@ -10,12 +10,19 @@
 //!   one pass (the chain's), with the portable code here or the AVX2 / AVX-512 versions in
 //!   `avx2.rs` / `avx512.rs`, which give the same bytes.
 //!
+//! A depth pixel is coloured only where the RGB camera sees it: after the z-buffer, a point
+//! whose RGB pixel holds a nearer surface (by more than [`occluded`]'s margin) is hidden
+//! from the RGB camera and left uncoloured, like a point outside the RGB image.
+//!
+//! `table` is the other registration: the device's own tables, as libfreenect applies them.
+//!
 //! All per-frame work is on slices with tables computed once, in `f32`.
 
 #[cfg(target_arch = "x86_64")]
 mod avx2;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
+pub mod table;
 
 use crate::calib::camera::blend_2x2;
 use crate::calib::KinectCalibration;
@@ -146,10 +153,10 @@ impl Registration {
         let start = row * w;
         let (rx, ry) = (&self.ray_x[start..start + w], &self.ray_y[start..start + w]);
         let metric_row = &metric_row[..w];
-        let pz = &mut proj.z[..w];
+        let pz = &mut proj.z[start..start + w];
         let (rw, rh) = (self.rgb_width as i32, self.rgb_height as i32);
         let (nearest, sample, fraction) = (
-            &mut proj.nearest[..w],
+            &mut proj.nearest[start..start + w],
             &mut proj.sample[..w],
             &mut proj.fraction[..w],
         );
@@ -174,11 +181,11 @@ impl Registration {
     pub fn row_projection(&self) -> RowProjection {
         let w = self.depth_width;
         RowProjection {
-            nearest: vec![-1; w],
+            nearest: vec![-1; self.depth_pixels()],
             sample: vec![-1; w],
             fraction: vec![0; w],
             weights: vec![0; w],
-            z: vec![0.0; w],
+            z: vec![0.0; self.depth_pixels()],
         }
     }
 
@@ -189,9 +196,7 @@ impl Registration {
         let w = self.depth_width;
         for (row, metric_row) in metric.chunks_exact(w).enumerate().take(self.depth_height) {
             self.project_row(row, metric_row, proj);
-            for k in 0..w {
-                proj.register(k, out);
-            }
+            proj.register_row(row * w, w, out);
         }
     }
 
@@ -225,7 +230,6 @@ impl Registration {
     ) {
         registered.fill(f32::NAN);
         let w = self.depth_width;
-        let stride = self.rgb_width * 3;
         cloud.width = w;
         cloud.height = self.depth_height;
         cloud
@@ -246,16 +250,42 @@ impl Registration {
         // SAFETY (both): `with_kernel`/`detect` only select a kernel the CPU has; the RGB
         // image was checked to be whole; the width is a multiple of the lane count, the
         // offsets fit, and the cloud was sized to the depth image just above.
-        #[cfg(target_arch = "x86_64")]
-        if self.kernel == Kernel::Avx512 && w.is_multiple_of(16) && offsets_fit {
-            unsafe { self.register_frame_avx512(metric, rgb, registered, &mut cloud.points, proj) };
-            return;
+        let vector_pass_ran = 'vector: {
+            #[cfg(target_arch = "x86_64")]
+            if self.kernel == Kernel::Avx512 && w.is_multiple_of(16) && offsets_fit {
+                unsafe {
+                    self.register_frame_avx512(metric, rgb, registered, &mut cloud.points, proj)
+                };
+                break 'vector true;
+            }
+            #[cfg(target_arch = "x86_64")]
+            if self.kernel.has_avx2() && w.is_multiple_of(8) && offsets_fit {
+                unsafe {
+                    self.register_frame_avx2(metric, rgb, registered, &mut cloud.points, proj)
+                };
+                break 'vector true;
+            }
+            false
+        };
+        if !vector_pass_ran {
+            self.register_frame_portable(metric, rgb, registered, cloud, proj);
         }
-        #[cfg(target_arch = "x86_64")]
-        if self.kernel.has_avx2() && w.is_multiple_of(8) && offsets_fit {
-            unsafe { self.register_frame_avx2(metric, rgb, registered, &mut cloud.points, proj) };
-            return;
+        if rgb.is_some() {
+            proj.uncolour_occluded(self.kernel, registered, &mut cloud.points);
         }
+    }
+
+    /// The fused pass, one pixel at a time.
+    fn register_frame_portable(
+        &self,
+        metric: &[f32],
+        rgb: Option<&[u8]>,
+        registered: &mut [f32],
+        cloud: &mut PointCloud,
+        proj: &mut RowProjection,
+    ) {
+        let w = self.depth_width;
+        let stride = self.rgb_width * 3;
         let rows = metric.chunks_exact(w).zip(cloud.points.chunks_exact_mut(w));
         for (row, (metric_row, points)) in rows.enumerate().take(self.depth_height) {
             self.project_row(row, metric_row, proj);
@@ -265,15 +295,71 @@ impl Registration {
                 let z = metric_row[k];
                 if z.is_nan() || z <= 0.0 {
                     points[k] = PointXyzRgba::INVALID;
+                    proj.nearest[start + k] = -1;
                     continue;
                 }
-                proj.register(k, registered);
                 points[k] = PointXyzRgba {
                     x: rx[k] * z,
                     y: ry[k] * z,
                     z,
                     rgba: rgb.map_or([0; 4], |rgb| proj.colour(k, rgb, stride)),
                 };
+            }
+            proj.register_row(start, w, registered);
+        }
+    }
+}
+
+/// Whether a point at depth `z` (along the RGB camera's axis) is hidden from the RGB camera
+/// by `nearest`, the nearest depth registered at its RGB pixel. Neighbouring points of one
+/// surface land on the same RGB pixel a few millimetres apart (the RGB image is coarser than
+/// the depth image; disparity steps are ~1 % of the depth at 3 m), so only a surface nearer
+/// by more than 1 cm + 3 % of the depth counts as another surface in front. The vector
+/// kernels compute the same expression in the same order.
+#[inline(always)]
+pub fn occluded(nearest: f32, z: f32) -> bool {
+    nearest < z * OCCLUSION_KEEP - OCCLUSION_MARGIN_M
+}
+
+/// Fixed part of the occlusion margin, metres.
+pub const OCCLUSION_MARGIN_M: f32 = 0.01;
+/// 1 − the depth-proportional part of the occlusion margin (3 %).
+pub const OCCLUSION_KEEP: f32 = 0.97;
+
+/// Takes the colour off every point hidden from the RGB camera: point `i` landed on RGB
+/// pixel `target[i]` (−1: none) at depth `z[i]`, `registered` is the finished z-buffer.
+/// Only occluded points are written to.
+pub fn uncolour_occluded(
+    kernel: Kernel,
+    target: &[i32],
+    z: &[f32],
+    registered: &[f32],
+    points: &mut [PointXyzRgba],
+) {
+    let n = target.len().min(z.len()).min(points.len());
+    let (target, z, points) = (&target[..n], &z[..n], &mut points[..n]);
+    #[cfg(target_arch = "x86_64")]
+    if kernel.has_avx2() {
+        // SAFETY: the kernel was only selected on a CPU with AVX2; every slice holds `n`
+        // values; the gather reads `registered` only at targets checked to be inside it.
+        let done = unsafe { avx2::uncolour_occluded_avx2(target, z, registered, points) };
+        uncolour_occluded_portable(&target[done..], &z[done..], registered, &mut points[done..]);
+        return;
+    }
+    let _ = kernel;
+    uncolour_occluded_portable(target, z, registered, points);
+}
+
+fn uncolour_occluded_portable(
+    target: &[i32],
+    z: &[f32],
+    registered: &[f32],
+    points: &mut [PointXyzRgba],
+) {
+    for ((&j, &z), p) in target.iter().zip(z).zip(points) {
+        if let Some(&nearest) = usize::try_from(j).ok().and_then(|j| registered.get(j)) {
+            if occluded(nearest, z) {
+                p.rgba = [0; 4];
             }
         }
     }
@@ -282,7 +368,8 @@ impl Registration {
 /// One row of depth pixels projected into the RGB camera.
 #[derive(Clone, Debug)]
 pub struct RowProjection {
-    /// RGB pixel index each point lands on (nearest centre), −1 if none.
+    /// Per depth pixel of the frame (the occlusion pass needs them all after the z-buffer):
+    /// the RGB pixel index it lands on (nearest centre), −1 if none.
     nearest: Vec<i32>,
     /// Byte offset of the top-left pixel of the 2×2 colour block, −1 if none.
     sample: Vec<i32>,
@@ -291,26 +378,27 @@ pub struct RowProjection {
     /// The vector kernels' form of the bilinear weights: bytes (16 − fx, fx) in the low
     /// word, 16 − fy in the high word.
     weights: Vec<u32>,
-    /// Depth along the RGB camera's axis (not positive, or NaN, when not in front of it).
+    /// Per depth pixel of the frame: depth along the RGB camera's axis (not positive, or
+    /// NaN, when not in front of it).
     z: Vec<f32>,
 }
 
 impl RowProjection {
-    /// z-buffers the first `w` pixels of the row into the registered image.
-    fn register_row(&self, w: usize, registered: &mut [f32]) {
-        for (&j, &z) in self.nearest[..w].iter().zip(&self.z[..w]) {
+    /// z-buffers the `w` pixels of the row starting at depth pixel `start` into the
+    /// registered image.
+    fn register_row(&self, start: usize, w: usize, registered: &mut [f32]) {
+        let row = start..start + w;
+        for (&j, &z) in self.nearest[row.clone()].iter().zip(&self.z[row]) {
             if let Ok(j) = usize::try_from(j) {
                 keep_nearest(&mut registered[j], z);
             }
         }
     }
 
-    /// z-buffers pixel `k` into the registered image.
-    #[inline(always)]
-    fn register(&self, k: usize, registered: &mut [f32]) {
-        if let Ok(j) = usize::try_from(self.nearest[k]) {
-            keep_nearest(&mut registered[j], self.z[k]);
-        }
+    /// After the whole frame is z-buffered: points whose RGB pixel shows a nearer surface
+    /// lose their colour.
+    fn uncolour_occluded(&self, kernel: Kernel, registered: &[f32], points: &mut [PointXyzRgba]) {
+        uncolour_occluded(kernel, &self.nearest, &self.z, registered, points);
     }
 
     /// Pixel `k`'s colour (alpha 255), or all zero where the RGB camera does not see it.
