@@ -651,6 +651,12 @@ pub fn describe(c: &KinectCalibration) -> String {
         );
     };
     let _ = writeln!(s, "origin: {}", c.origin);
+    if c.device.is_some() {
+        let _ = writeln!(
+            s,
+            "registration: the device's stored tables (as libfreenect's FREENECT_DEPTH_REGISTERED, IR-RGB distance 2.4 cm); the cameras below are the pinhole models fitted to them"
+        );
+    }
     cam(&mut s, "depth camera", &c.depth_camera);
     cam(&mut s, "rgb camera", &c.rgb_camera);
     let r = c.rotation_matrix();

@@ -238,7 +238,16 @@ fn scan_message(
                 info.calibration_origin = Some(c.origin);
                 let parsed = crate::calib::files::parse_toml(Path::new(topic), &c.toml);
                 info.calibration_text = Some(match &parsed {
-                    Ok(calib) => crate::calib::files::describe(calib),
+                    Ok(calib) => {
+                        let mut text = crate::calib::files::describe(calib);
+                        if crate::calib::files::toml_uses_device_tables(&c.toml) {
+                            text.push_str(&format!(
+                                "registration: the device's stored tables (recorded on {}); the cameras above are the pinhole models fitted to them\n",
+                                schema::TOPIC_DEVICE_CALIBRATION
+                            ));
+                        }
+                        text
+                    }
                     Err(e) => format!("unusable: {e}"),
                 });
                 info.calibration = Some(match parsed {

@@ -614,3 +614,185 @@ fn libfreenect_packed_mode_delivers_the_sensor_stream_and_chain_mode_every_conve
         640 * 480 * 3
     );
 }
+
+/// Every real raw-disparity frame at hand: the bundled ones (tests/data) and, where the
+/// workplace's shared data set is present, its real recordings (OpenISS's two fakenect
+/// recordings, the NYU raw frame, Herrera's calibration set); provenance in
+/// tests/data/README.md and ../shared/data/kinect/MANIFEST.md.
+fn real_raw_frames() -> Vec<PathBuf> {
+    let mut frames = vec![
+        real_data("openiss-d-1513096835.219278-2320228015.pgm"),
+        real_data("nyu-raw-depth.pgm"),
+    ];
+    let pgms_in = |dir: &Path| -> Vec<PathBuf> {
+        let mut list: Vec<PathBuf> = std::fs::read_dir(dir)
+            .map(|d| d.filter_map(Result::ok).map(|e| e.path()).collect())
+            .unwrap_or_default();
+        list.retain(|p| p.extension().is_some_and(|e| e == "pgm"));
+        list.sort();
+        list
+    };
+    frames.extend(pgms_in(&real_data("openiss-depthonly-2")));
+    let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/kinect");
+    for set in [
+        "openiss-fakenect-depthonly",
+        "openiss-fakenect-rgbd",
+        "nyu-raw-open3d",
+        "herrera-kinect-calib-dataset",
+    ] {
+        frames.extend(pgms_in(&shared.join(set)));
+    }
+    frames
+}
+
+/// A 16-bit grey PNG as kinectd's PNG export writes it (millimetres, 0 = none).
+fn read_mm_png(path: &Path) -> Vec<u16> {
+    let decoder = png::Decoder::new(std::fs::File::open(path).unwrap());
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert_eq!((info.width, info.height), (640, 480));
+    buf[..info.buffer_size()]
+        .chunks_exact(2)
+        .map(|b| u16::from_be_bytes([b[0], b[1]]))
+        .collect()
+}
+
+/// The kinectd binary of the main package, built if need be.
+fn kinectd_binary() -> PathBuf {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let status = Command::new(env!("CARGO"))
+        .args(["build", "--quiet", "--bin", "kinectd", "--manifest-path"])
+        .arg(root.join("Cargo.toml"))
+        .status()
+        .unwrap();
+    assert!(status.success(), "kinectd does not build");
+    root.join("target/debug/kinectd")
+}
+
+/// libfreenect's output for `frames` streamed in turn by the emulated `personality`.
+fn libfreenect_frames(
+    exe: &Path,
+    out: &Path,
+    personality: &str,
+    mode: &str,
+    frames: &[PathBuf],
+) -> Vec<Vec<u16>> {
+    std::fs::create_dir_all(out).unwrap();
+    let files = frames
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect::<Vec<_>>()
+        .join(",");
+    let output = Command::new(exe)
+        .arg(out)
+        .arg(frames.len().to_string())
+        .arg(mode)
+        .arg("camera")
+        .env("LD_PRELOAD", shim_path())
+        .env("KINECTD_SHIM_PERSONALITY", personality)
+        .env("KINECTD_SHIM_DEPTH_FILES", &files)
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    (0..frames.len())
+        .map(|k| {
+            std::fs::read(out.join(format!("depth-{k}.raw")))
+                .unwrap()
+                .chunks_exact(2)
+                .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                .collect()
+        })
+        .collect()
+}
+
+#[test]
+fn kinectd_run_and_export_register_real_frames_as_libfreenect_does_with_each_devices_calibration() {
+    let dir = tempfile::tempdir().unwrap();
+    let Some(exe) = harness(dir.path()) else {
+        return;
+    };
+    let kinectd = kinectd_binary();
+    let frames = real_raw_frames();
+    eprintln!("{} real raw frames", frames.len());
+    for personality in ["xbox-1414-2010", "openiss-2017"] {
+        let work = dir.path().join(personality);
+        let theirs_registered =
+            libfreenect_frames(&exe, &work.join("lf-registered"), personality, "registered", &frames);
+        let theirs_mm = libfreenect_frames(&exe, &work.join("lf-mm"), personality, "mm", &frames);
+        // The user's way: run the emulated Kinect on the same frames, no calibration given,
+        // record, then export the recording's depth and registered depth.
+        let recording = work.join("run.mcap");
+        let mut run = Command::new(&kinectd);
+        run.args(["run", "--source", "emulated", "--personality", personality]);
+        for f in &frames {
+            run.arg("--emulated-depth").arg(f);
+        }
+        let run = run
+            .args(["--frames", &frames.len().to_string(), "--record"])
+            .arg(&recording)
+            .output()
+            .unwrap();
+        let said = String::from_utf8_lossy(&run.stdout);
+        assert!(
+            run.status.success(),
+            "{said}{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        assert!(
+            said.contains("registration: the device's registration tables"),
+            "{said}"
+        );
+        let pngs = work.join("png");
+        let export = Command::new(&kinectd)
+            .arg("export")
+            .arg("png")
+            .arg(&recording)
+            .arg("-o")
+            .arg(&pngs)
+            .output()
+            .unwrap();
+        assert!(
+            export.status.success(),
+            "{}",
+            String::from_utf8_lossy(&export.stderr)
+        );
+        let (mut registered_pixels, mut registered_agree) = (0usize, 0usize);
+        let (mut metric_compared, mut metric_worst) = (0usize, 0i32);
+        for k in 0..frames.len() {
+            let ours = read_mm_png(&pngs.join(format!("registered-{k:06}.png")));
+            for (&a, &b) in ours.iter().zip(&theirs_registered[k]) {
+                if a != 0 || b != 0 {
+                    registered_pixels += 1;
+                    registered_agree += usize::from(a != 0 && b != 0 && a.abs_diff(b) <= 1);
+                }
+            }
+            let ours = read_mm_png(&pngs.join(format!("depth-{k:06}.png")));
+            for (&a, &b) in ours.iter().zip(&theirs_mm[k]) {
+                match (a, b) {
+                    (0, 0) => {}
+                    // kinectd trusts 0.3–10 m only; libfreenect converts beyond.
+                    (0, b) => assert!(!(300..10_000).contains(&b), "frame {k}: {b} mm refused"),
+                    (a, 0) => panic!("frame {k}: kinectd has {a} mm where libfreenect has none"),
+                    (a, b) => {
+                        metric_compared += 1;
+                        metric_worst = metric_worst.max((i32::from(a) - i32::from(b)).abs());
+                    }
+                }
+            }
+        }
+        let share = registered_agree as f64 / registered_pixels.max(1) as f64;
+        eprintln!(
+            "{personality}: registered depth within 1 mm of libfreenect's on {registered_agree} of {registered_pixels} pixels ({:.3} %); metric depth: {metric_compared} pixels, worst {metric_worst} mm",
+            100.0 * share
+        );
+        assert!(registered_pixels > frames.len() * 150_000);
+        assert!(share >= 0.99, "{personality}: {:.3} %", 100.0 * share);
+        assert!(metric_compared > frames.len() * 150_000);
+        assert!(metric_worst <= 1, "{personality}: worst {metric_worst} mm");
+    }
+}
