@@ -104,20 +104,18 @@ enum Command {
     /// first; kinectd looks for it in $LIBFREENECT_FIRMWARE_PATH, ., ~/.libfreenect,
     /// /usr/local/share/libfreenect and /usr/share/libfreenect.
     Tilt {
-        /// Degrees; negative tilts down.
-        #[arg(allow_hyphen_values = true)]
+        /// Degrees, within ±31; negative tilts down.
+        #[arg(allow_hyphen_values = true, value_parser = parse_tilt)]
         degrees: f64,
-        /// Which Kinect's motor, by index in enumeration order.
-        #[arg(long, default_value_t = 0)]
-        device: usize,
+        #[command(flatten)]
+        head: HeadArgs,
     },
     /// Set the LED (on 1473 / Kinect for Windows: off, green, red, blink-green).
     Led {
         #[arg(value_enum)]
         mode: kinectd::usb::motor::LedMode,
-        /// Which Kinect's motor, by index in enumeration order.
-        #[arg(long, default_value_t = 0)]
-        device: usize,
+        #[command(flatten)]
+        head: HeadArgs,
     },
     /// Time each per-frame stage on 640x480 frames and print medians.
     ///
@@ -198,6 +196,35 @@ struct RunArgs {
     emulator: EmulatorArgs,
 }
 
+/// Whose head `tilt` and `led` drive.
+#[derive(clap::Args)]
+struct HeadArgs {
+    /// Which Kinect's motor, by index in enumeration order.
+    #[arg(long, default_value_t = 0)]
+    device: usize,
+    /// `live` (a Kinect on USB) or `emulated` (the emulated Kinect's motor, through the same
+    /// driver code; it starts level).
+    #[arg(long, value_name = "SOURCE", default_value = "live")]
+    source: HeadSource,
+    /// The emulated Kinect's personality (its model decides which device carries the motor).
+    #[arg(long, value_name = "NAME", value_parser = parse_personality, requires = "source")]
+    personality: Option<kinectd::usb::emulator::Personality>,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum HeadSource {
+    Live,
+    Emulated,
+}
+
+fn parse_tilt(text: &str) -> Result<f64, String> {
+    let degrees: f64 = text
+        .parse()
+        .map_err(|_| format!("`{text}` is not a number of degrees"))?;
+    kinectd::usb::head::check_tilt(degrees).map_err(|e| e.to_string())?;
+    Ok(degrees)
+}
+
 /// How `--source emulated` behaves: the driver runs unchanged against it.
 #[derive(clap::Args)]
 #[command(next_help_heading = "Emulated Kinect (--source emulated)")]
@@ -263,6 +290,7 @@ impl EmulatorArgs {
         setup.options.faults = self.fault.clone();
         setup.options.stall = self.stall;
         setup.options.disconnect_after_frames = self.unplug_after;
+        setup.options.disconnect_once = true;
         if self.real_time {
             setup.options.pacing = kinectd::usb::emulator::Pacing::RealTime;
         }
@@ -648,8 +676,8 @@ fn main() -> ExitCode {
         } => recover(&input, &output, force),
         Command::Import(cmd) => import(cmd),
         Command::Export(cmd) => export(cmd),
-        Command::Tilt { degrees, device } => head(device, Some(degrees), None),
-        Command::Led { mode, device } => head(device, None, Some(mode)),
+        Command::Tilt { degrees, head: h } => head(&h, Some(degrees), None),
+        Command::Led { mode, head: h } => head(&h, None, Some(mode)),
     };
     match result {
         Ok(code) => code,
@@ -679,6 +707,13 @@ fn load_calibration(
 }
 
 fn open_source(args: &RunArgs) -> Result<Box<dyn FrameSource>, Box<dyn Error>> {
+    let emulated = args.source.to_string_lossy().starts_with("emulated");
+    if args.emulator.any() && !emulated {
+        return Err(
+            "--personality, --emulated-depth, --fault, --stall, --unplug-after and --real-time apply to --source emulated"
+                .into(),
+        );
+    }
     let calibration = load_calibration(&args.calib)?;
     if let (Some(start), Some(end)) = (args.start, args.end) {
         if end <= start {
@@ -705,13 +740,6 @@ fn open_source(args: &RunArgs) -> Result<Box<dyn FrameSource>, Box<dyn Error>> {
     }
     if args.looped || args.start.is_some() || args.end.is_some() {
         return Err("--loop, --start and --end apply to .mcap recordings".into());
-    }
-    let emulated = args.source.to_string_lossy().starts_with("emulated");
-    if args.emulator.any() && !emulated {
-        return Err(
-            "--personality, --emulated-depth, --fault, --stall, --unplug-after and --real-time apply to --source emulated"
-                .into(),
-        );
     }
     let setup = if emulated {
         args.emulator.setup()?
@@ -1417,59 +1445,25 @@ fn info(json: bool) -> CliResult {
     })
 }
 
-/// Tilt/LED control of whichever motor the Kinect has.
-enum Head {
-    Motor(kinectd::usb::motor::Motor),
-    Audio(kinectd::usb::audio::AudioMotor),
-}
-
-fn open_head(index: usize) -> Result<Head, Box<dyn Error>> {
-    use kinectd::usb::transport::UsbBus;
-    let bus = kinectd::usb::libusb::LibusbBus::new()?;
-    let devices = bus.devices()?;
-    let motors: Vec<_> = devices
-        .iter()
-        .filter(|d| d.product_id == kinectd::usb::motor::PRODUCT_MOTOR_1414)
-        .collect();
-    if let Some(info) = motors.get(index) {
-        return Ok(Head::Motor(kinectd::usb::motor::Motor::open(
-            bus.open(info)?,
-        )?));
-    }
-    let audio: Vec<_> = devices
-        .iter()
-        .filter(|d| kinectd::usb::audio::PRODUCTS_AUDIO.contains(&d.product_id))
-        .collect();
-    match audio.get(index) {
-        Some(info) => Ok(Head::Audio(kinectd::usb::audio::open_running(&bus, info)?)),
-        None => Err(format!(
-            "no Kinect motor #{index} found ({} motor and {} audio devices attached)",
-            motors.len(),
-            audio.len()
-        )
-        .into()),
-    }
-}
-
-fn head(index: usize, tilt: Option<f64>, led: Option<kinectd::usb::motor::LedMode>) -> CliResult {
-    let state = match open_head(index)? {
-        Head::Motor(mut m) => {
-            if let Some(t) = tilt {
-                m.set_tilt(t)?;
-            }
-            if let Some(l) = led {
-                m.set_led(l)?;
-            }
-            m.state()?
+fn head(
+    args: &HeadArgs,
+    tilt: Option<f64>,
+    led: Option<kinectd::usb::motor::LedMode>,
+) -> CliResult {
+    let state = match args.source {
+        HeadSource::Emulated => {
+            let personality = args
+                .personality
+                .clone()
+                .unwrap_or_else(kinectd::usb::emulator::Personality::xbox_1414_2010);
+            let bus = kinectd::source::device::emulated_head_bus(&personality);
+            kinectd::usb::head::drive(bus.as_ref(), args.device, tilt, led)?
         }
-        Head::Audio(mut a) => {
-            if let Some(t) = tilt {
-                a.set_tilt(t)?;
+        HeadSource::Live => {
+            if args.personality.is_some() {
+                return Err("--personality applies to --source emulated".into());
             }
-            if let Some(l) = led {
-                a.set_led(l)?;
-            }
-            a.state()?
+            drive_live(args.device, tilt, led)?
         }
     };
     let [ax, ay, az] = state.acceleration();
@@ -1481,6 +1475,15 @@ fn head(index: usize, tilt: Option<f64>, led: Option<kinectd::usb::motor::LedMod
         state.roll_deg()
     );
     Ok(ExitCode::SUCCESS)
+}
+
+fn drive_live(
+    index: usize,
+    tilt: Option<f64>,
+    led: Option<kinectd::usb::motor::LedMode>,
+) -> Result<kinectd::usb::motor::TiltState, Box<dyn Error>> {
+    let bus = kinectd::usb::libusb::LibusbBus::new()?;
+    Ok(kinectd::usb::head::drive(&bus, index, tilt, led)?)
 }
 
 fn bench(args: BenchArgs) -> CliResult {

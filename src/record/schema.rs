@@ -279,7 +279,9 @@ pub const MOTOR_JSON_SCHEMA: &str = r#"{
     "accelerometer_m_s2": {"type": "array", "items": {"type": "number"}},
     "tilt_raw": {"type": "integer", "description": "motor angle in half degrees"},
     "tilt_deg": {"type": "number"},
-    "tilt_status": {"type": "integer", "description": "0 stopped, 1 at limit, 4 moving"}
+    "tilt_status": {"type": "integer", "description": "0 stopped, 1 at limit, 4 moving"},
+    "pitch_deg": {"type": "number", "description": "camera pitch from gravity, positive looking up"},
+    "roll_deg": {"type": "number", "description": "camera roll from gravity, positive with the right side down"}
   },
   "required": ["device_timestamp", "accelerometer_raw", "tilt_raw", "tilt_status"]
 }"#;
@@ -290,6 +292,11 @@ pub fn motor_json(device_timestamp: u32, state: &crate::fakenect::TiltState) -> 
     const COUNTS_PER_G: f64 = 819.0;
     const G: f64 = 9.80665;
     let a = state.accelerometer;
+    let gravity = crate::usb::motor::TiltState {
+        accelerometer_counts: a,
+        tilt_deg: f64::from(state.tilt_angle) / 2.0,
+        status: crate::usb::motor::MotorStatus::Stopped,
+    };
     serde_json::json!({
         "device_timestamp": device_timestamp,
         "accelerometer_raw": [a[0], a[1], a[2]],
@@ -297,6 +304,8 @@ pub fn motor_json(device_timestamp: u32, state: &crate::fakenect::TiltState) -> 
         "tilt_raw": state.tilt_angle,
         "tilt_deg": f64::from(state.tilt_angle) / 2.0,
         "tilt_status": state.tilt_status,
+        "pitch_deg": gravity.pitch_deg(),
+        "roll_deg": gravity.roll_deg(),
     })
 }
 

@@ -162,7 +162,25 @@ pub struct DeviceSource {
     replug: Option<Replug>,
     /// Waits longer than a frame period between depth frames, as reported.
     stalls: Vec<String>,
+    /// The motor stream: the head, when it could be opened, and its readings.
+    motor: MotorStream,
 }
+
+/// Tilt and accelerometer read from the device's head at a steady rate.
+struct MotorStream {
+    head: Option<crate::usb::head::Head>,
+    /// Why there is no head (said once in the statistics).
+    unavailable: Option<String>,
+    /// The depth frame (sequence) at which the next reading is due.
+    next_read: u64,
+    readings: u64,
+    failures: u64,
+}
+
+/// How often the motor and accelerometer are read, in depth frames: every third, 10 Hz at
+/// 30 fps on the device's clock (so the rate stays steady however fast the pipeline pulls
+/// frames), one control transfer per 100 ms.
+pub const MOTOR_EVERY_FRAMES: u64 = 3;
 
 /// The emulated device's plug, and when to push it back in.
 struct Replug {
@@ -223,8 +241,13 @@ pub fn scene_bus(
     let mut render_calib = calibration;
     render_calib.depth_model = stored.depth_model();
     // Checked once here, so the factory below cannot fail.
-    Renderer::new(&scene, &render_calib).map_err(crate::sim::SimError::from)?;
+    let mount = Renderer::new(&scene, &render_calib)
+        .map_err(crate::sim::SimError::from)?
+        .render(0)
+        .accelerometer
+        .map(f64::from);
     let bus = Arc::new(EmulatedBus::new());
+    attach_head(&bus, &personality, &options.serial, mount);
     let plug = bus.attach(Box::new(move || {
         let renderer = Renderer::new(&scene, &render_calib).expect("checked before attaching");
         EmulatedKinect::new(
@@ -243,6 +266,13 @@ fn recorded_bus(
     options: EmulatorOptions,
 ) -> (Arc<EmulatedBus>, Plug) {
     let bus = Arc::new(EmulatedBus::new());
+    // Recorded frames say nothing of the camera's mount: a level one.
+    attach_head(
+        &bus,
+        &personality,
+        &options.serial,
+        crate::usb::emulated_head::LEVEL,
+    );
     let plug = bus.attach(Box::new(move || {
         EmulatedKinect::new(
             personality.clone(),
@@ -251,6 +281,35 @@ fn recorded_bus(
         )
     }));
     (bus, plug)
+}
+
+/// A bus with the emulated Kinect of `personality`'s head alone, level (for `kinectd tilt`
+/// and `led --source emulated`).
+pub fn emulated_head_bus(personality: &Personality) -> Arc<EmulatedBus> {
+    let bus = Arc::new(EmulatedBus::new());
+    attach_head(
+        &bus,
+        personality,
+        &EmulatorOptions::default().serial,
+        crate::usb::emulated_head::LEVEL,
+    );
+    bus
+}
+
+/// Plugs in the emulated Kinect's head beside its camera: the motor device of a 1414, the
+/// audio device (running its firmware) of a 1473 or Kinect for Windows.
+fn attach_head(bus: &EmulatedBus, personality: &Personality, serial: &str, mount: [f64; 3]) {
+    use crate::usb::emulated_head::{EmulatedAudio, EmulatedMotor};
+    let serial = serial.to_string();
+    let is_1414 = personality.product_id == crate::usb::transport::PRODUCT_CAMERA_XBOX
+        && personality.bcd_device == crate::usb::transport::BCD_DEVICE_1414;
+    bus.attach_other(Box::new(move || {
+        if is_1414 {
+            Box::new(EmulatedMotor::new(&serial).mounted(mount))
+        } else {
+            Box::new(EmulatedAudio::new(&serial, true).mounted(mount))
+        }
+    }));
 }
 
 impl DeviceSource {
@@ -344,7 +403,7 @@ impl DeviceSource {
             None => KinectCalibration::from_device(session.calibration(), &name),
         };
         let source = SourceId::new(&name);
-        DeviceSource {
+        let mut source = DeviceSource {
             source: source.clone(),
             name,
             session,
@@ -377,6 +436,75 @@ impl DeviceSource {
             stop: crate::stop::StopSignal::new(),
             replug: None,
             stalls: Vec::new(),
+            motor: MotorStream {
+                head: None,
+                unavailable: None,
+                next_read: 0,
+                readings: 0,
+                failures: 0,
+            },
+        };
+        source.open_head();
+        source
+    }
+
+    /// Opens the head for the motor stream; without one the source streams frames only and
+    /// says why.
+    fn open_head(&mut self) {
+        match self.session.open_head() {
+            Ok(head) => {
+                self.motor.head = Some(head);
+                self.motor.unavailable = None;
+            }
+            Err(e) => {
+                log::warn!("{}: no motor/accelerometer stream: {e}", self.name);
+                self.motor.unavailable = Some(e.to_string());
+            }
+        }
+    }
+
+    /// Reads tilt and accelerometer with every [`MOTOR_EVERY_FRAMES`]-th depth frame and
+    /// hands the reading on as a side event; a failing read drops the head until the device
+    /// comes back.
+    fn read_motor_when_due(&mut self) {
+        let Some((sequence, device_timestamp, host_wall)) = self.ready.front().map(|c| {
+            let info = &c.depth.info;
+            (info.sequence, info.device_timestamp, info.host_wall)
+        }) else {
+            return;
+        };
+        if sequence < self.motor.next_read {
+            return;
+        }
+        self.motor.next_read = sequence + MOTOR_EVERY_FRAMES;
+        let Some(head) = &mut self.motor.head else {
+            return;
+        };
+        match head.state() {
+            Ok(state) => {
+                self.motor.readings += 1;
+                // Timed with the depth frame it was read beside, so the recording keeps the
+                // device's rate.
+                self.pairing
+                    .push_side_event(SideEvent::Motor(crate::source::MotorReading {
+                        host_wall,
+                        device_timestamp,
+                        state: crate::fakenect::TiltState {
+                            accelerometer: state.accelerometer_counts,
+                            tilt_angle: (state.tilt_deg * 2.0).round().clamp(-128.0, 127.0) as i8,
+                            tilt_status: state.status.code(),
+                        },
+                    }));
+            }
+            Err(e) => {
+                self.motor.failures += 1;
+                log::warn!(
+                    "{}: motor read failed ({e}); reopening it with the device",
+                    self.name
+                );
+                self.motor.head = None;
+                self.motor.unavailable = Some(format!("the last read failed: {e}"));
+            }
         }
     }
 
@@ -483,14 +611,19 @@ impl DeviceSource {
             }
         }
         self.dropped_seen = now;
+        let mut reopened = false;
         for event in &self.session.events()[self.events_seen..] {
-            if let SessionEvent::Lost { serial, reason } = event {
-                self.dropped.push(format!(
+            match event {
+                SessionEvent::Lost { serial, reason } => self.dropped.push(format!(
                     "device {serial} lost ({reason}); waiting for it to come back"
-                ));
+                )),
+                SessionEvent::Reopened { .. } => reopened = true,
             }
         }
         self.events_seen = self.session.events().len();
+        if reopened {
+            self.open_head();
+        }
     }
 }
 
@@ -583,6 +716,7 @@ impl FrameSource for DeviceSource {
             self.replug_when_due();
             self.pair_and_queue();
         }
+        self.read_motor_when_due();
         self.note_stall(stalled);
         self.delivered += 1;
         Ok(self.ready.pop_front())
@@ -643,6 +777,17 @@ impl FrameSource for DeviceSource {
             ),
         ];
         lines.extend(self.stalls.iter().map(|s| format!("  {s}")));
+        lines.push(match &self.motor.unavailable {
+            None => format!(
+                "motor/accelerometer: {} readings (every {MOTOR_EVERY_FRAMES} depth frames), {} failed",
+                self.motor.readings,
+                self.motor.failures
+            ),
+            Some(why) => format!(
+                "motor/accelerometer: {} readings, then none: {why}",
+                self.motor.readings
+            ),
+        });
         lines
     }
 }

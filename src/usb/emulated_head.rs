@@ -7,6 +7,18 @@ use std::time::Duration;
 
 use crate::usb::transport::{ControlSetup, DeviceInfo, UsbDevice, UsbError, VENDOR_MICROSOFT};
 
+/// Gravity as the accelerometer reads it (counts, camera axes) when the camera, mounted so
+/// that it reads `at_rest` with the motor at 0°, is tilted by `tilt_deg` (positive up): the
+/// tilt turns the camera about its x axis.
+pub fn gravity_counts(at_rest: [f64; 3], tilt_deg: f64) -> [f64; 3] {
+    let (sin, cos) = tilt_deg.to_radians().sin_cos();
+    let [x, y, z] = at_rest;
+    [x, y * cos + z * sin, z * cos - y * sin]
+}
+
+/// A level camera's reading: 1 g along +y.
+pub const LEVEL: [f64; 3] = [0.0, crate::usb::motor::COUNTS_PER_G, 0.0];
+
 /// What the emulated motor was told, for tests.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct MotorObserved {
@@ -19,6 +31,8 @@ pub struct MotorObserved {
 pub struct EmulatedMotor {
     info: DeviceInfo,
     observed: Arc<Mutex<MotorObserved>>,
+    /// The reading at 0° tilt (the camera's mount).
+    at_rest: [f64; 3],
 }
 
 impl EmulatedMotor {
@@ -33,7 +47,14 @@ impl EmulatedMotor {
                 address: 3,
             },
             observed: Arc::default(),
+            at_rest: LEVEL,
         }
+    }
+
+    /// The motor of a camera mounted so that it reads `at_rest` (counts) at 0° tilt.
+    pub fn mounted(mut self, at_rest: [f64; 3]) -> EmulatedMotor {
+        self.at_rest = at_rest;
+        self
     }
 
     /// A handle on what the motor was told.
@@ -85,9 +106,7 @@ impl UsbDevice for EmulatedMotor {
             return Err(UsbError::Pipe);
         }
         let half = self.lock().tilt_half_degrees;
-        let pitch = (f64::from(half) / 2.0).to_radians();
-        let g = crate::usb::motor::COUNTS_PER_G;
-        let counts = [0.0, g * pitch.cos(), -g * pitch.sin()].map(|c| c.round() as i16);
+        let counts = gravity_counts(self.at_rest, f64::from(half) / 2.0).map(|c| c.round() as i16);
         buffer[..10].fill(0);
         for (k, c) in counts.iter().enumerate() {
             buffer[2 + 2 * k..4 + 2 * k].copy_from_slice(&c.to_be_bytes());
@@ -121,6 +140,8 @@ pub struct EmulatedAudio {
     /// Bytes still expected for the firmware page being received: (address, remaining, data).
     page: Option<(u32, usize, Vec<u8>)>,
     replies: std::collections::VecDeque<Vec<u8>>,
+    /// The reading at 0° tilt (the camera's mount).
+    at_rest: [f64; 3],
 }
 
 impl EmulatedAudio {
@@ -148,7 +169,14 @@ impl EmulatedAudio {
             running,
             page: None,
             replies: Default::default(),
+            at_rest: LEVEL,
         }
+    }
+
+    /// The device of a camera mounted so that it reads `at_rest` (counts) at 0° tilt.
+    pub fn mounted(mut self, at_rest: [f64; 3]) -> EmulatedAudio {
+        self.at_rest = at_rest;
+        self
     }
 
     pub fn observed(&self) -> Arc<Mutex<AudioObserved>> {
@@ -205,10 +233,11 @@ impl EmulatedAudio {
             }
             (true, CMD_STATE) => {
                 let tilt = self.lock().tilt_degrees.unwrap_or(0);
-                let pitch = f64::from(tilt).to_radians();
                 let mut reply = vec![0u8; 104];
-                let g = crate::usb::motor::COUNTS_PER_G;
-                for (k, c) in [0.0, g * pitch.cos(), -g * pitch.sin()].iter().enumerate() {
+                for (k, c) in gravity_counts(self.at_rest, f64::from(tilt))
+                    .iter()
+                    .enumerate()
+                {
                     reply[16 + 4 * k..20 + 4 * k]
                         .copy_from_slice(&(c.round() as i32).to_le_bytes());
                 }

@@ -7,6 +7,7 @@ pub mod camera;
 pub mod emulated_bus;
 pub mod emulated_head;
 pub mod emulator;
+pub mod head;
 pub mod iso;
 #[cfg(feature = "libusb")]
 pub mod libusb;

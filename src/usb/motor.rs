@@ -55,6 +55,18 @@ pub enum MotorStatus {
     Unknown(u8),
 }
 
+impl MotorStatus {
+    /// The status byte as the device sends it (libfreenect's `tilt_status`).
+    pub fn code(self) -> i32 {
+        match self {
+            MotorStatus::Stopped => 0,
+            MotorStatus::AtLimit => 1,
+            MotorStatus::Moving => 4,
+            MotorStatus::Unknown(c) => i32::from(c),
+        }
+    }
+}
+
 /// One reading of the motor device.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TiltState {

@@ -280,6 +280,17 @@ impl KinectSession {
         &self.calibration
     }
 
+    /// Opens this Kinect's head (motor, LED, accelerometer): its motor device (1414) or its
+    /// audio device (1473, Kinect for Windows).
+    pub fn open_head(&self) -> Result<crate::usb::head::Head, crate::usb::head::HeadError> {
+        let kinects = list_kinects(self.bus.as_ref())?;
+        let camera = kinects
+            .iter()
+            .find(|k| k.serial == self.serial)
+            .ok_or(crate::usb::head::HeadError::Usb(UsbError::NoDevice))?;
+        crate::usb::head::Head::open_beside(self.bus.as_ref(), &camera.device)
+    }
+
     pub fn is_connected(&self) -> bool {
         self.camera.is_some()
     }

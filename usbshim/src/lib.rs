@@ -29,7 +29,7 @@
 
 use std::collections::{HashMap, VecDeque};
 use std::ffi::{c_char, c_int, c_uchar, c_uint, c_void, CStr};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::Duration;
 
@@ -203,7 +203,18 @@ fn build() -> Result<Shim, String> {
     let mut calib = KinectCalibration::kinect_v1_default();
     calib.depth_model = stored.depth_model();
     let supplier: Box<dyn FrameSupplier> = match std::env::var("KINECTD_SHIM_DEPTH_FILES") {
-        Ok(files) => Box::new(RecordedFrames::load(&files)?),
+        Ok(files) => {
+            let depth: Vec<PathBuf> = files
+                .split(',')
+                .filter(|p| !p.is_empty())
+                .map(PathBuf::from)
+                .collect();
+            let bayer = std::env::var_os("KINECTD_SHIM_BAYER_FILE").map(PathBuf::from);
+            Box::new(
+                kinectd::usb::recorded_frames::RecordedFrames::load(&depth, bayer.as_deref())
+                    .map_err(|e| format!("KINECTD_SHIM_DEPTH_FILES: {e}"))?,
+            )
+        }
         Err(_) => Box::new(SceneSupplier::new(
             Renderer::new(&scene, &calib).map_err(|e| e.to_string())?,
         )),
@@ -268,61 +279,6 @@ fn dropped_packets() -> Result<Vec<FaultAt>, String> {
             })
         })
         .collect()
-}
-
-/// Real frames streamed in turn: depth from PGM files, video from one raw Bayer mosaic.
-struct RecordedFrames {
-    depth: Vec<Vec<u8>>,
-    bayer: Option<Vec<u8>>,
-}
-
-impl RecordedFrames {
-    fn load(files: &str) -> Result<RecordedFrames, String> {
-        let mut depth = Vec::new();
-        for path in files.split(',').filter(|p| !p.is_empty()) {
-            let (w, h, raw) =
-                kinectd::fakenect::read_depth(Path::new(path)).map_err(|e| e.to_string())?;
-            if (w, h) != (640, 480) {
-                return Err(format!("{path}: {w}x{h}, the camera streams 640x480"));
-            }
-            let raw: Vec<u16> = raw.iter().map(|&r| r.min(2047)).collect();
-            let mut packed = vec![0u8; 422_400];
-            kinectd::process::raw::pack_11bit(&raw, &mut packed).map_err(|e| e.to_string())?;
-            depth.push(packed);
-        }
-        if depth.is_empty() {
-            return Err("KINECTD_SHIM_DEPTH_FILES names no file".into());
-        }
-        let bayer = match std::env::var_os("KINECTD_SHIM_BAYER_FILE") {
-            Some(p) => {
-                let bytes =
-                    std::fs::read(&p).map_err(|e| format!("{}: {e}", Path::new(&p).display()))?;
-                if bytes.len() != 640 * 480 {
-                    return Err(format!(
-                        "{}: {} bytes, a 640x480 mosaic has 307200",
-                        Path::new(&p).display(),
-                        bytes.len()
-                    ));
-                }
-                Some(bytes)
-            }
-            None => None,
-        };
-        Ok(RecordedFrames { depth, bayer })
-    }
-}
-
-impl FrameSupplier for RecordedFrames {
-    fn depth(&mut self, index: u64, _mode: kinectd::frame::DepthMode) -> Vec<u8> {
-        self.depth[index as usize % self.depth.len()].clone()
-    }
-
-    fn video(&mut self, _index: u64, mode: kinectd::frame::VideoMode) -> Vec<u8> {
-        match &self.bayer {
-            Some(b) if b.len() == mode.frame_bytes() => b.clone(),
-            _ => vec![128; mode.frame_bytes()],
-        }
-    }
 }
 
 fn shim() -> MutexGuard<'static, Shim> {

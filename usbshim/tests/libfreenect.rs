@@ -721,8 +721,13 @@ fn kinectd_run_and_export_register_real_frames_as_libfreenect_does_with_each_dev
     eprintln!("{} real raw frames", frames.len());
     for personality in ["xbox-1414-2010", "openiss-2017"] {
         let work = dir.path().join(personality);
-        let theirs_registered =
-            libfreenect_frames(&exe, &work.join("lf-registered"), personality, "registered", &frames);
+        let theirs_registered = libfreenect_frames(
+            &exe,
+            &work.join("lf-registered"),
+            personality,
+            "registered",
+            &frames,
+        );
         let theirs_mm = libfreenect_frames(&exe, &work.join("lf-mm"), personality, "mm", &frames);
         // The user's way: run the emulated Kinect on the same frames, no calibration given,
         // record, then export the recording's depth and registered depth.

@@ -1,0 +1,247 @@
+//! The emulated Kinect from the command line: whose device it is, real frames instead of a
+//! scene, faults with exact counts, unplugging, stalls, the motor stream, tilt and LED.
+
+mod common;
+
+use common::{kinectd, repo, text};
+
+fn run_emulated(extra: &[&str]) -> (std::process::Output, String) {
+    let mut args = vec!["run", "--source", "emulated"];
+    args.extend_from_slice(extra);
+    let out = kinectd(&args);
+    let t = text(&out);
+    (out, t)
+}
+
+/// The number after `label` on the line that has it.
+fn count_after(t: &str, label: &str) -> u64 {
+    let line = t
+        .lines()
+        .find(|l| l.contains(label))
+        .unwrap_or_else(|| panic!("no `{label}` in {t}"));
+    let rest = &line[line.find(label).unwrap() + label.len()..];
+    rest.trim_start()
+        .split(|c: char| !c.is_ascii_digit())
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap_or_else(|_| panic!("`{line}`"))
+}
+
+#[test]
+fn packet_faults_from_the_command_line_drop_exactly_the_damaged_frames() {
+    let (out, t) = run_emulated(&[
+        "--frames",
+        "10",
+        "--fault",
+        "depth:3:10:drop",
+        "--fault",
+        "depth:6:0:truncate=100",
+        "--fault",
+        "video:4:7:corrupt",
+        "--fault",
+        "video:5:7:duplicate",
+    ]);
+    assert_eq!(out.status.code(), Some(3), "losses give exit status 3: {t}");
+    assert!(t.contains("captures processed: 10"), "{t}");
+    assert!(
+        t.contains(", 2 dropped; 1 packets lost"),
+        "two depth frames: {t}"
+    );
+    let video = t.lines().find(|l| l.starts_with("video stream")).unwrap();
+    assert!(
+        video.contains(", 1 dropped;")
+            && video.contains("1 bad headers")
+            && video.contains("1 duplicates"),
+        "one video frame lost to the corrupt header, none to the duplicate: {video}"
+    );
+    assert_eq!(count_after(&t, "dropped by the source:"), 3, "{t}");
+}
+
+#[test]
+fn a_bad_fault_spec_is_refused_naming_what_is_wrong() {
+    let out = kinectd(&["run", "--source", "emulated", "--fault", "depth:3:drop"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out).contains("STREAM:FRAME:PACKET:KIND"),
+        "{}",
+        text(&out)
+    );
+    let out = kinectd(&["run", "--source", "emulated", "--fault", "depth:3:1:melt"]);
+    assert!(text(&out).contains("truncate=BYTES"), "{}", text(&out));
+    let out = kinectd(&["run", "--source", "emulated", "--personality", "xbox-1999"]);
+    assert!(
+        text(&out).contains("openiss-2017+k4w"),
+        "the known personalities are listed: {}",
+        text(&out)
+    );
+}
+
+#[test]
+fn emulator_options_on_another_source_are_refused() {
+    let out = kinectd(&[
+        "run",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--fault",
+        "depth:1:1:drop",
+    ]);
+    assert!(!out.status.success());
+    assert!(
+        text(&out).contains("apply to --source emulated"),
+        "{}",
+        text(&out)
+    );
+}
+
+#[test]
+fn an_unplugged_and_replugged_emulated_kinect_resumes_with_the_gap_reported() {
+    let (out, t) = run_emulated(&[
+        "--frames",
+        "10",
+        "--unplug-after",
+        "4",
+        "--replug-after",
+        "0.2",
+    ]);
+    assert_eq!(out.status.code(), Some(3), "{t}");
+    assert!(
+        t.contains("captures processed: 10"),
+        "all captures after the replug: {t}"
+    );
+    assert!(t.contains("device reconnections: 1"), "{t}");
+    assert!(
+        t.contains("lost (") && t.contains("waiting for it to come back"),
+        "{t}"
+    );
+    // The gap: the driver waited at least the replug time for the next frame.
+    let stalled = t
+        .lines()
+        .find(|l| l.contains("stalled: waited"))
+        .unwrap_or_else(|| panic!("the gap is reported: {t}"));
+    let seconds: f64 = stalled
+        .split("waited ")
+        .nth(1)
+        .unwrap()
+        .split(' ')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(seconds >= 0.2, "{stalled}");
+}
+
+#[test]
+fn a_stall_longer_than_a_frame_period_is_reported() {
+    let (out, t) = run_emulated(&["--frames", "8", "--stall", "4:0.3"]);
+    assert!(out.status.success(), "a stall loses nothing: {t}");
+    assert_eq!(count_after(&t, "stalls longer than 50 ms:"), 1, "{t}");
+    assert!(t.contains("stalled: waited 0.3"), "{t}");
+    assert!(t.contains("dropped by the source: 0"), "{t}");
+}
+
+#[test]
+fn real_frames_and_a_personality_go_through_the_driver_with_that_devices_calibration() {
+    let depth = repo("tests/data/nyu-raw-depth.pgm");
+    let bayer = repo("tests/data/libfreenect-2010-bayer-grbg-640x480.raw");
+    let (out, t) = run_emulated(&[
+        "--personality",
+        "openiss-2017+1473",
+        "--emulated-depth",
+        depth.to_str().unwrap(),
+        "--emulated-bayer",
+        bayer.to_str().unwrap(),
+        "--frames",
+        "3",
+        "--digest",
+    ]);
+    assert!(out.status.success(), "{t}");
+    assert!(t.contains("captures processed: 3 (3 with colour)"), "{t}");
+    assert!(t.contains("the device's factory calibration"), "{t}");
+    // The NYU frame has 22 199 invalid pixels of 307 200; the rest is in range.
+    assert!(t.contains("valid depth: 92."), "{t}");
+    let missing = kinectd(&[
+        "run",
+        "--source",
+        "emulated",
+        "--emulated-depth",
+        "/nonexistent/d.pgm",
+    ]);
+    assert!(!missing.status.success());
+    assert!(
+        text(&missing).contains("/nonexistent/d.pgm"),
+        "{}",
+        text(&missing)
+    );
+}
+
+#[test]
+fn the_emulated_kinect_records_its_motor_and_accelerometer_with_the_cameras_pitch() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_file = dir.path().join("motor.mcap");
+    let scene = repo("config/scenes/desk.toml");
+    let out = kinectd(&[
+        "run",
+        "--source",
+        &format!("emulated:{}", scene.display()),
+        "--frames",
+        "9",
+        "--record",
+        out_file.to_str().unwrap(),
+    ]);
+    let t = text(&out);
+    assert!(out.status.success(), "{t}");
+    assert!(
+        t.contains("motor/accelerometer: 3 readings (every 3 depth frames), 0 failed"),
+        "{t}"
+    );
+    let mut reader = kinectd::record::reader::RecordingReader::open(&out_file).unwrap();
+    let mut readings = Vec::new();
+    while let Some(item) = reader.next_item().unwrap() {
+        if let kinectd::record::reader::Item::Message(m) = item {
+            if m.channel.topic == kinectd::record::schema::TOPIC_MOTOR {
+                readings.push(serde_json::from_slice::<serde_json::Value>(&m.data).unwrap());
+            }
+        }
+    }
+    assert_eq!(readings.len(), 3);
+    for r in &readings {
+        // The desk scene's camera looks 30° down.
+        let pitch = r["pitch_deg"].as_f64().unwrap();
+        assert!((pitch + 30.0).abs() < 0.2, "{r}");
+        assert!(r["roll_deg"].as_f64().unwrap().abs() < 0.2, "{r}");
+        assert!(r["device_timestamp"].as_u64().unwrap() > 0, "{r}");
+    }
+}
+
+#[test]
+fn tilt_and_led_drive_the_emulated_kinect_and_refuse_a_bad_angle_before_any_device() {
+    let out = kinectd(&["tilt", "10", "--source", "emulated"]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("pitch +10.0°"), "{}", text(&out));
+    let out = kinectd(&[
+        "tilt",
+        "-20",
+        "--source",
+        "emulated",
+        "--personality",
+        "xbox-1414-2010+k4w",
+    ]);
+    assert!(
+        text(&out).contains("pitch -20.0°"),
+        "through the audio device: {}",
+        text(&out)
+    );
+    let out = kinectd(&["led", "red", "--source", "emulated"]);
+    assert!(out.status.success(), "{}", text(&out));
+    // No Kinect is needed to be told the angle is wrong.
+    let out = kinectd(&["tilt", "45"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out).contains("outside the motor's safe range"),
+        "{}",
+        text(&out)
+    );
+    let out = kinectd(&["tilt", "nan"]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+}
