@@ -102,7 +102,8 @@ pub fn is_png_export_folder(dir: &Path) -> Result<(), String> {
         let stem = name
             .strip_prefix("depth-")
             .or_else(|| name.strip_prefix("registered-"))
-            .or_else(|| name.strip_prefix("rgb-"));
+            .or_else(|| name.strip_prefix("rgb-"))
+            .or_else(|| name.strip_prefix("ir-"));
         kind.is_file()
             && stem
                 .and_then(|s| s.strip_suffix(".png"))
@@ -207,7 +208,9 @@ fn write_fakenect_entry(
             let unpacked = match frame.mode.format {
                 DepthFormat::Packed11 => raw::unpack_11bit(&frame.payload, &mut values),
                 DepthFormat::Packed10 => raw::unpack_10bit(&frame.payload, &mut values),
-                DepthFormat::Unpacked11 => raw::read_unpacked_le(&frame.payload, &mut values),
+                DepthFormat::Unpacked11 | DepthFormat::Unpacked10 => {
+                    raw::read_unpacked_le(&frame.payload, &mut values)
+                }
                 DepthFormat::MetricU16 { .. } | DepthFormat::MetricF32 => {
                     report.skipped.push(format!(
                         "depth frame {}: fakenect holds raw disparity, this frame is metric depth",
@@ -465,6 +468,93 @@ fn write_png(
     w.finish().map_err(io)
 }
 
+/// Whether a recording holds depth frames (raw or images); one made with depth off holds
+/// video alone. Stops at the first depth message.
+fn has_depth(input: &Path) -> Result<bool, ExportError> {
+    let mut reader = RecordingReader::open(input)?;
+    // Channels are declared up front whatever was recorded: look for a depth message.
+    while let Some(item) = reader.next_item()? {
+        if let Item::Message(m) = item {
+            let topic = m.channel.topic.as_str();
+            if topic == schema::TOPIC_DEPTH_RAW || topic == schema::TOPIC_DEPTH_IMAGE {
+                return Ok(true);
+            }
+        }
+    }
+    Ok(false)
+}
+
+/// The PNG export of a recording without depth (`run --depth-mode off`, e.g. 1280×1024 IR):
+/// every IR frame as `ir-NNNNNN.png`.
+fn export_ir_alone(
+    input: &Path,
+    frame: Option<u64>,
+    dir: &Path,
+    progress: &mut impl FnMut(u64) -> Progress,
+) -> Result<PngReport, ExportError> {
+    let mut reader = RecordingReader::open(input)?;
+    let (mut index, mut written, mut skipped) = (0u64, 0u64, Vec::new());
+    while let Some(item) = reader.next_item()? {
+        let Item::Message(m) = item else { continue };
+        if m.channel.topic != schema::TOPIC_VIDEO_RAW {
+            continue;
+        }
+        let video = match codec::video_from_message(&m.data) {
+            Ok(v) => v,
+            Err(e) => {
+                skipped.push(format!("video at {} ns: {e}", m.log_time));
+                continue;
+            }
+        };
+        let i = index;
+        index += 1;
+        if frame.is_some_and(|f| i != f) {
+            continue;
+        }
+        if write_ir_png(&dir.join(format!("ir-{i:06}.png")), &video)? {
+            written += 1;
+            if progress(written) == Progress::Stop {
+                return Err(ExportError::Interrupted);
+            }
+        }
+    }
+    skipped.extend(reader.take_skipped().iter().map(ToString::to_string));
+    if written == 0 {
+        return Err(ExportError::Content {
+            path: input.to_path_buf(),
+            problem: "holds no depth and no IR frames; nothing to export".into(),
+        });
+    }
+    Ok(PngReport {
+        captures: written,
+        skipped,
+    })
+}
+
+/// Writes an IR frame as a grey PNG: 10-bit IR as 16-bit samples holding the sensor's values
+/// (0–1023), 8-bit IR as 8-bit. Colour frames are not IR: nothing is written.
+fn write_ir_png(path: &Path, frame: &crate::frame::RawVideoFrame) -> Result<bool, ExportError> {
+    let (w, h) = (
+        frame.mode.resolution.width as usize,
+        frame.mode.resolution.height as usize,
+    );
+    let (depth, samples) = match frame.mode.format {
+        VideoFormat::Ir10Packed => {
+            let mut values = vec![0u16; w * h];
+            raw::unpack_10bit(&frame.payload, &mut values).map_err(|e| ExportError::Content {
+                path: path.to_path_buf(),
+                problem: format!("IR frame {}: {e}", frame.info.sequence),
+            })?;
+            let bytes = values.iter().flat_map(|v| v.to_be_bytes()).collect();
+            (png::BitDepth::Sixteen, bytes)
+        }
+        VideoFormat::Ir8 => (png::BitDepth::Eight, frame.payload.clone()),
+        _ => return Ok(false),
+    };
+    write_png(path, w, h, png::ColorType::Grayscale, depth, &samples)?;
+    Ok(true)
+}
+
 /// Millimetres as 16-bit PNG samples (big-endian, as PNG stores them); 0 = no depth.
 fn millimetre_png_samples(metres: &[f32]) -> Vec<u8> {
     let mut out = Vec::with_capacity(metres.len() * 2);
@@ -504,6 +594,11 @@ pub fn export_png(
         Some(is_png_export_folder),
     )?;
     let dir = pending.path().to_path_buf();
+    if !has_depth(input)? {
+        let report = export_ir_alone(input, frame, &dir, &mut progress)?;
+        pending.commit()?;
+        return Ok(report);
+    }
     let mut written = 0;
     let seen = for_each_processed(input, ReplayOptions::default(), |i, capture, _| {
         if frame.is_some_and(|f| i < f) {
@@ -537,6 +632,9 @@ pub fn export_png(
                 png::BitDepth::Eight,
                 &rgb.data,
             )?;
+        }
+        if let Some(video) = capture.video.as_deref() {
+            write_ir_png(&dir.join(format!("ir-{i:06}.png")), video)?;
         }
         written += 1;
         if progress(written) == Progress::Stop {

@@ -54,6 +54,8 @@ pub enum DepthFormat {
     Packed10,
     /// 11-bit disparity as little-endian u16 per pixel (libfreenect `FREENECT_DEPTH_11BIT`).
     Unpacked11,
+    /// 10-bit disparity as little-endian u16 per pixel (libfreenect `FREENECT_DEPTH_10BIT`).
+    Unpacked10,
     /// Metric depth as little-endian u16 per pixel, `units_per_metre` units to the metre
     /// (1000 for millimetres, 5000 for the TUM RGB-D benchmark); 0 means no depth. What
     /// imported datasets hold instead of raw disparity.
@@ -67,7 +69,7 @@ impl DepthFormat {
     pub fn bits(self) -> u32 {
         match self {
             DepthFormat::Packed11 | DepthFormat::Unpacked11 => 11,
-            DepthFormat::Packed10 => 10,
+            DepthFormat::Packed10 | DepthFormat::Unpacked10 => 10,
             DepthFormat::MetricU16 { .. } => 16,
             DepthFormat::MetricF32 => 32,
         }
@@ -84,7 +86,9 @@ impl DepthFormat {
         match self {
             DepthFormat::Packed11 => pixels * 11 / 8,
             DepthFormat::Packed10 => pixels * 10 / 8,
-            DepthFormat::Unpacked11 | DepthFormat::MetricU16 { .. } => pixels * 2,
+            DepthFormat::Unpacked11 | DepthFormat::Unpacked10 | DepthFormat::MetricU16 { .. } => {
+                pixels * 2
+            }
             DepthFormat::MetricF32 => pixels * 4,
         }
     }
@@ -107,6 +111,11 @@ pub enum VideoFormat {
 }
 
 impl VideoFormat {
+    /// Whether frames are colour (they colour a point cloud); IR is not.
+    pub fn is_colour(self) -> bool {
+        !matches!(self, VideoFormat::Ir8 | VideoFormat::Ir10Packed)
+    }
+
     pub fn frame_bytes(self, resolution: Resolution) -> usize {
         let pixels = resolution.pixels();
         match self {

@@ -192,8 +192,70 @@ struct RunArgs {
     /// compare runs bit for bit.
     #[arg(long)]
     digest: bool,
+    /// What the Kinect (live or emulated) streams as depth: packed11 as the sensor sends it;
+    /// unpacked11, one u16 per pixel unpacked on the host; packed10 / unpacked10, 10-bit
+    /// disparity (recorded raw, not converted to metres: no published model relates it to
+    /// distance); off (no depth, for --video-mode ir-1280x1024: video frames are recorded).
+    #[arg(long, value_enum, value_name = "MODE", default_value_t = DepthModeArg::Packed11)]
+    depth_mode: DepthModeArg,
+    /// What the Kinect streams as video: bayer (640x480, 30 fps); bayer-1280x1024 (asked at
+    /// 15 fps, about 10 delivered; registered with the RGB camera scaled ×2); uyvy (640x480
+    /// YUV 4:2:2, 15 fps); ir (640x488 10-bit, 30 fps; colours nothing); ir-1280x1024 (needs
+    /// --depth-mode off); off.
+    #[arg(long, value_enum, value_name = "MODE", default_value_t = VideoModeArg::Bayer)]
+    video_mode: VideoModeArg,
     #[command(flatten)]
     emulator: EmulatorArgs,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum DepthModeArg {
+    Packed11,
+    Unpacked11,
+    Packed10,
+    Unpacked10,
+    Off,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum VideoModeArg {
+    Bayer,
+    #[value(name = "bayer-1280x1024")]
+    Bayer1280,
+    Uyvy,
+    Ir,
+    #[value(name = "ir-1280x1024")]
+    Ir1280,
+    Off,
+}
+
+impl RunArgs {
+    fn sensor_modes(&self) -> kinectd::source::device::SensorModes {
+        use kinectd::frame::{DepthFormat, Resolution, VideoFormat, VideoMode};
+        let depth = match self.depth_mode {
+            DepthModeArg::Packed11 => Some(DepthFormat::Packed11),
+            DepthModeArg::Unpacked11 => Some(DepthFormat::Unpacked11),
+            DepthModeArg::Packed10 => Some(DepthFormat::Packed10),
+            DepthModeArg::Unpacked10 => Some(DepthFormat::Unpacked10),
+            DepthModeArg::Off => None,
+        };
+        let mode = |format, resolution, fps| {
+            Some(VideoMode {
+                format,
+                resolution,
+                fps,
+            })
+        };
+        let video = match self.video_mode {
+            VideoModeArg::Bayer => Some(VideoMode::DEFAULT),
+            VideoModeArg::Bayer1280 => mode(VideoFormat::BayerGrbg, Resolution::SXGA, 15),
+            VideoModeArg::Uyvy => mode(VideoFormat::Uyvy, Resolution::VGA, 15),
+            VideoModeArg::Ir => mode(VideoFormat::Ir10Packed, Resolution::IR_VGA, 30),
+            VideoModeArg::Ir1280 => mode(VideoFormat::Ir10Packed, Resolution::SXGA, 15),
+            VideoModeArg::Off => None,
+        };
+        kinectd::source::device::SensorModes { depth, video }
+    }
 }
 
 /// Whose head `tilt` and `led` drive.
@@ -714,6 +776,14 @@ fn open_source(args: &RunArgs) -> Result<Box<dyn FrameSource>, Box<dyn Error>> {
                 .into(),
         );
     }
+    let text = args.source.to_string_lossy();
+    let device = emulated || text == "live" || text.starts_with("live:");
+    if !device && args.sensor_modes() != kinectd::source::device::SensorModes::default() {
+        return Err(
+            "--depth-mode and --video-mode choose what a Kinect streams (--source live or emulated); a recorded source holds the modes it was recorded in"
+                .into(),
+        );
+    }
     let calibration = load_calibration(&args.calib)?;
     if let (Some(start), Some(end)) = (args.start, args.end) {
         if end <= start {
@@ -746,7 +816,17 @@ fn open_source(args: &RunArgs) -> Result<Box<dyn FrameSource>, Box<dyn Error>> {
     } else {
         Default::default()
     };
-    Ok(source::open(&args.source, calibration, args.frames, setup)?)
+    let modes = args.sensor_modes();
+    if modes.depth.is_none() && modes.video.is_none() {
+        return Err("--depth-mode off with --video-mode off streams nothing".into());
+    }
+    Ok(source::open(
+        &args.source,
+        calibration,
+        args.frames,
+        setup,
+        modes,
+    )?)
 }
 
 fn recorder_options(args: &RunArgs) -> RecorderOptions {
@@ -846,6 +926,14 @@ fn run(args: RunArgs) -> CliResult {
     let mut record_failed = false;
     let mut unprocessed = Vec::new();
     let mut host_clock_skews = false;
+    let mut video_alone = 0u64;
+    let mut raw_only = 0u64;
+    if matches!(
+        args.depth_mode,
+        DepthModeArg::Packed10 | DepthModeArg::Unpacked10
+    ) {
+        outln!("10-bit depth: recorded raw, not converted to metres (no published model relates it to distance)");
+    }
     loop {
         if stop.is_raised()
             || args
@@ -855,8 +943,11 @@ fn run(args: RunArgs) -> CliResult {
             break;
         }
         let next = source.next_capture()?;
-        if let Some(rec) = recorder.as_mut() {
-            for event in source.side_events() {
+        for event in source.side_events() {
+            if let kinectd::source::SideEvent::Video(_) = event {
+                video_alone += 1;
+            }
+            if let Some(rec) = recorder.as_mut() {
                 rec.record_side_event(&event);
             }
         }
@@ -876,8 +967,14 @@ fn run(args: RunArgs) -> CliResult {
         let start = Instant::now();
         // A frame the chain cannot process (an unexpected mode) is counted and recorded
         // raw; the run goes on.
+        let ten_bit = capture.depth.mode.format.bits() == 10;
         let processed = match chain.attach(&capture) {
             Ok(()) => true,
+            // Said once at the start; such captures are recorded raw.
+            Err(_) if ten_bit => {
+                raw_only += 1;
+                false
+            }
             Err(e) => {
                 unprocessed.push(format!(
                     "capture {} (depth frame {}): {e}; recorded raw, not processed",
@@ -954,7 +1051,11 @@ fn run(args: RunArgs) -> CliResult {
         let cloud = p.cloud.get().expect("attached by the chain");
         let valid = cloud.valid_count().max(1) as f64;
         coloured += cloud.points.iter().filter(|q| q.rgba[3] == 255).count() as f64 / valid;
-        if capture.video.is_some() {
+        if capture
+            .video
+            .as_ref()
+            .is_some_and(|v| v.mode.format.is_colour())
+        {
             with_video += 1;
         }
         captures += 1;
@@ -965,6 +1066,12 @@ fn run(args: RunArgs) -> CliResult {
     let n = captures.max(1) as f64;
     times.sort_by(f64::total_cmp);
     outln!("captures processed: {captures} ({with_video} with colour)");
+    if raw_only > 0 {
+        outln!("captures kept raw (10-bit depth): {raw_only}");
+    }
+    if video_alone > 0 {
+        outln!("video frames without a depth frame: {video_alone}");
+    }
     outln!(
         "valid depth: {:.1} % of pixels (mean)",
         100.0 * valid_depth / n
@@ -1035,7 +1142,8 @@ fn run(args: RunArgs) -> CliResult {
         }
         return Err(e.into());
     }
-    if captures == 0 && unprocessed.is_empty() && !stop.is_raised() {
+    let nothing = captures == 0 && raw_only == 0 && (source.streams_depth() || video_alone == 0);
+    if nothing && unprocessed.is_empty() && !stop.is_raised() {
         return Err(format!("{}: no depth frames", source.name()).into());
     }
     Ok(

@@ -167,9 +167,9 @@ fn frames_of_the_wrong_size_or_format_are_clear_errors() {
         payload: vec![0; 640 * 480],
         info: info(),
     };
-    let err = chain
-        .process(&flat_depth(700), Some(&ir))
-        .unwrap_err()
-        .to_string();
-    assert!(err.contains("cannot colour"), "{err}");
+    // IR frames (the IR modes) are processed beside depth but colour nothing.
+    let out = chain.process(&flat_depth(700), Some(&ir)).unwrap();
+    assert!(out.rgb.is_none());
+    assert!(out.cloud.points.iter().all(|p| p.rgba[3] == 0));
+    assert!(out.cloud.valid_count() > 0);
 }

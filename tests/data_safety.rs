@@ -378,6 +378,7 @@ fn a_stop_request_ends_the_wait_for_an_unplugged_kinect() {
         },
         None,
         1000,
+        Default::default(),
     )
     .unwrap();
     let stop = kinectd::stop::StopSignal::new();

@@ -798,6 +798,7 @@ fn frames_completed_in_one_poll_are_all_delivered_each_with_its_nearest_video_fr
         },
         None,
         10,
+        Default::default(),
     )
     .unwrap();
     let (mut depth, mut paired) = (Vec::new(), Vec::new());
@@ -840,6 +841,7 @@ fn a_video_frame_whose_depth_frame_was_lost_goes_out_on_its_own() {
         },
         None,
         4,
+        Default::default(),
     )
     .unwrap();
     let mut paired = Vec::new();
@@ -862,7 +864,8 @@ fn a_video_frame_whose_depth_frame_was_lost_goes_out_on_its_own() {
 
 #[test]
 fn the_device_source_refills_its_frame_buffers_instead_of_allocating() {
-    let mut source = DeviceSource::open_emulated(Default::default(), None, 12).unwrap();
+    let mut source =
+        DeviceSource::open_emulated(Default::default(), None, 12, Default::default()).unwrap();
     let mut payloads = Vec::new();
     for _ in 0..4 {
         let capture = source.next_capture().unwrap().unwrap();
@@ -899,6 +902,7 @@ fn a_recording_books_each_lost_frame_under_the_stream_that_lost_it() {
         },
         None,
         6,
+        Default::default(),
     )
     .unwrap();
     let dir = tempfile::tempdir().unwrap();

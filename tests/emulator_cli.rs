@@ -245,3 +245,163 @@ fn tilt_and_led_drive_the_emulated_kinect_and_refuse_a_bad_angle_before_any_devi
     let out = kinectd(&["tilt", "nan"]);
     assert_eq!(out.status.code(), Some(2), "{}", text(&out));
 }
+
+/// `kinectd info` of a recording: its depth and video lines.
+fn stream_lines(recording: &std::path::Path) -> String {
+    let out = kinectd(&["info", recording.to_str().unwrap()]);
+    text(&out)
+        .lines()
+        .filter(|l| l.starts_with("depth:") || l.starts_with("video:"))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+#[test]
+fn every_sensor_mode_streams_records_replays_and_exports() {
+    let dir = tempfile::tempdir().unwrap();
+    // (depth mode, video mode, what `info` says of the recording, captures on replay)
+    let cases = [
+        (
+            "packed11",
+            "bayer",
+            ["640x480 packed11", "640x480 bayer_grbg"],
+            Some("3 (3 with colour)"),
+        ),
+        (
+            "unpacked11",
+            "bayer",
+            ["640x480 unpacked11", "640x480 bayer_grbg"],
+            Some("3 (3 with colour)"),
+        ),
+        (
+            "packed10",
+            "bayer",
+            ["640x480 packed10", "640x480 bayer_grbg"],
+            None,
+        ),
+        ("unpacked10", "off", ["640x480 unpacked10", ""], None),
+        (
+            "packed11",
+            "bayer-1280x1024",
+            ["640x480 packed11", "1280x1024 bayer_grbg"],
+            Some("3 (3 with colour)"),
+        ),
+        (
+            "packed11",
+            "uyvy",
+            ["640x480 packed11", "640x480 uyvy"],
+            Some("3 (3 with colour)"),
+        ),
+        (
+            "packed11",
+            "ir",
+            ["640x480 packed11", "640x488 ir10_packed"],
+            Some("3 (0 with colour)"),
+        ),
+        ("off", "ir-1280x1024", ["", "1280x1024 ir10_packed"], None),
+    ];
+    for (depth, video, expect, replayed) in cases {
+        let rec = dir.path().join(format!("{depth}-{video}.mcap"));
+        let (out, t) = run_emulated(&[
+            "--depth-mode",
+            depth,
+            "--video-mode",
+            video,
+            "--frames",
+            "3",
+            "--record",
+            rec.to_str().unwrap(),
+        ]);
+        assert!(out.status.success(), "{depth} {video}: {t}");
+        let lines = stream_lines(&rec);
+        for e in expect.iter().filter(|e| !e.is_empty()) {
+            assert!(
+                lines.contains(&format!("3 frames {e}")),
+                "{depth} {video}: {lines}"
+            );
+        }
+        if let Some(captures) = replayed {
+            let out = kinectd(&["run", "--source", rec.to_str().unwrap(), "--rate", "max"]);
+            assert!(out.status.success(), "{depth} {video}: {}", text(&out));
+            assert!(
+                text(&out).contains(&format!("captures processed: {captures}")),
+                "{depth} {video}: {}",
+                text(&out)
+            );
+        }
+        if video.starts_with("ir") {
+            let png = dir.path().join(format!("{depth}-{video}-png"));
+            let out = kinectd(&[
+                "export",
+                "png",
+                rec.to_str().unwrap(),
+                "-o",
+                png.to_str().unwrap(),
+            ]);
+            assert!(out.status.success(), "{depth} {video}: {}", text(&out));
+            assert!(png.join("ir-000002.png").is_file(), "{depth} {video}");
+        }
+    }
+    // 10-bit depth is kept raw and said so, not failed.
+    let (out, t) = run_emulated(&["--depth-mode", "packed10", "--frames", "2"]);
+    assert!(out.status.success(), "{t}");
+    assert!(t.contains("captures kept raw (10-bit depth): 2"), "{t}");
+    // High-resolution IR cannot stream beside depth: the error says how to.
+    let (out, t) = run_emulated(&["--video-mode", "ir-1280x1024", "--frames", "2"]);
+    assert!(!out.status.success());
+    assert!(t.contains("--depth-mode off"), "{t}");
+    // Modes belong to a device, not to a recording.
+    let out = kinectd(&[
+        "run",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--video-mode",
+        "uyvy",
+    ]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("recorded source"), "{}", text(&out));
+}
+
+#[test]
+fn an_ir_calibration_at_640x488_drives_the_640x480_depth_image_with_the_stated_offset() {
+    let dir = tempfile::tempdir().unwrap();
+    let ir = dir.path().join("ir_A00366A20113045A.yaml");
+    let depth = std::fs::read_to_string(repo("tests/data/ros-depth-camera-info.yaml")).unwrap();
+    std::fs::write(&ir, depth.replace("image_height: 480", "image_height: 488")).unwrap();
+    let rgb = repo("tests/data/ros-rgb-camera-info.yaml");
+    let toml = dir.path().join("kinect.toml");
+    let out = kinectd(&[
+        "calib",
+        "convert",
+        ir.to_str().unwrap(),
+        rgb.to_str().unwrap(),
+        "-o",
+        toml.to_str().unwrap(),
+    ]);
+    let t = text(&out);
+    assert!(out.status.success(), "{t}");
+    assert!(
+        t.contains("640x488 IR calibration") && t.contains("(u + 5, v + 4)"),
+        "{t}"
+    );
+    let written = std::fs::read_to_string(&toml).unwrap();
+    assert!(
+        written.contains("height = 480") && written.contains("ir_offset_px = [5.0, 4.0]"),
+        "{written}"
+    );
+    let out = kinectd(&[
+        "run",
+        "--source",
+        "emulated",
+        "--calib",
+        toml.to_str().unwrap(),
+        "--frames",
+        "2",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        text(&out).contains("registration: the calibration's pinhole cameras"),
+        "{}",
+        text(&out)
+    );
+}

@@ -563,7 +563,7 @@ fn a_frame_of_an_unexpected_mode_is_counted_and_the_replay_goes_on() {
     while let Some(capture) = source.next_capture().unwrap() {
         rec.record(&capture, Default::default());
         if n == 0 {
-            // A 10-bit frame between the first and second 11-bit ones.
+            // A frame of the IR image's size between the first and second depth frames.
             let mut info = capture.depth.info.clone();
             info.host_wall += Duration::from_millis(10);
             info.sequence = 100;
@@ -571,12 +571,12 @@ fn a_frame_of_an_unexpected_mode_is_counted_and_the_replay_goes_on() {
                 mode: DepthMode {
                     resolution: Resolution {
                         width: 640,
-                        height: 480,
+                        height: 488,
                     },
-                    format: DepthFormat::Packed10,
+                    format: DepthFormat::Packed11,
                     fps: 30,
                 },
-                payload: vec![0; 640 * 480 * 10 / 8],
+                payload: vec![0; 640 * 488 * 11 / 8],
                 info,
             };
             rec.record(&Capture::new(Arc::new(odd), None), Default::default());
@@ -589,7 +589,7 @@ fn a_frame_of_an_unexpected_mode_is_counted_and_the_replay_goes_on() {
     assert_eq!(out.status.code(), Some(3), "{t}");
     assert!(t.contains("captures processed: 3 "), "{t}");
     assert!(t.contains("not processed: 1"), "{t}");
-    assert!(t.contains("10-bit"), "{t}");
+    assert!(t.contains("640x488"), "{t}");
     let png = dir.path().join("png");
     let out = common::kinectd(&["export", "png", s(&path), "-o", s(&png)]);
     assert_eq!(out.status.code(), Some(3), "{}", text(&out));

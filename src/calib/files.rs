@@ -139,6 +139,9 @@ pub fn load(paths: &[PathBuf]) -> Result<LoadedCalibration, CalibError> {
             .notes
             .push("no depth model in the input: using Burrus' reciprocal fit".to_string());
     }
+    if let Some(note) = loaded.calibration.for_depth_image() {
+        loaded.notes.push(note);
+    }
     if !origins.is_empty() && loaded.calibration.origin.starts_with("kinectd default") {
         loaded.calibration.origin = origins.join(" + ");
     }
@@ -577,15 +580,8 @@ fn apply_ros(path: &Path, text: &str, loaded: &mut LoadedCalibration) -> Result<
     if name.starts_with("rgb") || name.contains("color") || name.contains("rgb_") {
         calib.rgb_camera = camera;
     } else if name.starts_with("depth") || name.starts_with("ir") || name.contains("depth") {
+        // An IR-sized camera is fitted to the depth image once every file is read.
         calib.depth_camera = camera;
-        if camera.height != 480 {
-            loaded.notes.push(format!(
-                "{}: depth camera calibrated at {}x{} (IR mode), depth frames are 640x480",
-                path.display(),
-                camera.width,
-                camera.height
-            ));
-        }
     } else {
         return Err(CalibError::CameraRole {
             path: path.to_path_buf(),

@@ -131,6 +131,68 @@ impl KinectCalibration {
         }
     }
 
+    /// The same calibration for colour at `resolution`. The 640×480 colour image is the
+    /// 1280×1024 sensor's top 1280×960 binned 2×2 (libfreenect's registration notes; Herrera's
+    /// 1280×1024 calibration, cy 513.7, agrees with 640×480 ones, cy ≈ 256, only with the crop
+    /// at the top), so the RGB camera scales by 2 about pixel centres: f' = 2f, c' = 2c + 0.5.
+    /// A device's tables describe 640×480 colour: at 1280×1024 the fitted pinhole registers.
+    /// Any other change of size is returned unchanged (the chain then names the mismatch).
+    pub fn for_rgb_resolution(mut self, resolution: crate::frame::Resolution) -> KinectCalibration {
+        let rgb = &mut self.rgb_camera;
+        let (from, to) = (
+            (rgb.width, rgb.height),
+            (resolution.width, resolution.height),
+        );
+        let scale = match (from, to) {
+            ((640, 480), (1280, 1024)) => 2.0,
+            ((1280, 1024), (640, 480)) => 0.5,
+            _ => return self,
+        };
+        rgb.fx *= scale;
+        rgb.fy *= scale;
+        rgb.cx = (rgb.cx + 0.5) * scale - 0.5;
+        rgb.cy = (rgb.cy + 0.5) * scale - 0.5;
+        (rgb.width, rgb.height) = to;
+        self.device = None;
+        self.origin = format!("{} (RGB camera scaled to {}x{})", self.origin, to.0, to.1);
+        self
+    }
+
+    /// The calibration of the 640×480 depth image, from one whose depth camera was
+    /// calibrated on IR images (640×488, or 1280×1024 binned 2×2 over its top 1280×960 as the
+    /// sensor does). The depth image is the IR image shifted by half the sensor's correlation
+    /// window: depth pixel (u, v) is IR pixel (u + 5, v + 4), ROS openni/freenect_camera's
+    /// default `depth_ir_offset_x/_y`, applied through `ir_offset_px` unless the calibration
+    /// sets its own. Returns what was done, to be said; `None` when the depth camera already
+    /// is 640×480.
+    pub fn for_depth_image(&mut self) -> Option<String> {
+        let cam = &mut self.depth_camera;
+        let from = (cam.width, cam.height);
+        match from {
+            (640, 488) => {}
+            (1280, 1024) => {
+                cam.fx *= 0.5;
+                cam.fy *= 0.5;
+                cam.cx = (cam.cx + 0.5) * 0.5 - 0.5;
+                cam.cy = (cam.cy + 0.5) * 0.5 - 0.5;
+            }
+            _ => return None,
+        }
+        (cam.width, cam.height) = (640, 480);
+        let offset_set = self.ir_offset_px != [0.0, 0.0];
+        if !offset_set {
+            self.ir_offset_px = DEPTH_IN_IR_OFFSET_PX;
+        }
+        Some(format!(
+            "the depth camera is a {}x{} IR calibration: used for the 640x480 depth image{}, depth pixel (u, v) at IR pixel (u + {}, v + {})",
+            from.0,
+            from.1,
+            if from == (1280, 1024) { " (scaled by 1/2)" } else { "" },
+            self.ir_offset_px[0],
+            self.ir_offset_px[1],
+        ))
+    }
+
     /// Whether registration uses the device's tables.
     pub fn registers_with_device_tables(&self) -> bool {
         self.device.is_some()
@@ -223,6 +285,10 @@ impl KinectCalibration {
             .map_err(|e| problem("depth_range", e.to_string()))
     }
 }
+
+/// Where depth pixel (u, v) lies in the IR image by default: half the correlation window
+/// (ROS openni_camera / freenect_camera `depth_ir_offset_x` 5, `depth_ir_offset_y` 4).
+pub const DEPTH_IN_IR_OFFSET_PX: [f64; 2] = [5.0, 4.0];
 
 /// Image sizes of the IR/depth camera's modes: depth, IR, and IR at high resolution.
 pub const DEPTH_CAMERA_SIZES: &[(u32, u32)] = &[(640, 480), (640, 488), (1280, 1024)];

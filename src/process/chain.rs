@@ -194,9 +194,10 @@ impl Chain {
                 got: depth.mode.resolution,
             });
         }
+        // IR frames (the IR modes) are kept raw; they colour nothing.
         let rgb = match video {
-            Some(frame) => Some(self.colour_image(frame)?),
-            None => None,
+            Some(frame) if frame.mode.format.is_colour() => Some(self.colour_image(frame)?),
+            _ => None,
         };
         let (kernel, lut, raw) = (self.kernel(), &self.lut, &mut self.raw);
         let format = depth.mode.format;
@@ -211,7 +212,9 @@ impl Chain {
                 DepthFormat::Unpacked11 => raw::read_unpacked_le(&depth.payload, raw).map(|()| {
                     lut.apply(raw, &mut m.metres);
                 }),
-                DepthFormat::Packed10 => return Err(ProcessError::TenBitDepth),
+                DepthFormat::Packed10 | DepthFormat::Unpacked10 => {
+                    return Err(ProcessError::TenBitDepth)
+                }
                 DepthFormat::MetricU16 { units_per_metre } => {
                     raw::read_unpacked_le(&depth.payload, raw).map(|()| {
                         metric_from_units(raw, units_per_metre, &mut m.metres);

@@ -72,6 +72,7 @@ pub fn depth_format_name(format: DepthFormat) -> &'static str {
         DepthFormat::Packed11 => "packed11",
         DepthFormat::Packed10 => "packed10",
         DepthFormat::Unpacked11 => "unpacked11",
+        DepthFormat::Unpacked10 => "unpacked10",
         DepthFormat::MetricU16 { .. } => "metric_u16",
         DepthFormat::MetricF32 => "metric_f32",
     }
@@ -205,6 +206,7 @@ pub fn decode_depth(m: RawFrameMessage) -> Result<RawDepthFrame, DecodeError> {
         "packed11" => DepthFormat::Packed11,
         "packed10" => DepthFormat::Packed10,
         "unpacked11" => DepthFormat::Unpacked11,
+        "unpacked10" => DepthFormat::Unpacked10,
         "metric_u16" if m.units_per_metre == 0 => return Err(DecodeError::NoUnits),
         "metric_u16" => DepthFormat::MetricU16 {
             units_per_metre: m.units_per_metre,

@@ -10,7 +10,8 @@ use std::time::{Duration, Instant, SystemTime};
 use crate::calib::KinectCalibration;
 use crate::clock::{skew_ms, DeviceClock};
 use crate::frame::{
-    Capture, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoFormat, VideoMode,
+    Capture, DepthFormat, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId,
+    VideoFormat, VideoMode,
 };
 use crate::pool::Pool;
 use crate::process::raw::pack_11bit;
@@ -42,10 +43,40 @@ trait RawFrame {
 }
 
 impl RawFrame for RawDepthFrame {
+    /// Copies the sensor's packed payload, or unpacks it to one little-endian u16 per pixel
+    /// when the frame's mode is an unpacked one (a chunk at a time: no scratch frame).
     fn refill(&mut self, payload: &[u8], info: FrameInfo) {
         self.payload.clear();
-        self.payload.extend_from_slice(payload);
+        match self.mode.format {
+            DepthFormat::Unpacked11 => unpack_le(payload, &mut self.payload, 11, |b, v| {
+                crate::process::raw::unpack_11bit(b, v)
+            }),
+            DepthFormat::Unpacked10 => unpack_le(payload, &mut self.payload, 5, |b, v| {
+                crate::process::raw::unpack_10bit(b, v)
+            }),
+            _ => self.payload.extend_from_slice(payload),
+        }
         self.info = info;
+    }
+}
+
+/// Unpacks `packed` (`chunk` bytes → 8 or 4 values) into little-endian u16 bytes in `out`.
+fn unpack_le(
+    packed: &[u8],
+    out: &mut Vec<u8>,
+    chunk: usize,
+    unpack: impl Fn(&[u8], &mut [u16]) -> Result<(), crate::process::raw::RawFormatError>,
+) {
+    let values_per_chunk = chunk * 8 / if chunk == 11 { 11 } else { 10 };
+    let mut values = [0u16; 8];
+    for bytes in packed.chunks_exact(chunk) {
+        let values = &mut values[..values_per_chunk];
+        // A whole chunk always unpacks; the reassembler delivers whole frames.
+        if unpack(bytes, values).is_ok() {
+            for v in values.iter() {
+                out.extend_from_slice(&v.to_le_bytes());
+            }
+        }
     }
 }
 
@@ -164,6 +195,7 @@ pub struct DeviceSource {
     stalls: Vec<String>,
     /// The motor stream: the head, when it could be opened, and its readings.
     motor: MotorStream,
+    modes: SensorModes,
 }
 
 /// Tilt and accelerometer read from the device's head at a steady rate.
@@ -192,6 +224,47 @@ struct Replug {
 /// Longer than this between depth frames is a stall worth reporting: one frame period at
 /// 30 fps plus the slack of a host's scheduling.
 const STALL_REPORT_AFTER: Duration = Duration::from_millis(50);
+
+/// What a Kinect is asked to stream, and how depth is handed on: `run --depth-mode` and
+/// `--video-mode`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SensorModes {
+    /// Depth as delivered: `Packed11`/`Packed10` as the sensor sends it, or
+    /// `Unpacked11`/`Unpacked10` (one little-endian u16 per pixel, unpacked on the host);
+    /// `None` streams no depth (required by 1280×1024 IR).
+    pub depth: Option<DepthFormat>,
+    pub video: Option<VideoMode>,
+}
+
+impl Default for SensorModes {
+    fn default() -> SensorModes {
+        SensorModes {
+            depth: Some(DepthFormat::Packed11),
+            video: Some(VideoMode::DEFAULT),
+        }
+    }
+}
+
+impl SensorModes {
+    /// The mode the sensor is asked for: always packed (unpacking is the host's).
+    fn wire_depth(self) -> Option<DepthMode> {
+        self.depth.map(|format| DepthMode {
+            format: match format {
+                DepthFormat::Packed10 | DepthFormat::Unpacked10 => DepthFormat::Packed10,
+                _ => DepthFormat::Packed11,
+            },
+            ..DepthMode::DEFAULT
+        })
+    }
+
+    fn stream_config(self) -> StreamConfig {
+        StreamConfig {
+            depth: self.wire_depth(),
+            video: self.video,
+            ..StreamConfig::default()
+        }
+    }
+}
 
 /// What `--source emulated` emulates: whose Kinect, what it sees, and what goes wrong.
 #[derive(Clone)]
@@ -320,17 +393,19 @@ impl DeviceSource {
         selector: &DeviceSelector,
         calibration: Option<KinectCalibration>,
         frames: u64,
+        modes: SensorModes,
     ) -> Result<DeviceSource, SourceError> {
         let bus = Arc::new(
             crate::usb::libusb::LibusbBus::new().map_err(|e| SourceError::Device(e.to_string()))?,
         );
-        let session = KinectSession::open(bus, selector, StreamConfig::default())
+        let session = KinectSession::open(bus, selector, modes.stream_config())
             .map_err(|e| SourceError::Device(e.to_string()))?;
         Ok(DeviceSource::from_session(
             "live",
             session,
             calibration,
             frames,
+            modes,
         ))
     }
 
@@ -342,6 +417,7 @@ impl DeviceSource {
         setup: EmulatedSetup,
         calibration: Option<KinectCalibration>,
         frames: u64,
+        modes: SensorModes,
     ) -> Result<DeviceSource, SourceError> {
         let EmulatedSetup {
             personality,
@@ -373,9 +449,10 @@ impl DeviceSource {
             }
             EmulatedFrames::Recorded(recorded) => recorded_bus(recorded, personality, options),
         };
-        let session = KinectSession::open(bus, &DeviceSelector::First, StreamConfig::default())
+        let session = KinectSession::open(bus, &DeviceSelector::First, modes.stream_config())
             .map_err(|e| SourceError::Device(e.to_string()))?;
-        let mut source = DeviceSource::from_session("emulated", session, calibration, frames);
+        let mut source =
+            DeviceSource::from_session("emulated", session, calibration, frames, modes);
         source.replug = replug_after.map(|after| Replug {
             plug,
             after,
@@ -392,6 +469,7 @@ impl DeviceSource {
         session: KinectSession,
         calibration: Option<KinectCalibration>,
         frames: u64,
+        modes: SensorModes,
     ) -> DeviceSource {
         let name = format!("{kind}:{}", session.serial());
         let calibration = match calibration {
@@ -402,6 +480,15 @@ impl DeviceSource {
             }
             None => KinectCalibration::from_device(session.calibration(), &name),
         };
+        let calibration = match modes.video {
+            Some(v) if v.format.is_colour() => calibration.for_rgb_resolution(v.resolution),
+            _ => calibration,
+        };
+        let depth_mode = DepthMode {
+            format: modes.depth.unwrap_or(DepthFormat::Packed11),
+            ..DepthMode::DEFAULT
+        };
+        let video_mode = modes.video.unwrap_or(VideoMode::DEFAULT);
         let source = SourceId::new(&name);
         let mut source = DeviceSource {
             source: source.clone(),
@@ -416,7 +503,7 @@ impl DeviceSource {
             depth: StreamIntake::new({
                 let source = source.clone();
                 move || RawDepthFrame {
-                    mode: DepthMode::DEFAULT,
+                    mode: depth_mode,
                     payload: Vec::new(),
                     info: FrameInfo::untimed(source.clone()),
                 }
@@ -424,7 +511,7 @@ impl DeviceSource {
             video: StreamIntake::new({
                 let source = source.clone();
                 move || RawVideoFrame {
-                    mode: VideoMode::DEFAULT,
+                    mode: video_mode,
                     payload: Vec::new(),
                     info: FrameInfo::untimed(source.clone()),
                 }
@@ -436,6 +523,7 @@ impl DeviceSource {
             stop: crate::stop::StopSignal::new(),
             replug: None,
             stalls: Vec::new(),
+            modes,
             motor: MotorStream {
                 head: None,
                 unavailable: None,
@@ -579,6 +667,41 @@ impl DeviceSource {
         }
     }
 
+    /// Without depth (1280×1024 IR needs it off) there are no captures: `frames` video frames
+    /// go out as side events, which the recorder writes, then the stream ends.
+    fn stream_video_only(&mut self) -> Result<Option<Arc<Capture>>, SourceError> {
+        while self.video.count < self.frames {
+            if self.stop.is_raised() {
+                break;
+            }
+            let Self {
+                session,
+                video,
+                depth,
+                started,
+                source,
+                ..
+            } = self;
+            session
+                .poll_with(
+                    Duration::from_millis(100),
+                    &mut |frame| match frame.stream {
+                        StreamKind::Video => video.take(&frame, *started, source),
+                        StreamKind::Depth => depth.take(&frame, *started, source),
+                    },
+                )
+                .map_err(|e| SourceError::Device(e.to_string()))?;
+            self.note_losses();
+            self.replug_when_due();
+            for frame in self.video.batch.drain(..) {
+                self.pairing.push_side_event(SideEvent::Video(frame));
+            }
+            // Only a depth stream nobody asked for could fill this; none is started.
+            self.depth.batch.clear();
+        }
+        Ok(None)
+    }
+
     /// Plugs an emulated device that unplugged itself back in, once it has been gone for
     /// the set time.
     fn replug_when_due(&mut self) {
@@ -664,6 +787,9 @@ impl FrameSource for DeviceSource {
     }
 
     fn next_capture(&mut self) -> Result<Option<Arc<Capture>>, SourceError> {
+        if self.modes.depth.is_none() {
+            return self.stream_video_only();
+        }
         if self.delivered >= self.frames {
             if !self.ready.is_empty() {
                 self.dropped.push(format!(
@@ -724,6 +850,10 @@ impl FrameSource for DeviceSource {
 
     fn side_events(&mut self) -> Vec<SideEvent> {
         self.pairing.take_side_events()
+    }
+
+    fn streams_depth(&self) -> bool {
+        self.modes.depth.is_some()
     }
 
     fn stop_on(&mut self, stop: crate::stop::StopSignal) {

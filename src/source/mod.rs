@@ -117,6 +117,11 @@ pub trait FrameSource {
             video: 0,
         }
     }
+    /// Whether the source delivers captures (depth frames); a device streaming video alone
+    /// delivers its frames as side events only.
+    fn streams_depth(&self) -> bool {
+        true
+    }
     /// Whether the source passes on ground truth (`/groundtruth/depth`) as side events, so
     /// a recorder declares that channel.
     fn has_ground_truth(&self) -> bool {
@@ -242,6 +247,7 @@ pub fn open(
     calibration: Option<KinectCalibration>,
     frames: Option<u64>,
     emulated: device::EmulatedSetup,
+    modes: device::SensorModes,
 ) -> Result<Box<dyn FrameSource>, SourceError> {
     let text = path.to_string_lossy();
     if let Some(rest) = text.strip_prefix("emulated") {
@@ -267,6 +273,7 @@ pub fn open(
             setup,
             calibration,
             frames.unwrap_or(30),
+            modes,
         )?));
     }
     #[cfg(feature = "libusb")]
@@ -286,7 +293,14 @@ pub fn open(
             &selector,
             calibration,
             frames.unwrap_or(30),
+            modes,
         )?));
+    }
+    if modes != device::SensorModes::default() {
+        return Err(SourceError::Device(format!(
+            "{}: --depth-mode and --video-mode choose what a Kinect streams (live or emulated); a recorded source holds the modes it was recorded in",
+            path.display()
+        )));
     }
     if path.is_dir() && path.join("INDEX.txt").is_file() {
         Ok(Box::new(fakenect::FakenectSource::open(path, calibration)?))

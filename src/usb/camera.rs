@@ -318,7 +318,10 @@ impl Camera {
         let format = match mode.format {
             DepthFormat::Packed11 => 3,
             DepthFormat::Packed10 => 2,
-            DepthFormat::Unpacked11 | DepthFormat::MetricU16 { .. } | DepthFormat::MetricF32 => {
+            DepthFormat::Unpacked11
+            | DepthFormat::Unpacked10
+            | DepthFormat::MetricU16 { .. }
+            | DepthFormat::MetricF32 => {
                 return Err(CameraError::Mode(
                     "the sensor sends packed disparity; unpacking is done on the host".into(),
                 ))
@@ -424,7 +427,7 @@ impl Camera {
             mode.format == VideoFormat::Ir10Packed && mode.resolution == Resolution::SXGA;
         if hires_ir && self.depth.is_some() {
             return Err(CameraError::Mode(
-                "1280x1024 IR cannot run while depth streams".into(),
+                "1280x1024 IR cannot run while depth streams (stream it alone: kinectd run --depth-mode off)".into(),
             ));
         }
         self.device.start_iso(ENDPOINT_VIDEO, IsoConfig::DEFAULT)?;
