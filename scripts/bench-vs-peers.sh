@@ -73,11 +73,20 @@ steps = ["cv2.LUT u16 raw -> f32 m (65536-entry) [1t]", "cv2.cvtColor BayerGRBG2
 if chain in k and all(s in cv for s in steps):
     total = sum(cv[s] for s in steps)
     print(f"{'whole chain vs OpenCV LUT+demosaic+register+depthTo3d':<48} {k[chain]:9.3f}   {total:9.3f}   {total/k[chain]:6.2f}x")
+tables = "kinectd chain, device tables (bilinear demosaic)"
+exact = "kinectd register+colour+cloud, one pass"
+table_pass = "kinectd register+colour+cloud, device tables"
+exact_pass = next((n for n in k if n.startswith(exact)), None)
+if table_pass in k and exact_pass:
+    print(f"{'registration pass: device tables vs exact pinhole':<48} {k[table_pass]:9.3f}   {k[exact_pass]:9.3f}   (kinectd both; with occlusion)")
 if chain in k and len(sys.argv) > 3 and sys.argv[3]:
     lf = float(sys.argv[3])
     print(f"{'whole chain vs libfreenect 0.5.3 (registered+RGB)':<48} {k[chain]:9.3f}   {lf:9.3f}   {lf/k[chain]:6.2f}x")
-    print("(libfreenect's chain: unpack, mm, table registration, demosaic; kinectd's also undistorts")
-    print(" exactly, colours every depth pixel and builds the cloud)")
+    if tables in k:
+        print(f"{'chain with device tables vs libfreenect 0.5.3':<48} {k[tables]:9.3f}   {lf:9.3f}   {lf/k[tables]:6.2f}x")
+    print("(libfreenect's chain: unpack, mm, table registration, demosaic; kinectd's also colours")
+    print(" every depth pixel, hides occluded points and builds the cloud; the exact pass")
+    print(" undistorts through the calibration's lens model)")
 elif chain in k:
     print("(libfreenect not timed: needs gcc, libfreenect-dev and perf)")
 PY

@@ -206,7 +206,8 @@ pub fn run(
     let device = crate::usb::emulator::Personality::xbox_1414_2010()
         .device_calibration()
         .expect("the bundled personality's calibration parses");
-    let device_calib = KinectCalibration::from_device(&device, "bench");
+    let device_calib =
+        KinectCalibration::from_device(&device, "bench").expect("the bundled device's calibration");
     let mut tables = crate::process::registration::table::TableRegistration::new(&device_calib)
         .expect("a device calibration at 640x480");
     record(selected_then(

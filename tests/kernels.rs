@@ -304,3 +304,70 @@ fn the_whole_chain_gives_the_same_products_with_every_kernel() {
         }
     }
 }
+
+/// Registered depth and cloud from the device-table registration with one kernel, as bits.
+fn table_pass(
+    calib: &KinectCalibration,
+    kernel: Kernel,
+    metric: &[f32],
+    rgb: Option<&[u8]>,
+) -> (Vec<u32>, Vec<[u32; 4]>) {
+    let mut tables = kinectd::process::registration::table::TableRegistration::new(calib)
+        .unwrap()
+        .with_kernel(kernel)
+        .unwrap();
+    let mut registered = vec![0.0f32; 640 * 480];
+    let mut cloud = PointCloud::organized(640, 480);
+    tables.register_and_build_cloud(metric, rgb, &mut registered, &mut cloud);
+    let points = cloud
+        .points
+        .iter()
+        .map(|p| {
+            [
+                p.x.to_bits(),
+                p.y.to_bits(),
+                p.z.to_bits(),
+                u32::from_le_bytes(p.rgba),
+            ]
+        })
+        .collect();
+    (registered.iter().map(|z| z.to_bits()).collect(), points)
+}
+
+#[test]
+fn device_table_registration_gives_the_same_bytes_with_every_kernel() {
+    let device = kinectd::usb::emulator::Personality::openiss_2017()
+        .device_calibration()
+        .unwrap();
+    let calib = KinectCalibration::from_device(&device, "test").unwrap();
+    let (mut metric, rgb) = desk_frame(&calib);
+    // Hostile depths too: NaN, zero, negative, infinite and far beyond the tables' 10 m.
+    let mut rng = Rng(7);
+    for z in metric.iter_mut().step_by(97) {
+        *z =
+            [f32::NAN, 0.0, -1.0, f32::INFINITY, 3e7, rng.unit() * 12.0][(rng.next() % 6) as usize];
+    }
+    let (reg_portable, cloud_portable) = table_pass(&calib, Kernel::Portable, &metric, Some(&rgb));
+    let registered = reg_portable
+        .iter()
+        .filter(|z| f32::from_bits(**z).is_finite())
+        .count();
+    let coloured = cloud_portable.iter().filter(|p| p[3] >> 24 == 255).count();
+    assert!(
+        registered > 100_000 && coloured > 100_000,
+        "{registered} {coloured}"
+    );
+    for kernel in vector_kernels_here() {
+        let (reg, cloud) = table_pass(&calib, kernel, &metric, Some(&rgb));
+        assert_eq!(
+            reg_portable.iter().zip(&reg).position(|(a, b)| a != b),
+            None,
+            "{kernel:?}"
+        );
+        assert_eq!(
+            cloud_portable.iter().zip(&cloud).position(|(a, b)| a != b),
+            None,
+            "{kernel:?}"
+        );
+    }
+}

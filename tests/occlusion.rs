@@ -152,7 +152,7 @@ fn wall_points_hidden_behind_a_plate_stay_uncoloured_with_pinhole_registration()
 #[test]
 fn wall_points_hidden_behind_a_plate_stay_uncoloured_with_the_device_tables() {
     let device = Personality::xbox_1414_2010().device_calibration().unwrap();
-    let calib = KinectCalibration::from_device(&device, "xbox-1414-2010");
+    let calib = KinectCalibration::from_device(&device, "xbox-1414-2010").unwrap();
     let o = process(&calib, Kernel::detect());
     assert_eq!(o.method, RegistrationMethod::DeviceTables);
     let (plate_like, uncoloured) = bands(&o);

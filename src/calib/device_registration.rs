@@ -114,7 +114,7 @@ impl DeviceRegistration {
     pub fn rgb_position(&self, i: usize, mm: usize) -> Option<(f64, f64)> {
         let (tx, ty) = *self.table.get(i)?;
         let shift = *self.shift.get(mm).filter(|_| mm > 0)?;
-        let x = f64::from(tx + shift) / X_SCALE;
+        let x = f64::from(tx.saturating_add(shift)) / X_SCALE;
         let y = f64::from(ty) - f64::from(self.start_lines);
         ((0.0..WIDTH as f64).contains(&x) && (0.0..HEIGHT as f64).contains(&y)).then_some((x, y))
     }
@@ -206,7 +206,7 @@ impl DeviceRegistration {
                 continue;
             }
             let (tx, ty) = self.table[i];
-            let nx = (tx + self.shift[usize::from(mm)]) / X_SCALE as i32;
+            let nx = tx.saturating_add(self.shift[usize::from(mm)]) / X_SCALE as i32;
             if !(0..WIDTH as i32).contains(&nx) || !(0..HEIGHT as i32).contains(&ty) {
                 continue;
             }
@@ -307,7 +307,8 @@ mod fit_tests {
     #[test]
     fn a_devices_tables_amount_to_a_plausible_rgb_camera_beside_the_ir_camera() {
         for p in [Personality::xbox_1414_2010(), Personality::openiss_2017()] {
-            let c = KinectCalibration::from_device(&p.device_calibration().unwrap(), "test");
+            let c =
+                KinectCalibration::from_device(&p.device_calibration().unwrap(), "test").unwrap();
             // 120 mm / (2 · 0.1042 mm): libfreenect's camera_to_world focal length.
             assert!(
                 (c.depth_camera.fx - 575.816).abs() < 0.01,

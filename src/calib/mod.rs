@@ -85,7 +85,12 @@ impl KinectCalibration {
     /// colour, the RGB pinhole camera and baseline fitted to those tables.
     ///
     /// [`LIBFREENECT_RGB_DISTANCE_CM`]: device_registration::LIBFREENECT_RGB_DISTANCE_CM
-    pub fn from_device(device: &DeviceCalibration, origin: &str) -> KinectCalibration {
+    ///
+    /// Refused when the stored values make no usable camera (a damaged or hostile record).
+    pub fn from_device(
+        device: &DeviceCalibration,
+        origin: &str,
+    ) -> Result<KinectCalibration, CalibrationProblem> {
         let zp = device.zero_plane;
         // Zero-plane pixels are the 1280-wide sensor's; the depth image is binned 2×2.
         let focal =
@@ -96,7 +101,7 @@ impl KinectCalibration {
         );
         let fit = tables.fit_pinhole(focal);
         let default = KinectCalibration::kinect_v1_default();
-        KinectCalibration {
+        let calibration = KinectCalibration {
             depth_camera: PinholeCamera {
                 width: 640,
                 height: 480,
@@ -128,7 +133,9 @@ impl KinectCalibration {
                 fit.rms_px
             ),
             device: Some(device.clone()),
-        }
+        };
+        calibration.validate()?;
+        Ok(calibration)
     }
 
     /// The same calibration for colour at `resolution`. The 640×480 colour image is the

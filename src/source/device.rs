@@ -400,13 +400,7 @@ impl DeviceSource {
         );
         let session = KinectSession::open(bus, selector, modes.stream_config())
             .map_err(|e| SourceError::Device(e.to_string()))?;
-        Ok(DeviceSource::from_session(
-            "live",
-            session,
-            calibration,
-            frames,
-            modes,
-        ))
+        DeviceSource::from_session("live", session, calibration, frames, modes)
     }
 
     /// Emulates a Kinect as `setup` says, opens it with the real driver, reads its
@@ -443,6 +437,7 @@ impl DeviceSource {
                             .device_calibration()
                             .map_err(|e| SourceError::Device(e.to_string()))?;
                         KinectCalibration::from_device(&stored, &personality.name)
+                            .map_err(|e| SourceError::Device(e.to_string()))?
                     }
                 };
                 scene_bus(scene, render, personality, options)?
@@ -452,7 +447,7 @@ impl DeviceSource {
         let session = KinectSession::open(bus, &DeviceSelector::First, modes.stream_config())
             .map_err(|e| SourceError::Device(e.to_string()))?;
         let mut source =
-            DeviceSource::from_session("emulated", session, calibration, frames, modes);
+            DeviceSource::from_session("emulated", session, calibration, frames, modes)?;
         source.replug = replug_after.map(|after| Replug {
             plug,
             after,
@@ -470,7 +465,7 @@ impl DeviceSource {
         calibration: Option<KinectCalibration>,
         frames: u64,
         modes: SensorModes,
-    ) -> DeviceSource {
+    ) -> Result<DeviceSource, SourceError> {
         let name = format!("{kind}:{}", session.serial());
         let calibration = match calibration {
             Some(mut c) => {
@@ -478,7 +473,11 @@ impl DeviceSource {
                 c.origin = format!("{} (depth model from the device)", c.origin);
                 c
             }
-            None => KinectCalibration::from_device(session.calibration(), &name),
+            None => KinectCalibration::from_device(session.calibration(), &name).map_err(|e| {
+                SourceError::Device(format!(
+                    "{name}: its stored calibration is unusable ({e}); pass --calib"
+                ))
+            })?,
         };
         let calibration = match modes.video {
             Some(v) if v.format.is_colour() => calibration.for_rgb_resolution(v.resolution),
@@ -533,7 +532,7 @@ impl DeviceSource {
             },
         };
         source.open_head();
-        source
+        Ok(source)
     }
 
     /// Opens the head for the motor stream; without one the source streams frames only and

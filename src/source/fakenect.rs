@@ -58,7 +58,12 @@ impl FakenectSource {
                         path: json.clone(),
                         problem: e.to_string(),
                     })?;
-                KinectCalibration::from_device(&stored, &json.display().to_string())
+                KinectCalibration::from_device(&stored, &json.display().to_string()).map_err(
+                    |e| FakenectError::Content {
+                        path: json.clone(),
+                        problem: e.to_string(),
+                    },
+                )?
             }
             (None, None) => KinectCalibration::kinect_v1_default(),
         };

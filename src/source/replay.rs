@@ -215,11 +215,17 @@ impl ReplaySource {
         });
         let device_calibration = |stored: Option<Result<DeviceCalibration, SourceError>>| {
             stored.map(|d| {
-                d.map(|d| {
+                d.and_then(|d| {
                     KinectCalibration::from_device(
                         &d,
                         &format!("{} ({})", path.display(), schema::TOPIC_DEVICE_CALIBRATION),
                     )
+                    .map_err(|e| {
+                        SourceError::Replay(format!(
+                            "{}: the device calibration recorded in the file is unusable ({e}); pass --calib to replay it with another",
+                            path.display()
+                        ))
+                    })
                 })
             })
         };
