@@ -207,9 +207,13 @@ fn write_fakenect_entry(
             let mut values = vec![0u16; w * h];
             let unpacked = match frame.mode.format {
                 DepthFormat::Packed11 => raw::unpack_11bit(&frame.payload, &mut values),
-                DepthFormat::Packed10 => raw::unpack_10bit(&frame.payload, &mut values),
-                DepthFormat::Unpacked11 | DepthFormat::Unpacked10 => {
-                    raw::read_unpacked_le(&frame.payload, &mut values)
+                DepthFormat::Unpacked11 => raw::read_unpacked_le(&frame.payload, &mut values),
+                DepthFormat::Packed10 | DepthFormat::Unpacked10 => {
+                    report.skipped.push(format!(
+                        "depth frame {}: fakenect holds 11-bit disparity, this frame is 10-bit",
+                        frame.info.sequence
+                    ));
+                    return Ok(());
                 }
                 DepthFormat::MetricU16 { .. } | DepthFormat::MetricF32 => {
                     report.skipped.push(format!(
@@ -485,8 +489,8 @@ fn has_depth(input: &Path) -> Result<bool, ExportError> {
 }
 
 /// The PNG export of a recording without depth (`run --depth-mode off`, e.g. 1280×1024 IR):
-/// every IR frame as `ir-NNNNNN.png`.
-fn export_ir_alone(
+/// every video frame, IR as `ir-NNNNNN.png`, colour as `rgb-NNNNNN.png`.
+fn export_video_alone(
     input: &Path,
     frame: Option<u64>,
     dir: &Path,
@@ -511,7 +515,9 @@ fn export_ir_alone(
         if frame.is_some_and(|f| i != f) {
             continue;
         }
-        if write_ir_png(&dir.join(format!("ir-{i:06}.png")), &video)? {
+        let wrote = write_ir_png(&dir.join(format!("ir-{i:06}.png")), &video)?
+            || write_colour_png(&dir.join(format!("rgb-{i:06}.png")), &video)?;
+        if wrote {
             written += 1;
             if progress(written) == Progress::Stop {
                 return Err(ExportError::Interrupted);
@@ -522,13 +528,41 @@ fn export_ir_alone(
     if written == 0 {
         return Err(ExportError::Content {
             path: input.to_path_buf(),
-            problem: "holds no depth and no IR frames; nothing to export".into(),
+            problem: "holds no depth and no video frames; nothing to export".into(),
         });
     }
     Ok(PngReport {
         captures: written,
         skipped,
     })
+}
+
+/// Writes a colour frame (Bayer, demosaiced bilinearly; UYVY; RGB) as an RGB PNG; other
+/// frames write nothing.
+fn write_colour_png(path: &Path, frame: &crate::frame::RawVideoFrame) -> Result<bool, ExportError> {
+    let (w, h) = (
+        frame.mode.resolution.width as usize,
+        frame.mode.resolution.height as usize,
+    );
+    let bad = |problem: String| ExportError::Content {
+        path: path.to_path_buf(),
+        problem: format!("video frame {}: {problem}", frame.info.sequence),
+    };
+    if frame.payload.len() != frame.mode.format.frame_bytes(frame.mode.resolution) {
+        return Err(bad(format!("{} bytes for its mode", frame.payload.len())));
+    }
+    let mut rgb = vec![0u8; w * h * 3];
+    match frame.mode.format {
+        VideoFormat::BayerGrbg => {
+            demosaic_grbg(&frame.payload, w, h, DemosaicMethod::Bilinear, &mut rgb)
+                .map_err(|e| bad(e.to_string()))?
+        }
+        VideoFormat::Uyvy => raw::uyvy_to_rgb(&frame.payload, &mut rgb),
+        VideoFormat::Rgb8 => rgb.copy_from_slice(&frame.payload),
+        VideoFormat::Ir8 | VideoFormat::Ir10Packed => return Ok(false),
+    }
+    write_png(path, w, h, png::ColorType::Rgb, png::BitDepth::Eight, &rgb)?;
+    Ok(true)
 }
 
 /// Writes an IR frame as a grey PNG: 10-bit IR as 16-bit samples holding the sensor's values
@@ -595,7 +629,7 @@ pub fn export_png(
     )?;
     let dir = pending.path().to_path_buf();
     if !has_depth(input)? {
-        let report = export_ir_alone(input, frame, &dir, &mut progress)?;
+        let report = export_video_alone(input, frame, &dir, &mut progress)?;
         pending.commit()?;
         return Ok(report);
     }

@@ -154,30 +154,63 @@ fn split_header<'a>(
         path: path.to_path_buf(),
         problem,
     };
-    let end = bytes
-        .iter()
-        .take(PNM_HEADER_LIMIT)
-        .position(|&b| b == b'\n')
-        .ok_or_else(|| bad("no header line".into()))?;
-    let header =
-        std::str::from_utf8(&bytes[..end]).map_err(|_| bad("header is not text".into()))?;
-    let mut fields = header.split_whitespace();
-    if fields.next() != Some(magic) {
+    // Four whitespace-separated tokens (magic, width, height, maximum), on one line as
+    // fakenect writes them or on several with `#` comments as the PNM standard allows, then
+    // one whitespace byte before the samples.
+    let head = &bytes[..bytes.len().min(PNM_HEADER_LIMIT)];
+    if !head.starts_with(magic.as_bytes()) {
+        let start = String::from_utf8_lossy(&head[..head.len().min(16)]).into_owned();
+        return Err(bad(format!(
+            "starts with `{}`, not {magic}",
+            start.split_whitespace().next().unwrap_or("")
+        )));
+    }
+    let mut tokens: Vec<&[u8]> = Vec::with_capacity(4);
+    let mut at = 0;
+    while tokens.len() < 4 {
+        match head.get(at) {
+            None => {
+                return Err(bad(
+                    "the header ends before width, height and maximum".into()
+                ))
+            }
+            Some(b'#') => {
+                while head.get(at).is_some_and(|&b| b != b'\n') {
+                    at += 1;
+                }
+            }
+            Some(b) if b.is_ascii_whitespace() => at += 1,
+            Some(_) => {
+                let start = at;
+                while head.get(at).is_some_and(|b| !b.is_ascii_whitespace()) {
+                    at += 1;
+                }
+                tokens.push(&head[start..at]);
+            }
+        }
+    }
+    if !head.get(at).is_some_and(|b| b.is_ascii_whitespace()) {
+        return Err(bad("the header ends before its samples begin".into()));
+    }
+    let end = at;
+    let header = String::from_utf8_lossy(&head[..end])
+        .split_whitespace()
+        .collect::<Vec<_>>()
+        .join(" ");
+    if tokens[0] != magic.as_bytes() {
         return Err(bad(format!(
             "header `{header}` does not start with {magic}"
         )));
     }
-    let numbers = fields
+    let numbers = tokens[1..]
+        .iter()
         .map(|f| {
-            f.parse::<u32>()
-                .map_err(|_| bad(format!("header `{header}` is malformed")))
+            std::str::from_utf8(f)
+                .ok()
+                .and_then(|f| f.parse::<u32>().ok())
+                .ok_or_else(|| bad(format!("header `{header}` is malformed")))
         })
         .collect::<Result<Vec<_>, _>>()?;
-    if numbers.len() != 3 {
-        return Err(bad(format!(
-            "header `{header}` needs width, height and maximum"
-        )));
-    }
     let (w, h) = (numbers[0] as usize, numbers[1] as usize);
     if w == 0 || h == 0 || w > MAX_IMAGE.0 || h > MAX_IMAGE.1 {
         return Err(bad(format!(

@@ -261,11 +261,12 @@ impl RunArgs {
 /// Whose head `tilt` and `led` drive.
 #[derive(clap::Args)]
 struct HeadArgs {
-    /// Which Kinect's motor, by index in enumeration order.
+    /// Which Kinect, by index in enumeration order of their heads (the device that carries
+    /// motor, LED and accelerometer).
     #[arg(long, default_value_t = 0)]
     device: usize,
-    /// `live` (a Kinect on USB) or `emulated` (the emulated Kinect's motor, through the same
-    /// driver code; it starts level).
+    /// `live` (a Kinect on USB) or `emulated` (the emulated Kinect's head, through the same
+    /// driver code; it starts level; personality xbox-1414-2010 unless --personality).
     #[arg(long, value_name = "SOURCE", default_value = "live")]
     source: HeadSource,
     /// The emulated Kinect's personality (its model decides which device carries the motor).
@@ -292,8 +293,8 @@ fn parse_tilt(text: &str) -> Result<f64, String> {
 #[command(next_help_heading = "Emulated Kinect (--source emulated)")]
 struct EmulatorArgs {
     /// Whose Kinect to emulate: its stored calibration and model. xbox-1414-2010 (the
-    /// replies transcribed from a 2010 Xbox Kinect) or openiss-2017 (OpenISS's device), each
-    /// optionally as a model 1473 or Kinect for Windows: NAME+1473, NAME+k4w.
+    /// replies transcribed from a 2010 Xbox Kinect; the default) or openiss-2017 (OpenISS's
+    /// device), each optionally as a model 1473 or Kinect for Windows: NAME+1473, NAME+k4w.
     #[arg(long, value_name = "NAME", value_parser = parse_personality)]
     personality: Option<kinectd::usb::emulator::Personality>,
     /// Stream these real raw-disparity frames (640x480 PGM, as fakenect and NYU dumps keep
@@ -336,6 +337,59 @@ impl EmulatorArgs {
             || self.real_time
     }
 
+    /// Refuses a fault or stall that can never happen: past the packets of its stream's
+    /// frame, past the frames the run captures, or on a stream that is off.
+    fn check_faults(
+        &self,
+        frames: Option<u64>,
+        modes: kinectd::source::device::SensorModes,
+    ) -> Result<(), String> {
+        use kinectd::usb::iso::{StreamKind, StreamLayout};
+        let frames = frames.unwrap_or(30);
+        for f in &self.fault {
+            let bytes = match f.stream {
+                StreamKind::Depth => modes.depth.map(|_| {
+                    // The sensor sends packed depth whatever the host unpacks it to.
+                    let wire = match modes.depth {
+                        Some(
+                            kinectd::frame::DepthFormat::Packed10
+                            | kinectd::frame::DepthFormat::Unpacked10,
+                        ) => kinectd::frame::DepthFormat::Packed10,
+                        _ => kinectd::frame::DepthFormat::Packed11,
+                    };
+                    wire.frame_bytes(kinectd::frame::Resolution::VGA)
+                }),
+                StreamKind::Video => modes.video.map(|v| v.frame_bytes()),
+            };
+            let Some(bytes) = bytes else {
+                return Err(format!("--fault {f:?}: that stream is off"));
+            };
+            let packets = StreamLayout::new(f.stream, bytes).packets();
+            if f.packet >= packets {
+                return Err(format!(
+                    "--fault on packet {} of a {:?} frame: its frames have {packets} packets (0 to {})",
+                    f.packet,
+                    f.stream,
+                    packets - 1
+                ));
+            }
+            if f.frame >= frames + self.fault.len() as u64 {
+                return Err(format!(
+                    "--fault on frame {}: the run captures {frames} (--frames)",
+                    f.frame
+                ));
+            }
+        }
+        if let Some((frame, _)) = self.stall {
+            if frame >= frames {
+                return Err(format!(
+                    "--stall before frame {frame}: the run captures {frames} (--frames)"
+                ));
+            }
+        }
+        Ok(())
+    }
+
     fn setup(&self) -> Result<kinectd::source::device::EmulatedSetup, Box<dyn Error>> {
         use kinectd::source::device::{EmulatedFrames, EmulatedSetup};
         let mut setup = EmulatedSetup::default();
@@ -352,7 +406,7 @@ impl EmulatorArgs {
         setup.options.faults = self.fault.clone();
         setup.options.stall = self.stall;
         setup.options.disconnect_after_frames = self.unplug_after;
-        setup.options.disconnect_once = true;
+        setup.options.one_shot = true;
         if self.real_time {
             setup.options.pacing = kinectd::usb::emulator::Pacing::RealTime;
         }
@@ -748,12 +802,33 @@ fn main() -> ExitCode {
                 "kinectd: error: {}",
                 kinectd::errors::full_message(e.as_ref())
             );
-            ExitCode::FAILURE
+            // Options that do not go together are usage errors, like clap's own.
+            if e.is::<Usage>() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::FAILURE
+            }
         }
     }
 }
 
 type CliResult = Result<ExitCode, Box<dyn Error>>;
+
+/// Options that cannot be used together (exit status 2, as for clap's usage errors).
+#[derive(Debug)]
+struct Usage(String);
+
+impl std::fmt::Display for Usage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl Error for Usage {}
+
+fn usage(text: impl Into<String>) -> Box<dyn Error> {
+    Box::new(Usage(text.into()))
+}
 
 fn load_calibration(
     paths: &[PathBuf],
@@ -771,18 +846,32 @@ fn load_calibration(
 fn open_source(args: &RunArgs) -> Result<Box<dyn FrameSource>, Box<dyn Error>> {
     let emulated = args.source.to_string_lossy().starts_with("emulated");
     if args.emulator.any() && !emulated {
-        return Err(
-            "--personality, --emulated-depth, --fault, --stall, --unplug-after and --real-time apply to --source emulated"
-                .into(),
-        );
+        return Err(usage(
+            "--personality, --emulated-depth, --fault, --stall, --unplug-after and --real-time apply to --source emulated",
+        ));
     }
     let text = args.source.to_string_lossy();
     let device = emulated || text == "live" || text.starts_with("live:");
     if !device && args.sensor_modes() != kinectd::source::device::SensorModes::default() {
-        return Err(
-            "--depth-mode and --video-mode choose what a Kinect streams (--source live or emulated); a recorded source holds the modes it was recorded in"
-                .into(),
-        );
+        return Err(usage(
+            "--depth-mode and --video-mode choose what a Kinect streams (--source live or emulated); a recorded source holds the modes it was recorded in",
+        ));
+    }
+    let modes = args.sensor_modes();
+    if modes.depth.is_none() && modes.video.is_none() {
+        return Err(usage(
+            "--depth-mode off with --video-mode off streams nothing",
+        ));
+    }
+    if args.video_mode == VideoModeArg::Ir1280 && modes.depth.is_some() {
+        return Err(usage(
+            "--video-mode ir-1280x1024 cannot stream beside depth (the sensor refuses it): add --depth-mode off",
+        ));
+    }
+    if emulated {
+        args.emulator
+            .check_faults(args.frames, modes)
+            .map_err(usage)?;
     }
     let calibration = load_calibration(&args.calib)?;
     if let (Some(start), Some(end)) = (args.start, args.end) {
@@ -811,15 +900,17 @@ fn open_source(args: &RunArgs) -> Result<Box<dyn FrameSource>, Box<dyn Error>> {
     if args.looped || args.start.is_some() || args.end.is_some() {
         return Err("--loop, --start and --end apply to .mcap recordings".into());
     }
+    if let (Some(n), None) = (args.emulator.unplug_after, args.emulator.replug_after) {
+        eprintln!(
+            "kinectd: note: the emulated Kinect unplugs after {n} frame periods and stays unplugged \
+             (--replug-after SECONDS plugs it back); the run then waits for it as for a live Kinect: Ctrl-C ends it"
+        );
+    }
     let setup = if emulated {
         args.emulator.setup()?
     } else {
         Default::default()
     };
-    let modes = args.sensor_modes();
-    if modes.depth.is_none() && modes.video.is_none() {
-        return Err("--depth-mode off with --video-mode off streams nothing".into());
-    }
     Ok(source::open(
         &args.source,
         calibration,
@@ -1574,6 +1665,13 @@ fn head(
             drive_live(args.device, tilt, led)?
         }
     };
+    if let Some(l) = led {
+        outln!(
+            "LED: {}",
+            clap::ValueEnum::to_possible_value(&l)
+                .map_or_else(|| format!("{l:?}"), |v| v.get_name().to_string())
+        );
+    }
     let [ax, ay, az] = state.acceleration();
     outln!(
         "tilt {:+.1}° ({:?}); accelerometer [{ax:+.2}, {ay:+.2}, {az:+.2}] m/s², pitch {:+.1}°, roll {:+.1}°",

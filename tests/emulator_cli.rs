@@ -405,3 +405,145 @@ fn an_ir_calibration_at_640x488_drives_the_640x480_depth_image_with_the_stated_o
         text(&out)
     );
 }
+
+#[test]
+fn a_fault_happens_once_even_when_the_device_is_replugged() {
+    let (out, t) = run_emulated(&[
+        "--fault",
+        "depth:3:10:drop",
+        "--stall",
+        "2:0.2",
+        "--unplug-after",
+        "6",
+        "--replug-after",
+        "0.2",
+        "--frames",
+        "14",
+    ]);
+    assert_eq!(out.status.code(), Some(3), "{t}");
+    assert!(t.contains("captures processed: 14"), "{t}");
+    // The replugged device starts counting frames again; the fault and stall are not repeated.
+    assert!(t.contains(", 1 dropped; 1 packets lost"), "{t}");
+    assert!(t.contains("device reconnections: 1"), "{t}");
+    assert_eq!(
+        t.lines()
+            .filter(|l| l.starts_with("  depth stream stalled: waited 0.2"))
+            .count(),
+        2,
+        "the stall and the replug gap, once each: {t}"
+    );
+}
+
+#[test]
+fn faults_that_can_never_happen_and_modes_that_cannot_stream_are_usage_errors() {
+    for args in [
+        vec!["--fault", "depth:3:999:drop"],
+        vec!["--fault", "depth:50:1:drop", "--frames", "5"],
+        vec!["--stall", "40:0.1", "--frames", "5"],
+        vec!["--video-mode", "off", "--fault", "video:1:1:drop"],
+        vec!["--video-mode", "ir-1280x1024"],
+        vec!["--depth-mode", "off", "--video-mode", "off"],
+    ] {
+        let (out, t) = run_emulated(&args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {t}");
+    }
+}
+
+#[test]
+fn a_calibration_file_with_a_depth_model_keeps_it_on_a_device_and_one_without_takes_the_devices() {
+    let (out, t) = run_emulated(&["--calib", "config/calibration.toml", "--frames", "2"]);
+    assert!(out.status.success(), "{t}");
+    assert!(
+        !t.contains("depth model from the device"),
+        "the file's own model is kept: {t}"
+    );
+    let (out, t) = run_emulated(&[
+        "--calib",
+        "tests/data/ros-depth-camera-info.yaml",
+        "--calib",
+        "tests/data/ros-rgb-camera-info.yaml",
+        "--frames",
+        "2",
+    ]);
+    assert!(out.status.success(), "{t}");
+    assert!(
+        t.contains("depth model from the device"),
+        "cameras-only files: {t}"
+    );
+}
+
+#[test]
+fn ten_bit_and_video_only_recordings_export_what_their_formats_can_hold() {
+    let dir = tempfile::tempdir().unwrap();
+    let ten = dir.path().join("ten.mcap");
+    let (out, t) = run_emulated(&[
+        "--depth-mode",
+        "packed10",
+        "--frames",
+        "2",
+        "--record",
+        ten.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{t}");
+    let fake = dir.path().join("fake");
+    let out = kinectd(&[
+        "export",
+        "fakenect",
+        ten.to_str().unwrap(),
+        "-o",
+        fake.to_str().unwrap(),
+    ]);
+    assert_eq!(
+        out.status.code(),
+        Some(3),
+        "10-bit frames are listed, not written as 11-bit: {}",
+        text(&out)
+    );
+    assert!(
+        text(&out).contains("fakenect holds 11-bit disparity"),
+        "{}",
+        text(&out)
+    );
+    let colour = dir.path().join("colour.mcap");
+    let (out, t) = run_emulated(&[
+        "--depth-mode",
+        "off",
+        "--video-mode",
+        "uyvy",
+        "--frames",
+        "2",
+        "--record",
+        colour.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{t}");
+    let png = dir.path().join("png");
+    let out = kinectd(&[
+        "export",
+        "png",
+        colour.to_str().unwrap(),
+        "-o",
+        png.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(png.join("rgb-000001.png").is_file());
+    let out = kinectd(&["run", "--source", colour.to_str().unwrap()]);
+    assert!(
+        text(&out).contains("--depth-mode off holds video alone"),
+        "{}",
+        text(&out)
+    );
+}
+
+#[test]
+fn a_standard_pgm_with_its_header_on_several_lines_is_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let pgm = dir.path().join("std.pgm");
+    let mut bytes = b"P5\n# written by hand\n640 480\n2047\n".to_vec();
+    for _ in 0..640 * 480 {
+        bytes.extend_from_slice(&700u16.to_be_bytes());
+    }
+    std::fs::write(&pgm, bytes).unwrap();
+    let (out, t) = run_emulated(&["--emulated-depth", pgm.to_str().unwrap(), "--frames", "1"]);
+    assert!(out.status.success(), "{t}");
+    assert!(t.contains("valid depth: 100.0 %"), "{t}");
+}

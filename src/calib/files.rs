@@ -89,7 +89,7 @@ pub fn apply_text(
         FileFormat::KinectdToml => {
             // parse_toml validates what it returns.
             loaded.calibration = parse_toml(path, text)?;
-            return Ok(true);
+            return Ok(loaded.calibration.depth_model_given);
         }
         FileFormat::OpenCvYaml => apply_opencv(path, text, loaded)?,
         FileFormat::RosCameraInfo => {
@@ -134,10 +134,12 @@ pub fn load(paths: &[PathBuf]) -> Result<LoadedCalibration, CalibError> {
         }
         origins.push(path.display().to_string());
     }
+    loaded.calibration.depth_model_given = has_depth_model;
     if !has_depth_model {
-        loaded
-            .notes
-            .push("no depth model in the input: using Burrus' reciprocal fit".to_string());
+        loaded.notes.push(
+            "no depth model in the input: a Kinect's own is used, elsewhere Burrus' reciprocal fit"
+                .to_string(),
+        );
     }
     if let Some(note) = loaded.calibration.for_depth_image() {
         loaded.notes.push(note);
@@ -159,7 +161,10 @@ struct CalibrationToml {
     depth_camera: PinholeCamera,
     rgb_camera: PinholeCamera,
     depth_to_rgb: ExtrinsicsToml,
-    depth_model: DepthModel,
+    /// Absent when the calibration gave none (converted from cameras-only files): a Kinect's
+    /// own model is then used, elsewhere Burrus' fit.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    depth_model: Option<DepthModel>,
     #[serde(default)]
     depth_range: DepthRange,
     #[serde(default)]
@@ -225,7 +230,9 @@ pub fn parse_toml(path: &Path, text: &str) -> Result<KinectCalibration, CalibErr
     }
     check_camera(path, "depth_camera", &file.depth_camera)?;
     check_camera(path, "rgb_camera", &file.rgb_camera)?;
-    file.depth_model
+    let depth_model_given = file.depth_model.is_some();
+    let depth_model = file.depth_model.unwrap_or(DepthModel::BURRUS);
+    depth_model
         .validate()
         .map_err(|e| invalid("depth_model", e.to_string()))?;
     file.depth_range
@@ -243,7 +250,8 @@ pub fn parse_toml(path: &Path, text: &str) -> Result<KinectCalibration, CalibErr
         depth_camera: file.depth_camera,
         rgb_camera: file.rgb_camera,
         depth_to_rgb,
-        depth_model: file.depth_model,
+        depth_model,
+        depth_model_given,
         depth_range: file.depth_range,
         ir_offset_px: file.ir_offset_px,
         projector_offset_m: file.projector_offset_m,
@@ -286,7 +294,7 @@ pub fn to_toml(c: &KinectCalibration) -> String {
             rotation: std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)])),
             translation_m: c.translation().into(),
         },
-        depth_model: c.depth_model,
+        depth_model: c.depth_model_given.then_some(c.depth_model),
         depth_range: c.depth_range,
         ir_offset_px: c.ir_offset_px,
         projector_offset_m: c.projector_offset_m,
@@ -675,7 +683,15 @@ pub fn describe(c: &KinectCalibration) -> String {
         t.z,
         t.norm() * 1000.0
     );
-    let _ = writeln!(s, "depth model: {}", c.depth_model);
+    if c.depth_model_given {
+        let _ = writeln!(s, "depth model: {}", c.depth_model);
+    } else {
+        let _ = writeln!(
+            s,
+            "depth model: none given (a Kinect's own; elsewhere {})",
+            c.depth_model
+        );
+    }
     let _ = writeln!(
         s,
         "depth range: {} .. {} m",

@@ -23,6 +23,10 @@ pub struct KinectCalibration {
     /// Maps points from the depth camera frame to the RGB camera frame: `P_rgb = R·P_ir + T`.
     pub depth_to_rgb: Isometry3<f64>,
     pub depth_model: DepthModel,
+    /// Whether `depth_model` came with the calibration (a file that has one, a device's own)
+    /// rather than standing in for one a calibration did not give (cameras-only files): a
+    /// Kinect's stored model then replaces the stand-in.
+    pub depth_model_given: bool,
     pub depth_range: DepthRange,
     /// Where depth pixel (u, v) lies in the IR image: (u + dx, v + dy). The depth map is offset
     /// from the IR image by a few pixels (the correlation window, ROS kinect_calibration); use
@@ -69,6 +73,7 @@ impl KinectCalibration {
                 UnitQuaternion::identity(),
             ),
             depth_model: DepthModel::BURRUS,
+            depth_model_given: false,
             depth_range: DepthRange::KINECT_V1,
             ir_offset_px: [0.0, 0.0],
             projector_offset_m: [0.075, 0.0, 0.0],
@@ -125,6 +130,7 @@ impl KinectCalibration {
                 UnitQuaternion::identity(),
             ),
             depth_model: device.depth_model(),
+            depth_model_given: true,
             depth_range: default.depth_range,
             ir_offset_px: [0.0, 0.0],
             projector_offset_m: [f64::from(zp.emitter_distance_cm) / 100.0, 0.0, 0.0],

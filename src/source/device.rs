@@ -468,11 +468,14 @@ impl DeviceSource {
     ) -> Result<DeviceSource, SourceError> {
         let name = format!("{kind}:{}", session.serial());
         let calibration = match calibration {
-            Some(mut c) => {
+            // A calibration without a depth model of its own takes the device's.
+            Some(mut c) if !c.depth_model_given => {
                 c.depth_model = session.calibration().depth_model();
+                c.depth_model_given = true;
                 c.origin = format!("{} (depth model from the device)", c.origin);
                 c
             }
+            Some(c) => c,
             None => KinectCalibration::from_device(session.calibration(), &name).map_err(|e| {
                 SourceError::Device(format!(
                     "{name}: its stored calibration is unusable ({e}); pass --calib"

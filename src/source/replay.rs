@@ -199,7 +199,7 @@ impl ReplaySource {
         let preamble = scan_preamble(path)?;
         let Some(depth_channel) = preamble.depth_channel else {
             return Err(SourceError::Replay(format!(
-                "{}: holds no depth frames (neither {} nor {} messages)",
+                "{}: holds no depth frames (neither {} nor {} messages; a recording made with --depth-mode off holds video alone: kinectd export png writes it)",
                 path.display(),
                 schema::TOPIC_DEPTH_RAW,
                 schema::TOPIC_DEPTH_IMAGE
@@ -586,9 +586,12 @@ impl FrameSource for ReplaySource {
 
     fn statistics(&self) -> Vec<String> {
         let mut lines = vec![format!(
-            "replay: {} captures, {} passes over {}",
+            "replay: {} captures, {} over {}",
             self.captures,
-            self.passes + 1,
+            match self.passes + 1 {
+                1 => "1 pass".to_string(),
+                n => format!("{n} passes"),
+            },
             self.path.display()
         )];
         if self.repeated_drops > 0 {

@@ -53,7 +53,7 @@ pub enum AudioError {
     ReplyLength(usize, usize),
     #[error("tilt {0}° is outside the motor's safe range of ±31°")]
     TiltRange(f64),
-    #[error("LED mode {0:?} does not exist on this model")]
+    #[error("LED mode `{}` does not exist on a model 1473 or Kinect for Windows (off, green, red, blink-green do)", clap::ValueEnum::to_possible_value(.0).map_or_else(String::new, |v| v.get_name().to_string()))]
     LedMode(LedMode),
     #[error("no audios.bin found (looked in: {}). It comes from an Xbox 360 system update; libfreenect's fwfetcher.py extracts it. kinectd does not ship it.", .searched.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "))]
     FirmwareMissing { searched: Vec<PathBuf> },

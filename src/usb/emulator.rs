@@ -350,9 +350,10 @@ pub struct EmulatorOptions {
     pub faults: Vec<FaultAt>,
     /// The device disappears after sending this many frame periods.
     pub disconnect_after_frames: Option<u64>,
-    /// With `disconnect_after_frames`: only the device as first plugged in disappears; once
-    /// replugged it stays (one unplug, as `run --unplug-after` means).
-    pub disconnect_once: bool,
+    /// Faults, the stall and the unplugging happen to the device as first plugged in only;
+    /// once replugged (when its frame count starts again) it streams cleanly. What `run
+    /// --fault/--stall/--unplug-after` mean: each happens once.
+    pub one_shot: bool,
     /// Keep a copy of every frame sent, for tests that compare bit for bit.
     pub keep_sent_frames: bool,
     /// The stream stalls (nothing arrives) for this long before this frame period.
@@ -372,7 +373,7 @@ impl Default for EmulatorOptions {
             pacing: Pacing::AsFastAsPossible,
             faults: Vec::new(),
             disconnect_after_frames: None,
-            disconnect_once: false,
+            one_shot: false,
             keep_sent_frames: false,
             stall: None,
             backlog: None,
@@ -537,6 +538,11 @@ impl EmulatedKinect {
     /// slot itself when `disconnect_after_frames` is reached.
     pub fn in_slot(mut self, plug: Plug) -> EmulatedKinect {
         let generation = plug.generation();
+        if generation > 0 && self.options.one_shot {
+            self.options.faults.clear();
+            self.options.stall = None;
+            self.options.disconnect_after_frames = None;
+        }
         self.plug = Some((plug, generation));
         self
     }
@@ -689,12 +695,10 @@ impl EmulatedKinect {
         }
         self.frame_index += 1;
         self.clock = self.clock.wrapping_add(TICKS_PER_FRAME);
-        let replugged = self.plug.as_ref().is_some_and(|(_, g)| *g > 0);
         if self
             .options
             .disconnect_after_frames
             .is_some_and(|n| self.frame_index >= n)
-            && !(self.options.disconnect_once && replugged)
         {
             self.disconnected = true;
             if let Some((plug, _)) = &self.plug {

@@ -20,6 +20,8 @@ pub enum RecordedFramesError {
     NoDepth,
     #[error("{}: {problem}", path.display())]
     File { path: PathBuf, problem: String },
+    #[error(transparent)]
+    Read(#[from] crate::fakenect::FakenectError),
 }
 
 /// Depth frames (raw disparity, one per file, streamed in turn) and an optional mosaic.
@@ -44,7 +46,7 @@ impl RecordedFrames {
                 path: path.clone(),
                 problem,
             };
-            let (w, h, raw) = crate::fakenect::read_depth(path).map_err(|e| bad(e.to_string()))?;
+            let (w, h, raw) = crate::fakenect::read_depth(path)?;
             if (w, h) != (640, 480) {
                 return Err(bad(format!("{w}x{h} depth; the camera streams 640x480")));
             }
