@@ -669,6 +669,32 @@ impl DeviceSource {
         }
     }
 
+    /// One poll of the device, at most 100 ms so that a stop request is seen even while the
+    /// device is gone: the frames it completes go to the intakes, losses are noted, and an
+    /// emulated device due for its replug is plugged back in.
+    fn poll_once(&mut self) -> Result<(), SourceError> {
+        let Self {
+            session,
+            depth,
+            video,
+            started,
+            source,
+            ..
+        } = self;
+        session
+            .poll_with(
+                Duration::from_millis(100),
+                &mut |frame| match frame.stream {
+                    StreamKind::Video => video.take(&frame, *started, source),
+                    StreamKind::Depth => depth.take(&frame, *started, source),
+                },
+            )
+            .map_err(|e| SourceError::Device(e.to_string()))?;
+        self.note_losses();
+        self.replug_when_due();
+        Ok(())
+    }
+
     /// Without depth (1280×1024 IR needs it off) there are no captures: `frames` video frames
     /// go out as side events, which the recorder writes, then the stream ends.
     fn stream_video_only(&mut self) -> Result<Option<Arc<Capture>>, SourceError> {
@@ -676,25 +702,7 @@ impl DeviceSource {
             if self.stop.is_raised() {
                 break;
             }
-            let Self {
-                session,
-                video,
-                depth,
-                started,
-                source,
-                ..
-            } = self;
-            session
-                .poll_with(
-                    Duration::from_millis(100),
-                    &mut |frame| match frame.stream {
-                        StreamKind::Video => video.take(&frame, *started, source),
-                        StreamKind::Depth => depth.take(&frame, *started, source),
-                    },
-                )
-                .map_err(|e| SourceError::Device(e.to_string()))?;
-            self.note_losses();
-            self.replug_when_due();
+            self.poll_once()?;
             for frame in self.video.batch.drain(..) {
                 self.pairing.push_side_event(SideEvent::Video(frame));
             }
@@ -816,32 +824,14 @@ impl FrameSource for DeviceSource {
                 self.pairing.flush();
                 return Ok(None);
             }
-            let Self {
-                session,
-                depth,
-                video,
-                started,
-                source,
-                ..
-            } = self;
             let poll_start = Instant::now();
-            let before = depth.count + video.count;
-            session
-                .poll_with(
-                    Duration::from_millis(100),
-                    &mut |frame| match frame.stream {
-                        StreamKind::Video => video.take(&frame, *started, source),
-                        StreamKind::Depth => depth.take(&frame, *started, source),
-                    },
-                )
-                .map_err(|e| SourceError::Device(e.to_string()))?;
+            let before = self.depth.count + self.video.count;
+            self.poll_once()?;
             if self.depth.count + self.video.count == before {
                 empty_since.get_or_insert(poll_start);
             } else if let Some(since) = empty_since.take() {
                 stalled = stalled.max(poll_start.duration_since(since));
             }
-            self.note_losses();
-            self.replug_when_due();
             self.pair_and_queue();
         }
         self.read_motor_when_due();
