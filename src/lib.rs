@@ -6,6 +6,7 @@
 pub mod bench;
 pub mod calib;
 pub mod clock;
+pub mod daemon;
 pub mod digest;
 pub mod errors;
 pub mod export;

@@ -3,7 +3,7 @@
 use std::error::Error;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -937,14 +937,6 @@ fn recorder_options(args: &RunArgs) -> RecorderOptions {
     }
 }
 
-/// Frame counts over the last second of log time, for the status channel.
-struct StatusClock {
-    window_start: Option<u64>,
-    depth: u64,
-    video: u64,
-    last_video: Option<u64>,
-}
-
 /// The files a run reads, which its recording must never replace.
 fn run_inputs(args: &RunArgs) -> Vec<PathBuf> {
     let mut inputs = args.calib.clone();
@@ -977,7 +969,7 @@ fn run(args: RunArgs) -> CliResult {
     outln!("source: {}", source.name());
     outln!("calibration: {}", source.calibration().origin);
     outln!("registration: {}", chain.registration_method().name());
-    let mut recorder = match pending_record {
+    let recorder = match pending_record {
         Some(pending) => {
             let mut header =
                 RecordingHeader::new(source.name(), source.calibration(), source.device_record());
@@ -997,275 +989,48 @@ fn run(args: RunArgs) -> CliResult {
         }
         None => None,
     };
-    let mut captures = 0u64;
-    let mut with_video = 0u64;
-    let mut valid_depth = 0f64;
-    let mut registered = 0f64;
-    let mut coloured = 0f64;
-    let mut times = Vec::new();
-    let mut skews = Vec::new();
-    let mut digest = kinectd::digest::OutputDigest::default();
-    let mut frames_dropped_seen = kinectd::source::FramesDropped::default();
-    let mut status = StatusClock {
-        window_start: None,
-        depth: 0,
-        video: 0,
-        last_video: None,
-    };
-    let mut first_time = None::<u64>;
-    let input_lines = args.step.then(kinectd::stop::InputLines::stdin);
-    let mut record_failed = false;
-    let mut unprocessed = Vec::new();
-    let mut host_clock_skews = false;
-    let mut video_alone = 0u64;
-    let mut raw_only = 0u64;
     if matches!(
         args.depth_mode,
         DepthModeArg::Packed10 | DepthModeArg::Unpacked10
     ) {
         outln!("10-bit depth: recorded raw, not converted to metres (no published model relates it to distance)");
     }
-    loop {
-        if stop.is_raised()
-            || args
-                .frames
-                .is_some_and(|n| captures + unprocessed.len() as u64 >= n)
-        {
-            break;
-        }
-        let next = source.next_capture()?;
-        for event in source.side_events() {
-            if let kinectd::source::SideEvent::Video(_) = event {
-                video_alone += 1;
-            }
-            if let Some(rec) = recorder.as_mut() {
-                rec.record_side_event(&event);
-            }
-        }
-        let Some(capture) = next else { break };
-        if let Some(lines) = &input_lines {
-            eprint!("kinectd: Enter for capture {captures}: ");
-            match lines.next(&stop)? {
-                kinectd::stop::LineWait::Line => {}
-                kinectd::stop::LineWait::EndOfInput | kinectd::stop::LineWait::Stopped => {
-                    eprintln!();
-                    break;
-                }
-            }
-        }
-        skews.extend(capture.skew_ms());
-        host_clock_skews |= capture.video.is_some() && !capture.has_device_clock();
-        let start = Instant::now();
-        // A frame the chain cannot process (an unexpected mode) is counted and recorded
-        // raw; the run goes on.
-        let ten_bit = capture.depth.mode.format.bits() == 10;
-        let processed = match chain.attach(&capture) {
-            Ok(()) => true,
-            // Said once at the start; such captures are recorded raw.
-            Err(_) if ten_bit => {
-                raw_only += 1;
-                false
-            }
-            Err(e) => {
-                unprocessed.push(format!(
-                    "capture {} (depth frame {}): {e}; recorded raw, not processed",
-                    captures + unprocessed.len() as u64,
-                    capture.depth.info.sequence
-                ));
-                false
-            }
-        };
-        if processed {
-            times.push(start.elapsed().as_secs_f64() * 1e3);
-            if args.digest {
-                digest.add_capture(&capture);
-            }
-        }
-        let nanos = kinectd::record::codec::unix_nanos(capture.depth.info.host_wall);
-        let first = *first_time.get_or_insert(nanos);
-        let dropped_now = source.dropped().len();
-        let frames_dropped = source.frames_dropped();
-        if let Some(rec) = recorder.as_mut() {
-            rec.record(&capture, frames_dropped.since(frames_dropped_seen));
-            status.depth += 1;
-            if let Some(v) = &capture.video {
-                if status.last_video != Some(v.info.sequence) {
-                    status.video += 1;
-                    status.last_video = Some(v.info.sequence);
-                }
-            }
-            let window_start = *status.window_start.get_or_insert(nanos);
-            let span = nanos.saturating_sub(window_start);
-            if span >= 1_000_000_000 {
-                let seconds = span as f64 * 1e-9;
-                let report = serde_json::json!({
-                    "elapsed_s": nanos.saturating_sub(first) as f64 * 1e-9,
-                    "captures": captures + 1,
-                    "depth_fps": (status.depth - 1) as f64 / seconds,
-                    "video_fps": status.video.saturating_sub(1) as f64 / seconds,
-                    "dropped_by_source": dropped_now,
-                    "dropped_by_recorder": rec.captures_dropped(),
-                });
-                rec.record_status(nanos, &report);
-                status.window_start = Some(nanos);
-                status.depth = 1;
-                status.video = u64::from(capture.video.is_some());
-            }
-        }
-        frames_dropped_seen = frames_dropped;
-        if !record_failed {
-            if let Some(failure) = recorder.as_ref().and_then(|r| r.failure()) {
-                eprintln!("kinectd: error: recording failed: {failure}");
-                match args.on_record_error {
-                    OnRecordError::Stop => {
-                        eprintln!("kinectd: stopping the run (--on-record-error continue keeps it going without recording)");
-                        break;
-                    }
-                    OnRecordError::Continue => {
-                        eprintln!(
-                            "kinectd: going on without recording (--on-record-error continue)"
-                        );
-                        record_failed = true;
-                    }
-                }
-            }
-        }
-        if !processed {
-            continue;
-        }
-        let p = &capture.products;
-        let metric = p.metric_depth.get().expect("attached by the chain");
-        let pixels = metric.metres.len() as f64;
-        valid_depth += metric.valid_count() as f64 / pixels;
-        let reg = p.registered_depth.get().expect("attached by the chain");
-        registered += reg.valid_count() as f64 / reg.metres.len() as f64;
-        let cloud = p.cloud.get().expect("attached by the chain");
-        let valid = cloud.valid_count().max(1) as f64;
-        coloured += cloud.points.iter().filter(|q| q.rgba[3] == 255).count() as f64 / valid;
-        if capture
-            .video
-            .as_ref()
-            .is_some_and(|v| v.mode.format.is_colour())
-        {
-            with_video += 1;
-        }
-        captures += 1;
-    }
-    if stop.is_raised() {
-        outln!("interrupted: stopping and finishing every output");
-    }
-    let n = captures.max(1) as f64;
-    times.sort_by(f64::total_cmp);
-    outln!("captures processed: {captures} ({with_video} with colour)");
-    if raw_only > 0 {
-        outln!("captures kept raw (10-bit depth): {raw_only}");
-    }
-    if video_alone > 0 {
-        outln!("video frames without a depth frame: {video_alone}");
-    }
-    outln!(
-        "valid depth: {:.1} % of pixels (mean)",
-        100.0 * valid_depth / n
-    );
-    outln!(
-        "registered depth: {:.1} % of RGB pixels (mean)",
-        100.0 * registered / n
-    );
-    outln!(
-        "coloured points: {:.1} % of valid points (mean)",
-        100.0 * coloured / n
-    );
-    if let Some(median) = times.get(times.len() / 2) {
-        outln!(
-            "processing: median {median:.3} ms per capture (one core, {} kernels)",
-            chain.kernel().name()
-        );
-    }
-    if !skews.is_empty() {
-        skews.sort_by(f64::total_cmp);
-        outln!(
-            "depth→colour skew: median {:+.2} ms ({})",
-            skews[skews.len() / 2],
-            if host_clock_skews {
-                "host times: the source has no device clock"
-            } else {
-                "device clock"
-            }
-        );
-    }
-    outln!("buffers allocated: {}", chain.allocations());
-    if args.digest {
-        outln!(
-            "output digest: fnv1a64 {:016x} over {captures} captures",
-            digest.value()
-        );
-    }
-    let mut recorder_dropped = 0;
-    let mut record_error = None;
-    if let Some(rec) = recorder {
-        match rec.finish() {
-            Ok(report) => {
-                recorder_dropped = report.captures_dropped + report.messages_dropped;
-                print_recording_report(&report);
-            }
-            Err(e) => record_error = Some(e),
-        }
-    }
-    let dropped = source.dropped();
-    for line in source.statistics() {
+    let options = kinectd::daemon::RunOptions {
+        frames: args.frames,
+        step: args.step,
+        digest: args.digest,
+        on_record_error: match args.on_record_error {
+            OnRecordError::Stop => kinectd::daemon::OnRecordError::Stop,
+            OnRecordError::Continue => kinectd::daemon::OnRecordError::Continue,
+        },
+    };
+    let mut outcome = kinectd::daemon::run(source.as_mut(), &mut chain, recorder, &options, &stop)?;
+    for line in outcome.report_lines() {
         outln!("{line}");
     }
-    outln!("dropped by the source: {}", dropped.len());
-    for reason in dropped {
-        outln!("  {reason}");
-    }
-    if !unprocessed.is_empty() {
-        outln!("not processed: {}", unprocessed.len());
-        for reason in &unprocessed {
-            outln!("  {reason}");
-        }
-    }
-    if let Some(e) = record_error {
-        if let kinectd::record::writer::RecordError::Failed { .. } = e {
+    let lost = outcome.lost_anything();
+    match outcome.recording.take() {
+        Some(Err(e @ kinectd::record::writer::RecordError::Failed { .. })) => {
             // The write error itself was reported when it happened.
             outln!("recorded: {e}");
             return Ok(ExitCode::FAILURE);
         }
-        return Err(e.into());
+        Some(Err(e)) => return Err(e.into()),
+        _ => {}
     }
-    let nothing = captures == 0 && raw_only == 0 && (source.streams_depth() || video_alone == 0);
-    if nothing && unprocessed.is_empty() && !stop.is_raised() {
-        return Err(format!("{}: no depth frames", source.name()).into());
+    if outcome.nothing && outcome.unprocessed.is_empty() && !outcome.interrupted {
+        return Err(format!("{}: no depth frames", outcome.source).into());
     }
-    Ok(
-        if dropped.is_empty() && recorder_dropped == 0 && unprocessed.is_empty() {
-            ExitCode::SUCCESS
-        } else {
-            ExitCode::from(3)
-        },
-    )
+    Ok(if lost {
+        ExitCode::from(3)
+    } else {
+        ExitCode::SUCCESS
+    })
 }
 
 fn print_recording_report(report: &kinectd::record::writer::RecordingReport) {
-    let busy = report.busy.as_secs_f64();
-    outln!(
-        "recorded: {} ({} bytes, {} captures, {} messages; writer busy {:.3} s, {:.1} MB/s of messages)",
-        report.path.display(),
-        report.file_bytes,
-        report.captures_written,
-        report.messages.values().sum::<u64>(),
-        busy,
-        if busy > 0.0 { report.message_bytes as f64 / busy / 1e6 } else { 0.0 },
-    );
-    for (topic, count) in &report.messages {
-        outln!("  {topic}: {count}");
-    }
-    if report.captures_dropped + report.messages_dropped > 0 {
-        outln!(
-            "NOT RECORDED (the disk was behind): {} captures, {} other messages",
-            report.captures_dropped,
-            report.messages_dropped
-        );
+    for line in kinectd::daemon::report::recording_lines(report) {
+        outln!("{line}");
     }
 }
 

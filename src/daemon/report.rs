@@ -1,0 +1,113 @@
+//! What a run says at its end, line by line: captures and coverage, timing, the recording,
+//! the source's counters and every loss.
+
+use crate::daemon::RunOutcome;
+use crate::record::writer::RecordingReport;
+
+impl RunOutcome {
+    /// The end-of-run report, in the order it is printed.
+    pub fn report_lines(&self) -> Vec<String> {
+        let mut lines = Vec::new();
+        if self.interrupted {
+            lines.push("interrupted: stopping and finishing every output".to_string());
+        }
+        lines.push(format!(
+            "captures processed: {} ({} with colour)",
+            self.captures, self.with_colour
+        ));
+        if self.raw_only > 0 {
+            lines.push(format!(
+                "captures kept raw (10-bit depth): {}",
+                self.raw_only
+            ));
+        }
+        if self.video_alone > 0 {
+            lines.push(format!(
+                "video frames without a depth frame: {}",
+                self.video_alone
+            ));
+        }
+        lines.push(format!(
+            "valid depth: {:.1} % of pixels (mean)",
+            self.valid_depth_pct
+        ));
+        lines.push(format!(
+            "registered depth: {:.1} % of RGB pixels (mean)",
+            self.registered_pct
+        ));
+        lines.push(format!(
+            "coloured points: {:.1} % of valid points (mean)",
+            self.coloured_pct
+        ));
+        if let Some(median) = self.median_ms {
+            lines.push(format!(
+                "processing: median {median:.3} ms per capture (one core, {} kernels)",
+                self.kernel
+            ));
+        }
+        if let Some((skew, host_clock)) = self.skew {
+            lines.push(format!(
+                "depth→colour skew: median {skew:+.2} ms ({})",
+                if host_clock {
+                    "host times: the source has no device clock"
+                } else {
+                    "device clock"
+                }
+            ));
+        }
+        lines.push(format!("buffers allocated: {}", self.buffers_allocated));
+        if let Some((digest, captures)) = self.digest {
+            lines.push(format!(
+                "output digest: fnv1a64 {digest:016x} over {captures} captures"
+            ));
+        }
+        if let Some(Ok(report)) = &self.recording {
+            lines.extend(recording_lines(report));
+        }
+        lines.extend(self.source_statistics.iter().cloned());
+        lines.push(format!("dropped by the source: {}", self.dropped.len()));
+        lines.extend(self.dropped.iter().map(|r| format!("  {r}")));
+        if !self.unprocessed.is_empty() {
+            lines.push(format!("not processed: {}", self.unprocessed.len()));
+            lines.extend(self.unprocessed.iter().map(|r| format!("  {r}")));
+        }
+        lines
+    }
+
+    /// Whether anything was lost: frames the source dropped, captures or messages the
+    /// recorder could not write, captures the chain could not process.
+    pub fn lost_anything(&self) -> bool {
+        let recorder_dropped = match &self.recording {
+            Some(Ok(r)) => r.captures_dropped + r.messages_dropped,
+            _ => 0,
+        };
+        !self.dropped.is_empty() || recorder_dropped > 0 || !self.unprocessed.is_empty()
+    }
+}
+
+/// What a finished recording holds.
+pub fn recording_lines(report: &RecordingReport) -> Vec<String> {
+    let busy = report.busy.as_secs_f64();
+    let mut lines = vec![format!(
+        "recorded: {} ({} bytes, {} captures, {} messages; writer busy {:.3} s, {:.1} MB/s of messages)",
+        report.path.display(),
+        report.file_bytes,
+        report.captures_written,
+        report.messages.values().sum::<u64>(),
+        busy,
+        if busy > 0.0 { report.message_bytes as f64 / busy / 1e6 } else { 0.0 },
+    )];
+    lines.extend(
+        report
+            .messages
+            .iter()
+            .map(|(topic, count)| format!("  {topic}: {count}")),
+    );
+    if report.captures_dropped + report.messages_dropped > 0 {
+        lines.push(format!(
+            "NOT RECORDED (the disk was behind): {} captures, {} other messages",
+            report.captures_dropped, report.messages_dropped
+        ));
+    }
+    lines
+}
