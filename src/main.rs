@@ -348,17 +348,8 @@ impl EmulatorArgs {
         let frames = frames.unwrap_or(30);
         for f in &self.fault {
             let bytes = match f.stream {
-                StreamKind::Depth => modes.depth.map(|_| {
-                    // The sensor sends packed depth whatever the host unpacks it to.
-                    let wire = match modes.depth {
-                        Some(
-                            kinectd::frame::DepthFormat::Packed10
-                            | kinectd::frame::DepthFormat::Unpacked10,
-                        ) => kinectd::frame::DepthFormat::Packed10,
-                        _ => kinectd::frame::DepthFormat::Packed11,
-                    };
-                    wire.frame_bytes(kinectd::frame::Resolution::VGA)
-                }),
+                // The sensor sends packed depth whatever the host unpacks it to.
+                StreamKind::Depth => modes.wire_depth().map(|m| m.frame_bytes()),
                 StreamKind::Video => modes.video.map(|v| v.frame_bytes()),
             };
             let Some(bytes) = bytes else {

@@ -247,7 +247,7 @@ impl Default for SensorModes {
 
 impl SensorModes {
     /// The mode the sensor is asked for: always packed (unpacking is the host's).
-    fn wire_depth(self) -> Option<DepthMode> {
+    pub fn wire_depth(self) -> Option<DepthMode> {
         self.depth.map(|format| DepthMode {
             format: match format {
                 DepthFormat::Packed10 | DepthFormat::Unpacked10 => DepthFormat::Packed10,
