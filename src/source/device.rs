@@ -374,8 +374,7 @@ pub fn emulated_head_bus(personality: &Personality) -> Arc<EmulatedBus> {
 fn attach_head(bus: &EmulatedBus, personality: &Personality, serial: &str, mount: [f64; 3]) {
     use crate::usb::emulated_head::{EmulatedAudio, EmulatedMotor};
     let serial = serial.to_string();
-    let is_1414 = personality.product_id == crate::usb::transport::PRODUCT_CAMERA_XBOX
-        && personality.bcd_device == crate::usb::transport::BCD_DEVICE_1414;
+    let is_1414 = personality.is_1414();
     bus.attach_other(Box::new(move || {
         if is_1414 {
             Box::new(EmulatedMotor::new(&serial).mounted(mount))

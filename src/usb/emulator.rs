@@ -85,6 +85,13 @@ impl Personality {
             .expect("the bundled device record parses")
     }
 
+    /// Whether the device is a model 1414, whose head is a motor device of its own (1473 and
+    /// Kinect for Windows drive motor and LED through their audio device).
+    pub fn is_1414(&self) -> bool {
+        self.product_id == crate::usb::transport::PRODUCT_CAMERA_XBOX
+            && self.bcd_device == crate::usb::transport::BCD_DEVICE_1414
+    }
+
     /// The names [`Personality::by_name`] knows.
     pub const NAMES: [&'static str; 6] = [
         "xbox-1414-2010",

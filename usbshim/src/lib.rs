@@ -195,8 +195,7 @@ fn build() -> Result<Shim, String> {
         std::env::var("KINECTD_SHIM_PERSONALITY").unwrap_or_else(|_| "xbox-1414-2010".into());
     let personality =
         Personality::by_name(&name).ok_or_else(|| format!("unknown personality `{name}`"))?;
-    let is_1414 = personality.bcd_device == kinectd::usb::transport::BCD_DEVICE_1414
-        && personality.product_id == kinectd::usb::transport::PRODUCT_CAMERA_XBOX;
+    let is_1414 = personality.is_1414();
     let stored = personality
         .device_calibration()
         .map_err(|e| e.to_string())?;
