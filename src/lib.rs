@@ -21,4 +21,5 @@ pub mod record;
 pub mod sim;
 pub mod source;
 pub mod stop;
+pub mod stream;
 pub mod usb;

@@ -161,9 +161,9 @@ struct RunArgs {
     #[arg(long, value_name = "N", default_value_t = 4, requires = "record")]
     cloud_decimation: usize,
     /// The depth camera's pose on the robot: X,Y,Z in metres and ROLL,PITCH,YAW in degrees
-    /// (ROS fixed-axis convention) of `kinect_depth_optical_frame` in `base_link`. Recorded
-    /// as a base_link → camera transform on /tf.
-    #[arg(long, value_name = "X,Y,Z,ROLL,PITCH,YAW", value_parser = parse_pose, allow_hyphen_values = true, requires = "record")]
+    /// (ROS fixed-axis convention) of `kinect_depth_optical_frame` in `base_link`. Published
+    /// and recorded as a base_link → camera transform on /tf.
+    #[arg(long, value_name = "X,Y,Z,ROLL,PITCH,YAW", value_parser = parse_pose, allow_hyphen_values = true)]
     camera_pose: Option<nalgebra::Isometry3<f64>>,
     /// Chunk compression of the recording.
     #[arg(long, value_enum, default_value_t = Compression::Zstd, requires = "record")]
@@ -204,6 +204,17 @@ struct RunArgs {
     /// --depth-mode off); off.
     #[arg(long, value_enum, value_name = "MODE", default_value_t = VideoModeArg::Bayer)]
     video_mode: VideoModeArg,
+    /// Serve the live stream (Foxglove WebSocket protocol) on HOST:PORT; port 0 picks a free
+    /// port, printed at the start. Anything but a loopback address lets other machines
+    /// connect: give it only on a network you trust.
+    #[arg(long, value_name = "HOST:PORT", default_value = kinectd::stream::server::DEFAULT_LISTEN)]
+    listen: std::net::SocketAddr,
+    /// Serve no live stream.
+    #[arg(long, conflicts_with = "listen")]
+    no_listen: bool,
+    /// JPEG quality (1-100) of the live /kinect/rgb/compressed channel.
+    #[arg(long, value_name = "Q", default_value_t = 80, value_parser = clap::value_parser!(u8).range(1..=100))]
+    jpeg_quality: u8,
     #[command(flatten)]
     emulator: EmulatorArgs,
 }
@@ -960,15 +971,32 @@ fn run(args: RunArgs) -> CliResult {
     outln!("source: {}", source.name());
     outln!("calibration: {}", source.calibration().origin);
     outln!("registration: {}", chain.registration_method().name());
+    let mut header =
+        RecordingHeader::new(source.name(), source.calibration(), source.device_record());
+    header.metadata.insert(
+        "command_line".into(),
+        std::env::args().collect::<Vec<_>>().join(" "),
+    );
+    header.base_from_camera = args.camera_pose;
+    let mut sinks: Vec<Box<dyn kinectd::daemon::sink::Sink>> = Vec::new();
+    if !args.no_listen {
+        let live = kinectd::stream::publish::LiveSink::listen(
+            kinectd::stream::server::ServerOptions::new(args.listen, source.name()),
+            &header,
+            source.has_ground_truth(),
+            kinectd::stream::publish::PublishOptions {
+                jpeg_quality: args.jpeg_quality,
+            },
+        )?;
+        outln!(
+            "live: ws://{} (Foxglove: Open connection → Foxglove WebSocket; or `kinectd subscribe ws://{}`)",
+            live.server().local_addr(),
+            live.server().local_addr()
+        );
+        sinks.push(Box::new(live));
+    }
     let recorder = match pending_record {
         Some(pending) => {
-            let mut header =
-                RecordingHeader::new(source.name(), source.calibration(), source.device_record());
-            header.metadata.insert(
-                "command_line".into(),
-                std::env::args().collect::<Vec<_>>().join(" "),
-            );
-            header.base_from_camera = args.camera_pose;
             let mut options = recorder_options(&args);
             options.wait_for_disk = !source.is_live();
             Some(Recorder::create(
@@ -995,7 +1023,8 @@ fn run(args: RunArgs) -> CliResult {
             OnRecordError::Continue => kinectd::daemon::OnRecordError::Continue,
         },
     };
-    let mut outcome = kinectd::daemon::run(source.as_mut(), &mut chain, recorder, &options, &stop)?;
+    let mut outcome =
+        kinectd::daemon::run(source.as_mut(), &mut chain, recorder, sinks, &options, &stop)?;
     for line in outcome.report_lines() {
         outln!("{line}");
     }

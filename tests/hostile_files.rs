@@ -139,7 +139,7 @@ fn calibration_sizes_that_are_no_sensor_mode_are_refused_before_allocating() {
         for args in [
             vec!["calib", "show", s(&path)],
             vec![
-                "run",
+                "run", "--no-listen",
                 "--source",
                 "recordings/desk-sim.mcap",
                 "--rate",
@@ -182,7 +182,7 @@ fn a_recording_with_an_unusable_calibration_is_refused_not_replayed_with_the_def
     for (name, calib) in [("nan", nan), ("wide", wide)] {
         let path = dir.path().join(format!("{name}.mcap"));
         recording_with_calibration(&path, &calib);
-        let m = measured(&["run", "--source", s(&path), "--rate", "max"]);
+        let m = measured(&["run", "--no-listen", "--source", s(&path), "--rate", "max"]);
         assert_clear_failure(&m, name);
         let t = text(&m.output);
         assert!(
@@ -192,7 +192,7 @@ fn a_recording_with_an_unusable_calibration_is_refused_not_replayed_with_the_def
         assert!(t.contains("--calib"), "{name}: says how to go on: {t}");
         // With a calibration of the user's, the frames replay.
         let m = measured(&[
-            "run",
+            "run", "--no-listen",
             "--source",
             s(&path),
             "--rate",
@@ -282,7 +282,7 @@ fn a_tiny_mcap_claiming_a_huge_record_costs_no_memory() {
     std::fs::write(&path, mcap_with(&claim)).unwrap();
     for args in [
         vec!["info", s(&path)],
-        vec!["run", "--source", s(&path)],
+        vec!["run", "--no-listen", "--source", s(&path)],
         vec!["recover", s(&path), "-o", s(&dir.path().join("out.mcap"))],
     ] {
         let m = measured(&args);
@@ -584,7 +584,7 @@ fn a_frame_of_an_unexpected_mode_is_counted_and_the_replay_goes_on() {
         n += 1;
     }
     rec.finish().unwrap();
-    let out = common::kinectd(&["run", "--source", s(&path), "--rate", "max"]);
+    let out = common::kinectd(&["run", "--no-listen", "--source", s(&path), "--rate", "max"]);
     let t = text(&out);
     assert_eq!(out.status.code(), Some(3), "{t}");
     assert!(t.contains("captures processed: 3 "), "{t}");

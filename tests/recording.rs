@@ -42,7 +42,7 @@ fn replaying_a_recording_gives_the_same_outputs_as_the_live_source() {
     let rec = dir.path().join("box.mcap");
     let scene = "config/scenes/box-on-floor.toml";
     let live = kinectd(&[
-        "run",
+        "run", "--no-listen",
         "--source",
         scene,
         "--frames",
@@ -52,7 +52,7 @@ fn replaying_a_recording_gives_the_same_outputs_as_the_live_source() {
         s(&rec),
     ]);
     assert!(live.status.success(), "{}", text(&live));
-    let replay = kinectd(&["run", "--source", s(&rec), "--rate", "max", "--digest"]);
+    let replay = kinectd(&["run", "--no-listen", "--source", s(&rec), "--rate", "max", "--digest"]);
     assert!(replay.status.success(), "{}", text(&replay));
     assert_eq!(digest_line(&live), digest_line(&replay));
     assert!(digest_line(&replay).contains("over 3 captures"));
@@ -61,7 +61,7 @@ fn replaying_a_recording_gives_the_same_outputs_as_the_live_source() {
 #[test]
 fn replaying_twice_gives_identical_outputs() {
     let first = kinectd(&[
-        "run",
+        "run", "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--rate",
@@ -69,7 +69,7 @@ fn replaying_twice_gives_identical_outputs() {
         "--digest",
     ]);
     let second = kinectd(&[
-        "run",
+        "run", "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--rate",
@@ -85,7 +85,7 @@ fn re_recording_a_replay_keeps_every_raw_frame_byte_for_byte() {
     let dir = tempfile::tempdir().unwrap();
     let again = dir.path().join("again.mcap");
     let out = kinectd(&[
-        "run",
+        "run", "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--rate",
@@ -112,7 +112,7 @@ fn a_configured_camera_pose_is_recorded_as_a_base_transform() {
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("posed.mcap");
     let out = kinectd(&[
-        "run",
+        "run", "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--rate",
@@ -138,7 +138,7 @@ fn a_configured_camera_pose_is_recorded_as_a_base_transform() {
     let half = std::f64::consts::FRAC_PI_4;
     assert!((q.z - half.sin()).abs() < 1e-12 && (q.w - half.cos()).abs() < 1e-12);
     let bad = kinectd(&[
-        "run",
+        "run", "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--record",
@@ -159,7 +159,7 @@ fn replay_at_the_recorded_rate_takes_the_recorded_time() {
     // desk-sim.mcap spans 4 frame periods (133 ms); at rate 0.5 that is 267 ms.
     let start = Instant::now();
     let out = kinectd(&[
-        "run",
+        "run", "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--rate",
@@ -170,7 +170,7 @@ fn replay_at_the_recorded_rate_takes_the_recorded_time() {
     assert!(took >= Duration::from_millis(260), "{took:?}");
     let start = Instant::now();
     kinectd(&[
-        "run",
+        "run", "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--rate",
@@ -183,7 +183,7 @@ fn replay_at_the_recorded_rate_takes_the_recorded_time() {
 fn start_end_and_loop_select_the_captures_replayed() {
     // Frames are 33.4 ms apart; 0.05..0.11 s holds captures 2 and 3 (of 0..4).
     let out = kinectd(&[
-        "run",
+        "run", "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--rate",
@@ -199,7 +199,7 @@ fn start_end_and_loop_select_the_captures_replayed() {
         text(&out)
     );
     let out = kinectd(&[
-        "run",
+        "run", "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--rate",
@@ -258,7 +258,7 @@ fn start_recording(rec: &Path, capture: bool, bytes: u64) -> Child {
     };
     let child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
         .args([
-            "run",
+            "run", "--no-listen",
             "--source",
             "config/scenes/plane-1m.toml",
             "--frames",
@@ -312,7 +312,7 @@ fn a_recording_killed_mid_stream_is_recovered_and_replays() {
     // Every depth frame in the recovered file is complete and replays; none is lost twice.
     let depth = messages_on(&fixed, "/kinect/depth/raw");
     assert!(depth.len() >= 2, "{} frames recovered", depth.len());
-    let out = kinectd(&["run", "--source", s(&fixed), "--rate", "max"]);
+    let out = kinectd(&["run", "--no-listen", "--source", s(&fixed), "--rate", "max"]);
     assert!(out.status.success(), "{}", text(&out));
     assert!(
         text(&out).contains(&format!("captures processed: {} ", depth.len())),
@@ -387,7 +387,7 @@ fn hostile_recordings_get_clear_errors_never_panics() {
         std::fs::write(&path, bytes).unwrap();
         for args in [
             vec!["info", s(&path)],
-            vec!["run", "--source", s(&path), "--rate", "max"],
+            vec!["run", "--no-listen", "--source", s(&path), "--rate", "max"],
             vec![
                 "recover",
                 s(&path),
@@ -542,7 +542,7 @@ fn tum_import_pairs_by_time_scales_depth_and_keeps_ground_truth() {
         "depth→rgb plus two poses"
     );
     assert_eq!(messages_on(&rec, "/kinect/video/raw").len(), 1);
-    let out = kinectd(&["run", "--source", s(&rec), "--rate", "max"]);
+    let out = kinectd(&["run", "--no-listen", "--source", s(&rec), "--rate", "max"]);
     let t = text(&out);
     assert!(t.contains("captures processed: 2 (1 with colour)"), "{t}");
     // 2.0 m everywhere in the first, nothing in the second: half the pixels on average.
@@ -613,7 +613,7 @@ fn nyu_import_uses_the_toolbox_calibration() {
     let out = kinectd(&["info", "recordings/nyu-basement.mcap"]);
     let t = text(&out);
     assert!(t.contains("NYU Depth V2 toolbox"), "{t}");
-    let out = kinectd(&["run", "--source", "recordings/nyu-basement.mcap"]);
+    let out = kinectd(&["run", "--no-listen", "--source", "recordings/nyu-basement.mcap"]);
     let t = text(&out);
     assert!(out.status.success(), "{t}");
     assert!(t.contains("captures processed: 1 (1 with colour)"), "{t}");
@@ -637,7 +637,7 @@ fn the_official_python_mcap_reader_decodes_every_message() {
     let dir = tempfile::tempdir().unwrap();
     let full = dir.path().join("full.mcap");
     let out = kinectd(&[
-        "run",
+        "run", "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--rate",

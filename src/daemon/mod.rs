@@ -1,13 +1,22 @@
-//! The capture pipeline behind `kinectd run`: captures from a source through the chain into
-//! the recorder, the status channel once a second, the statistics of the run, and what the
-//! run says at its end ([`report`]). The daemon's other sinks (the live server, then
-//! measurements) join here.
+//! The capture pipeline behind `kinectd run`: a capture thread takes frames from the source
+//! and hands them through a bounded queue to the chain thread, which computes what the
+//! recorder and the sinks ([`sink`]: the live server, later other transports) ask for and
+//! fans the capture out to them; the status channel once a second, the statistics of the
+//! run, and what the run says at its end ([`report`]).
 
 pub mod report;
+pub mod sink;
 
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
+use std::sync::Arc;
 use std::time::Instant;
 
 use thiserror::Error;
+
+use crate::daemon::sink::Sink;
+use crate::frame::Capture;
+use crate::stream::catalogue::Demand;
 
 use crate::digest::OutputDigest;
 use crate::process::chain::Chain;
@@ -57,8 +66,15 @@ pub struct RunOutcome {
     pub video_alone: u64,
     /// Means over processed captures, in per cent.
     pub valid_depth_pct: f64,
-    pub registered_pct: f64,
-    pub coloured_pct: f64,
+    /// Means over the captures registered (`None`: no capture was, nothing asked for it).
+    pub registered_pct: Option<f64>,
+    pub coloured_pct: Option<f64>,
+    /// Captures the chain registered and made a cloud of.
+    pub registered_captures: u64,
+    /// Captures the chain thread was too far behind to take (live sources only).
+    pub chain_dropped: u64,
+    /// Report lines of the sinks (the live server's clients and messages).
+    pub sink_lines: Vec<String>,
     /// Median chain time, milliseconds.
     pub median_ms: Option<f64>,
     pub kernel: &'static str,
@@ -75,6 +91,21 @@ pub struct RunOutcome {
     pub nothing: bool,
 }
 
+/// Captures that may wait for the chain thread; beyond them a live source's captures are
+/// dropped and counted (an offline source waits instead).
+const CHAIN_QUEUE: usize = 8;
+
+/// What the capture thread hands the chain thread.
+enum Item {
+    Capture {
+        capture: Arc<Capture>,
+        dropped_before: FramesDropped,
+        /// The source's loss count so far, for the status channel.
+        source_dropped: usize,
+    },
+    Side(SideEvent),
+}
+
 /// Frame counts over the last second of log time, for the status channel.
 #[derive(Default)]
 struct StatusClock {
@@ -84,51 +115,146 @@ struct StatusClock {
     last_video: Option<u64>,
 }
 
-/// Runs captures from `source` through `chain` into `recorder` until the source ends,
-/// `options.frames` captures are done, or `stop` is raised; a recording that fails is said
-/// at once on standard error and handled as `options.on_record_error` says.
+/// Runs captures from `source` through `chain` into `recorder` and `sinks` until the source
+/// ends, `options.frames` captures are taken, or `stop` is raised; a recording that fails is
+/// said at once on standard error and handled as `options.on_record_error` says.
 pub fn run(
     source: &mut dyn FrameSource,
     chain: &mut Chain,
-    mut recorder: Option<Recorder>,
+    recorder: Option<Recorder>,
+    sinks: Vec<Box<dyn Sink>>,
     options: &RunOptions,
     stop: &StopSignal,
 ) -> Result<RunOutcome, RunError> {
-    let mut captures = 0u64;
-    let mut with_colour = 0u64;
-    let (mut valid_depth, mut registered, mut coloured) = (0f64, 0f64, 0f64);
-    let mut times = Vec::new();
-    let mut skews = Vec::new();
-    let mut digest = OutputDigest::default();
-    let mut frames_dropped_seen = FramesDropped::default();
-    let mut status = StatusClock::default();
-    let mut first_time = None::<u64>;
+    let (items, queue) = mpsc::sync_channel(CHAIN_QUEUE);
+    let halt = AtomicBool::new(false);
+    let (captured, processed) = std::thread::scope(|scope| {
+        let halt = &halt;
+        let chain_thread = std::thread::Builder::new()
+            .name("kinectd-chain".into())
+            .spawn_scoped(scope, move || {
+                ChainLoop::new(chain, recorder, sinks, options, halt).run(queue)
+            })
+            .expect("a thread can be started");
+        let captured = capture_loop(source, items, options, stop, halt);
+        let processed = match chain_thread.join() {
+            Ok(p) => p,
+            Err(panic) => std::panic::resume_unwind(panic),
+        };
+        (captured, processed)
+    });
+    let captured = captured?;
+    let p = processed;
+    let n = p.captures.max(1) as f64;
+    let registered_n = p.registered_captures.max(1) as f64;
+    let mut times = p.times;
+    let mut skews = p.skews;
+    times.sort_by(f64::total_cmp);
+    skews.sort_by(f64::total_cmp);
+    let mut dropped = source.dropped().to_vec();
+    if captured.chain_dropped > 0 {
+        dropped.push(format!(
+            "{} capture(s) not processed or recorded: the chain thread was behind",
+            captured.chain_dropped
+        ));
+    }
+    if captured.side_dropped > 0 {
+        dropped.push(format!(
+            "{} motor reading(s) or unpaired video frame(s) not passed on: the chain thread was behind",
+            captured.side_dropped
+        ));
+    }
+    dropped.extend(p.sink_dropped);
+    Ok(RunOutcome {
+        source: source.name().to_string(),
+        interrupted: stop.is_raised(),
+        captures: p.captures,
+        with_colour: p.with_colour,
+        raw_only: p.raw_only,
+        video_alone: captured.video_alone,
+        valid_depth_pct: 100.0 * p.valid_depth / n,
+        registered_pct: (p.registered_captures > 0).then(|| 100.0 * p.registered / registered_n),
+        coloured_pct: (p.registered_captures > 0).then(|| 100.0 * p.coloured / registered_n),
+        registered_captures: p.registered_captures,
+        chain_dropped: captured.chain_dropped,
+        sink_lines: p.sink_lines,
+        median_ms: times.get(times.len() / 2).copied(),
+        kernel: p.kernel,
+        skew: skews.get(skews.len() / 2).map(|s| (*s, p.host_clock_skews)),
+        buffers_allocated: p.buffers_allocated,
+        digest: p.digest,
+        recording: p.recording,
+        source_statistics: source.statistics(),
+        dropped,
+        unprocessed: p.unprocessed,
+        nothing: p.captures == 0
+            && p.raw_only == 0
+            && (source.streams_depth() || captured.video_alone == 0),
+    })
+}
+
+/// What the capture thread counted.
+struct Captured {
+    video_alone: u64,
+    chain_dropped: u64,
+    side_dropped: u64,
+}
+
+/// Takes captures from the source and hands them on, never waiting for the chain when the
+/// source is live.
+fn capture_loop(
+    source: &mut dyn FrameSource,
+    items: SyncSender<Item>,
+    options: &RunOptions,
+    stop: &StopSignal,
+    halt: &AtomicBool,
+) -> Result<Captured, RunError> {
+    let live = source.is_live();
+    let mut counts = Captured {
+        video_alone: 0,
+        chain_dropped: 0,
+        side_dropped: 0,
+    };
     let input_lines = options.step.then(InputLines::stdin);
-    let mut record_failed = false;
-    let mut unprocessed = Vec::new();
-    let mut host_clock_skews = false;
-    let mut video_alone = 0u64;
-    let mut raw_only = 0u64;
+    let mut frames_dropped_seen = FramesDropped::default();
+    let mut taken = 0u64;
+    // Hands an item on; false once the chain thread has stopped.
+    let send = |item: Item, counts: &mut Captured| -> bool {
+        if !live {
+            return items.send(item).is_ok();
+        }
+        match items.try_send(item) {
+            Ok(()) => true,
+            Err(TrySendError::Full(Item::Capture { .. })) => {
+                counts.chain_dropped += 1;
+                true
+            }
+            Err(TrySendError::Full(Item::Side(_))) => {
+                counts.side_dropped += 1;
+                true
+            }
+            Err(TrySendError::Disconnected(_)) => false,
+        }
+    };
     loop {
         if stop.is_raised()
-            || options
-                .frames
-                .is_some_and(|n| captures + unprocessed.len() as u64 >= n)
+            || halt.load(Ordering::Relaxed)
+            || options.frames.is_some_and(|n| taken >= n)
         {
             break;
         }
         let next = source.next_capture()?;
         for event in source.side_events() {
             if let SideEvent::Video(_) = event {
-                video_alone += 1;
+                counts.video_alone += 1;
             }
-            if let Some(rec) = recorder.as_mut() {
-                rec.record_side_event(&event);
+            if !send(Item::Side(event), &mut counts) {
+                return Ok(counts);
             }
         }
         let Some(capture) = next else { break };
         if let Some(lines) = &input_lines {
-            eprint!("kinectd: Enter for capture {captures}: ");
+            eprint!("kinectd: Enter for capture {taken}: ");
             match lines.next(stop)? {
                 LineWait::Line => {}
                 LineWait::EndOfInput | LineWait::Stopped => {
@@ -137,126 +263,283 @@ pub fn run(
                 }
             }
         }
-        skews.extend(capture.skew_ms());
-        host_clock_skews |= capture.video.is_some() && !capture.has_device_clock();
+        taken += 1;
+        let frames_dropped = source.frames_dropped();
+        let item = Item::Capture {
+            capture,
+            dropped_before: frames_dropped.since(frames_dropped_seen),
+            source_dropped: source.dropped().len(),
+        };
+        frames_dropped_seen = frames_dropped;
+        if !send(item, &mut counts) {
+            break;
+        }
+    }
+    Ok(counts)
+}
+
+/// What the chain thread computed and counted.
+struct Processed {
+    captures: u64,
+    with_colour: u64,
+    raw_only: u64,
+    valid_depth: f64,
+    registered: f64,
+    coloured: f64,
+    registered_captures: u64,
+    times: Vec<f64>,
+    skews: Vec<f64>,
+    host_clock_skews: bool,
+    kernel: &'static str,
+    buffers_allocated: usize,
+    digest: Option<(u64, u64)>,
+    recording: Option<Result<RecordingReport, RecordError>>,
+    unprocessed: Vec<String>,
+    sink_lines: Vec<String>,
+    sink_dropped: Vec<String>,
+}
+
+/// The chain thread: processes each capture for what is wanted and fans it out.
+struct ChainLoop<'a> {
+    chain: &'a mut Chain,
+    recorder: Option<Recorder>,
+    sinks: Vec<Box<dyn Sink>>,
+    options: &'a RunOptions,
+    halt: &'a AtomicBool,
+    record_failed: bool,
+    status: StatusClock,
+    first_time: Option<u64>,
+    digest: OutputDigest,
+    out: Processed,
+}
+
+impl<'a> ChainLoop<'a> {
+    fn new(
+        chain: &'a mut Chain,
+        recorder: Option<Recorder>,
+        sinks: Vec<Box<dyn Sink>>,
+        options: &'a RunOptions,
+        halt: &'a AtomicBool,
+    ) -> ChainLoop<'a> {
+        let kernel = chain.kernel().name();
+        ChainLoop {
+            chain,
+            recorder,
+            sinks,
+            options,
+            halt,
+            record_failed: false,
+            status: StatusClock::default(),
+            first_time: None,
+            digest: OutputDigest::default(),
+            out: Processed {
+                captures: 0,
+                with_colour: 0,
+                raw_only: 0,
+                valid_depth: 0.0,
+                registered: 0.0,
+                coloured: 0.0,
+                registered_captures: 0,
+                times: Vec::new(),
+                skews: Vec::new(),
+                host_clock_skews: false,
+                kernel,
+                buffers_allocated: 0,
+                digest: None,
+                recording: None,
+                unprocessed: Vec::new(),
+                sink_lines: Vec::new(),
+                sink_dropped: Vec::new(),
+            },
+        }
+    }
+
+    fn run(mut self, queue: Receiver<Item>) -> Processed {
+        while let Ok(item) = queue.recv() {
+            match item {
+                Item::Side(event) => {
+                    if let Some(rec) = self.recorder.as_mut() {
+                        rec.record_side_event(&event);
+                    }
+                    for sink in &mut self.sinks {
+                        sink.side_event(&event);
+                    }
+                }
+                Item::Capture {
+                    capture,
+                    dropped_before,
+                    source_dropped,
+                } => {
+                    if !self.capture(&capture, dropped_before, source_dropped) {
+                        self.halt.store(true, Ordering::Relaxed);
+                        break;
+                    }
+                }
+            }
+        }
+        self.out.buffers_allocated = self.chain.allocations();
+        self.out.digest = self
+            .options
+            .digest
+            .then(|| (self.digest.value(), self.out.captures));
+        self.out.recording = self.recorder.take().map(Recorder::finish);
+        for sink in self.sinks.drain(..) {
+            self.out.sink_dropped.extend(sink.dropped());
+            self.out.sink_lines.extend(sink.finish());
+        }
+        self.out
+    }
+
+    /// What the recorder, the sinks and the digest want computed.
+    fn demand(&self) -> Demand {
+        let mut demand = if self.options.digest {
+            Demand::EVERYTHING
+        } else {
+            Demand::NOTHING
+        };
+        if let Some(rec) = &self.recorder {
+            demand = demand.union(rec.demand());
+        }
+        self.sinks
+            .iter()
+            .fold(demand, |d, sink| d.union(sink.demand()))
+    }
+
+    /// Processes, records and publishes one capture; false when the run must stop (the
+    /// recording failed and the policy says stop).
+    fn capture(
+        &mut self,
+        capture: &Arc<Capture>,
+        dropped_before: FramesDropped,
+        source_dropped: usize,
+    ) -> bool {
+        let demand = self.demand();
+        let out = &mut self.out;
+        out.skews.extend(capture.skew_ms());
+        out.host_clock_skews |= capture.video.is_some() && !capture.has_device_clock();
         let start = Instant::now();
         // A frame the chain cannot process (an unexpected mode) is counted and recorded
         // raw; the run goes on.
         let ten_bit = capture.depth.mode.format.bits() == 10;
-        let processed = match chain.attach(&capture) {
+        let processed = match self.chain.attach_for(capture, demand) {
             Ok(()) => true,
             // Said once at the start; such captures are recorded raw.
             Err(_) if ten_bit => {
-                raw_only += 1;
+                out.raw_only += 1;
                 false
             }
             Err(e) => {
-                unprocessed.push(format!(
+                out.unprocessed.push(format!(
                     "capture {} (depth frame {}): {e}; recorded raw, not processed",
-                    captures + unprocessed.len() as u64,
+                    out.captures + out.unprocessed.len() as u64,
                     capture.depth.info.sequence
                 ));
                 false
             }
         };
         if processed {
-            times.push(start.elapsed().as_secs_f64() * 1e3);
-            if options.digest {
-                digest.add_capture(&capture);
+            out.times.push(start.elapsed().as_secs_f64() * 1e3);
+            if self.options.digest {
+                self.digest.add_capture(capture);
             }
         }
-        let nanos = crate::record::codec::unix_nanos(capture.depth.info.host_wall);
-        let first = *first_time.get_or_insert(nanos);
-        let dropped_now = source.dropped().len();
-        let frames_dropped = source.frames_dropped();
-        if let Some(rec) = recorder.as_mut() {
-            rec.record(&capture, frames_dropped.since(frames_dropped_seen));
-            status.depth += 1;
-            if let Some(v) = &capture.video {
-                if status.last_video != Some(v.info.sequence) {
-                    status.video += 1;
-                    status.last_video = Some(v.info.sequence);
-                }
-            }
-            let window_start = *status.window_start.get_or_insert(nanos);
-            let span = nanos.saturating_sub(window_start);
-            if span >= 1_000_000_000 {
-                let seconds = span as f64 * 1e-9;
-                let report = serde_json::json!({
-                    "elapsed_s": nanos.saturating_sub(first) as f64 * 1e-9,
-                    "captures": captures + 1,
-                    "depth_fps": (status.depth - 1) as f64 / seconds,
-                    "video_fps": status.video.saturating_sub(1) as f64 / seconds,
-                    "dropped_by_source": dropped_now,
-                    "dropped_by_recorder": rec.captures_dropped(),
-                });
-                rec.record_status(nanos, &report);
-                status.window_start = Some(nanos);
-                status.depth = 1;
-                status.video = u64::from(capture.video.is_some());
+        if let Some(rec) = self.recorder.as_mut() {
+            rec.record(capture, dropped_before);
+        }
+        if processed {
+            for sink in &mut self.sinks {
+                sink.capture(capture);
             }
         }
-        frames_dropped_seen = frames_dropped;
-        if !record_failed {
-            if let Some(failure) = recorder.as_ref().and_then(|r| r.failure()) {
+        self.status(capture, source_dropped);
+        if !self.record_failed {
+            if let Some(failure) = self.recorder.as_ref().and_then(|r| r.failure()) {
                 eprintln!("kinectd: error: recording failed: {failure}");
-                match options.on_record_error {
+                match self.options.on_record_error {
                     OnRecordError::Stop => {
                         eprintln!("kinectd: stopping the run (--on-record-error continue keeps it going without recording)");
-                        break;
+                        return false;
                     }
                     OnRecordError::Continue => {
                         eprintln!(
                             "kinectd: going on without recording (--on-record-error continue)"
                         );
-                        record_failed = true;
+                        self.record_failed = true;
                     }
                 }
             }
         }
-        if !processed {
-            continue;
+        if processed {
+            self.count(capture);
         }
-        let p = &capture.products;
+        true
+    }
+
+    fn count(&mut self, capture: &Capture) {
+        let (out, p) = (&mut self.out, &capture.products);
         let metric = p.metric_depth.get().expect("attached by the chain");
-        valid_depth += metric.valid_count() as f64 / metric.metres.len() as f64;
-        let reg = p.registered_depth.get().expect("attached by the chain");
-        registered += reg.valid_count() as f64 / reg.metres.len() as f64;
-        let cloud = p.cloud.get().expect("attached by the chain");
-        let valid = cloud.valid_count().max(1) as f64;
-        coloured += cloud.points.iter().filter(|q| q.rgba[3] == 255).count() as f64 / valid;
+        out.valid_depth += metric.valid_count() as f64 / metric.metres.len() as f64;
+        if let (Some(reg), Some(cloud)) = (p.registered_depth.get(), p.cloud.get()) {
+            out.registered += reg.valid_count() as f64 / reg.metres.len() as f64;
+            let valid = cloud.valid_count().max(1) as f64;
+            out.coloured +=
+                cloud.points.iter().filter(|q| q.rgba[3] == 255).count() as f64 / valid;
+            out.registered_captures += 1;
+        }
         if capture
             .video
             .as_ref()
             .is_some_and(|v| v.mode.format.is_colour())
         {
-            with_colour += 1;
+            out.with_colour += 1;
         }
-        captures += 1;
+        out.captures += 1;
     }
-    let n = captures.max(1) as f64;
-    times.sort_by(f64::total_cmp);
-    skews.sort_by(f64::total_cmp);
-    let recording = recorder.map(Recorder::finish);
-    Ok(RunOutcome {
-        source: source.name().to_string(),
-        interrupted: stop.is_raised(),
-        captures,
-        with_colour,
-        raw_only,
-        video_alone,
-        valid_depth_pct: 100.0 * valid_depth / n,
-        registered_pct: 100.0 * registered / n,
-        coloured_pct: 100.0 * coloured / n,
-        median_ms: times.get(times.len() / 2).copied(),
-        kernel: chain.kernel().name(),
-        skew: skews.get(skews.len() / 2).map(|s| (*s, host_clock_skews)),
-        buffers_allocated: chain.allocations(),
-        digest: options.digest.then(|| (digest.value(), captures)),
-        recording,
-        source_statistics: source.statistics(),
-        dropped: source.dropped().to_vec(),
-        unprocessed,
-        nothing: captures == 0 && raw_only == 0 && (source.streams_depth() || video_alone == 0),
-    })
+
+    /// Counts the capture towards the frame rates and, once a second of log time, sends the
+    /// status report to the recorder and the sinks.
+    fn status(&mut self, capture: &Capture, source_dropped: usize) {
+        if self.recorder.is_none() && self.sinks.is_empty() {
+            return;
+        }
+        let nanos = crate::record::codec::unix_nanos(capture.depth.info.host_wall);
+        let first = *self.first_time.get_or_insert(nanos);
+        let status = &mut self.status;
+        status.depth += 1;
+        if let Some(v) = &capture.video {
+            if status.last_video != Some(v.info.sequence) {
+                status.video += 1;
+                status.last_video = Some(v.info.sequence);
+            }
+        }
+        let window_start = *status.window_start.get_or_insert(nanos);
+        let span = nanos.saturating_sub(window_start);
+        if span < 1_000_000_000 {
+            return;
+        }
+        let seconds = span as f64 * 1e-9;
+        let mut report = serde_json::json!({
+            "elapsed_s": nanos.saturating_sub(first) as f64 * 1e-9,
+            "captures": self.out.captures + 1,
+            "depth_fps": (status.depth - 1) as f64 / seconds,
+            "video_fps": status.video.saturating_sub(1) as f64 / seconds,
+            "chain_ms": self.out.times.last().copied().unwrap_or(0.0),
+            "dropped_by_source": source_dropped,
+            "dropped_by_recorder": self.recorder.as_ref().map_or(0, |r| r.captures_dropped()),
+        });
+        for sink in &self.sinks {
+            for (key, value) in sink.status_fields() {
+                report[key] = value;
+            }
+        }
+        status.window_start = Some(nanos);
+        status.depth = 1;
+        status.video = u64::from(capture.video.is_some());
+        if let Some(rec) = self.recorder.as_mut() {
+            rec.record_status(nanos, &report);
+        }
+        for sink in &mut self.sinks {
+            sink.status(nanos, &report);
+        }
+    }
 }

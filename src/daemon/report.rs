@@ -31,14 +31,21 @@ impl RunOutcome {
             "valid depth: {:.1} % of pixels (mean)",
             self.valid_depth_pct
         ));
-        lines.push(format!(
-            "registered depth: {:.1} % of RGB pixels (mean)",
-            self.registered_pct
-        ));
-        lines.push(format!(
-            "coloured points: {:.1} % of valid points (mean)",
-            self.coloured_pct
-        ));
+        match (self.registered_pct, self.coloured_pct) {
+            (Some(registered), Some(coloured)) => {
+                lines.push(format!(
+                    "registered depth: {registered:.1} % of RGB pixels (mean of {} captures)",
+                    self.registered_captures
+                ));
+                lines.push(format!(
+                    "coloured points: {coloured:.1} % of valid points (mean)"
+                ));
+            }
+            _ => lines.push(
+                "registered depth and cloud: not computed (no subscriber or recording asked for them)"
+                    .to_string(),
+            ),
+        }
         if let Some(median) = self.median_ms {
             lines.push(format!(
                 "processing: median {median:.3} ms per capture (one core, {} kernels)",
@@ -64,6 +71,7 @@ impl RunOutcome {
         if let Some(Ok(report)) = &self.recording {
             lines.extend(recording_lines(report));
         }
+        lines.extend(self.sink_lines.iter().cloned());
         lines.extend(self.source_statistics.iter().cloned());
         lines.push(format!("dropped by the source: {}", self.dropped.len()));
         lines.extend(self.dropped.iter().map(|r| format!("  {r}")));

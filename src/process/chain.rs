@@ -16,6 +16,7 @@ use crate::process::pointcloud::PointCloud;
 use crate::process::raw::{self, RawFormatError};
 use crate::process::registration::table::TableRegistration;
 use crate::process::registration::{Registration, RowProjection};
+use crate::stream::catalogue::Demand;
 
 #[derive(Debug, Error)]
 pub enum ProcessError {
@@ -51,6 +52,13 @@ pub struct ChainOutput {
     pub registered_depth: Arc<DepthImage>,
     pub rgb: Option<Arc<RgbImage>>,
     pub cloud: Arc<PointCloud>,
+}
+
+/// What one pass produced for a demand.
+struct DemandedOutput {
+    metric_depth: Arc<DepthImage>,
+    rgb: Option<Arc<RgbImage>>,
+    registration: Option<(Arc<DepthImage>, Arc<PointCloud>)>,
 }
 
 /// How depth is registered to colour.
@@ -167,26 +175,50 @@ impl Chain {
             + self.cloud.allocations()
     }
 
-    /// Runs the chain and attaches its products to the capture.
+    /// Runs the whole chain and attaches its products to the capture.
     pub fn attach(&mut self, capture: &Capture) -> Result<(), ProcessError> {
-        let out = self.process(&capture.depth, capture.video.as_deref())?;
+        self.attach_for(capture, Demand::EVERYTHING)
+    }
+
+    /// Runs what `demand` asks for (metric depth always) and attaches it to the capture.
+    pub fn attach_for(&mut self, capture: &Capture, demand: Demand) -> Result<(), ProcessError> {
+        let out = self.run(&capture.depth, capture.video.as_deref(), demand)?;
         let products = &capture.products;
         // A capture is processed once; if a product was already attached it stays.
         let _ = products.metric_depth.set(out.metric_depth);
-        let _ = products.registered_depth.set(out.registered_depth);
         if let Some(rgb) = out.rgb {
             let _ = products.rgb.set(rgb);
         }
-        let _ = products.cloud.set(out.cloud);
+        if let Some((registered, cloud)) = out.registration {
+            let _ = products.registered_depth.set(registered);
+            let _ = products.cloud.set(cloud);
+        }
         Ok(())
     }
 
-    /// Processes a depth frame and, optionally, the video frame paired with it.
+    /// Processes a depth frame and, optionally, the video frame paired with it: every
+    /// product.
     pub fn process(
         &mut self,
         depth: &RawDepthFrame,
         video: Option<&RawVideoFrame>,
     ) -> Result<ChainOutput, ProcessError> {
+        let out = self.run(depth, video, Demand::EVERYTHING)?;
+        let (registered_depth, cloud) = out.registration.expect("demanded");
+        Ok(ChainOutput {
+            metric_depth: out.metric_depth,
+            registered_depth,
+            rgb: out.rgb,
+            cloud,
+        })
+    }
+
+    fn run(
+        &mut self,
+        depth: &RawDepthFrame,
+        video: Option<&RawVideoFrame>,
+        demand: Demand,
+    ) -> Result<DemandedOutput, ProcessError> {
         if depth.mode.resolution != self.depth_resolution {
             return Err(ProcessError::Resolution {
                 stream: "depth",
@@ -196,7 +228,9 @@ impl Chain {
         }
         // IR frames (the IR modes) are kept raw; they colour nothing.
         let rgb = match video {
-            Some(frame) if frame.mode.format.is_colour() => Some(self.colour_image(frame)?),
+            Some(frame) if frame.mode.format.is_colour() && demand.rgb => {
+                Some(self.colour_image(frame)?)
+            }
             _ => None,
         };
         let (kernel, lut, raw) = (self.kernel(), &self.lut, &mut self.raw);
@@ -234,6 +268,13 @@ impl Chain {
             }
             .map_err(ProcessError::DepthPayload)
         })?;
+        if !demand.registration {
+            return Ok(DemandedOutput {
+                metric_depth: metric,
+                rgb,
+                registration: None,
+            });
+        }
         let (reg, proj, cloud_pool) = (&self.registration, &mut self.projection, &mut self.cloud);
         let tables = &mut self.tables;
         let mut cloud = None;
@@ -258,11 +299,10 @@ impl Chain {
             Ok::<_, ProcessError>(())
         })?;
         let cloud = cloud.expect("filled together with the registered depth");
-        Ok(ChainOutput {
+        Ok(DemandedOutput {
             metric_depth: metric,
-            registered_depth: registered,
             rgb,
-            cloud,
+            registration: Some((registered, cloud)),
         })
     }
 

@@ -15,6 +15,16 @@ pub const TOPIC_DEVICE_CALIBRATION: &str = "/kinect/calibration/device";
 pub const TOPIC_APPLIED_CALIBRATION: &str = "/kinect/calibration/applied";
 /// Metric depth on the depth camera's grid (`foxglove.RawImage`, `32FC1` metres, NaN = none).
 pub const TOPIC_DEPTH_IMAGE: &str = "/kinect/depth/image";
+/// Unpacked 11-bit disparity (`foxglove.RawImage`, `mono16`), viewable where the raw frame is not.
+pub const TOPIC_DISPARITY_IMAGE: &str = "/kinect/depth/disparity";
+/// The Bayer mosaic as delivered (`foxglove.RawImage`, `bayer_grbg8`).
+pub const TOPIC_BAYER_IMAGE: &str = "/kinect/video/bayer";
+/// Metric depth in millimetres (`foxglove.RawImage`, `16UC1`, 0 = none).
+pub const TOPIC_DEPTH_IMAGE_MM: &str = "/kinect/depth/image_mm";
+/// Colour as JPEG (`foxglove.CompressedImage`).
+pub const TOPIC_RGB_COMPRESSED: &str = "/kinect/rgb/compressed";
+/// The coloured cloud, every fourth row and column (`foxglove.PointCloud`).
+pub const TOPIC_POINTS_DECIMATED: &str = "/kinect/points/decimated";
 /// Metric depth on the RGB camera's grid (`foxglove.RawImage`, `32FC1`).
 pub const TOPIC_REGISTERED_DEPTH_IMAGE: &str = "/kinect/depth_registered/image";
 /// Colour (`foxglove.RawImage`, `rgb8`).

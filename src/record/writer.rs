@@ -187,6 +187,7 @@ enum Job {
 
 pub struct Recorder {
     path: PathBuf,
+    products: RecordedProducts,
     /// The recording's temporary name until it is finished.
     output: Option<PendingOutput>,
     /// The writer thread's first error, the moment it happens.
@@ -596,6 +597,7 @@ impl Recorder {
             })?;
         Ok(Recorder {
             path: path.to_path_buf(),
+            products: options.products,
             output: Some(output),
             failure,
             sender: Some(sender),
@@ -610,6 +612,15 @@ impl Recorder {
 
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// What the chain must compute for the products this recording keeps.
+    pub fn demand(&self) -> crate::stream::catalogue::Demand {
+        let p = self.products;
+        crate::stream::catalogue::Demand {
+            rgb: p.images || p.cloud,
+            registration: p.images || p.cloud,
+        }
     }
 
     /// Queues a capture (and whatever products are attached to it). Never blocks: when the
@@ -794,26 +805,8 @@ impl Drop for Recorder {
 
 impl WriterThread {
     fn header(&mut self, header: &RecordingHeader, t: u64) -> Result<(), RecordError> {
-        use prost::Message;
-        let calib = &header.calibration;
-        let applied = AppliedCalibrationMessage {
-            format: "kinectd-calibration/1".into(),
-            toml: crate::calib::files::to_toml(calib),
-            origin: calib.origin.clone(),
-        };
-        self.write(TOPIC_APPLIED_CALIBRATION, t, &applied.encode_to_vec())?;
-        if let Some(device) = &header.device {
-            self.write(TOPIC_DEVICE_CALIBRATION, t, &device.encode_to_vec())?;
-        }
-        let depth_info = codec::camera_calibration(&calib.depth_camera, schema::FRAME_DEPTH, t);
-        self.write_encoded(TOPIC_DEPTH_CAMERA_INFO, t, &depth_info)?;
-        let rgb_info = codec::camera_calibration(&calib.rgb_camera, schema::FRAME_RGB, t);
-        self.write_encoded(TOPIC_RGB_CAMERA_INFO, t, &rgb_info)?;
-        let tf = codec::depth_to_rgb_transform(calib, t);
-        self.write_encoded(TOPIC_TF, t, &tf)?;
-        if let Some(pose) = &header.base_from_camera {
-            let tf = codec::frame_transform(FRAME_BASE, FRAME_DEPTH, pose, t);
-            self.write_encoded(TOPIC_TF, t, &tf)?;
+        for (stream, data) in codec::header_messages(header, t) {
+            self.write(stream.topic(), t, &data)?;
         }
         Ok(())
     }

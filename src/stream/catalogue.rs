@@ -1,0 +1,278 @@
+//! The channel catalogue: every stream kinectd publishes, with its topic, schema, message
+//! encoding, weight and what the chain must compute for it. The recorder declares its channels
+//! from here and the live server advertises from here, so a live session and its recording
+//! have the same topics and schemas (docs/stream.md lists them).
+
+use foxglove::Encode;
+
+use crate::record::schema::{self, *};
+
+/// What the chain computes for a capture. Metric depth is always computed (everything else
+/// starts from it, and the run reports its coverage); registration and the point cloud come
+/// from one pass (the cloud's occlusion test is the registered image's z-buffer).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Demand {
+    /// Colour (demosaiced RGB) for the images or to colour the cloud.
+    pub rgb: bool,
+    /// The registration pass: registered depth and the coloured cloud.
+    pub registration: bool,
+}
+
+impl Demand {
+    pub const NOTHING: Demand = Demand {
+        rgb: false,
+        registration: false,
+    };
+    pub const EVERYTHING: Demand = Demand {
+        rgb: true,
+        registration: true,
+    };
+
+    pub fn union(self, other: Demand) -> Demand {
+        Demand {
+            rgb: self.rgb || other.rgb,
+            registration: self.registration || other.registration,
+        }
+    }
+}
+
+/// How a channel's messages are queued for a client that falls behind.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Weight {
+    /// Images and clouds: a client gets the latest message; older ones it has not taken yet
+    /// are dropped and counted.
+    Heavy,
+    /// Calibration, transforms, status, motor: never dropped behind heavy messages.
+    Small,
+}
+
+/// One stream kinectd publishes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Stream {
+    /// Depth payloads as delivered (`kinectd.RawFrame`), for bit-exact replay.
+    RawDepth,
+    /// Video payloads as delivered (`kinectd.RawFrame`).
+    RawVideo,
+    /// 11-bit disparity unpacked, `foxglove.RawImage` `mono16`.
+    Disparity,
+    /// The Bayer mosaic, `foxglove.RawImage` `bayer_grbg8`.
+    Bayer,
+    /// Metric depth, `32FC1` metres (NaN = none).
+    DepthImage,
+    /// Metric depth, `16UC1` millimetres (0 = none), as ROS drivers publish it.
+    DepthImageMm,
+    /// Depth on the RGB camera's grid, `32FC1`.
+    RegisteredDepth,
+    /// Colour, `rgb8`.
+    Rgb,
+    /// Colour as JPEG, `foxglove.CompressedImage`.
+    RgbJpeg,
+    /// The coloured cloud, every valid point.
+    Points,
+    /// The coloured cloud, every fourth row and column.
+    PointsDecimated,
+    DepthCameraInfo,
+    RgbCameraInfo,
+    Transforms,
+    DeviceCalibration,
+    AppliedCalibration,
+    Status,
+    Motor,
+    /// True depth of synthetic sources.
+    GroundTruthDepth,
+}
+
+/// The decimation of [`Stream::PointsDecimated`].
+pub const POINTS_DECIMATION: usize = 4;
+
+/// A channel's schema as MCAP and the Foxglove protocol carry it.
+#[derive(Clone, Debug)]
+pub struct ChannelSchema {
+    pub name: String,
+    /// `protobuf` (a serialized FileDescriptorSet) or `jsonschema`.
+    pub encoding: &'static str,
+    pub data: Vec<u8>,
+}
+
+fn foxglove_schema<T: Encode>() -> ChannelSchema {
+    let schema = T::get_schema().expect("foxglove messages carry schemas");
+    ChannelSchema {
+        name: schema.name,
+        encoding: "protobuf",
+        data: schema.data.into_owned(),
+    }
+}
+
+impl Stream {
+    /// Every stream, in the order channels are advertised.
+    pub const ALL: [Stream; 19] = [
+        Stream::RawDepth,
+        Stream::RawVideo,
+        Stream::Disparity,
+        Stream::Bayer,
+        Stream::DepthImage,
+        Stream::DepthImageMm,
+        Stream::RegisteredDepth,
+        Stream::Rgb,
+        Stream::RgbJpeg,
+        Stream::Points,
+        Stream::PointsDecimated,
+        Stream::DepthCameraInfo,
+        Stream::RgbCameraInfo,
+        Stream::Transforms,
+        Stream::DeviceCalibration,
+        Stream::AppliedCalibration,
+        Stream::Status,
+        Stream::Motor,
+        Stream::GroundTruthDepth,
+    ];
+
+    pub fn topic(self) -> &'static str {
+        match self {
+            Stream::RawDepth => TOPIC_DEPTH_RAW,
+            Stream::RawVideo => TOPIC_VIDEO_RAW,
+            Stream::Disparity => TOPIC_DISPARITY_IMAGE,
+            Stream::Bayer => TOPIC_BAYER_IMAGE,
+            Stream::DepthImage => TOPIC_DEPTH_IMAGE,
+            Stream::DepthImageMm => TOPIC_DEPTH_IMAGE_MM,
+            Stream::RegisteredDepth => TOPIC_REGISTERED_DEPTH_IMAGE,
+            Stream::Rgb => TOPIC_RGB_IMAGE,
+            Stream::RgbJpeg => TOPIC_RGB_COMPRESSED,
+            Stream::Points => TOPIC_POINTS,
+            Stream::PointsDecimated => TOPIC_POINTS_DECIMATED,
+            Stream::DepthCameraInfo => TOPIC_DEPTH_CAMERA_INFO,
+            Stream::RgbCameraInfo => TOPIC_RGB_CAMERA_INFO,
+            Stream::Transforms => TOPIC_TF,
+            Stream::DeviceCalibration => TOPIC_DEVICE_CALIBRATION,
+            Stream::AppliedCalibration => TOPIC_APPLIED_CALIBRATION,
+            Stream::Status => TOPIC_STATUS,
+            Stream::Motor => TOPIC_MOTOR,
+            Stream::GroundTruthDepth => TOPIC_GROUND_TRUTH_DEPTH,
+        }
+    }
+
+    pub fn from_topic(topic: &str) -> Option<Stream> {
+        Stream::ALL.into_iter().find(|s| s.topic() == topic)
+    }
+
+    /// `protobuf` or `json`.
+    pub fn message_encoding(self) -> &'static str {
+        match self {
+            Stream::Status | Stream::Motor => "json",
+            _ => "protobuf",
+        }
+    }
+
+    pub fn schema(self) -> ChannelSchema {
+        use foxglove::messages::{
+            CameraCalibration, CompressedImage, FrameTransform, PointCloud, RawImage,
+        };
+        let own = |name: &str, data: Vec<u8>| ChannelSchema {
+            name: name.to_string(),
+            encoding: "protobuf",
+            data,
+        };
+        let json = |name: &str, text: &str| ChannelSchema {
+            name: name.to_string(),
+            encoding: "jsonschema",
+            data: text.as_bytes().to_vec(),
+        };
+        match self {
+            Stream::RawDepth | Stream::RawVideo => own(SCHEMA_RAW_FRAME, raw_frame_descriptor()),
+            Stream::DeviceCalibration => {
+                own(SCHEMA_DEVICE_CALIBRATION, device_calibration_descriptor())
+            }
+            Stream::AppliedCalibration => {
+                own(SCHEMA_APPLIED_CALIBRATION, applied_calibration_descriptor())
+            }
+            Stream::Status => json(SCHEMA_STATUS, schema::STATUS_JSON_SCHEMA),
+            Stream::Motor => json(SCHEMA_MOTOR, schema::MOTOR_JSON_SCHEMA),
+            Stream::DepthCameraInfo | Stream::RgbCameraInfo => {
+                foxglove_schema::<CameraCalibration>()
+            }
+            Stream::Transforms => foxglove_schema::<FrameTransform>(),
+            Stream::Points | Stream::PointsDecimated => foxglove_schema::<PointCloud>(),
+            Stream::RgbJpeg => foxglove_schema::<CompressedImage>(),
+            Stream::Disparity
+            | Stream::Bayer
+            | Stream::DepthImage
+            | Stream::DepthImageMm
+            | Stream::RegisteredDepth
+            | Stream::Rgb
+            | Stream::GroundTruthDepth => foxglove_schema::<RawImage>(),
+        }
+    }
+
+    pub fn weight(self) -> Weight {
+        match self {
+            Stream::DepthCameraInfo
+            | Stream::RgbCameraInfo
+            | Stream::Transforms
+            | Stream::DeviceCalibration
+            | Stream::AppliedCalibration
+            | Stream::Status
+            | Stream::Motor => Weight::Small,
+            _ => Weight::Heavy,
+        }
+    }
+
+    /// Channels whose last messages a client that subscribes late receives at once
+    /// (calibration and transforms are published once, at the start).
+    pub fn latched(self) -> bool {
+        matches!(
+            self,
+            Stream::DepthCameraInfo
+                | Stream::RgbCameraInfo
+                | Stream::Transforms
+                | Stream::DeviceCalibration
+                | Stream::AppliedCalibration
+        )
+    }
+
+    /// What the chain must compute for this stream.
+    pub fn demand(self) -> Demand {
+        match self {
+            Stream::Rgb | Stream::RgbJpeg => Demand {
+                rgb: true,
+                registration: false,
+            },
+            Stream::RegisteredDepth => Demand {
+                rgb: false,
+                registration: true,
+            },
+            Stream::Points | Stream::PointsDecimated => Demand::EVERYTHING,
+            _ => Demand::NOTHING,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_stream_has_its_own_topic() {
+        let mut topics: Vec<_> = Stream::ALL.iter().map(|s| s.topic()).collect();
+        topics.sort();
+        topics.dedup();
+        assert_eq!(topics.len(), Stream::ALL.len());
+        for s in Stream::ALL {
+            assert_eq!(Stream::from_topic(s.topic()), Some(s));
+        }
+    }
+
+    #[test]
+    fn clouds_need_colour_and_registration_and_depth_images_need_neither() {
+        assert_eq!(Stream::Points.demand(), Demand::EVERYTHING);
+        assert_eq!(Stream::DepthImageMm.demand(), Demand::NOTHING);
+        assert!(Stream::RgbJpeg.demand().rgb && !Stream::RgbJpeg.demand().registration);
+    }
+
+    #[test]
+    fn calibration_and_transforms_are_small_and_latched_images_are_heavy() {
+        assert!(Stream::Transforms.latched());
+        assert_eq!(Stream::Transforms.weight(), Weight::Small);
+        assert_eq!(Stream::Points.weight(), Weight::Heavy);
+        assert!(!Stream::Status.latched());
+    }
+}

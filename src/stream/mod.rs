@@ -1,0 +1,11 @@
+//! The live stream: what kinectd publishes while it runs and how clients receive it.
+//! [`catalogue`] names every channel (the recorder's too), [`protocol`] is the Foxglove
+//! WebSocket protocol's wire format, [`outbox`] a client's queue, [`server`] serves the
+//! protocol, [`publish`] turns captures into channel messages, [`client`] is
+//! `kinectd subscribe`.
+
+pub mod catalogue;
+pub mod outbox;
+pub mod protocol;
+pub mod publish;
+pub mod server;

@@ -1,0 +1,361 @@
+//! The live sink: encodes captures, side events and status into the catalogue's messages and
+//! publishes them on the live server, on a thread of its own. The chain hands it captures
+//! through a latest-only slot (a capture not yet encoded when the next arrives is skipped and
+//! counted) and small messages through a bounded queue, so the chain never waits for it.
+
+use std::collections::VecDeque;
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use crate::daemon::sink::Sink;
+use crate::frame::Capture;
+use crate::record::codec;
+use crate::record::schema;
+use crate::record::writer::RecordingHeader;
+use crate::source::SideEvent;
+use crate::stream::catalogue::{Demand, Stream, POINTS_DECIMATION};
+use crate::stream::server::{LiveServer, ServeError, ServerOptions, ServerStatistics};
+
+/// Small messages that may wait for the publisher thread before new ones are dropped.
+const SMALL_QUEUE: usize = 1024;
+/// How long finishing waits for slow clients to take what is queued for them.
+const DRAIN: Duration = Duration::from_secs(2);
+
+/// Choices a live session makes about what it sends.
+#[derive(Clone, Copy, Debug)]
+pub struct PublishOptions {
+    /// JPEG quality of `/kinect/rgb/compressed` (1–100).
+    pub jpeg_quality: u8,
+}
+
+impl Default for PublishOptions {
+    fn default() -> PublishOptions {
+        PublishOptions { jpeg_quality: 80 }
+    }
+}
+
+enum SmallJob {
+    Side(SideEvent),
+    Status(u64, Vec<u8>),
+}
+
+#[derive(Default)]
+struct Queue {
+    capture: Option<Arc<Capture>>,
+    small: VecDeque<SmallJob>,
+    closed: bool,
+    captures_skipped: u64,
+    small_dropped: u64,
+}
+
+struct Shared {
+    queue: Mutex<Queue>,
+    ready: Condvar,
+}
+
+fn lock(m: &Mutex<Queue>) -> MutexGuard<'_, Queue> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+pub struct LiveSink {
+    server: Arc<LiveServer>,
+    /// Published at the first capture's time, so calibration and transforms carry the
+    /// session's times (a replay's are those of its recording).
+    pending_header: Option<RecordingHeader>,
+    shared: Arc<Shared>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl LiveSink {
+    /// Listens for clients of every stream of the catalogue (the ground truth only when the
+    /// source has it) and starts the publisher thread. The session's header (calibration,
+    /// camera info, transforms; latched for late subscribers) goes out with the first
+    /// capture.
+    pub fn listen(
+        server: ServerOptions,
+        header: &RecordingHeader,
+        ground_truth: bool,
+        options: PublishOptions,
+    ) -> Result<LiveSink, ServeError> {
+        let streams: Vec<Stream> = Stream::ALL
+            .into_iter()
+            .filter(|s| ground_truth || *s != Stream::GroundTruthDepth)
+            .collect();
+        let server = Arc::new(LiveServer::start(server, &streams)?);
+        let shared = Arc::new(Shared {
+            queue: Mutex::new(Queue::default()),
+            ready: Condvar::new(),
+        });
+        let thread = {
+            let (server, shared) = (Arc::clone(&server), Arc::clone(&shared));
+            std::thread::Builder::new()
+                .name("kinectd-publish".into())
+                .spawn(move || Publisher::new(server, options).run(&shared))
+                .map_err(ServeError::Runtime)?
+        };
+        Ok(LiveSink {
+            server,
+            pending_header: Some(header.clone()),
+            shared,
+            thread: Some(thread),
+        })
+    }
+
+    pub fn server(&self) -> &LiveServer {
+        &self.server
+    }
+
+    fn publish_header(&mut self, nanos: u64) {
+        if let Some(header) = self.pending_header.take() {
+            for (stream, data) in codec::header_messages(&header, nanos) {
+                self.server.publish(stream, nanos, &data);
+            }
+        }
+    }
+
+    fn push_small(&self, job: SmallJob) {
+        let mut q = lock(&self.shared.queue);
+        if q.small.len() >= SMALL_QUEUE {
+            q.small_dropped += 1;
+        } else {
+            q.small.push_back(job);
+        }
+        drop(q);
+        self.shared.ready.notify_one();
+    }
+
+    fn counts(&self) -> (u64, u64) {
+        let q = lock(&self.shared.queue);
+        (q.captures_skipped, q.small_dropped)
+    }
+
+    fn stop_thread(&mut self) {
+        lock(&self.shared.queue).closed = true;
+        self.shared.ready.notify_one();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for LiveSink {
+    fn drop(&mut self) {
+        self.stop_thread();
+    }
+}
+
+/// The report lines of a live session.
+pub fn report_lines(addr: std::net::SocketAddr, stats: &ServerStatistics) -> Vec<String> {
+    vec![format!(
+        "live: ws://{addr}: {} client(s) served, {} messages sent, {} heavy messages a slow client missed, {} client(s) disconnected for falling behind, {} bad request(s)",
+        stats.clients_served,
+        stats.messages_sent,
+        stats.heavy_dropped,
+        stats.clients_too_slow,
+        stats.bad_requests
+    )]
+}
+
+impl Sink for LiveSink {
+    fn demand(&self) -> Demand {
+        self.server.demand()
+    }
+
+    fn capture(&mut self, capture: &Arc<Capture>) {
+        self.publish_header(codec::unix_nanos(capture.depth.info.host_wall));
+        let mut q = lock(&self.shared.queue);
+        if q.capture.replace(Arc::clone(capture)).is_some() {
+            q.captures_skipped += 1;
+        }
+        drop(q);
+        self.shared.ready.notify_one();
+    }
+
+    fn side_event(&mut self, event: &SideEvent) {
+        self.push_small(SmallJob::Side(event.clone()));
+    }
+
+    fn status(&mut self, nanos: u64, status: &serde_json::Value) {
+        self.push_small(SmallJob::Status(nanos, status.to_string().into_bytes()));
+    }
+
+    fn status_fields(&self) -> Vec<(&'static str, serde_json::Value)> {
+        let stats = self.server.statistics();
+        let (skipped, small_dropped) = self.counts();
+        vec![
+            ("subscribers", stats.clients_now.into()),
+            ("live_heavy_dropped", stats.heavy_dropped.into()),
+            ("live_captures_skipped", skipped.into()),
+            ("live_small_dropped", small_dropped.into()),
+        ]
+    }
+
+    fn dropped(&self) -> Vec<String> {
+        let (_, small_dropped) = self.counts();
+        let mut lines = Vec::new();
+        if small_dropped > 0 {
+            lines.push(format!(
+                "live: {small_dropped} status/motor message(s) not published (the publisher fell behind)"
+            ));
+        }
+        lines
+    }
+
+    fn finish(mut self: Box<Self>) -> Vec<String> {
+        self.stop_thread();
+        let (skipped, _) = self.counts();
+        let addr = self.server.local_addr();
+        let server = Arc::clone(&self.server);
+        drop(self);
+        let stats = match Arc::try_unwrap(server) {
+            Ok(server) => server.finish(DRAIN),
+            Err(server) => server.statistics(),
+        };
+        let mut lines = report_lines(addr, &stats);
+        if skipped > 0 {
+            lines.push(format!(
+                "live: {skipped} capture(s) not published (newer ones came before they were encoded)"
+            ));
+        }
+        lines
+    }
+}
+
+/// The publisher thread's state: buffers reused from capture to capture.
+struct Publisher {
+    server: Arc<LiveServer>,
+    options: PublishOptions,
+    buf: Vec<u8>,
+    last_video: Option<u64>,
+}
+
+impl Publisher {
+    fn new(server: Arc<LiveServer>, options: PublishOptions) -> Publisher {
+        Publisher {
+            server,
+            options,
+            buf: Vec::new(),
+            last_video: None,
+        }
+    }
+
+    fn run(mut self, shared: &Shared) {
+        loop {
+            let (capture, small) = {
+                let mut q = lock(&shared.queue);
+                while q.capture.is_none() && q.small.is_empty() && !q.closed {
+                    q = shared.ready.wait(q).unwrap_or_else(|p| p.into_inner());
+                }
+                if q.capture.is_none() && q.small.is_empty() {
+                    return;
+                }
+                (q.capture.take(), std::mem::take(&mut q.small))
+            };
+            for job in small {
+                self.small(job);
+            }
+            if let Some(capture) = capture {
+                self.capture(&capture);
+            }
+        }
+    }
+
+    fn publish_foxglove<T: foxglove::Encode>(&mut self, stream: Stream, nanos: u64, message: &T) {
+        self.buf.clear();
+        codec::foxglove_encode(message, &mut self.buf);
+        self.server.publish(stream, nanos, &self.buf);
+    }
+
+    fn small(&mut self, job: SmallJob) {
+        match job {
+            SmallJob::Status(nanos, data) => self.server.publish(Stream::Status, nanos, &data),
+            SmallJob::Side(SideEvent::Motor(m)) => {
+                let json = schema::motor_json(m.device_timestamp, &m.state).to_string();
+                let nanos = codec::unix_nanos(m.host_wall);
+                self.server.publish(Stream::Motor, nanos, json.as_bytes());
+            }
+            SmallJob::Side(SideEvent::Video(v)) => self.video(&v),
+            SmallJob::Side(SideEvent::Message(m)) => {
+                if let Some(stream) = Stream::from_topic(m.topic) {
+                    self.server.publish(stream, m.nanos, &m.data);
+                }
+            }
+        }
+    }
+
+    fn video(&mut self, video: &crate::frame::RawVideoFrame) {
+        if self.last_video == Some(video.info.sequence) {
+            return;
+        }
+        self.last_video = Some(video.info.sequence);
+        let nanos = codec::unix_nanos(video.info.host_wall);
+        if self.server.wants(Stream::RawVideo) {
+            self.buf.clear();
+            codec::encode_video(video, 0, &mut self.buf);
+            self.server.publish(Stream::RawVideo, nanos, &self.buf);
+        }
+        if self.server.wants(Stream::Bayer) {
+            if let Some(image) = codec::bayer_image(video) {
+                self.publish_foxglove(Stream::Bayer, nanos, &image);
+            }
+        }
+    }
+
+    fn capture(&mut self, capture: &Capture) {
+        let nanos = codec::unix_nanos(capture.depth.info.host_wall);
+        if self.server.wants(Stream::RawDepth) {
+            self.buf.clear();
+            let paired = capture.video.as_ref().map(|v| v.info.sequence);
+            codec::encode_depth(&capture.depth, paired, 0, &mut self.buf);
+            self.server.publish(Stream::RawDepth, nanos, &self.buf);
+        }
+        if let Some(video) = &capture.video {
+            self.video(video);
+        }
+        if self.server.wants(Stream::Disparity) {
+            if let Some(image) = codec::disparity_image(&capture.depth, nanos) {
+                self.publish_foxglove(Stream::Disparity, nanos, &image);
+            }
+        }
+        let p = &capture.products;
+        if let Some(d) = p.metric_depth.get() {
+            if self.server.wants(Stream::DepthImage) {
+                let image = codec::depth_image(d, schema::FRAME_DEPTH, nanos);
+                self.publish_foxglove(Stream::DepthImage, nanos, &image);
+            }
+            if self.server.wants(Stream::DepthImageMm) {
+                let image = codec::depth_image_mm(d, nanos);
+                self.publish_foxglove(Stream::DepthImageMm, nanos, &image);
+            }
+        }
+        if let Some(d) = p.registered_depth.get() {
+            if self.server.wants(Stream::RegisteredDepth) {
+                let image = codec::depth_image(d, schema::FRAME_RGB, nanos);
+                self.publish_foxglove(Stream::RegisteredDepth, nanos, &image);
+            }
+        }
+        if let Some(rgb) = p.rgb.get() {
+            if self.server.wants(Stream::Rgb) {
+                let image = codec::rgb_image(rgb, nanos);
+                self.publish_foxglove(Stream::Rgb, nanos, &image);
+            }
+            if self.server.wants(Stream::RgbJpeg) {
+                match codec::rgb_jpeg(rgb, self.options.jpeg_quality, nanos) {
+                    Ok(image) => self.publish_foxglove(Stream::RgbJpeg, nanos, &image),
+                    Err(e) => log::warn!("live: JPEG encoding failed: {e}"),
+                }
+            }
+        }
+        if let Some(cloud) = p.cloud.get() {
+            if self.server.wants(Stream::Points) {
+                let message = codec::point_cloud(cloud, 1, nanos);
+                self.publish_foxglove(Stream::Points, nanos, &message);
+            }
+            if self.server.wants(Stream::PointsDecimated) {
+                let message = codec::point_cloud(cloud, POINTS_DECIMATION, nanos);
+                self.publish_foxglove(Stream::PointsDecimated, nanos, &message);
+            }
+        }
+    }
+}

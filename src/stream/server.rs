@@ -1,0 +1,572 @@
+//! The live server: the Foxglove WebSocket protocol on a tokio runtime of its own thread.
+//! Publishing is a non-blocking call from the pipeline's threads: it copies the message into
+//! the outbox of each subscribed client ([`super::outbox`]) and wakes that client's task,
+//! which alone waits on the client's socket. A slow client costs only itself.
+
+use std::net::{SocketAddr, TcpListener as StdListener};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use futures_util::{SinkExt, StreamExt};
+use thiserror::Error;
+use tokio::sync::{oneshot, Notify};
+use tokio_tungstenite::tungstenite::handshake::server::{Request, Response};
+use tokio_tungstenite::tungstenite::protocol::frame::coding::CloseCode;
+use tokio_tungstenite::tungstenite::protocol::{CloseFrame, WebSocketConfig};
+use tokio_tungstenite::tungstenite::Message;
+
+use crate::stream::catalogue::{Demand, Stream, Weight};
+use crate::stream::outbox::{Outbox, OutboxLimits, Outgoing};
+use crate::stream::protocol::{self, ClientBinary, ClientRequest, StatusLevel};
+
+/// The address the server listens on unless told otherwise.
+pub const DEFAULT_LISTEN: &str = "127.0.0.1:8765";
+
+/// Client messages are requests; nothing a client sends needs more.
+const MAX_CLIENT_MESSAGE: usize = 1 << 20;
+/// Messages kept per latched channel for clients that subscribe late.
+const LATCHED_KEPT: usize = 8;
+
+#[derive(Debug, Error)]
+pub enum ServeError {
+    #[error("cannot listen on {addr}: the port is in use (another kinectd or Foxglove bridge?); give another with --listen {host}:PORT, --listen {host}:0 for any free port, or --no-listen")]
+    Busy { addr: SocketAddr, host: String },
+    #[error("cannot listen on {addr}: {source}")]
+    Bind {
+        addr: SocketAddr,
+        source: std::io::Error,
+    },
+    #[error("cannot start the live server: {0}")]
+    Runtime(std::io::Error),
+}
+
+#[derive(Clone, Debug)]
+pub struct ServerOptions {
+    pub listen: SocketAddr,
+    /// Sent to clients in `serverInfo`.
+    pub name: String,
+    pub metadata: Vec<(&'static str, String)>,
+    pub limits: OutboxLimits,
+}
+
+impl ServerOptions {
+    /// Listening on `listen`, named after the source it serves, with the default limits.
+    pub fn new(listen: SocketAddr, source: &str) -> ServerOptions {
+        ServerOptions {
+            listen,
+            name: format!("kinectd {}", env!("CARGO_PKG_VERSION")),
+            metadata: vec![("source", source.to_string())],
+            limits: OutboxLimits::default(),
+        }
+    }
+}
+
+/// What the server has done so far.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ServerStatistics {
+    pub clients_now: usize,
+    pub clients_served: u64,
+    /// Clients disconnected because even their small messages piled up.
+    pub clients_too_slow: u64,
+    /// Heavy messages replaced by newer ones before a slow client took them (all clients).
+    pub heavy_dropped: u64,
+    pub messages_sent: u64,
+    /// Requests that were malformed or named unknown channels.
+    pub bad_requests: u64,
+}
+
+struct ClientHandle {
+    addr: SocketAddr,
+    /// channel id → subscription id.
+    subscriptions: Mutex<Vec<(u32, u32)>>,
+    outbox: Mutex<Outbox>,
+    wake: Notify,
+}
+
+struct Shared {
+    streams: Vec<Stream>,
+    subscribers: Vec<AtomicUsize>,
+    clients: Mutex<Vec<Arc<ClientHandle>>>,
+    latched: Mutex<Vec<Vec<(u64, Arc<[u8]>)>>>,
+    server_info: String,
+    advertise: String,
+    limits: OutboxLimits,
+    clients_served: AtomicU64,
+    clients_too_slow: AtomicU64,
+    heavy_dropped: AtomicU64,
+    messages_sent: AtomicU64,
+    bad_requests: AtomicU64,
+}
+
+/// Locks a mutex, taking the data even if a thread panicked holding it (every update here
+/// leaves the data consistent between statements).
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl Shared {
+    fn channel_id(&self, stream: Stream) -> Option<u32> {
+        self.streams
+            .iter()
+            .position(|s| *s == stream)
+            .map(|i| i as u32 + 1)
+    }
+
+    fn stream(&self, channel: u32) -> Option<Stream> {
+        let i = usize::try_from(channel).ok()?.checked_sub(1)?;
+        self.streams.get(i).copied()
+    }
+
+    /// Queues a reply; a client whose outbox is full is closed.
+    fn reply(&self, client: &ClientHandle, message: String) {
+        let mut outbox = lock(&client.outbox);
+        if outbox.push_control(Outgoing::Text(message)).is_err() {
+            self.too_slow(&mut outbox);
+        }
+        drop(outbox);
+        client.wake.notify_one();
+    }
+
+    fn too_slow(&self, outbox: &mut Outbox) {
+        if !outbox.is_closing() {
+            self.clients_too_slow.fetch_add(1, Ordering::Relaxed);
+            outbox.close();
+        }
+    }
+
+    fn error(&self, client: &ClientHandle, message: String) {
+        self.bad_requests.fetch_add(1, Ordering::Relaxed);
+        warn_client(client.addr, &message);
+        self.reply(client, protocol::status(StatusLevel::Error, &message));
+    }
+
+    fn handle_text(&self, client: &ClientHandle, text: &str) {
+        match protocol::parse_client_text(text) {
+            Ok(ClientRequest::Subscribe(pairs)) => self.subscribe(client, &pairs),
+            Ok(ClientRequest::Unsubscribe(ids)) => self.unsubscribe(client, &ids),
+            Ok(ClientRequest::Unsupported(op)) => self.error(
+                client,
+                format!("kinectd does not serve the \"{op}\" operation"),
+            ),
+            Err(e) => self.error(client, format!("bad request: {e}")),
+        }
+    }
+
+    fn handle_binary(&self, client: &ClientHandle, bytes: &[u8]) {
+        match protocol::parse_client_binary(bytes) {
+            Ok(ClientBinary::ServiceCall { service, call, .. }) => {
+                self.bad_requests.fetch_add(1, Ordering::Relaxed);
+                self.reply(
+                    client,
+                    protocol::service_call_failure(
+                        service,
+                        call,
+                        &format!("kinectd advertises no service with id {service}"),
+                    ),
+                );
+            }
+            Ok(ClientBinary::MessageData { channel, .. }) => self.error(
+                client,
+                format!("kinectd takes no client messages (client channel {channel})"),
+            ),
+            Err(e) => self.error(client, format!("bad binary message: {e}")),
+        }
+    }
+
+    fn subscribe(&self, client: &ClientHandle, pairs: &[(u32, u32)]) {
+        for &(subscription, channel) in pairs {
+            let Some(stream) = self.stream(channel) else {
+                self.error(
+                    client,
+                    format!("subscription {subscription}: no channel has id {channel}"),
+                );
+                continue;
+            };
+            let mut subs = lock(&client.subscriptions);
+            if subs.iter().any(|&(c, s)| c == channel || s == subscription) {
+                drop(subs);
+                self.error(
+                    client,
+                    format!("subscription {subscription} to channel {channel}: that subscription id or channel is already subscribed"),
+                );
+                continue;
+            }
+            subs.push((channel, subscription));
+            drop(subs);
+            self.subscribers[channel as usize - 1].fetch_add(1, Ordering::Relaxed);
+            if stream.latched() {
+                let latched = lock(&self.latched);
+                let mut outbox = lock(&client.outbox);
+                for (time, payload) in &latched[channel as usize - 1] {
+                    let frame = protocol::message_data(subscription, *time, payload);
+                    if outbox.push_small(Outgoing::Binary(frame)).is_err() {
+                        self.too_slow(&mut outbox);
+                    }
+                }
+                drop(outbox);
+                client.wake.notify_one();
+            }
+        }
+    }
+
+    fn unsubscribe(&self, client: &ClientHandle, ids: &[u32]) {
+        for &id in ids {
+            let mut subs = lock(&client.subscriptions);
+            match subs.iter().position(|&(_, s)| s == id) {
+                Some(i) => {
+                    let (channel, _) = subs.remove(i);
+                    self.subscribers[channel as usize - 1].fetch_sub(1, Ordering::Relaxed);
+                }
+                None => {
+                    drop(subs);
+                    self.error(client, format!("no subscription has id {id}"));
+                }
+            }
+        }
+    }
+
+    fn remove(&self, client: &Arc<ClientHandle>) {
+        for (channel, _) in lock(&client.subscriptions).drain(..) {
+            self.subscribers[channel as usize - 1].fetch_sub(1, Ordering::Relaxed);
+        }
+        let outbox = lock(&client.outbox);
+        self.heavy_dropped
+            .fetch_add(outbox.heavy_dropped, Ordering::Relaxed);
+        self.messages_sent
+            .fetch_add(outbox.sent_messages, Ordering::Relaxed);
+        drop(outbox);
+        lock(&self.clients).retain(|c| !Arc::ptr_eq(c, client));
+    }
+}
+
+fn warn_client(addr: SocketAddr, message: &str) {
+    log::warn!("live client {addr}: {message}");
+}
+
+/// A running live server.
+pub struct LiveServer {
+    shared: Arc<Shared>,
+    addr: SocketAddr,
+    stop: Option<oneshot::Sender<Duration>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl LiveServer {
+    /// Binds (so a busy port is an error here, before anything runs) and starts serving
+    /// `streams` as channels 1, 2, … in that order.
+    pub fn start(options: ServerOptions, streams: &[Stream]) -> Result<LiveServer, ServeError> {
+        let listener = StdListener::bind(options.listen).map_err(|source| {
+            if source.kind() == std::io::ErrorKind::AddrInUse {
+                ServeError::Busy {
+                    addr: options.listen,
+                    host: options.listen.ip().to_string(),
+                }
+            } else {
+                ServeError::Bind {
+                    addr: options.listen,
+                    source,
+                }
+            }
+        })?;
+        let addr = listener.local_addr().map_err(ServeError::Runtime)?;
+        listener.set_nonblocking(true).map_err(ServeError::Runtime)?;
+        let channels: Vec<protocol::AdvertisedChannel> = streams
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                let schema = s.schema();
+                protocol::AdvertisedChannel {
+                    id: i as u32 + 1,
+                    topic: s.topic().to_string(),
+                    encoding: s.message_encoding().to_string(),
+                    schema_name: schema.name,
+                    schema: match schema.encoding {
+                        "protobuf" => protocol::base64(&schema.data),
+                        _ => String::from_utf8_lossy(&schema.data).into_owned(),
+                    },
+                    schema_encoding: schema.encoding.to_string(),
+                }
+            })
+            .collect();
+        let session = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_millis());
+        let shared = Arc::new(Shared {
+            streams: streams.to_vec(),
+            subscribers: streams.iter().map(|_| AtomicUsize::new(0)).collect(),
+            clients: Mutex::new(Vec::new()),
+            latched: Mutex::new(vec![Vec::new(); streams.len()]),
+            server_info: protocol::server_info(
+                &options.name,
+                &session.to_string(),
+                &options.metadata,
+            ),
+            advertise: protocol::advertise(&channels),
+            limits: options.limits,
+            clients_served: AtomicU64::new(0),
+            clients_too_slow: AtomicU64::new(0),
+            heavy_dropped: AtomicU64::new(0),
+            messages_sent: AtomicU64::new(0),
+            bad_requests: AtomicU64::new(0),
+        });
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_io()
+            .enable_time()
+            .build()
+            .map_err(ServeError::Runtime)?;
+        let (stop, stop_rx) = oneshot::channel();
+        let serving = Arc::clone(&shared);
+        let thread = std::thread::Builder::new()
+            .name("kinectd-live".into())
+            .spawn(move || runtime.block_on(serve(serving, listener, stop_rx)))
+            .map_err(ServeError::Runtime)?;
+        Ok(LiveServer {
+            shared,
+            addr,
+            stop: Some(stop),
+            thread: Some(thread),
+        })
+    }
+
+    pub fn local_addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// Whether any client subscribes to `stream`.
+    pub fn wants(&self, stream: Stream) -> bool {
+        self.shared
+            .channel_id(stream)
+            .is_some_and(|id| self.shared.subscribers[id as usize - 1].load(Ordering::Relaxed) > 0)
+    }
+
+    /// What the chain must compute for the current subscribers.
+    pub fn demand(&self) -> Demand {
+        self.shared
+            .streams
+            .iter()
+            .zip(&self.shared.subscribers)
+            .filter(|(_, n)| n.load(Ordering::Relaxed) > 0)
+            .fold(Demand::NOTHING, |d, (s, _)| d.union(s.demand()))
+    }
+
+    /// Sends a message to every subscriber of `stream` (and keeps it for late subscribers
+    /// if the channel is latched). Never waits for a client.
+    pub fn publish(&self, stream: Stream, log_time: u64, payload: &[u8]) {
+        let Some(channel) = self.shared.channel_id(stream) else {
+            return;
+        };
+        let index = channel as usize - 1;
+        if stream.latched() {
+            let mut latched = lock(&self.shared.latched);
+            let kept = &mut latched[index];
+            if kept.len() == LATCHED_KEPT {
+                kept.remove(0);
+            }
+            kept.push((log_time, Arc::from(payload)));
+        }
+        if self.shared.subscribers[index].load(Ordering::Relaxed) == 0 {
+            return;
+        }
+        let clients = lock(&self.shared.clients).clone();
+        for client in clients {
+            let subscription = lock(&client.subscriptions)
+                .iter()
+                .find(|(c, _)| *c == channel)
+                .map(|&(_, s)| s);
+            let Some(subscription) = subscription else {
+                continue;
+            };
+            let frame = Outgoing::Binary(protocol::message_data(subscription, log_time, payload));
+            let mut outbox = lock(&client.outbox);
+            match stream.weight() {
+                Weight::Heavy => outbox.push_heavy(channel, frame),
+                Weight::Small => {
+                    if outbox.push_small(frame).is_err() {
+                        self.shared.too_slow(&mut outbox);
+                    }
+                }
+            }
+            drop(outbox);
+            client.wake.notify_one();
+        }
+    }
+
+    pub fn client_count(&self) -> usize {
+        lock(&self.shared.clients).len()
+    }
+
+    pub fn statistics(&self) -> ServerStatistics {
+        let s = &self.shared;
+        let clients = lock(&s.clients);
+        let (mut heavy, mut sent) = (0, 0);
+        for c in clients.iter() {
+            let outbox = lock(&c.outbox);
+            heavy += outbox.heavy_dropped;
+            sent += outbox.sent_messages;
+        }
+        ServerStatistics {
+            clients_now: clients.len(),
+            clients_served: s.clients_served.load(Ordering::Relaxed),
+            clients_too_slow: s.clients_too_slow.load(Ordering::Relaxed),
+            heavy_dropped: s.heavy_dropped.load(Ordering::Relaxed) + heavy,
+            messages_sent: s.messages_sent.load(Ordering::Relaxed) + sent,
+            bad_requests: s.bad_requests.load(Ordering::Relaxed),
+        }
+    }
+
+    /// Stops accepting, sends every client what is queued for it and closes it, waiting at
+    /// most `drain` for slow clients; returns the final statistics.
+    pub fn finish(mut self, drain: Duration) -> ServerStatistics {
+        self.shutdown(drain);
+        self.statistics()
+    }
+
+    fn shutdown(&mut self, drain: Duration) {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(drain);
+        }
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+impl Drop for LiveServer {
+    fn drop(&mut self) {
+        self.shutdown(Duration::from_millis(200));
+    }
+}
+
+async fn serve(shared: Arc<Shared>, listener: StdListener, stop: oneshot::Receiver<Duration>) {
+    let listener = match tokio::net::TcpListener::from_std(listener) {
+        Ok(l) => l,
+        Err(e) => {
+            log::error!("live server: {e}");
+            return;
+        }
+    };
+    let mut tasks = tokio::task::JoinSet::new();
+    tokio::pin!(stop);
+    let drain = loop {
+        tokio::select! {
+            drain = &mut stop => break drain.unwrap_or(Duration::ZERO),
+            accepted = listener.accept() => match accepted {
+                Ok((stream, addr)) => {
+                    let _ = stream.set_nodelay(true);
+                    tasks.spawn(connection(Arc::clone(&shared), stream, addr));
+                }
+                // Out of file descriptors and the like: wait instead of spinning.
+                Err(e) => {
+                    log::warn!("live server: accepting a connection: {e}");
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+            },
+            Some(_) = tasks.join_next(), if !tasks.is_empty() => {}
+        }
+    };
+    drop(listener);
+    for client in lock(&shared.clients).iter() {
+        lock(&client.outbox).close();
+        client.wake.notify_one();
+    }
+    let _ = tokio::time::timeout(drain, async {
+        while tasks.join_next().await.is_some() {}
+    })
+    .await;
+}
+
+/// Picks the protocol's subprotocol when the client offers it.
+#[allow(clippy::result_large_err)]
+fn choose_subprotocol(
+    request: &Request,
+    mut response: Response,
+) -> Result<Response, tokio_tungstenite::tungstenite::handshake::server::ErrorResponse> {
+    let offered = request
+        .headers()
+        .get_all("Sec-WebSocket-Protocol")
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(','))
+        .any(|p| p.trim() == protocol::SUBPROTOCOL);
+    if offered {
+        response.headers_mut().insert(
+            "Sec-WebSocket-Protocol",
+            protocol::SUBPROTOCOL.parse().expect("a valid header value"),
+        );
+    }
+    Ok(response)
+}
+
+async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: SocketAddr) {
+    let config = WebSocketConfig::default()
+        .max_message_size(Some(MAX_CLIENT_MESSAGE))
+        .max_frame_size(Some(MAX_CLIENT_MESSAGE));
+    let handshake =
+        tokio_tungstenite::accept_hdr_async_with_config(stream, choose_subprotocol, Some(config));
+    let ws = match tokio::time::timeout(Duration::from_secs(10), handshake).await {
+        Ok(Ok(ws)) => ws,
+        Ok(Err(e)) => {
+            log::info!("live client {addr}: handshake failed: {e}");
+            return;
+        }
+        Err(_) => {
+            log::info!("live client {addr}: no handshake within 10 s");
+            return;
+        }
+    };
+    let client = Arc::new(ClientHandle {
+        addr,
+        subscriptions: Mutex::new(Vec::new()),
+        outbox: Mutex::new(Outbox::new(shared.limits)),
+        wake: Notify::new(),
+    });
+    {
+        let mut outbox = lock(&client.outbox);
+        let _ = outbox.push_control(Outgoing::Text(shared.server_info.clone()));
+        let _ = outbox.push_control(Outgoing::Text(shared.advertise.clone()));
+    }
+    lock(&shared.clients).push(Arc::clone(&client));
+    shared.clients_served.fetch_add(1, Ordering::Relaxed);
+    log::info!("live client {addr} connected");
+    let (mut tx, mut rx) = ws.split();
+    'serving: loop {
+        loop {
+            let next = lock(&client.outbox).pop();
+            let message = match next {
+                None => break,
+                Some(Outgoing::Text(t)) => Message::text(t),
+                Some(Outgoing::Binary(b)) => Message::binary(b),
+                Some(Outgoing::Close) => {
+                    let _ = tx
+                        .send(Message::Close(Some(CloseFrame {
+                            code: CloseCode::Away,
+                            reason: "kinectd is stopping or this client fell too far behind"
+                                .into(),
+                        })))
+                        .await;
+                    break 'serving;
+                }
+            };
+            if tx.send(message).await.is_err() {
+                break 'serving;
+            }
+        }
+        tokio::select! {
+            incoming = rx.next() => match incoming {
+                Some(Ok(Message::Text(text))) => shared.handle_text(&client, text.as_str()),
+                Some(Ok(Message::Binary(bytes))) => shared.handle_binary(&client, &bytes),
+                Some(Ok(Message::Close(_))) | None => break,
+                Some(Ok(_)) => {}
+                Some(Err(e)) => {
+                    log::info!("live client {addr}: {e}");
+                    break;
+                }
+            },
+            _ = client.wake.notified() => {}
+        }
+    }
+    shared.remove(&client);
+    log::info!("live client {addr} disconnected");
+}
