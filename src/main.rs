@@ -123,6 +123,37 @@ enum Command {
     /// colouring, point cloud, and the whole chain. Output lines use the same RESULT format
     /// as the peer benchmark scripts, so figures can be compared in one run.
     Bench(BenchArgs),
+    /// Subscribe to a running kinectd's live stream and print what arrives.
+    ///
+    /// Connects with the Foxglove WebSocket protocol (what `kinectd run` serves), subscribes
+    /// to each --topic (default /kinect/status) and prints one line per message: JSON
+    /// channels (status, motor) as they are, Foxglove messages (images, clouds, calibration)
+    /// summarised. --save writes every message received, with the schemas the server
+    /// advertised, as MCAP; Ctrl-C finishes the file. Exit status 1 when the server cannot be
+    /// reached, offers no such topic, or closes before --count messages.
+    Subscribe(SubscribeArgs),
+}
+
+#[derive(clap::Args)]
+struct SubscribeArgs {
+    /// The server, ws://HOST:PORT.
+    #[arg(default_value = kinectd::stream::client::DEFAULT_URL)]
+    url: String,
+    /// A topic to subscribe to (exactly as advertised, e.g. /kinect/points). Repeatable.
+    #[arg(long = "topic", value_name = "TOPIC")]
+    topics: Vec<String>,
+    /// Stop after N messages.
+    #[arg(long, value_name = "N", value_parser = parse_count)]
+    count: Option<u64>,
+    /// One JSON object per line: topic, log_time_ns, schema, bytes, message.
+    #[arg(long)]
+    json: bool,
+    /// Save what arrives as MCAP.
+    #[arg(long, value_name = "OUT.mcap")]
+    save: Option<PathBuf>,
+    /// Replace the --save file if it exists.
+    #[arg(long, requires = "save")]
+    force: bool,
 }
 
 #[derive(clap::Args)]
@@ -782,6 +813,7 @@ fn main() -> ExitCode {
             force,
         }) => calib_convert(&files, &output, force),
         Command::Bench(args) => bench(args),
+        Command::Subscribe(args) => subscribe(args),
         Command::Info { file: None, json } => info(json),
         Command::Info {
             file: Some(file),
@@ -1046,6 +1078,56 @@ fn run(args: RunArgs) -> CliResult {
     } else {
         ExitCode::SUCCESS
     })
+}
+
+fn subscribe(args: SubscribeArgs) -> CliResult {
+    let stop = kinectd::stop::StopSignal::on_termination_signals()?;
+    let save = match &args.save {
+        Some(path) => Some(kinectd::output::PendingOutput::plan(
+            path,
+            kinectd::output::OutputKind::File,
+            &[],
+            args.force,
+            None,
+        )?),
+        None => None,
+    };
+    let options = kinectd::stream::client::SubscribeOptions {
+        url: args.url,
+        topics: args.topics,
+        count: args.count,
+        json: args.json,
+        save,
+    };
+    let report = kinectd::stream::client::subscribe(options, &stop, &mut |line| outln!("{line}"))?;
+    let counts: Vec<String> = report
+        .messages
+        .iter()
+        .map(|(topic, n)| format!("{topic} {n}"))
+        .collect();
+    eprintln!(
+        "kinectd: received {} messages ({} bytes){}",
+        report.total(),
+        report.bytes,
+        if counts.is_empty() {
+            String::new()
+        } else {
+            format!(": {}", counts.join(", "))
+        }
+    );
+    if let Some(path) = &report.saved {
+        eprintln!("kinectd: saved {}", path.display());
+    }
+    match (&report.closed_by_server, args.count) {
+        (Some(reason), Some(n)) if report.total() < n => {
+            Err(format!("the server closed after {} of {n} messages: {reason}", report.total()).into())
+        }
+        (Some(reason), _) => {
+            eprintln!("kinectd: the server closed the session: {reason}");
+            Ok(ExitCode::SUCCESS)
+        }
+        _ => Ok(ExitCode::SUCCESS),
+    }
 }
 
 fn print_recording_report(report: &kinectd::record::writer::RecordingReport) {

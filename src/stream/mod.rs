@@ -5,6 +5,7 @@
 //! `kinectd subscribe`.
 
 pub mod catalogue;
+pub mod client;
 pub mod outbox;
 pub mod protocol;
 pub mod publish;

@@ -1,0 +1,428 @@
+//! `kinectd subscribe`: a client of the live stream. It subscribes to the topics asked for,
+//! prints each message as a line (JSON with `--json`: JSON channels as they are, Foxglove
+//! messages summarised), and can save everything it receives as MCAP with the advertised
+//! schemas, finished properly on Ctrl-C.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use futures_util::{SinkExt, StreamExt};
+use prost::Message as _;
+use serde_json::{json, Value};
+use thiserror::Error;
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
+use tokio_tungstenite::tungstenite::Message;
+
+use crate::output::PendingOutput;
+use crate::stop::StopSignal;
+use crate::stream::protocol::{self, AdvertisedChannel, ServerText};
+
+/// Where `kinectd subscribe` connects unless told.
+pub const DEFAULT_URL: &str = "ws://127.0.0.1:8765";
+/// The topic subscribed to when none is given.
+pub const DEFAULT_TOPIC: &str = crate::record::schema::TOPIC_STATUS;
+
+#[derive(Debug, Error)]
+pub enum SubscribeError {
+    #[error("{url}: not a WebSocket URL (ws://HOST:PORT)")]
+    Url { url: String },
+    #[error("{url}: cannot connect: {source}")]
+    Connect {
+        url: String,
+        source: std::io::Error,
+    },
+    #[error("{url}: the WebSocket handshake failed: {reason}")]
+    Handshake { url: String, reason: String },
+    #[error("{url}: {reason}")]
+    Lost { url: String, reason: String },
+    #[error("{url}: the server sent a malformed message: {source}")]
+    Protocol {
+        url: String,
+        source: protocol::ProtocolError,
+    },
+    #[error("{url}: no channel has topic {topic}; the server offers: {available}")]
+    NoSuchTopic {
+        url: String,
+        topic: String,
+        available: String,
+    },
+    #[error("{url}: the server sent no channel list within {seconds} s")]
+    NoAdvertise { url: String, seconds: u64 },
+    #[error("{}: {what}: {source}", path.display())]
+    Save {
+        path: PathBuf,
+        what: &'static str,
+        source: mcap::McapError,
+    },
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
+    #[error("cannot start the client: {0}")]
+    Runtime(std::io::Error),
+}
+
+pub struct SubscribeOptions {
+    pub url: String,
+    /// Exact topics; empty means [`DEFAULT_TOPIC`].
+    pub topics: Vec<String>,
+    /// Stop after this many messages.
+    pub count: Option<u64>,
+    pub json: bool,
+    /// Save every message received here (MCAP), finished at the end.
+    pub save: Option<PendingOutput>,
+}
+
+/// How a subscription ended and what it received.
+#[derive(Debug, Default)]
+pub struct SubscribeReport {
+    pub messages: BTreeMap<String, u64>,
+    pub bytes: u64,
+    pub saved: Option<PathBuf>,
+    /// Why the server ended the session, if it did.
+    pub closed_by_server: Option<String>,
+    pub interrupted: bool,
+}
+
+impl SubscribeReport {
+    pub fn total(&self) -> u64 {
+        self.messages.values().sum()
+    }
+}
+
+/// The MCAP file being saved, with the channels declared so far.
+struct Saver {
+    writer: mcap::Writer<File>,
+    pending: PendingOutput,
+    /// subscription id → (MCAP channel id, sequence).
+    channels: BTreeMap<u32, (u16, u32)>,
+}
+
+impl Saver {
+    fn save_error(&self, what: &'static str) -> impl FnOnce(mcap::McapError) -> SubscribeError {
+        let path = self.pending.target().to_path_buf();
+        move |source| SubscribeError::Save { path, what, source }
+    }
+}
+
+/// A subscribed channel.
+struct Subscribed {
+    channel: AdvertisedChannel,
+}
+
+/// Connects, subscribes and prints (through `print`) until `count` messages, the server
+/// closing, or `stop`.
+pub fn subscribe(
+    options: SubscribeOptions,
+    stop: &StopSignal,
+    print: &mut dyn FnMut(&str),
+) -> Result<SubscribeReport, SubscribeError> {
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_io()
+        .enable_time()
+        .build()
+        .map_err(SubscribeError::Runtime)?;
+    runtime.block_on(session(options, stop, print))
+}
+
+fn host_port(url: &str) -> Option<String> {
+    let rest = url.strip_prefix("ws://")?;
+    let authority = rest.split('/').next()?;
+    if authority.is_empty() {
+        return None;
+    }
+    Some(if authority.contains(':') && !authority.ends_with(']') {
+        authority.to_string()
+    } else {
+        format!("{authority}:80")
+    })
+}
+
+async fn session(
+    options: SubscribeOptions,
+    stop: &StopSignal,
+    print: &mut dyn FnMut(&str),
+) -> Result<SubscribeReport, SubscribeError> {
+    let url = options.url.clone();
+    let address = host_port(&url).ok_or_else(|| SubscribeError::Url { url: url.clone() })?;
+    let mut request = url
+        .as_str()
+        .into_client_request()
+        .map_err(|_| SubscribeError::Url { url: url.clone() })?;
+    request.headers_mut().insert(
+        "Sec-WebSocket-Protocol",
+        protocol::SUBPROTOCOL.parse().expect("a valid header value"),
+    );
+    let tcp = tokio::net::TcpStream::connect(&address)
+        .await
+        .map_err(|source| SubscribeError::Connect {
+            url: url.clone(),
+            source,
+        })?;
+    let _ = tcp.set_nodelay(true);
+    let config = WebSocketConfig::default()
+        .max_message_size(Some(256 << 20))
+        .max_frame_size(Some(256 << 20));
+    let (mut ws, _) = tokio_tungstenite::client_async_with_config(request, tcp, Some(config))
+        .await
+        .map_err(|e| SubscribeError::Handshake {
+            url: url.clone(),
+            reason: e.to_string(),
+        })?;
+    let topics = if options.topics.is_empty() {
+        vec![DEFAULT_TOPIC.to_string()]
+    } else {
+        options.topics.clone()
+    };
+    let mut saver = match options.save {
+        Some(pending) => {
+            let file = File::create(pending.path()).map_err(|source| SubscribeError::Save {
+                path: pending.target().to_path_buf(),
+                what: "creating the file",
+                source: mcap::McapError::Io(source),
+            })?;
+            let writer = mcap::WriteOptions::new()
+                .profile("")
+                .create(file)
+                .map_err(|source| SubscribeError::Save {
+                    path: pending.target().to_path_buf(),
+                    what: "starting the recording",
+                    source,
+                })?;
+            Some(Saver {
+                writer,
+                pending,
+                channels: BTreeMap::new(),
+            })
+        }
+        None => None,
+    };
+    let mut subscribed: BTreeMap<u32, Subscribed> = BTreeMap::new();
+    let mut report = SubscribeReport::default();
+    let started = tokio::time::Instant::now();
+    const ADVERTISE_WAIT: Duration = Duration::from_secs(10);
+    loop {
+        if stop.is_raised() {
+            report.interrupted = true;
+            break;
+        }
+        if options.count.is_some_and(|n| report.total() >= n) {
+            break;
+        }
+        if subscribed.is_empty() && started.elapsed() > ADVERTISE_WAIT {
+            return Err(SubscribeError::NoAdvertise {
+                url,
+                seconds: ADVERTISE_WAIT.as_secs(),
+            });
+        }
+        let next = tokio::time::timeout(Duration::from_millis(100), ws.next()).await;
+        let message = match next {
+            Err(_) => continue,
+            Ok(None) => {
+                report.closed_by_server = Some("the connection ended".into());
+                break;
+            }
+            Ok(Some(Err(e))) => {
+                return Err(SubscribeError::Lost {
+                    url,
+                    reason: e.to_string(),
+                })
+            }
+            Ok(Some(Ok(m))) => m,
+        };
+        match message {
+            Message::Text(text) => {
+                let parsed =
+                    protocol::parse_server_text(text.as_str()).map_err(|source| {
+                        SubscribeError::Protocol {
+                            url: url.clone(),
+                            source,
+                        }
+                    })?;
+                match parsed {
+                    ServerText::Advertise(channels) => {
+                        let mut pairs = Vec::new();
+                        for topic in &topics {
+                            let Some(channel) = channels.iter().find(|c| &c.topic == topic) else {
+                                if subscribed.is_empty() {
+                                    return Err(SubscribeError::NoSuchTopic {
+                                        url,
+                                        topic: topic.clone(),
+                                        available: channels
+                                            .iter()
+                                            .map(|c| c.topic.as_str())
+                                            .collect::<Vec<_>>()
+                                            .join(" "),
+                                    });
+                                }
+                                continue;
+                            };
+                            let id = subscribed.len() as u32 + 1;
+                            if let Some(saver) = saver.as_mut() {
+                                declare(saver, id, channel)?;
+                            }
+                            pairs.push((id, channel.id));
+                            subscribed.insert(
+                                id,
+                                Subscribed {
+                                    channel: channel.clone(),
+                                },
+                            );
+                        }
+                        if !pairs.is_empty() {
+                            let request = protocol::subscribe(&pairs);
+                            ws.send(Message::text(request)).await.map_err(|e| {
+                                SubscribeError::Lost {
+                                    url: url.clone(),
+                                    reason: e.to_string(),
+                                }
+                            })?;
+                        }
+                    }
+                    ServerText::Status { level, message } => {
+                        let line = if options.json {
+                            json!({ "status": { "level": level, "message": message } })
+                                .to_string()
+                        } else {
+                            format!("server status ({level}): {message}")
+                        };
+                        print(&line);
+                    }
+                    _ => {}
+                }
+            }
+            Message::Binary(bytes) => {
+                let Ok((subscription, log_time, payload)) = protocol::parse_message_data(&bytes)
+                else {
+                    // Other binary operations (time, service replies) are not asked for.
+                    continue;
+                };
+                let Some(sub) = subscribed.get(&subscription) else {
+                    continue;
+                };
+                *report
+                    .messages
+                    .entry(sub.channel.topic.clone())
+                    .or_insert(0) += 1;
+                report.bytes += payload.len() as u64;
+                print(&describe(&sub.channel, log_time, payload, options.json));
+                if let Some(saver) = saver.as_mut() {
+                    let Some((channel_id, sequence)) = saver.channels.get_mut(&subscription) else {
+                        continue;
+                    };
+                    let header = mcap::records::MessageHeader {
+                        channel_id: *channel_id,
+                        sequence: *sequence,
+                        log_time,
+                        publish_time: log_time,
+                    };
+                    *sequence = sequence.wrapping_add(1);
+                    saver
+                        .writer
+                        .write_to_known_channel(&header, payload)
+                        .map_err(saver.save_error("writing a message"))?;
+                }
+            }
+            Message::Close(frame) => {
+                report.closed_by_server = Some(
+                    frame
+                        .map(|f| f.reason.to_string())
+                        .filter(|r| !r.is_empty())
+                        .unwrap_or_else(|| "closed without a reason".into()),
+                );
+                break;
+            }
+            _ => {}
+        }
+    }
+    let _ = tokio::time::timeout(Duration::from_secs(1), ws.close(None)).await;
+    if let Some(mut saver) = saver {
+        saver
+            .writer
+            .finish()
+            .map_err(saver.save_error("finishing the recording"))?;
+        drop(saver.writer);
+        report.saved = Some(saver.pending.commit()?);
+    }
+    Ok(report)
+}
+
+/// Declares a subscribed channel, with its advertised schema, in the saved file.
+fn declare(saver: &mut Saver, subscription: u32, c: &AdvertisedChannel) -> Result<(), SubscribeError> {
+    let data = match c.schema_encoding.as_str() {
+        "protobuf" => protocol::base64_decode(&c.schema).unwrap_or_default(),
+        _ => c.schema.clone().into_bytes(),
+    };
+    let schema = saver
+        .writer
+        .add_schema(&c.schema_name, &c.schema_encoding, &data)
+        .map_err(saver.save_error("declaring a schema"))?;
+    let channel = saver
+        .writer
+        .add_channel(schema, &c.topic, &c.encoding, &BTreeMap::new())
+        .map_err(saver.save_error("declaring a channel"))?;
+    saver.channels.insert(subscription, (channel, 0));
+    Ok(())
+}
+
+/// A line for one message: JSON channels as they are, Foxglove messages summarised.
+fn describe(channel: &AdvertisedChannel, log_time: u64, payload: &[u8], as_json: bool) -> String {
+    let content: Value = if channel.encoding == "json" {
+        serde_json::from_slice(payload).unwrap_or_else(|_| json!({ "invalid_json_bytes": payload.len() }))
+    } else {
+        summary(&channel.schema_name, payload)
+    };
+    if as_json {
+        json!({
+            "topic": channel.topic,
+            "log_time_ns": log_time,
+            "schema": channel.schema_name,
+            "bytes": payload.len(),
+            "message": content,
+        })
+        .to_string()
+    } else {
+        format!("{} {} {}", channel.topic, log_time, content)
+    }
+}
+
+fn summary(schema: &str, payload: &[u8]) -> Value {
+    use foxglove::messages::{CameraCalibration, CompressedImage, PointCloud, RawImage};
+    let undecodable = || json!({ "undecodable": schema });
+    match schema {
+        "foxglove.RawImage" => RawImage::decode(payload).map_or_else(
+            |_| undecodable(),
+            |m| json!({ "width": m.width, "height": m.height, "encoding": m.encoding, "frame_id": m.frame_id }),
+        ),
+        "foxglove.PointCloud" => PointCloud::decode(payload).map_or_else(
+            |_| undecodable(),
+            |m| json!({
+                "points": m.data.len() / (m.point_stride.max(1) as usize),
+                "frame_id": m.frame_id,
+            }),
+        ),
+        "foxglove.CompressedImage" => CompressedImage::decode(payload).map_or_else(
+            |_| undecodable(),
+            |m| json!({ "format": m.format, "bytes": m.data.len(), "frame_id": m.frame_id }),
+        ),
+        "foxglove.CameraCalibration" => CameraCalibration::decode(payload).map_or_else(
+            |_| undecodable(),
+            |m| json!({ "width": m.width, "height": m.height, "k": m.k, "frame_id": m.frame_id }),
+        ),
+        _ => json!({ "bytes": payload.len() }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn urls_give_the_address_to_connect_to() {
+        assert_eq!(host_port("ws://127.0.0.1:8765").as_deref(), Some("127.0.0.1:8765"));
+        assert_eq!(host_port("ws://rig/").as_deref(), Some("rig:80"));
+        assert_eq!(host_port("http://x:1"), None);
+        assert_eq!(host_port("ws://"), None);
+    }
+}
