@@ -5,12 +5,20 @@
 //! disconnected, with the reason, rather than buffered without end.
 
 use std::collections::VecDeque;
+use std::sync::Arc;
 
 /// A WebSocket message waiting to be sent.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Outgoing {
     Text(String),
     Binary(Vec<u8>),
+    /// A channel message: one payload shared by every client it goes to, framed for each
+    /// (with its subscription id) only when sent, so a replaced message costs no copy.
+    Data {
+        subscription: u32,
+        log_time: u64,
+        payload: Arc<[u8]>,
+    },
     /// Close the connection once everything before it is sent.
     Close,
 }
@@ -20,6 +28,7 @@ impl Outgoing {
         match self {
             Outgoing::Text(t) => t.len(),
             Outgoing::Binary(b) => b.len(),
+            Outgoing::Data { payload, .. } => payload.len() + crate::stream::protocol::MESSAGE_DATA_HEADER,
             Outgoing::Close => 0,
         }
     }

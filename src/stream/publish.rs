@@ -164,6 +164,9 @@ impl Sink for LiveSink {
 
     fn capture(&mut self, capture: &Arc<Capture>) {
         self.publish_header(codec::unix_nanos(capture.depth.info.host_wall));
+        if self.server.client_count() == 0 {
+            return;
+        }
         let mut q = lock(&self.shared.queue);
         if q.capture.replace(Arc::clone(capture)).is_some() {
             q.captures_skipped += 1;

@@ -200,8 +200,12 @@ impl Shared {
                 let latched = lock(&self.latched);
                 let mut outbox = lock(&client.outbox);
                 for (time, payload) in &latched[channel as usize - 1] {
-                    let frame = protocol::message_data(subscription, *time, payload);
-                    if outbox.push_small(Outgoing::Binary(frame)).is_err() {
+                    let data = Outgoing::Data {
+                        subscription,
+                        log_time: *time,
+                        payload: Arc::clone(payload),
+                    };
+                    if outbox.push_small(data).is_err() {
                         self.too_slow(&mut outbox);
                     }
                 }
@@ -358,15 +362,20 @@ impl LiveServer {
             return;
         };
         let index = channel as usize - 1;
+        let subscribed = self.shared.subscribers[index].load(Ordering::Relaxed) > 0;
+        if !subscribed && !stream.latched() {
+            return;
+        }
+        let payload: Arc<[u8]> = Arc::from(payload);
         if stream.latched() {
             let mut latched = lock(&self.shared.latched);
             let kept = &mut latched[index];
             if kept.len() == LATCHED_KEPT {
                 kept.remove(0);
             }
-            kept.push((log_time, Arc::from(payload)));
+            kept.push((log_time, Arc::clone(&payload)));
         }
-        if self.shared.subscribers[index].load(Ordering::Relaxed) == 0 {
+        if !subscribed {
             return;
         }
         let clients = lock(&self.shared.clients).clone();
@@ -378,7 +387,11 @@ impl LiveServer {
             let Some(subscription) = subscription else {
                 continue;
             };
-            let frame = Outgoing::Binary(protocol::message_data(subscription, log_time, payload));
+            let frame = Outgoing::Data {
+                subscription,
+                log_time,
+                payload: Arc::clone(&payload),
+            };
             let mut outbox = lock(&client.outbox);
             match stream.weight() {
                 Weight::Heavy => outbox.push_heavy(channel, frame),
@@ -538,6 +551,11 @@ async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: So
                 None => break,
                 Some(Outgoing::Text(t)) => Message::text(t),
                 Some(Outgoing::Binary(b)) => Message::binary(b),
+                Some(Outgoing::Data {
+                    subscription,
+                    log_time,
+                    payload,
+                }) => Message::binary(protocol::message_data(subscription, log_time, &payload)),
                 Some(Outgoing::Close) => {
                     let _ = tx
                         .send(Message::Close(Some(CloseFrame {

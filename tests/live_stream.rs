@@ -1,0 +1,487 @@
+//! The live stream as its clients see it: `kinectd run` serving the Foxglove WebSocket
+//! protocol on loopback, subscribed to by the Foxglove project's own client, by
+//! `kinectd subscribe`, and by misbehaving clients.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::path::Path;
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use kinectd::stream::catalogue::Stream;
+
+mod common;
+
+use common::{kinectd, repo, text};
+
+/// A `kinectd run` serving on a free loopback port.
+struct Daemon {
+    child: Child,
+    url: String,
+    stdout: Arc<Mutex<String>>,
+}
+
+impl Daemon {
+    fn start(args: &[&str]) -> Daemon {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
+            .args(["run", "--listen", "127.0.0.1:0"])
+            .args(args)
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("kinectd runs");
+        let stdout = Arc::new(Mutex::new(String::new()));
+        let (tx, rx) = std::sync::mpsc::channel();
+        let pipe = child.stdout.take().unwrap();
+        let kept = Arc::clone(&stdout);
+        std::thread::spawn(move || {
+            for line in BufReader::new(pipe).lines().map_while(Result::ok) {
+                if let Some(url) = line
+                    .strip_prefix("live: ")
+                    .and_then(|l| l.split_whitespace().next())
+                {
+                    let _ = tx.send(url.to_string());
+                }
+                let mut s = kept.lock().unwrap();
+                s.push_str(&line);
+                s.push('\n');
+            }
+        });
+        let url = rx
+            .recv_timeout(Duration::from_secs(20))
+            .expect("kinectd says where it listens");
+        Daemon { child, url, stdout }
+    }
+
+    fn port(&self) -> u16 {
+        self.url.rsplit(':').next().unwrap().parse().unwrap()
+    }
+
+    /// Ctrl-C, then everything it said.
+    fn interrupt(mut self) -> (Option<i32>, String) {
+        // SAFETY: kill(2) with a pid this test started and still owns (not yet waited on).
+        unsafe { libc::kill(self.child.id() as i32, libc::SIGINT) };
+        self.finish()
+    }
+
+    fn finish(mut self) -> (Option<i32>, String) {
+        let status = self.child.wait().unwrap();
+        let mut err = String::new();
+        self.child
+            .stderr
+            .take()
+            .unwrap()
+            .read_to_string(&mut err)
+            .unwrap();
+        // The reader thread ends with the pipe.
+        std::thread::sleep(Duration::from_millis(100));
+        let out = self.stdout.lock().unwrap().clone();
+        (status.code(), format!("{out}{err}"))
+    }
+}
+
+fn subscribe(url: &str, args: &[&str]) -> Output {
+    let mut all = vec!["subscribe", url];
+    all.extend_from_slice(args);
+    kinectd(&all)
+}
+
+/// Messages of a recording: (topic, log time, bytes).
+fn messages(path: &Path) -> Vec<(String, u64, Vec<u8>)> {
+    let bytes = std::fs::read(path).unwrap();
+    mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| {
+            let m = m.unwrap();
+            (m.channel.topic.clone(), m.log_time, m.data.into_owned())
+        })
+        .collect()
+}
+
+/// Resident memory of a process, from /proc.
+fn rss_kib(pid: u32) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap()
+}
+
+fn channel_id(stream: Stream) -> u32 {
+    Stream::ALL.iter().position(|s| *s == stream).unwrap() as u32 + 1
+}
+
+/// The @foxglove/ws-protocol client (tests/clients, installed by .ci/run with npm). Without
+/// it the test says so and passes, unless KINECTD_REQUIRE_NODE_CLIENT=1.
+#[test]
+fn the_foxglove_ws_protocol_client_decodes_a_cloud_an_image_and_the_calibration() {
+    let installed = repo("tests/clients/node_modules/@foxglove/ws-protocol").exists()
+        && Command::new("node").arg("--version").output().is_ok();
+    if !installed {
+        assert!(
+            std::env::var("KINECTD_REQUIRE_NODE_CLIENT").is_err(),
+            "node and tests/clients/node_modules are required (npm ci --prefix tests/clients)"
+        );
+        eprintln!("skipped: node or tests/clients/node_modules not installed");
+        return;
+    }
+    let daemon = Daemon::start(&["--source", "recordings/desk-sim.mcap", "--loop"]);
+    let out = Command::new("node")
+        .arg(repo("tests/clients/foxglove-client.mjs"))
+        .arg(&daemon.url)
+        .output()
+        .unwrap();
+    let (_, said) = daemon.interrupt();
+    assert!(out.status.success(), "{}\n{said}", text(&out));
+    let decoded: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(decoded["/kinect/points"]["points"].as_u64().unwrap() > 100_000);
+    assert_eq!(decoded["/kinect/rgb/image"]["encoding"], "rgb8");
+    assert_eq!(decoded["/kinect/depth/camera_info"]["width"], 640);
+}
+
+#[test]
+fn a_busy_port_is_a_startup_error_that_suggests_another() {
+    let daemon = Daemon::start(&["--source", "recordings/desk-sim.mcap", "--loop"]);
+    let listen = format!("127.0.0.1:{}", daemon.port());
+    let out = kinectd(&[
+        "run",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--listen",
+        &listen,
+    ]);
+    daemon.interrupt();
+    assert_eq!(out.status.code(), Some(1), "{}", text(&out));
+    let t = text(&out);
+    assert!(t.contains("the port is in use"), "{t}");
+    assert!(t.contains("--listen 127.0.0.1:0"), "{t}");
+}
+
+#[test]
+fn nobody_subscribed_and_nothing_recorded_means_no_registration() {
+    let out = kinectd(&[
+        "run",
+        "--listen",
+        "127.0.0.1:0",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--rate",
+        "max",
+    ]);
+    let t = text(&out);
+    assert!(out.status.success(), "{t}");
+    assert!(t.contains("registered depth and cloud: not computed"), "{t}");
+    assert!(t.contains("valid depth: 97."), "{t}");
+}
+
+#[test]
+fn a_cloud_subscriber_gets_coloured_clouds_and_turns_registration_on() {
+    let daemon = Daemon::start(&["--source", "recordings/desk-sim.mcap", "--loop"]);
+    let out = subscribe(
+        &daemon.url,
+        &["--topic", "/kinect/points", "--count", "5", "--json"],
+    );
+    let (code, said) = daemon.interrupt();
+    assert!(out.status.success(), "{}", text(&out));
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 5);
+    for l in &lines {
+        assert_eq!(l["topic"], "/kinect/points");
+        assert_eq!(l["schema"], "foxglove.PointCloud");
+        assert!(l["message"]["points"].as_u64().unwrap() > 100_000, "{l}");
+    }
+    assert_eq!(code, Some(0), "{said}");
+    assert!(said.contains("registered depth: "), "{said}");
+}
+
+#[test]
+fn what_a_subscriber_receives_equals_what_the_recording_holds() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec.mcap");
+    let saved = dir.path().join("live.mcap");
+    let daemon = Daemon::start(&[
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--loop",
+        "--rate",
+        "2",
+        "--record",
+        rec.to_str().unwrap(),
+        "--record-products",
+        "images",
+    ]);
+    let out = subscribe(
+        &daemon.url,
+        &[
+            "--topic",
+            "/kinect/depth/image",
+            "--topic",
+            "/kinect/rgb/image",
+            "--topic",
+            "/kinect/depth/camera_info",
+            "--count",
+            "20",
+            "--save",
+            saved.to_str().unwrap(),
+        ],
+    );
+    let (code, said) = daemon.interrupt();
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(code, Some(0), "{said}");
+    let recorded = messages(&rec);
+    let live = messages(&saved);
+    assert_eq!(live.len(), 20);
+    for (topic, time, data) in &live {
+        let same = recorded
+            .iter()
+            .filter(|(t, at, _)| t == topic && at == time)
+            .any(|(_, _, d)| d == data);
+        assert!(same, "{topic} at {time}: not in the recording byte for byte");
+    }
+}
+
+#[test]
+fn eight_subscribers_get_every_status_message_while_capture_and_recording_lose_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec.mcap");
+    let daemon = Daemon::start(&[
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--loop",
+        "--rate",
+        "2",
+        "--frames",
+        "240",
+        "--record",
+        rec.to_str().unwrap(),
+    ]);
+    let url = daemon.url.clone();
+    let subscribers: Vec<_> = (0..8)
+        .map(|i| {
+            let url = url.clone();
+            let saved = dir.path().join(format!("sub{i}.mcap"));
+            std::thread::spawn(move || {
+                let out = subscribe(
+                    &url,
+                    &[
+                        "--topic",
+                        "/kinect/status",
+                        "--topic",
+                        "/kinect/points/decimated",
+                        "--save",
+                        saved.to_str().unwrap(),
+                    ],
+                );
+                (out, saved)
+            })
+        })
+        .collect();
+    let (code, said) = daemon.finish();
+    assert_eq!(code, Some(0), "{said}");
+    assert!(said.contains("captures processed: 240"), "{said}");
+    assert!(said.contains("dropped by the source: 0"), "{said}");
+    let recorded = messages(&rec);
+    let depth = recorded.iter().filter(|m| m.0 == "/kinect/depth/raw").count();
+    assert_eq!(depth, 240, "every capture recorded");
+    let status: Vec<_> = recorded
+        .iter()
+        .filter(|m| m.0 == "/kinect/status")
+        .collect();
+    assert!(status.len() >= 5, "{} status messages", status.len());
+    for s in subscribers {
+        let (out, saved) = s.join().unwrap();
+        assert!(out.status.success(), "{}", text(&out));
+        let received = messages(&saved);
+        let clouds = received
+            .iter()
+            .filter(|m| m.0 == "/kinect/points/decimated")
+            .count();
+        assert!(clouds > 60, "{clouds} clouds");
+        let got: Vec<_> = received
+            .into_iter()
+            .filter(|m| m.0 == "/kinect/status")
+            .collect();
+        let first = got.first().expect("status messages arrive").1;
+        let expected: Vec<_> = status.iter().filter(|m| m.1 >= first).collect();
+        assert_eq!(got.len(), expected.len(), "a status message was lost");
+        for (g, e) in got.iter().zip(&expected) {
+            assert_eq!(g.2, e.2);
+        }
+    }
+}
+
+/// A WebSocket client that subscribes and then never reads again.
+fn stalled_client(port: u16, channel: u32) -> TcpStream {
+    let mut tcp = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    write!(
+        tcp,
+        "GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
+         Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\
+         Sec-WebSocket-Protocol: foxglove.websocket.v1\r\n\r\n"
+    )
+    .unwrap();
+    let mut response = Vec::new();
+    let mut byte = [0u8];
+    while !response.ends_with(b"\r\n\r\n") {
+        tcp.read_exact(&mut byte).unwrap();
+        response.push(byte[0]);
+    }
+    assert!(String::from_utf8_lossy(&response).starts_with("HTTP/1.1 101"));
+    let request = kinectd::stream::protocol::subscribe(&[(1, channel)]);
+    send_masked(&mut tcp, 0x1, request.as_bytes());
+    tcp
+}
+
+/// One masked client frame (RFC 6455 §5.3: a client masks everything it sends).
+fn send_masked(tcp: &mut TcpStream, opcode: u8, payload: &[u8]) {
+    let mask = [0x12u8, 0x34, 0x56, 0x78];
+    let mut frame = vec![0x80 | opcode];
+    match payload.len() {
+        n if n < 126 => frame.push(0x80 | n as u8),
+        n => {
+            frame.push(0x80 | 126);
+            frame.extend_from_slice(&(n as u16).to_be_bytes());
+        }
+    }
+    frame.extend_from_slice(&mask);
+    frame.extend(payload.iter().enumerate().map(|(i, b)| b ^ mask[i % 4]));
+    tcp.write_all(&frame).unwrap();
+}
+
+#[test]
+fn a_client_that_stops_reading_loses_only_its_own_heavy_messages() {
+    let daemon = Daemon::start(&[
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--loop",
+        "--rate",
+        "2",
+        "--frames",
+        "180",
+    ]);
+    let stalled = stalled_client(daemon.port(), channel_id(Stream::Points));
+    // Long enough for the stalled client's socket buffers to fill with clouds.
+    std::thread::sleep(Duration::from_millis(500));
+    let rss_before = rss_kib(daemon.child.id());
+    let start = Instant::now();
+    let out = subscribe(
+        &daemon.url,
+        &["--topic", "/kinect/points", "--count", "60", "--json"],
+    );
+    let elapsed = start.elapsed();
+    let rss_after = rss_kib(daemon.child.id());
+    // The stalled client holds at most one cloud queued (about 5 MB) plus its socket's.
+    assert!(
+        rss_after < rss_before + 40 * 1024,
+        "resident memory grew from {rss_before} to {rss_after} KiB"
+    );
+    let (code, said) = daemon.finish();
+    drop(stalled);
+    assert!(out.status.success(), "{}", text(&out));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(stdout.lines().count(), 60);
+    // 60 clouds at 60 captures/s: about a second, not held back by the stalled client.
+    assert!(elapsed < Duration::from_secs(5), "{elapsed:?}");
+    assert_eq!(code, Some(0), "{said}");
+    assert!(said.contains("captures processed: 180"), "{said}");
+    let missed: u64 = said
+        .split(" heavy messages a slow client missed")
+        .next()
+        .and_then(|s| s.rsplit(", ").next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{said}"));
+    assert!(missed > 10, "{said}");
+}
+
+#[test]
+fn garbage_unknown_channels_floods_and_broken_connections_leave_the_server_serving() {
+    let daemon = Daemon::start(&["--source", "recordings/desk-sim.mcap", "--loop"]);
+    let port = daemon.port();
+    // Not WebSocket at all.
+    let mut raw = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    raw.write_all(b"\x00\x01garbage\r\n\r\n").unwrap();
+    drop(raw);
+    // A client that sends nonsense, unknown channels, a flood, then vanishes mid-frame.
+    let mut rude = stalled_client(port, 9999);
+    send_masked(&mut rude, 0x1, b"{not json");
+    send_masked(&mut rude, 0x1, br#"{"op":"subscribe","subscriptions":[{"id":-1}]}"#);
+    send_masked(&mut rude, 0x1, br#"{"op":"unsubscribe","subscriptionIds":[77]}"#);
+    send_masked(&mut rude, 0x2, &[2, 0, 0, 0]);
+    send_masked(&mut rude, 0x2, &[0x7f; 40]);
+    for i in 0..2000 {
+        let request = format!(
+            r#"{{"op":"subscribe","subscriptions":[{{"id":{},"channelId":{}}}]}}"#,
+            1000 + i,
+            5000 + i
+        );
+        send_masked(&mut rude, 0x1, request.as_bytes());
+    }
+    rude.write_all(&[0x81, 0xfe, 0x10]).unwrap();
+    drop(rude);
+    let out = subscribe(
+        &daemon.url,
+        &["--topic", "/kinect/rgb/image", "--count", "3"],
+    );
+    let (code, said) = daemon.interrupt();
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(String::from_utf8_lossy(&out.stdout).lines().count(), 3);
+    assert_eq!(code, Some(0), "{said}");
+    assert!(said.contains("bad request(s)"), "{said}");
+    assert!(!said.contains(" 0 bad request(s)"), "{said}");
+}
+
+#[test]
+fn an_unknown_topic_is_an_error_that_lists_the_topics_offered() {
+    let daemon = Daemon::start(&["--source", "recordings/desk-sim.mcap", "--loop"]);
+    let out = subscribe(&daemon.url, &["--topic", "/kinect/nope"]);
+    daemon.interrupt();
+    assert_eq!(out.status.code(), Some(1));
+    let t = text(&out);
+    assert!(t.contains("no channel has topic /kinect/nope"), "{t}");
+    assert!(t.contains("/kinect/points"), "{t}");
+}
+
+#[test]
+fn ctrl_c_finishes_the_recording_and_closes_every_client() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec.mcap");
+    let daemon = Daemon::start(&[
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--loop",
+        "--record",
+        rec.to_str().unwrap(),
+    ]);
+    let url = daemon.url.clone();
+    let client = std::thread::spawn(move || subscribe(&url, &["--topic", "/kinect/points"]));
+    std::thread::sleep(Duration::from_millis(1500));
+    let (code, said) = daemon.interrupt();
+    let out = client.join().unwrap();
+    assert_eq!(code, Some(0), "{said}");
+    assert!(said.contains("interrupted"), "{said}");
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        text(&out).contains("the server closed the session"),
+        "{}",
+        text(&out)
+    );
+    let info = kinectd(&["info", rec.to_str().unwrap()]);
+    assert!(text(&info).contains("state: finished"), "{}", text(&info));
+}
+
+#[test]
+fn a_subscriber_with_no_server_says_it_cannot_connect() {
+    let free = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let url = format!("ws://{}", free.local_addr().unwrap());
+    drop(free);
+    let out = subscribe(&url, &[]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(text(&out).contains("cannot connect"), "{}", text(&out));
+}
