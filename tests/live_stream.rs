@@ -20,6 +20,7 @@ struct Daemon {
     child: Child,
     url: String,
     stdout: Arc<Mutex<String>>,
+    stderr: std::thread::JoinHandle<String>,
 }
 
 impl Daemon {
@@ -49,10 +50,22 @@ impl Daemon {
                 s.push('\n');
             }
         });
+        // Read as it comes, so a chatty daemon never blocks on a full pipe.
+        let mut pipe = child.stderr.take().unwrap();
+        let stderr = std::thread::spawn(move || {
+            let mut err = String::new();
+            let _ = pipe.read_to_string(&mut err);
+            err
+        });
         let url = rx
             .recv_timeout(Duration::from_secs(20))
             .expect("kinectd says where it listens");
-        Daemon { child, url, stdout }
+        Daemon {
+            child,
+            url,
+            stdout,
+            stderr,
+        }
     }
 
     fn port(&self) -> u16 {
@@ -68,13 +81,7 @@ impl Daemon {
 
     fn finish(mut self) -> (Option<i32>, String) {
         let status = self.child.wait().unwrap();
-        let mut err = String::new();
-        self.child
-            .stderr
-            .take()
-            .unwrap()
-            .read_to_string(&mut err)
-            .unwrap();
+        let err = self.stderr.join().unwrap();
         // The reader thread ends with the pipe.
         std::thread::sleep(Duration::from_millis(100));
         let out = self.stdout.lock().unwrap().clone();
@@ -423,6 +430,9 @@ fn garbage_unknown_channels_floods_and_broken_connections_leave_the_server_servi
         );
         send_masked(&mut rude, 0x1, request.as_bytes());
     }
+    // Let the server read all that before the connection goes (a close with unread data
+    // resets it, and the reset discards what the server has not read yet).
+    std::thread::sleep(Duration::from_millis(500));
     rude.write_all(&[0x81, 0xfe, 0x10]).unwrap();
     drop(rude);
     let out = subscribe(

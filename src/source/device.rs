@@ -196,6 +196,9 @@ pub struct DeviceSource {
     /// The motor stream: the head, when it could be opened, and its readings.
     motor: MotorStream,
     modes: SensorModes,
+    /// An emulated Kinect not paced in real time makes a frame whenever it is polled, so
+    /// waiting for the pipeline loses nothing: it counts as an offline source.
+    paced_by_consumer: bool,
 }
 
 /// Tilt and accelerometer read from the device's head at a steady rate.
@@ -418,6 +421,7 @@ impl DeviceSource {
             options,
             replug_after,
         } = setup;
+        let paced_by_consumer = options.pacing == crate::usb::emulator::Pacing::AsFastAsPossible;
         let (bus, plug) = match supply {
             EmulatedFrames::Scene(path) => {
                 let scene = match &path {
@@ -447,6 +451,7 @@ impl DeviceSource {
             .map_err(|e| SourceError::Device(e.to_string()))?;
         let mut source =
             DeviceSource::from_session("emulated", session, calibration, frames, modes)?;
+        source.paced_by_consumer = paced_by_consumer;
         source.replug = replug_after.map(|after| Replug {
             plug,
             after,
@@ -518,6 +523,7 @@ impl DeviceSource {
                 }
             }),
             started: Instant::now(),
+            paced_by_consumer: false,
             dropped: Vec::new(),
             dropped_seen: (0, 0),
             events_seen: 0,
@@ -761,7 +767,7 @@ impl DeviceSource {
 
 impl FrameSource for DeviceSource {
     fn is_live(&self) -> bool {
-        true
+        !self.paced_by_consumer
     }
 
     fn device_record(&self) -> Option<crate::record::schema::DeviceCalibrationMessage> {

@@ -26,6 +26,8 @@ pub const DEFAULT_LISTEN: &str = "127.0.0.1:8765";
 
 /// Client messages are requests; nothing a client sends needs more.
 const MAX_CLIENT_MESSAGE: usize = 1 << 20;
+/// Bad requests logged per client.
+const LOGGED_BAD_REQUESTS: u64 = 5;
 /// Messages kept per latched channel for clients that subscribe late.
 const LATCHED_KEPT: usize = 8;
 
@@ -79,6 +81,8 @@ pub struct ServerStatistics {
 
 struct ClientHandle {
     addr: SocketAddr,
+    /// Bad requests from this client, so that only the first few are logged.
+    bad_requests: AtomicU64,
     /// channel id → subscription id.
     subscriptions: Mutex<Vec<(u32, u32)>>,
     outbox: Mutex<Outbox>,
@@ -138,7 +142,15 @@ impl Shared {
 
     fn error(&self, client: &ClientHandle, message: String) {
         self.bad_requests.fetch_add(1, Ordering::Relaxed);
-        warn_client(client.addr, &message);
+        // A flood of bad requests must not become a flood of log lines.
+        match client.bad_requests.fetch_add(1, Ordering::Relaxed) {
+            n if n < LOGGED_BAD_REQUESTS => warn_client(client.addr, &message),
+            LOGGED_BAD_REQUESTS => warn_client(
+                client.addr,
+                "more bad requests; the rest are answered but not logged",
+            ),
+            _ => {}
+        }
         self.reply(client, protocol::status(StatusLevel::Error, &message));
     }
 
@@ -531,6 +543,7 @@ async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: So
     };
     let client = Arc::new(ClientHandle {
         addr,
+        bad_requests: AtomicU64::new(0),
         subscriptions: Mutex::new(Vec::new()),
         outbox: Mutex::new(Outbox::new(shared.limits)),
         wake: Notify::new(),
