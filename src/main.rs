@@ -1055,8 +1055,14 @@ fn run(args: RunArgs) -> CliResult {
             OnRecordError::Continue => kinectd::daemon::OnRecordError::Continue,
         },
     };
-    let mut outcome =
-        kinectd::daemon::run(source.as_mut(), &mut chain, recorder, sinks, &options, &stop)?;
+    let mut outcome = kinectd::daemon::run(
+        source.as_mut(),
+        &mut chain,
+        recorder,
+        sinks,
+        &options,
+        &stop,
+    )?;
     for line in outcome.report_lines() {
         outln!("{line}");
     }
@@ -1119,9 +1125,11 @@ fn subscribe(args: SubscribeArgs) -> CliResult {
         eprintln!("kinectd: saved {}", path.display());
     }
     match (&report.closed_by_server, args.count) {
-        (Some(reason), Some(n)) if report.total() < n => {
-            Err(format!("the server closed after {} of {n} messages: {reason}", report.total()).into())
-        }
+        (Some(reason), Some(n)) if report.total() < n => Err(format!(
+            "the server closed after {} of {n} messages: {reason}",
+            report.total()
+        )
+        .into()),
         (Some(reason), _) => {
             eprintln!("kinectd: the server closed the session: {reason}");
             Ok(ExitCode::SUCCESS)

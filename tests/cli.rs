@@ -130,7 +130,8 @@ fn sim_writes_a_fakenect_folder_with_the_rendered_frames_and_ground_truth() {
 #[test]
 fn run_processes_the_bundled_sample_recording() {
     let out = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--rate",
@@ -175,7 +176,8 @@ fn run_reports_and_fails_on_a_damaged_recording() {
 #[test]
 fn run_on_a_scene_source_renders_and_processes_it() {
     let out = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         "config/scenes/plane-1m.toml",
         "--frames",
@@ -248,7 +250,8 @@ fn a_scene_with_a_bad_object_names_it() {
 #[test]
 fn run_against_the_emulated_kinect_goes_through_the_driver() {
     let out = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         "emulated:config/scenes/box-on-floor.toml",
         "--frames",
@@ -290,7 +293,14 @@ fn info_without_a_kinect_says_so_and_fails() {
 
 #[test]
 fn live_source_without_a_kinect_is_a_clear_error() {
-    let out = kinectd(&["run", "--no-listen", "--source", "live:A00366A20113045A", "--frames", "1"]);
+    let out = kinectd(&[
+        "run",
+        "--no-listen",
+        "--source",
+        "live:A00366A20113045A",
+        "--frames",
+        "1",
+    ]);
     assert!(!out.status.success());
     let t = text(&out);
     assert!(
@@ -318,7 +328,12 @@ fn a_fakenect_folder_with_an_empty_index_says_the_recording_was_cut_off() {
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("INDEX.txt"), "").unwrap();
     std::fs::write(dir.path().join("d-1.000000-100.pgm"), b"P5 640 480 65535\n").unwrap();
-    let out = kinectd(&["run", "--no-listen", "--source", dir.path().to_str().unwrap()]);
+    let out = kinectd(&[
+        "run",
+        "--no-listen",
+        "--source",
+        dir.path().to_str().unwrap(),
+    ]);
     assert!(!out.status.success());
     let t = text(&out);
     assert!(

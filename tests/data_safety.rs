@@ -72,7 +72,8 @@ fn run_never_records_onto_its_source_or_its_calibration() {
     let input = sample_copy(dir.path(), "x.mcap");
     let before = std::fs::read(&input).unwrap();
     let out = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         s(&input),
         "--rate",
@@ -92,7 +93,8 @@ fn run_never_records_onto_its_source_or_its_calibration() {
     let calib = dir.path().join("kinect.toml");
     std::fs::copy(repo("config/calibration.toml"), &calib).unwrap();
     let out = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         s(&input),
         "--rate",
@@ -264,7 +266,8 @@ fn ctrl_c_during_a_long_replay_wait_finishes_the_recording() {
     // the first is announced by the prompt of --step (answered at once).
     let mut child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
         .args([
-            "run", "--no-listen",
+            "run",
+            "--no-listen",
             "--source",
             "recordings/desk-sim.mcap",
             "--rate",
@@ -307,7 +310,13 @@ fn ctrl_c_while_step_waits_for_enter_finishes_the_recording() {
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("stepped.mcap");
     let mut child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
-        .args(["run", "--no-listen", "--source", "recordings/desk-sim.mcap", "--step"])
+        .args([
+            "run",
+            "--no-listen",
+            "--source",
+            "recordings/desk-sim.mcap",
+            "--step",
+        ])
         .args(["--record", s(&rec)])
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .stdin(Stdio::piped())
@@ -337,7 +346,13 @@ fn ctrl_c_while_step_waits_for_enter_finishes_the_recording() {
 #[test]
 fn step_asks_once_per_capture_and_not_after_the_last() {
     let out = Command::new(env!("CARGO_BIN_EXE_kinectd"))
-        .args(["run", "--no-listen", "--source", "recordings/desk-sim.mcap", "--step"])
+        .args([
+            "run",
+            "--no-listen",
+            "--source",
+            "recordings/desk-sim.mcap",
+            "--step",
+        ])
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
@@ -459,7 +474,8 @@ fn record_onto_a_small_disk(frames: &str, extra: &[&str]) -> Option<std::process
     let rec = disk.join("full.mcap");
     // kinectd reports the recording's contents while the tmpfs is still mounted.
     let mut args = vec![
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         "config/scenes/plane-1m.toml",
         "--frames",
@@ -600,7 +616,8 @@ fn a_loop_over_a_damaged_recording_lists_the_damage_once() {
     let path = dir.path().join("bad.mcap");
     std::fs::write(&path, &bad).unwrap();
     let out = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         s(&path),
         "--rate",

@@ -60,16 +60,37 @@ fn packet_faults_from_the_command_line_drop_exactly_the_damaged_frames() {
 
 #[test]
 fn a_bad_fault_spec_is_refused_naming_what_is_wrong() {
-    let out = kinectd(&["run", "--no-listen", "--source", "emulated", "--fault", "depth:3:drop"]);
+    let out = kinectd(&[
+        "run",
+        "--no-listen",
+        "--source",
+        "emulated",
+        "--fault",
+        "depth:3:drop",
+    ]);
     assert_eq!(out.status.code(), Some(2));
     assert!(
         text(&out).contains("STREAM:FRAME:PACKET:KIND"),
         "{}",
         text(&out)
     );
-    let out = kinectd(&["run", "--no-listen", "--source", "emulated", "--fault", "depth:3:1:melt"]);
+    let out = kinectd(&[
+        "run",
+        "--no-listen",
+        "--source",
+        "emulated",
+        "--fault",
+        "depth:3:1:melt",
+    ]);
     assert!(text(&out).contains("truncate=BYTES"), "{}", text(&out));
-    let out = kinectd(&["run", "--no-listen", "--source", "emulated", "--personality", "xbox-1999"]);
+    let out = kinectd(&[
+        "run",
+        "--no-listen",
+        "--source",
+        "emulated",
+        "--personality",
+        "xbox-1999",
+    ]);
     assert!(
         text(&out).contains("openiss-2017+k4w"),
         "the known personalities are listed: {}",
@@ -80,7 +101,8 @@ fn a_bad_fault_spec_is_refused_naming_what_is_wrong() {
 #[test]
 fn emulator_options_on_another_source_are_refused() {
     let out = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--fault",
@@ -161,7 +183,8 @@ fn real_frames_and_a_personality_go_through_the_driver_with_that_devices_calibra
     // The NYU frame has 22 199 invalid pixels of 307 200; the rest is in range.
     assert!(t.contains("valid depth: 92."), "{t}");
     let missing = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         "emulated",
         "--emulated-depth",
@@ -181,7 +204,8 @@ fn the_emulated_kinect_records_its_motor_and_accelerometer_with_the_cameras_pitc
     let out_file = dir.path().join("motor.mcap");
     let scene = repo("config/scenes/desk.toml");
     let out = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         &format!("emulated:{}", scene.display()),
         "--frames",
@@ -321,7 +345,14 @@ fn every_sensor_mode_streams_records_replays_and_exports() {
             );
         }
         if let Some(captures) = replayed {
-            let out = kinectd(&["run", "--no-listen", "--source", rec.to_str().unwrap(), "--rate", "max"]);
+            let out = kinectd(&[
+                "run",
+                "--no-listen",
+                "--source",
+                rec.to_str().unwrap(),
+                "--rate",
+                "max",
+            ]);
             assert!(out.status.success(), "{depth} {video}: {}", text(&out));
             assert!(
                 text(&out).contains(&format!("captures processed: {captures}")),
@@ -352,7 +383,8 @@ fn every_sensor_mode_streams_records_replays_and_exports() {
     assert!(t.contains("--depth-mode off"), "{t}");
     // Modes belong to a device, not to a recording.
     let out = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--video-mode",
@@ -390,7 +422,8 @@ fn an_ir_calibration_at_640x488_drives_the_640x480_depth_image_with_the_stated_o
         "{written}"
     );
     let out = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         "emulated",
         "--calib",

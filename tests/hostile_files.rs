@@ -139,7 +139,8 @@ fn calibration_sizes_that_are_no_sensor_mode_are_refused_before_allocating() {
         for args in [
             vec!["calib", "show", s(&path)],
             vec![
-                "run", "--no-listen",
+                "run",
+                "--no-listen",
                 "--source",
                 "recordings/desk-sim.mcap",
                 "--rate",
@@ -192,7 +193,8 @@ fn a_recording_with_an_unusable_calibration_is_refused_not_replayed_with_the_def
         assert!(t.contains("--calib"), "{name}: says how to go on: {t}");
         // With a calibration of the user's, the frames replay.
         let m = measured(&[
-            "run", "--no-listen",
+            "run",
+            "--no-listen",
             "--source",
             s(&path),
             "--rate",

@@ -281,7 +281,8 @@ fn a_looped_re_recording_keeps_time_order_ground_truth_and_transforms() {
     assert!(out.status.success(), "{}", text(&out));
     let again = dir.path().join("again.mcap");
     let out = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         s(&sim),
         "--rate",
@@ -305,7 +306,8 @@ fn a_looped_re_recording_keeps_time_order_ground_truth_and_transforms() {
     let poses = log_times(&tum, "/tf").len();
     let tum_again = dir.path().join("xyz-again.mcap");
     let out = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         s(&tum),
         "--rate",
@@ -408,7 +410,8 @@ fn the_depth_model_prints_as_a_formula() {
 fn meaningless_ranges_are_refused() {
     for args in [
         vec![
-            "run", "--no-listen",
+            "run",
+            "--no-listen",
             "--source",
             "recordings/desk-sim.mcap",
             "--frames",
@@ -423,7 +426,8 @@ fn meaningless_ranges_are_refused() {
             "/tmp/never",
         ],
         vec![
-            "run", "--no-listen",
+            "run",
+            "--no-listen",
             "--source",
             "recordings/desk-sim.mcap",
             "--start",
@@ -432,7 +436,8 @@ fn meaningless_ranges_are_refused() {
             "1",
         ],
         vec![
-            "run", "--no-listen",
+            "run",
+            "--no-listen",
             "--source",
             "recordings/desk-sim.mcap",
             "--start",
@@ -444,7 +449,8 @@ fn meaningless_ranges_are_refused() {
         assert!(!text(&out).contains("panicked"), "{args:?}");
     }
     let out = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--start",

@@ -73,7 +73,7 @@ impl Daemon {
     }
 
     /// Ctrl-C, then everything it said.
-    fn interrupt(mut self) -> (Option<i32>, String) {
+    fn interrupt(self) -> (Option<i32>, String) {
         // SAFETY: kill(2) with a pid this test started and still owns (not yet waited on).
         unsafe { libc::kill(self.child.id() as i32, libc::SIGINT) };
         self.finish()
@@ -181,7 +181,10 @@ fn nobody_subscribed_and_nothing_recorded_means_no_registration() {
     ]);
     let t = text(&out);
     assert!(out.status.success(), "{t}");
-    assert!(t.contains("registered depth and cloud: not computed"), "{t}");
+    assert!(
+        t.contains("registered depth and cloud: not computed"),
+        "{t}"
+    );
     assert!(t.contains("valid depth: 97."), "{t}");
 }
 
@@ -250,7 +253,10 @@ fn what_a_subscriber_receives_equals_what_the_recording_holds() {
             .iter()
             .filter(|(t, at, _)| t == topic && at == time)
             .any(|(_, _, d)| d == data);
-        assert!(same, "{topic} at {time}: not in the recording byte for byte");
+        assert!(
+            same,
+            "{topic} at {time}: not in the recording byte for byte"
+        );
     }
 }
 
@@ -295,7 +301,10 @@ fn eight_subscribers_get_every_status_message_while_capture_and_recording_lose_n
     assert!(said.contains("captures processed: 240"), "{said}");
     assert!(said.contains("dropped by the source: 0"), "{said}");
     let recorded = messages(&rec);
-    let depth = recorded.iter().filter(|m| m.0 == "/kinect/depth/raw").count();
+    let depth = recorded
+        .iter()
+        .filter(|m| m.0 == "/kinect/depth/raw")
+        .count();
     assert_eq!(depth, 240, "every capture recorded");
     let status: Vec<_> = recorded
         .iter()
@@ -418,8 +427,16 @@ fn garbage_unknown_channels_floods_and_broken_connections_leave_the_server_servi
     // A client that sends nonsense, unknown channels, a flood, then vanishes mid-frame.
     let mut rude = stalled_client(port, 9999);
     send_masked(&mut rude, 0x1, b"{not json");
-    send_masked(&mut rude, 0x1, br#"{"op":"subscribe","subscriptions":[{"id":-1}]}"#);
-    send_masked(&mut rude, 0x1, br#"{"op":"unsubscribe","subscriptionIds":[77]}"#);
+    send_masked(
+        &mut rude,
+        0x1,
+        br#"{"op":"subscribe","subscriptions":[{"id":-1}]}"#,
+    );
+    send_masked(
+        &mut rude,
+        0x1,
+        br#"{"op":"unsubscribe","subscriptionIds":[77]}"#,
+    );
     send_masked(&mut rude, 0x2, &[2, 0, 0, 0]);
     send_masked(&mut rude, 0x2, &[0x7f; 40]);
     for i in 0..2000 {

@@ -42,7 +42,8 @@ fn replaying_a_recording_gives_the_same_outputs_as_the_live_source() {
     let rec = dir.path().join("box.mcap");
     let scene = "config/scenes/box-on-floor.toml";
     let live = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         scene,
         "--frames",
@@ -52,7 +53,15 @@ fn replaying_a_recording_gives_the_same_outputs_as_the_live_source() {
         s(&rec),
     ]);
     assert!(live.status.success(), "{}", text(&live));
-    let replay = kinectd(&["run", "--no-listen", "--source", s(&rec), "--rate", "max", "--digest"]);
+    let replay = kinectd(&[
+        "run",
+        "--no-listen",
+        "--source",
+        s(&rec),
+        "--rate",
+        "max",
+        "--digest",
+    ]);
     assert!(replay.status.success(), "{}", text(&replay));
     assert_eq!(digest_line(&live), digest_line(&replay));
     assert!(digest_line(&replay).contains("over 3 captures"));
@@ -61,7 +70,8 @@ fn replaying_a_recording_gives_the_same_outputs_as_the_live_source() {
 #[test]
 fn replaying_twice_gives_identical_outputs() {
     let first = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--rate",
@@ -69,7 +79,8 @@ fn replaying_twice_gives_identical_outputs() {
         "--digest",
     ]);
     let second = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--rate",
@@ -85,7 +96,8 @@ fn re_recording_a_replay_keeps_every_raw_frame_byte_for_byte() {
     let dir = tempfile::tempdir().unwrap();
     let again = dir.path().join("again.mcap");
     let out = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--rate",
@@ -112,7 +124,8 @@ fn a_configured_camera_pose_is_recorded_as_a_base_transform() {
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("posed.mcap");
     let out = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--rate",
@@ -138,7 +151,8 @@ fn a_configured_camera_pose_is_recorded_as_a_base_transform() {
     let half = std::f64::consts::FRAC_PI_4;
     assert!((q.z - half.sin()).abs() < 1e-12 && (q.w - half.cos()).abs() < 1e-12);
     let bad = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--record",
@@ -159,7 +173,8 @@ fn replay_at_the_recorded_rate_takes_the_recorded_time() {
     // desk-sim.mcap spans 4 frame periods (133 ms); at rate 0.5 that is 267 ms.
     let start = Instant::now();
     let out = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--rate",
@@ -170,7 +185,8 @@ fn replay_at_the_recorded_rate_takes_the_recorded_time() {
     assert!(took >= Duration::from_millis(260), "{took:?}");
     let start = Instant::now();
     kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--rate",
@@ -183,7 +199,8 @@ fn replay_at_the_recorded_rate_takes_the_recorded_time() {
 fn start_end_and_loop_select_the_captures_replayed() {
     // Frames are 33.4 ms apart; 0.05..0.11 s holds captures 2 and 3 (of 0..4).
     let out = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--rate",
@@ -199,7 +216,8 @@ fn start_end_and_loop_select_the_captures_replayed() {
         text(&out)
     );
     let out = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--rate",
@@ -258,7 +276,8 @@ fn start_recording(rec: &Path, capture: bool, bytes: u64) -> Child {
     };
     let child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
         .args([
-            "run", "--no-listen",
+            "run",
+            "--no-listen",
             "--source",
             "config/scenes/plane-1m.toml",
             "--frames",
@@ -613,7 +632,12 @@ fn nyu_import_uses_the_toolbox_calibration() {
     let out = kinectd(&["info", "recordings/nyu-basement.mcap"]);
     let t = text(&out);
     assert!(t.contains("NYU Depth V2 toolbox"), "{t}");
-    let out = kinectd(&["run", "--no-listen", "--source", "recordings/nyu-basement.mcap"]);
+    let out = kinectd(&[
+        "run",
+        "--no-listen",
+        "--source",
+        "recordings/nyu-basement.mcap",
+    ]);
     let t = text(&out);
     assert!(out.status.success(), "{t}");
     assert!(t.contains("captures processed: 1 (1 with colour)"), "{t}");
@@ -637,7 +661,8 @@ fn the_official_python_mcap_reader_decodes_every_message() {
     let dir = tempfile::tempdir().unwrap();
     let full = dir.path().join("full.mcap");
     let out = kinectd(&[
-        "run", "--no-listen",
+        "run",
+        "--no-listen",
         "--source",
         "recordings/desk-sim.mcap",
         "--rate",

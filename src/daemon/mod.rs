@@ -482,8 +482,7 @@ impl<'a> ChainLoop<'a> {
         if let (Some(reg), Some(cloud)) = (p.registered_depth.get(), p.cloud.get()) {
             out.registered += reg.valid_count() as f64 / reg.metres.len() as f64;
             let valid = cloud.valid_count().max(1) as f64;
-            out.coloured +=
-                cloud.points.iter().filter(|q| q.rgba[3] == 255).count() as f64 / valid;
+            out.coloured += cloud.points.iter().filter(|q| q.rgba[3] == 255).count() as f64 / valid;
             out.registered_captures += 1;
         }
         if capture

@@ -497,6 +497,142 @@ pub fn point_cloud(cloud: &PointCloud, decimation: usize, nanos: u64) -> Foxglov
     }
 }
 
+/// The messages a recording and a live session start with, at log time `t`: the applied and
+/// device calibrations, both cameras' `CameraCalibration`, and the transforms (depth → RGB,
+/// and `base_link` → camera when the pose on the robot is known).
+pub fn header_messages(
+    header: &crate::record::writer::RecordingHeader,
+    t: u64,
+) -> Vec<(crate::stream::catalogue::Stream, Vec<u8>)> {
+    use crate::stream::catalogue::Stream;
+    let calib = &header.calibration;
+    let applied = schema::AppliedCalibrationMessage {
+        format: "kinectd-calibration/1".into(),
+        toml: crate::calib::files::to_toml(calib),
+        origin: calib.origin.clone(),
+    };
+    let mut out = vec![(Stream::AppliedCalibration, applied.encode_to_vec())];
+    if let Some(device) = &header.device {
+        out.push((Stream::DeviceCalibration, device.encode_to_vec()));
+    }
+    let depth_info = camera_calibration(&calib.depth_camera, schema::FRAME_DEPTH, t);
+    let rgb_info = camera_calibration(&calib.rgb_camera, schema::FRAME_RGB, t);
+    out.push((Stream::DepthCameraInfo, foxglove_bytes(&depth_info)));
+    out.push((Stream::RgbCameraInfo, foxglove_bytes(&rgb_info)));
+    let tf = depth_to_rgb_transform(calib, t);
+    out.push((Stream::Transforms, foxglove_bytes(&tf)));
+    if let Some(pose) = &header.base_from_camera {
+        let tf = frame_transform(schema::FRAME_BASE, schema::FRAME_DEPTH, pose, t);
+        out.push((Stream::Transforms, foxglove_bytes(&tf)));
+    }
+    out
+}
+
+/// A Foxglove message's protobuf encoding.
+pub fn foxglove_bytes<T: foxglove::Encode>(message: &T) -> Vec<u8> {
+    let mut out = Vec::new();
+    foxglove_encode(message, &mut out);
+    out
+}
+
+/// Appends a Foxglove message's protobuf encoding to `out`.
+pub fn foxglove_encode<T: foxglove::Encode>(message: &T, out: &mut Vec<u8>) {
+    out.reserve(message.encoded_len().unwrap_or(256));
+    message.encode(out).expect("a Vec grows to fit any message");
+}
+
+/// Metric depth as `16UC1` millimetres (0 = no depth), as ROS drivers publish it.
+pub fn depth_image_mm(image: &DepthImage, nanos: u64) -> RawImage {
+    let mut data = Vec::with_capacity(image.metres.len() * 2);
+    for z in &image.metres {
+        // NaN fails the comparison: no depth is 0.
+        let mm = if *z > 0.0 {
+            (z * 1000.0).round().min(f32::from(u16::MAX)) as u16
+        } else {
+            0
+        };
+        data.extend_from_slice(&mm.to_le_bytes());
+    }
+    RawImage {
+        timestamp: Some(timestamp(nanos)),
+        frame_id: schema::FRAME_DEPTH.to_string(),
+        width: image.width as u32,
+        height: image.height as u32,
+        encoding: "16UC1".to_string(),
+        step: image.width as u32 * 2,
+        data: data.into(),
+    }
+}
+
+/// A depth frame's raw disparity as `mono16` (11-bit values, 2047 = no reading); `None` for
+/// depth that is not disparity (10-bit modes, datasets' metric depth) or a damaged payload.
+pub fn disparity_image(frame: &RawDepthFrame, nanos: u64) -> Option<RawImage> {
+    let Resolution { width, height } = frame.mode.resolution;
+    let mut values = vec![0u16; width as usize * height as usize];
+    match frame.mode.format {
+        DepthFormat::Packed11 => crate::process::raw::unpack_11bit(&frame.payload, &mut values),
+        DepthFormat::Unpacked11 => {
+            crate::process::raw::read_unpacked_le(&frame.payload, &mut values)
+        }
+        _ => return None,
+    }
+    .ok()?;
+    let mut data = Vec::with_capacity(values.len() * 2);
+    for v in &values {
+        data.extend_from_slice(&v.to_le_bytes());
+    }
+    Some(RawImage {
+        timestamp: Some(timestamp(nanos)),
+        frame_id: schema::FRAME_DEPTH.to_string(),
+        width,
+        height,
+        encoding: "mono16".to_string(),
+        step: width * 2,
+        data: data.into(),
+    })
+}
+
+/// A Bayer video frame as `bayer_grbg8`, the mosaic as the sensor delivered it; `None` for
+/// other video formats.
+pub fn bayer_image(frame: &RawVideoFrame) -> Option<RawImage> {
+    if frame.mode.format != VideoFormat::BayerGrbg {
+        return None;
+    }
+    let Resolution { width, height } = frame.mode.resolution;
+    Some(RawImage {
+        timestamp: Some(timestamp(unix_nanos(frame.info.host_wall))),
+        frame_id: schema::FRAME_RGB.to_string(),
+        width,
+        height,
+        encoding: "bayer_grbg8".to_string(),
+        step: width,
+        data: frame.payload.clone().into(),
+    })
+}
+
+/// Colour as a JPEG `CompressedImage` at `quality` (1–100).
+pub fn rgb_jpeg(
+    image: &RgbImage,
+    quality: u8,
+    nanos: u64,
+) -> Result<foxglove::messages::CompressedImage, String> {
+    let mut data = Vec::with_capacity(image.data.len() / 8);
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut data, quality.clamp(1, 100))
+        .encode(
+            &image.data,
+            image.width as u32,
+            image.height as u32,
+            image::ExtendedColorType::Rgb8,
+        )
+        .map_err(|e| e.to_string())?;
+    Ok(foxglove::messages::CompressedImage {
+        timestamp: Some(timestamp(nanos)),
+        frame_id: schema::FRAME_RGB.to_string(),
+        data: data.into(),
+        format: "jpeg".to_string(),
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -592,144 +728,4 @@ mod tests {
             }
         );
     }
-}
-
-/// The messages a recording and a live session start with, at log time `t`: the applied and
-/// device calibrations, both cameras' `CameraCalibration`, and the transforms (depth → RGB,
-/// and `base_link` → camera when the pose on the robot is known).
-pub fn header_messages(
-    header: &crate::record::writer::RecordingHeader,
-    t: u64,
-) -> Vec<(crate::stream::catalogue::Stream, Vec<u8>)> {
-    use crate::stream::catalogue::Stream;
-    let calib = &header.calibration;
-    let applied = schema::AppliedCalibrationMessage {
-        format: "kinectd-calibration/1".into(),
-        toml: crate::calib::files::to_toml(calib),
-        origin: calib.origin.clone(),
-    };
-    let mut out = vec![(Stream::AppliedCalibration, applied.encode_to_vec())];
-    if let Some(device) = &header.device {
-        out.push((Stream::DeviceCalibration, device.encode_to_vec()));
-    }
-    let depth_info = camera_calibration(&calib.depth_camera, schema::FRAME_DEPTH, t);
-    let rgb_info = camera_calibration(&calib.rgb_camera, schema::FRAME_RGB, t);
-    out.push((
-        Stream::DepthCameraInfo,
-        foxglove_bytes(&depth_info),
-    ));
-    out.push((
-        Stream::RgbCameraInfo,
-        foxglove_bytes(&rgb_info),
-    ));
-    let tf = depth_to_rgb_transform(calib, t);
-    out.push((Stream::Transforms, foxglove_bytes(&tf)));
-    if let Some(pose) = &header.base_from_camera {
-        let tf = frame_transform(schema::FRAME_BASE, schema::FRAME_DEPTH, pose, t);
-        out.push((Stream::Transforms, foxglove_bytes(&tf)));
-    }
-    out
-}
-
-/// A Foxglove message's protobuf encoding.
-pub fn foxglove_bytes<T: foxglove::Encode>(message: &T) -> Vec<u8> {
-    let mut out = Vec::new();
-    foxglove_encode(message, &mut out);
-    out
-}
-
-/// Appends a Foxglove message's protobuf encoding to `out`.
-pub fn foxglove_encode<T: foxglove::Encode>(message: &T, out: &mut Vec<u8>) {
-    out.reserve(message.encoded_len().unwrap_or(256));
-    message.encode(out).expect("a Vec grows to fit any message");
-}
-
-/// Metric depth as `16UC1` millimetres (0 = no depth), as ROS drivers publish it.
-pub fn depth_image_mm(image: &DepthImage, nanos: u64) -> RawImage {
-    let mut data = Vec::with_capacity(image.metres.len() * 2);
-    for z in &image.metres {
-        // NaN fails the comparison: no depth is 0.
-        let mm = if *z > 0.0 {
-            (z * 1000.0).round().min(f32::from(u16::MAX)) as u16
-        } else {
-            0
-        };
-        data.extend_from_slice(&mm.to_le_bytes());
-    }
-    RawImage {
-        timestamp: Some(timestamp(nanos)),
-        frame_id: schema::FRAME_DEPTH.to_string(),
-        width: image.width as u32,
-        height: image.height as u32,
-        encoding: "16UC1".to_string(),
-        step: image.width as u32 * 2,
-        data: data.into(),
-    }
-}
-
-/// A depth frame's raw disparity as `mono16` (11-bit values, 2047 = no reading); `None` for
-/// depth that is not disparity (10-bit modes, datasets' metric depth) or a damaged payload.
-pub fn disparity_image(frame: &RawDepthFrame, nanos: u64) -> Option<RawImage> {
-    let Resolution { width, height } = frame.mode.resolution;
-    let mut values = vec![0u16; width as usize * height as usize];
-    match frame.mode.format {
-        DepthFormat::Packed11 => crate::process::raw::unpack_11bit(&frame.payload, &mut values),
-        DepthFormat::Unpacked11 => crate::process::raw::read_unpacked_le(&frame.payload, &mut values),
-        _ => return None,
-    }
-    .ok()?;
-    let mut data = Vec::with_capacity(values.len() * 2);
-    for v in &values {
-        data.extend_from_slice(&v.to_le_bytes());
-    }
-    Some(RawImage {
-        timestamp: Some(timestamp(nanos)),
-        frame_id: schema::FRAME_DEPTH.to_string(),
-        width,
-        height,
-        encoding: "mono16".to_string(),
-        step: width * 2,
-        data: data.into(),
-    })
-}
-
-/// A Bayer video frame as `bayer_grbg8`, the mosaic as the sensor delivered it; `None` for
-/// other video formats.
-pub fn bayer_image(frame: &RawVideoFrame) -> Option<RawImage> {
-    if frame.mode.format != VideoFormat::BayerGrbg {
-        return None;
-    }
-    let Resolution { width, height } = frame.mode.resolution;
-    Some(RawImage {
-        timestamp: Some(timestamp(unix_nanos(frame.info.host_wall))),
-        frame_id: schema::FRAME_RGB.to_string(),
-        width,
-        height,
-        encoding: "bayer_grbg8".to_string(),
-        step: width,
-        data: frame.payload.clone().into(),
-    })
-}
-
-/// Colour as a JPEG `CompressedImage` at `quality` (1–100).
-pub fn rgb_jpeg(
-    image: &RgbImage,
-    quality: u8,
-    nanos: u64,
-) -> Result<foxglove::messages::CompressedImage, String> {
-    let mut data = Vec::with_capacity(image.data.len() / 8);
-    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut data, quality.clamp(1, 100))
-        .encode(
-            &image.data,
-            image.width as u32,
-            image.height as u32,
-            image::ExtendedColorType::Rgb8,
-        )
-        .map_err(|e| e.to_string())?;
-    Ok(foxglove::messages::CompressedImage {
-        timestamp: Some(timestamp(nanos)),
-        frame_id: schema::FRAME_RGB.to_string(),
-        data: data.into(),
-        format: "jpeg".to_string(),
-    })
 }

@@ -30,10 +30,7 @@ pub enum SubscribeError {
     #[error("{url}: not a WebSocket URL (ws://HOST:PORT)")]
     Url { url: String },
     #[error("{url}: cannot connect: {source}")]
-    Connect {
-        url: String,
-        source: std::io::Error,
-    },
+    Connect { url: String, source: std::io::Error },
     #[error("{url}: the WebSocket handshake failed: {reason}")]
     Handshake { url: String, reason: String },
     #[error("{url}: {reason}")]
@@ -233,13 +230,12 @@ async fn session(
         };
         match message {
             Message::Text(text) => {
-                let parsed =
-                    protocol::parse_server_text(text.as_str()).map_err(|source| {
-                        SubscribeError::Protocol {
-                            url: url.clone(),
-                            source,
-                        }
-                    })?;
+                let parsed = protocol::parse_server_text(text.as_str()).map_err(|source| {
+                    SubscribeError::Protocol {
+                        url: url.clone(),
+                        source,
+                    }
+                })?;
                 match parsed {
                     ServerText::Advertise(channels) => {
                         let mut pairs = Vec::new();
@@ -282,8 +278,7 @@ async fn session(
                     }
                     ServerText::Status { level, message } => {
                         let line = if options.json {
-                            json!({ "status": { "level": level, "message": message } })
-                                .to_string()
+                            json!({ "status": { "level": level, "message": message } }).to_string()
                         } else {
                             format!("server status ({level}): {message}")
                         };
@@ -349,7 +344,11 @@ async fn session(
 }
 
 /// Declares a subscribed channel, with its advertised schema, in the saved file.
-fn declare(saver: &mut Saver, subscription: u32, c: &AdvertisedChannel) -> Result<(), SubscribeError> {
+fn declare(
+    saver: &mut Saver,
+    subscription: u32,
+    c: &AdvertisedChannel,
+) -> Result<(), SubscribeError> {
     let data = match c.schema_encoding.as_str() {
         "protobuf" => protocol::base64_decode(&c.schema).unwrap_or_default(),
         _ => c.schema.clone().into_bytes(),
@@ -369,7 +368,8 @@ fn declare(saver: &mut Saver, subscription: u32, c: &AdvertisedChannel) -> Resul
 /// A line for one message: JSON channels as they are, Foxglove messages summarised.
 fn describe(channel: &AdvertisedChannel, log_time: u64, payload: &[u8], as_json: bool) -> String {
     let content: Value = if channel.encoding == "json" {
-        serde_json::from_slice(payload).unwrap_or_else(|_| json!({ "invalid_json_bytes": payload.len() }))
+        serde_json::from_slice(payload)
+            .unwrap_or_else(|_| json!({ "invalid_json_bytes": payload.len() }))
     } else {
         summary(&channel.schema_name, payload)
     };
@@ -420,7 +420,10 @@ mod tests {
 
     #[test]
     fn urls_give_the_address_to_connect_to() {
-        assert_eq!(host_port("ws://127.0.0.1:8765").as_deref(), Some("127.0.0.1:8765"));
+        assert_eq!(
+            host_port("ws://127.0.0.1:8765").as_deref(),
+            Some("127.0.0.1:8765")
+        );
         assert_eq!(host_port("ws://rig/").as_deref(), Some("rig:80"));
         assert_eq!(host_port("http://x:1"), None);
         assert_eq!(host_port("ws://"), None);

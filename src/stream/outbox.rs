@@ -28,7 +28,9 @@ impl Outgoing {
         match self {
             Outgoing::Text(t) => t.len(),
             Outgoing::Binary(b) => b.len(),
-            Outgoing::Data { payload, .. } => payload.len() + crate::stream::protocol::MESSAGE_DATA_HEADER,
+            Outgoing::Data { payload, .. } => {
+                payload.len() + crate::stream::protocol::MESSAGE_DATA_HEADER
+            }
             Outgoing::Close => 0,
         }
     }
@@ -134,10 +136,7 @@ impl Outbox {
             .control
             .pop_front()
             .or_else(|| self.small.pop_front())
-            .map(|m| {
-                self.small_bytes -= m.bytes();
-                m
-            })
+            .inspect(|m| self.small_bytes -= m.bytes())
             .or_else(|| (!self.heavy.is_empty()).then(|| self.heavy.remove(0).1));
         match next {
             Some(m) => {

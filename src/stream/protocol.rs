@@ -44,7 +44,9 @@ pub enum ProtocolError {
     },
     #[error("binary message is empty")]
     EmptyBinary,
-    #[error("binary message with opcode {opcode} is {got} bytes, shorter than its {needed}-byte header")]
+    #[error(
+        "binary message with opcode {opcode} is {got} bytes, shorter than its {needed}-byte header"
+    )]
     ShortBinary {
         opcode: u8,
         needed: usize,
@@ -415,12 +417,16 @@ mod tests {
 
     #[test]
     fn a_subscribe_request_gives_its_subscription_and_channel_ids() {
-        let text = r#"{"op":"subscribe","subscriptions":[{"id":7,"channelId":3},{"id":8,"channelId":4}]}"#;
+        let text =
+            r#"{"op":"subscribe","subscriptions":[{"id":7,"channelId":3},{"id":8,"channelId":4}]}"#;
         assert_eq!(
             parse_client_text(text),
             Ok(ClientRequest::Subscribe(vec![(7, 3), (8, 4)]))
         );
-        assert_eq!(parse_client_text(&subscribe(&[(7, 3), (8, 4)])), parse_client_text(text));
+        assert_eq!(
+            parse_client_text(&subscribe(&[(7, 3), (8, 4)])),
+            parse_client_text(text)
+        );
     }
 
     #[test]
@@ -466,7 +472,10 @@ mod tests {
                 left: 4
             })
         );
-        assert_eq!(parse_client_binary(&[9, 1]), Err(ProtocolError::UnknownOpcode(9)));
+        assert_eq!(
+            parse_client_binary(&[9, 1]),
+            Err(ProtocolError::UnknownOpcode(9))
+        );
     }
 
     #[test]

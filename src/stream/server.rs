@@ -89,11 +89,14 @@ struct ClientHandle {
     wake: Notify,
 }
 
+/// The last messages of a latched channel: (log time, payload).
+type Latched = Vec<(u64, Arc<[u8]>)>;
+
 struct Shared {
     streams: Vec<Stream>,
     subscribers: Vec<AtomicUsize>,
     clients: Mutex<Vec<Arc<ClientHandle>>>,
-    latched: Mutex<Vec<Vec<(u64, Arc<[u8]>)>>>,
+    latched: Mutex<Vec<Latched>>,
     server_info: String,
     advertise: String,
     limits: OutboxLimits,
@@ -287,7 +290,9 @@ impl LiveServer {
             }
         })?;
         let addr = listener.local_addr().map_err(ServeError::Runtime)?;
-        listener.set_nonblocking(true).map_err(ServeError::Runtime)?;
+        listener
+            .set_nonblocking(true)
+            .map_err(ServeError::Runtime)?;
         let channels: Vec<protocol::AdvertisedChannel> = streams
             .iter()
             .enumerate()
@@ -496,10 +501,7 @@ async fn serve(shared: Arc<Shared>, listener: StdListener, stop: oneshot::Receiv
         lock(&client.outbox).close();
         client.wake.notify_one();
     }
-    let _ = tokio::time::timeout(drain, async {
-        while tasks.join_next().await.is_some() {}
-    })
-    .await;
+    let _ = tokio::time::timeout(drain, async { while tasks.join_next().await.is_some() {} }).await;
 }
 
 /// Picks the protocol's subprotocol when the client offers it.
@@ -573,8 +575,7 @@ async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: So
                     let _ = tx
                         .send(Message::Close(Some(CloseFrame {
                             code: CloseCode::Away,
-                            reason: "kinectd is stopping or this client fell too far behind"
-                                .into(),
+                            reason: "kinectd is stopping or this client fell too far behind".into(),
                         })))
                         .await;
                     break 'serving;
