@@ -15,6 +15,8 @@ use crate::source::{FrameSource, SourceError};
 pub enum ImportError {
     #[error(transparent)]
     Source(#[from] SourceError),
+    #[error("cannot compute the products to record: {0}")]
+    Products(String),
     #[error(transparent)]
     Record(#[from] RecordError),
     #[error("interrupted: nothing was written (the recording would have been incomplete)")]
@@ -47,6 +49,7 @@ pub fn import(
     inputs: &[std::path::PathBuf],
     force: bool,
     transforms: &[TimedTransform],
+    products: RecordedProducts,
     mut each: impl FnMut(u64, &mut Recorder) -> crate::stop::Progress,
 ) -> Result<ImportReport, ImportError> {
     let mut header =
@@ -55,7 +58,7 @@ pub fn import(
         .metadata
         .insert("imported_from".into(), dataset.to_string());
     let options = RecorderOptions {
-        products: RecordedProducts::RAW_ONLY,
+        products,
         queue_captures: 4,
         wait_for_disk: true,
         keep_if_dropped: false,
@@ -64,6 +67,8 @@ pub fn import(
     let pending = PendingOutput::plan(out, OutputKind::File, inputs, force, None)
         .map_err(RecordError::from)?;
     let mut recorder = Recorder::create(pending, &header, &options, false)?;
+    let mut chain = crate::process::chain::ProductsPass::new(products, source.calibration())
+        .map_err(|e| ImportError::Products(e.to_string()))?;
     let mut captures = 0;
     let mut pending = transforms.iter().peekable();
     loop {
@@ -77,6 +82,7 @@ pub fn import(
             let tf = codec::frame_transform(&t.parent, &t.child, &t.parent_from_child, t.nanos);
             recorder.record_transform(t.nanos, &tf);
         }
+        chain.attach(&capture);
         recorder.record(&capture, Default::default());
         if each(captures, &mut recorder) == crate::stop::Progress::Stop {
             // Dropped unfinished, the recorder removes its file (keep_if_dropped is off).

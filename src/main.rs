@@ -572,6 +572,10 @@ struct ImportArgs {
     /// The data's calibration: kinectd TOML, OpenCV YAML, or ROS camera_info. Repeatable.
     #[arg(long = "calib", value_name = "FILE")]
     calib: Vec<PathBuf>,
+    /// Processed products to record beside the raw frames (`all`: images and the cloud,
+    /// every 4th row and column, so that Foxglove shows depth, colour and points).
+    #[arg(long, value_enum, default_value_t = Products::Raw)]
+    products: Products,
 }
 
 #[derive(clap::Args)]
@@ -705,6 +709,10 @@ struct SimArgs {
     /// Write only what a Kinect would have recorded, without groundtruth/.
     #[arg(long)]
     without_ground_truth: bool,
+    /// With --format mcap: processed products to record beside the raw frames (`all`:
+    /// images and the cloud, every 4th row and column).
+    #[arg(long, value_enum, default_value_t = Products::Raw)]
+    products: Products,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -962,12 +970,16 @@ fn recorder_options(args: &RunArgs) -> RecorderOptions {
             Compression::None => ChunkCompression::None,
         },
         queue_captures: args.queue,
-        products: RecordedProducts {
-            images: !matches!(args.record_products, Products::Raw),
-            cloud: matches!(args.record_products, Products::All),
-            cloud_decimation: args.cloud_decimation.max(1),
-        },
+        products: recorded_products(args.record_products, args.cloud_decimation),
         ..RecorderOptions::default()
+    }
+}
+
+fn recorded_products(products: Products, cloud_decimation: usize) -> RecordedProducts {
+    RecordedProducts {
+        images: !matches!(products, Products::Raw),
+        cloud: matches!(products, Products::All),
+        cloud_decimation: cloud_decimation.max(1),
     }
 }
 
@@ -1185,6 +1197,7 @@ fn sim(args: SimArgs) -> CliResult {
                 args.frames,
                 &args.output,
                 args.force,
+                recorded_products(args.products, 4),
                 |n| {
                     bar.set_position(n);
                     stop.progress()
@@ -1307,6 +1320,7 @@ fn import(cmd: ImportCommand) -> CliResult {
         &inputs,
         args.force,
         &transforms,
+        recorded_products(args.products, 4),
         |n, _| {
             bar.set_position(n + 1);
             stop.progress()

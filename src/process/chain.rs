@@ -347,6 +347,36 @@ impl Chain {
     }
 }
 
+/// The chain run only for the products a conversion records (`kinectd sim`, `import`): no
+/// chain at all when it records none. A capture the chain cannot process keeps its raw
+/// frames only (its products are absent, which the recording's message counts show).
+pub struct ProductsPass {
+    chain: Option<Chain>,
+}
+
+impl ProductsPass {
+    pub fn new(
+        products: crate::record::writer::RecordedProducts,
+        calib: &KinectCalibration,
+    ) -> Result<ProductsPass, ProcessError> {
+        let wanted = products.images || products.cloud;
+        Ok(ProductsPass {
+            chain: match wanted {
+                true => Some(Chain::new(calib, DemosaicMethod::default())?),
+                false => None,
+            },
+        })
+    }
+
+    pub fn attach(&mut self, capture: &Capture) {
+        if let Some(chain) = self.chain.as_mut() {
+            if let Err(e) = chain.attach(capture) {
+                log::warn!("capture {}: no products: {e}", capture.depth.info.sequence);
+            }
+        }
+    }
+}
+
 /// Metric depth from integer units; 0 (the datasets' "no depth") becomes NaN.
 fn metric_from_units(units: &[u16], units_per_metre: u32, out: &mut [f32]) {
     let scale = 1.0 / units_per_metre.max(1) as f32;

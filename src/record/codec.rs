@@ -506,9 +506,15 @@ pub fn header_messages(
 ) -> Vec<(crate::stream::catalogue::Stream, Vec<u8>)> {
     use crate::stream::catalogue::Stream;
     let calib = &header.calibration;
+    // The applied calibration names the depth model the pipeline used, even where it stood
+    // in for one the calibration did not give.
+    let applied_model = KinectCalibration {
+        depth_model_given: true,
+        ..calib.clone()
+    };
     let applied = schema::AppliedCalibrationMessage {
         format: "kinectd-calibration/1".into(),
-        toml: crate::calib::files::to_toml(calib),
+        toml: crate::calib::files::to_toml(&applied_model),
         origin: calib.origin.clone(),
     };
     let mut out = vec![(Stream::AppliedCalibration, applied.encode_to_vec())];

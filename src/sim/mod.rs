@@ -211,9 +211,10 @@ pub fn simulate_to_mcap(
     frames: u64,
     out: &Path,
     force: bool,
+    products: crate::record::writer::RecordedProducts,
     mut progress: impl FnMut(u64) -> Progress,
 ) -> Result<SimSummary, SimError> {
-    use crate::record::writer::{RecordedProducts, Recorder, RecorderOptions, RecordingHeader};
+    use crate::record::writer::{Recorder, RecorderOptions, RecordingHeader};
     use crate::source::FrameSource;
     let scene = Scene::load(scene_path)?;
     let pending = PendingOutput::plan(
@@ -230,12 +231,14 @@ pub fn simulate_to_mcap(
         toml::to_string(&scene).expect("a parsed scene serializes"),
     );
     let options = RecorderOptions {
-        products: RecordedProducts::RAW_ONLY,
+        products,
         wait_for_disk: true,
         keep_if_dropped: false,
         ..RecorderOptions::default()
     };
     let mut recorder = Recorder::create(pending, &header, &options, true)?;
+    let mut chain = crate::process::chain::ProductsPass::new(products, source.calibration())
+        .map_err(|e| SimError::Source(e.to_string()))?;
     let (mut count, mut valid) = (0u64, 0usize);
     let mut pixels = 0usize;
     let mut raw = vec![0u16; 640 * 480];
@@ -260,6 +263,7 @@ pub fn simulate_to_mcap(
         let image =
             crate::record::codec::depth_image(&truth, crate::record::schema::FRAME_DEPTH, nanos);
         recorder.record_ground_truth(nanos, &image);
+        chain.attach(&capture);
         recorder.record(&capture, Default::default());
         count += 1;
         if progress(count) == Progress::Stop {
