@@ -150,6 +150,38 @@ fn the_foxglove_ws_protocol_client_decodes_a_cloud_an_image_and_the_calibration(
     assert_eq!(decoded["/kinect/depth/camera_info"]["width"], 640);
 }
 
+/// The Python subscriber of docs/stream.md (websockets + protobuf, installed by .ci/run).
+/// Without them the test says so and passes, unless KINECTD_REQUIRE_PY_WEBSOCKETS=1.
+#[test]
+fn the_python_subscriber_decodes_clouds_by_the_advertised_schema() {
+    let probe = Command::new("python3")
+        .args(["-c", "import websockets, google.protobuf"])
+        .output();
+    if !probe.is_ok_and(|o| o.status.success()) {
+        assert!(
+            std::env::var("KINECTD_REQUIRE_PY_WEBSOCKETS").is_err(),
+            "python3 with websockets and protobuf is required"
+        );
+        eprintln!("skipped: python3 websockets / protobuf not installed");
+        return;
+    }
+    let daemon = Daemon::start(&["--source", "recordings/desk-sim.mcap", "--loop"]);
+    let out = Command::new("python3")
+        .arg(repo("tests/python/subscribe.py"))
+        .args([daemon.url.as_str(), "/kinect/points", "2"])
+        .output()
+        .unwrap();
+    daemon.interrupt();
+    assert!(out.status.success(), "{}", text(&out));
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2);
+    assert_eq!(lines[0]["fields"]["point_stride"], 16);
+    assert_eq!(lines[0]["fields"]["frame_id"], "kinect_depth_optical_frame");
+}
+
 #[test]
 fn a_busy_port_is_a_startup_error_that_suggests_another() {
     let daemon = Daemon::start(&["--source", "recordings/desk-sim.mcap", "--loop"]);
@@ -495,7 +527,7 @@ fn ctrl_c_finishes_the_recording_and_closes_every_client() {
     assert!(said.contains("interrupted"), "{said}");
     assert!(out.status.success(), "{}", text(&out));
     assert!(
-        text(&out).contains("the server closed the session"),
+        text(&out).contains("the server closed the session: kinectd is stopping"),
         "{}",
         text(&out)
     );

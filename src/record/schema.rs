@@ -273,7 +273,11 @@ pub const STATUS_JSON_SCHEMA: &str = r#"{
     "video_fps": {"type": "number"},
     "dropped_by_source": {"type": "integer", "description": "frames the source skipped so far"},
     "dropped_by_recorder": {"type": "integer", "description": "captures not written because the disk was behind"},
-    "captures_recorded": {"type": "integer"}
+    "chain_ms": {"type": "number", "description": "the chain's time for the latest capture"},
+    "subscribers": {"type": "integer", "description": "clients of the live stream"},
+    "live_heavy_dropped": {"type": "integer", "description": "images and clouds slow clients missed (replaced by newer ones)"},
+    "live_captures_skipped": {"type": "integer", "description": "captures the live publisher skipped (newer ones came first)"},
+    "live_small_dropped": {"type": "integer", "description": "status and motor messages the live publisher could not queue"}
   },
   "required": ["elapsed_s", "captures", "depth_fps", "video_fps", "dropped_by_source", "dropped_by_recorder"]
 }"#;

@@ -19,8 +19,8 @@ pub enum Outgoing {
         log_time: u64,
         payload: Arc<[u8]>,
     },
-    /// Close the connection once everything before it is sent.
-    Close,
+    /// Close the connection once everything before it is sent, saying why.
+    Close(&'static str),
 }
 
 impl Outgoing {
@@ -31,7 +31,7 @@ impl Outgoing {
             Outgoing::Data { payload, .. } => {
                 payload.len() + crate::stream::protocol::MESSAGE_DATA_HEADER
             }
-            Outgoing::Close => 0,
+            Outgoing::Close(_) => 0,
         }
     }
 }
@@ -67,7 +67,7 @@ pub struct Outbox {
     /// Latest message per heavy channel, in the order they first became due.
     heavy: Vec<(u32, Outgoing)>,
     limits: OutboxLimits,
-    closing: bool,
+    closing: Option<&'static str>,
     /// Heavy messages replaced by a newer one before this client took them.
     pub heavy_dropped: u64,
     pub sent_messages: u64,
@@ -108,13 +108,13 @@ impl Outbox {
         }
     }
 
-    /// Sends what is queued, then closes.
-    pub fn close(&mut self) {
-        self.closing = true;
+    /// Sends what is queued, then closes with `reason`.
+    pub fn close(&mut self, reason: &'static str) {
+        self.closing.get_or_insert(reason);
     }
 
     pub fn is_closing(&self) -> bool {
-        self.closing
+        self.closing.is_some()
     }
 
     fn check(&self, bytes: usize) -> Result<(), Overflow> {
@@ -143,11 +143,7 @@ impl Outbox {
                 self.sent_messages += 1;
                 Some(m)
             }
-            None if self.closing => {
-                self.closing = false;
-                Some(Outgoing::Close)
-            }
-            None => None,
+            None => self.closing.take().map(Outgoing::Close),
         }
     }
 
@@ -213,9 +209,9 @@ mod tests {
     fn closing_sends_everything_queued_then_close() {
         let mut outbox = Outbox::new(OutboxLimits::default());
         outbox.push_small(text("last")).unwrap();
-        outbox.close();
+        outbox.close("stopping");
         assert_eq!(outbox.pop(), Some(text("last")));
-        assert_eq!(outbox.pop(), Some(Outgoing::Close));
+        assert_eq!(outbox.pop(), Some(Outgoing::Close("stopping")));
         assert_eq!(outbox.pop(), None);
     }
 }

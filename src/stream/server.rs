@@ -139,7 +139,7 @@ impl Shared {
     fn too_slow(&self, outbox: &mut Outbox) {
         if !outbox.is_closing() {
             self.clients_too_slow.fetch_add(1, Ordering::Relaxed);
-            outbox.close();
+            outbox.close("this client fell too far behind: its small messages piled up");
         }
     }
 
@@ -498,7 +498,7 @@ async fn serve(shared: Arc<Shared>, listener: StdListener, stop: oneshot::Receiv
     };
     drop(listener);
     for client in lock(&shared.clients).iter() {
-        lock(&client.outbox).close();
+        lock(&client.outbox).close("kinectd is stopping");
         client.wake.notify_one();
     }
     let _ = tokio::time::timeout(drain, async { while tasks.join_next().await.is_some() {} }).await;
@@ -571,11 +571,11 @@ async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: So
                     log_time,
                     payload,
                 }) => Message::binary(protocol::message_data(subscription, log_time, &payload)),
-                Some(Outgoing::Close) => {
+                Some(Outgoing::Close(reason)) => {
                     let _ = tx
                         .send(Message::Close(Some(CloseFrame {
                             code: CloseCode::Away,
-                            reason: "kinectd is stopping or this client fell too far behind".into(),
+                            reason: reason.into(),
                         })))
                         .await;
                     break 'serving;
