@@ -39,19 +39,32 @@ pub struct ImportReport {
     pub dropped: Vec<String>,
 }
 
-/// Records every capture and side event of `source` into `out` (which must not be one of
-/// `inputs`, and replaces an existing file only with `force`). An import waits for the disk
-/// rather than dropping anything; the recording takes its name when it is complete.
+/// Where an import writes, and what.
+pub struct ImportTarget<'a> {
+    pub out: &'a Path,
+    /// The files read, which `out` must never be.
+    pub inputs: &'a [std::path::PathBuf],
+    /// Replace an existing `out`.
+    pub force: bool,
+    /// Processed products recorded beside the raw frames.
+    pub products: RecordedProducts,
+}
+
+/// Records every capture and side event of `source` into the target. An import waits for the
+/// disk rather than dropping anything; the recording takes its name when it is complete.
 pub fn import(
     source: &mut dyn FrameSource,
     dataset: &str,
-    out: &Path,
-    inputs: &[std::path::PathBuf],
-    force: bool,
+    target: ImportTarget<'_>,
     transforms: &[TimedTransform],
-    products: RecordedProducts,
     mut each: impl FnMut(u64, &mut Recorder) -> crate::stop::Progress,
 ) -> Result<ImportReport, ImportError> {
+    let ImportTarget {
+        out,
+        inputs,
+        force,
+        products,
+    } = target;
     let mut header =
         RecordingHeader::new(source.name(), source.calibration(), source.device_record());
     header

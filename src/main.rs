@@ -1316,11 +1316,13 @@ fn import(cmd: ImportCommand) -> CliResult {
     let report = kinectd::import::import(
         source.as_mut(),
         &dataset,
-        &args.output,
-        &inputs,
-        args.force,
+        kinectd::import::ImportTarget {
+            out: &args.output,
+            inputs: &inputs,
+            force: args.force,
+            products: recorded_products(args.products, 4),
+        },
         &transforms,
-        recorded_products(args.products, 4),
         |n, _| {
             bar.set_position(n + 1);
             stop.progress()
