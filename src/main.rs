@@ -1062,6 +1062,7 @@ fn run(args: RunArgs) -> CliResult {
         frames: args.frames,
         step: args.step,
         digest: args.digest,
+        status_line: true,
         on_record_error: match args.on_record_error {
             OnRecordError::Stop => kinectd::daemon::OnRecordError::Stop,
             OnRecordError::Continue => kinectd::daemon::OnRecordError::Continue,

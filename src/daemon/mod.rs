@@ -6,6 +6,7 @@
 
 pub mod report;
 pub mod sink;
+pub mod status_line;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
@@ -51,6 +52,9 @@ pub struct RunOptions {
     /// Fold every processed product into a digest.
     pub digest: bool,
     pub on_record_error: OnRecordError,
+    /// Show a status line while running (every second on a terminal, every ten seconds
+    /// otherwise).
+    pub status_line: bool,
 }
 
 /// Everything a finished run has to say (see [`report`] for how it is said).
@@ -311,6 +315,9 @@ struct ChainLoop<'a> {
     first_time: Option<u64>,
     digest: OutputDigest,
     out: Processed,
+    status_line: Option<status_line::StatusLine>,
+    /// The source's loss count at the latest capture.
+    source_dropped: usize,
 }
 
 impl<'a> ChainLoop<'a> {
@@ -332,6 +339,8 @@ impl<'a> ChainLoop<'a> {
             status: StatusClock::default(),
             first_time: None,
             digest: OutputDigest::default(),
+            status_line: (options.status_line && !options.step).then(status_line::StatusLine::new),
+            source_dropped: 0,
             out: Processed {
                 captures: 0,
                 with_colour: 0,
@@ -376,6 +385,9 @@ impl<'a> ChainLoop<'a> {
                     }
                 }
             }
+        }
+        if let Some(line) = self.status_line.as_mut() {
+            line.end();
         }
         self.out.buffers_allocated = self.chain.allocations();
         self.out.digest = self
@@ -472,7 +484,40 @@ impl<'a> ChainLoop<'a> {
         if processed {
             self.count(capture);
         }
+        self.source_dropped = source_dropped;
+        let chain_ms = processed.then(|| self.out.times.last().copied()).flatten();
+        self.show_status(capture.video.as_ref().map(|v| v.info.sequence), chain_ms);
         true
+    }
+
+    fn show_status(&mut self, video: Option<u64>, chain_ms: Option<f64>) {
+        let Some(line) = self.status_line.as_mut() else {
+            return;
+        };
+        line.capture(video, chain_ms);
+        if !line.due() {
+            return;
+        }
+        let mut subscribers = None;
+        let mut dropped = self.source_dropped as u64;
+        for sink in &self.sinks {
+            for (key, value) in sink.status_fields() {
+                match key {
+                    "subscribers" => subscribers = value.as_u64(),
+                    "live_small_dropped" => dropped += value.as_u64().unwrap_or(0),
+                    _ => {}
+                }
+            }
+        }
+        if let Some(rec) = &self.recorder {
+            dropped += rec.captures_dropped();
+        }
+        line.show(&status_line::StatusCounts {
+            captures: self.out.captures,
+            subscribers,
+            dropped,
+            recorded_bytes: self.recorder.as_ref().map(Recorder::bytes_written),
+        });
     }
 
     fn count(&mut self, capture: &Capture) {

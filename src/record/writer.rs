@@ -188,6 +188,7 @@ enum Job {
 pub struct Recorder {
     path: PathBuf,
     products: RecordedProducts,
+    written: Arc<std::sync::atomic::AtomicU64>,
     /// The recording's temporary name until it is finished.
     output: Option<PendingOutput>,
     /// The writer thread's first error, the moment it happens.
@@ -322,6 +323,8 @@ struct WriterThread {
     sync_handle: Option<File>,
     last_sync: Instant,
     report: RecordingReport,
+    /// Message bytes written so far, for the live status line.
+    written: Arc<std::sync::atomic::AtomicU64>,
 }
 
 impl WriterThread {
@@ -361,6 +364,8 @@ impl WriterThread {
             })?;
         *self.report.messages.entry(topic.to_string()).or_insert(0) += 1;
         self.report.message_bytes += data.len() as u64;
+        self.written
+            .fetch_add(data.len() as u64, std::sync::atomic::Ordering::Relaxed);
         Ok(())
     }
 
@@ -579,7 +584,9 @@ impl Recorder {
                 path: path.to_path_buf(),
                 ..Default::default()
             },
+            written: Arc::default(),
         };
+        let written = Arc::clone(&thread.written);
         // Everything written so far reaches the file now, before the first frame.
         thread
             .writer
@@ -598,6 +605,7 @@ impl Recorder {
         Ok(Recorder {
             path: path.to_path_buf(),
             products: options.products,
+            written,
             output: Some(output),
             failure,
             sender: Some(sender),
@@ -738,6 +746,11 @@ impl Recorder {
             .lock()
             .unwrap_or_else(|p| p.into_inner())
             .clone()
+    }
+
+    /// Message bytes the writer has written so far.
+    pub fn bytes_written(&self) -> u64 {
+        self.written.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// Captures dropped because the queue was full, so far.
