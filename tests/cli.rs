@@ -369,3 +369,63 @@ fn bench_times_the_chain_with_the_kernels_asked_for() {
         .unwrap();
     assert!(median > 0.0 && median < 1000.0, "{line}");
 }
+
+/// The systemd unit's command line is one kinectd accepts: run with the unit's own flags
+/// (the source, the port and the recording's folder swapped for a test's), it records.
+#[test]
+fn the_systemd_units_command_line_runs() {
+    let unit = std::fs::read_to_string(repo("config/kinectd.service")).unwrap();
+    let exec = unit
+        .lines()
+        .find_map(|l| l.strip_prefix("ExecStart="))
+        .expect("an ExecStart line");
+    let command = exec
+        .split("exec /usr/local/bin/kinectd ")
+        .nth(1)
+        .expect("the shell execs kinectd")
+        .trim_end_matches('\'');
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("kinect-test.mcap");
+    let mut args: Vec<String> = Vec::new();
+    let mut words = command.split_whitespace();
+    while let Some(w) = words.next() {
+        match w {
+            "--source" => {
+                words.next();
+                args.extend(["--source".into(), "recordings/desk-sim.mcap".into()]);
+            }
+            "--listen" => {
+                words.next();
+                args.extend(["--listen".into(), "127.0.0.1:0".into()]);
+            }
+            "--record" => {
+                // The path is one shell word with a $(date …) in it.
+                for word in words.by_ref() {
+                    if word.ends_with(".mcap\"") {
+                        break;
+                    }
+                }
+                args.extend(["--record".into(), rec.to_str().unwrap().into()]);
+            }
+            other => args.push(other.to_string()),
+        }
+    }
+    assert_eq!(args[0], "run");
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let out = kinectd(&args);
+    assert!(out.status.success(), "{args:?}: {}", text(&out));
+    assert!(rec.exists());
+    assert!(unit.contains("KillSignal=SIGINT"));
+    assert!(unit.contains("User=kinectd"));
+}
+
+#[test]
+fn the_udev_rules_grant_the_kinect_to_the_seat_and_the_kinect_group_only() {
+    let rules = std::fs::read_to_string(repo("udev/51-kinect.rules")).unwrap();
+    let rules: Vec<&str> = rules.lines().filter(|l| l.starts_with("SUBSYSTEM")).collect();
+    assert_eq!(rules.len(), 8);
+    for r in rules {
+        assert!(r.contains(r#"TAG+="uaccess""#), "{r}");
+        assert!(r.contains(r#"GROUP="kinect""#) && r.contains(r#"MODE="0660""#), "{r}");
+    }
+}
