@@ -544,3 +544,50 @@ fn a_subscriber_with_no_server_says_it_cannot_connect() {
     assert_eq!(out.status.code(), Some(1));
     assert!(text(&out).contains("cannot connect"), "{}", text(&out));
 }
+
+#[test]
+fn an_unplugged_and_replugged_kinect_resumes_publishing_and_recording_with_the_gap_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec.mcap");
+    let saved = dir.path().join("live.mcap");
+    let daemon = Daemon::start(&[
+        "--source",
+        "emulated",
+        "--real-time",
+        "--frames",
+        "75",
+        "--unplug-after",
+        "30",
+        "--replug-after",
+        "0.6",
+        "--record",
+        rec.to_str().unwrap(),
+    ]);
+    let out = subscribe(
+        &daemon.url,
+        &[
+            "--topic",
+            "/kinect/depth/image_mm",
+            "--save",
+            saved.to_str().unwrap(),
+        ],
+    );
+    let (code, said) = daemon.finish();
+    assert!(out.status.success(), "{}", text(&out));
+    // Exit 3: frames were lost while it was unplugged, and the report says so.
+    assert_eq!(code, Some(3), "{said}");
+    assert!(said.contains("device reconnections: 1"), "{said}");
+    assert!(said.contains("captures processed: 75"), "{said}");
+    let recorded = messages(&rec);
+    let depth = recorded.iter().filter(|m| m.0 == "/kinect/depth/raw").count();
+    assert_eq!(depth, 75);
+    let times: Vec<u64> = messages(&saved).iter().map(|m| m.1).collect();
+    let gap = times
+        .windows(2)
+        .map(|w| w[1].saturating_sub(w[0]))
+        .max()
+        .unwrap();
+    assert!(gap > 500_000_000, "the gap shows in what was published: {gap} ns");
+    let after = times.iter().filter(|&&t| t > times[0] + gap).count();
+    assert!(after > 20, "publishing resumed after the replug: {after} images");
+}
