@@ -4,6 +4,7 @@
 //! calibration, the processing chain, the scene simulator and the benchmarks.
 
 pub mod bench;
+pub mod bench_live;
 pub mod calib;
 pub mod clock;
 pub mod daemon;

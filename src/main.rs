@@ -761,6 +761,16 @@ struct BenchArgs {
     /// results). The fastest this CPU runs unless told.
     #[arg(long, value_name = "KERNEL")]
     kernel: Option<KernelArg>,
+    /// Instead of the stages: the live stream's cost, each beside its floor in the same run
+    /// (a bare server sending the same bytes): cloud latency from capture to a decoded cloud
+    /// at a loopback subscriber (p50, p99), CPU of a 30 fps stream with one subscriber and a
+    /// raw recording, captures per second at --rate max with every product on. Run it from
+    /// the repository (it replays recordings/desk-sim.mcap).
+    #[arg(long)]
+    live: bool,
+    /// With --live: seconds per measurement.
+    #[arg(long, value_name = "SECONDS", default_value_t = 5.0, requires = "live")]
+    seconds: f64,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -1586,6 +1596,16 @@ fn drive_live(
 
 fn bench(args: BenchArgs) -> CliResult {
     use kinectd::process::kernel::Kernel;
+    if args.live {
+        outln!(
+            "# kinectd {} live bench: {} s per measurement, loopback",
+            env!("CARGO_PKG_VERSION"),
+            args.seconds
+        );
+        let exe = kinectd::bench_live::this_executable()?;
+        kinectd::bench_live::run(&exe, args.seconds, |line| outln!("{line}"))?;
+        return Ok(ExitCode::SUCCESS);
+    }
     let kernel = args.kernel.map_or_else(Kernel::detect, Kernel::from);
     outln!(
         "# kinectd {} bench: 640x480, one thread, {} runs per stage, {} kernels",

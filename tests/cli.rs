@@ -422,10 +422,16 @@ fn the_systemd_units_command_line_runs() {
 #[test]
 fn the_udev_rules_grant_the_kinect_to_the_seat_and_the_kinect_group_only() {
     let rules = std::fs::read_to_string(repo("udev/51-kinect.rules")).unwrap();
-    let rules: Vec<&str> = rules.lines().filter(|l| l.starts_with("SUBSYSTEM")).collect();
+    let rules: Vec<&str> = rules
+        .lines()
+        .filter(|l| l.starts_with("SUBSYSTEM"))
+        .collect();
     assert_eq!(rules.len(), 8);
     for r in rules {
         assert!(r.contains(r#"TAG+="uaccess""#), "{r}");
-        assert!(r.contains(r#"GROUP="kinect""#) && r.contains(r#"MODE="0660""#), "{r}");
+        assert!(
+            r.contains(r#"GROUP="kinect""#) && r.contains(r#"MODE="0660""#),
+            "{r}"
+        );
     }
 }

@@ -579,7 +579,10 @@ fn an_unplugged_and_replugged_kinect_resumes_publishing_and_recording_with_the_g
     assert!(said.contains("device reconnections: 1"), "{said}");
     assert!(said.contains("captures processed: 75"), "{said}");
     let recorded = messages(&rec);
-    let depth = recorded.iter().filter(|m| m.0 == "/kinect/depth/raw").count();
+    let depth = recorded
+        .iter()
+        .filter(|m| m.0 == "/kinect/depth/raw")
+        .count();
     assert_eq!(depth, 75);
     let times: Vec<u64> = messages(&saved).iter().map(|m| m.1).collect();
     let gap = times
@@ -587,7 +590,13 @@ fn an_unplugged_and_replugged_kinect_resumes_publishing_and_recording_with_the_g
         .map(|w| w[1].saturating_sub(w[0]))
         .max()
         .unwrap();
-    assert!(gap > 500_000_000, "the gap shows in what was published: {gap} ns");
+    assert!(
+        gap > 500_000_000,
+        "the gap shows in what was published: {gap} ns"
+    );
     let after = times.iter().filter(|&&t| t > times[0] + gap).count();
-    assert!(after > 20, "publishing resumed after the replug: {after} images");
+    assert!(
+        after > 20,
+        "publishing resumed after the replug: {after} images"
+    );
 }

@@ -1,0 +1,385 @@
+//! `kinectd bench --live`: what the daemon's live stream costs, each figure beside its floor
+//! measured in the same run.
+//!
+//! - Latency: from a capture's arrival (its depth frame's last USB packet, the log time) to
+//!   the decoded `foxglove.PointCloud` at a loopback subscriber, p50 and p99. The floor is a
+//!   bare [`LiveServer`] with no pipeline sending the same cloud bytes at 30 Hz, stamped when
+//!   published.
+//! - CPU: per second of a 30 fps stream (an emulated Kinect, its USB packets included, with
+//!   one cloud subscriber and a raw recording), as a share of one core; the floor is the bare
+//!   server's threads sending the same bytes.
+//! - Throughput: captures per second replaying the sample recording at `--rate max` with a
+//!   cloud subscriber, so every product is computed.
+//!
+//! The daemon runs as a child process (`kinectd run`), measured through /proc.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use futures_util::{SinkExt, StreamExt};
+use prost::Message as _;
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+use tokio_tungstenite::tungstenite::Message;
+
+use crate::calib::KinectCalibration;
+use crate::process::chain::Chain;
+use crate::process::raw::unpack_11bit;
+use crate::record::codec;
+use crate::sim::render::Renderer;
+use crate::sim::scene::Scene;
+use crate::stream::catalogue::Stream;
+use crate::stream::protocol::{self, ServerText};
+use crate::stream::server::{LiveServer, ServerOptions};
+
+type BenchError = Box<dyn std::error::Error>;
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// Percentile of sorted values.
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+/// Subscribes to `topics` and calls `each(topic, log_time, payload)` for every message until
+/// it returns false or `seconds` pass.
+fn listen(
+    url: &str,
+    topics: &[&str],
+    seconds: f64,
+    mut each: impl FnMut(&str, u64, &[u8]) -> bool,
+) -> Result<(), BenchError> {
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    runtime.block_on(async {
+        let mut request = url.into_client_request()?;
+        request.headers_mut().insert(
+            "Sec-WebSocket-Protocol",
+            protocol::SUBPROTOCOL.parse().expect("a valid header value"),
+        );
+        let address = url.trim_start_matches("ws://").to_string();
+        let tcp = tokio::net::TcpStream::connect(address).await?;
+        tcp.set_nodelay(true)?;
+        let (mut ws, _) = tokio_tungstenite::client_async(request, tcp).await?;
+        let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(seconds);
+        let mut names = std::collections::BTreeMap::new();
+        while let Ok(Some(message)) = tokio::time::timeout_at(deadline, ws.next()).await {
+            match message? {
+                Message::Text(text) => {
+                    if let Ok(ServerText::Advertise(channels)) =
+                        protocol::parse_server_text(text.as_str())
+                    {
+                        let mut pairs = Vec::new();
+                        for c in channels
+                            .iter()
+                            .filter(|c| topics.contains(&c.topic.as_str()))
+                        {
+                            let id = names.len() as u32 + 1;
+                            names.insert(id, c.topic.clone());
+                            pairs.push((id, c.id));
+                        }
+                        ws.send(Message::text(protocol::subscribe(&pairs))).await?;
+                    }
+                }
+                Message::Binary(bytes) => {
+                    if let Ok((sub, time, payload)) = protocol::parse_message_data(&bytes) {
+                        if let Some(topic) = names.get(&sub) {
+                            if !each(topic, time, payload) {
+                                break;
+                            }
+                        }
+                    }
+                }
+                Message::Close(_) => break,
+                _ => {}
+            }
+        }
+        Ok::<(), BenchError>(())
+    })
+}
+
+/// Milliseconds from each cloud's log time to its decoding here.
+fn cloud_latencies(url: &str, seconds: f64) -> Result<Vec<f64>, BenchError> {
+    let mut latencies = Vec::new();
+    listen(
+        url,
+        &[Stream::Points.topic()],
+        seconds,
+        |_, time, payload| {
+            if foxglove::messages::PointCloud::decode(payload).is_ok() {
+                latencies.push(now_ns().saturating_sub(time) as f64 * 1e-6);
+            }
+            true
+        },
+    )?;
+    latencies.sort_by(f64::total_cmp);
+    Ok(latencies)
+}
+
+/// CPU time (user + system) of a process or thread from its /proc stat file, seconds.
+fn cpu_seconds(stat: &Path) -> Option<f64> {
+    let text = std::fs::read_to_string(stat).ok()?;
+    // Fields after the command name (which may hold spaces) in parentheses.
+    let rest = text.rsplit(')').next()?;
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    // SAFETY: sysconf only reads a configuration value.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64;
+    Some(ticks / hz)
+}
+
+/// CPU seconds of this process's threads whose names start with one of `prefixes`.
+fn threads_cpu(prefixes: &[&str]) -> f64 {
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return f64::NAN;
+    };
+    tasks
+        .flatten()
+        .filter(|t| {
+            std::fs::read_to_string(t.path().join("comm"))
+                .is_ok_and(|name| prefixes.iter().any(|p| name.starts_with(p)))
+        })
+        .filter_map(|t| cpu_seconds(&t.path().join("stat")))
+        .sum()
+}
+
+/// The frames the benchmarks use: the desk scene as the sensor sends it, and its cloud
+/// message as the daemon publishes it.
+struct BenchFrames {
+    disparity: Vec<u16>,
+    bayer: Vec<u8>,
+    cloud_message: Vec<u8>,
+}
+
+fn bench_frames() -> Result<BenchFrames, BenchError> {
+    let scene = Scene::parse(
+        Path::new("config/scenes/desk.toml"),
+        crate::bench::BENCH_SCENE,
+    )?;
+    let calib = KinectCalibration::kinect_v1_default();
+    let frame = Renderer::new(&scene, &calib)?.render(0);
+    let mut packed = vec![0u8; crate::frame::DepthMode::DEFAULT.frame_bytes()];
+    crate::process::raw::pack_11bit(&frame.raw_depth, &mut packed)?;
+    let mut disparity = vec![0u16; 640 * 480];
+    unpack_11bit(&packed, &mut disparity)?;
+    let source = crate::frame::SourceId::new("bench");
+    let depth = crate::frame::RawDepthFrame {
+        mode: crate::frame::DepthMode::DEFAULT,
+        payload: packed,
+        info: crate::frame::FrameInfo::untimed(source.clone()),
+    };
+    let video = crate::frame::RawVideoFrame {
+        mode: crate::frame::VideoMode::DEFAULT,
+        payload: frame.bayer.clone(),
+        info: crate::frame::FrameInfo::untimed(source),
+    };
+    let out = Chain::new(&calib, Default::default())?.process(&depth, Some(&video))?;
+    let mut cloud_message = Vec::new();
+    codec::foxglove_encode(&codec::point_cloud(&out.cloud, 1, 0), &mut cloud_message);
+    Ok(BenchFrames {
+        disparity,
+        bayer: frame.bayer,
+        cloud_message,
+    })
+}
+
+/// A `kinectd run` child serving on a free loopback port.
+struct Daemon {
+    child: Child,
+    url: String,
+}
+
+impl Daemon {
+    fn start(exe: &Path, args: &[&str]) -> Result<Daemon, BenchError> {
+        let mut child = Command::new(exe)
+            .args(["run", "--listen", "127.0.0.1:0"])
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()?;
+        let stdout = child.stdout.take().expect("piped");
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                if let Some(url) = line.strip_prefix("live: ") {
+                    let _ = tx.send(url.split_whitespace().next().unwrap_or("").to_string());
+                }
+            }
+        });
+        let url = rx
+            .recv_timeout(Duration::from_secs(30))
+            .map_err(|_| "the daemon did not say where it listens")?;
+        Ok(Daemon { child, url })
+    }
+
+    fn cpu(&self) -> f64 {
+        cpu_seconds(Path::new(&format!("/proc/{}/stat", self.child.id()))).unwrap_or(f64::NAN)
+    }
+
+    fn stop(mut self) {
+        // SAFETY: kill(2) on the child this process started and has not yet waited on.
+        unsafe { libc::kill(self.child.id() as i32, libc::SIGINT) };
+        let _ = self.child.wait();
+    }
+}
+
+/// Runs the live benchmarks for `seconds` each, printing RESULT lines through `out`.
+pub fn run(exe: &Path, seconds: f64, mut out: impl FnMut(String)) -> Result<(), BenchError> {
+    let frames = bench_frames()?;
+    let dir = std::env::temp_dir().join(format!("kinectd-bench-live-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let result = measure(exe, seconds, &frames, &dir, &mut out);
+    let _ = std::fs::remove_dir_all(&dir);
+    result
+}
+
+fn latency_lines(name: &str, latencies: &[f64], out: &mut impl FnMut(String)) {
+    out(format!(
+        "RESULT stage={name} p50_ms={:.3} p99_ms={:.3} n={}",
+        percentile(latencies, 0.5),
+        percentile(latencies, 0.99),
+        latencies.len()
+    ));
+}
+
+fn measure(
+    exe: &Path,
+    seconds: f64,
+    frames: &BenchFrames,
+    dir: &Path,
+    out: &mut impl FnMut(String),
+) -> Result<(), BenchError> {
+    // The floor: a bare server sending the same cloud bytes at 30 Hz.
+    let options = ServerOptions::new("127.0.0.1:0".parse()?, "bench");
+    let server = Arc::new(LiveServer::start(options, &[Stream::Points])?);
+    let url = format!("ws://{}", server.local_addr());
+    let running = Arc::new(AtomicBool::new(true));
+    let publisher = {
+        let (server, running) = (Arc::clone(&server), Arc::clone(&running));
+        let payload = frames.cloud_message.clone();
+        std::thread::Builder::new()
+            .name("kinectd-floor".into())
+            .spawn(move || {
+                let start = Instant::now();
+                let mut n = 0u32;
+                while running.load(Ordering::Relaxed) {
+                    server.publish(Stream::Points, now_ns(), &payload);
+                    n += 1;
+                    let next = start + Duration::from_secs_f64(f64::from(n) / 30.0);
+                    std::thread::sleep(next.saturating_duration_since(Instant::now()));
+                }
+            })?
+    };
+    let cpu_before = threads_cpu(&["kinectd-live", "kinectd-floor"]);
+    let wall = Instant::now();
+    let floor = cloud_latencies(&url, seconds)?;
+    let floor_cpu = (threads_cpu(&["kinectd-live", "kinectd-floor"]) - cpu_before)
+        / wall.elapsed().as_secs_f64();
+    running.store(false, Ordering::Relaxed);
+    let _ = publisher.join();
+    latency_lines("live_cloud_latency_floor", &floor, out);
+
+    // The daemon: an emulated Kinect streaming the same scene at 30 fps, recording raw.
+    let pgm = dir.join("depth.pgm");
+    let mut bytes = b"P5\n640 480\n65535\n".to_vec();
+    for d in &frames.disparity {
+        bytes.extend_from_slice(&d.to_be_bytes());
+    }
+    std::fs::write(&pgm, bytes)?;
+    let bayer = dir.join("bayer.raw");
+    std::fs::write(&bayer, &frames.bayer)?;
+    let rec = dir.join("bench.mcap");
+    let frames_wanted = ((seconds + 5.0) * 30.0) as u64;
+    let daemon = Daemon::start(
+        exe,
+        &[
+            "--source",
+            "emulated",
+            "--real-time",
+            "--emulated-depth",
+            path_str(&pgm)?,
+            "--emulated-bayer",
+            path_str(&bayer)?,
+            "--frames",
+            &frames_wanted.to_string(),
+            "--record",
+            path_str(&rec)?,
+        ],
+    )?;
+    // Let the stream settle before measuring.
+    std::thread::sleep(Duration::from_millis(500));
+    let (cpu_start, wall) = (daemon.cpu(), Instant::now());
+    let live = cloud_latencies(&daemon.url, seconds)?;
+    let daemon_cpu = (daemon.cpu() - cpu_start) / wall.elapsed().as_secs_f64();
+    daemon.stop();
+    latency_lines("live_cloud_latency", &live, out);
+    out(format!(
+        "RESULT stage=live_cpu_30fps core_pct={:.1} floor_core_pct={:.1} (daemon process: emulated Kinect and its USB packets, chain, one cloud subscriber, raw recording)",
+        daemon_cpu * 100.0,
+        floor_cpu * 100.0
+    ));
+
+    // Throughput: the sample recording as fast as the pipeline runs, every product on.
+    let daemon = Daemon::start(
+        exe,
+        &[
+            "--source",
+            "recordings/desk-sim.mcap",
+            "--loop",
+            "--rate",
+            "max",
+        ],
+    )?;
+    let mut first: Option<(Instant, u64)> = None;
+    let mut last = None;
+    listen(
+        &daemon.url,
+        &[Stream::Points.topic(), Stream::Status.topic()],
+        seconds,
+        |topic, _, payload| {
+            if topic == Stream::Status.topic() {
+                let captures = serde_json::from_slice::<serde_json::Value>(payload)
+                    .ok()
+                    .and_then(|v| v["captures"].as_u64());
+                if let Some(n) = captures {
+                    let at = (Instant::now(), n);
+                    if first.is_none() {
+                        first = Some(at);
+                    }
+                    last = Some(at);
+                }
+            }
+            true
+        },
+    )?;
+    daemon.stop();
+    let rate = match (first, last) {
+        (Some((t0, n0)), Some((t1, n1))) if t1 > t0 => (n1 - n0) as f64 / (t1 - t0).as_secs_f64(),
+        _ => f64::NAN,
+    };
+    out(format!(
+        "RESULT stage=live_captures_per_s_rate_max captures_per_s={rate:.0} (replay of recordings/desk-sim.mcap, one cloud subscriber: every product computed)"
+    ));
+    Ok(())
+}
+
+fn path_str(p: &Path) -> Result<&str, BenchError> {
+    p.to_str()
+        .ok_or_else(|| format!("{}: not UTF-8", p.display()).into())
+}
+
+/// The kinectd binary that runs the daemon: this one.
+pub fn this_executable() -> std::io::Result<PathBuf> {
+    std::env::current_exe()
+}
