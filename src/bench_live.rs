@@ -8,8 +8,8 @@
 //! - CPU: per second of a 30 fps stream (an emulated Kinect, its USB packets included, with
 //!   one cloud subscriber and a raw recording), as a share of one core; the floor is the bare
 //!   server's threads sending the same bytes.
-//! - Throughput: captures per second replaying the sample recording at `--rate max` with a
-//!   cloud subscriber, so every product is computed.
+//! - Throughput: captures per second replaying a raw recording of the desk scene at
+//!   `--rate max` with a cloud subscriber, so every product is computed.
 //!
 //! The daemon runs as a child process (`kinectd run`), measured through /proc.
 
@@ -330,16 +330,20 @@ fn measure(
         floor_cpu * 100.0
     ));
 
-    // Throughput: the sample recording as fast as the pipeline runs, every product on.
+    // Throughput: a raw recording of the scene (30 frames, as a Kinect records them) as
+    // fast as the pipeline runs, every product on.
+    let raw = dir.join("desk-raw.mcap");
+    crate::sim::simulate_to_mcap(
+        Path::new("config/scenes/desk.toml"),
+        30,
+        &raw,
+        true,
+        crate::record::writer::RecordedProducts::RAW_ONLY,
+        |_| crate::stop::Progress::Continue,
+    )?;
     let daemon = Daemon::start(
         exe,
-        &[
-            "--source",
-            "recordings/desk-sim.mcap",
-            "--loop",
-            "--rate",
-            "max",
-        ],
+        &["--source", path_str(&raw)?, "--loop", "--rate", "max"],
     )?;
     let mut first: Option<(Instant, u64)> = None;
     let mut last = None;
@@ -369,7 +373,7 @@ fn measure(
         _ => f64::NAN,
     };
     out(format!(
-        "RESULT stage=live_captures_per_s_rate_max captures_per_s={rate:.0} (replay of recordings/desk-sim.mcap, one cloud subscriber: every product computed)"
+        "RESULT stage=live_captures_per_s_rate_max captures_per_s={rate:.0} (replay of a raw recording of the desk scene, one cloud subscriber: every product computed)"
     ));
     Ok(())
 }

@@ -765,7 +765,7 @@ struct BenchArgs {
     /// (a bare server sending the same bytes): cloud latency from capture to a decoded cloud
     /// at a loopback subscriber (p50, p99), CPU of a 30 fps stream with one subscriber and a
     /// raw recording, captures per second at --rate max with every product on. Run it from
-    /// the repository (it replays recordings/desk-sim.mcap).
+    /// the repository (it renders config/scenes/desk.toml).
     #[arg(long)]
     live: bool,
     /// With --live: seconds per measurement.

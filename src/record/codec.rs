@@ -462,6 +462,14 @@ pub fn point_cloud(cloud: &PointCloud, decimation: usize, nanos: u64) -> Foxglov
             data.extend_from_slice(&p.rgba);
         }
     }
+    FoxglovePointCloud {
+        data: data.into(),
+        ..point_cloud_header(nanos)
+    }
+}
+
+/// A `foxglove.PointCloud` of x y z f32 and rgba u8 points in the depth frame, without data.
+fn point_cloud_header(nanos: u64) -> FoxglovePointCloud {
     let f = |name: &str, offset: u32, ty: NumericType| PackedElementField {
         name: name.to_string(),
         offset,
@@ -493,7 +501,7 @@ pub fn point_cloud(cloud: &PointCloud, decimation: usize, nanos: u64) -> Foxglov
             f("blue", 14, NumericType::Uint8),
             f("alpha", 15, NumericType::Uint8),
         ],
-        data: data.into(),
+        data: Default::default(),
     }
 }
 
@@ -547,17 +555,20 @@ pub fn foxglove_encode<T: foxglove::Encode>(message: &T, out: &mut Vec<u8>) {
     message.encode(out).expect("a Vec grows to fit any message");
 }
 
+/// Metres to whole millimetres, 0 for no depth (NaN fails the comparison), saturating.
+fn millimetres(z: f32) -> u16 {
+    if z > 0.0 {
+        (z * 1000.0).round().min(f32::from(u16::MAX)) as u16
+    } else {
+        0
+    }
+}
+
 /// Metric depth as `16UC1` millimetres (0 = no depth), as ROS drivers publish it.
 pub fn depth_image_mm(image: &DepthImage, nanos: u64) -> RawImage {
     let mut data = Vec::with_capacity(image.metres.len() * 2);
     for z in &image.metres {
-        // NaN fails the comparison: no depth is 0.
-        let mm = if *z > 0.0 {
-            (z * 1000.0).round().min(f32::from(u16::MAX)) as u16
-        } else {
-            0
-        };
-        data.extend_from_slice(&mm.to_le_bytes());
+        data.extend_from_slice(&millimetres(*z).to_le_bytes());
     }
     RawImage {
         timestamp: Some(timestamp(nanos)),
@@ -637,6 +648,114 @@ pub fn rgb_jpeg(
         data: data.into(),
         format: "jpeg".to_string(),
     })
+}
+
+/// Field number of `data` in `foxglove.RawImage` and `foxglove.PointCloud`.
+const DATA_FIELD: u32 = 6;
+
+/// Appends `header` (its `data` empty) and the key and length of a `data` field of `len`
+/// bytes, which the caller then appends: the message decodes exactly as if prost had
+/// encoded it with the data, which is copied once, straight into `out`.
+fn begin_data_message(header: &impl Message, len: usize, out: &mut Vec<u8>) {
+    out.reserve(header.encoded_len() + len + 16);
+    header.encode(out).expect("a Vec grows to fit any message");
+    prost::encoding::encode_key(DATA_FIELD, prost::encoding::WireType::LengthDelimited, out);
+    prost::encoding::encode_varint(len as u64, out);
+}
+
+/// Appends `values`, `BYTES` each, as `to_bytes` gives them.
+fn append_each<T: Copy, const BYTES: usize>(
+    values: &[T],
+    to_bytes: impl Fn(T) -> [u8; BYTES],
+    out: &mut Vec<u8>,
+) {
+    let start = out.len();
+    out.resize(start + values.len() * BYTES, 0);
+    for (dst, v) in out[start..].chunks_exact_mut(BYTES).zip(values) {
+        dst.copy_from_slice(&to_bytes(*v));
+    }
+}
+
+fn image_header(
+    frame_id: &str,
+    width: usize,
+    height: usize,
+    encoding: &str,
+    bytes_per_pixel: usize,
+    nanos: u64,
+) -> RawImage {
+    RawImage {
+        timestamp: Some(timestamp(nanos)),
+        frame_id: frame_id.to_string(),
+        width: width as u32,
+        height: height as u32,
+        encoding: encoding.to_string(),
+        step: (width * bytes_per_pixel) as u32,
+        data: Default::default(),
+    }
+}
+
+/// Appends metric depth as a `32FC1` `foxglove.RawImage` (what [`depth_image`] gives).
+pub fn encode_depth_image(image: &DepthImage, frame_id: &str, nanos: u64, out: &mut Vec<u8>) {
+    let header = image_header(frame_id, image.width, image.height, "32FC1", 4, nanos);
+    begin_data_message(&header, image.metres.len() * 4, out);
+    append_each(&image.metres, f32::to_le_bytes, out);
+}
+
+/// Appends metric depth as `16UC1` millimetres (what [`depth_image_mm`] gives).
+pub fn encode_depth_image_mm(image: &DepthImage, nanos: u64, out: &mut Vec<u8>) {
+    let header = image_header(
+        schema::FRAME_DEPTH,
+        image.width,
+        image.height,
+        "16UC1",
+        2,
+        nanos,
+    );
+    begin_data_message(&header, image.metres.len() * 2, out);
+    append_each(&image.metres, |z| millimetres(z).to_le_bytes(), out);
+}
+
+/// Appends colour as an `rgb8` `foxglove.RawImage` (what [`rgb_image`] gives).
+pub fn encode_rgb_image(image: &RgbImage, nanos: u64, out: &mut Vec<u8>) {
+    let header = image_header(
+        schema::FRAME_RGB,
+        image.width,
+        image.height,
+        "rgb8",
+        3,
+        nanos,
+    );
+    begin_data_message(&header, image.data.len(), out);
+    out.extend_from_slice(&image.data);
+}
+
+/// Appends the valid points of every `decimation`-th row and column as a
+/// `foxglove.PointCloud` (what [`point_cloud`] gives).
+pub fn encode_point_cloud(cloud: &PointCloud, decimation: usize, nanos: u64, out: &mut Vec<u8>) {
+    let step = decimation.max(1);
+    let (w, h) = (cloud.width.max(1), cloud.height.max(1));
+    let kept = |y: usize| {
+        cloud.points[y * w..(y + 1) * w]
+            .iter()
+            .step_by(step)
+            .filter(|p| p.is_valid())
+    };
+    let count: usize = (0..h).step_by(step).map(|y| kept(y).count()).sum();
+    let mut header = point_cloud_header(nanos);
+    header.data = Default::default();
+    begin_data_message(&header, count * 16, out);
+    let start = out.len();
+    out.resize(start + count * 16, 0);
+    let mut slots = out[start..].chunks_exact_mut(16);
+    for y in (0..h).step_by(step) {
+        for (p, slot) in kept(y).zip(slots.by_ref()) {
+            slot[0..4].copy_from_slice(&p.x.to_le_bytes());
+            slot[4..8].copy_from_slice(&p.y.to_le_bytes());
+            slot[8..12].copy_from_slice(&p.z.to_le_bytes());
+            slot[12..16].copy_from_slice(&p.rgba);
+        }
+    }
 }
 
 #[cfg(test)]
@@ -733,5 +852,40 @@ mod tests {
                 units_per_metre: 1000
             }
         );
+    }
+
+    #[test]
+    fn images_and_clouds_encoded_in_place_decode_to_the_messages() {
+        use crate::process::pointcloud::PointXyzRgba;
+        let mut depth = DepthImage::new(4, 2);
+        depth.metres = vec![0.5, f32::NAN, 1.25, 70.0, 0.0, 2.0, 3.0, 4.0];
+        let mut buf = Vec::new();
+        encode_depth_image(&depth, schema::FRAME_DEPTH, 7, &mut buf);
+        assert_eq!(
+            RawImage::decode(buf.as_slice()).unwrap(),
+            depth_image(&depth, schema::FRAME_DEPTH, 7)
+        );
+        buf.clear();
+        encode_depth_image_mm(&depth, 7, &mut buf);
+        let mm = RawImage::decode(buf.as_slice()).unwrap();
+        assert_eq!(mm, depth_image_mm(&depth, 7));
+        assert_eq!(&mm.data[..4], &[0xf4, 0x01, 0, 0]);
+        let mut cloud = PointCloud::organized(4, 2);
+        for (i, p) in cloud.points.iter_mut().enumerate() {
+            *p = PointXyzRgba {
+                x: i as f32,
+                y: 1.0,
+                z: if i % 3 == 0 { f32::NAN } else { 2.0 },
+                rgba: [i as u8, 0, 0, 255],
+            };
+        }
+        for decimation in [1, 2] {
+            buf.clear();
+            encode_point_cloud(&cloud, decimation, 9, &mut buf);
+            assert_eq!(
+                FoxglovePointCloud::decode(buf.as_slice()).unwrap(),
+                point_cloud(&cloud, decimation, 9)
+            );
+        }
     }
 }

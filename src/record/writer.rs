@@ -13,7 +13,6 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use foxglove::Encode;
 use thiserror::Error;
 
 use crate::calib::KinectCalibration;
@@ -207,95 +206,54 @@ struct Channels {
     ids: BTreeMap<&'static str, u16>,
 }
 
-fn add<T: Encode>(
-    w: &mut mcap::Writer<File>,
-    topic: &'static str,
-) -> Result<(&'static str, u16), mcap::McapError> {
-    let schema = T::get_schema().expect("foxglove messages carry schemas");
-    let schema_id = w.add_schema(&schema.name, &schema.encoding, &schema.data)?;
-    Ok((
-        topic,
-        w.add_channel(schema_id, topic, "protobuf", &BTreeMap::new())?,
-    ))
-}
-
 impl Channels {
+    /// Declares the catalogue's channels a recording with `products` has, schemas shared
+    /// between channels that have the same one.
     fn declare(
         w: &mut mcap::Writer<File>,
         products: RecordedProducts,
         ground_truth: bool,
     ) -> Result<Channels, mcap::McapError> {
-        use foxglove::messages::{CameraCalibration, FrameTransform, PointCloud, RawImage};
-        let mut ids = BTreeMap::new();
-        let raw = w.add_schema(SCHEMA_RAW_FRAME, "protobuf", &raw_frame_descriptor())?;
-        for topic in [TOPIC_DEPTH_RAW, TOPIC_VIDEO_RAW] {
-            ids.insert(
-                topic,
-                w.add_channel(raw, topic, "protobuf", &BTreeMap::new())?,
-            );
-        }
-        let device = w.add_schema(
-            SCHEMA_DEVICE_CALIBRATION,
-            "protobuf",
-            &device_calibration_descriptor(),
-        )?;
-        ids.insert(
-            TOPIC_DEVICE_CALIBRATION,
-            w.add_channel(
-                device,
-                TOPIC_DEVICE_CALIBRATION,
-                "protobuf",
-                &BTreeMap::new(),
-            )?,
-        );
-        let applied = w.add_schema(
-            SCHEMA_APPLIED_CALIBRATION,
-            "protobuf",
-            &applied_calibration_descriptor(),
-        )?;
-        ids.insert(
-            TOPIC_APPLIED_CALIBRATION,
-            w.add_channel(
-                applied,
-                TOPIC_APPLIED_CALIBRATION,
-                "protobuf",
-                &BTreeMap::new(),
-            )?,
-        );
-        let status = w.add_schema(SCHEMA_STATUS, "jsonschema", STATUS_JSON_SCHEMA.as_bytes())?;
-        ids.insert(
-            TOPIC_STATUS,
-            w.add_channel(status, TOPIC_STATUS, "json", &BTreeMap::new())?,
-        );
-        let motor = w.add_schema(SCHEMA_MOTOR, "jsonschema", MOTOR_JSON_SCHEMA.as_bytes())?;
-        ids.insert(
-            TOPIC_MOTOR,
-            w.add_channel(motor, TOPIC_MOTOR, "json", &BTreeMap::new())?,
-        );
-        for topic in [TOPIC_DEPTH_CAMERA_INFO, TOPIC_RGB_CAMERA_INFO] {
-            let (t, id) = add::<CameraCalibration>(w, topic)?;
-            ids.insert(t, id);
-        }
-        let (t, id) = add::<FrameTransform>(w, TOPIC_TF)?;
-        ids.insert(t, id);
-        let mut image_topics = Vec::new();
+        use crate::stream::catalogue::Stream;
+        let mut streams = vec![
+            Stream::RawDepth,
+            Stream::RawVideo,
+            Stream::DeviceCalibration,
+            Stream::AppliedCalibration,
+            Stream::Status,
+            Stream::Motor,
+            Stream::DepthCameraInfo,
+            Stream::RgbCameraInfo,
+            Stream::Transforms,
+        ];
         if products.images {
-            image_topics.extend([
-                TOPIC_DEPTH_IMAGE,
-                TOPIC_REGISTERED_DEPTH_IMAGE,
-                TOPIC_RGB_IMAGE,
-            ]);
+            streams.extend([Stream::DepthImage, Stream::RegisteredDepth, Stream::Rgb]);
         }
         if ground_truth {
-            image_topics.push(TOPIC_GROUND_TRUTH_DEPTH);
-        }
-        for topic in image_topics {
-            let (t, id) = add::<RawImage>(w, topic)?;
-            ids.insert(t, id);
+            streams.push(Stream::GroundTruthDepth);
         }
         if products.cloud {
-            let (t, id) = add::<PointCloud>(w, TOPIC_POINTS)?;
-            ids.insert(t, id);
+            streams.push(Stream::Points);
+        }
+        let mut schemas: BTreeMap<String, u16> = BTreeMap::new();
+        let mut ids = BTreeMap::new();
+        for stream in streams {
+            let schema = stream.schema();
+            let schema_id = match schemas.get(&schema.name) {
+                Some(&id) => id,
+                None => {
+                    let id = w.add_schema(&schema.name, schema.encoding, &schema.data)?;
+                    schemas.insert(schema.name.clone(), id);
+                    id
+                }
+            };
+            let channel = w.add_channel(
+                schema_id,
+                stream.topic(),
+                stream.message_encoding(),
+                &BTreeMap::new(),
+            )?;
+            ids.insert(stream.topic(), channel);
         }
         Ok(Channels { ids })
     }
@@ -369,17 +327,19 @@ impl WriterThread {
         Ok(())
     }
 
-    fn write_encoded<T: Encode>(
+    /// Writes a message that `encode` appends to the reused frame buffer.
+    fn write_with(
         &mut self,
         topic: &'static str,
         nanos: u64,
-        message: &T,
+        encode: impl FnOnce(&mut Vec<u8>),
     ) -> Result<(), RecordError> {
-        let mut buf = Vec::with_capacity(message.encoded_len().unwrap_or(256));
-        message
-            .encode(&mut buf)
-            .expect("a Vec grows to fit any message");
-        self.write(topic, nanos, &buf)
+        let mut buf = std::mem::take(&mut self.frame_buffer);
+        buf.clear();
+        encode(&mut buf);
+        let written = self.write(topic, nanos, &buf);
+        self.frame_buffer = buf;
+        written
     }
 
     /// Writes a video frame unless it is the one written last.
@@ -420,22 +380,27 @@ impl WriterThread {
         let p = &capture.products;
         if self.products.images {
             if let Some(d) = p.metric_depth.get() {
-                let image = codec::depth_image(d, FRAME_DEPTH, nanos);
-                self.write_encoded(TOPIC_DEPTH_IMAGE, nanos, &image)?;
+                self.write_with(TOPIC_DEPTH_IMAGE, nanos, |out| {
+                    codec::encode_depth_image(d, FRAME_DEPTH, nanos, out)
+                })?;
             }
             if let Some(d) = p.registered_depth.get() {
-                let image = codec::depth_image(d, FRAME_RGB, nanos);
-                self.write_encoded(TOPIC_REGISTERED_DEPTH_IMAGE, nanos, &image)?;
+                self.write_with(TOPIC_REGISTERED_DEPTH_IMAGE, nanos, |out| {
+                    codec::encode_depth_image(d, FRAME_RGB, nanos, out)
+                })?;
             }
             if let Some(rgb) = p.rgb.get() {
-                let image = codec::rgb_image(rgb, nanos);
-                self.write_encoded(TOPIC_RGB_IMAGE, nanos, &image)?;
+                self.write_with(TOPIC_RGB_IMAGE, nanos, |out| {
+                    codec::encode_rgb_image(rgb, nanos, out)
+                })?;
             }
         }
         if self.products.cloud {
             if let Some(cloud) = p.cloud.get() {
-                let message = codec::point_cloud(cloud, self.products.cloud_decimation, nanos);
-                self.write_encoded(TOPIC_POINTS, nanos, &message)?;
+                let decimation = self.products.cloud_decimation;
+                self.write_with(TOPIC_POINTS, nanos, |out| {
+                    codec::encode_point_cloud(cloud, decimation, nanos, out)
+                })?;
             }
         }
         self.report.captures_written += 1;

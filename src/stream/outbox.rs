@@ -17,7 +17,7 @@ pub enum Outgoing {
     Data {
         subscription: u32,
         log_time: u64,
-        payload: Arc<[u8]>,
+        payload: Arc<Vec<u8>>,
     },
     /// Close the connection once everything before it is sent, saying why.
     Close(&'static str),

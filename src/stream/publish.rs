@@ -229,7 +229,9 @@ impl Sink for LiveSink {
 struct Publisher {
     server: Arc<LiveServer>,
     options: PublishOptions,
-    buf: Vec<u8>,
+    /// Per stream, the buffer its last message was encoded into: reused once no client's
+    /// outbox holds it any more, so steady streaming allocates nothing.
+    buffers: Vec<(Stream, Arc<Vec<u8>>)>,
     last_video: Option<u64>,
 }
 
@@ -238,7 +240,7 @@ impl Publisher {
         Publisher {
             server,
             options,
-            buf: Vec::new(),
+            buffers: Vec::new(),
             last_video: None,
         }
     }
@@ -264,10 +266,29 @@ impl Publisher {
         }
     }
 
+    /// Encodes a message of `stream` with `encode` into a buffer of its own and publishes it.
+    fn publish_with(&mut self, stream: Stream, nanos: u64, encode: impl FnOnce(&mut Vec<u8>)) {
+        let slot = match self.buffers.iter().position(|(s, _)| *s == stream) {
+            Some(i) => i,
+            None => {
+                self.buffers.push((stream, Arc::new(Vec::new())));
+                self.buffers.len() - 1
+            }
+        };
+        let buffer = &mut self.buffers[slot].1;
+        if Arc::get_mut(buffer).is_none() {
+            // A slow client still holds the last one: that one goes with it.
+            *buffer = Arc::new(Vec::with_capacity(buffer.capacity()));
+        }
+        let bytes = Arc::get_mut(buffer).expect("not shared");
+        bytes.clear();
+        encode(bytes);
+        self.server
+            .publish_shared(stream, nanos, Arc::clone(buffer));
+    }
+
     fn publish_foxglove<T: foxglove::Encode>(&mut self, stream: Stream, nanos: u64, message: &T) {
-        self.buf.clear();
-        codec::foxglove_encode(message, &mut self.buf);
-        self.server.publish(stream, nanos, &self.buf);
+        self.publish_with(stream, nanos, |out| codec::foxglove_encode(message, out));
     }
 
     fn small(&mut self, job: SmallJob) {
@@ -294,9 +315,9 @@ impl Publisher {
         self.last_video = Some(video.info.sequence);
         let nanos = codec::unix_nanos(video.info.host_wall);
         if self.server.wants(Stream::RawVideo) {
-            self.buf.clear();
-            codec::encode_video(video, 0, &mut self.buf);
-            self.server.publish(Stream::RawVideo, nanos, &self.buf);
+            self.publish_with(Stream::RawVideo, nanos, |out| {
+                codec::encode_video(video, 0, out)
+            });
         }
         if self.server.wants(Stream::Bayer) {
             if let Some(image) = codec::bayer_image(video) {
@@ -308,10 +329,10 @@ impl Publisher {
     fn capture(&mut self, capture: &Capture) {
         let nanos = codec::unix_nanos(capture.depth.info.host_wall);
         if self.server.wants(Stream::RawDepth) {
-            self.buf.clear();
             let paired = capture.video.as_ref().map(|v| v.info.sequence);
-            codec::encode_depth(&capture.depth, paired, 0, &mut self.buf);
-            self.server.publish(Stream::RawDepth, nanos, &self.buf);
+            self.publish_with(Stream::RawDepth, nanos, |out| {
+                codec::encode_depth(&capture.depth, paired, 0, out)
+            });
         }
         if let Some(video) = &capture.video {
             self.video(video);
@@ -324,24 +345,28 @@ impl Publisher {
         let p = &capture.products;
         if let Some(d) = p.metric_depth.get() {
             if self.server.wants(Stream::DepthImage) {
-                let image = codec::depth_image(d, schema::FRAME_DEPTH, nanos);
-                self.publish_foxglove(Stream::DepthImage, nanos, &image);
+                self.publish_with(Stream::DepthImage, nanos, |out| {
+                    codec::encode_depth_image(d, schema::FRAME_DEPTH, nanos, out)
+                });
             }
             if self.server.wants(Stream::DepthImageMm) {
-                let image = codec::depth_image_mm(d, nanos);
-                self.publish_foxglove(Stream::DepthImageMm, nanos, &image);
+                self.publish_with(Stream::DepthImageMm, nanos, |out| {
+                    codec::encode_depth_image_mm(d, nanos, out)
+                });
             }
         }
         if let Some(d) = p.registered_depth.get() {
             if self.server.wants(Stream::RegisteredDepth) {
-                let image = codec::depth_image(d, schema::FRAME_RGB, nanos);
-                self.publish_foxglove(Stream::RegisteredDepth, nanos, &image);
+                self.publish_with(Stream::RegisteredDepth, nanos, |out| {
+                    codec::encode_depth_image(d, schema::FRAME_RGB, nanos, out)
+                });
             }
         }
         if let Some(rgb) = p.rgb.get() {
             if self.server.wants(Stream::Rgb) {
-                let image = codec::rgb_image(rgb, nanos);
-                self.publish_foxglove(Stream::Rgb, nanos, &image);
+                self.publish_with(Stream::Rgb, nanos, |out| {
+                    codec::encode_rgb_image(rgb, nanos, out)
+                });
             }
             if self.server.wants(Stream::RgbJpeg) {
                 match codec::rgb_jpeg(rgb, self.options.jpeg_quality, nanos) {
@@ -352,12 +377,14 @@ impl Publisher {
         }
         if let Some(cloud) = p.cloud.get() {
             if self.server.wants(Stream::Points) {
-                let message = codec::point_cloud(cloud, 1, nanos);
-                self.publish_foxglove(Stream::Points, nanos, &message);
+                self.publish_with(Stream::Points, nanos, |out| {
+                    codec::encode_point_cloud(cloud, 1, nanos, out)
+                });
             }
             if self.server.wants(Stream::PointsDecimated) {
-                let message = codec::point_cloud(cloud, POINTS_DECIMATION, nanos);
-                self.publish_foxglove(Stream::PointsDecimated, nanos, &message);
+                self.publish_with(Stream::PointsDecimated, nanos, |out| {
+                    codec::encode_point_cloud(cloud, POINTS_DECIMATION, nanos, out)
+                });
             }
         }
     }

@@ -90,7 +90,7 @@ struct ClientHandle {
 }
 
 /// The last messages of a latched channel: (log time, payload).
-type Latched = Vec<(u64, Arc<[u8]>)>;
+type Latched = Vec<(u64, Arc<Vec<u8>>)>;
 
 struct Shared {
     streams: Vec<Stream>,
@@ -375,6 +375,14 @@ impl LiveServer {
     /// Sends a message to every subscriber of `stream` (and keeps it for late subscribers
     /// if the channel is latched). Never waits for a client.
     pub fn publish(&self, stream: Stream, log_time: u64, payload: &[u8]) {
+        if self.wants(stream) || stream.latched() {
+            self.publish_shared(stream, log_time, Arc::new(payload.to_vec()));
+        }
+    }
+
+    /// [`LiveServer::publish`] without a copy: every client's outbox holds `payload` itself
+    /// until its message is sent (the publisher reuses the buffer once nobody does).
+    pub fn publish_shared(&self, stream: Stream, log_time: u64, payload: Arc<Vec<u8>>) {
         let Some(channel) = self.shared.channel_id(stream) else {
             return;
         };
@@ -383,7 +391,6 @@ impl LiveServer {
         if !subscribed && !stream.latched() {
             return;
         }
-        let payload: Arc<[u8]> = Arc::from(payload);
         if stream.latched() {
             let mut latched = lock(&self.shared.latched);
             let kept = &mut latched[index];
