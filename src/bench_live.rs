@@ -4,7 +4,7 @@
 //! - Latency: from a capture's arrival (its depth frame's last USB packet, the log time) to
 //!   the decoded `foxglove.PointCloud` at a loopback subscriber, p50 and p99. The floor is a
 //!   bare [`LiveServer`] with no pipeline sending the same cloud bytes at 30 Hz, stamped when
-//!   published.
+//!   published. The same for the decimated cloud (every 4th row and column).
 //! - CPU: per second of a 30 fps stream (an emulated Kinect, its USB packets included, with
 //!   one cloud subscriber and a raw recording), as a share of one core; the floor is the bare
 //!   server's threads sending the same bytes.
@@ -110,19 +110,14 @@ fn listen(
 }
 
 /// Milliseconds from each cloud's log time to its decoding here.
-fn cloud_latencies(url: &str, seconds: f64) -> Result<Vec<f64>, BenchError> {
+fn cloud_latencies(url: &str, stream: Stream, seconds: f64) -> Result<Vec<f64>, BenchError> {
     let mut latencies = Vec::new();
-    listen(
-        url,
-        &[Stream::Points.topic()],
-        seconds,
-        |_, time, payload| {
-            if foxglove::messages::PointCloud::decode(payload).is_ok() {
-                latencies.push(now_ns().saturating_sub(time) as f64 * 1e-6);
-            }
-            true
-        },
-    )?;
+    listen(url, &[stream.topic()], seconds, |_, time, payload| {
+        if foxglove::messages::PointCloud::decode(payload).is_ok() {
+            latencies.push(now_ns().saturating_sub(time) as f64 * 1e-6);
+        }
+        true
+    })?;
     latencies.sort_by(f64::total_cmp);
     Ok(latencies)
 }
@@ -160,6 +155,7 @@ struct BenchFrames {
     disparity: Vec<u16>,
     bayer: Vec<u8>,
     cloud_message: Vec<u8>,
+    decimated_message: Vec<u8>,
 }
 
 fn bench_frames() -> Result<BenchFrames, BenchError> {
@@ -185,12 +181,15 @@ fn bench_frames() -> Result<BenchFrames, BenchError> {
         info: crate::frame::FrameInfo::untimed(source),
     };
     let out = Chain::new(&calib, Default::default())?.process(&depth, Some(&video))?;
-    let mut cloud_message = Vec::new();
-    codec::foxglove_encode(&codec::point_cloud(&out.cloud, 1, 0), &mut cloud_message);
+    let (mut cloud_message, mut decimated_message) = (Vec::new(), Vec::new());
+    codec::encode_point_cloud(&out.cloud, 1, 0, &mut cloud_message);
+    let decimation = crate::stream::catalogue::POINTS_DECIMATION;
+    codec::encode_point_cloud(&out.cloud, decimation, 0, &mut decimated_message);
     Ok(BenchFrames {
         disparity,
         bayer: frame.bayer,
         cloud_message,
+        decimated_message,
     })
 }
 
@@ -262,12 +261,16 @@ fn measure(
 ) -> Result<(), BenchError> {
     // The floor: a bare server sending the same cloud bytes at 30 Hz.
     let options = ServerOptions::new("127.0.0.1:0".parse()?, "bench");
-    let server = Arc::new(LiveServer::start(options, &[Stream::Points])?);
+    let server = Arc::new(LiveServer::start(
+        options,
+        &[Stream::Points, Stream::PointsDecimated],
+    )?);
     let url = format!("ws://{}", server.local_addr());
     let running = Arc::new(AtomicBool::new(true));
     let publisher = {
         let (server, running) = (Arc::clone(&server), Arc::clone(&running));
         let payload = frames.cloud_message.clone();
+        let decimated = frames.decimated_message.clone();
         std::thread::Builder::new()
             .name("kinectd-floor".into())
             .spawn(move || {
@@ -275,6 +278,7 @@ fn measure(
                 let mut n = 0u32;
                 while running.load(Ordering::Relaxed) {
                     server.publish(Stream::Points, now_ns(), &payload);
+                    server.publish(Stream::PointsDecimated, now_ns(), &decimated);
                     n += 1;
                     let next = start + Duration::from_secs_f64(f64::from(n) / 30.0);
                     std::thread::sleep(next.saturating_duration_since(Instant::now()));
@@ -283,12 +287,14 @@ fn measure(
     };
     let cpu_before = threads_cpu(&["kinectd-live", "kinectd-floor"]);
     let wall = Instant::now();
-    let floor = cloud_latencies(&url, seconds)?;
+    let floor = cloud_latencies(&url, Stream::Points, seconds)?;
     let floor_cpu = (threads_cpu(&["kinectd-live", "kinectd-floor"]) - cpu_before)
         / wall.elapsed().as_secs_f64();
+    let floor_decimated = cloud_latencies(&url, Stream::PointsDecimated, seconds)?;
     running.store(false, Ordering::Relaxed);
     let _ = publisher.join();
     latency_lines("live_cloud_latency_floor", &floor, out);
+    latency_lines("live_decimated_cloud_latency_floor", &floor_decimated, out);
 
     // The daemon: an emulated Kinect streaming the same scene at 30 fps, recording raw.
     let pgm = dir.join("depth.pgm");
@@ -300,7 +306,7 @@ fn measure(
     let bayer = dir.join("bayer.raw");
     std::fs::write(&bayer, &frames.bayer)?;
     let rec = dir.join("bench.mcap");
-    let frames_wanted = ((seconds + 5.0) * 30.0) as u64;
+    let frames_wanted = ((2.0 * seconds + 5.0) * 30.0) as u64;
     let daemon = Daemon::start(
         exe,
         &[
@@ -320,10 +326,12 @@ fn measure(
     // Let the stream settle before measuring.
     std::thread::sleep(Duration::from_millis(500));
     let (cpu_start, wall) = (daemon.cpu(), Instant::now());
-    let live = cloud_latencies(&daemon.url, seconds)?;
+    let live = cloud_latencies(&daemon.url, Stream::Points, seconds)?;
     let daemon_cpu = (daemon.cpu() - cpu_start) / wall.elapsed().as_secs_f64();
+    let decimated = cloud_latencies(&daemon.url, Stream::PointsDecimated, seconds)?;
     daemon.stop();
     latency_lines("live_cloud_latency", &live, out);
+    latency_lines("live_decimated_cloud_latency", &decimated, out);
     out(format!(
         "RESULT stage=live_cpu_30fps core_pct={:.1} floor_core_pct={:.1} (daemon process: emulated Kinect and its USB packets, chain, one cloud subscriber, raw recording)",
         daemon_cpu * 100.0,

@@ -99,6 +99,9 @@ pub struct RunOutcome {
 /// dropped and counted (an offline source waits instead).
 const CHAIN_QUEUE: usize = 8;
 
+/// Every how many registered captures the registration's coverage is measured for the report.
+const REGISTRATION_SAMPLE: u64 = 4;
+
 /// What the capture thread hands the chain thread.
 enum Item {
     Capture {
@@ -290,7 +293,9 @@ struct Processed {
     valid_depth: f64,
     registered: f64,
     coloured: f64,
+    /// Captures whose registration coverage was measured (every REGISTRATION_SAMPLE-th).
     registered_captures: u64,
+    registration_runs: u64,
     times: Vec<f64>,
     skews: Vec<f64>,
     host_clock_skews: bool,
@@ -349,6 +354,7 @@ impl<'a> ChainLoop<'a> {
                 registered: 0.0,
                 coloured: 0.0,
                 registered_captures: 0,
+                registration_runs: 0,
                 times: Vec::new(),
                 skews: Vec::new(),
                 host_clock_skews: false,
@@ -525,10 +531,15 @@ impl<'a> ChainLoop<'a> {
         let metric = p.metric_depth.get().expect("attached by the chain");
         out.valid_depth += metric.valid_count() as f64 / metric.metres.len() as f64;
         if let (Some(reg), Some(cloud)) = (p.registered_depth.get(), p.cloud.get()) {
-            out.registered += reg.valid_count() as f64 / reg.metres.len() as f64;
-            let valid = cloud.valid_count().max(1) as f64;
-            out.coloured += cloud.points.iter().filter(|q| q.rgba[3] == 255).count() as f64 / valid;
-            out.registered_captures += 1;
+            // Sampled: the counts cost as much as a third of the registration itself.
+            if out.registration_runs % REGISTRATION_SAMPLE == 0 {
+                out.registered += reg.valid_count() as f64 / reg.metres.len() as f64;
+                let valid = cloud.valid_count().max(1) as f64;
+                out.coloured +=
+                    cloud.points.iter().filter(|q| q.rgba[3] == 255).count() as f64 / valid;
+                out.registered_captures += 1;
+            }
+            out.registration_runs += 1;
         }
         if capture
             .video

@@ -34,7 +34,7 @@ impl RunOutcome {
         match (self.registered_pct, self.coloured_pct) {
             (Some(registered), Some(coloured)) => {
                 lines.push(format!(
-                    "registered depth: {registered:.1} % of RGB pixels (mean of {} captures)",
+                    "registered depth: {registered:.1} % of RGB pixels (mean of {} captures sampled)",
                     self.registered_captures
                 ));
                 lines.push(format!(

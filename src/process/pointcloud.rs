@@ -28,6 +28,41 @@ impl PointXyzRgba {
     }
 }
 
+// The wire layout below relies on it: three f32 and four bytes, no padding.
+const _: () = assert!(std::mem::size_of::<PointXyzRgba>() == 16);
+
+impl PointXyzRgba {
+    /// The point as `foxglove.PointCloud` packs it: x, y, z as little-endian f32, then rgba.
+    pub fn wire_bytes(&self) -> [u8; 16] {
+        let mut b = [0u8; 16];
+        b[0..4].copy_from_slice(&self.x.to_le_bytes());
+        b[4..8].copy_from_slice(&self.y.to_le_bytes());
+        b[8..12].copy_from_slice(&self.z.to_le_bytes());
+        b[12..16].copy_from_slice(&self.rgba);
+        b
+    }
+}
+
+/// Appends the points' wire bytes ([`PointXyzRgba::wire_bytes`]) to `out`.
+pub fn append_wire_bytes(points: &[PointXyzRgba], out: &mut Vec<u8>) {
+    #[cfg(target_endian = "little")]
+    {
+        // SAFETY: PointXyzRgba is repr(C): three f32 and a [u8; 4], 16 bytes with no padding
+        // (asserted above), so every byte of the slice's memory is initialized, and u8 has no
+        // alignment to meet. The byte slice covers exactly the points' memory and lives no
+        // longer than the borrow of `points`. On a little-endian target those bytes are the
+        // wire layout.
+        let bytes = unsafe {
+            std::slice::from_raw_parts(points.as_ptr().cast::<u8>(), std::mem::size_of_val(points))
+        };
+        out.extend_from_slice(bytes);
+    }
+    #[cfg(not(target_endian = "little"))]
+    for p in points {
+        out.extend_from_slice(&p.wire_bytes());
+    }
+}
+
 /// A cloud; `height == 1` for dense clouds, the depth image's size for organized ones.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PointCloud {

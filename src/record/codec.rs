@@ -735,25 +735,30 @@ pub fn encode_rgb_image(image: &RgbImage, nanos: u64, out: &mut Vec<u8>) {
 pub fn encode_point_cloud(cloud: &PointCloud, decimation: usize, nanos: u64, out: &mut Vec<u8>) {
     let step = decimation.max(1);
     let (w, h) = (cloud.width.max(1), cloud.height.max(1));
-    let kept = |y: usize| {
-        cloud.points[y * w..(y + 1) * w]
-            .iter()
-            .step_by(step)
-            .filter(|p| p.is_valid())
-    };
-    let count: usize = (0..h).step_by(step).map(|y| kept(y).count()).sum();
+    let row = |y: usize| &cloud.points[y * w..((y + 1) * w).min(cloud.points.len())];
+    let count: usize = (0..h)
+        .step_by(step)
+        .map(|y| row(y).iter().step_by(step).filter(|p| p.is_valid()).count())
+        .sum();
     let mut header = point_cloud_header(nanos);
     header.data = Default::default();
     begin_data_message(&header, count * 16, out);
-    let start = out.len();
-    out.resize(start + count * 16, 0);
-    let mut slots = out[start..].chunks_exact_mut(16);
     for y in (0..h).step_by(step) {
-        for (p, slot) in kept(y).zip(slots.by_ref()) {
-            slot[0..4].copy_from_slice(&p.x.to_le_bytes());
-            slot[4..8].copy_from_slice(&p.y.to_le_bytes());
-            slot[8..12].copy_from_slice(&p.z.to_le_bytes());
-            slot[12..16].copy_from_slice(&p.rgba);
+        let points = row(y);
+        if step == 1 {
+            // Runs of valid points are copied whole.
+            let mut rest = points;
+            while !rest.is_empty() {
+                let skip = rest.iter().take_while(|p| !p.is_valid()).count();
+                rest = &rest[skip..];
+                let run = rest.iter().take_while(|p| p.is_valid()).count();
+                crate::process::pointcloud::append_wire_bytes(&rest[..run], out);
+                rest = &rest[run..];
+            }
+        } else {
+            for p in points.iter().step_by(step).filter(|p| p.is_valid()) {
+                out.extend_from_slice(&p.wire_bytes());
+            }
         }
     }
 }
