@@ -7,6 +7,7 @@ pub mod bench;
 pub mod bench_live;
 pub mod calib;
 pub mod clock;
+pub mod config;
 pub mod daemon;
 pub mod digest;
 pub mod errors;

@@ -158,6 +158,10 @@ struct SubscribeArgs {
 
 #[derive(clap::Args)]
 struct RunArgs {
+    /// Read options from this TOML file first (config/kinectd.toml documents every key);
+    /// options on the command line override the file's, repeatable ones add to them.
+    #[arg(long, value_name = "FILE.toml")]
+    config: Option<PathBuf>,
     /// Where frames come from: a kinectd MCAP recording (.mcap), a fakenect folder (with
     /// INDEX.txt), a scene file (.toml), `emulated[:SCENE.toml]` (the USB driver against an
     /// emulated Kinect rendering the scene) or `live[:SERIAL|INDEX]` (a Kinect on USB).
@@ -820,7 +824,13 @@ macro_rules! outln {
 fn main() -> ExitCode {
     // RUST_LOG=kinectd=trace shows every camera command and reply; warnings by default.
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
-    let cli = Cli::parse();
+    let cli = match parse_command_line() {
+        Ok(cli) => cli,
+        Err(e) => {
+            eprintln!("kinectd: error: {e}");
+            return ExitCode::from(2);
+        }
+    };
     let result = match cli.command {
         Command::Run(args) => run(*args),
         Command::Sim(args) => sim(args),
@@ -877,6 +887,23 @@ impl std::fmt::Display for Usage {
 }
 
 impl Error for Usage {}
+
+/// The command line, with a `run --config FILE`'s options before the command line's own
+/// (so the command line overrides them: the last of a repeated option wins).
+fn parse_command_line() -> Result<Cli, kinectd::config::ConfigError> {
+    use clap::{CommandFactory, FromArgMatches};
+    let command = Cli::command().mut_subcommand("run", |run| run.args_override_self(true));
+    let mut args: Vec<std::ffi::OsString> = std::env::args_os().collect();
+    if let Some(path) = kinectd::config::config_path(&args) {
+        let run = command
+            .find_subcommand("run")
+            .expect("kinectd has a run command");
+        let from_file = kinectd::config::run_arguments(&path, run)?;
+        args.splice(2..2, from_file);
+    }
+    let matches = command.get_matches_from(args);
+    Ok(Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit()))
+}
 
 fn usage(text: impl Into<String>) -> Box<dyn Error> {
     Box::new(Usage(text.into()))

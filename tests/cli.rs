@@ -435,3 +435,87 @@ fn the_udev_rules_grant_the_kinect_to_the_seat_and_the_kinect_group_only() {
         );
     }
 }
+
+fn run_options() -> Vec<String> {
+    let help = text(&kinectd(&["run", "--help"]));
+    let mut options: Vec<String> = help
+        .lines()
+        .filter(|l| l.starts_with("      --"))
+        .filter_map(|l| l.trim_start().strip_prefix("--"))
+        .filter_map(|l| l.split([' ', '<']).next())
+        .filter(|o| *o != "help" && *o != "config")
+        .map(|o| o.replace('-', "_"))
+        .collect();
+    options.sort();
+    options.dedup();
+    options
+}
+
+#[test]
+fn the_documented_config_file_names_every_run_option() {
+    let config = std::fs::read_to_string(repo("config/kinectd.toml")).unwrap();
+    let mut keys: Vec<String> = config
+        .lines()
+        .filter_map(|l| l.strip_prefix("# "))
+        .filter(|l| !l.starts_with("---"))
+        .filter_map(|l| l.split_once(" = ").map(|(k, _)| k.to_string()))
+        .collect();
+    keys.sort();
+    assert_eq!(keys, run_options());
+}
+
+#[test]
+fn a_config_file_sets_options_and_the_command_line_overrides_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("k.toml");
+    std::fs::write(
+        &config,
+        "source = \"recordings/desk-sim.mcap\"\nrate = \"max\"\nloop = true\nframes = 7\nno_listen = true\n",
+    )
+    .unwrap();
+    let out = kinectd(&["run", "--config", config.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        text(&out).contains("captures processed: 7"),
+        "{}",
+        text(&out)
+    );
+    let out = kinectd(&["run", "--config", config.to_str().unwrap(), "--frames", "2"]);
+    assert!(
+        text(&out).contains("captures processed: 2"),
+        "{}",
+        text(&out)
+    );
+    // The documented file, all defaults, changes nothing.
+    let out = kinectd(&[
+        "run",
+        "--config",
+        "config/kinectd.toml",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--no-listen",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+}
+
+#[test]
+fn an_unknown_key_or_a_bad_value_in_the_config_is_a_startup_error_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("k.toml");
+    for (line, expected) in [
+        ("sauce = \"live\"", "unknown key `sauce`"),
+        ("rate = \"fast\"", "key `rate`"),
+        ("jpeg_quality = 500", "key `jpeg_quality`"),
+        ("loop = \"yes\"", "key `loop`"),
+        ("source = [", "not valid TOML"),
+    ] {
+        std::fs::write(&config, format!("{line}\n")).unwrap();
+        let out = kinectd(&["run", "--config", config.to_str().unwrap(), "--no-listen"]);
+        assert_eq!(out.status.code(), Some(2), "{line}: {}", text(&out));
+        let t = text(&out);
+        assert!(t.contains(expected) && t.contains("k.toml"), "{line}: {t}");
+    }
+    let out = kinectd(&["run", "--config", "/nonexistent/k.toml"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out).contains("/nonexistent/k.toml"), "{}", text(&out));
+}
