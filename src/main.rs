@@ -196,8 +196,9 @@ struct RunArgs {
     #[arg(long, value_name = "N", default_value_t = 4, requires = "record")]
     cloud_decimation: usize,
     /// The depth camera's pose on the robot: X,Y,Z in metres and ROLL,PITCH,YAW in degrees
-    /// (ROS fixed-axis convention) of `kinect_depth_optical_frame` in `base_link`. Published
-    /// and recorded as a base_link → camera transform on /tf.
+    /// (ROS fixed-axis convention) of `camera_link` (the camera's body frame: x forward,
+    /// y left, z up; the optical frames hang under it) in `base_link`. Published and recorded
+    /// as a base_link → camera_link transform on /tf.
     #[arg(long, value_name = "X,Y,Z,ROLL,PITCH,YAW", value_parser = parse_pose, allow_hyphen_values = true)]
     camera_pose: Option<nalgebra::Isometry3<f64>>,
     /// Chunk compression of the recording.

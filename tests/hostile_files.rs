@@ -505,7 +505,7 @@ fn write_depth_image_recording(path: &Path, metres: f32) {
     }
     let image = foxglove::messages::RawImage {
         timestamp: None,
-        frame_id: "kinect_depth_optical_frame".into(),
+        frame_id: "camera_depth_optical_frame".into(),
         width: 640,
         height: 480,
         encoding: "32FC1".into(),

@@ -179,7 +179,7 @@ fn the_python_subscriber_decodes_clouds_by_the_advertised_schema() {
         .collect();
     assert_eq!(lines.len(), 2);
     assert_eq!(lines[0]["fields"]["point_stride"], 16);
-    assert_eq!(lines[0]["fields"]["frame_id"], "kinect_depth_optical_frame");
+    assert_eq!(lines[0]["fields"]["frame_id"], "camera_depth_optical_frame");
 }
 
 #[test]

@@ -144,12 +144,33 @@ fn a_configured_camera_pose_is_recorded_as_a_base_transform() {
         .iter()
         .find(|t| t.parent_frame_id == "base_link")
         .expect("a base_link transform");
-    assert_eq!(base.child_frame_id, "kinect_depth_optical_frame");
+    assert_eq!(base.child_frame_id, "camera_link");
     let t = base.translation.as_ref().unwrap();
     assert_eq!((t.x, t.y, t.z), (0.1, -0.2, 0.5));
     let q = base.rotation.as_ref().unwrap();
     let half = std::f64::consts::FRAC_PI_4;
     assert!((q.z - half.sin()).abs() < 1e-12 && (q.w - half.cos()).abs() < 1e-12);
+    // Through the tree, a point 1 m straight ahead of the camera (optical z) is 1 m along
+    // the camera's x axis, which the 90° yaw turns to the robot's y axis.
+    let pose = |t: &foxglove::messages::FrameTransform| {
+        let (p, q) = (t.translation.clone().unwrap(), t.rotation.clone().unwrap());
+        nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::new(p.x, p.y, p.z),
+            nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                q.w, q.x, q.y, q.z,
+            )),
+        )
+    };
+    let optical = transforms
+        .iter()
+        .find(|t| t.parent_frame_id == "camera_link")
+        .expect("a camera_link transform");
+    assert_eq!(optical.child_frame_id, "camera_depth_optical_frame");
+    let ahead = pose(base) * pose(optical) * nalgebra::Point3::new(0.0, 0.0, 1.0);
+    assert!(
+        (ahead - nalgebra::Point3::new(0.1, 0.8, 0.5)).norm() < 1e-9,
+        "{ahead}"
+    );
     let bad = kinectd(&[
         "run",
         "--no-listen",

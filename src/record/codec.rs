@@ -434,6 +434,20 @@ pub fn frame_transform(
 }
 
 /// The RGB camera's pose in the depth camera frame.
+/// The depth optical frame (x right, y down, z forward) in the camera's body frame (x forward,
+/// y left, z up): optical z is body x, optical x is body −y, optical y is body −z.
+pub fn link_from_optical() -> Isometry3<f64> {
+    let rotation = nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::new(
+        0.0, 0.0, 1.0, //
+        -1.0, 0.0, 0.0, //
+        0.0, -1.0, 0.0,
+    ));
+    Isometry3::from_parts(
+        nalgebra::Translation3::identity(),
+        nalgebra::UnitQuaternion::from_rotation_matrix(&rotation),
+    )
+}
+
 pub fn depth_to_rgb_transform(calib: &KinectCalibration, nanos: u64) -> FrameTransform {
     // depth_to_rgb maps depth-frame points into the RGB frame, i.e. rgb_from_depth; the pose of
     // the RGB frame in the depth frame is its inverse.
@@ -533,10 +547,17 @@ pub fn header_messages(
     let rgb_info = camera_calibration(&calib.rgb_camera, schema::FRAME_RGB, t);
     out.push((Stream::DepthCameraInfo, foxglove_bytes(&depth_info)));
     out.push((Stream::RgbCameraInfo, foxglove_bytes(&rgb_info)));
+    let link = frame_transform(
+        schema::FRAME_LINK,
+        schema::FRAME_DEPTH,
+        &link_from_optical(),
+        t,
+    );
+    out.push((Stream::Transforms, foxglove_bytes(&link)));
     let tf = depth_to_rgb_transform(calib, t);
     out.push((Stream::Transforms, foxglove_bytes(&tf)));
     if let Some(pose) = &header.base_from_camera {
-        let tf = frame_transform(schema::FRAME_BASE, schema::FRAME_DEPTH, pose, t);
+        let tf = frame_transform(schema::FRAME_BASE, schema::FRAME_LINK, pose, t);
         out.push((Stream::Transforms, foxglove_bytes(&tf)));
     }
     out
@@ -892,5 +913,18 @@ mod tests {
                 point_cloud(&cloud, decimation, 9)
             );
         }
+    }
+
+    #[test]
+    fn the_optical_frame_looks_along_the_links_x_axis() {
+        let t = link_from_optical();
+        // Forward in the optical frame (z) is forward in the body frame (x); optical right
+        // (x) is body −y (right), optical down (y) is body −z.
+        let f = t * nalgebra::Point3::new(0.0, 0.0, 1.0);
+        let r = t * nalgebra::Point3::new(1.0, 0.0, 0.0);
+        let d = t * nalgebra::Point3::new(0.0, 1.0, 0.0);
+        assert!((f - nalgebra::Point3::new(1.0, 0.0, 0.0)).norm() < 1e-12);
+        assert!((r - nalgebra::Point3::new(0.0, -1.0, 0.0)).norm() < 1e-12);
+        assert!((d - nalgebra::Point3::new(0.0, 0.0, -1.0)).norm() < 1e-12);
     }
 }

@@ -45,8 +45,11 @@ pub const TOPIC_STATUS: &str = "/kinect/status";
 pub const TOPIC_GROUND_TRUTH_DEPTH: &str = "/groundtruth/depth";
 
 /// ROS-style optical frames (x right, y down, z forward).
-pub const FRAME_DEPTH: &str = "kinect_depth_optical_frame";
-pub const FRAME_RGB: &str = "kinect_rgb_optical_frame";
+pub const FRAME_DEPTH: &str = "camera_depth_optical_frame";
+pub const FRAME_RGB: &str = "camera_rgb_optical_frame";
+/// The camera's body frame (ROS REP 103: x forward, y left, z up), parent of the optical
+/// frames; `--camera-pose` places it on the robot.
+pub const FRAME_LINK: &str = "camera_link";
 /// The robot's base frame (ROS REP 105), when the camera's pose on the robot is configured.
 pub const FRAME_BASE: &str = "base_link";
 /// The frame dataset ground-truth poses are given in (TUM's motion-capture origin).

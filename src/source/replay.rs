@@ -181,15 +181,22 @@ fn scan_preamble(path: &Path) -> Result<Preamble, ReadError> {
 /// period at 30 fps).
 const LOOP_GAP_NS: u64 = 33_333_333;
 
-/// Whether a `/tf` message is one of those every recording starts with (depth → RGB from the
-/// calibration, base → depth from the camera pose), which a re-recording writes anew.
+/// Whether a `/tf` message is one of those every recording starts with (link → depth, depth →
+/// RGB from the calibration, base → link from the camera pose), which a re-recording writes
+/// anew. Recordings made before the frames had ROS names (`kinect_depth_optical_frame` …)
+/// count too.
 fn is_header_transform(data: &[u8]) -> bool {
+    const HEADER_PAIRS: [(&str, &str); 5] = [
+        (schema::FRAME_LINK, schema::FRAME_DEPTH),
+        (schema::FRAME_DEPTH, schema::FRAME_RGB),
+        (schema::FRAME_BASE, schema::FRAME_LINK),
+        ("kinect_depth_optical_frame", "kinect_rgb_optical_frame"),
+        (schema::FRAME_BASE, "kinect_depth_optical_frame"),
+    ];
     match foxglove::messages::FrameTransform::decode(data) {
-        Ok(t) => {
-            (t.parent_frame_id == schema::FRAME_DEPTH && t.child_frame_id == schema::FRAME_RGB)
-                || (t.parent_frame_id == schema::FRAME_BASE
-                    && t.child_frame_id == schema::FRAME_DEPTH)
-        }
+        Ok(t) => HEADER_PAIRS
+            .iter()
+            .any(|(p, c)| t.parent_frame_id == *p && t.child_frame_id == *c),
         Err(_) => false,
     }
 }
