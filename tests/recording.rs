@@ -153,7 +153,7 @@ fn a_configured_camera_pose_is_recorded_as_a_base_transform() {
     // Through the tree, a point 1 m straight ahead of the camera (optical z) is 1 m along
     // the camera's x axis, which the 90° yaw turns to the robot's y axis.
     let pose = |t: &foxglove::messages::FrameTransform| {
-        let (p, q) = (t.translation.clone().unwrap(), t.rotation.clone().unwrap());
+        let (p, q) = (t.translation.unwrap(), t.rotation.unwrap());
         nalgebra::Isometry3::from_parts(
             nalgebra::Translation3::new(p.x, p.y, p.z),
             nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
@@ -709,7 +709,8 @@ fn the_official_python_mcap_reader_decodes_every_message() {
         assert!(out.status.success(), "{}: {}", file.display(), text(&out));
         if file == full {
             let t = text(&out);
-            for topic in ["/kinect/points 5", "/kinect/rgb/image 5", "/tf 1"] {
+            // /tf: camera_link → depth optical, depth → RGB optical.
+            for topic in ["/kinect/points 5", "/kinect/rgb/image 5", "/tf 2"] {
                 assert!(t.contains(topic), "{topic}: {t}");
             }
         }
