@@ -1062,14 +1062,13 @@ fn run(args: RunArgs) -> CliResult {
     header.base_from_camera = args.camera_pose;
     let mut sinks: Vec<Box<dyn kinectd::daemon::sink::Sink>> = Vec::new();
     if !args.no_listen {
-        let live = kinectd::stream::publish::LiveSink::listen(
-            kinectd::stream::server::ServerOptions::new(args.listen, source.name()),
-            &header,
-            source.has_ground_truth(),
-            kinectd::stream::publish::PublishOptions {
-                jpeg_quality: args.jpeg_quality,
-            },
-        )?;
+        let mut server = kinectd::stream::server::ServerOptions::new(args.listen, source.name());
+        server.settings = std::sync::Arc::new(kinectd::stream::settings::LiveSettings::new(
+            args.jpeg_quality,
+            kinectd::stream::catalogue::POINTS_DECIMATION as u8,
+        ));
+        let live =
+            kinectd::stream::publish::LiveSink::listen(server, &header, source.has_ground_truth())?;
         outln!(
             "live: ws://{} (Foxglove: Open connection → Foxglove WebSocket; or `kinectd subscribe ws://{}`)",
             live.server().local_addr(),

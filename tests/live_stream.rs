@@ -600,3 +600,117 @@ fn an_unplugged_and_replugged_kinect_resumes_publishing_and_recording_with_the_g
         "publishing resumed after the replug: {after} images"
     );
 }
+
+/// Sends `requests` as text messages and returns the server's text replies that follow the
+/// channel list, up to `replies` of them.
+fn ask(url: &str, requests: &[String], replies: usize) -> Vec<serde_json::Value> {
+    use futures_util::{SinkExt, StreamExt};
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    use tokio_tungstenite::tungstenite::Message;
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    runtime.block_on(async {
+        let mut request = url.into_client_request().unwrap();
+        request.headers_mut().insert(
+            "Sec-WebSocket-Protocol",
+            "foxglove.websocket.v1".parse().unwrap(),
+        );
+        let tcp = tokio::net::TcpStream::connect(url.trim_start_matches("ws://"))
+            .await
+            .unwrap();
+        let (mut ws, response) = tokio_tungstenite::client_async(request, tcp).await.unwrap();
+        assert_eq!(
+            response.headers()["Sec-WebSocket-Protocol"],
+            "foxglove.websocket.v1"
+        );
+        let mut got = Vec::new();
+        let mut sent = false;
+        while got.len() < replies {
+            let m = tokio::time::timeout(Duration::from_secs(10), ws.next())
+                .await
+                .expect("a reply")
+                .unwrap()
+                .unwrap();
+            let Message::Text(t) = m else { continue };
+            let v: serde_json::Value = serde_json::from_str(t.as_str()).unwrap();
+            match v["op"].as_str() {
+                Some("serverInfo") => {
+                    assert_eq!(v["capabilities"], serde_json::json!(["parameters"]));
+                }
+                Some("advertise") if !sent => {
+                    for r in requests {
+                        ws.send(Message::text(r.clone())).await.unwrap();
+                    }
+                    sent = true;
+                }
+                _ => got.push(v),
+            }
+        }
+        got
+    })
+}
+
+fn decimated_points(url: &str) -> u64 {
+    let out = subscribe(
+        url,
+        &[
+            "--topic",
+            "/kinect/points/decimated",
+            "--count",
+            "1",
+            "--json",
+        ],
+    );
+    let line: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    line["message"]["points"].as_u64().unwrap()
+}
+
+#[test]
+fn clients_read_and_set_the_jpeg_quality_and_the_cloud_decimation_as_parameters() {
+    let daemon = Daemon::start(&[
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--loop",
+        "--jpeg-quality",
+        "55",
+    ]);
+    let all = ask(
+        &daemon.url,
+        &[r#"{"op":"getParameters","parameterNames":[],"id":"a"}"#.to_string()],
+        1,
+    );
+    assert_eq!(all[0]["op"], "parameterValues");
+    assert_eq!(all[0]["id"], "a");
+    let values = all[0]["parameters"].as_array().unwrap();
+    assert!(values.contains(&serde_json::json!({"name": "/kinectd/jpeg_quality", "value": 55})));
+    assert!(values.contains(&serde_json::json!({"name": "/kinectd/points_decimation", "value": 4})));
+    let every_fourth = decimated_points(&daemon.url);
+    let set = ask(
+        &daemon.url,
+        &[
+            r#"{"op":"setParameters","parameters":[{"name":"/kinectd/points_decimation","value":16}],"id":"b"}"#.to_string(),
+            r#"{"op":"setParameters","parameters":[{"name":"/kinectd/jpeg_quality","value":0}]}"#.to_string(),
+        ],
+        2,
+    );
+    assert_eq!(set[0]["parameters"][0]["value"], 16);
+    assert_eq!(set[1]["op"], "status");
+    assert!(
+        set[1]["message"]
+            .as_str()
+            .unwrap()
+            .contains("from 1 to 100"),
+        "{}",
+        set[1]
+    );
+    let every_sixteenth = decimated_points(&daemon.url);
+    daemon.interrupt();
+    // A sixteenth of the rows and columns of what a fourth kept: about a sixteenth the points.
+    let ratio = every_fourth as f64 / every_sixteenth as f64;
+    assert!(
+        (12.0..20.0).contains(&ratio),
+        "{every_fourth} → {every_sixteenth}"
+    );
+}

@@ -69,7 +69,8 @@ pub enum Stream {
     RgbJpeg,
     /// The coloured cloud, every valid point.
     Points,
-    /// The coloured cloud, every fourth row and column.
+    /// The coloured cloud, every n-th row and column (4 unless a client sets the
+    /// `/kinectd/points_decimation` parameter).
     PointsDecimated,
     DepthCameraInfo,
     RgbCameraInfo,
@@ -82,7 +83,7 @@ pub enum Stream {
     GroundTruthDepth,
 }
 
-/// The decimation of [`Stream::PointsDecimated`].
+/// The decimation of [`Stream::PointsDecimated`] until a client changes it.
 pub const POINTS_DECIMATION: usize = 4;
 
 /// A channel's schema as MCAP and the Foxglove protocol carry it.

@@ -1,7 +1,7 @@
 //! The live stream: what kinectd publishes while it runs and how clients receive it.
 //! [`catalogue`] names every channel (the recorder's too), [`protocol`] is the Foxglove
 //! WebSocket protocol's wire format, [`outbox`] a client's queue, [`server`] serves the
-//! protocol, [`publish`] turns captures into channel messages, [`client`] is
+//! protocol, [`settings`] what clients may change, [`publish`] turns captures into channel messages, [`client`] is
 //! `kinectd subscribe`.
 
 pub mod catalogue;
@@ -10,3 +10,4 @@ pub mod outbox;
 pub mod protocol;
 pub mod publish;
 pub mod server;
+pub mod settings;

@@ -76,6 +76,16 @@ pub enum ClientRequest {
     /// (subscription id, channel id) pairs.
     Subscribe(Vec<(u32, u32)>),
     Unsubscribe(Vec<u32>),
+    /// Parameter names (empty: all) and the request id to answer with.
+    GetParameters {
+        names: Vec<String>,
+        id: Option<String>,
+    },
+    /// (name, value) pairs and the request id to answer with.
+    SetParameters {
+        parameters: Vec<(String, Value)>,
+        id: Option<String>,
+    },
     /// An operation of the protocol kinectd does not serve (client publishing, parameters,
     /// connection graph, assets).
     Unsupported(String),
@@ -183,8 +193,50 @@ pub fn parse_client_text(text: &str) -> Result<ClientRequest, ProtocolError> {
                 .collect::<Result<_, _>>()?;
             Ok(ClientRequest::Unsubscribe(ids))
         }
+        "getParameters" => {
+            let names = field_array(&v, &op, "parameterNames")?
+                .iter()
+                .map(|n| {
+                    n.as_str()
+                        .map(String::from)
+                        .ok_or_else(|| ProtocolError::Field {
+                            op: op.clone(),
+                            field: "parameterNames",
+                            expected: "an array of strings",
+                        })
+                })
+                .collect::<Result<_, _>>()?;
+            Ok(ClientRequest::GetParameters {
+                names,
+                id: v.get("id").and_then(Value::as_str).map(String::from),
+            })
+        }
+        "setParameters" => {
+            let mut parameters = Vec::new();
+            for p in field_array(&v, &op, "parameters")? {
+                let name = field_str(p, &op, "name")?.to_string();
+                parameters.push((name, p.get("value").cloned().unwrap_or(Value::Null)));
+            }
+            Ok(ClientRequest::SetParameters {
+                parameters,
+                id: v.get("id").and_then(Value::as_str).map(String::from),
+            })
+        }
         _ => Ok(ClientRequest::Unsupported(op)),
     }
+}
+
+/// The `parameterValues` operation.
+pub fn parameter_values(values: &[(&str, Value)], id: Option<&str>) -> String {
+    let parameters: Vec<Value> = values
+        .iter()
+        .map(|(name, value)| json!({ "name": name, "value": value }))
+        .collect();
+    let mut reply = json!({ "op": "parameterValues", "parameters": parameters });
+    if let Some(id) = id {
+        reply["id"] = Value::from(id);
+    }
+    reply.to_string()
 }
 
 fn read_u32(bytes: &[u8], at: usize) -> u32 {
@@ -241,7 +293,7 @@ pub fn server_info(name: &str, session_id: &str, metadata: &[(&str, String)]) ->
     json!({
         "op": "serverInfo",
         "name": name,
-        "capabilities": [],
+        "capabilities": ["parameters"],
         "supportedEncodings": [],
         "metadata": metadata,
         "sessionId": session_id,
@@ -448,9 +500,30 @@ mod tests {
     #[test]
     fn operations_kinectd_does_not_serve_are_named() {
         assert_eq!(
-            parse_client_text(r#"{"op":"getParameters","parameterNames":[]}"#),
-            Ok(ClientRequest::Unsupported("getParameters".into()))
+            parse_client_text(r#"{"op":"subscribeConnectionGraph"}"#),
+            Ok(ClientRequest::Unsupported(
+                "subscribeConnectionGraph".into()
+            ))
         );
+    }
+
+    #[test]
+    fn parameter_requests_give_names_values_and_the_id_to_answer() {
+        assert_eq!(
+            parse_client_text(r#"{"op":"getParameters","parameterNames":["a"],"id":"q"}"#),
+            Ok(ClientRequest::GetParameters {
+                names: vec!["a".into()],
+                id: Some("q".into())
+            })
+        );
+        assert_eq!(
+            parse_client_text(r#"{"op":"setParameters","parameters":[{"name":"a","value":3}]}"#),
+            Ok(ClientRequest::SetParameters {
+                parameters: vec![("a".into(), Value::from(3))],
+                id: None
+            })
+        );
+        assert!(parse_client_text(r#"{"op":"setParameters","parameters":[{"value":3}]}"#).is_err());
     }
 
     #[test]

@@ -14,26 +14,13 @@ use crate::record::codec;
 use crate::record::schema;
 use crate::record::writer::RecordingHeader;
 use crate::source::SideEvent;
-use crate::stream::catalogue::{Demand, Stream, POINTS_DECIMATION};
+use crate::stream::catalogue::{Demand, Stream};
 use crate::stream::server::{LiveServer, ServeError, ServerOptions, ServerStatistics};
 
 /// Small messages that may wait for the publisher thread before new ones are dropped.
 const SMALL_QUEUE: usize = 1024;
 /// How long finishing waits for slow clients to take what is queued for them.
 const DRAIN: Duration = Duration::from_secs(2);
-
-/// Choices a live session makes about what it sends.
-#[derive(Clone, Copy, Debug)]
-pub struct PublishOptions {
-    /// JPEG quality of `/kinect/rgb/compressed` (1–100).
-    pub jpeg_quality: u8,
-}
-
-impl Default for PublishOptions {
-    fn default() -> PublishOptions {
-        PublishOptions { jpeg_quality: 80 }
-    }
-}
 
 enum SmallJob {
     Side(SideEvent),
@@ -76,7 +63,6 @@ impl LiveSink {
         server: ServerOptions,
         header: &RecordingHeader,
         ground_truth: bool,
-        options: PublishOptions,
     ) -> Result<LiveSink, ServeError> {
         let streams: Vec<Stream> = Stream::ALL
             .into_iter()
@@ -91,7 +77,7 @@ impl LiveSink {
             let (server, shared) = (Arc::clone(&server), Arc::clone(&shared));
             std::thread::Builder::new()
                 .name("kinectd-publish".into())
-                .spawn(move || Publisher::new(server, options).run(&shared))
+                .spawn(move || Publisher::new(server).run(&shared))
                 .map_err(ServeError::Runtime)?
         };
         Ok(LiveSink {
@@ -228,7 +214,6 @@ impl Sink for LiveSink {
 /// The publisher thread's state: buffers reused from capture to capture.
 struct Publisher {
     server: Arc<LiveServer>,
-    options: PublishOptions,
     /// Per stream, the buffer its last message was encoded into: reused once no client's
     /// outbox holds it any more, so steady streaming allocates nothing.
     buffers: Vec<(Stream, Arc<Vec<u8>>)>,
@@ -236,10 +221,9 @@ struct Publisher {
 }
 
 impl Publisher {
-    fn new(server: Arc<LiveServer>, options: PublishOptions) -> Publisher {
+    fn new(server: Arc<LiveServer>) -> Publisher {
         Publisher {
             server,
-            options,
             buffers: Vec::new(),
             last_video: None,
         }
@@ -369,7 +353,7 @@ impl Publisher {
                 });
             }
             if self.server.wants(Stream::RgbJpeg) {
-                match codec::rgb_jpeg(rgb, self.options.jpeg_quality, nanos) {
+                match codec::rgb_jpeg(rgb, self.server.settings().jpeg_quality(), nanos) {
                     Ok(image) => self.publish_foxglove(Stream::RgbJpeg, nanos, &image),
                     Err(e) => log::warn!("live: JPEG encoding failed: {e}"),
                 }
@@ -382,8 +366,9 @@ impl Publisher {
                 });
             }
             if self.server.wants(Stream::PointsDecimated) {
+                let decimation = self.server.settings().points_decimation();
                 self.publish_with(Stream::PointsDecimated, nanos, |out| {
-                    codec::encode_point_cloud(cloud, POINTS_DECIMATION, nanos, out)
+                    codec::encode_point_cloud(cloud, decimation, nanos, out)
                 });
             }
         }

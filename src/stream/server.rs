@@ -17,9 +17,10 @@ use tokio_tungstenite::tungstenite::protocol::frame::coding::CloseCode;
 use tokio_tungstenite::tungstenite::protocol::{CloseFrame, WebSocketConfig};
 use tokio_tungstenite::tungstenite::Message;
 
-use crate::stream::catalogue::{Demand, Stream, Weight};
+use crate::stream::catalogue::{Demand, Stream, Weight, POINTS_DECIMATION};
 use crate::stream::outbox::{Outbox, OutboxLimits, Outgoing};
 use crate::stream::protocol::{self, ClientBinary, ClientRequest, StatusLevel};
+use crate::stream::settings::LiveSettings;
 
 /// The address the server listens on unless told otherwise.
 pub const DEFAULT_LISTEN: &str = "127.0.0.1:8765";
@@ -51,6 +52,8 @@ pub struct ServerOptions {
     pub name: String,
     pub metadata: Vec<(&'static str, String)>,
     pub limits: OutboxLimits,
+    /// What clients may change (the protocol's parameters).
+    pub settings: Arc<LiveSettings>,
 }
 
 impl ServerOptions {
@@ -61,6 +64,7 @@ impl ServerOptions {
             name: format!("kinectd {}", env!("CARGO_PKG_VERSION")),
             metadata: vec![("source", source.to_string())],
             limits: OutboxLimits::default(),
+            settings: Arc::new(LiveSettings::new(80, POINTS_DECIMATION as u8)),
         }
     }
 }
@@ -100,6 +104,7 @@ struct Shared {
     server_info: String,
     advertise: String,
     limits: OutboxLimits,
+    settings: Arc<LiveSettings>,
     clients_served: AtomicU64,
     clients_too_slow: AtomicU64,
     heavy_dropped: AtomicU64,
@@ -161,6 +166,22 @@ impl Shared {
         match protocol::parse_client_text(text) {
             Ok(ClientRequest::Subscribe(pairs)) => self.subscribe(client, &pairs),
             Ok(ClientRequest::Unsubscribe(ids)) => self.unsubscribe(client, &ids),
+            Ok(ClientRequest::GetParameters { names, id }) => {
+                let values = self.settings.get(&names);
+                self.reply(client, protocol::parameter_values(&values, id.as_deref()));
+            }
+            Ok(ClientRequest::SetParameters { parameters, id }) => {
+                for (name, value) in &parameters {
+                    if let Err(e) = self.settings.set(name, value) {
+                        self.error(client, e);
+                    }
+                }
+                if id.is_some() {
+                    let names: Vec<String> = parameters.into_iter().map(|(n, _)| n).collect();
+                    let values = self.settings.get(&names);
+                    self.reply(client, protocol::parameter_values(&values, id.as_deref()));
+                }
+            }
             Ok(ClientRequest::Unsupported(op)) => self.error(
                 client,
                 format!("kinectd does not serve the \"{op}\" operation"),
@@ -326,6 +347,7 @@ impl LiveServer {
             ),
             advertise: protocol::advertise(&channels),
             limits: options.limits,
+            settings: Arc::clone(&options.settings),
             clients_served: AtomicU64::new(0),
             clients_too_slow: AtomicU64::new(0),
             heavy_dropped: AtomicU64::new(0),
@@ -353,6 +375,11 @@ impl LiveServer {
 
     pub fn local_addr(&self) -> SocketAddr {
         self.addr
+    }
+
+    /// What clients may change, as they set it.
+    pub fn settings(&self) -> &LiveSettings {
+        &self.shared.settings
     }
 
     /// Whether any client subscribes to `stream`.
