@@ -824,7 +824,7 @@ macro_rules! outln {
 
 fn main() -> ExitCode {
     // RUST_LOG=kinectd=trace shows every camera command and reply; warnings by default.
-    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
+    init_logging();
     let cli = match parse_command_line() {
         Ok(cli) => cli,
         Err(e) => {
@@ -888,6 +888,19 @@ impl std::fmt::Display for Usage {
 }
 
 impl Error for Usage {}
+
+/// Logs on standard error through `tracing`, warnings by default; `RUST_LOG` tunes them
+/// (`RUST_LOG=kinectd=debug` adds each capture's stage spans with their times).
+fn init_logging() {
+    use tracing_subscriber::fmt::format::FmtSpan;
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_span_events(FmtSpan::CLOSE)
+        .with_writer(std::io::stderr)
+        .init();
+}
 
 /// The command line, with a `run --config FILE`'s options before the command line's own
 /// (so the command line overrides them: the last of a repeated option wins).

@@ -578,8 +578,8 @@ fn tum_import_pairs_by_time_scales_depth_and_keeps_ground_truth() {
     assert!(text(&out).contains("freiburg1"), "{}", text(&out));
     assert_eq!(
         messages_on(&rec, "/tf").len(),
-        3,
-        "depth→rgb plus two poses"
+        4,
+        "link→depth, depth→rgb, and the two poses"
     );
     assert_eq!(messages_on(&rec, "/kinect/video/raw").len(), 1);
     let out = kinectd(&["run", "--no-listen", "--source", s(&rec), "--rate", "max"]);

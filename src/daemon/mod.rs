@@ -432,6 +432,8 @@ impl<'a> ChainLoop<'a> {
         source_dropped: usize,
     ) -> bool {
         let demand = self.demand();
+        let _span =
+            tracing::debug_span!("capture", sequence = capture.depth.info.sequence).entered();
         let out = &mut self.out;
         out.skews.extend(capture.skew_ms());
         out.host_clock_skews |= capture.video.is_some() && !capture.has_device_clock();
@@ -439,7 +441,11 @@ impl<'a> ChainLoop<'a> {
         // A frame the chain cannot process (an unexpected mode) is counted and recorded
         // raw; the run goes on.
         let ten_bit = capture.depth.mode.format.bits() == 10;
-        let processed = match self.chain.attach_for(capture, demand) {
+        let attached = {
+            let _chain = tracing::debug_span!("chain").entered();
+            self.chain.attach_for(capture, demand)
+        };
+        let processed = match attached {
             Ok(()) => true,
             // Said once at the start; such captures are recorded raw.
             Err(_) if ten_bit => {

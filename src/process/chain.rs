@@ -229,10 +229,12 @@ impl Chain {
         // IR frames (the IR modes) are kept raw; they colour nothing.
         let rgb = match video {
             Some(frame) if frame.mode.format.is_colour() && demand.rgb => {
+                let _span = tracing::trace_span!("demosaic").entered();
                 Some(self.colour_image(frame)?)
             }
             _ => None,
         };
+        let metres_span = tracing::trace_span!("metres").entered();
         let (kernel, lut, raw) = (self.kernel(), &self.lut, &mut self.raw);
         let format = depth.mode.format;
         let metric = self.metric.fill(|m: &mut DepthImage| {
@@ -268,6 +270,7 @@ impl Chain {
             }
             .map_err(ProcessError::DepthPayload)
         })?;
+        drop(metres_span);
         if !demand.registration {
             return Ok(DemandedOutput {
                 metric_depth: metric,
@@ -277,6 +280,7 @@ impl Chain {
         }
         let (reg, proj, cloud_pool) = (&self.registration, &mut self.projection, &mut self.cloud);
         let tables = &mut self.tables;
+        let _span = tracing::trace_span!("registration").entered();
         let mut cloud = None;
         let registered = self.registered.fill(|registered: &mut DepthImage| {
             let filled = cloud_pool.fill(|c: &mut PointCloud| {
@@ -371,7 +375,7 @@ impl ProductsPass {
     pub fn attach(&mut self, capture: &Capture) {
         if let Some(chain) = self.chain.as_mut() {
             if let Err(e) = chain.attach(capture) {
-                log::warn!("capture {}: no products: {e}", capture.depth.info.sequence);
+                tracing::warn!("capture {}: no products: {e}", capture.depth.info.sequence);
             }
         }
     }

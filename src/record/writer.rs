@@ -432,7 +432,11 @@ impl WriterThread {
                 Job::Capture {
                     capture,
                     dropped_before,
-                } => self.capture(&capture, dropped_before)?,
+                } => {
+                    let sequence = capture.depth.info.sequence;
+                    let _span = tracing::debug_span!("record", sequence).entered();
+                    self.capture(&capture, dropped_before)?
+                }
                 Job::Video(video) => self.video(&video)?,
                 Job::Message { topic, nanos, data } => self.write(topic, nanos, &data)?,
             }
@@ -461,7 +465,7 @@ impl WriterThread {
     fn sync(&mut self) {
         if let Some(file) = &self.sync_handle {
             if let Err(e) = file.sync_data() {
-                log::warn!("{}: cannot sync to disk: {e}", self.path.display());
+                tracing::warn!("{}: cannot sync to disk: {e}", self.path.display());
             }
         }
         self.last_sync = Instant::now();
@@ -695,7 +699,7 @@ impl Recorder {
             .last_warning
             .is_none_or(|t| now.duration_since(t) >= Duration::from_secs(1))
         {
-            log::warn!(
+            tracing::warn!(
                 "{}: the disk is not keeping up; {} captures and {} other messages not recorded so far",
                 self.path.display(),
                 self.captures_dropped,
@@ -768,7 +772,7 @@ impl Drop for Recorder {
         if self.keep_if_dropped {
             // An error path of a capture: the file is finished and kept.
             if let Err(e) = self.close() {
-                log::error!("{e}");
+                tracing::error!("{e}");
             }
         } else {
             drop(self.sender.take());

@@ -552,7 +552,7 @@ impl DeviceSource {
                 self.motor.unavailable = None;
             }
             Err(e) => {
-                log::warn!("{}: no motor/accelerometer stream: {e}", self.name);
+                tracing::warn!("{}: no motor/accelerometer stream: {e}", self.name);
                 self.motor.unavailable = Some(e.to_string());
             }
         }
@@ -593,7 +593,7 @@ impl DeviceSource {
             }
             Err(e) => {
                 self.motor.failures += 1;
-                log::warn!(
+                tracing::warn!(
                     "{}: motor read failed ({e}); reopening it with the device",
                     self.name
                 );
@@ -669,7 +669,7 @@ impl DeviceSource {
                 waited.as_secs_f64(),
                 first.depth.info.sequence
             );
-            log::warn!("{}: {line}", self.name);
+            tracing::warn!("{}: {line}", self.name);
             self.stalls.push(line);
         }
     }

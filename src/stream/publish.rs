@@ -311,6 +311,8 @@ impl Publisher {
     }
 
     fn capture(&mut self, capture: &Capture) {
+        let _span =
+            tracing::debug_span!("publish", sequence = capture.depth.info.sequence).entered();
         let nanos = codec::unix_nanos(capture.depth.info.host_wall);
         if self.server.wants(Stream::RawDepth) {
             let paired = capture.video.as_ref().map(|v| v.info.sequence);
@@ -355,7 +357,7 @@ impl Publisher {
             if self.server.wants(Stream::RgbJpeg) {
                 match codec::rgb_jpeg(rgb, self.server.settings().jpeg_quality(), nanos) {
                     Ok(image) => self.publish_foxglove(Stream::RgbJpeg, nanos, &image),
-                    Err(e) => log::warn!("live: JPEG encoding failed: {e}"),
+                    Err(e) => tracing::warn!("live: JPEG encoding failed: {e}"),
                 }
             }
         }

@@ -282,7 +282,7 @@ impl Shared {
 }
 
 fn warn_client(addr: SocketAddr, message: &str) {
-    log::warn!("live client {addr}: {message}");
+    tracing::warn!("live client {addr}: {message}");
 }
 
 /// A running live server.
@@ -507,7 +507,7 @@ async fn serve(shared: Arc<Shared>, listener: StdListener, stop: oneshot::Receiv
     let listener = match tokio::net::TcpListener::from_std(listener) {
         Ok(l) => l,
         Err(e) => {
-            log::error!("live server: {e}");
+            tracing::error!("live server: {e}");
             return;
         }
     };
@@ -523,7 +523,7 @@ async fn serve(shared: Arc<Shared>, listener: StdListener, stop: oneshot::Receiv
                 }
                 // Out of file descriptors and the like: wait instead of spinning.
                 Err(e) => {
-                    log::warn!("live server: accepting a connection: {e}");
+                    tracing::warn!("live server: accepting a connection: {e}");
                     tokio::time::sleep(Duration::from_millis(50)).await;
                 }
             },
@@ -569,11 +569,11 @@ async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: So
     let ws = match tokio::time::timeout(Duration::from_secs(10), handshake).await {
         Ok(Ok(ws)) => ws,
         Ok(Err(e)) => {
-            log::info!("live client {addr}: handshake failed: {e}");
+            tracing::info!("live client {addr}: handshake failed: {e}");
             return;
         }
         Err(_) => {
-            log::info!("live client {addr}: no handshake within 10 s");
+            tracing::info!("live client {addr}: no handshake within 10 s");
             return;
         }
     };
@@ -591,7 +591,7 @@ async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: So
     }
     lock(&shared.clients).push(Arc::clone(&client));
     shared.clients_served.fetch_add(1, Ordering::Relaxed);
-    log::info!("live client {addr} connected");
+    tracing::info!("live client {addr} connected");
     let (mut tx, mut rx) = ws.split();
     'serving: loop {
         loop {
@@ -626,7 +626,7 @@ async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: So
                 Some(Ok(Message::Close(_))) | None => break,
                 Some(Ok(_)) => {}
                 Some(Err(e)) => {
-                    log::info!("live client {addr}: {e}");
+                    tracing::info!("live client {addr}: {e}");
                     break;
                 }
             },
@@ -634,5 +634,5 @@ async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: So
         }
     }
     shared.remove(&client);
-    log::info!("live client {addr} disconnected");
+    tracing::info!("live client {addr} disconnected");
 }

@@ -202,7 +202,7 @@ impl Camera {
     /// bounded number of times.
     pub fn command(&mut self, op: u16, words: &[u16]) -> Result<Vec<u8>, CameraError> {
         let packet = protocol::encode_command(op, self.tag, words)?;
-        log::trace!("camera command {}", hex(&packet));
+        tracing::trace!("camera command {}", hex(&packet));
         let started = Instant::now();
         let mut buffer = [0u8; REPLY_BUFFER_BYTES];
         for _ in 0..self.timing.attempts {
@@ -225,7 +225,7 @@ impl Camera {
                     Err(e) => return Err(e.into()),
                 };
                 if n != 0 && n != REPLY_BUFFER_BYTES {
-                    log::trace!("camera reply {}", hex(&buffer[..n]));
+                    tracing::trace!("camera reply {}", hex(&buffer[..n]));
                     let reply = protocol::parse_reply(&buffer[..n], op, self.tag)?;
                     self.tag = self.tag.wrapping_add(1);
                     if reply.status != protocol::status::OK {
@@ -494,7 +494,7 @@ impl Camera {
                     sink(frame);
                 }
                 if assembler.stats().frames_dropped != dropped_before {
-                    log::debug!("{stream:?} frame dropped: {:?}", assembler.stats());
+                    tracing::debug!("{stream:?} frame dropped: {:?}", assembler.stats());
                 }
             })?;
         Ok(())

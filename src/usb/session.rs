@@ -110,7 +110,7 @@ pub fn list_kinects(bus: &dyn UsbBus) -> Result<Vec<KinectInfo>, UsbError> {
 fn keep_alive(bus: &dyn UsbBus, camera: &DeviceInfo) {
     let Ok(devices) = bus.devices() else { return };
     let Some(audio) = sibling_audio(&devices, camera) else {
-        log::warn!("no audio device found next to the camera; it may stop after ~30 s");
+        tracing::warn!("no audio device found next to the camera; it may stop after ~30 s");
         return;
     };
     let result = bus
@@ -126,7 +126,7 @@ fn keep_alive(bus: &dyn UsbBus, camera: &DeviceInfo) {
             }
         });
     if let Err(e) = result {
-        log::warn!("keep-alive through the audio device failed: {e}");
+        tracing::warn!("keep-alive through the audio device failed: {e}");
     }
 }
 
@@ -201,7 +201,7 @@ fn open_device(
     let mut handle = bus.open(device)?;
     match handle.claim_interface(0) {
         Err(UsbError::Busy) => {
-            log::warn!("Kinect {:?} is busy; resetting it", device.serial);
+            tracing::warn!("Kinect {:?} is busy; resetting it", device.serial);
             handle.reset()?;
             drop(handle);
             // A reset device may re-enumerate at a new address: find it again by serial.
@@ -230,7 +230,7 @@ fn start(
     camera.set_damage_policy(config.damage);
     let calibration = camera.read_calibration()?;
     let firmware = camera.version_words().unwrap_or_else(|e| {
-        log::warn!("Kinect {:?}: no firmware version ({e})", device.serial);
+        tracing::warn!("Kinect {:?}: no firmware version ({e})", device.serial);
         Vec::new()
     });
     if let Some(mode) = config.depth {
@@ -335,7 +335,7 @@ impl KinectSession {
                 let (d, v) = camera.stream_stats();
                 self.past_stats = (self.past_stats.0 + d, self.past_stats.1 + v);
                 self.camera = None;
-                log::warn!("Kinect {} lost; waiting for it to come back", self.serial);
+                tracing::warn!("Kinect {} lost; waiting for it to come back", self.serial);
                 self.events.push(SessionEvent::Lost {
                     serial: self.serial.clone(),
                     reason: UsbError::NoDevice.to_string(),
@@ -353,7 +353,7 @@ impl KinectSession {
                 Ok((camera, calibration, _)) => {
                     self.camera = Some(camera);
                     self.calibration = calibration;
-                    log::info!("Kinect {} is back; streaming again", self.serial);
+                    tracing::info!("Kinect {} is back; streaming again", self.serial);
                     self.events.push(SessionEvent::Reopened {
                         serial: self.serial.clone(),
                     });
