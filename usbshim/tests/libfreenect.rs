@@ -733,7 +733,14 @@ fn kinectd_run_and_export_register_real_frames_as_libfreenect_does_with_each_dev
         // record, then export the recording's depth and registered depth.
         let recording = work.join("run.mcap");
         let mut run = Command::new(&kinectd);
-        run.args(["run", "--no-listen", "--source", "emulated", "--personality", personality]);
+        run.args([
+            "run",
+            "--no-listen",
+            "--source",
+            "emulated",
+            "--personality",
+            personality,
+        ]);
         for f in &frames {
             run.arg("--emulated-depth").arg(f);
         }
