@@ -152,6 +152,27 @@ pub fn run(
         unpack_11bit_lookup_with(kernel, black_box(&packed), lut.table(), &mut metric)
             .expect("sizes match");
     }));
+    // Each filter on the desk's metric depth (its holes included), from a fresh copy each run
+    // (the copy, ≈0.05 ms, is in the figure).
+    let mut filtered = metric.clone();
+    for text in [
+        "decimation",
+        "median3",
+        "mean3",
+        "spatial",
+        "temporal",
+        "hole-fill",
+    ] {
+        let specs = crate::process::filter::spec::parse_list(text).expect("default filters");
+        let name = format!("kinectd filter {}", specs[0]);
+        let mut filters = crate::process::filter::DepthFilters::new(&specs);
+        let mut sequence = 0;
+        record(selected_then(&selected, &name, iterations, || {
+            filtered.copy_from_slice(black_box(&metric));
+            filters.apply(&mut filtered, 640, 480, sequence);
+            sequence += 1;
+        }));
+    }
     for (name, method) in [
         ("kinectd demosaic GRBG bilinear", DemosaicMethod::Bilinear),
         (

@@ -178,6 +178,14 @@ struct RunArgs {
     /// Demosaicing method for Bayer video.
     #[arg(long, value_enum, default_value_t = Demosaic::Mhc)]
     demosaic: Demosaic,
+    /// A depth filter, NAME[:KEY=VALUE,...]; repeat it for several, applied in the order
+    /// given to metric depth before registration (so to depth, registered depth and clouds;
+    /// raw frames stay as sent). decimation[:block=2], median3, mean3,
+    /// spatial[:alpha=0.5,delta=8,iterations=2], temporal[:alpha=0.4,delta=8,persistence=0],
+    /// hole-fill[:min=3]. None by default; clients change them live (/kinectd/filters).
+    /// docs/filters.md describes each.
+    #[arg(long = "filter", value_name = "FILTER", value_parser = parse_filter)]
+    filters: Vec<kinectd::process::filter::FilterSpec>,
     /// Record to this MCAP file: raw frames, calibration, status, and the products chosen
     /// with --record-products. Ctrl-C (SIGINT) or SIGTERM finishes the file properly.
     #[arg(long, value_name = "OUT.mcap")]
@@ -492,6 +500,10 @@ enum Compression {
     Zstd,
     Lz4,
     None,
+}
+
+fn parse_filter(text: &str) -> Result<kinectd::process::filter::FilterSpec, String> {
+    text.parse().map_err(|e| format!("{e}"))
 }
 
 fn parse_rate(text: &str) -> Result<ReplayRate, String> {
@@ -1063,9 +1075,17 @@ fn run(args: RunArgs) -> CliResult {
     let mut source = open_source(&args)?;
     source.stop_on(stop.clone());
     let mut chain = Chain::new(source.calibration(), args.demosaic.into())?;
+    let filters = std::sync::Arc::new(kinectd::process::filter::FilterSetting::new(
+        args.filters.clone(),
+    ));
+    chain.follow_filters(filters.clone());
     outln!("source: {}", source.name());
     outln!("calibration: {}", source.calibration().origin);
     outln!("registration: {}", chain.registration_method().name());
+    let filter_text = kinectd::process::filter::spec::list_text(&args.filters);
+    if !args.filters.is_empty() {
+        outln!("depth filters: {filter_text}");
+    }
     let mut header =
         RecordingHeader::new(source.name(), source.calibration(), source.device_record());
     header.metadata.insert(
@@ -1073,12 +1093,16 @@ fn run(args: RunArgs) -> CliResult {
         std::env::args().collect::<Vec<_>>().join(" "),
     );
     header.base_from_camera = args.camera_pose;
+    if !args.filters.is_empty() {
+        header.metadata.insert("depth_filters".into(), filter_text);
+    }
     let mut sinks: Vec<Box<dyn kinectd::daemon::sink::Sink>> = Vec::new();
     if !args.no_listen {
         let mut server = kinectd::stream::server::ServerOptions::new(args.listen, source.name());
         server.settings = std::sync::Arc::new(kinectd::stream::settings::LiveSettings::new(
             args.jpeg_quality,
             kinectd::stream::catalogue::POINTS_DECIMATION as u8,
+            filters,
         ));
         let live =
             kinectd::stream::publish::LiveSink::listen(server, &header, source.has_ground_truth())?;

@@ -143,6 +143,61 @@ fn run_processes_the_bundled_sample_recording() {
     assert!(t.contains("dropped by the source: 0"), "{t}");
 }
 
+/// The "valid depth: N %" and digest lines of a digest run on the bundled sample.
+fn valid_depth_and_digest(filters: &[&str]) -> (f64, String) {
+    let mut args = vec![
+        "run",
+        "--no-listen",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--rate",
+        "max",
+        "--digest",
+    ];
+    for f in filters {
+        args.extend(["--filter", f]);
+    }
+    let out = kinectd(&args);
+    assert!(out.status.success(), "{}", text(&out));
+    let t = text(&out);
+    let valid = t
+        .lines()
+        .find_map(|l| l.strip_prefix("valid depth: "))
+        .and_then(|l| l.split(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no valid depth line: {t}"));
+    let digest = t
+        .lines()
+        .find(|l| l.starts_with("output digest:"))
+        .unwrap_or_else(|| panic!("no digest: {t}"))
+        .to_string();
+    (valid, digest)
+}
+
+#[test]
+fn depth_filters_given_on_the_command_line_change_the_products() {
+    let (valid, digest) = valid_depth_and_digest(&[]);
+    let (filled, filled_digest) = valid_depth_and_digest(&["hole-fill"]);
+    assert!(
+        filled > valid,
+        "hole filling covers more: {valid} → {filled}"
+    );
+    assert_ne!(filled_digest, digest);
+    let (smoothed, smoothed_digest) = valid_depth_and_digest(&["median3", "spatial:alpha=0.3"]);
+    assert_eq!(smoothed, valid, "smoothing opens and fills no holes");
+    assert_ne!(smoothed_digest, digest);
+    let out = kinectd(&[
+        "run",
+        "--no-listen",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--filter",
+        "spatial:alpha=2",
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    assert!(text(&out).contains("alpha must be"), "{}", text(&out));
+}
+
 #[test]
 fn run_reports_and_fails_on_a_damaged_recording() {
     let dir = tempfile::tempdir().unwrap();
@@ -486,6 +541,17 @@ fn a_config_file_sets_options_and_the_command_line_overrides_them() {
         "{}",
         text(&out)
     );
+    std::fs::write(
+        &config,
+        "source = \"recordings/desk-sim.mcap\"\nrate = \"max\"\nno_listen = true\nfilter = [\"median3\", \"temporal:persistence=2\"]\n",
+    )
+    .unwrap();
+    let out = kinectd(&["run", "--config", config.to_str().unwrap()]);
+    assert!(
+        text(&out).contains("depth filters: median3 temporal:alpha=0.4,delta=8,persistence=2"),
+        "{}",
+        text(&out)
+    );
     // The documented file, all defaults, changes nothing.
     let out = kinectd(&[
         "run",
@@ -508,6 +574,7 @@ fn an_unknown_key_or_a_bad_value_in_the_config_is_a_startup_error_naming_it() {
         ("jpeg_quality = 500", "key `jpeg_quality`"),
         ("loop = \"yes\"", "key `loop`"),
         ("source = [", "not valid TOML"),
+        ("filter = [\"blur\"]", "key `filter`"),
     ] {
         std::fs::write(&config, format!("{line}\n")).unwrap();
         let out = kinectd(&["run", "--config", config.to_str().unwrap(), "--no-listen"]);

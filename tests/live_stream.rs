@@ -714,3 +714,31 @@ fn clients_read_and_set_the_jpeg_quality_and_the_cloud_decimation_as_parameters(
         "{every_fourth} → {every_sixteenth}"
     );
 }
+
+#[test]
+fn clients_change_the_depth_filters_while_the_daemon_runs() {
+    let daemon = Daemon::start(&["--source", "recordings/desk-sim.mcap", "--loop"]);
+    let unfiltered = decimated_points(&daemon.url);
+    let set = ask(
+        &daemon.url,
+        &[
+            r#"{"op":"setParameters","parameters":[{"name":"/kinectd/filters","value":"hole-fill:min=1"}],"id":"f"}"#.to_string(),
+            r#"{"op":"setParameters","parameters":[{"name":"/kinectd/filters","value":"blur"}]}"#.to_string(),
+        ],
+        2,
+    );
+    assert_eq!(set[0]["parameters"][0]["value"], "hole-fill:min=1");
+    assert_eq!(set[1]["op"], "status");
+    assert!(
+        set[1]["message"].as_str().unwrap().contains("blur"),
+        "{}",
+        set[1]
+    );
+    // The next captures' clouds are of filled depth: more points.
+    let mut filled = 0;
+    for _ in 0..3 {
+        filled = filled.max(decimated_points(&daemon.url));
+    }
+    daemon.interrupt();
+    assert!(filled > unfiltered, "{unfiltered} → {filled}");
+}

@@ -10,6 +10,7 @@ use crate::calib::KinectCalibration;
 use crate::frame::{Capture, DepthFormat, RawDepthFrame, RawVideoFrame, Resolution, VideoFormat};
 use crate::pool::Pool;
 use crate::process::demosaic::{demosaic_grbg_with, DemosaicError, DemosaicMethod};
+use crate::process::filter::{DepthFilters, FilterSetting, FilterSpec};
 use crate::process::image::{DepthImage, RgbImage};
 use crate::process::kernel::Kernel;
 use crate::process::pointcloud::PointCloud;
@@ -91,6 +92,9 @@ pub struct Chain {
     /// Unpacked raw values, for payloads that arrive as u16 per pixel.
     raw: Vec<u16>,
     projection: RowProjection,
+    filters: DepthFilters,
+    /// A setting that changes while the chain runs, and the change last applied.
+    followed_filters: Option<(Arc<FilterSetting>, u64)>,
     metric: Pool<DepthImage>,
     registered: Pool<DepthImage>,
     rgb: Pool<RgbImage>,
@@ -138,6 +142,8 @@ impl Chain {
             },
             raw: vec![0; dw * dh],
             projection,
+            filters: DepthFilters::new(&[]),
+            followed_filters: None,
             metric: Pool::new(move || DepthImage::new(dw, dh)),
             registered: Pool::new(move || DepthImage::new(rw, rh)),
             rgb: Pool::new(move || RgbImage::new(rw, rh)),
@@ -165,6 +171,23 @@ impl Chain {
 
     pub fn lut(&self) -> &DepthLut {
         &self.lut
+    }
+
+    /// Filters metric depth with `filters`, in order, from the next frame on.
+    pub fn set_filters(&mut self, filters: &[FilterSpec]) {
+        self.filters = DepthFilters::new(filters);
+        self.followed_filters = None;
+    }
+
+    /// Filters metric depth with what `setting` holds at each frame.
+    pub fn follow_filters(&mut self, setting: Arc<FilterSetting>) {
+        self.filters = DepthFilters::new(&setting.get());
+        self.followed_filters = Some((setting.clone(), setting.generation()));
+    }
+
+    /// The depth filters the chain applies.
+    pub fn filters(&self) -> &[FilterSpec] {
+        self.filters.specs()
     }
 
     /// Buffers allocated so far (stays constant in steady state).
@@ -234,8 +257,27 @@ impl Chain {
             }
             _ => None,
         };
+        if let Some((setting, applied)) = &mut self.followed_filters {
+            let generation = setting.generation();
+            if generation != *applied {
+                *applied = generation;
+                self.filters = DepthFilters::new(&setting.get());
+                tracing::info!(
+                    "depth filters now: {}",
+                    match self.filters.is_empty() {
+                        true => "none".to_string(),
+                        false => crate::process::filter::spec::list_text(self.filters.specs()),
+                    }
+                );
+            }
+        }
         let metres_span = tracing::trace_span!("metres").entered();
         let (kernel, lut, raw) = (self.kernel(), &self.lut, &mut self.raw);
+        let filters = &mut self.filters;
+        let (width, height) = (
+            self.depth_resolution.width as usize,
+            self.depth_resolution.height as usize,
+        );
         let format = depth.mode.format;
         let metric = self.metric.fill(|m: &mut DepthImage| {
             match format {
@@ -268,7 +310,12 @@ impl Chain {
                     })
                 }
             }
-            .map_err(ProcessError::DepthPayload)
+            .map_err(ProcessError::DepthPayload)?;
+            if !filters.is_empty() {
+                let _span = tracing::trace_span!("filters").entered();
+                filters.apply(&mut m.metres, width, height, depth.info.sequence);
+            }
+            Ok(())
         })?;
         drop(metres_span);
         if !demand.registration {

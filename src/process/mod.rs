@@ -1,8 +1,10 @@
-//! Per-frame processing: raw format conversion, demosaicing, registration, point clouds, and
+//! Per-frame processing: raw format conversion, depth filters, demosaicing, registration, point
+//! clouds, and
 //! the fused chain that runs them all on reused buffers.
 
 pub mod chain;
 pub mod demosaic;
+pub mod filter;
 pub mod image;
 pub mod kernel;
 pub mod pointcloud;

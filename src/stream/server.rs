@@ -64,7 +64,11 @@ impl ServerOptions {
             name: format!("kinectd {}", env!("CARGO_PKG_VERSION")),
             metadata: vec![("source", source.to_string())],
             limits: OutboxLimits::default(),
-            settings: Arc::new(LiveSettings::new(80, POINTS_DECIMATION as u8)),
+            settings: Arc::new(LiveSettings::new(
+                80,
+                POINTS_DECIMATION as u8,
+                Arc::default(),
+            )),
         }
     }
 }

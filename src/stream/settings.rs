@@ -1,25 +1,37 @@
 //! What a live session's clients may change while it runs, as the protocol's parameters
-//! (`getParameters` / `setParameters`): the JPEG quality of `/kinect/rgb/compressed` and the
-//! decimation of `/kinect/points/decimated`. The publisher reads them for every capture.
+//! (`getParameters` / `setParameters`): the JPEG quality of `/kinect/rgb/compressed`, the
+//! decimation of `/kinect/points/decimated` and the depth filters. The publisher reads the
+//! first two for every capture, the chain the filters for every frame.
 
 use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::Arc;
 
 use serde_json::Value;
 
+use crate::process::filter::{spec, FilterSetting, FilterSpec};
+
 pub const JPEG_QUALITY: &str = "/kinectd/jpeg_quality";
 pub const POINTS_DECIMATION: &str = "/kinectd/points_decimation";
+/// The depth filters in their text form, separated by spaces (docs/filters.md); "" for none.
+pub const FILTERS: &str = "/kinectd/filters";
 
 #[derive(Debug)]
 pub struct LiveSettings {
     jpeg_quality: AtomicU8,
     points_decimation: AtomicU8,
+    filters: Arc<FilterSetting>,
 }
 
 impl LiveSettings {
-    pub fn new(jpeg_quality: u8, points_decimation: u8) -> LiveSettings {
+    pub fn new(
+        jpeg_quality: u8,
+        points_decimation: u8,
+        filters: Arc<FilterSetting>,
+    ) -> LiveSettings {
         LiveSettings {
             jpeg_quality: AtomicU8::new(jpeg_quality.clamp(1, 100)),
             points_decimation: AtomicU8::new(points_decimation.clamp(1, 16)),
+            filters,
         }
     }
 
@@ -37,6 +49,7 @@ impl LiveSettings {
         [
             (JPEG_QUALITY, Value::from(self.jpeg_quality())),
             (POINTS_DECIMATION, Value::from(self.points_decimation())),
+            (FILTERS, Value::from(spec::list_text(&self.filters.get()))),
         ]
         .into_iter()
         .filter(|(n, _)| names.is_empty() || names.iter().any(|m| m == n))
@@ -55,13 +68,33 @@ impl LiveSettings {
         match name {
             JPEG_QUALITY => self.jpeg_quality.store(integer(1, 100)?, Ordering::Relaxed),
             POINTS_DECIMATION => self.points_decimation.store(integer(1, 16)?, Ordering::Relaxed),
+            FILTERS => self.filters.set(filter_list(value)?),
             _ => {
                 return Err(format!(
-                    "no parameter is called {name} (kinectd has {JPEG_QUALITY} and {POINTS_DECIMATION})"
+                    "no parameter is called {name} (kinectd has {JPEG_QUALITY}, {POINTS_DECIMATION} and {FILTERS})"
                 ))
             }
         }
         Ok(())
+    }
+}
+
+/// A filter list from the parameter's value: one string of specs separated by spaces, or an
+/// array of spec strings.
+fn filter_list(value: &Value) -> Result<Vec<FilterSpec>, String> {
+    let bad = || {
+        format!("{FILTERS} must be a string of filters such as \"median3 spatial\", not {value}")
+    };
+    match value {
+        Value::String(text) => spec::parse_list(text).map_err(|e| format!("{FILTERS}: {e}")),
+        Value::Array(items) => items
+            .iter()
+            .map(|item| {
+                let text = item.as_str().ok_or_else(bad)?;
+                text.trim().parse().map_err(|e| format!("{FILTERS}: {e}"))
+            })
+            .collect(),
+        _ => Err(bad()),
     }
 }
 
@@ -71,8 +104,8 @@ mod tests {
 
     #[test]
     fn parameters_are_set_within_their_range_and_refused_outside_it() {
-        let s = LiveSettings::new(80, 4);
-        assert_eq!(s.get(&[]).len(), 2);
+        let s = LiveSettings::new(80, 4, Arc::default());
+        assert_eq!(s.get(&[]).len(), 3);
         s.set(JPEG_QUALITY, &Value::from(30)).unwrap();
         assert_eq!(s.jpeg_quality(), 30);
         assert!(s.set(JPEG_QUALITY, &Value::from(0)).is_err());
@@ -82,6 +115,32 @@ mod tests {
         assert_eq!(
             s.get(&[POINTS_DECIMATION.to_string()]),
             vec![(POINTS_DECIMATION, Value::from(4))]
+        );
+    }
+
+    #[test]
+    fn the_filters_parameter_takes_a_list_and_refuses_a_bad_one_whole() {
+        let setting = Arc::new(FilterSetting::default());
+        let s = LiveSettings::new(80, 4, setting.clone());
+        s.set(FILTERS, &Value::from("median3 spatial:alpha=0.3"))
+            .unwrap();
+        assert_eq!(setting.get().len(), 2);
+        let generation = setting.generation();
+        let e = s.set(FILTERS, &Value::from("median3 blur")).unwrap_err();
+        assert!(e.contains("blur"), "{e}");
+        assert_eq!(setting.generation(), generation, "nothing changed");
+        s.set(FILTERS, &serde_json::json!(["hole-fill:min=4"]))
+            .unwrap();
+        assert_eq!(
+            setting.get(),
+            vec![FilterSpec::HoleFill { min_neighbours: 4 }]
+        );
+        assert!(s.set(FILTERS, &Value::from(3)).is_err());
+        s.set(FILTERS, &Value::from("")).unwrap();
+        assert!(setting.get().is_empty());
+        assert_eq!(
+            s.get(&[FILTERS.to_string()]),
+            vec![(FILTERS, Value::from(""))]
         );
     }
 }
