@@ -132,6 +132,27 @@ enum Command {
     /// advertised, as MCAP; Ctrl-C finishes the file. Exit status 1 when the server cannot be
     /// reached, offers no such topic, or closes before --count messages.
     Subscribe(SubscribeArgs),
+    /// Call a service of a running kinectd: start or stop a recording, tilt, set the LED.
+    ///
+    /// Services: /kinectd/start_recording [{"name": "take.mcap", "products": "raw|images|all"}]
+    /// records into the daemon's --record-dir (a timestamped name when none is given);
+    /// /kinectd/stop_recording finishes it; /kinectd/set_tilt {"degrees": -31..31};
+    /// /kinectd/set_led {"mode": "off|green|red|yellow|blink-green|blink-red-yellow"}.
+    /// Prints the JSON answer; exit status 1 with the reason when the daemon refuses (already
+    /// recording, a recording has no motor, …) or cannot be reached.
+    Call(CallArgs),
+}
+
+#[derive(clap::Args)]
+struct CallArgs {
+    /// The service, e.g. /kinectd/start_recording.
+    service: String,
+    /// The request as JSON (`{}` when left out).
+    #[arg(default_value = "")]
+    request: String,
+    /// The server, ws://HOST:PORT.
+    #[arg(long, default_value = kinectd::stream::client::DEFAULT_URL)]
+    url: String,
 }
 
 #[derive(clap::Args)]
@@ -195,13 +216,14 @@ struct RunArgs {
     force: bool,
     /// What to do when the recording cannot be written (a full disk, a failing drive): stop
     /// the run, or go on processing without recording. Either way it is reported at once.
-    #[arg(long, value_enum, value_name = "POLICY", default_value_t = OnRecordError::Stop, requires = "record")]
+    #[arg(long, value_enum, value_name = "POLICY", default_value_t = OnRecordError::Stop)]
     on_record_error: OnRecordError,
-    /// Processed products to record beside the raw frames.
-    #[arg(long, value_enum, default_value_t = Products::Raw, requires = "record")]
+    /// Processed products to record beside the raw frames (also in recordings that clients
+    /// start).
+    #[arg(long, value_enum, default_value_t = Products::Raw)]
     record_products: Products,
     /// Keep every N-th row and column of the recorded point cloud.
-    #[arg(long, value_name = "N", default_value_t = 4, requires = "record")]
+    #[arg(long, value_name = "N", default_value_t = 4)]
     cloud_decimation: usize,
     /// The depth camera's pose on the robot: X,Y,Z in metres and ROLL,PITCH,YAW in degrees
     /// (ROS fixed-axis convention) of `camera_link` (the camera's body frame: x forward,
@@ -210,12 +232,16 @@ struct RunArgs {
     #[arg(long, value_name = "X,Y,Z,ROLL,PITCH,YAW", value_parser = parse_pose, allow_hyphen_values = true)]
     camera_pose: Option<nalgebra::Isometry3<f64>>,
     /// Chunk compression of the recording.
-    #[arg(long, value_enum, default_value_t = Compression::Zstd, requires = "record")]
+    #[arg(long, value_enum, default_value_t = Compression::Zstd)]
     compression: Compression,
     /// Captures that may wait for the disk; when more are behind, new ones are not recorded
     /// (counted and reported).
-    #[arg(long, value_name = "N", default_value_t = 30, requires = "record")]
+    #[arg(long, value_name = "N", default_value_t = 30)]
     queue: usize,
+    /// The folder where recordings that live clients start go (the /kinectd/start_recording
+    /// service; a client names only the file, never a path, and never replaces one).
+    #[arg(long, value_name = "DIR", default_value = ".")]
+    record_dir: PathBuf,
     /// Replay pace for recordings: a multiple of the recorded rate (1.0 = as recorded) or
     /// `max` (as fast as the pipeline runs).
     #[arg(long, value_name = "RATE", default_value = "1.0", value_parser = parse_rate)]
@@ -855,6 +881,7 @@ fn main() -> ExitCode {
         }) => calib_convert(&files, &output, force),
         Command::Bench(args) => bench(args),
         Command::Subscribe(args) => subscribe(args),
+        Command::Call(args) => call(args),
         Command::Info { file: None, json } => info(json),
         Command::Info {
             file: Some(file),
@@ -1097,8 +1124,23 @@ fn run(args: RunArgs) -> CliResult {
         header.metadata.insert("depth_filters".into(), filter_text);
     }
     let mut sinks: Vec<Box<dyn kinectd::daemon::sink::Sink>> = Vec::new();
+    let mut requests = None;
     if !args.no_listen {
         let mut server = kinectd::stream::server::ServerOptions::new(args.listen, source.name());
+        let (control, inbox) = kinectd::daemon::control::control_channel();
+        server.control = Some(control);
+        let mut options = recorder_options(&args);
+        options.wait_for_disk = !source.is_live();
+        requests = Some(kinectd::daemon::Requests {
+            inbox,
+            plan: kinectd::daemon::control::RecordingPlan {
+                folder: args.record_dir.clone(),
+                header: header.clone(),
+                options,
+                inputs: run_inputs(&args),
+                ground_truth: source.has_ground_truth(),
+            },
+        });
         server.settings = std::sync::Arc::new(kinectd::stream::settings::LiveSettings::new(
             args.jpeg_quality,
             kinectd::stream::catalogue::POINTS_DECIMATION as u8,
@@ -1147,6 +1189,7 @@ fn run(args: RunArgs) -> CliResult {
         &mut chain,
         recorder,
         sinks,
+        requests,
         &options,
         &stop,
     )?;
@@ -1171,6 +1214,12 @@ fn run(args: RunArgs) -> CliResult {
     } else {
         ExitCode::SUCCESS
     })
+}
+
+fn call(args: CallArgs) -> CliResult {
+    let answer = kinectd::stream::call::call(&args.url, &args.service, &args.request)?;
+    outln!("{answer}");
+    Ok(ExitCode::SUCCESS)
 }
 
 fn subscribe(args: SubscribeArgs) -> CliResult {

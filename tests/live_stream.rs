@@ -4,7 +4,7 @@
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -637,8 +637,12 @@ fn ask(url: &str, requests: &[String], replies: usize) -> Vec<serde_json::Value>
             let v: serde_json::Value = serde_json::from_str(t.as_str()).unwrap();
             match v["op"].as_str() {
                 Some("serverInfo") => {
-                    assert_eq!(v["capabilities"], serde_json::json!(["parameters"]));
+                    assert_eq!(
+                        v["capabilities"],
+                        serde_json::json!(["parameters", "services"])
+                    );
                 }
+                Some("advertiseServices") => {}
                 Some("advertise") if !sent => {
                     for r in requests {
                         ws.send(Message::text(r.clone())).await.unwrap();
@@ -741,4 +745,134 @@ fn clients_change_the_depth_filters_while_the_daemon_runs() {
     }
     daemon.interrupt();
     assert!(filled > unfiltered, "{unfiltered} → {filled}");
+}
+
+/// `kinectd call SERVICE REQUEST` against a daemon.
+fn call(url: &str, service: &str, request: &str) -> Output {
+    kinectd(&["call", service, request, "--url", url])
+}
+
+fn answer(out: &Output) -> serde_json::Value {
+    assert!(out.status.success(), "{}", text(out));
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn clients_start_and_stop_recordings_in_the_record_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let folder = dir.path().to_str().unwrap();
+    let daemon = Daemon::start(&[
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--loop",
+        "--record-dir",
+        folder,
+    ]);
+    let started = answer(&call(
+        &daemon.url,
+        "/kinectd/start_recording",
+        r#"{"name": "take.mcap", "products": "images"}"#,
+    ));
+    let path = dir.path().join("take.mcap");
+    assert_eq!(started["path"], path.to_str().unwrap());
+    let again = call(&daemon.url, "/kinectd/start_recording", "{}");
+    assert_eq!(again.status.code(), Some(1));
+    assert!(
+        text(&again).contains("already recording"),
+        "{}",
+        text(&again)
+    );
+    std::thread::sleep(Duration::from_millis(800));
+    let stopped = answer(&call(&daemon.url, "/kinectd/stop_recording", ""));
+    let captures = stopped["captures"].as_u64().unwrap();
+    assert!(captures > 5, "{stopped}");
+    assert_eq!(stopped["captures_dropped"], 0);
+    let recorded = messages(&path);
+    let count = |topic: &str| recorded.iter().filter(|m| m.0 == topic).count() as u64;
+    assert_eq!(count("/kinect/depth/raw"), captures);
+    assert_eq!(
+        count("/kinect/depth/image"),
+        captures,
+        "the products asked for"
+    );
+    assert_eq!(count("/kinect/points"), 0, "and only those");
+    assert_eq!(count("/kinect/depth/camera_info"), 1);
+    let not_recording = call(&daemon.url, "/kinectd/stop_recording", "");
+    assert!(text(&not_recording).contains("not recording"));
+    for (request, says) in [
+        (r#"{"name": "../escape.mcap"}"#, "not a plain file name"),
+        (r#"{"name": "take.mcap"}"#, "already exists"),
+        (r#"{"name": "take.txt"}"#, ".mcap"),
+        (r#"{"products": "some"}"#, "raw, images or all"),
+        (r#"{"nmae": "x.mcap"}"#, "unknown field"),
+        ("not json", "not JSON"),
+    ] {
+        let out = call(&daemon.url, "/kinectd/start_recording", request);
+        assert_eq!(out.status.code(), Some(1), "{request}");
+        assert!(text(&out).contains(says), "{request}: {}", text(&out));
+    }
+    assert_eq!(messages(&path).len(), recorded.len(), "take.mcap untouched");
+    // A recording started without a name gets a timestamped one and is finished by Ctrl-C.
+    let unnamed = answer(&call(&daemon.url, "/kinectd/start_recording", ""));
+    let unnamed = PathBuf::from(unnamed["path"].as_str().unwrap());
+    assert!(unnamed.starts_with(dir.path()));
+    std::thread::sleep(Duration::from_millis(300));
+    let (code, said) = daemon.interrupt();
+    assert_eq!(code, Some(0), "{said}");
+    assert!(
+        said.contains(&format!("recorded: {}", path.display())),
+        "{said}"
+    );
+    assert!(!messages(&unnamed).is_empty(), "{said}");
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
+}
+
+#[test]
+fn the_emulated_kinect_tilts_and_lights_its_led_when_a_client_asks() {
+    let daemon = Daemon::start(&["--source", "emulated", "--real-time", "--frames", "600"]);
+    let tilted = answer(&call(
+        &daemon.url,
+        "/kinectd/set_tilt",
+        r#"{"degrees": 15}"#,
+    ));
+    assert_eq!(tilted["degrees"], 15.0);
+    let lit = answer(&call(
+        &daemon.url,
+        "/kinectd/set_led",
+        r#"{"mode": "blink-green"}"#,
+    ));
+    assert_eq!(lit["mode"], "blink-green");
+    let out = subscribe(
+        &daemon.url,
+        &["--topic", "/kinect/motor", "--count", "2", "--json"],
+    );
+    assert!(out.status.success(), "{}", text(&out));
+    let last: serde_json::Value = serde_json::from_slice(
+        out.stdout
+            .split(|b| *b == b'\n')
+            .rfind(|l| !l.is_empty())
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(last["message"]["tilt_deg"], 15.0, "{last}");
+    let steep = call(&daemon.url, "/kinectd/set_tilt", r#"{"degrees": 40}"#);
+    assert_eq!(steep.status.code(), Some(1));
+    assert!(text(&steep).contains("31"), "{}", text(&steep));
+    let colour = call(&daemon.url, "/kinectd/set_led", r#"{"mode": "purple"}"#);
+    assert!(text(&colour).contains("purple"), "{}", text(&colour));
+    let unknown = call(&daemon.url, "/kinectd/fly", "{}");
+    assert!(
+        text(&unknown).contains("/kinectd/set_tilt"),
+        "lists the services"
+    );
+    daemon.interrupt();
+}
+
+#[test]
+fn a_recording_source_refuses_tilt_and_led_saying_why() {
+    let daemon = Daemon::start(&["--source", "recordings/desk-sim.mcap", "--loop"]);
+    let out = call(&daemon.url, "/kinectd/set_led", r#"{"mode": "red"}"#);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(text(&out).contains("has no motor"), "{}", text(&out));
+    daemon.interrupt();
 }

@@ -4,17 +4,19 @@
 //! fans the capture out to them; the status channel once a second, the statistics of the
 //! run, and what the run says at its end ([`report`]).
 
+pub mod control;
 pub mod report;
 pub mod sink;
 pub mod status_line;
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use thiserror::Error;
 
+use crate::daemon::control::{Call, ControlInbox, RecordingPlan, Request};
 use crate::daemon::sink::Sink;
 use crate::frame::Capture;
 use crate::stream::catalogue::Demand;
@@ -88,6 +90,8 @@ pub struct RunOutcome {
     pub digest: Option<(u64, u64)>,
     /// The recording, when there was one: its report, or why it could not be finished.
     pub recording: Option<Result<RecordingReport, RecordError>>,
+    /// Recordings that clients stopped during the run, in order.
+    pub recordings_stopped: Vec<Result<RecordingReport, RecordError>>,
     pub source_statistics: Vec<String>,
     pub dropped: Vec<String>,
     pub unprocessed: Vec<String>,
@@ -101,6 +105,16 @@ const CHAIN_QUEUE: usize = 8;
 
 /// Every how many registered captures the registration's coverage is measured for the report.
 const REGISTRATION_SAMPLE: u64 = 4;
+
+/// How long the chain thread waits for a capture before it looks at clients' requests.
+const REQUEST_POLL: Duration = Duration::from_millis(50);
+
+/// What clients may ask of the run (the live server's services), and how recordings they
+/// start are made.
+pub struct Requests {
+    pub inbox: ControlInbox,
+    pub plan: RecordingPlan,
+}
 
 /// What the capture thread hands the chain thread.
 enum Item {
@@ -125,25 +139,33 @@ struct StatusClock {
 /// Runs captures from `source` through `chain` into `recorder` and `sinks` until the source
 /// ends, `options.frames` captures are taken, or `stop` is raised; a recording that fails is
 /// said at once on standard error and handled as `options.on_record_error` says.
+#[allow(clippy::too_many_arguments)]
 pub fn run(
     source: &mut dyn FrameSource,
     chain: &mut Chain,
     recorder: Option<Recorder>,
     sinks: Vec<Box<dyn Sink>>,
+    requests: Option<Requests>,
     options: &RunOptions,
     stop: &StopSignal,
 ) -> Result<RunOutcome, RunError> {
     let (items, queue) = mpsc::sync_channel(CHAIN_QUEUE);
     let halt = AtomicBool::new(false);
+    let (device_calls, recording_calls) = match requests {
+        Some(r) => (Some(r.inbox.device), Some((r.inbox.recording, r.plan))),
+        None => (None, None),
+    };
     let (captured, processed) = std::thread::scope(|scope| {
         let halt = &halt;
         let chain_thread = std::thread::Builder::new()
             .name("kinectd-chain".into())
             .spawn_scoped(scope, move || {
-                ChainLoop::new(chain, recorder, sinks, options, halt).run(queue)
+                let mut chain_loop = ChainLoop::new(chain, recorder, sinks, options, halt);
+                chain_loop.recording_calls = recording_calls;
+                chain_loop.run(queue)
             })
             .expect("a thread can be started");
-        let captured = capture_loop(source, items, options, stop, halt);
+        let captured = capture_loop(source, items, device_calls, options, stop, halt);
         let processed = match chain_thread.join() {
             Ok(p) => p,
             Err(panic) => std::panic::resume_unwind(panic),
@@ -191,6 +213,7 @@ pub fn run(
         buffers_allocated: p.buffers_allocated,
         digest: p.digest,
         recording: p.recording,
+        recordings_stopped: p.recordings_stopped,
         source_statistics: source.statistics(),
         dropped,
         unprocessed: p.unprocessed,
@@ -212,6 +235,7 @@ struct Captured {
 fn capture_loop(
     source: &mut dyn FrameSource,
     items: SyncSender<Item>,
+    device_calls: Option<Receiver<Call>>,
     options: &RunOptions,
     stop: &StopSignal,
     halt: &AtomicBool,
@@ -249,6 +273,12 @@ fn capture_loop(
             || options.frames.is_some_and(|n| taken >= n)
         {
             break;
+        }
+        if let Some(calls) = &device_calls {
+            while let Ok(call) = calls.try_recv() {
+                let reply = source.control(&call.request);
+                call.answer(reply);
+            }
         }
         let next = source.next_capture()?;
         for event in source.side_events() {
@@ -303,6 +333,7 @@ struct Processed {
     buffers_allocated: usize,
     digest: Option<(u64, u64)>,
     recording: Option<Result<RecordingReport, RecordError>>,
+    recordings_stopped: Vec<Result<RecordingReport, RecordError>>,
     unprocessed: Vec<String>,
     sink_lines: Vec<String>,
     sink_dropped: Vec<String>,
@@ -323,6 +354,8 @@ struct ChainLoop<'a> {
     status_line: Option<status_line::StatusLine>,
     /// The source's loss count at the latest capture.
     source_dropped: usize,
+    /// Clients' requests to start and stop recording, and how to start one.
+    recording_calls: Option<(Receiver<Call>, RecordingPlan)>,
 }
 
 impl<'a> ChainLoop<'a> {
@@ -346,6 +379,7 @@ impl<'a> ChainLoop<'a> {
             digest: OutputDigest::default(),
             status_line: (options.status_line && !options.step).then(status_line::StatusLine::new),
             source_dropped: 0,
+            recording_calls: None,
             out: Processed {
                 captures: 0,
                 with_colour: 0,
@@ -362,6 +396,7 @@ impl<'a> ChainLoop<'a> {
                 buffers_allocated: 0,
                 digest: None,
                 recording: None,
+                recordings_stopped: Vec::new(),
                 unprocessed: Vec::new(),
                 sink_lines: Vec::new(),
                 sink_dropped: Vec::new(),
@@ -370,7 +405,13 @@ impl<'a> ChainLoop<'a> {
     }
 
     fn run(mut self, queue: Receiver<Item>) -> Processed {
-        while let Ok(item) = queue.recv() {
+        loop {
+            self.serve_recording_calls();
+            let item = match queue.recv_timeout(REQUEST_POLL) {
+                Ok(item) => item,
+                Err(RecvTimeoutError::Timeout) => continue,
+                Err(RecvTimeoutError::Disconnected) => break,
+            };
             match item {
                 Item::Side(event) => {
                     if let Some(rec) = self.recorder.as_mut() {
@@ -406,6 +447,81 @@ impl<'a> ChainLoop<'a> {
             self.out.sink_lines.extend(sink.finish());
         }
         self.out
+    }
+
+    /// Starts and stops recordings as clients asked, between two captures.
+    fn serve_recording_calls(&mut self) {
+        let Some((calls, _)) = &self.recording_calls else {
+            return;
+        };
+        let waiting: Vec<Call> = calls.try_iter().collect();
+        for call in waiting {
+            let reply = match &call.request {
+                Request::StartRecording { name, products } => {
+                    self.start_recording(name.as_deref(), *products)
+                }
+                Request::StopRecording => self.stop_recording(),
+                Request::SetTilt { .. } | Request::SetLed { .. } => {
+                    Err("the chain thread serves recordings only".into())
+                }
+            };
+            call.answer(reply);
+        }
+    }
+
+    fn start_recording(
+        &mut self,
+        name: Option<&str>,
+        products: Option<control::ProductChoice>,
+    ) -> control::Reply {
+        if let Some(rec) = &self.recorder {
+            if !self.record_failed {
+                return Err(format!(
+                    "already recording to {} (stop that first)",
+                    rec.path().display()
+                ));
+            }
+        }
+        // A recording that failed (and was left behind by --on-record-error continue) is
+        // closed before another starts.
+        if let Some(failed) = self.recorder.take() {
+            self.out.recordings_stopped.push(failed.finish());
+        }
+        let (_, plan) = self.recording_calls.as_ref().expect("served with a plan");
+        let recorder = plan.start(name, products)?;
+        let path = recorder.path().display().to_string();
+        tracing::info!("recording to {path}, as a client asked");
+        eprintln!("kinectd: recording to {path} (a client asked)");
+        self.recorder = Some(recorder);
+        self.record_failed = false;
+        Ok(serde_json::json!({ "path": path }))
+    }
+
+    fn stop_recording(&mut self) -> control::Reply {
+        let Some(recorder) = self.recorder.take() else {
+            return Err("not recording".into());
+        };
+        let finished = recorder.finish();
+        let reply = match &finished {
+            Ok(report) => {
+                eprintln!(
+                    "kinectd: recording {} stopped (a client asked): {} captures, {} bytes",
+                    report.path.display(),
+                    report.captures_written,
+                    report.file_bytes
+                );
+                Ok(serde_json::json!({
+                    "path": report.path.display().to_string(),
+                    "captures": report.captures_written,
+                    "captures_dropped": report.captures_dropped,
+                    "file_bytes": report.file_bytes,
+                }))
+            }
+            Err(e) => Err(e.to_string()),
+        };
+        self.out.recordings_stopped.push(finished);
+        self.record_failed = false;
+        reply
     }
 
     /// What the recorder, the sinks and the digest want computed.

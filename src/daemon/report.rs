@@ -68,6 +68,12 @@ impl RunOutcome {
                 "output digest: fnv1a64 {digest:016x} over {captures} captures"
             ));
         }
+        for stopped in &self.recordings_stopped {
+            match stopped {
+                Ok(report) => lines.extend(recording_lines(report)),
+                Err(e) => lines.push(format!("recording failed: {e}")),
+            }
+        }
         if let Some(Ok(report)) = &self.recording {
             lines.extend(recording_lines(report));
         }
@@ -85,10 +91,15 @@ impl RunOutcome {
     /// Whether anything was lost: frames the source dropped, captures or messages the
     /// recorder could not write, captures the chain could not process.
     pub fn lost_anything(&self) -> bool {
-        let recorder_dropped = match &self.recording {
-            Some(Ok(r)) => r.captures_dropped + r.messages_dropped,
-            _ => 0,
-        };
+        let recorder_dropped: u64 = self
+            .recording
+            .iter()
+            .chain(&self.recordings_stopped)
+            .map(|r| match r {
+                Ok(r) => r.captures_dropped + r.messages_dropped,
+                Err(_) => 1,
+            })
+            .sum();
         !self.dropped.is_empty() || recorder_dropped > 0 || !self.unprocessed.is_empty()
     }
 }

@@ -770,6 +770,38 @@ impl FrameSource for DeviceSource {
         !self.paced_by_consumer
     }
 
+    fn control(
+        &mut self,
+        request: &crate::daemon::control::Request,
+    ) -> crate::daemon::control::Reply {
+        use crate::daemon::control::Request;
+        let Some(head) = &mut self.motor.head else {
+            return Err(format!(
+                "{}: no motor: {}",
+                self.name,
+                self.motor
+                    .unavailable
+                    .as_deref()
+                    .unwrap_or("it is not open")
+            ));
+        };
+        match request {
+            Request::SetTilt { degrees } => head
+                .set_tilt(*degrees)
+                .map(|()| serde_json::json!({ "degrees": degrees })),
+            Request::SetLed { mode } => head.set_led(*mode).map(|()| {
+                let name = clap::ValueEnum::to_possible_value(mode)
+                    .map(|v| v.get_name().to_string())
+                    .unwrap_or_default();
+                serde_json::json!({ "mode": name })
+            }),
+            Request::StartRecording { .. } | Request::StopRecording => {
+                return Err("the device serves tilt and LED requests only".into())
+            }
+        }
+        .map_err(|e| format!("{}: {e}", self.name))
+    }
+
     fn device_record(&self) -> Option<crate::record::schema::DeviceCalibrationMessage> {
         let c = self.session.calibration();
         Some(crate::record::schema::DeviceCalibrationMessage {

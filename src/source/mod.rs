@@ -91,6 +91,18 @@ pub trait FrameSource {
     fn device_record(&self) -> Option<crate::record::schema::DeviceCalibrationMessage> {
         None
     }
+    /// Serves a client's request of the device (tilt, LED); a source without a motor (a
+    /// recording, a folder, a scene) refuses it.
+    fn control(
+        &mut self,
+        request: &crate::daemon::control::Request,
+    ) -> crate::daemon::control::Reply {
+        let _ = request;
+        Err(format!(
+            "{} has no motor or LED (a Kinect has, live or emulated)",
+            self.name()
+        ))
+    }
     /// Whether frames come from a device in real time (a recorder must then never make the
     /// source wait; offline sources can wait for the disk instead).
     fn is_live(&self) -> bool {

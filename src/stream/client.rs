@@ -136,17 +136,15 @@ fn host_port(url: &str) -> Option<String> {
     })
 }
 
-async fn session(
-    options: SubscribeOptions,
-    stop: &StopSignal,
-    print: &mut dyn FnMut(&str),
-) -> Result<SubscribeReport, SubscribeError> {
-    let url = options.url.clone();
-    let address = host_port(&url).ok_or_else(|| SubscribeError::Url { url: url.clone() })?;
+/// A client connection to a kinectd (or any Foxglove WebSocket) server.
+pub(crate) type Connection = tokio_tungstenite::WebSocketStream<tokio::net::TcpStream>;
+
+/// Connects to `url` and completes the handshake with the protocol's subprotocol.
+pub(crate) async fn connect(url: &str) -> Result<Connection, SubscribeError> {
+    let address = host_port(url).ok_or_else(|| SubscribeError::Url { url: url.into() })?;
     let mut request = url
-        .as_str()
         .into_client_request()
-        .map_err(|_| SubscribeError::Url { url: url.clone() })?;
+        .map_err(|_| SubscribeError::Url { url: url.into() })?;
     request.headers_mut().insert(
         "Sec-WebSocket-Protocol",
         protocol::SUBPROTOCOL.parse().expect("a valid header value"),
@@ -154,19 +152,29 @@ async fn session(
     let tcp = tokio::net::TcpStream::connect(&address)
         .await
         .map_err(|source| SubscribeError::Connect {
-            url: url.clone(),
+            url: url.into(),
             source,
         })?;
     let _ = tcp.set_nodelay(true);
     let config = WebSocketConfig::default()
         .max_message_size(Some(256 << 20))
         .max_frame_size(Some(256 << 20));
-    let (mut ws, _) = tokio_tungstenite::client_async_with_config(request, tcp, Some(config))
+    let (ws, _) = tokio_tungstenite::client_async_with_config(request, tcp, Some(config))
         .await
         .map_err(|e| SubscribeError::Handshake {
-            url: url.clone(),
+            url: url.into(),
             reason: e.to_string(),
         })?;
+    Ok(ws)
+}
+
+async fn session(
+    options: SubscribeOptions,
+    stop: &StopSignal,
+    print: &mut dyn FnMut(&str),
+) -> Result<SubscribeReport, SubscribeError> {
+    let url = options.url.clone();
+    let mut ws = connect(&url).await?;
     let topics = if options.topics.is_empty() {
         vec![DEFAULT_TOPIC.to_string()]
     } else {

@@ -1,13 +1,16 @@
 //! The live stream: what kinectd publishes while it runs and how clients receive it.
 //! [`catalogue`] names every channel (the recorder's too), [`protocol`] is the Foxglove
 //! WebSocket protocol's wire format, [`outbox`] a client's queue, [`server`] serves the
-//! protocol, [`settings`] what clients may change, [`publish`] turns captures into channel messages, [`client`] is
-//! `kinectd subscribe`.
+//! protocol, [`settings`] what clients may change, [`services`] what they may ask for,
+//! [`publish`] turns captures into channel messages, [`client`] is `kinectd subscribe` and
+//! [`call`] is `kinectd call`.
 
+pub mod call;
 pub mod catalogue;
 pub mod client;
 pub mod outbox;
 pub mod protocol;
 pub mod publish;
 pub mod server;
+pub mod services;
 pub mod settings;

@@ -285,7 +285,12 @@ pub fn parse_client_binary(bytes: &[u8]) -> Result<ClientBinary<'_>, ProtocolErr
 }
 
 /// The `serverInfo` operation, the first thing a client receives.
-pub fn server_info(name: &str, session_id: &str, metadata: &[(&str, String)]) -> String {
+pub fn server_info(
+    name: &str,
+    session_id: &str,
+    metadata: &[(&str, String)],
+    services: bool,
+) -> String {
     let metadata: serde_json::Map<String, Value> = metadata
         .iter()
         .map(|(k, v)| (k.to_string(), Value::String(v.clone())))
@@ -293,8 +298,14 @@ pub fn server_info(name: &str, session_id: &str, metadata: &[(&str, String)]) ->
     json!({
         "op": "serverInfo",
         "name": name,
-        "capabilities": ["parameters"],
-        "supportedEncodings": [],
+        "capabilities": match services {
+            true => json!(["parameters", "services"]),
+            false => json!(["parameters"]),
+        },
+        "supportedEncodings": match services {
+            true => json!([crate::stream::services::SERVICE_ENCODING]),
+            false => json!([]),
+        },
         "metadata": metadata,
         "sessionId": session_id,
     })
@@ -330,6 +341,52 @@ pub fn service_call_failure(service: u32, call: u32, message: &str) -> String {
         "message": message,
     })
     .to_string()
+}
+
+/// A service call's answer: opcode, service id, call id, encoding, payload.
+pub fn service_call_response(service: u32, call: u32, encoding: &str, payload: &[u8]) -> Vec<u8> {
+    service_frame(OP_SERVICE_CALL_RESPONSE, service, call, encoding, payload)
+}
+
+/// A client's service call: opcode, service id, call id, encoding, payload.
+pub fn service_call_request(service: u32, call: u32, encoding: &str, payload: &[u8]) -> Vec<u8> {
+    service_frame(OP_SERVICE_CALL_REQUEST, service, call, encoding, payload)
+}
+
+fn service_frame(opcode: u8, service: u32, call: u32, encoding: &str, payload: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(13 + encoding.len() + payload.len());
+    out.push(opcode);
+    out.extend_from_slice(&service.to_le_bytes());
+    out.extend_from_slice(&call.to_le_bytes());
+    out.extend_from_slice(&(encoding.len() as u32).to_le_bytes());
+    out.extend_from_slice(encoding.as_bytes());
+    out.extend_from_slice(payload);
+    out
+}
+
+/// A service call response as a client reads it: (service, call, payload).
+pub fn parse_service_call_response(bytes: &[u8]) -> Result<(u32, u32, &[u8]), ProtocolError> {
+    let (&opcode, _) = bytes.split_first().ok_or(ProtocolError::EmptyBinary)?;
+    if opcode != OP_SERVICE_CALL_RESPONSE {
+        return Err(ProtocolError::UnknownOpcode(opcode));
+    }
+    if bytes.len() < 13 {
+        return Err(ProtocolError::ShortBinary {
+            opcode,
+            needed: 13,
+            got: bytes.len(),
+        });
+    }
+    let claimed = read_u32(bytes, 9) as usize;
+    let left = bytes.len() - 13;
+    if claimed > left {
+        return Err(ProtocolError::EncodingLength { claimed, left });
+    }
+    Ok((
+        read_u32(bytes, 1),
+        read_u32(bytes, 5),
+        &bytes[13 + claimed..],
+    ))
 }
 
 /// A message-data frame: opcode, subscription id, log time (ns), payload.

@@ -17,9 +17,11 @@ use tokio_tungstenite::tungstenite::protocol::frame::coding::CloseCode;
 use tokio_tungstenite::tungstenite::protocol::{CloseFrame, WebSocketConfig};
 use tokio_tungstenite::tungstenite::Message;
 
+use crate::daemon::control::Control;
 use crate::stream::catalogue::{Demand, Stream, Weight, POINTS_DECIMATION};
 use crate::stream::outbox::{Outbox, OutboxLimits, Outgoing};
 use crate::stream::protocol::{self, ClientBinary, ClientRequest, StatusLevel};
+use crate::stream::services::{self, Service, SERVICE_ENCODING};
 use crate::stream::settings::LiveSettings;
 
 /// The address the server listens on unless told otherwise.
@@ -31,6 +33,8 @@ const MAX_CLIENT_MESSAGE: usize = 1 << 20;
 const LOGGED_BAD_REQUESTS: u64 = 5;
 /// Messages kept per latched channel for clients that subscribe late.
 const LATCHED_KEPT: usize = 8;
+/// How long a service call may wait for the daemon (a recording's end flushes its queue).
+const SERVICE_TIMEOUT: Duration = Duration::from_secs(30);
 
 #[derive(Debug, Error)]
 pub enum ServeError {
@@ -54,6 +58,8 @@ pub struct ServerOptions {
     pub limits: OutboxLimits,
     /// What clients may change (the protocol's parameters).
     pub settings: Arc<LiveSettings>,
+    /// Where service calls go; no services are advertised without it.
+    pub control: Option<Control>,
 }
 
 impl ServerOptions {
@@ -69,6 +75,7 @@ impl ServerOptions {
                 POINTS_DECIMATION as u8,
                 Arc::default(),
             )),
+            control: None,
         }
     }
 }
@@ -107,6 +114,9 @@ struct Shared {
     latched: Mutex<Vec<Latched>>,
     server_info: String,
     advertise: String,
+    /// The `advertiseServices` message, when there are services.
+    advertise_services: Option<String>,
+    control: Option<Control>,
     limits: OutboxLimits,
     settings: Arc<LiveSettings>,
     clients_served: AtomicU64,
@@ -194,25 +204,79 @@ impl Shared {
         }
     }
 
-    fn handle_binary(&self, client: &ClientHandle, bytes: &[u8]) {
+    fn handle_binary(self: &Arc<Self>, client: &Arc<ClientHandle>, bytes: &[u8]) {
         match protocol::parse_client_binary(bytes) {
-            Ok(ClientBinary::ServiceCall { service, call, .. }) => {
-                self.bad_requests.fetch_add(1, Ordering::Relaxed);
-                self.reply(
-                    client,
-                    protocol::service_call_failure(
-                        service,
-                        call,
-                        &format!("kinectd advertises no service with id {service}"),
-                    ),
-                );
-            }
+            Ok(ClientBinary::ServiceCall {
+                service,
+                call,
+                encoding,
+                payload,
+            }) => self.call_service(client, service, call, encoding, payload),
             Ok(ClientBinary::MessageData { channel, .. }) => self.error(
                 client,
                 format!("kinectd takes no client messages (client channel {channel})"),
             ),
             Err(e) => self.error(client, format!("bad binary message: {e}")),
         }
+    }
+
+    /// Parses a service call and hands it to the daemon; a task of the server's runtime
+    /// waits for the answer and queues it to the client, so nothing here blocks.
+    fn call_service(
+        self: &Arc<Self>,
+        client: &Arc<ClientHandle>,
+        service: u32,
+        call: u32,
+        encoding: &str,
+        payload: &[u8],
+    ) {
+        let fail = |message: String| {
+            self.bad_requests.fetch_add(1, Ordering::Relaxed);
+            warn_client(client.addr, &message);
+            self.reply(
+                client,
+                protocol::service_call_failure(service, call, &message),
+            );
+        };
+        let (Some(control), Some(known)) = (&self.control, Service::from_id(service)) else {
+            return fail(format!("kinectd advertises no service with id {service}"));
+        };
+        let request = match services::parse_request(known, encoding, payload) {
+            Ok(r) => r,
+            Err(e) => return fail(format!("{}: {e}", known.name())),
+        };
+        tracing::info!("live client {}: {} called", client.addr, known.name());
+        let answer = control.call(request);
+        let (shared, client) = (Arc::clone(self), Arc::clone(client));
+        tokio::spawn(async move {
+            let reply = match tokio::time::timeout(SERVICE_TIMEOUT, answer).await {
+                Ok(Ok(reply)) => reply,
+                Ok(Err(_)) => Err("the daemon stopped before answering".to_string()),
+                Err(_) => Err(format!(
+                    "no answer within {} s (is the source still delivering frames?)",
+                    SERVICE_TIMEOUT.as_secs()
+                )),
+            };
+            let message = match reply {
+                Ok(value) => Outgoing::Binary(protocol::service_call_response(
+                    service,
+                    call,
+                    SERVICE_ENCODING,
+                    value.to_string().as_bytes(),
+                )),
+                Err(e) => {
+                    let message = format!("{}: {e}", known.name());
+                    tracing::info!("live client {}: {message}", client.addr);
+                    Outgoing::Text(protocol::service_call_failure(service, call, &message))
+                }
+            };
+            let mut outbox = lock(&client.outbox);
+            if outbox.push_control(message).is_err() {
+                shared.too_slow(&mut outbox);
+            }
+            drop(outbox);
+            client.wake.notify_one();
+        });
     }
 
     fn subscribe(&self, client: &ClientHandle, pairs: &[(u32, u32)]) {
@@ -348,8 +412,11 @@ impl LiveServer {
                 &options.name,
                 &session.to_string(),
                 &options.metadata,
+                options.control.is_some(),
             ),
             advertise: protocol::advertise(&channels),
+            advertise_services: options.control.is_some().then(services::advertise_services),
+            control: options.control.clone(),
             limits: options.limits,
             settings: Arc::clone(&options.settings),
             clients_served: AtomicU64::new(0),
@@ -592,6 +659,9 @@ async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: So
         let mut outbox = lock(&client.outbox);
         let _ = outbox.push_control(Outgoing::Text(shared.server_info.clone()));
         let _ = outbox.push_control(Outgoing::Text(shared.advertise.clone()));
+        if let Some(services) = &shared.advertise_services {
+            let _ = outbox.push_control(Outgoing::Text(services.clone()));
+        }
     }
     lock(&shared.clients).push(Arc::clone(&client));
     shared.clients_served.fetch_add(1, Ordering::Relaxed);

@@ -1,0 +1,277 @@
+//! The live server's services (the protocol's `services` capability, JSON encoded): what
+//! each is called, its request and response schemas as advertised, and how a request's
+//! payload becomes a [`Request`] for the daemon, refused with a reason when malformed.
+
+use serde::Deserialize;
+use serde_json::{json, Value};
+
+use crate::daemon::control::{ProductChoice, Request};
+use crate::usb::motor::LedMode;
+
+/// The one encoding kinectd's services take and answer in.
+pub const SERVICE_ENCODING: &str = "json";
+
+/// The services, by id (1, 2, … in this order).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Service {
+    StartRecording,
+    StopRecording,
+    SetTilt,
+    SetLed,
+}
+
+impl Service {
+    pub const ALL: [Service; 4] = [
+        Service::StartRecording,
+        Service::StopRecording,
+        Service::SetTilt,
+        Service::SetLed,
+    ];
+
+    pub fn id(self) -> u32 {
+        Service::ALL
+            .iter()
+            .position(|s| *s == self)
+            .expect("listed") as u32
+            + 1
+    }
+
+    pub fn from_id(id: u32) -> Option<Service> {
+        Service::ALL
+            .get(usize::try_from(id).ok()?.checked_sub(1)?)
+            .copied()
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Service::StartRecording => "/kinectd/start_recording",
+            Service::StopRecording => "/kinectd/stop_recording",
+            Service::SetTilt => "/kinectd/set_tilt",
+            Service::SetLed => "/kinectd/set_led",
+        }
+    }
+
+    fn type_name(self) -> &'static str {
+        match self {
+            Service::StartRecording => "kinectd/StartRecording",
+            Service::StopRecording => "kinectd/StopRecording",
+            Service::SetTilt => "kinectd/SetTilt",
+            Service::SetLed => "kinectd/SetLed",
+        }
+    }
+
+    /// JSON Schemas of the request and the response.
+    fn schemas(self) -> (Value, Value) {
+        let object = |properties: Value, required: &[&str]| {
+            json!({
+                "type": "object",
+                "properties": properties,
+                "required": required,
+                "additionalProperties": false,
+            })
+        };
+        let finished = object(
+            json!({
+                "path": {"type": "string"},
+                "captures": {"type": "integer"},
+                "captures_dropped": {"type": "integer"},
+                "file_bytes": {"type": "integer"},
+            }),
+            &["path", "captures", "captures_dropped", "file_bytes"],
+        );
+        match self {
+            Service::StartRecording => (
+                object(
+                    json!({
+                        "name": {"type": "string", "description": "a .mcap file name in the daemon's recording folder; a timestamped one when left out"},
+                        "products": {"enum": ["raw", "images", "all"], "description": "products recorded beside the raw frames; the run's --record-products when left out"},
+                    }),
+                    &[],
+                ),
+                object(json!({"path": {"type": "string"}}), &["path"]),
+            ),
+            Service::StopRecording => (object(json!({}), &[]), finished),
+            Service::SetTilt => (
+                object(
+                    json!({"degrees": {"type": "number", "minimum": -31, "maximum": 31}}),
+                    &["degrees"],
+                ),
+                object(json!({"degrees": {"type": "number"}}), &["degrees"]),
+            ),
+            Service::SetLed => {
+                let modes = json!({"enum": LED_MODES});
+                (
+                    object(json!({ "mode": modes }), &["mode"]),
+                    object(json!({ "mode": modes }), &["mode"]),
+                )
+            }
+        }
+    }
+}
+
+const LED_MODES: [&str; 6] = [
+    "off",
+    "green",
+    "red",
+    "yellow",
+    "blink-green",
+    "blink-red-yellow",
+];
+
+/// The `advertiseServices` operation for every service.
+pub fn advertise_services() -> String {
+    let services: Vec<Value> = Service::ALL
+        .iter()
+        .map(|s| {
+            let (request, response) = s.schemas();
+            json!({
+                "id": s.id(),
+                "name": s.name(),
+                "type": s.type_name(),
+                "requestSchema": request.to_string(),
+                "responseSchema": response.to_string(),
+            })
+        })
+        .collect();
+    json!({ "op": "advertiseServices", "services": services }).to_string()
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StartRecording {
+    name: Option<String>,
+    products: Option<String>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Empty {}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SetTilt {
+    degrees: f64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SetLed {
+    mode: String,
+}
+
+/// The request a call to `service` makes, from its payload; an empty payload is `{}`.
+pub fn parse_request(service: Service, encoding: &str, payload: &[u8]) -> Result<Request, String> {
+    if encoding != SERVICE_ENCODING {
+        return Err(format!("kinectd's services take json, not `{encoding}`"));
+    }
+    let payload = match payload.iter().all(u8::is_ascii_whitespace) {
+        true => b"{}".as_slice(),
+        false => payload,
+    };
+    let bad = |e: serde_json::Error| format!("bad request: {e}");
+    match service {
+        Service::StartRecording => {
+            let r: StartRecording = serde_json::from_slice(payload).map_err(bad)?;
+            let products = match r.products.as_deref() {
+                None => None,
+                Some("raw") => Some(ProductChoice::Raw),
+                Some("images") => Some(ProductChoice::Images),
+                Some("all") => Some(ProductChoice::All),
+                Some(other) => {
+                    return Err(format!("products is raw, images or all, not `{other}`"))
+                }
+            };
+            Ok(Request::StartRecording {
+                name: r.name,
+                products,
+            })
+        }
+        Service::StopRecording => {
+            serde_json::from_slice::<Empty>(payload).map_err(bad)?;
+            Ok(Request::StopRecording)
+        }
+        Service::SetTilt => {
+            let r: SetTilt = serde_json::from_slice(payload).map_err(bad)?;
+            crate::usb::head::check_tilt(r.degrees).map_err(|e| e.to_string())?;
+            Ok(Request::SetTilt { degrees: r.degrees })
+        }
+        Service::SetLed => {
+            let r: SetLed = serde_json::from_slice(payload).map_err(bad)?;
+            let mode = <LedMode as clap::ValueEnum>::from_str(&r.mode, false).map_err(|_| {
+                format!("mode is one of {}, not `{}`", LED_MODES.join(", "), r.mode)
+            })?;
+            Ok(Request::SetLed { mode })
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_service_is_advertised_with_json_schemas_under_its_id() {
+        let advertised: Value = serde_json::from_str(&advertise_services()).unwrap();
+        let services = advertised["services"].as_array().unwrap();
+        assert_eq!(services.len(), Service::ALL.len());
+        for s in services {
+            let id = s["id"].as_u64().unwrap() as u32;
+            assert_eq!(s["name"], Service::from_id(id).unwrap().name());
+            for schema in ["requestSchema", "responseSchema"] {
+                let parsed: Value = serde_json::from_str(s[schema].as_str().unwrap()).unwrap();
+                assert_eq!(parsed["type"], "object");
+            }
+        }
+        assert_eq!(Service::from_id(0), None);
+        assert_eq!(Service::from_id(5), None);
+    }
+
+    #[test]
+    fn the_led_modes_advertised_are_the_ones_parsed() {
+        for mode in LED_MODES {
+            let payload = format!("{{\"mode\":\"{mode}\"}}");
+            assert!(
+                parse_request(Service::SetLed, "json", payload.as_bytes()).is_ok(),
+                "{mode}"
+            );
+        }
+    }
+
+    #[test]
+    fn requests_parse_with_defaults_and_malformed_ones_say_why() {
+        assert_eq!(
+            parse_request(Service::StartRecording, "json", b""),
+            Ok(Request::StartRecording {
+                name: None,
+                products: None
+            })
+        );
+        assert_eq!(
+            parse_request(
+                Service::StartRecording,
+                "json",
+                br#"{"name":"a.mcap","products":"all"}"#
+            ),
+            Ok(Request::StartRecording {
+                name: Some("a.mcap".into()),
+                products: Some(ProductChoice::All)
+            })
+        );
+        assert_eq!(
+            parse_request(Service::SetTilt, "json", br#"{"degrees":-12.5}"#),
+            Ok(Request::SetTilt { degrees: -12.5 })
+        );
+        for (service, payload, says) in [
+            (Service::SetTilt, r#"{"degrees":45}"#.as_bytes(), "31"),
+            (Service::SetTilt, br#"{"deg":4}"#, "unknown field"),
+            (Service::SetLed, br#"{"mode":"purple"}"#, "purple"),
+            (Service::StopRecording, b"\xff", "bad request"),
+            (Service::StartRecording, br#"{"products":"most"}"#, "most"),
+        ] {
+            let e = parse_request(service, "json", payload).unwrap_err();
+            assert!(e.contains(says), "{e}");
+        }
+        let e = parse_request(Service::SetTilt, "cdr", b"{}").unwrap_err();
+        assert!(e.contains("cdr"), "{e}");
+    }
+}
