@@ -29,6 +29,7 @@ use crate::calib::KinectCalibration;
 use crate::process::chain::Chain;
 use crate::process::raw::unpack_11bit;
 use crate::record::codec;
+use crate::record::schema::CameraFrames;
 use crate::sim::render::Renderer;
 use crate::sim::scene::Scene;
 use crate::stream::catalogue::Stream;
@@ -182,9 +183,10 @@ fn bench_frames() -> Result<BenchFrames, BenchError> {
     };
     let out = Chain::new(&calib, Default::default())?.process(&depth, Some(&video))?;
     let (mut cloud_message, mut decimated_message) = (Vec::new(), Vec::new());
-    codec::encode_point_cloud(&out.cloud, 1, 0, &mut cloud_message);
+    let frame_id = CameraFrames::default().depth;
+    codec::encode_point_cloud(&out.cloud, 1, &frame_id, 0, &mut cloud_message);
     let decimation = crate::stream::catalogue::POINTS_DECIMATION;
-    codec::encode_point_cloud(&out.cloud, decimation, 0, &mut decimated_message);
+    codec::encode_point_cloud(&out.cloud, decimation, &frame_id, 0, &mut decimated_message);
     Ok(BenchFrames {
         disparity,
         bayer: frame.bayer,

@@ -387,7 +387,7 @@ pub fn export_ply(
              comment alpha 0: not seen by the RGB camera\n",
             env!("CARGO_PKG_VERSION"),
             input.display(),
-            schema::FRAME_DEPTH,
+            schema::CameraFrames::default().depth,
             camera.width,
             camera.height,
             camera.fx,

@@ -231,6 +231,12 @@ struct RunArgs {
     /// as a base_link → camera_link transform on /tf.
     #[arg(long, value_name = "X,Y,Z,ROLL,PITCH,YAW", value_parser = parse_pose, allow_hyphen_values = true)]
     camera_pose: Option<nalgebra::Isometry3<f64>>,
+    /// The camera's name in frame ids, as ROS drivers take it: NAME_link,
+    /// NAME_depth_optical_frame and NAME_rgb_optical_frame (a letter, then letters, digits
+    /// and underscores). Give each Kinect of a robot its own. Default: the name a replayed
+    /// recording was made with, otherwise `camera`.
+    #[arg(long, value_name = "NAME", value_parser = parse_camera_name)]
+    camera_name: Option<kinectd::record::schema::CameraFrames>,
     /// Chunk compression of the recording.
     #[arg(long, value_enum, default_value_t = Compression::Zstd)]
     compression: Compression,
@@ -526,6 +532,10 @@ enum Compression {
     Zstd,
     Lz4,
     None,
+}
+
+fn parse_camera_name(text: &str) -> Result<kinectd::record::schema::CameraFrames, String> {
+    kinectd::record::schema::CameraFrames::named(text)
 }
 
 fn parse_filter(text: &str) -> Result<kinectd::process::filter::FilterSpec, String> {
@@ -1120,6 +1130,15 @@ fn run(args: RunArgs) -> CliResult {
         std::env::args().collect::<Vec<_>>().join(" "),
     );
     header.base_from_camera = args.camera_pose;
+    header.frames = args
+        .camera_name
+        .clone()
+        .or_else(|| source.camera_frames())
+        .unwrap_or_default();
+    header.metadata.insert(
+        kinectd::record::schema::METADATA_CAMERA_NAME.into(),
+        header.frames.name.clone(),
+    );
     if !args.filters.is_empty() {
         header.metadata.insert("depth_filters".into(), filter_text);
     }
@@ -1409,7 +1428,7 @@ fn import(cmd: ImportCommand) -> CliResult {
                 transforms.push(TimedTransform {
                     nanos: (pose.time * 1e6).round() as u64 * 1000,
                     parent: kinectd::record::schema::FRAME_WORLD.to_string(),
-                    child: kinectd::record::schema::FRAME_RGB.to_string(),
+                    child: kinectd::record::schema::CameraFrames::default().rgb,
                     parent_from_child: pose.world_from_camera,
                 });
             }

@@ -190,6 +190,102 @@ fn a_configured_camera_pose_is_recorded_as_a_base_transform() {
 }
 
 #[test]
+fn the_camera_name_names_every_frame_and_a_replay_keeps_it() {
+    use prost::Message;
+    let dir = tempfile::tempdir().unwrap();
+    let (named, replayed) = (dir.path().join("named.mcap"), dir.path().join("again.mcap"));
+    let out = kinectd(&[
+        "run",
+        "--no-listen",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--rate",
+        "max",
+        "--record",
+        s(&named),
+        "--record-products",
+        "all",
+        "--camera-name",
+        "left_kinect",
+        "--camera-pose",
+        "0,0,1,0,0,0",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let pairs = |rec: &Path| -> Vec<(String, String)> {
+        messages_on(rec, "/tf")
+            .iter()
+            .map(|m| foxglove::messages::FrameTransform::decode(m.as_slice()).unwrap())
+            .map(|t| (t.parent_frame_id, t.child_frame_id))
+            .collect()
+    };
+    let pair = |p: &str, c: &str| (p.to_string(), c.to_string());
+    assert_eq!(
+        pairs(&named),
+        vec![
+            pair("left_kinect_link", "left_kinect_depth_optical_frame"),
+            pair(
+                "left_kinect_depth_optical_frame",
+                "left_kinect_rgb_optical_frame"
+            ),
+            pair("base_link", "left_kinect_link"),
+        ]
+    );
+    let frame_of = |rec: &Path, topic: &str| -> String {
+        let m = &messages_on(rec, topic)[0];
+        match topic {
+            "/kinect/depth/camera_info" => {
+                foxglove::messages::CameraCalibration::decode(m.as_slice())
+                    .unwrap()
+                    .frame_id
+            }
+            "/kinect/points" => {
+                foxglove::messages::PointCloud::decode(m.as_slice())
+                    .unwrap()
+                    .frame_id
+            }
+            _ => {
+                foxglove::messages::RawImage::decode(m.as_slice())
+                    .unwrap()
+                    .frame_id
+            }
+        }
+    };
+    for (topic, frame) in [
+        (
+            "/kinect/depth/camera_info",
+            "left_kinect_depth_optical_frame",
+        ),
+        ("/kinect/depth/image", "left_kinect_depth_optical_frame"),
+        ("/kinect/points", "left_kinect_depth_optical_frame"),
+        ("/kinect/rgb/image", "left_kinect_rgb_optical_frame"),
+        (
+            "/kinect/depth_registered/image",
+            "left_kinect_rgb_optical_frame",
+        ),
+    ] {
+        assert_eq!(frame_of(&named, topic), frame, "{topic}");
+    }
+    // Replayed without --camera-name: the recording's name, and its header transforms are
+    // written anew rather than copied.
+    let out = kinectd(&[
+        "run",
+        "--no-listen",
+        "--source",
+        s(&named),
+        "--rate",
+        "max",
+        "--record",
+        s(&replayed),
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(
+        frame_of(&replayed, "/kinect/depth/camera_info"),
+        "left_kinect_depth_optical_frame"
+    );
+    assert_eq!(pairs(&replayed).len(), 2, "{:?}", pairs(&replayed));
+}
+
+#[test]
 fn replay_at_the_recorded_rate_takes_the_recorded_time() {
     // desk-sim.mcap spans 4 frame periods (133 ms); at rate 0.5 that is 267 ms.
     let start = Instant::now();

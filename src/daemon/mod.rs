@@ -123,6 +123,8 @@ enum Item {
         dropped_before: FramesDropped,
         /// The source's loss count so far, for the status channel.
         source_dropped: usize,
+        /// When the source handed it over, for the latency.
+        received: Instant,
     },
     Side(SideEvent),
 }
@@ -281,6 +283,7 @@ fn capture_loop(
             }
         }
         let next = source.next_capture()?;
+        let received = Instant::now();
         for event in source.side_events() {
             if let SideEvent::Video(_) = event {
                 counts.video_alone += 1;
@@ -306,6 +309,7 @@ fn capture_loop(
             capture,
             dropped_before: frames_dropped.since(frames_dropped_seen),
             source_dropped: source.dropped().len(),
+            received,
         };
         frames_dropped_seen = frames_dropped;
         if !send(item, &mut counts) {
@@ -356,6 +360,8 @@ struct ChainLoop<'a> {
     source_dropped: usize,
     /// Clients' requests to start and stop recording, and how to start one.
     recording_calls: Option<(Receiver<Call>, RecordingPlan)>,
+    /// The latest capture's latency (ms), for the status channel.
+    latency_ms: f64,
 }
 
 impl<'a> ChainLoop<'a> {
@@ -380,6 +386,7 @@ impl<'a> ChainLoop<'a> {
             status_line: (options.status_line && !options.step).then(status_line::StatusLine::new),
             source_dropped: 0,
             recording_calls: None,
+            latency_ms: 0.0,
             out: Processed {
                 captures: 0,
                 with_colour: 0,
@@ -425,8 +432,9 @@ impl<'a> ChainLoop<'a> {
                     capture,
                     dropped_before,
                     source_dropped,
+                    received,
                 } => {
-                    if !self.capture(&capture, dropped_before, source_dropped) {
+                    if !self.capture(&capture, dropped_before, source_dropped, received) {
                         self.halt.store(true, Ordering::Relaxed);
                         break;
                     }
@@ -546,6 +554,7 @@ impl<'a> ChainLoop<'a> {
         capture: &Arc<Capture>,
         dropped_before: FramesDropped,
         source_dropped: usize,
+        received: Instant,
     ) -> bool {
         let demand = self.demand();
         let _span =
@@ -591,6 +600,8 @@ impl<'a> ChainLoop<'a> {
                 sink.capture(capture);
             }
         }
+        let latency_ms = received.elapsed().as_secs_f64() * 1e3;
+        self.latency_ms = latency_ms;
         self.status(capture, source_dropped);
         if !self.record_failed {
             if let Some(failure) = self.recorder.as_ref().and_then(|r| r.failure()) {
@@ -614,15 +625,19 @@ impl<'a> ChainLoop<'a> {
         }
         self.source_dropped = source_dropped;
         let chain_ms = processed.then(|| self.out.times.last().copied()).flatten();
-        self.show_status(capture.video.as_ref().map(|v| v.info.sequence), chain_ms);
+        self.show_status(
+            capture.video.as_ref().map(|v| v.info.sequence),
+            chain_ms,
+            latency_ms,
+        );
         true
     }
 
-    fn show_status(&mut self, video: Option<u64>, chain_ms: Option<f64>) {
+    fn show_status(&mut self, video: Option<u64>, chain_ms: Option<f64>, latency_ms: f64) {
         let Some(line) = self.status_line.as_mut() else {
             return;
         };
-        line.capture(video, chain_ms);
+        line.capture(video, chain_ms, latency_ms);
         if !line.due() {
             return;
         }
@@ -701,6 +716,7 @@ impl<'a> ChainLoop<'a> {
             "depth_fps": (status.depth - 1) as f64 / seconds,
             "video_fps": status.video.saturating_sub(1) as f64 / seconds,
             "chain_ms": self.out.times.last().copied().unwrap_or(0.0),
+            "latency_ms": self.latency_ms,
             "dropped_by_source": source_dropped,
             "dropped_by_recorder": self.recorder.as_ref().map_or(0, |r| r.captures_dropped()),
         });

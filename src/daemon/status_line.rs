@@ -1,5 +1,7 @@
 //! What a running daemon shows while it runs: on a terminal one status line rewritten in
-//! place every second; otherwise (a log, journald) a plain line every ten seconds.
+//! place every second; otherwise (a log, journald) a plain line every ten seconds. It shows
+//! captures, frame rates, the chain's time, the latency from the source handing a capture
+//! over to the recorder and sinks having it, subscribers, drops and the recording's size.
 
 use std::io::{IsTerminal, Write};
 use std::time::{Duration, Instant};
@@ -24,6 +26,9 @@ pub struct StatusLine {
     last_video: Option<u64>,
     chain_ms: f64,
     chained: u64,
+    /// Sum and maximum of the captures' latency over the interval.
+    latency_ms: f64,
+    latency_max_ms: f64,
     shown: bool,
 }
 
@@ -43,12 +48,17 @@ impl StatusLine {
             last_video: None,
             chain_ms: 0.0,
             chained: 0,
+            latency_ms: 0.0,
+            latency_max_ms: 0.0,
             shown: false,
         }
     }
 
-    /// Counts a capture: its video frame's sequence and the chain's time, if it ran.
-    pub fn capture(&mut self, video: Option<u64>, chain_ms: Option<f64>) {
+    /// Counts a capture: its video frame's sequence, the chain's time if it ran, and its
+    /// latency (from the source handing it over to the recorder and sinks having it).
+    pub fn capture(&mut self, video: Option<u64>, chain_ms: Option<f64>, latency_ms: f64) {
+        self.latency_ms += latency_ms;
+        self.latency_max_ms = self.latency_max_ms.max(latency_ms);
         self.depth += 1;
         if video.is_some() && video != self.last_video {
             self.video += 1;
@@ -79,6 +89,13 @@ impl StatusLine {
                 self.chain_ms / self.chained as f64
             ));
         }
+        if self.depth > 0 {
+            line.push_str(&format!(
+                ", latency {:.1} ms (max {:.1})",
+                self.latency_ms / self.depth as f64,
+                self.latency_max_ms
+            ));
+        }
         if let Some(n) = counts.subscribers {
             line.push_str(&format!(", {n} subscriber(s)"));
         }
@@ -100,6 +117,8 @@ impl StatusLine {
         self.video = 0;
         self.chain_ms = 0.0;
         self.chained = 0;
+        self.latency_ms = 0.0;
+        self.latency_max_ms = 0.0;
     }
 
     /// Ends the line on a terminal, so the report starts on a line of its own.

@@ -20,7 +20,7 @@ use crate::frame::{
 };
 use crate::process::image::{DepthImage, RgbImage};
 use crate::process::pointcloud::PointCloud;
-use crate::record::schema::{self, RawFrameMessage};
+use crate::record::schema::{self, CameraFrames, RawFrameMessage};
 
 #[derive(Debug, Error, PartialEq)]
 pub enum DecodeError {
@@ -121,6 +121,7 @@ fn encode_raw_frame(mut header: RawFrameMessage, payload: &Vec<u8>, out: &mut Ve
 /// Appends a depth frame's `kinectd.RawFrame` message to `out`.
 pub fn encode_depth(
     frame: &RawDepthFrame,
+    frame_id: &str,
     paired_video: Option<u64>,
     dropped_before: u64,
     out: &mut Vec<u8>,
@@ -139,12 +140,12 @@ pub fn encode_depth(
         dropped_before,
         ..Default::default()
     };
-    info_fields(&frame.info, schema::FRAME_DEPTH, &mut m);
+    info_fields(&frame.info, frame_id, &mut m);
     encode_raw_frame(m, &frame.payload, out);
 }
 
 /// Appends a video frame's `kinectd.RawFrame` message to `out`.
-pub fn encode_video(frame: &RawVideoFrame, dropped_before: u64, out: &mut Vec<u8>) {
+pub fn encode_video(frame: &RawVideoFrame, frame_id: &str, dropped_before: u64, out: &mut Vec<u8>) {
     let mut m = RawFrameMessage {
         format: video_format_name(frame.mode.format).to_string(),
         width: frame.mode.resolution.width,
@@ -153,7 +154,7 @@ pub fn encode_video(frame: &RawVideoFrame, dropped_before: u64, out: &mut Vec<u8
         dropped_before,
         ..Default::default()
     };
-    info_fields(&frame.info, schema::FRAME_RGB, &mut m);
+    info_fields(&frame.info, frame_id, &mut m);
     encode_raw_frame(m, &frame.payload, out);
 }
 
@@ -277,10 +278,10 @@ pub fn depth_image(image: &DepthImage, frame_id: &str, nanos: u64) -> RawImage {
     }
 }
 
-pub fn rgb_image(image: &RgbImage, nanos: u64) -> RawImage {
+pub fn rgb_image(image: &RgbImage, frame_id: &str, nanos: u64) -> RawImage {
     RawImage {
         timestamp: Some(timestamp(nanos)),
-        frame_id: schema::FRAME_RGB.to_string(),
+        frame_id: frame_id.to_string(),
         width: image.width as u32,
         height: image.height as u32,
         encoding: "rgb8".to_string(),
@@ -448,19 +449,28 @@ pub fn link_from_optical() -> Isometry3<f64> {
     )
 }
 
-pub fn depth_to_rgb_transform(calib: &KinectCalibration, nanos: u64) -> FrameTransform {
+pub fn depth_to_rgb_transform(
+    calib: &KinectCalibration,
+    frames: &CameraFrames,
+    nanos: u64,
+) -> FrameTransform {
     // depth_to_rgb maps depth-frame points into the RGB frame, i.e. rgb_from_depth; the pose of
     // the RGB frame in the depth frame is its inverse.
     frame_transform(
-        schema::FRAME_DEPTH,
-        schema::FRAME_RGB,
+        &frames.depth,
+        &frames.rgb,
         &calib.depth_to_rgb.inverse(),
         nanos,
     )
 }
 
 /// Valid points, every `decimation`-th column and row, as x y z f32 + rgba u8 (16 bytes).
-pub fn point_cloud(cloud: &PointCloud, decimation: usize, nanos: u64) -> FoxglovePointCloud {
+pub fn point_cloud(
+    cloud: &PointCloud,
+    decimation: usize,
+    frame_id: &str,
+    nanos: u64,
+) -> FoxglovePointCloud {
     let step = decimation.max(1);
     let mut data = Vec::with_capacity(cloud.points.len() / (step * step) * 16);
     let (w, h) = (cloud.width.max(1), cloud.height.max(1));
@@ -478,12 +488,12 @@ pub fn point_cloud(cloud: &PointCloud, decimation: usize, nanos: u64) -> Foxglov
     }
     FoxglovePointCloud {
         data: data.into(),
-        ..point_cloud_header(nanos)
+        ..point_cloud_header(frame_id, nanos)
     }
 }
 
 /// A `foxglove.PointCloud` of x y z f32 and rgba u8 points in the depth frame, without data.
-fn point_cloud_header(nanos: u64) -> FoxglovePointCloud {
+fn point_cloud_header(frame_id: &str, nanos: u64) -> FoxglovePointCloud {
     let f = |name: &str, offset: u32, ty: NumericType| PackedElementField {
         name: name.to_string(),
         offset,
@@ -491,7 +501,7 @@ fn point_cloud_header(nanos: u64) -> FoxglovePointCloud {
     };
     FoxglovePointCloud {
         timestamp: Some(timestamp(nanos)),
-        frame_id: schema::FRAME_DEPTH.to_string(),
+        frame_id: frame_id.to_string(),
         pose: Some(Pose {
             position: Some(Vector3 {
                 x: 0.0,
@@ -543,21 +553,17 @@ pub fn header_messages(
     if let Some(device) = &header.device {
         out.push((Stream::DeviceCalibration, device.encode_to_vec()));
     }
-    let depth_info = camera_calibration(&calib.depth_camera, schema::FRAME_DEPTH, t);
-    let rgb_info = camera_calibration(&calib.rgb_camera, schema::FRAME_RGB, t);
+    let frames = &header.frames;
+    let depth_info = camera_calibration(&calib.depth_camera, &frames.depth, t);
+    let rgb_info = camera_calibration(&calib.rgb_camera, &frames.rgb, t);
     out.push((Stream::DepthCameraInfo, foxglove_bytes(&depth_info)));
     out.push((Stream::RgbCameraInfo, foxglove_bytes(&rgb_info)));
-    let link = frame_transform(
-        schema::FRAME_LINK,
-        schema::FRAME_DEPTH,
-        &link_from_optical(),
-        t,
-    );
+    let link = frame_transform(&frames.link, &frames.depth, &link_from_optical(), t);
     out.push((Stream::Transforms, foxglove_bytes(&link)));
-    let tf = depth_to_rgb_transform(calib, t);
+    let tf = depth_to_rgb_transform(calib, frames, t);
     out.push((Stream::Transforms, foxglove_bytes(&tf)));
     if let Some(pose) = &header.base_from_camera {
-        let tf = frame_transform(schema::FRAME_BASE, schema::FRAME_LINK, pose, t);
+        let tf = frame_transform(schema::FRAME_BASE, &frames.link, pose, t);
         out.push((Stream::Transforms, foxglove_bytes(&tf)));
     }
     out
@@ -586,14 +592,14 @@ fn millimetres(z: f32) -> u16 {
 }
 
 /// Metric depth as `16UC1` millimetres (0 = no depth), as ROS drivers publish it.
-pub fn depth_image_mm(image: &DepthImage, nanos: u64) -> RawImage {
+pub fn depth_image_mm(image: &DepthImage, frame_id: &str, nanos: u64) -> RawImage {
     let mut data = Vec::with_capacity(image.metres.len() * 2);
     for z in &image.metres {
         data.extend_from_slice(&millimetres(*z).to_le_bytes());
     }
     RawImage {
         timestamp: Some(timestamp(nanos)),
-        frame_id: schema::FRAME_DEPTH.to_string(),
+        frame_id: frame_id.to_string(),
         width: image.width as u32,
         height: image.height as u32,
         encoding: "16UC1".to_string(),
@@ -604,7 +610,7 @@ pub fn depth_image_mm(image: &DepthImage, nanos: u64) -> RawImage {
 
 /// A depth frame's raw disparity as `mono16` (11-bit values, 2047 = no reading); `None` for
 /// depth that is not disparity (10-bit modes, datasets' metric depth) or a damaged payload.
-pub fn disparity_image(frame: &RawDepthFrame, nanos: u64) -> Option<RawImage> {
+pub fn disparity_image(frame: &RawDepthFrame, frame_id: &str, nanos: u64) -> Option<RawImage> {
     let Resolution { width, height } = frame.mode.resolution;
     let mut values = vec![0u16; width as usize * height as usize];
     match frame.mode.format {
@@ -621,7 +627,7 @@ pub fn disparity_image(frame: &RawDepthFrame, nanos: u64) -> Option<RawImage> {
     }
     Some(RawImage {
         timestamp: Some(timestamp(nanos)),
-        frame_id: schema::FRAME_DEPTH.to_string(),
+        frame_id: frame_id.to_string(),
         width,
         height,
         encoding: "mono16".to_string(),
@@ -632,14 +638,14 @@ pub fn disparity_image(frame: &RawDepthFrame, nanos: u64) -> Option<RawImage> {
 
 /// A Bayer video frame as `bayer_grbg8`, the mosaic as the sensor delivered it; `None` for
 /// other video formats.
-pub fn bayer_image(frame: &RawVideoFrame) -> Option<RawImage> {
+pub fn bayer_image(frame: &RawVideoFrame, frame_id: &str) -> Option<RawImage> {
     if frame.mode.format != VideoFormat::BayerGrbg {
         return None;
     }
     let Resolution { width, height } = frame.mode.resolution;
     Some(RawImage {
         timestamp: Some(timestamp(unix_nanos(frame.info.host_wall))),
-        frame_id: schema::FRAME_RGB.to_string(),
+        frame_id: frame_id.to_string(),
         width,
         height,
         encoding: "bayer_grbg8".to_string(),
@@ -652,6 +658,7 @@ pub fn bayer_image(frame: &RawVideoFrame) -> Option<RawImage> {
 pub fn rgb_jpeg(
     image: &RgbImage,
     quality: u8,
+    frame_id: &str,
     nanos: u64,
 ) -> Result<foxglove::messages::CompressedImage, String> {
     let mut data = Vec::with_capacity(image.data.len() / 8);
@@ -665,7 +672,7 @@ pub fn rgb_jpeg(
         .map_err(|e| e.to_string())?;
     Ok(foxglove::messages::CompressedImage {
         timestamp: Some(timestamp(nanos)),
-        frame_id: schema::FRAME_RGB.to_string(),
+        frame_id: frame_id.to_string(),
         data: data.into(),
         format: "jpeg".to_string(),
     })
@@ -724,36 +731,28 @@ pub fn encode_depth_image(image: &DepthImage, frame_id: &str, nanos: u64, out: &
 }
 
 /// Appends metric depth as `16UC1` millimetres (what [`depth_image_mm`] gives).
-pub fn encode_depth_image_mm(image: &DepthImage, nanos: u64, out: &mut Vec<u8>) {
-    let header = image_header(
-        schema::FRAME_DEPTH,
-        image.width,
-        image.height,
-        "16UC1",
-        2,
-        nanos,
-    );
+pub fn encode_depth_image_mm(image: &DepthImage, frame_id: &str, nanos: u64, out: &mut Vec<u8>) {
+    let header = image_header(frame_id, image.width, image.height, "16UC1", 2, nanos);
     begin_data_message(&header, image.metres.len() * 2, out);
     append_each(&image.metres, |z| millimetres(z).to_le_bytes(), out);
 }
 
 /// Appends colour as an `rgb8` `foxglove.RawImage` (what [`rgb_image`] gives).
-pub fn encode_rgb_image(image: &RgbImage, nanos: u64, out: &mut Vec<u8>) {
-    let header = image_header(
-        schema::FRAME_RGB,
-        image.width,
-        image.height,
-        "rgb8",
-        3,
-        nanos,
-    );
+pub fn encode_rgb_image(image: &RgbImage, frame_id: &str, nanos: u64, out: &mut Vec<u8>) {
+    let header = image_header(frame_id, image.width, image.height, "rgb8", 3, nanos);
     begin_data_message(&header, image.data.len(), out);
     out.extend_from_slice(&image.data);
 }
 
 /// Appends the valid points of every `decimation`-th row and column as a
 /// `foxglove.PointCloud` (what [`point_cloud`] gives).
-pub fn encode_point_cloud(cloud: &PointCloud, decimation: usize, nanos: u64, out: &mut Vec<u8>) {
+pub fn encode_point_cloud(
+    cloud: &PointCloud,
+    decimation: usize,
+    frame_id: &str,
+    nanos: u64,
+    out: &mut Vec<u8>,
+) {
     let step = decimation.max(1);
     let (w, h) = (cloud.width.max(1), cloud.height.max(1));
     let row = |y: usize| &cloud.points[y * w..((y + 1) * w).min(cloud.points.len())];
@@ -761,7 +760,7 @@ pub fn encode_point_cloud(cloud: &PointCloud, decimation: usize, nanos: u64, out
         .step_by(step)
         .map(|y| row(y).iter().step_by(step).filter(|p| p.is_valid()).count())
         .sum();
-    let mut header = point_cloud_header(nanos);
+    let mut header = point_cloud_header(frame_id, nanos);
     header.data = Default::default();
     begin_data_message(&header, count * 16, out);
     for y in (0..h).step_by(step) {
@@ -809,7 +808,7 @@ mod tests {
             info: info(),
         };
         let mut bytes = Vec::new();
-        encode_depth(&frame, Some(4), 0, &mut bytes);
+        encode_depth(&frame, "d", Some(4), 0, &mut bytes);
         let (back, paired) = depth_from_message(&bytes).unwrap();
         assert_eq!(paired, Some(4));
         assert_eq!(back.mode, frame.mode);
@@ -827,7 +826,7 @@ mod tests {
             info: info(),
         };
         let mut streamed = Vec::new();
-        encode_video(&frame, 2, &mut streamed);
+        encode_video(&frame, "v", 2, &mut streamed);
         let mut whole = RawFrameMessage::decode(streamed.as_slice()).unwrap();
         assert_eq!(whole.payload, frame.payload);
         assert_eq!(whole.source, "test");
@@ -849,6 +848,7 @@ mod tests {
                 payload: vec![0; VideoMode::DEFAULT.frame_bytes()],
                 info: info(),
             },
+            "v",
             0,
             &mut bytes,
         );
@@ -886,15 +886,15 @@ mod tests {
         let mut depth = DepthImage::new(4, 2);
         depth.metres = vec![0.5, f32::NAN, 1.25, 70.0, 0.0, 2.0, 3.0, 4.0];
         let mut buf = Vec::new();
-        encode_depth_image(&depth, schema::FRAME_DEPTH, 7, &mut buf);
+        encode_depth_image(&depth, "cam_depth_optical_frame", 7, &mut buf);
         assert_eq!(
             RawImage::decode(buf.as_slice()).unwrap(),
-            depth_image(&depth, schema::FRAME_DEPTH, 7)
+            depth_image(&depth, "cam_depth_optical_frame", 7)
         );
         buf.clear();
-        encode_depth_image_mm(&depth, 7, &mut buf);
+        encode_depth_image_mm(&depth, "d", 7, &mut buf);
         let mm = RawImage::decode(buf.as_slice()).unwrap();
-        assert_eq!(mm, depth_image_mm(&depth, 7));
+        assert_eq!(mm, depth_image_mm(&depth, "d", 7));
         assert_eq!(&mm.data[..4], &[0xf4, 0x01, 0, 0]);
         let mut cloud = PointCloud::organized(4, 2);
         for (i, p) in cloud.points.iter_mut().enumerate() {
@@ -907,10 +907,10 @@ mod tests {
         }
         for decimation in [1, 2] {
             buf.clear();
-            encode_point_cloud(&cloud, decimation, 9, &mut buf);
+            encode_point_cloud(&cloud, decimation, "d", 9, &mut buf);
             assert_eq!(
                 FoxglovePointCloud::decode(buf.as_slice()).unwrap(),
-                point_cloud(&cloud, decimation, 9)
+                point_cloud(&cloud, decimation, "d", 9)
             );
         }
     }

@@ -44,12 +44,68 @@ pub const TOPIC_STATUS: &str = "/kinect/status";
 /// True depth of synthetic recordings (`foxglove.RawImage`, `32FC1` metres).
 pub const TOPIC_GROUND_TRUTH_DEPTH: &str = "/groundtruth/depth";
 
-/// ROS-style optical frames (x right, y down, z forward).
-pub const FRAME_DEPTH: &str = "camera_depth_optical_frame";
-pub const FRAME_RGB: &str = "camera_rgb_optical_frame";
-/// The camera's body frame (ROS REP 103: x forward, y left, z up), parent of the optical
-/// frames; `--camera-pose` places it on the robot.
-pub const FRAME_LINK: &str = "camera_link";
+/// The camera's name unless `--camera-name` gives another: its frames are `camera_link`,
+/// `camera_depth_optical_frame` and `camera_rgb_optical_frame`, as ROS camera drivers name
+/// them.
+pub const DEFAULT_CAMERA_NAME: &str = "camera";
+
+/// One camera's frame ids, named after the camera as ROS drivers do: the body frame
+/// `<name>_link` (REP 103: x forward, y left, z up; `--camera-pose` places it on the robot)
+/// and under it the optical frames `<name>_depth_optical_frame` and
+/// `<name>_rgb_optical_frame` (x right, y down, z forward).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct CameraFrames {
+    pub name: String,
+    pub link: String,
+    pub depth: String,
+    pub rgb: String,
+}
+
+impl CameraFrames {
+    /// The frames of the camera `name`: a ROS name (a letter, then letters, digits and
+    /// underscores).
+    pub fn named(name: &str) -> Result<CameraFrames, String> {
+        let mut chars = name.chars();
+        let valid = chars.next().is_some_and(|c| c.is_ascii_alphabetic())
+            && chars.all(|c| c.is_ascii_alphanumeric() || c == '_');
+        if !valid {
+            return Err(format!(
+                "`{name}` is not a camera name: a letter, then letters, digits and underscores"
+            ));
+        }
+        Ok(CameraFrames {
+            name: name.to_string(),
+            link: format!("{name}_link"),
+            depth: format!("{name}_depth_optical_frame"),
+            rgb: format!("{name}_rgb_optical_frame"),
+        })
+    }
+
+    /// Whether `parent` → `child` is one of the transforms a header holds for some camera
+    /// (link → depth optical, depth optical → RGB optical, base_link → link).
+    pub fn is_header_pair(parent: &str, child: &str) -> bool {
+        let camera = |frame: &str, suffix: &str| {
+            frame
+                .strip_suffix(suffix)
+                .map(str::to_string)
+                .filter(|n| CameraFrames::named(n).is_ok())
+        };
+        let same = |a: Option<String>, b: Option<String>| a.is_some() && a == b;
+        same(
+            camera(parent, "_link"),
+            camera(child, "_depth_optical_frame"),
+        ) || same(
+            camera(parent, "_depth_optical_frame"),
+            camera(child, "_rgb_optical_frame"),
+        ) || (parent == FRAME_BASE && camera(child, "_link").is_some())
+    }
+}
+
+impl Default for CameraFrames {
+    fn default() -> CameraFrames {
+        CameraFrames::named(DEFAULT_CAMERA_NAME).expect("the default name is valid")
+    }
+}
 /// The robot's base frame (ROS REP 105), when the camera's pose on the robot is configured.
 pub const FRAME_BASE: &str = "base_link";
 /// The frame dataset ground-truth poses are given in (TUM's motion-capture origin).
@@ -59,6 +115,8 @@ pub const FRAME_WORLD: &str = "world";
 pub const PROFILE: &str = "";
 /// Name of the metadata record describing the recording.
 pub const METADATA_NAME: &str = "kinectd";
+/// The key of the `kinectd` metadata record that names the camera (its frame ids' prefix).
+pub const METADATA_CAMERA_NAME: &str = "camera_name";
 
 pub const SCHEMA_RAW_FRAME: &str = "kinectd.RawFrame";
 pub const SCHEMA_DEVICE_CALIBRATION: &str = "kinectd.DeviceCalibration";
@@ -277,6 +335,7 @@ pub const STATUS_JSON_SCHEMA: &str = r#"{
     "dropped_by_source": {"type": "integer", "description": "frames the source skipped so far"},
     "dropped_by_recorder": {"type": "integer", "description": "captures not written because the disk was behind"},
     "chain_ms": {"type": "number", "description": "the chain's time for the latest capture"},
+    "latency_ms": {"type": "number", "description": "the latest capture's time from the source handing it over to the recorder and the live publisher having it"},
     "subscribers": {"type": "integer", "description": "clients of the live stream"},
     "live_heavy_dropped": {"type": "integer", "description": "images and clouds slow clients missed (replaced by newer ones)"},
     "live_captures_skipped": {"type": "integer", "description": "captures the live publisher skipped (newer ones came first)"},

@@ -124,6 +124,8 @@ pub struct RecordingHeader {
     pub start_nanos: u64,
     /// The depth camera's pose in the robot's `base_link` frame, when configured.
     pub base_from_camera: Option<nalgebra::Isometry3<f64>>,
+    /// The camera's frame ids, in every message that has one.
+    pub frames: crate::record::schema::CameraFrames,
 }
 
 impl RecordingHeader {
@@ -149,6 +151,7 @@ impl RecordingHeader {
             metadata,
             start_nanos: 0,
             base_from_camera: None,
+            frames: Default::default(),
         }
     }
 }
@@ -276,6 +279,8 @@ struct WriterThread {
     pending_header: Option<RecordingHeader>,
     /// Reused for every raw frame's encoding, so frames cost no allocation here.
     frame_buffer: Vec<u8>,
+    /// The frame ids of the recording's messages (shared, so encoding borrows no `self`).
+    frames: Arc<crate::record::schema::CameraFrames>,
     /// The same file, for pushing finished chunks to the disk now and then (power loss
     /// then costs at most the last second or so, not whatever the OS had cached).
     sync_handle: Option<File>,
@@ -348,7 +353,7 @@ impl WriterThread {
             let nanos = codec::unix_nanos(video.info.host_wall);
             let mut buf = std::mem::take(&mut self.frame_buffer);
             buf.clear();
-            codec::encode_video(video, self.video_dropped, &mut buf);
+            codec::encode_video(video, &self.frames.rgb, self.video_dropped, &mut buf);
             let written = self.write(TOPIC_VIDEO_RAW, nanos, &buf);
             self.frame_buffer = buf;
             written?;
@@ -373,7 +378,14 @@ impl WriterThread {
         }
         let mut buf = std::mem::take(&mut self.frame_buffer);
         buf.clear();
-        codec::encode_depth(&capture.depth, paired, dropped_before.depth, &mut buf);
+        let frames = Arc::clone(&self.frames);
+        codec::encode_depth(
+            &capture.depth,
+            &frames.depth,
+            paired,
+            dropped_before.depth,
+            &mut buf,
+        );
         let written = self.write(TOPIC_DEPTH_RAW, nanos, &buf);
         self.frame_buffer = buf;
         written?;
@@ -381,17 +393,17 @@ impl WriterThread {
         if self.products.images {
             if let Some(d) = p.metric_depth.get() {
                 self.write_with(TOPIC_DEPTH_IMAGE, nanos, |out| {
-                    codec::encode_depth_image(d, FRAME_DEPTH, nanos, out)
+                    codec::encode_depth_image(d, &frames.depth, nanos, out)
                 })?;
             }
             if let Some(d) = p.registered_depth.get() {
                 self.write_with(TOPIC_REGISTERED_DEPTH_IMAGE, nanos, |out| {
-                    codec::encode_depth_image(d, FRAME_RGB, nanos, out)
+                    codec::encode_depth_image(d, &frames.rgb, nanos, out)
                 })?;
             }
             if let Some(rgb) = p.rgb.get() {
                 self.write_with(TOPIC_RGB_IMAGE, nanos, |out| {
-                    codec::encode_rgb_image(rgb, nanos, out)
+                    codec::encode_rgb_image(rgb, &frames.rgb, nanos, out)
                 })?;
             }
         }
@@ -399,7 +411,7 @@ impl WriterThread {
             if let Some(cloud) = p.cloud.get() {
                 let decimation = self.products.cloud_decimation;
                 self.write_with(TOPIC_POINTS, nanos, |out| {
-                    codec::encode_point_cloud(cloud, decimation, nanos, out)
+                    codec::encode_point_cloud(cloud, decimation, &frames.depth, nanos, out)
                 })?;
             }
         }
@@ -547,6 +559,7 @@ impl Recorder {
             video_dropped: 0,
             pending_header: Some(header.clone()),
             frame_buffer: Vec::new(),
+            frames: Arc::new(header.frames.clone()),
             sync_handle,
             last_sync: Instant::now(),
             report: RecordingReport {

@@ -242,6 +242,7 @@ pub fn simulate_to_mcap(
     let (mut count, mut valid) = (0u64, 0usize);
     let mut pixels = 0usize;
     let mut raw = vec![0u16; 640 * 480];
+    let depth_frame = header.frames.depth.clone();
     while let Some(capture) = source
         .next_capture()
         .map_err(|e| SimError::Source(e.to_string()))?
@@ -260,8 +261,7 @@ pub fn simulate_to_mcap(
             .map_err(|e| SimError::Source(e.to_string()))?;
         valid += raw.iter().filter(|&&r| r < 2047).count();
         pixels += raw.len();
-        let image =
-            crate::record::codec::depth_image(&truth, crate::record::schema::FRAME_DEPTH, nanos);
+        let image = crate::record::codec::depth_image(&truth, &depth_frame, nanos);
         recorder.record_ground_truth(nanos, &image);
         chain.attach(&capture);
         recorder.record(&capture, Default::default());

@@ -91,6 +91,10 @@ pub trait FrameSource {
     fn device_record(&self) -> Option<crate::record::schema::DeviceCalibrationMessage> {
         None
     }
+    /// The camera's frame ids a recording was made with, for a replay to keep them.
+    fn camera_frames(&self) -> Option<crate::record::schema::CameraFrames> {
+        None
+    }
     /// Serves a client's request of the device (tilt, LED); a source without a motor (a
     /// recording, a folder, a scene) refuses it.
     fn control(

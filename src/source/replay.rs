@@ -182,21 +182,16 @@ fn scan_preamble(path: &Path) -> Result<Preamble, ReadError> {
 const LOOP_GAP_NS: u64 = 33_333_333;
 
 /// Whether a `/tf` message is one of those every recording starts with (link → depth, depth →
-/// RGB from the calibration, base → link from the camera pose), which a re-recording writes
-/// anew. Recordings made before the frames had ROS names (`kinect_depth_optical_frame` …)
-/// count too.
+/// RGB from the calibration, base → link from the camera pose), whatever the camera's name,
+/// which a re-recording writes anew. Recordings made before the frames had ROS names placed
+/// `kinect_depth_optical_frame` straight under base_link; that counts too.
 fn is_header_transform(data: &[u8]) -> bool {
-    const HEADER_PAIRS: [(&str, &str); 5] = [
-        (schema::FRAME_LINK, schema::FRAME_DEPTH),
-        (schema::FRAME_DEPTH, schema::FRAME_RGB),
-        (schema::FRAME_BASE, schema::FRAME_LINK),
-        ("kinect_depth_optical_frame", "kinect_rgb_optical_frame"),
-        (schema::FRAME_BASE, "kinect_depth_optical_frame"),
-    ];
     match foxglove::messages::FrameTransform::decode(data) {
-        Ok(t) => HEADER_PAIRS
-            .iter()
-            .any(|(p, c)| t.parent_frame_id == *p && t.child_frame_id == *c),
+        Ok(t) => {
+            schema::CameraFrames::is_header_pair(&t.parent_frame_id, &t.child_frame_id)
+                || (t.parent_frame_id == schema::FRAME_BASE
+                    && t.child_frame_id == "kinect_depth_optical_frame")
+        }
         Err(_) => false,
     }
 }
@@ -534,6 +529,11 @@ impl ReplaySource {
 }
 
 impl FrameSource for ReplaySource {
+    fn camera_frames(&self) -> Option<schema::CameraFrames> {
+        let name = self.metadata.get(schema::METADATA_CAMERA_NAME)?;
+        schema::CameraFrames::named(name).ok()
+    }
+
     fn name(&self) -> &str {
         &self.name
     }

@@ -11,7 +11,7 @@ use std::time::Duration;
 use crate::daemon::sink::Sink;
 use crate::frame::Capture;
 use crate::record::codec;
-use crate::record::schema;
+use crate::record::schema::{self, CameraFrames};
 use crate::record::writer::RecordingHeader;
 use crate::source::SideEvent;
 use crate::stream::catalogue::{Demand, Stream};
@@ -75,9 +75,10 @@ impl LiveSink {
         });
         let thread = {
             let (server, shared) = (Arc::clone(&server), Arc::clone(&shared));
+            let frames = header.frames.clone();
             std::thread::Builder::new()
                 .name("kinectd-publish".into())
-                .spawn(move || Publisher::new(server).run(&shared))
+                .spawn(move || Publisher::new(server, frames).run(&shared))
                 .map_err(ServeError::Runtime)?
         };
         Ok(LiveSink {
@@ -218,14 +219,17 @@ struct Publisher {
     /// outbox holds it any more, so steady streaming allocates nothing.
     buffers: Vec<(Stream, Arc<Vec<u8>>)>,
     last_video: Option<u64>,
+    /// The camera's frame ids (shared, so encoding borrows no `self`).
+    frames: Arc<CameraFrames>,
 }
 
 impl Publisher {
-    fn new(server: Arc<LiveServer>) -> Publisher {
+    fn new(server: Arc<LiveServer>, frames: CameraFrames) -> Publisher {
         Publisher {
             server,
             buffers: Vec::new(),
             last_video: None,
+            frames: Arc::new(frames),
         }
     }
 
@@ -298,13 +302,14 @@ impl Publisher {
         }
         self.last_video = Some(video.info.sequence);
         let nanos = codec::unix_nanos(video.info.host_wall);
+        let frames = Arc::clone(&self.frames);
         if self.server.wants(Stream::RawVideo) {
             self.publish_with(Stream::RawVideo, nanos, |out| {
-                codec::encode_video(video, 0, out)
+                codec::encode_video(video, &frames.rgb, 0, out)
             });
         }
         if self.server.wants(Stream::Bayer) {
-            if let Some(image) = codec::bayer_image(video) {
+            if let Some(image) = codec::bayer_image(video, &frames.rgb) {
                 self.publish_foxglove(Stream::Bayer, nanos, &image);
             }
         }
@@ -314,17 +319,18 @@ impl Publisher {
         let _span =
             tracing::debug_span!("publish", sequence = capture.depth.info.sequence).entered();
         let nanos = codec::unix_nanos(capture.depth.info.host_wall);
+        let frames = Arc::clone(&self.frames);
         if self.server.wants(Stream::RawDepth) {
             let paired = capture.video.as_ref().map(|v| v.info.sequence);
             self.publish_with(Stream::RawDepth, nanos, |out| {
-                codec::encode_depth(&capture.depth, paired, 0, out)
+                codec::encode_depth(&capture.depth, &frames.depth, paired, 0, out)
             });
         }
         if let Some(video) = &capture.video {
             self.video(video);
         }
         if self.server.wants(Stream::Disparity) {
-            if let Some(image) = codec::disparity_image(&capture.depth, nanos) {
+            if let Some(image) = codec::disparity_image(&capture.depth, &frames.depth, nanos) {
                 self.publish_foxglove(Stream::Disparity, nanos, &image);
             }
         }
@@ -332,30 +338,31 @@ impl Publisher {
         if let Some(d) = p.metric_depth.get() {
             if self.server.wants(Stream::DepthImage) {
                 self.publish_with(Stream::DepthImage, nanos, |out| {
-                    codec::encode_depth_image(d, schema::FRAME_DEPTH, nanos, out)
+                    codec::encode_depth_image(d, &frames.depth, nanos, out)
                 });
             }
             if self.server.wants(Stream::DepthImageMm) {
                 self.publish_with(Stream::DepthImageMm, nanos, |out| {
-                    codec::encode_depth_image_mm(d, nanos, out)
+                    codec::encode_depth_image_mm(d, &frames.depth, nanos, out)
                 });
             }
         }
         if let Some(d) = p.registered_depth.get() {
             if self.server.wants(Stream::RegisteredDepth) {
                 self.publish_with(Stream::RegisteredDepth, nanos, |out| {
-                    codec::encode_depth_image(d, schema::FRAME_RGB, nanos, out)
+                    codec::encode_depth_image(d, &frames.rgb, nanos, out)
                 });
             }
         }
         if let Some(rgb) = p.rgb.get() {
             if self.server.wants(Stream::Rgb) {
                 self.publish_with(Stream::Rgb, nanos, |out| {
-                    codec::encode_rgb_image(rgb, nanos, out)
+                    codec::encode_rgb_image(rgb, &frames.rgb, nanos, out)
                 });
             }
             if self.server.wants(Stream::RgbJpeg) {
-                match codec::rgb_jpeg(rgb, self.server.settings().jpeg_quality(), nanos) {
+                let quality = self.server.settings().jpeg_quality();
+                match codec::rgb_jpeg(rgb, quality, &frames.rgb, nanos) {
                     Ok(image) => self.publish_foxglove(Stream::RgbJpeg, nanos, &image),
                     Err(e) => tracing::warn!("live: JPEG encoding failed: {e}"),
                 }
@@ -364,13 +371,13 @@ impl Publisher {
         if let Some(cloud) = p.cloud.get() {
             if self.server.wants(Stream::Points) {
                 self.publish_with(Stream::Points, nanos, |out| {
-                    codec::encode_point_cloud(cloud, 1, nanos, out)
+                    codec::encode_point_cloud(cloud, 1, &frames.depth, nanos, out)
                 });
             }
             if self.server.wants(Stream::PointsDecimated) {
                 let decimation = self.server.settings().points_decimation();
                 self.publish_with(Stream::PointsDecimated, nanos, |out| {
-                    codec::encode_point_cloud(cloud, decimation, nanos, out)
+                    codec::encode_point_cloud(cloud, decimation, &frames.depth, nanos, out)
                 });
             }
         }
