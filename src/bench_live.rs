@@ -34,7 +34,7 @@ use crate::sim::render::Renderer;
 use crate::sim::scene::Scene;
 use crate::stream::catalogue::Stream;
 use crate::stream::protocol::{self, ServerText};
-use crate::stream::server::{LiveServer, ServerOptions};
+use crate::stream::server::{LiveChannel, LiveServer, ServerOptions};
 
 type BenchError = Box<dyn std::error::Error>;
 
@@ -265,7 +265,11 @@ fn measure(
     let options = ServerOptions::new("127.0.0.1:0".parse()?, "bench");
     let server = Arc::new(LiveServer::start(
         options,
-        &[Stream::Points, Stream::PointsDecimated],
+        &[Stream::Points, Stream::PointsDecimated].map(|stream| LiveChannel {
+            device: 0,
+            stream,
+            topic: stream.topic().to_string(),
+        }),
     )?);
     let url = format!("ws://{}", server.local_addr());
     let running = Arc::new(AtomicBool::new(true));
@@ -279,8 +283,8 @@ fn measure(
                 let start = Instant::now();
                 let mut n = 0u32;
                 while running.load(Ordering::Relaxed) {
-                    server.publish(Stream::Points, now_ns(), &payload);
-                    server.publish(Stream::PointsDecimated, now_ns(), &decimated);
+                    server.publish(0, Stream::Points, now_ns(), &payload);
+                    server.publish(0, Stream::PointsDecimated, now_ns(), &decimated);
                     n += 1;
                     let next = start + Duration::from_secs_f64(f64::from(n) / 30.0);
                     std::thread::sleep(next.saturating_duration_since(Instant::now()));

@@ -1,7 +1,7 @@
 //! The `kinectd` command line.
 
 use std::error::Error;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -186,8 +186,11 @@ struct RunArgs {
     /// Where frames come from: a kinectd MCAP recording (.mcap), a fakenect folder (with
     /// INDEX.txt), a scene file (.toml), `emulated[:SCENE.toml]` (the USB driver against an
     /// emulated Kinect rendering the scene) or `live[:SERIAL|INDEX]` (a Kinect on USB).
-    #[arg(long, value_name = "SOURCE")]
-    source: PathBuf,
+    /// Repeat it for several Kinects (or give `live:all` for every one connected): each
+    /// Kinect's channels go under /kinect/ID (ID its serial), its frames are kinect_ID_*
+    /// and --record writes one file per Kinect, OUT-ID.mcap.
+    #[arg(long, value_name = "SOURCE", required = true)]
+    source: Vec<PathBuf>,
     /// Calibration file(s) to use instead of the source's own or the Kinect v1 default:
     /// kinectd TOML, OpenCV YAML, or ROS camera_info (one per camera). Repeatable.
     #[arg(long = "calib", value_name = "FILE")]
@@ -230,13 +233,13 @@ struct RunArgs {
     /// y left, z up; the optical frames hang under it) in `base_link`. Published and recorded
     /// as a base_link → camera_link transform on /tf.
     #[arg(long, value_name = "X,Y,Z,ROLL,PITCH,YAW", value_parser = parse_pose, allow_hyphen_values = true)]
-    camera_pose: Option<nalgebra::Isometry3<f64>>,
+    camera_pose: Vec<nalgebra::Isometry3<f64>>,
     /// The camera's name in frame ids, as ROS drivers take it: NAME_link,
     /// NAME_depth_optical_frame and NAME_rgb_optical_frame (a letter, then letters, digits
     /// and underscores). Give each Kinect of a robot its own. Default: the name a replayed
     /// recording was made with, otherwise `camera`.
     #[arg(long, value_name = "NAME", value_parser = parse_camera_name)]
-    camera_name: Option<kinectd::record::schema::CameraFrames>,
+    camera_name: Vec<kinectd::record::schema::CameraFrames>,
     /// Chunk compression of the recording.
     #[arg(long, value_enum, default_value_t = Compression::Zstd)]
     compression: Compression,
@@ -985,14 +988,20 @@ fn load_calibration(
     Ok(Some(loaded.calibration))
 }
 
-fn open_source(args: &RunArgs) -> Result<Box<dyn FrameSource>, Box<dyn Error>> {
-    let emulated = args.source.to_string_lossy().starts_with("emulated");
+/// Opens `spec`, the `index`-th source of the run (an emulated Kinect gets serial
+/// EMULATED0000000N, N = index + 1, so several are told apart).
+fn open_source(
+    args: &RunArgs,
+    spec: &Path,
+    index: usize,
+) -> Result<Box<dyn FrameSource>, Box<dyn Error>> {
+    let emulated = spec.to_string_lossy().starts_with("emulated");
     if args.emulator.any() && !emulated {
         return Err(usage(
             "--personality, --emulated-depth, --fault, --stall, --unplug-after and --real-time apply to --source emulated",
         ));
     }
-    let text = args.source.to_string_lossy();
+    let text = spec.to_string_lossy();
     let device = emulated || text == "live" || text.starts_with("live:");
     if !device && args.sensor_modes() != kinectd::source::device::SensorModes::default() {
         return Err(usage(
@@ -1026,9 +1035,9 @@ fn open_source(args: &RunArgs) -> Result<Box<dyn FrameSource>, Box<dyn Error>> {
             .into());
         }
     }
-    if args.source.extension().is_some_and(|e| e == "mcap") {
-        if !args.source.exists() {
-            return Err(source::unknown_source(&args.source).into());
+    if spec.extension().is_some_and(|e| e == "mcap") {
+        if !spec.exists() {
+            return Err(source::unknown_source(spec).into());
         }
         let options = ReplayOptions {
             rate: args.rate,
@@ -1037,7 +1046,7 @@ fn open_source(args: &RunArgs) -> Result<Box<dyn FrameSource>, Box<dyn Error>> {
             end: args.end,
             calibration,
         };
-        return Ok(Box::new(ReplaySource::open(&args.source, options)?));
+        return Ok(Box::new(ReplaySource::open(spec, options)?));
     }
     if args.looped || args.start.is_some() || args.end.is_some() {
         return Err("--loop, --start and --end apply to .mcap recordings".into());
@@ -1049,17 +1058,13 @@ fn open_source(args: &RunArgs) -> Result<Box<dyn FrameSource>, Box<dyn Error>> {
         );
     }
     let setup = if emulated {
-        args.emulator.setup()?
+        let mut setup = args.emulator.setup()?;
+        setup.options.serial = format!("EMULATED{:08}", index + 1);
+        setup
     } else {
         Default::default()
     };
-    Ok(source::open(
-        &args.source,
-        calibration,
-        args.frames,
-        setup,
-        modes,
-    )?)
+    Ok(source::open(spec, calibration, args.frames, setup, modes)?)
 }
 
 fn recorder_options(args: &RunArgs) -> RecorderOptions {
@@ -1088,105 +1093,266 @@ fn run_inputs(args: &RunArgs) -> Vec<PathBuf> {
     let mut inputs = args.calib.clone();
     inputs.extend(args.emulator.emulated_depth.iter().cloned());
     inputs.extend(args.emulator.emulated_bayer.iter().cloned());
-    let text = args.source.to_string_lossy();
-    match text.strip_prefix("emulated:") {
-        Some(scene) => inputs.push(PathBuf::from(scene)),
-        None => inputs.push(args.source.clone()),
+    for source in &args.source {
+        let text = source.to_string_lossy();
+        match text.strip_prefix("emulated:") {
+            Some(scene) => inputs.push(PathBuf::from(scene)),
+            None => inputs.push(source.clone()),
+        }
     }
     inputs
+}
+
+/// `live:all` as every Kinect on the bus (`live:0`, `live:1`, …); other sources as given.
+fn expand_sources(sources: &[PathBuf]) -> Result<Vec<PathBuf>, Box<dyn Error>> {
+    let mut out = Vec::new();
+    for source in sources {
+        if source.as_os_str() != "live:all" {
+            out.push(source.clone());
+            continue;
+        }
+        let bus = kinectd::usb::libusb::LibusbBus::new()?;
+        let connected = kinectd::usb::session::list_kinects(&bus)?.len();
+        if connected == 0 {
+            return Err("live:all: no Kinect is connected (kinectd info lists what is)".into());
+        }
+        out.extend((0..connected).map(|i| PathBuf::from(format!("live:{i}"))));
+    }
+    Ok(out)
+}
+
+/// A Kinect's id in a session of several: its serial (letters and digits), or its place
+/// among the sources; made unique with its place when two agree.
+fn kinect_ids(sources: &[Box<dyn FrameSource>]) -> Vec<String> {
+    let mut ids: Vec<String> = Vec::new();
+    for (index, source) in sources.iter().enumerate() {
+        let serial: String = source
+            .device_record()
+            .map(|d| {
+                d.serial
+                    .chars()
+                    .filter(char::is_ascii_alphanumeric)
+                    .collect()
+            })
+            .unwrap_or_default();
+        let id = if serial.is_empty() {
+            index.to_string()
+        } else {
+            serial
+        };
+        let id = if ids.contains(&id) {
+            format!("{id}_{index}")
+        } else {
+            id
+        };
+        ids.push(id);
+    }
+    ids
+}
+
+/// `take.mcap` as `take-ID.mcap`, one recording per Kinect of a session of several.
+fn per_kinect_path(path: &Path, id: &str) -> PathBuf {
+    let stem = path
+        .file_stem()
+        .map_or_else(|| "kinectd".into(), |s| s.to_string_lossy());
+    let extension = path
+        .extension()
+        .map_or(String::new(), |e| format!(".{}", e.to_string_lossy()));
+    path.with_file_name(format!("{stem}-{id}{extension}"))
 }
 
 fn run(args: RunArgs) -> CliResult {
     // Before anything can wait: a stop request must end every wait and finish the outputs.
     let stop = kinectd::stop::StopSignal::on_termination_signals()?;
-    let pending_record = match &args.record {
-        Some(path) => Some(kinectd::output::PendingOutput::plan(
+    let specs = expand_sources(&args.source)?;
+    let several = specs.len() > 1;
+    if several && !args.calib.is_empty() {
+        return Err(usage(
+            "--calib applies to one source; with several, each Kinect or recording brings its own calibration",
+        ));
+    }
+    for (flag, given) in [
+        ("--camera-name", args.camera_name.len()),
+        ("--camera-pose", args.camera_pose.len()),
+    ] {
+        if given > 0 && given != specs.len() {
+            return Err(usage(format!(
+                "{flag} is given {given} time(s) for {} source(s): give it once per --source, in the same order",
+                specs.len()
+            )));
+        }
+    }
+    // Planned before any source opens, so a bad --record fails at once.
+    let single_record = match (&args.record, several) {
+        (Some(path), false) => Some(kinectd::output::PendingOutput::plan(
             path,
             kinectd::output::OutputKind::File,
             &run_inputs(&args),
             args.force,
             None,
         )?),
-        None => None,
+        _ => None,
     };
-    let mut source = open_source(&args)?;
-    source.stop_on(stop.clone());
-    let mut chain = Chain::new(source.calibration(), args.demosaic.into())?;
+    let mut sources = Vec::new();
+    for (index, spec) in specs.iter().enumerate() {
+        let mut source = open_source(&args, spec, index)?;
+        source.stop_on(stop.clone());
+        sources.push(source);
+    }
+    let ids = kinect_ids(&sources);
+    let mut chains = Vec::new();
+    let mut headers = Vec::new();
+    for (k, source) in sources.iter().enumerate() {
+        let chain = Chain::new(source.calibration(), args.demosaic.into())?;
+        let prefix = if several {
+            format!("kinect {}: ", ids[k])
+        } else {
+            String::new()
+        };
+        outln!("{prefix}source: {}", source.name());
+        outln!("{prefix}calibration: {}", source.calibration().origin);
+        outln!(
+            "{prefix}registration: {}",
+            chain.registration_method().name()
+        );
+        let mut header =
+            RecordingHeader::new(source.name(), source.calibration(), source.device_record());
+        header.metadata.insert(
+            "command_line".into(),
+            std::env::args().collect::<Vec<_>>().join(" "),
+        );
+        header.base_from_camera = args.camera_pose.get(k).copied();
+        let default_frames = match several {
+            true => kinectd::record::schema::CameraFrames::named(&format!("kinect_{}", ids[k]))
+                .map_err(|e| e.to_string())?,
+            false => Default::default(),
+        };
+        header.frames = args
+            .camera_name
+            .get(k)
+            .cloned()
+            .or_else(|| source.camera_frames())
+            .unwrap_or(default_frames);
+        header.metadata.insert(
+            kinectd::record::schema::METADATA_CAMERA_NAME.into(),
+            header.frames.name.clone(),
+        );
+        chains.push(chain);
+        headers.push(header);
+    }
     let filters = std::sync::Arc::new(kinectd::process::filter::FilterSetting::new(
         args.filters.clone(),
     ));
-    chain.follow_filters(filters.clone());
-    outln!("source: {}", source.name());
-    outln!("calibration: {}", source.calibration().origin);
-    outln!("registration: {}", chain.registration_method().name());
+    for chain in &mut chains {
+        chain.follow_filters(filters.clone());
+    }
     let filter_text = kinectd::process::filter::spec::list_text(&args.filters);
     if !args.filters.is_empty() {
         outln!("depth filters: {filter_text}");
+        for header in &mut headers {
+            header
+                .metadata
+                .insert("depth_filters".into(), filter_text.clone());
+        }
     }
-    let mut header =
-        RecordingHeader::new(source.name(), source.calibration(), source.device_record());
-    header.metadata.insert(
-        "command_line".into(),
-        std::env::args().collect::<Vec<_>>().join(" "),
-    );
-    header.base_from_camera = args.camera_pose;
-    header.frames = args
-        .camera_name
-        .clone()
-        .or_else(|| source.camera_frames())
-        .unwrap_or_default();
-    header.metadata.insert(
-        kinectd::record::schema::METADATA_CAMERA_NAME.into(),
-        header.frames.name.clone(),
-    );
-    if !args.filters.is_empty() {
-        header.metadata.insert("depth_filters".into(), filter_text);
-    }
-    let mut sinks: Vec<Box<dyn kinectd::daemon::sink::Sink>> = Vec::new();
-    let mut requests = None;
+    let mut sinks: Vec<Vec<Box<dyn kinectd::daemon::sink::Sink>>> =
+        sources.iter().map(|_| Vec::new()).collect();
+    let mut requests: Vec<Option<kinectd::daemon::Requests>> =
+        sources.iter().map(|_| None).collect();
     if !args.no_listen {
-        let mut server = kinectd::stream::server::ServerOptions::new(args.listen, source.name());
-        let (control, inbox) = kinectd::daemon::control::control_channel();
+        let name = match several {
+            true => format!("{} Kinects", sources.len()),
+            false => sources[0].name().to_string(),
+        };
+        let mut server = kinectd::stream::server::ServerOptions::new(args.listen, &name);
+        let (control, inboxes) = match several {
+            true => {
+                let (control, inboxes) = kinectd::daemon::control::control_channels(&ids);
+                (control, inboxes.into_iter().map(Some).collect())
+            }
+            false => {
+                let (control, inbox) = kinectd::daemon::control::control_channel();
+                (control, vec![Some(inbox)])
+            }
+        };
         server.control = Some(control);
-        let mut options = recorder_options(&args);
-        options.wait_for_disk = !source.is_live();
-        requests = Some(kinectd::daemon::Requests {
-            inbox,
-            plan: kinectd::daemon::control::RecordingPlan {
-                folder: args.record_dir.clone(),
-                header: header.clone(),
-                options,
-                inputs: run_inputs(&args),
-                ground_truth: source.has_ground_truth(),
-            },
-        });
         server.settings = std::sync::Arc::new(kinectd::stream::settings::LiveSettings::new(
             args.jpeg_quality,
             kinectd::stream::catalogue::POINTS_DECIMATION as u8,
             filters,
         ));
-        let live =
-            kinectd::stream::publish::LiveSink::listen(server, &header, source.has_ground_truth())?;
+        let devices: Vec<kinectd::stream::publish::LiveDevice> = sources
+            .iter()
+            .zip(&headers)
+            .zip(&ids)
+            .map(
+                |((source, header), id)| kinectd::stream::publish::LiveDevice {
+                    namespace: several.then(|| format!("/kinect/{id}")),
+                    header,
+                    ground_truth: source.has_ground_truth(),
+                },
+            )
+            .collect();
+        let live = kinectd::stream::publish::LiveSink::listen_all(server, &devices)?;
+        let addr = live[0].server().local_addr();
         outln!(
-            "live: ws://{} (Foxglove: Open connection → Foxglove WebSocket; or `kinectd subscribe ws://{}`)",
-            live.server().local_addr(),
-            live.server().local_addr()
+            "live: ws://{addr} (Foxglove: Open connection → Foxglove WebSocket; or `kinectd subscribe ws://{addr}`)"
         );
-        sinks.push(Box::new(live));
-    }
-    let recorder = match pending_record {
-        Some(pending) => {
+        if several {
+            outln!(
+                "live: each Kinect's channels under /kinect/ID: {}",
+                ids.iter()
+                    .map(|id| format!("/kinect/{id}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
+        for (k, ((sink, inbox), source)) in live.into_iter().zip(inboxes).zip(&sources).enumerate()
+        {
+            sinks[k].push(Box::new(sink));
             let mut options = recorder_options(&args);
             options.wait_for_disk = !source.is_live();
-            Some(Recorder::create(
-                pending,
-                &header,
-                &options,
-                source.has_ground_truth(),
-            )?)
+            requests[k] = inbox.map(|inbox| kinectd::daemon::Requests {
+                inbox,
+                plan: kinectd::daemon::control::RecordingPlan {
+                    folder: args.record_dir.clone(),
+                    header: headers[k].clone(),
+                    options,
+                    inputs: run_inputs(&args),
+                    ground_truth: source.has_ground_truth(),
+                    kinect: several.then(|| ids[k].clone()),
+                },
+            });
         }
-        None => None,
-    };
+    }
+    let mut recorders = Vec::new();
+    let mut single_record = single_record;
+    for (k, source) in sources.iter().enumerate() {
+        let pending = match (&args.record, single_record.take()) {
+            (_, Some(pending)) => Some(pending),
+            (Some(path), None) => Some(kinectd::output::PendingOutput::plan(
+                &per_kinect_path(path, &ids[k]),
+                kinectd::output::OutputKind::File,
+                &run_inputs(&args),
+                args.force,
+                None,
+            )?),
+            (None, None) => None,
+        };
+        recorders.push(match pending {
+            Some(pending) => {
+                let mut options = recorder_options(&args);
+                options.wait_for_disk = !source.is_live();
+                Some(Recorder::create(
+                    pending,
+                    &headers[k],
+                    &options,
+                    source.has_ground_truth(),
+                )?)
+            }
+            None => None,
+        });
+    }
     if matches!(
         args.depth_mode,
         DepthModeArg::Packed10 | DepthModeArg::Unpacked10
@@ -1202,37 +1368,69 @@ fn run(args: RunArgs) -> CliResult {
             OnRecordError::Stop => kinectd::daemon::OnRecordError::Stop,
             OnRecordError::Continue => kinectd::daemon::OnRecordError::Continue,
         },
+        label: None,
     };
-    let mut outcome = kinectd::daemon::run(
-        source.as_mut(),
-        &mut chain,
-        recorder,
-        sinks,
-        requests,
-        &options,
-        &stop,
-    )?;
-    for line in outcome.report_lines() {
-        outln!("{line}");
-    }
-    let lost = outcome.lost_anything();
-    match outcome.recording.take() {
-        Some(Err(e @ kinectd::record::writer::RecordError::Failed { .. })) => {
-            // The write error itself was reported when it happened.
-            outln!("recorded: {e}");
-            return Ok(ExitCode::FAILURE);
+    let pipelines: Vec<kinectd::daemon::Pipeline> = sources
+        .iter_mut()
+        .zip(chains.iter_mut())
+        .zip(recorders)
+        .zip(sinks)
+        .zip(requests)
+        .zip(&ids)
+        .map(
+            |(((((source, chain), recorder), sinks), requests), id)| kinectd::daemon::Pipeline {
+                source: source.as_mut(),
+                chain,
+                recorder,
+                sinks,
+                requests,
+                options: kinectd::daemon::RunOptions {
+                    label: several.then(|| id.clone()),
+                    ..options.clone()
+                },
+            },
+        )
+        .collect();
+    let outcomes = kinectd::daemon::run_all(pipelines, &stop);
+    let mut code = ExitCode::SUCCESS;
+    let mut first_error = None;
+    for (outcome, id) in outcomes.into_iter().zip(&ids) {
+        if several {
+            outln!("kinect {id}:");
         }
-        Some(Err(e)) => return Err(e.into()),
-        _ => {}
+        let indent = if several { "  " } else { "" };
+        let mut outcome = match outcome {
+            Ok(o) => o,
+            Err(e) => {
+                first_error.get_or_insert(e);
+                continue;
+            }
+        };
+        for line in outcome.report_lines() {
+            outln!("{indent}{line}");
+        }
+        let lost = outcome.lost_anything();
+        match outcome.recording.take() {
+            Some(Err(e @ kinectd::record::writer::RecordError::Failed { .. })) => {
+                // The write error itself was reported when it happened.
+                outln!("{indent}recorded: {e}");
+                code = ExitCode::FAILURE;
+                continue;
+            }
+            Some(Err(e)) => return Err(e.into()),
+            _ => {}
+        }
+        if outcome.nothing && outcome.unprocessed.is_empty() && !outcome.interrupted {
+            return Err(format!("{}: no depth frames", outcome.source).into());
+        }
+        if lost && code == ExitCode::SUCCESS {
+            code = ExitCode::from(3);
+        }
     }
-    if outcome.nothing && outcome.unprocessed.is_empty() && !outcome.interrupted {
-        return Err(format!("{}: no depth frames", outcome.source).into());
+    match first_error {
+        Some(e) => Err(e.into()),
+        None => Ok(code),
     }
-    Ok(if lost {
-        ExitCode::from(3)
-    } else {
-        ExitCode::SUCCESS
-    })
 }
 
 fn call(args: CallArgs) -> CliResult {

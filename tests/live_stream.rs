@@ -876,3 +876,103 @@ fn a_recording_source_refuses_tilt_and_led_saying_why() {
     assert!(text(&out).contains("has no motor"), "{}", text(&out));
     daemon.interrupt();
 }
+
+#[test]
+fn two_kinects_publish_under_their_own_names_and_record_a_file_each() {
+    let dir = tempfile::tempdir().unwrap();
+    let take = dir.path().join("take.mcap");
+    let daemon = Daemon::start(&[
+        "--source",
+        "emulated",
+        "--source",
+        "emulated:config/scenes/plane-1m.toml",
+        "--frames",
+        "60",
+        "--record",
+        take.to_str().unwrap(),
+    ]);
+    let out = subscribe(
+        &daemon.url,
+        &[
+            "--topic",
+            "/kinect/EMULATED00000001/depth/camera_info",
+            "--topic",
+            "/kinect/EMULATED00000002/depth/camera_info",
+            "--count",
+            "2",
+            "--json",
+        ],
+    );
+    assert!(out.status.success(), "{}", text(&out));
+    let mut frames: Vec<String> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .map(|v| v["message"]["frame_id"].as_str().unwrap().to_string())
+        .collect();
+    frames.sort();
+    assert_eq!(
+        frames,
+        [
+            "kinect_EMULATED00000001_depth_optical_frame",
+            "kinect_EMULATED00000002_depth_optical_frame"
+        ]
+    );
+    let (code, said) = daemon.finish();
+    assert_eq!(code, Some(0), "{said}");
+    for id in ["EMULATED00000001", "EMULATED00000002"] {
+        let file = dir.path().join(format!("take-{id}.mcap"));
+        let recorded = messages(&file);
+        let depth = recorded
+            .iter()
+            .filter(|m| m.0 == "/kinect/depth/raw")
+            .count();
+        assert_eq!(depth, 60, "{id}: every capture recorded");
+        // Each file is a plain one-Kinect recording: it replays, under its Kinect's frames.
+        let replay = kinectd(&[
+            "run",
+            "--no-listen",
+            "--rate",
+            "max",
+            "--source",
+            file.to_str().unwrap(),
+        ]);
+        assert!(replay.status.success(), "{}", text(&replay));
+        assert!(
+            text(&replay).contains("captures processed: 60"),
+            "{}",
+            text(&replay)
+        );
+    }
+}
+
+#[test]
+fn per_source_options_must_match_the_sources() {
+    let out = kinectd(&[
+        "run",
+        "--no-listen",
+        "--source",
+        "emulated",
+        "--source",
+        "emulated",
+        "--camera-name",
+        "left",
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    assert!(text(&out).contains("once per --source"), "{}", text(&out));
+    let out = kinectd(&[
+        "run",
+        "--no-listen",
+        "--source",
+        "emulated",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--calib",
+        "config/calibration.toml",
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    assert!(
+        text(&out).contains("--calib applies to one source"),
+        "{}",
+        text(&out)
+    );
+}

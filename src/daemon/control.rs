@@ -57,9 +57,17 @@ impl Call {
     }
 }
 
-/// The clients' side: a handle the server calls from its async thread.
+/// The clients' side: a handle the server calls from its async thread. A session of several
+/// Kinects has a pipeline per Kinect; a request goes to every one.
 #[derive(Clone, Debug)]
 pub struct Control {
+    pipelines: Vec<PipelineControl>,
+}
+
+#[derive(Clone, Debug)]
+struct PipelineControl {
+    /// The Kinect's id in a session of several; `None` alone.
+    id: Option<String>,
     recording: Sender<Call>,
     device: Sender<Call>,
 }
@@ -70,12 +78,35 @@ pub struct ControlInbox {
     pub device: Receiver<Call>,
 }
 
-/// A connected pair.
+/// A connected pair, for a session of one Kinect.
 pub fn control_channel() -> (Control, ControlInbox) {
+    let (pipeline, inbox) = pipeline_channel(None);
+    (
+        Control {
+            pipelines: vec![pipeline],
+        },
+        inbox,
+    )
+}
+
+/// The handle and one inbox per Kinect, for a session of the Kinects `ids`.
+pub fn control_channels(ids: &[String]) -> (Control, Vec<ControlInbox>) {
+    let (pipelines, inboxes) = ids
+        .iter()
+        .map(|id| pipeline_channel(Some(id.clone())))
+        .unzip();
+    (Control { pipelines }, inboxes)
+}
+
+fn pipeline_channel(id: Option<String>) -> (PipelineControl, ControlInbox) {
     let (recording, recording_rx) = mpsc::channel();
     let (device, device_rx) = mpsc::channel();
     (
-        Control { recording, device },
+        PipelineControl {
+            id,
+            recording,
+            device,
+        },
         ControlInbox {
             recording: recording_rx,
             device: device_rx,
@@ -84,17 +115,44 @@ pub fn control_channel() -> (Control, ControlInbox) {
 }
 
 impl Control {
-    /// Sends `request` to the thread that serves it; the answer arrives on the receiver.
-    pub fn call(&self, request: Request) -> oneshot::Receiver<Reply> {
-        let (reply, answer) = oneshot::channel();
-        let to = match request {
-            Request::StartRecording { .. } | Request::StopRecording => &self.recording,
-            Request::SetTilt { .. } | Request::SetLed { .. } => &self.device,
-        };
-        if let Err(mpsc::SendError(call)) = to.send(Call { request, reply }) {
-            call.answer(Err("the daemon is stopping".into()));
+    /// Sends `request` to the thread that serves it in every pipeline and waits (without
+    /// blocking a thread) for the answers: alone, the answer itself; with several Kinects
+    /// an object of the answers by Kinect id, or every refusal with the Kinect's id.
+    pub async fn call(&self, request: Request) -> Reply {
+        let mut answers = Vec::new();
+        for pipeline in &self.pipelines {
+            let (reply, answer) = oneshot::channel();
+            let to = match request {
+                Request::StartRecording { .. } | Request::StopRecording => &pipeline.recording,
+                Request::SetTilt { .. } | Request::SetLed { .. } => &pipeline.device,
+            };
+            let call = Call {
+                request: request.clone(),
+                reply,
+            };
+            if let Err(mpsc::SendError(call)) = to.send(call) {
+                call.answer(Err("the daemon is stopping".into()));
+            }
+            answers.push((pipeline.id.clone(), answer));
         }
-        answer
+        let mut values = serde_json::Map::new();
+        let mut refusals = Vec::new();
+        for (id, answer) in answers {
+            let reply = answer
+                .await
+                .unwrap_or_else(|_| Err("the daemon stopped before answering".into()));
+            match (id, reply) {
+                (None, reply) => return reply,
+                (Some(id), Ok(value)) => {
+                    values.insert(id, value);
+                }
+                (Some(id), Err(e)) => refusals.push(format!("{id}: {e}")),
+            }
+        }
+        match refusals.is_empty() {
+            true => Ok(Value::Object(values)),
+            false => Err(refusals.join("; ")),
+        }
     }
 }
 
@@ -106,6 +164,8 @@ pub struct RecordingPlan {
     pub options: RecorderOptions,
     pub inputs: Vec<PathBuf>,
     pub ground_truth: bool,
+    /// The Kinect's id in a session of several: its recordings are named NAME-ID.mcap.
+    pub kinect: Option<String>,
 }
 
 impl RecordingPlan {
@@ -119,6 +179,10 @@ impl RecordingPlan {
         let name = match name {
             Some(n) => checked_name(n)?.to_string(),
             None => timestamped_name(std::time::SystemTime::now()),
+        };
+        let name = match &self.kinect {
+            Some(id) => format!("{}-{id}.mcap", name.trim_end_matches(".mcap")),
+            None => name,
         };
         let path = self.folder.join(&name);
         let pending = PendingOutput::plan(&path, OutputKind::File, &self.inputs, false, None)
@@ -220,12 +284,40 @@ mod tests {
     }
 
     #[test]
+    fn a_call_goes_to_every_kinect_and_their_answers_come_back_by_id() {
+        let (control, inboxes) = control_channels(&["A".into(), "B".into()]);
+        let servers: Vec<_> = inboxes
+            .into_iter()
+            .zip(["a.mcap", "b.mcap"])
+            .map(|(inbox, path)| {
+                std::thread::spawn(move || {
+                    let call = inbox.recording.recv().unwrap();
+                    call.answer(Ok(serde_json::json!({ "path": path })));
+                })
+            })
+            .collect();
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .build()
+            .unwrap();
+        let answer = runtime.block_on(control.call(Request::StopRecording));
+        assert_eq!(
+            answer,
+            Ok(serde_json::json!({"A": {"path": "a.mcap"}, "B": {"path": "b.mcap"}}))
+        );
+        for s in servers {
+            s.join().unwrap();
+        }
+    }
+
+    #[test]
     fn a_call_to_a_stopped_daemon_is_answered_at_once() {
         let (control, inbox) = control_channel();
         drop(inbox);
-        let answer = control.call(Request::StopRecording);
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .build()
+            .unwrap();
         assert_eq!(
-            answer.blocking_recv().unwrap(),
+            runtime.block_on(control.call(Request::StopRecording)),
             Err("the daemon is stopping".into())
         );
     }

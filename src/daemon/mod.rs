@@ -45,7 +45,7 @@ pub enum OnRecordError {
 }
 
 /// How a run goes.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Debug)]
 pub struct RunOptions {
     /// Stop after this many captures.
     pub frames: Option<u64>,
@@ -57,6 +57,8 @@ pub struct RunOptions {
     /// Show a status line while running (every second on a terminal, every ten seconds
     /// otherwise).
     pub status_line: bool,
+    /// The Kinect's id in a session of several, which its status lines start with.
+    pub label: Option<String>,
 }
 
 /// Everything a finished run has to say (see [`report`] for how it is said).
@@ -136,6 +138,47 @@ struct StatusClock {
     depth: u64,
     video: u64,
     last_video: Option<u64>,
+}
+
+/// One Kinect's part of a session of several: its source, chain, recording, sinks and
+/// requests.
+pub struct Pipeline<'a> {
+    pub source: &'a mut dyn FrameSource,
+    pub chain: &'a mut Chain,
+    pub recorder: Option<Recorder>,
+    pub sinks: Vec<Box<dyn Sink>>,
+    pub requests: Option<Requests>,
+    pub options: RunOptions,
+}
+
+/// Runs every pipeline at once, each on threads of its own as [`run`] runs one, until each
+/// ends or `stop` is raised; their outcomes in the order given.
+pub fn run_all(
+    pipelines: Vec<Pipeline<'_>>,
+    stop: &StopSignal,
+) -> Vec<Result<RunOutcome, RunError>> {
+    std::thread::scope(|scope| {
+        let running: Vec<_> = pipelines
+            .into_iter()
+            .map(|p| {
+                std::thread::Builder::new()
+                    .name("kinectd-pipeline".into())
+                    .spawn_scoped(scope, move || {
+                        run(
+                            p.source, p.chain, p.recorder, p.sinks, p.requests, &p.options, stop,
+                        )
+                    })
+                    .expect("a thread can be started")
+            })
+            .collect();
+        running
+            .into_iter()
+            .map(|t| match t.join() {
+                Ok(outcome) => outcome,
+                Err(panic) => std::panic::resume_unwind(panic),
+            })
+            .collect()
+    })
 }
 
 /// Runs captures from `source` through `chain` into `recorder` and `sinks` until the source
@@ -383,7 +426,8 @@ impl<'a> ChainLoop<'a> {
             status: StatusClock::default(),
             first_time: None,
             digest: OutputDigest::default(),
-            status_line: (options.status_line && !options.step).then(status_line::StatusLine::new),
+            status_line: (options.status_line && !options.step)
+                .then(|| status_line::StatusLine::labelled(options.label.clone())),
             source_dropped: 0,
             recording_calls: None,
             latency_ms: 0.0,

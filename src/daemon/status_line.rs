@@ -19,6 +19,8 @@ pub struct StatusCounts {
 
 pub struct StatusLine {
     terminal: bool,
+    /// A Kinect's id, in a session of several (whose lines are then plain ones).
+    label: Option<String>,
     interval: Duration,
     last: Instant,
     depth: u64,
@@ -34,10 +36,18 @@ pub struct StatusLine {
 
 impl StatusLine {
     pub fn new() -> StatusLine {
-        let terminal = std::io::stderr().is_terminal();
+        StatusLine::labelled(None)
+    }
+
+    /// A status line of one Kinect among several: plain lines, each starting with its id,
+    /// since several lines cannot share one place on the terminal.
+    pub fn labelled(label: Option<String>) -> StatusLine {
+        let tty = std::io::stderr().is_terminal();
+        let terminal = tty && label.is_none();
         StatusLine {
             terminal,
-            interval: if terminal {
+            label,
+            interval: if tty {
                 Duration::from_secs(1)
             } else {
                 Duration::from_secs(10)
@@ -78,7 +88,10 @@ impl StatusLine {
     pub fn show(&mut self, counts: &StatusCounts) {
         let seconds = self.last.elapsed().as_secs_f64().max(1e-9);
         let mut line = format!(
-            "kinectd: {} captures, depth {:.1} fps, video {:.1} fps",
+            "kinectd{}: {} captures, depth {:.1} fps, video {:.1} fps",
+            self.label
+                .as_ref()
+                .map_or(String::new(), |l| format!(" [{l}]")),
             counts.captures,
             self.depth as f64 / seconds,
             self.video as f64 / seconds

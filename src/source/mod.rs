@@ -73,7 +73,7 @@ fn unknown_source_hint(path: &Path) -> String {
 }
 
 /// A stream of captures.
-pub trait FrameSource {
+pub trait FrameSource: Send {
     /// A short name for logs and frame provenance.
     fn name(&self) -> &str;
     /// The calibration frames from this source should be processed with.

@@ -105,6 +105,20 @@ fn foxglove_schema<T: Encode>() -> ChannelSchema {
 }
 
 impl Stream {
+    /// The topic under a device's namespace (`/kinect/<id>` when a session has several
+    /// Kinects): `/kinect/depth/image` becomes `/kinect/<id>/depth/image`, other topics
+    /// (`/tf`, the ground truth) go under it whole. No namespace: the topic itself.
+    pub fn topic_under(self, namespace: Option<&str>) -> String {
+        let topic = self.topic();
+        match namespace {
+            None => topic.to_string(),
+            Some(ns) => match topic.strip_prefix("/kinect/") {
+                Some(rest) => format!("{ns}/{rest}"),
+                None => format!("{ns}{topic}"),
+            },
+        }
+    }
+
     /// Every stream, in the order channels are advertised.
     pub const ALL: [Stream; 19] = [
         Stream::RawDepth,

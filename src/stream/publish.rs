@@ -15,7 +15,7 @@ use crate::record::schema::{self, CameraFrames};
 use crate::record::writer::RecordingHeader;
 use crate::source::SideEvent;
 use crate::stream::catalogue::{Demand, Stream};
-use crate::stream::server::{LiveServer, ServeError, ServerOptions, ServerStatistics};
+use crate::stream::server::{LiveChannel, LiveServer, ServeError, ServerOptions, ServerStatistics};
 
 /// Small messages that may wait for the publisher thread before new ones are dropped.
 const SMALL_QUEUE: usize = 1024;
@@ -45,8 +45,42 @@ fn lock(m: &Mutex<Queue>) -> MutexGuard<'_, Queue> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
+/// The live server's channels of one device of the session.
+#[derive(Clone)]
+struct DeviceChannels {
+    server: Arc<LiveServer>,
+    device: usize,
+}
+
+impl DeviceChannels {
+    fn wants(&self, stream: Stream) -> bool {
+        self.server.wants(self.device, stream)
+    }
+
+    fn publish(&self, stream: Stream, nanos: u64, data: &[u8]) {
+        self.server.publish(self.device, stream, nanos, data);
+    }
+
+    fn publish_shared(&self, stream: Stream, nanos: u64, data: Arc<Vec<u8>>) {
+        self.server.publish_shared(self.device, stream, nanos, data);
+    }
+
+    fn settings(&self) -> &crate::stream::settings::LiveSettings {
+        self.server.settings()
+    }
+}
+
+/// One device of a live session: its channels' namespace (`None`: the plain `/kinect/…`
+/// topics of a single Kinect), its header, whether its source has ground truth.
+pub struct LiveDevice<'a> {
+    pub namespace: Option<String>,
+    pub header: &'a RecordingHeader,
+    pub ground_truth: bool,
+}
+
 pub struct LiveSink {
     server: Arc<LiveServer>,
+    device: usize,
     /// Published at the first capture's time, so calibration and transforms carry the
     /// session's times (a replay's are those of its recording).
     pending_header: Option<RecordingHeader>,
@@ -64,29 +98,61 @@ impl LiveSink {
         header: &RecordingHeader,
         ground_truth: bool,
     ) -> Result<LiveSink, ServeError> {
-        let streams: Vec<Stream> = Stream::ALL
-            .into_iter()
-            .filter(|s| ground_truth || *s != Stream::GroundTruthDepth)
-            .collect();
-        let server = Arc::new(LiveServer::start(server, &streams)?);
-        let shared = Arc::new(Shared {
-            queue: Mutex::new(Queue::default()),
-            ready: Condvar::new(),
-        });
-        let thread = {
-            let (server, shared) = (Arc::clone(&server), Arc::clone(&shared));
-            let frames = header.frames.clone();
-            std::thread::Builder::new()
-                .name("kinectd-publish".into())
-                .spawn(move || Publisher::new(server, frames).run(&shared))
-                .map_err(ServeError::Runtime)?
+        let device = LiveDevice {
+            namespace: None,
+            header,
+            ground_truth,
         };
-        Ok(LiveSink {
-            server,
-            pending_header: Some(header.clone()),
-            shared,
-            thread: Some(thread),
-        })
+        let mut sinks = LiveSink::listen_all(server, &[device])?;
+        Ok(sinks.pop().expect("one sink per device"))
+    }
+
+    /// One server for several devices, each device's channels under its namespace, and a
+    /// sink (with its publisher thread) per device, in the order given.
+    pub fn listen_all(
+        server: ServerOptions,
+        devices: &[LiveDevice<'_>],
+    ) -> Result<Vec<LiveSink>, ServeError> {
+        let mut channels = Vec::new();
+        for (device, spec) in devices.iter().enumerate() {
+            for stream in Stream::ALL {
+                if spec.ground_truth || stream != Stream::GroundTruthDepth {
+                    channels.push(LiveChannel {
+                        device,
+                        stream,
+                        topic: stream.topic_under(spec.namespace.as_deref()),
+                    });
+                }
+            }
+        }
+        let server = Arc::new(LiveServer::start(server, &channels)?);
+        let mut sinks = Vec::new();
+        for (device, spec) in devices.iter().enumerate() {
+            let shared = Arc::new(Shared {
+                queue: Mutex::new(Queue::default()),
+                ready: Condvar::new(),
+            });
+            let thread = {
+                let channels = DeviceChannels {
+                    server: Arc::clone(&server),
+                    device,
+                };
+                let shared = Arc::clone(&shared);
+                let frames = spec.header.frames.clone();
+                std::thread::Builder::new()
+                    .name("kinectd-publish".into())
+                    .spawn(move || Publisher::new(channels, frames).run(&shared))
+                    .map_err(ServeError::Runtime)?
+            };
+            sinks.push(LiveSink {
+                server: Arc::clone(&server),
+                device,
+                pending_header: Some(spec.header.clone()),
+                shared,
+                thread: Some(thread),
+            });
+        }
+        Ok(sinks)
     }
 
     pub fn server(&self) -> &LiveServer {
@@ -96,7 +162,7 @@ impl LiveSink {
     fn publish_header(&mut self, nanos: u64) {
         if let Some(header) = self.pending_header.take() {
             for (stream, data) in codec::header_messages(&header, nanos) {
-                self.server.publish(stream, nanos, &data);
+                self.server.publish(self.device, stream, nanos, &data);
             }
         }
     }
@@ -146,7 +212,7 @@ pub fn report_lines(addr: std::net::SocketAddr, stats: &ServerStatistics) -> Vec
 
 impl Sink for LiveSink {
     fn demand(&self) -> Demand {
-        self.server.demand()
+        self.server.demand(self.device)
     }
 
     fn capture(&mut self, capture: &Arc<Capture>) {
@@ -198,11 +264,12 @@ impl Sink for LiveSink {
         let addr = self.server.local_addr();
         let server = Arc::clone(&self.server);
         drop(self);
-        let stats = match Arc::try_unwrap(server) {
-            Ok(server) => server.finish(DRAIN),
-            Err(server) => server.statistics(),
+        // The server is shared by every Kinect of a session: the last sink to finish closes
+        // it and reports it.
+        let mut lines = match Arc::try_unwrap(server) {
+            Ok(server) => report_lines(addr, &server.finish(DRAIN)),
+            Err(_) => Vec::new(),
         };
-        let mut lines = report_lines(addr, &stats);
         if skipped > 0 {
             lines.push(format!(
                 "live: {skipped} capture(s) not published (newer ones came before they were encoded)"
@@ -214,7 +281,7 @@ impl Sink for LiveSink {
 
 /// The publisher thread's state: buffers reused from capture to capture.
 struct Publisher {
-    server: Arc<LiveServer>,
+    server: DeviceChannels,
     /// Per stream, the buffer its last message was encoded into: reused once no client's
     /// outbox holds it any more, so steady streaming allocates nothing.
     buffers: Vec<(Stream, Arc<Vec<u8>>)>,
@@ -224,7 +291,7 @@ struct Publisher {
 }
 
 impl Publisher {
-    fn new(server: Arc<LiveServer>, frames: CameraFrames) -> Publisher {
+    fn new(server: DeviceChannels, frames: CameraFrames) -> Publisher {
         Publisher {
             server,
             buffers: Vec::new(),

@@ -107,8 +107,18 @@ struct ClientHandle {
 /// The last messages of a latched channel: (log time, payload).
 type Latched = Vec<(u64, Arc<Vec<u8>>)>;
 
+/// One advertised channel: a stream of one device (its index in the session) under its
+/// topic.
+#[derive(Clone, Debug)]
+pub struct LiveChannel {
+    pub device: usize,
+    pub stream: Stream,
+    pub topic: String,
+}
+
 struct Shared {
-    streams: Vec<Stream>,
+    /// Channel id − 1 → (device, stream).
+    streams: Vec<(usize, Stream)>,
     subscribers: Vec<AtomicUsize>,
     clients: Mutex<Vec<Arc<ClientHandle>>>,
     latched: Mutex<Vec<Latched>>,
@@ -133,16 +143,16 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 }
 
 impl Shared {
-    fn channel_id(&self, stream: Stream) -> Option<u32> {
+    fn channel_id(&self, device: usize, stream: Stream) -> Option<u32> {
         self.streams
             .iter()
-            .position(|s| *s == stream)
+            .position(|s| *s == (device, stream))
             .map(|i| i as u32 + 1)
     }
 
     fn stream(&self, channel: u32) -> Option<Stream> {
         let i = usize::try_from(channel).ok()?.checked_sub(1)?;
-        self.streams.get(i).copied()
+        self.streams.get(i).map(|(_, s)| *s)
     }
 
     /// Queues a reply; a client whose outbox is full is closed.
@@ -246,12 +256,10 @@ impl Shared {
             Err(e) => return fail(format!("{}: {e}", known.name())),
         };
         tracing::info!("live client {}: {} called", client.addr, known.name());
-        let answer = control.call(request);
-        let (shared, client) = (Arc::clone(self), Arc::clone(client));
+        let (shared, client, control) = (Arc::clone(self), Arc::clone(client), control.clone());
         tokio::spawn(async move {
-            let reply = match tokio::time::timeout(SERVICE_TIMEOUT, answer).await {
-                Ok(Ok(reply)) => reply,
-                Ok(Err(_)) => Err("the daemon stopped before answering".to_string()),
+            let reply = match tokio::time::timeout(SERVICE_TIMEOUT, control.call(request)).await {
+                Ok(reply) => reply,
                 Err(_) => Err(format!(
                     "no answer within {} s (is the source still delivering frames?)",
                     SERVICE_TIMEOUT.as_secs()
@@ -363,8 +371,11 @@ pub struct LiveServer {
 
 impl LiveServer {
     /// Binds (so a busy port is an error here, before anything runs) and starts serving
-    /// `streams` as channels 1, 2, … in that order.
-    pub fn start(options: ServerOptions, streams: &[Stream]) -> Result<LiveServer, ServeError> {
+    /// `channels` as channels 1, 2, … in that order.
+    pub fn start(
+        options: ServerOptions,
+        channels: &[LiveChannel],
+    ) -> Result<LiveServer, ServeError> {
         let listener = StdListener::bind(options.listen).map_err(|source| {
             if source.kind() == std::io::ErrorKind::AddrInUse {
                 ServeError::Busy {
@@ -382,14 +393,16 @@ impl LiveServer {
         listener
             .set_nonblocking(true)
             .map_err(ServeError::Runtime)?;
-        let channels: Vec<protocol::AdvertisedChannel> = streams
+        let streams: Vec<(usize, Stream)> = channels.iter().map(|c| (c.device, c.stream)).collect();
+        let channels: Vec<protocol::AdvertisedChannel> = channels
             .iter()
             .enumerate()
-            .map(|(i, s)| {
+            .map(|(i, c)| {
+                let s = c.stream;
                 let schema = s.schema();
                 protocol::AdvertisedChannel {
                     id: i as u32 + 1,
-                    topic: s.topic().to_string(),
+                    topic: c.topic.clone(),
                     encoding: s.message_encoding().to_string(),
                     schema_name: schema.name,
                     schema: match schema.encoding {
@@ -404,7 +417,7 @@ impl LiveServer {
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_millis());
         let shared = Arc::new(Shared {
-            streams: streams.to_vec(),
+            streams: streams.clone(),
             subscribers: streams.iter().map(|_| AtomicUsize::new(0)).collect(),
             clients: Mutex::new(Vec::new()),
             latched: Mutex::new(vec![Vec::new(); streams.len()]),
@@ -453,35 +466,41 @@ impl LiveServer {
         &self.shared.settings
     }
 
-    /// Whether any client subscribes to `stream`.
-    pub fn wants(&self, stream: Stream) -> bool {
+    /// Whether any client subscribes to `device`'s `stream`.
+    pub fn wants(&self, device: usize, stream: Stream) -> bool {
         self.shared
-            .channel_id(stream)
+            .channel_id(device, stream)
             .is_some_and(|id| self.shared.subscribers[id as usize - 1].load(Ordering::Relaxed) > 0)
     }
 
-    /// What the chain must compute for the current subscribers.
-    pub fn demand(&self) -> Demand {
+    /// What `device`'s chain must compute for the current subscribers.
+    pub fn demand(&self, device: usize) -> Demand {
         self.shared
             .streams
             .iter()
             .zip(&self.shared.subscribers)
-            .filter(|(_, n)| n.load(Ordering::Relaxed) > 0)
-            .fold(Demand::NOTHING, |d, (s, _)| d.union(s.demand()))
+            .filter(|((d, _), n)| *d == device && n.load(Ordering::Relaxed) > 0)
+            .fold(Demand::NOTHING, |d, ((_, s), _)| d.union(s.demand()))
     }
 
-    /// Sends a message to every subscriber of `stream` (and keeps it for late subscribers
-    /// if the channel is latched). Never waits for a client.
-    pub fn publish(&self, stream: Stream, log_time: u64, payload: &[u8]) {
-        if self.wants(stream) || stream.latched() {
-            self.publish_shared(stream, log_time, Arc::new(payload.to_vec()));
+    /// Sends a message to every subscriber of `device`'s `stream` (and keeps it for late
+    /// subscribers if the channel is latched). Never waits for a client.
+    pub fn publish(&self, device: usize, stream: Stream, log_time: u64, payload: &[u8]) {
+        if self.wants(device, stream) || stream.latched() {
+            self.publish_shared(device, stream, log_time, Arc::new(payload.to_vec()));
         }
     }
 
     /// [`LiveServer::publish`] without a copy: every client's outbox holds `payload` itself
     /// until its message is sent (the publisher reuses the buffer once nobody does).
-    pub fn publish_shared(&self, stream: Stream, log_time: u64, payload: Arc<Vec<u8>>) {
-        let Some(channel) = self.shared.channel_id(stream) else {
+    pub fn publish_shared(
+        &self,
+        device: usize,
+        stream: Stream,
+        log_time: u64,
+        payload: Arc<Vec<u8>>,
+    ) {
+        let Some(channel) = self.shared.channel_id(device, stream) else {
             return;
         };
         let index = channel as usize - 1;
