@@ -976,3 +976,18 @@ fn per_source_options_must_match_the_sources() {
         text(&out)
     );
 }
+
+#[test]
+fn the_organized_cloud_holds_a_point_for_every_depth_pixel() {
+    let daemon = Daemon::start(&["--source", "recordings/desk-sim.mcap", "--loop"]);
+    let points = |topic: &str| {
+        let out = subscribe(&daemon.url, &["--topic", topic, "--count", "1", "--json"]);
+        let line: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        line["message"]["points"].as_u64().unwrap()
+    };
+    let organized = points("/kinect/points/organized");
+    let valid = points("/kinect/points");
+    daemon.interrupt();
+    assert_eq!(organized, 640 * 480);
+    assert!(valid < organized && valid > organized / 2, "{valid}");
+}

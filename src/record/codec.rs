@@ -744,6 +744,15 @@ pub fn encode_rgb_image(image: &RgbImage, frame_id: &str, nanos: u64, out: &mut 
     out.extend_from_slice(&image.data);
 }
 
+/// Appends every point of an organized cloud, invalid ones as NaN, in row-major order, as a
+/// `foxglove.PointCloud`: one copy of the cloud's memory.
+pub fn encode_organized_cloud(cloud: &PointCloud, frame_id: &str, nanos: u64, out: &mut Vec<u8>) {
+    let mut header = point_cloud_header(frame_id, nanos);
+    header.data = Default::default();
+    begin_data_message(&header, cloud.points.len() * 16, out);
+    crate::process::pointcloud::append_wire_bytes(&cloud.points, out);
+}
+
 /// Appends the valid points of every `decimation`-th row and column as a
 /// `foxglove.PointCloud` (what [`point_cloud`] gives).
 pub fn encode_point_cloud(
@@ -913,6 +922,46 @@ mod tests {
                 point_cloud(&cloud, decimation, "d", 9)
             );
         }
+    }
+
+    #[test]
+    fn an_organized_cloud_keeps_every_pixel_in_place_with_nan_where_no_depth() {
+        use crate::process::pointcloud::PointXyzRgba;
+        let mut cloud = PointCloud::organized(4, 2);
+        for (i, p) in cloud.points.iter_mut().enumerate() {
+            if i % 3 != 0 {
+                *p = PointXyzRgba {
+                    x: i as f32,
+                    y: 1.0,
+                    z: 2.0,
+                    rgba: [i as u8, 0, 0, 255],
+                };
+            }
+        }
+        let mut buf = Vec::new();
+        encode_organized_cloud(&cloud, "d", 9, &mut buf);
+        let decoded = FoxglovePointCloud::decode(buf.as_slice()).unwrap();
+        assert_eq!(decoded.point_stride, 16);
+        assert_eq!(decoded.data.len(), 8 * 16);
+        for (i, bytes) in decoded.data.chunks_exact(16).enumerate() {
+            let x = f32::from_le_bytes(bytes[0..4].try_into().unwrap());
+            let z = f32::from_le_bytes(bytes[8..12].try_into().unwrap());
+            match i % 3 {
+                0 => assert!(x.is_nan() && z.is_nan(), "pixel {i} has no depth"),
+                _ => assert_eq!((x, z, bytes[12]), (i as f32, 2.0, i as u8)),
+            }
+        }
+        assert_eq!(
+            FoxglovePointCloud {
+                data: Default::default(),
+                ..decoded
+            },
+            FoxglovePointCloud {
+                data: Default::default(),
+                ..point_cloud(&cloud, 1, "d", 9)
+            },
+            "the same fields as the dense cloud"
+        );
     }
 
     #[test]

@@ -25,6 +25,9 @@ pub const TOPIC_DEPTH_IMAGE_MM: &str = "/kinect/depth/image_mm";
 pub const TOPIC_RGB_COMPRESSED: &str = "/kinect/rgb/compressed";
 /// The coloured cloud, every fourth row and column (`foxglove.PointCloud`).
 pub const TOPIC_POINTS_DECIMATED: &str = "/kinect/points/decimated";
+/// The organized coloured cloud: one point per depth pixel in row-major order, NaN where there
+/// is no depth (PCL's and ROS's organized clouds), for clients that index points by pixel.
+pub const TOPIC_POINTS_ORGANIZED: &str = "/kinect/points/organized";
 /// Metric depth on the RGB camera's grid (`foxglove.RawImage`, `32FC1`).
 pub const TOPIC_REGISTERED_DEPTH_IMAGE: &str = "/kinect/depth_registered/image";
 /// Colour (`foxglove.RawImage`, `rgb8`).

@@ -72,6 +72,9 @@ pub enum Stream {
     /// The coloured cloud, every n-th row and column (4 unless a client sets the
     /// `/kinectd/points_decimation` parameter).
     PointsDecimated,
+    /// The coloured cloud with every pixel's point, NaN where there is no depth, in the depth
+    /// image's row-major order (640 × 480 points).
+    PointsOrganized,
     DepthCameraInfo,
     RgbCameraInfo,
     Transforms,
@@ -120,7 +123,7 @@ impl Stream {
     }
 
     /// Every stream, in the order channels are advertised.
-    pub const ALL: [Stream; 19] = [
+    pub const ALL: [Stream; 20] = [
         Stream::RawDepth,
         Stream::RawVideo,
         Stream::Disparity,
@@ -132,6 +135,7 @@ impl Stream {
         Stream::RgbJpeg,
         Stream::Points,
         Stream::PointsDecimated,
+        Stream::PointsOrganized,
         Stream::DepthCameraInfo,
         Stream::RgbCameraInfo,
         Stream::Transforms,
@@ -155,6 +159,7 @@ impl Stream {
             Stream::RgbJpeg => TOPIC_RGB_COMPRESSED,
             Stream::Points => TOPIC_POINTS,
             Stream::PointsDecimated => TOPIC_POINTS_DECIMATED,
+            Stream::PointsOrganized => TOPIC_POINTS_ORGANIZED,
             Stream::DepthCameraInfo => TOPIC_DEPTH_CAMERA_INFO,
             Stream::RgbCameraInfo => TOPIC_RGB_CAMERA_INFO,
             Stream::Transforms => TOPIC_TF,
@@ -206,7 +211,9 @@ impl Stream {
                 foxglove_schema::<CameraCalibration>()
             }
             Stream::Transforms => foxglove_schema::<FrameTransform>(),
-            Stream::Points | Stream::PointsDecimated => foxglove_schema::<PointCloud>(),
+            Stream::Points | Stream::PointsDecimated | Stream::PointsOrganized => {
+                foxglove_schema::<PointCloud>()
+            }
             Stream::RgbJpeg => foxglove_schema::<CompressedImage>(),
             Stream::Disparity
             | Stream::Bayer
@@ -255,7 +262,9 @@ impl Stream {
                 rgb: false,
                 registration: true,
             },
-            Stream::Points | Stream::PointsDecimated => Demand::EVERYTHING,
+            Stream::Points | Stream::PointsDecimated | Stream::PointsOrganized => {
+                Demand::EVERYTHING
+            }
             _ => Demand::NOTHING,
         }
     }

@@ -441,6 +441,11 @@ impl Publisher {
                     codec::encode_point_cloud(cloud, 1, &frames.depth, nanos, out)
                 });
             }
+            if self.server.wants(Stream::PointsOrganized) {
+                self.publish_with(Stream::PointsOrganized, nanos, |out| {
+                    codec::encode_organized_cloud(cloud, &frames.depth, nanos, out)
+                });
+            }
             if self.server.wants(Stream::PointsDecimated) {
                 let decimation = self.server.settings().points_decimation();
                 self.publish_with(Stream::PointsDecimated, nanos, |out| {
