@@ -9,11 +9,8 @@ use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use kinectd::calib::files;
-use kinectd::process::chain::Chain;
 use kinectd::process::demosaic::DemosaicMethod;
-use kinectd::record::writer::{
-    ChunkCompression, RecordedProducts, Recorder, RecorderOptions, RecordingHeader,
-};
+use kinectd::record::writer::{ChunkCompression, RecordedProducts, RecorderOptions};
 use kinectd::source::replay::{ReplayOptions, ReplayRate, ReplaySource};
 use kinectd::source::{self, FrameSource};
 
@@ -1121,47 +1118,8 @@ fn expand_sources(sources: &[PathBuf]) -> Result<Vec<PathBuf>, Box<dyn Error>> {
     Ok(out)
 }
 
-/// A Kinect's id in a session of several: its serial (letters and digits), or its place
-/// among the sources; made unique with its place when two agree.
-fn kinect_ids(sources: &[Box<dyn FrameSource>]) -> Vec<String> {
-    let mut ids: Vec<String> = Vec::new();
-    for (index, source) in sources.iter().enumerate() {
-        let serial: String = source
-            .device_record()
-            .map(|d| {
-                d.serial
-                    .chars()
-                    .filter(char::is_ascii_alphanumeric)
-                    .collect()
-            })
-            .unwrap_or_default();
-        let id = if serial.is_empty() {
-            index.to_string()
-        } else {
-            serial
-        };
-        let id = if ids.contains(&id) {
-            format!("{id}_{index}")
-        } else {
-            id
-        };
-        ids.push(id);
-    }
-    ids
-}
-
-/// `take.mcap` as `take-ID.mcap`, one recording per Kinect of a session of several.
-fn per_kinect_path(path: &Path, id: &str) -> PathBuf {
-    let stem = path
-        .file_stem()
-        .map_or_else(|| "kinectd".into(), |s| s.to_string_lossy());
-    let extension = path
-        .extension()
-        .map_or(String::new(), |e| format!(".{}", e.to_string_lossy()));
-    path.with_file_name(format!("{stem}-{id}{extension}"))
-}
-
 fn run(args: RunArgs) -> CliResult {
+    use kinectd::daemon::session::{self, Recording, SessionConfig};
     // Before anything can wait: a stop request must end every wait and finish the outputs.
     let stop = kinectd::stop::StopSignal::on_termination_signals()?;
     let specs = expand_sources(&args.source)?;
@@ -1183,15 +1141,19 @@ fn run(args: RunArgs) -> CliResult {
         }
     }
     // Planned before any source opens, so a bad --record fails at once.
-    let single_record = match (&args.record, several) {
-        (Some(path), false) => Some(kinectd::output::PendingOutput::plan(
+    let record = match (&args.record, several) {
+        (Some(path), false) => Some(Recording::Planned(kinectd::output::PendingOutput::plan(
             path,
             kinectd::output::OutputKind::File,
             &run_inputs(&args),
             args.force,
             None,
-        )?),
-        _ => None,
+        )?)),
+        (Some(path), true) => Some(Recording::PerKinect {
+            path: path.clone(),
+            force: args.force,
+        }),
+        (None, _) => None,
     };
     let mut sources = Vec::new();
     for (index, spec) in specs.iter().enumerate() {
@@ -1199,238 +1161,38 @@ fn run(args: RunArgs) -> CliResult {
         source.stop_on(stop.clone());
         sources.push(source);
     }
-    let ids = kinect_ids(&sources);
-    let mut chains = Vec::new();
-    let mut headers = Vec::new();
-    for (k, source) in sources.iter().enumerate() {
-        let chain = Chain::new(source.calibration(), args.demosaic.into())?;
-        let prefix = if several {
-            format!("kinect {}: ", ids[k])
-        } else {
-            String::new()
-        };
-        outln!("{prefix}source: {}", source.name());
-        outln!("{prefix}calibration: {}", source.calibration().origin);
-        outln!(
-            "{prefix}registration: {}",
-            chain.registration_method().name()
-        );
-        let mut header =
-            RecordingHeader::new(source.name(), source.calibration(), source.device_record());
-        header.metadata.insert(
-            "command_line".into(),
-            std::env::args().collect::<Vec<_>>().join(" "),
-        );
-        header.base_from_camera = args.camera_pose.get(k).copied();
-        let default_frames = match several {
-            true => kinectd::record::schema::CameraFrames::named(&format!("kinect_{}", ids[k]))
-                .map_err(|e| e.to_string())?,
-            false => Default::default(),
-        };
-        header.frames = args
-            .camera_name
-            .get(k)
-            .cloned()
-            .or_else(|| source.camera_frames())
-            .unwrap_or(default_frames);
-        header.metadata.insert(
-            kinectd::record::schema::METADATA_CAMERA_NAME.into(),
-            header.frames.name.clone(),
-        );
-        chains.push(chain);
-        headers.push(header);
-    }
-    let filters = std::sync::Arc::new(kinectd::process::filter::FilterSetting::new(
-        args.filters.clone(),
-    ));
-    for chain in &mut chains {
-        chain.follow_filters(filters.clone());
-    }
-    let filter_text = kinectd::process::filter::spec::list_text(&args.filters);
-    if !args.filters.is_empty() {
-        outln!("depth filters: {filter_text}");
-        for header in &mut headers {
-            header
-                .metadata
-                .insert("depth_filters".into(), filter_text.clone());
-        }
-    }
-    let mut sinks: Vec<Vec<Box<dyn kinectd::daemon::sink::Sink>>> =
-        sources.iter().map(|_| Vec::new()).collect();
-    let mut requests: Vec<Option<kinectd::daemon::Requests>> =
-        sources.iter().map(|_| None).collect();
-    if !args.no_listen {
-        let name = match several {
-            true => format!("{} Kinects", sources.len()),
-            false => sources[0].name().to_string(),
-        };
-        let mut server = kinectd::stream::server::ServerOptions::new(args.listen, &name);
-        let (control, inboxes) = match several {
-            true => {
-                let (control, inboxes) = kinectd::daemon::control::control_channels(&ids);
-                (control, inboxes.into_iter().map(Some).collect())
-            }
-            false => {
-                let (control, inbox) = kinectd::daemon::control::control_channel();
-                (control, vec![Some(inbox)])
-            }
-        };
-        server.control = Some(control);
-        server.settings = std::sync::Arc::new(kinectd::stream::settings::LiveSettings::new(
-            args.jpeg_quality,
-            kinectd::stream::catalogue::POINTS_DECIMATION as u8,
-            filters,
-        ));
-        let devices: Vec<kinectd::stream::publish::LiveDevice> = sources
-            .iter()
-            .zip(&headers)
-            .zip(&ids)
-            .map(
-                |((source, header), id)| kinectd::stream::publish::LiveDevice {
-                    namespace: several.then(|| format!("/kinect/{id}")),
-                    header,
-                    ground_truth: source.has_ground_truth(),
-                },
-            )
-            .collect();
-        let live = kinectd::stream::publish::LiveSink::listen_all(server, &devices)?;
-        let addr = live[0].server().local_addr();
-        outln!(
-            "live: ws://{addr} (Foxglove: Open connection → Foxglove WebSocket; or `kinectd subscribe ws://{addr}`)"
-        );
-        if several {
-            outln!(
-                "live: each Kinect's channels under /kinect/ID: {}",
-                ids.iter()
-                    .map(|id| format!("/kinect/{id}"))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            );
-        }
-        for (k, ((sink, inbox), source)) in live.into_iter().zip(inboxes).zip(&sources).enumerate()
-        {
-            sinks[k].push(Box::new(sink));
-            let mut options = recorder_options(&args);
-            options.wait_for_disk = !source.is_live();
-            requests[k] = inbox.map(|inbox| kinectd::daemon::Requests {
-                inbox,
-                plan: kinectd::daemon::control::RecordingPlan {
-                    folder: args.record_dir.clone(),
-                    header: headers[k].clone(),
-                    options,
-                    inputs: run_inputs(&args),
-                    ground_truth: source.has_ground_truth(),
-                    kinect: several.then(|| ids[k].clone()),
-                },
-            });
-        }
-    }
-    let mut recorders = Vec::new();
-    let mut single_record = single_record;
-    for (k, source) in sources.iter().enumerate() {
-        let pending = match (&args.record, single_record.take()) {
-            (_, Some(pending)) => Some(pending),
-            (Some(path), None) => Some(kinectd::output::PendingOutput::plan(
-                &per_kinect_path(path, &ids[k]),
-                kinectd::output::OutputKind::File,
-                &run_inputs(&args),
-                args.force,
-                None,
-            )?),
-            (None, None) => None,
-        };
-        recorders.push(match pending {
-            Some(pending) => {
-                let mut options = recorder_options(&args);
-                options.wait_for_disk = !source.is_live();
-                Some(Recorder::create(
-                    pending,
-                    &headers[k],
-                    &options,
-                    source.has_ground_truth(),
-                )?)
-            }
-            None => None,
-        });
-    }
     if matches!(
         args.depth_mode,
         DepthModeArg::Packed10 | DepthModeArg::Unpacked10
     ) {
         outln!("10-bit depth: recorded raw, not converted to metres (no published model relates it to distance)");
     }
-    let options = kinectd::daemon::RunOptions {
-        frames: args.frames,
-        step: args.step,
-        digest: args.digest,
-        status_line: true,
-        on_record_error: match args.on_record_error {
-            OnRecordError::Stop => kinectd::daemon::OnRecordError::Stop,
-            OnRecordError::Continue => kinectd::daemon::OnRecordError::Continue,
-        },
-        label: None,
-    };
-    let pipelines: Vec<kinectd::daemon::Pipeline> = sources
-        .iter_mut()
-        .zip(chains.iter_mut())
-        .zip(recorders)
-        .zip(sinks)
-        .zip(requests)
-        .zip(&ids)
-        .map(
-            |(((((source, chain), recorder), sinks), requests), id)| kinectd::daemon::Pipeline {
-                source: source.as_mut(),
-                chain,
-                recorder,
-                sinks,
-                requests,
-                options: kinectd::daemon::RunOptions {
-                    label: several.then(|| id.clone()),
-                    ..options.clone()
-                },
+    let config = SessionConfig {
+        demosaic: args.demosaic.into(),
+        filters: args.filters.clone(),
+        listen: (!args.no_listen).then_some(args.listen),
+        jpeg_quality: args.jpeg_quality,
+        camera_names: args.camera_name.clone(),
+        camera_poses: args.camera_pose.clone(),
+        record,
+        recorder: recorder_options(&args),
+        record_dir: args.record_dir.clone(),
+        inputs: run_inputs(&args),
+        run: kinectd::daemon::RunOptions {
+            frames: args.frames,
+            step: args.step,
+            digest: args.digest,
+            status_line: true,
+            on_record_error: match args.on_record_error {
+                OnRecordError::Stop => kinectd::daemon::OnRecordError::Stop,
+                OnRecordError::Continue => kinectd::daemon::OnRecordError::Continue,
             },
-        )
-        .collect();
-    let outcomes = kinectd::daemon::run_all(pipelines, &stop);
-    let mut code = ExitCode::SUCCESS;
-    let mut first_error = None;
-    for (outcome, id) in outcomes.into_iter().zip(&ids) {
-        if several {
-            outln!("kinect {id}:");
-        }
-        let indent = if several { "  " } else { "" };
-        let mut outcome = match outcome {
-            Ok(o) => o,
-            Err(e) => {
-                first_error.get_or_insert(e);
-                continue;
-            }
-        };
-        for line in outcome.report_lines() {
-            outln!("{indent}{line}");
-        }
-        let lost = outcome.lost_anything();
-        match outcome.recording.take() {
-            Some(Err(e @ kinectd::record::writer::RecordError::Failed { .. })) => {
-                // The write error itself was reported when it happened.
-                outln!("{indent}recorded: {e}");
-                code = ExitCode::FAILURE;
-                continue;
-            }
-            Some(Err(e)) => return Err(e.into()),
-            _ => {}
-        }
-        if outcome.nothing && outcome.unprocessed.is_empty() && !outcome.interrupted {
-            return Err(format!("{}: no depth frames", outcome.source).into());
-        }
-        if lost && code == ExitCode::SUCCESS {
-            code = ExitCode::from(3);
-        }
-    }
-    match first_error {
-        Some(e) => Err(e.into()),
-        None => Ok(code),
-    }
+            label: None,
+        },
+        command_line: std::env::args().collect::<Vec<_>>().join(" "),
+    };
+    let outcome = session::run_session(sources, config, &stop, &mut |line| outln!("{line}"))?;
+    Ok(ExitCode::from(outcome.exit_code))
 }
 
 fn call(args: CallArgs) -> CliResult {

@@ -6,6 +6,7 @@
 
 pub mod control;
 pub mod report;
+pub mod session;
 pub mod sink;
 pub mod status_line;
 

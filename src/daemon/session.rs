@@ -1,0 +1,381 @@
+//! A `kinectd run` session: one or several opened sources, each given its chain, header,
+//! recording, live sink and requests, run together ([`super::run_all`]), and what the session
+//! says and exits with at its end. `main.rs` parses and checks the arguments and opens the
+//! sources; everything after that is here.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use thiserror::Error;
+
+use crate::daemon::control::{self, RecordingPlan};
+use crate::daemon::sink::Sink;
+use crate::daemon::{Pipeline, Requests, RunError, RunOptions};
+use crate::output::{OutputError, OutputKind, PendingOutput};
+use crate::process::chain::{Chain, ProcessError};
+use crate::process::demosaic::DemosaicMethod;
+use crate::process::filter::{spec, FilterSetting, FilterSpec};
+use crate::record::schema::{CameraFrames, METADATA_CAMERA_NAME};
+use crate::record::writer::{RecordError, Recorder, RecorderOptions, RecordingHeader};
+use crate::source::FrameSource;
+use crate::stop::StopSignal;
+use crate::stream::publish::{LiveDevice, LiveSink};
+use crate::stream::server::{ServeError, ServerOptions};
+use crate::stream::settings::LiveSettings;
+
+#[derive(Debug, Error)]
+pub enum SessionError {
+    #[error(transparent)]
+    Output(#[from] OutputError),
+    #[error(transparent)]
+    Process(#[from] ProcessError),
+    #[error(transparent)]
+    Serve(#[from] ServeError),
+    #[error(transparent)]
+    Record(#[from] RecordError),
+    #[error(transparent)]
+    Run(#[from] RunError),
+    #[error("{0}: no depth frames")]
+    NoDepth(String),
+    #[error("{0}")]
+    CameraName(String),
+}
+
+/// How a session runs, besides its sources.
+pub struct SessionConfig {
+    pub demosaic: DemosaicMethod,
+    pub filters: Vec<FilterSpec>,
+    /// Where to serve the live stream; `None`: no server.
+    pub listen: Option<SocketAddr>,
+    pub jpeg_quality: u8,
+    /// One per source, or none (each source's own name, else `camera` alone or
+    /// `kinect_ID` among several).
+    pub camera_names: Vec<CameraFrames>,
+    /// One per source, or none.
+    pub camera_poses: Vec<nalgebra::Isometry3<f64>>,
+    /// The recording planned for a single source, or the path that several sources record
+    /// to as PATH-ID.mcap.
+    pub record: Option<Recording>,
+    pub recorder: RecorderOptions,
+    /// Where recordings that clients start go.
+    pub record_dir: PathBuf,
+    /// What the session reads, which no recording may replace.
+    pub inputs: Vec<PathBuf>,
+    pub run: RunOptions,
+    /// Recorded in each recording's metadata.
+    pub command_line: String,
+}
+
+/// The `--record` of a session.
+pub enum Recording {
+    /// One source: its recording, planned before the source opened.
+    Planned(PendingOutput),
+    /// Several: each Kinect's recording is this path with `-ID` before its extension.
+    PerKinect { path: PathBuf, force: bool },
+}
+
+/// How the session ended: its exit status (0 fine, 3 something lost, 1 a recording failed).
+pub struct SessionOutcome {
+    pub exit_code: u8,
+}
+
+/// A Kinect's id in a session of several: its serial (letters and digits), or its place
+/// among the sources; made unique with its place when two agree.
+pub fn kinect_ids(sources: &[Box<dyn FrameSource>]) -> Vec<String> {
+    let mut ids: Vec<String> = Vec::new();
+    for (index, source) in sources.iter().enumerate() {
+        let serial: String = source
+            .device_record()
+            .map(|d| {
+                d.serial
+                    .chars()
+                    .filter(char::is_ascii_alphanumeric)
+                    .collect()
+            })
+            .unwrap_or_default();
+        let id = if serial.is_empty() {
+            index.to_string()
+        } else {
+            serial
+        };
+        let id = if ids.contains(&id) {
+            format!("{id}_{index}")
+        } else {
+            id
+        };
+        ids.push(id);
+    }
+    ids
+}
+
+/// `take.mcap` as `take-ID.mcap`, one recording per Kinect of a session of several.
+pub fn per_kinect_path(path: &Path, id: &str) -> PathBuf {
+    let stem = path
+        .file_stem()
+        .map_or_else(|| "kinectd".into(), |s| s.to_string_lossy());
+    let extension = path
+        .extension()
+        .map_or(String::new(), |e| format!(".{}", e.to_string_lossy()));
+    path.with_file_name(format!("{stem}-{id}{extension}"))
+}
+
+/// Runs `sources` as one session until they end or `stop`; `say` prints the session's
+/// lines (what runs, where to connect, the report).
+pub fn run_session(
+    mut sources: Vec<Box<dyn FrameSource>>,
+    config: SessionConfig,
+    stop: &StopSignal,
+    say: &mut dyn FnMut(&str),
+) -> Result<SessionOutcome, SessionError> {
+    let several = sources.len() > 1;
+    let ids = kinect_ids(&sources);
+    let mut chains = Vec::new();
+    let mut headers = Vec::new();
+    for (k, source) in sources.iter().enumerate() {
+        let chain = Chain::new(source.calibration(), config.demosaic)?;
+        let prefix = match several {
+            true => format!("kinect {}: ", ids[k]),
+            false => String::new(),
+        };
+        say(&format!("{prefix}source: {}", source.name()));
+        say(&format!(
+            "{prefix}calibration: {}",
+            source.calibration().origin
+        ));
+        say(&format!(
+            "{prefix}registration: {}",
+            chain.registration_method().name()
+        ));
+        headers.push(header_for(
+            source.as_ref(),
+            &config,
+            k,
+            several.then(|| ids[k].as_str()),
+        )?);
+        chains.push(chain);
+    }
+    let filters = Arc::new(FilterSetting::new(config.filters.clone()));
+    for chain in &mut chains {
+        chain.follow_filters(filters.clone());
+    }
+    if !config.filters.is_empty() {
+        let text = spec::list_text(&config.filters);
+        say(&format!("depth filters: {text}"));
+        for header in &mut headers {
+            header.metadata.insert("depth_filters".into(), text.clone());
+        }
+    }
+    let mut sinks: Vec<Vec<Box<dyn Sink>>> = sources.iter().map(|_| Vec::new()).collect();
+    let mut requests: Vec<Option<Requests>> = sources.iter().map(|_| None).collect();
+    if let Some(listen) = config.listen {
+        let name = match several {
+            true => format!("{} Kinects", sources.len()),
+            false => sources[0].name().to_string(),
+        };
+        let mut server = ServerOptions::new(listen, &name);
+        let (control, inboxes) = match several {
+            true => control::control_channels(&ids),
+            false => {
+                let (control, inbox) = control::control_channel();
+                (control, vec![inbox])
+            }
+        };
+        server.control = Some(control);
+        server.settings = Arc::new(LiveSettings::new(
+            config.jpeg_quality,
+            crate::stream::catalogue::POINTS_DECIMATION as u8,
+            filters,
+        ));
+        let devices: Vec<LiveDevice> = sources
+            .iter()
+            .zip(&headers)
+            .zip(&ids)
+            .map(|((source, header), id)| LiveDevice {
+                namespace: several.then(|| format!("/kinect/{id}")),
+                header,
+                ground_truth: source.has_ground_truth(),
+            })
+            .collect();
+        let live = LiveSink::listen_all(server, &devices)?;
+        let addr = live[0].server().local_addr();
+        say(&format!(
+            "live: ws://{addr} (Foxglove: Open connection → Foxglove WebSocket; or `kinectd subscribe ws://{addr}`)"
+        ));
+        if several {
+            let namespaces: Vec<String> = ids.iter().map(|id| format!("/kinect/{id}")).collect();
+            say(&format!(
+                "live: each Kinect's channels under /kinect/ID: {}",
+                namespaces.join(", ")
+            ));
+        }
+        for (k, (sink, inbox)) in live.into_iter().zip(inboxes).enumerate() {
+            sinks[k].push(Box::new(sink));
+            let mut options = config.recorder.clone();
+            options.wait_for_disk = !sources[k].is_live();
+            requests[k] = Some(Requests {
+                inbox,
+                plan: RecordingPlan {
+                    folder: config.record_dir.clone(),
+                    header: headers[k].clone(),
+                    options,
+                    inputs: config.inputs.clone(),
+                    ground_truth: sources[k].has_ground_truth(),
+                    kinect: several.then(|| ids[k].clone()),
+                },
+            });
+        }
+    }
+    let mut recorders = Vec::new();
+    let (mut planned, per_kinect) = match config.record {
+        Some(Recording::Planned(pending)) => (Some(pending), None),
+        Some(Recording::PerKinect { path, force }) => (None, Some((path, force))),
+        None => (None, None),
+    };
+    for (k, source) in sources.iter().enumerate() {
+        let pending = match (planned.take(), &per_kinect) {
+            (Some(pending), _) => Some(pending),
+            (None, Some((path, force))) => Some(PendingOutput::plan(
+                &per_kinect_path(path, &ids[k]),
+                OutputKind::File,
+                &config.inputs,
+                *force,
+                None,
+            )?),
+            (None, None) => None,
+        };
+        recorders.push(match pending {
+            Some(pending) => {
+                let mut options = config.recorder.clone();
+                options.wait_for_disk = !source.is_live();
+                Some(Recorder::create(
+                    pending,
+                    &headers[k],
+                    &options,
+                    source.has_ground_truth(),
+                )?)
+            }
+            None => None,
+        });
+    }
+    let pipelines: Vec<Pipeline> = sources
+        .iter_mut()
+        .zip(chains.iter_mut())
+        .zip(recorders)
+        .zip(sinks)
+        .zip(requests)
+        .zip(&ids)
+        .map(
+            |(((((source, chain), recorder), sinks), requests), id)| Pipeline {
+                source: source.as_mut(),
+                chain,
+                recorder,
+                sinks,
+                requests,
+                options: RunOptions {
+                    label: several.then(|| id.clone()),
+                    ..config.run.clone()
+                },
+            },
+        )
+        .collect();
+    let outcomes = super::run_all(pipelines, stop);
+    report(outcomes, &ids, several, say)
+}
+
+/// A source's recording header: the command line, the camera's pose and name, which it
+/// records as `camera_name`.
+fn header_for(
+    source: &dyn FrameSource,
+    config: &SessionConfig,
+    k: usize,
+    several_id: Option<&str>,
+) -> Result<RecordingHeader, SessionError> {
+    let mut header =
+        RecordingHeader::new(source.name(), source.calibration(), source.device_record());
+    header
+        .metadata
+        .insert("command_line".into(), config.command_line.clone());
+    header.base_from_camera = config.camera_poses.get(k).copied();
+    let fallback = match several_id {
+        Some(id) => {
+            CameraFrames::named(&format!("kinect_{id}")).map_err(SessionError::CameraName)?
+        }
+        None => CameraFrames::default(),
+    };
+    header.frames = config
+        .camera_names
+        .get(k)
+        .cloned()
+        .or_else(|| source.camera_frames())
+        .unwrap_or(fallback);
+    header
+        .metadata
+        .insert(METADATA_CAMERA_NAME.into(), header.frames.name.clone());
+    Ok(header)
+}
+
+/// Says each Kinect's report and works out the exit status.
+fn report(
+    outcomes: Vec<Result<super::RunOutcome, RunError>>,
+    ids: &[String],
+    several: bool,
+    say: &mut dyn FnMut(&str),
+) -> Result<SessionOutcome, SessionError> {
+    let mut exit_code = 0;
+    let mut first_error = None;
+    let indent = if several { "  " } else { "" };
+    for (outcome, id) in outcomes.into_iter().zip(ids) {
+        if several {
+            say(&format!("kinect {id}:"));
+        }
+        let mut outcome = match outcome {
+            Ok(o) => o,
+            Err(e) => {
+                first_error.get_or_insert(e);
+                continue;
+            }
+        };
+        for line in outcome.report_lines() {
+            say(&format!("{indent}{line}"));
+        }
+        let lost = outcome.lost_anything();
+        match outcome.recording.take() {
+            Some(Err(e @ RecordError::Failed { .. })) => {
+                // The write error itself was reported when it happened.
+                say(&format!("{indent}recorded: {e}"));
+                exit_code = 1;
+                continue;
+            }
+            Some(Err(e)) => return Err(e.into()),
+            _ => {}
+        }
+        if outcome.nothing && outcome.unprocessed.is_empty() && !outcome.interrupted {
+            return Err(SessionError::NoDepth(outcome.source));
+        }
+        if lost && exit_code == 0 {
+            exit_code = 3;
+        }
+    }
+    match first_error {
+        Some(e) => Err(e.into()),
+        None => Ok(SessionOutcome { exit_code }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn per_kinect_recordings_put_the_id_before_the_extension() {
+        assert_eq!(
+            per_kinect_path(Path::new("/data/rig.mcap"), "A0"),
+            PathBuf::from("/data/rig-A0.mcap")
+        );
+        assert_eq!(
+            per_kinect_path(Path::new("take"), "7"),
+            PathBuf::from("take-7")
+        );
+    }
+}
