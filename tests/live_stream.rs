@@ -150,6 +150,58 @@ fn the_foxglove_ws_protocol_client_decodes_a_cloud_an_image_and_the_calibration(
     assert_eq!(decoded["/kinect/depth/camera_info"]["width"], 640);
 }
 
+/// The same client library calls the services (tests/clients/foxglove-services.mjs).
+#[test]
+fn the_foxglove_ws_protocol_client_calls_the_services() {
+    let installed = repo("tests/clients/node_modules/@foxglove/ws-protocol").exists()
+        && Command::new("node").arg("--version").output().is_ok();
+    if !installed {
+        assert!(
+            std::env::var("KINECTD_REQUIRE_NODE_CLIENT").is_err(),
+            "node and tests/clients/node_modules are required (npm ci --prefix tests/clients)"
+        );
+        eprintln!("skipped: node or tests/clients/node_modules not installed");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let daemon = Daemon::start(&[
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--loop",
+        "--record-dir",
+        dir.path().to_str().unwrap(),
+    ]);
+    let out = Command::new("node")
+        .arg(repo("tests/clients/foxglove-services.mjs"))
+        .arg(&daemon.url)
+        .output()
+        .unwrap();
+    let (_, said) = daemon.interrupt();
+    assert!(out.status.success(), "{}\n{said}", text(&out));
+    let answers: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(
+        answers["/kinectd/set_led"]["refused"]
+            .as_str()
+            .unwrap()
+            .contains("purple"),
+        "{answers}"
+    );
+    let path = dir.path().join("node.mcap");
+    assert_eq!(
+        answers["/kinectd/start_recording"]["path"],
+        path.to_str().unwrap()
+    );
+    let captures = answers["/kinectd/stop_recording"]["captures"]
+        .as_u64()
+        .unwrap();
+    assert!(captures > 0, "{answers}");
+    let images = messages(&path)
+        .iter()
+        .filter(|m| m.0 == "/kinect/rgb/image")
+        .count() as u64;
+    assert_eq!(images, captures);
+}
+
 /// The Python subscriber of docs/stream.md (websockets + protobuf, installed by .ci/run).
 /// Without them the test says so and passes, unless KINECTD_REQUIRE_PY_WEBSOCKETS=1.
 #[test]
