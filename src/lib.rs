@@ -16,6 +16,7 @@ pub mod fakenect;
 pub mod frame;
 pub mod import;
 pub mod input_file;
+pub mod measure;
 pub mod output;
 pub mod pool;
 pub mod process;

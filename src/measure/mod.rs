@@ -1,0 +1,168 @@
+//! Measurements on the metric, coloured clouds: planes and the angles between them
+//! ([`plane`]), a flat object's dimensions from a polygon drawn on the image ([`polygon`]),
+//! each with a 1σ from the sensor's noise ([`noise`]). `kinectd measure` runs them on
+//! recordings; docs/measure.md describes the methods and their accuracy.
+
+pub mod noise;
+pub mod plane;
+pub mod polygon;
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Point3;
+
+    use crate::calib::KinectCalibration;
+    use crate::frame::{DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoMode};
+    use crate::measure::plane::{PlaneFinder, PlaneOptions};
+    use crate::measure::polygon::{measure_polygon, Refusal};
+    use crate::process::chain::Chain;
+    use crate::process::pointcloud::PointCloud;
+    use crate::sim::render::Renderer;
+    use crate::sim::scene::Scene;
+
+    /// The desk scene's first frame through the chain, and the scene.
+    fn desk() -> (Scene, KinectCalibration, PointCloud) {
+        let scene =
+            Scene::parse(std::path::Path::new("desk.toml"), crate::bench::BENCH_SCENE).unwrap();
+        let calib = KinectCalibration::kinect_v1_default();
+        let frame = Renderer::new(&scene, &calib).unwrap().render(0);
+        let mut packed = vec![0u8; DepthMode::DEFAULT.frame_bytes()];
+        crate::process::raw::pack_11bit(&frame.raw_depth, &mut packed).unwrap();
+        let info = FrameInfo::untimed(SourceId::new("test"));
+        let depth = RawDepthFrame {
+            mode: DepthMode::DEFAULT,
+            payload: packed,
+            info: info.clone(),
+        };
+        let video = RawVideoFrame {
+            mode: VideoMode::DEFAULT,
+            payload: frame.bayer,
+            info,
+        };
+        let out = Chain::new(&calib, Default::default())
+            .unwrap()
+            .process(&depth, Some(&video))
+            .unwrap();
+        (scene, calib, (*out.cloud).clone())
+    }
+
+    /// An object's corners (its own frame) in the depth camera's frame.
+    fn in_camera(scene: &Scene, object: &str, corners: &[[f64; 3]]) -> Vec<Point3<f64>> {
+        let placed = scene.objects.iter().find(|o| o.name == object).unwrap();
+        let depth_from_object = scene.camera.isometry().inverse() * placed.pose.isometry();
+        corners
+            .iter()
+            .map(|c| depth_from_object * Point3::from(*c))
+            .collect()
+    }
+
+    /// Where the cloud's pixel grid sees a point (the IR offset undone).
+    fn pixel(calib: &KinectCalibration, p: &Point3<f64>) -> (f64, f64) {
+        let (u, v) = calib.depth_camera.project(p).unwrap();
+        (u - calib.ir_offset_px[0], v - calib.ir_offset_px[1])
+    }
+
+    #[test]
+    fn the_box_fronts_edges_and_corners_are_measured_within_a_percent() {
+        let (scene, calib, cloud) = desk();
+        // The face of the box (0.55 m wide, 0.45 m high, 0.40 m deep) that faces the camera,
+        // 1.6–1.9 m away.
+        let truth = in_camera(
+            &scene,
+            "box",
+            &[
+                [-0.275, -0.225, -0.2],
+                [0.275, -0.225, -0.2],
+                [0.275, 0.225, -0.2],
+                [-0.275, 0.225, -0.2],
+            ],
+        );
+        let polygon: Vec<(f64, f64)> = truth.iter().map(|p| pixel(&calib, p)).collect();
+        let m = measure_polygon(
+            &cloud,
+            &calib,
+            &polygon,
+            &PlaneOptions::default(),
+            &mut PlaneFinder::default(),
+        )
+        .unwrap();
+        let expected = [0.55, 0.45, 0.55, 0.45];
+        for (edge, want) in m.edges_m.iter().zip(expected) {
+            let error = (edge.value - want).abs();
+            println!(
+                "edge {:.4} m (true {want}), error {:.2} mm, 1σ {:.2} mm",
+                edge.value,
+                error * 1e3,
+                edge.sigma * 1e3
+            );
+            assert!(error < 0.01 * want, "{edge:?} vs {want}");
+        }
+        for (v, t) in m.vertices_m.iter().zip(&truth) {
+            assert!((v - t).norm() < 0.008, "corner {v} vs {t}");
+        }
+        assert!(
+            (m.area_m2.value - 0.2475).abs() < 0.02 * 0.2475,
+            "{:?}",
+            m.area_m2
+        );
+        let diagonal = (0.55f64 * 0.55 + 0.45 * 0.45).sqrt();
+        for d in &m.diagonals_m {
+            assert!((d.value - diagonal).abs() < 0.01 * diagonal, "{d:?}");
+        }
+        // The camera looks 30° down at the upright face.
+        let tilt = m.plane.plane.normal.z.abs().acos().to_degrees();
+        assert!((tilt - 30.0).abs() < 0.5, "{tilt}");
+    }
+
+    #[test]
+    fn the_floor_and_the_wall_are_found_at_a_right_angle() {
+        let (_, _, cloud) = desk();
+        let points: Vec<Point3<f32>> = cloud
+            .points
+            .iter()
+            .map(|p| Point3::new(p.x, p.y, p.z))
+            .collect();
+        let planes = PlaneFinder::default().dominant(&points, &PlaneOptions::default(), 2);
+        assert_eq!(planes.len(), 2);
+        let angle = planes[0].plane.angle_deg(&planes[1].plane);
+        println!("floor/wall angle {angle:.3}°");
+        assert!((angle - 90.0).abs() < 0.5, "{angle}");
+    }
+
+    #[test]
+    fn polygons_that_cannot_be_measured_say_why() {
+        let (_, calib, cloud) = desk();
+        let measure = |polygon: &[(f64, f64)]| {
+            measure_polygon(
+                &cloud,
+                &calib,
+                polygon,
+                &PlaneOptions::default(),
+                &mut PlaneFinder::default(),
+            )
+            .unwrap_err()
+        };
+        assert_eq!(
+            measure(&[(10.0, 10.0), (20.0, 10.0)]),
+            Refusal::TooFewVertices(2)
+        );
+        assert!(matches!(
+            measure(&[(10.0, 10.0), (700.0, 10.0), (10.0, 20.0)]),
+            Refusal::OffImage { index: 1, .. }
+        ));
+        assert!(matches!(
+            measure(&[(100.0, 100.0), (103.0, 100.0), (100.0, 103.0)]),
+            Refusal::TooFewPoints { .. }
+        ));
+        // The dead right-hand columns of the sensor hold no depth.
+        assert!(matches!(
+            measure(&[
+                (634.0, 200.0),
+                (639.0, 200.0),
+                (639.0, 260.0),
+                (634.0, 260.0)
+            ]),
+            Refusal::TooFewPoints { found: 0, .. }
+        ));
+    }
+}

@@ -1,0 +1,264 @@
+//! A flat object's dimensions from a polygon drawn on the depth image: the plane of the valid
+//! points inside it (RANSAC, then least squares), each vertex's ray met with that plane, and
+//! from those 3D vertices the edges, diagonals, perimeter, area and centroid, each with a 1σ.
+//! A polygon that cannot be measured says why.
+
+use nalgebra::{Point3, Vector3};
+use thiserror::Error;
+
+use crate::calib::KinectCalibration;
+use crate::measure::noise;
+use crate::measure::plane::{PlaneFinder, PlaneFit, PlaneOptions};
+use crate::process::pointcloud::PointCloud;
+
+/// Fewer valid points inside a polygon than this give no trustworthy plane.
+pub const MIN_POLYGON_POINTS: usize = 50;
+/// A ray meeting the plane at less than this angle (between ray and plane) is grazing.
+pub const MIN_RAY_ANGLE_DEG: f64 = 10.0;
+
+#[derive(Clone, Debug, Error, PartialEq)]
+pub enum Refusal {
+    #[error("a polygon needs at least 3 vertices, not {0}")]
+    TooFewVertices(usize),
+    #[error("vertex {index} ({u}, {v}) is off the {width}x{height} depth image")]
+    OffImage {
+        index: usize,
+        u: f64,
+        v: f64,
+        width: usize,
+        height: usize,
+    },
+    #[error("only {found} valid depth points inside the polygon; at least {needed} are needed")]
+    TooFewPoints { found: usize, needed: usize },
+    #[error("the points inside the polygon are not flat: no plane holds {needed} of them within {threshold_mm} mm")]
+    NotFlat { needed: usize, threshold_mm: f64 },
+    #[error("vertex {index}'s ray meets the plane at {angle_deg:.1}°, too grazing to measure (under {MIN_RAY_ANGLE_DEG}°)")]
+    Grazing { index: usize, angle_deg: f64 },
+}
+
+/// A measurement with its 1σ.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Measured {
+    pub value: f64,
+    pub sigma: f64,
+}
+
+/// What a polygon measures.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolygonMeasurement {
+    /// The vertices on the plane, in the depth camera's frame (metres).
+    pub vertices_m: Vec<Point3<f64>>,
+    /// Edge k joins vertex k to vertex k+1 (the last back to the first).
+    pub edges_m: Vec<Measured>,
+    /// For a quadrilateral its two diagonals (0–2, 1–3); none otherwise.
+    pub diagonals_m: Vec<Measured>,
+    pub perimeter_m: Measured,
+    pub area_m2: Measured,
+    /// The centroid of the polygon on the plane, and its 1σ (metres, each axis).
+    pub centroid_m: Point3<f64>,
+    pub centroid_sigma_m: f64,
+    pub plane: PlaneFit,
+    /// Valid depth points inside the polygon.
+    pub points: usize,
+}
+
+/// Measures the polygon `vertices` (depth-image pixel coordinates, in order around it) on
+/// the organized `cloud` made with `calib`.
+pub fn measure_polygon(
+    cloud: &PointCloud,
+    calib: &KinectCalibration,
+    vertices: &[(f64, f64)],
+    options: &PlaneOptions,
+    finder: &mut PlaneFinder,
+) -> Result<PolygonMeasurement, Refusal> {
+    if vertices.len() < 3 {
+        return Err(Refusal::TooFewVertices(vertices.len()));
+    }
+    let (width, height) = (cloud.width, cloud.height);
+    for (index, &(u, v)) in vertices.iter().enumerate() {
+        let inside = u.is_finite()
+            && v.is_finite()
+            && (0.0..=(width - 1) as f64).contains(&u)
+            && (0.0..=(height - 1) as f64).contains(&v);
+        if !inside {
+            return Err(Refusal::OffImage {
+                index,
+                u,
+                v,
+                width,
+                height,
+            });
+        }
+    }
+    let inside = points_inside(cloud, vertices);
+    if inside.len() < MIN_POLYGON_POINTS {
+        return Err(Refusal::TooFewPoints {
+            found: inside.len(),
+            needed: MIN_POLYGON_POINTS,
+        });
+    }
+    let needed = (inside.len() / 2).max(MIN_POLYGON_POINTS);
+    let plane_options = PlaneOptions {
+        min_inliers: needed,
+        ..*options
+    };
+    let fit = finder
+        .fit(&inside, &plane_options)
+        .ok_or(Refusal::NotFlat {
+            needed,
+            threshold_mm: options.threshold_m * 1e3,
+        })?;
+    let plane = fit.plane;
+    let offset = calib.ir_offset_px;
+    let camera = &calib.depth_camera;
+    let mut corners = Vec::with_capacity(vertices.len());
+    for (index, &(u, v)) in vertices.iter().enumerate() {
+        let grazing = |angle_deg| Refusal::Grazing { index, angle_deg };
+        let ray = camera
+            .ray(u + offset[0], v + offset[1])
+            .ok_or(grazing(0.0))?;
+        let angle_deg = (plane.normal.dot(&ray).abs() / ray.norm())
+            .min(1.0)
+            .asin()
+            .to_degrees();
+        if angle_deg < MIN_RAY_ANGLE_DEG {
+            return Err(grazing(angle_deg));
+        }
+        corners.push(plane.intersect_ray(&ray).ok_or(grazing(angle_deg))?);
+    }
+    let depth = fit.centroid.z;
+    // A vertex is placed to about half a pixel on the image, which is z/f on the plane, and
+    // the plane's distance is known to the sensor's noise over the points that fit it.
+    let pixel_m = 0.5 * depth / camera.fx;
+    let relative = noise::plane_depth_sigma(depth, fit.rms_m, fit.inliers) / depth;
+    let length = |a: &Point3<f64>, b: &Point3<f64>| {
+        let value = (b - a).norm();
+        Measured {
+            value,
+            sigma: (2.0 * pixel_m * pixel_m + (value * relative).powi(2)).sqrt(),
+        }
+    };
+    let n = corners.len();
+    let edges_m: Vec<Measured> = (0..n)
+        .map(|k| length(&corners[k], &corners[(k + 1) % n]))
+        .collect();
+    let diagonals_m = match n {
+        4 => vec![
+            length(&corners[0], &corners[2]),
+            length(&corners[1], &corners[3]),
+        ],
+        _ => Vec::new(),
+    };
+    let perimeter = edges_m.iter().map(|e| e.value).sum::<f64>();
+    let perimeter_sigma = edges_m.iter().map(|e| e.sigma.powi(2)).sum::<f64>().sqrt();
+    let area = polygon_area(&corners, &plane.normal);
+    // Area scales with the square of the plane's depth; each vertex's half pixel moves it by
+    // about half the perimeter times that.
+    let area_sigma = ((2.0 * area * relative).powi(2) + (0.5 * perimeter * pixel_m).powi(2)).sqrt();
+    let centroid = Point3::from(corners.iter().map(|c| c.coords).sum::<Vector3<f64>>() / n as f64);
+    Ok(PolygonMeasurement {
+        vertices_m: corners,
+        edges_m,
+        diagonals_m,
+        perimeter_m: Measured {
+            value: perimeter,
+            sigma: perimeter_sigma,
+        },
+        area_m2: Measured {
+            value: area,
+            sigma: area_sigma,
+        },
+        centroid_sigma_m: (pixel_m.powi(2) + (depth * relative).powi(2)).sqrt(),
+        centroid_m: centroid,
+        plane: fit,
+        points: inside.len(),
+    })
+}
+
+/// The valid points of the cloud whose pixels lie inside the polygon (even-odd rule).
+fn points_inside(cloud: &PointCloud, vertices: &[(f64, f64)]) -> Vec<Point3<f32>> {
+    let (u0, u1) = span(vertices.iter().map(|v| v.0), cloud.width);
+    let (v0, v1) = span(vertices.iter().map(|v| v.1), cloud.height);
+    let mut out = Vec::new();
+    for v in v0..=v1 {
+        for u in u0..=u1 {
+            if !contains(vertices, u as f64, v as f64) {
+                continue;
+            }
+            let p = &cloud.points[v * cloud.width + u];
+            if p.is_valid() {
+                out.push(Point3::new(p.x, p.y, p.z));
+            }
+        }
+    }
+    out
+}
+
+/// The whole pixels between the smallest and largest coordinate, within the image.
+fn span(values: impl Iterator<Item = f64> + Clone, size: usize) -> (usize, usize) {
+    let lo = values
+        .clone()
+        .fold(f64::INFINITY, f64::min)
+        .floor()
+        .max(0.0) as usize;
+    let hi = values.fold(f64::NEG_INFINITY, f64::max).ceil() as usize;
+    (lo, hi.min(size - 1))
+}
+
+/// Whether (x, y) lies inside the polygon, by the even-odd rule.
+fn contains(vertices: &[(f64, f64)], x: f64, y: f64) -> bool {
+    let mut inside = false;
+    let mut j = vertices.len() - 1;
+    for (i, &(xi, yi)) in vertices.iter().enumerate() {
+        let (xj, yj) = vertices[j];
+        if (yi > y) != (yj > y) && x < (xj - xi) * (y - yi) / (yj - yi) + xi {
+            inside = !inside;
+        }
+        j = i;
+    }
+    inside
+}
+
+/// The area of a planar polygon in 3D, from its vertices and its plane's normal.
+fn polygon_area(corners: &[Point3<f64>], normal: &Vector3<f64>) -> f64 {
+    let n = corners.len();
+    let twice: Vector3<f64> = (0..n)
+        .map(|k| corners[k].coords.cross(&corners[(k + 1) % n].coords))
+        .sum();
+    0.5 * twice.dot(normal).abs()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_even_odd_rule_tells_inside_from_outside() {
+        let square = [(0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0)];
+        assert!(contains(&square, 5.0, 5.0));
+        assert!(!contains(&square, 15.0, 5.0));
+        let notch = [
+            (0.0, 0.0),
+            (10.0, 0.0),
+            (5.0, 5.0),
+            (10.0, 10.0),
+            (0.0, 10.0),
+        ];
+        assert!(!contains(&notch, 9.0, 5.0));
+        assert!(contains(&notch, 2.0, 5.0));
+    }
+
+    #[test]
+    fn a_square_metre_has_an_area_of_one_whatever_its_tilt() {
+        let tilt = 0.6f64;
+        let (c, s) = (tilt.cos(), tilt.sin());
+        let corners = [
+            Point3::new(0.0, 0.0, 2.0),
+            Point3::new(c, 0.0, 2.0 + s),
+            Point3::new(c, 1.0, 2.0 + s),
+            Point3::new(0.0, 1.0, 2.0),
+        ];
+        let normal = Vector3::new(-s, 0.0, c);
+        assert!((polygon_area(&corners, &normal) - 1.0).abs() < 1e-12);
+    }
+}
