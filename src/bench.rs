@@ -287,6 +287,30 @@ pub fn run(
             black_box(out);
         },
     ));
+    // The dominant plane of the desk's full cloud (the floor), seeded: the same each run.
+    let desk_cloud = Chain::with_kernel(&calib, DemosaicMethod::Bilinear, kernel)
+        .expect("valid calibration")
+        .process(&depth, Some(&video))
+        .expect("valid frames")
+        .cloud;
+    let points: Vec<nalgebra::Point3<f32>> = desk_cloud
+        .points
+        .iter()
+        .map(|p| nalgebra::Point3::new(p.x, p.y, p.z))
+        .collect();
+    let mut finder = crate::measure::plane::PlaneFinder::default();
+    let plane_options = crate::measure::plane::PlaneOptions {
+        threshold_m: 0.01,
+        ..Default::default()
+    };
+    record(selected_then(
+        &selected,
+        "kinectd measure dominant plane, full frame",
+        iterations,
+        || {
+            black_box(finder.fit(black_box(&points), &plane_options));
+        },
+    ));
     // Reassembly: one depth frame's 242 packets and one Bayer frame's 162 through the
     // assemblers, as the driver feeds them.
     let depth_layout = StreamLayout::new(StreamKind::Depth, packed.len());

@@ -138,6 +138,58 @@ enum Command {
     /// Prints the JSON answer; exit status 1 with the reason when the daemon refuses (already
     /// recording, a recording has no motor, …) or cannot be reached.
     Call(CallArgs),
+    /// Measure flat objects and surfaces in a recording: polygons' real size, or planes.
+    ///
+    /// Replays FILE.mcap through the chain (its own calibration) and measures the frame asked
+    /// for (--frame N counting from 0, --time SECONDS from the first capture, or --frame all):
+    /// each --polygon "u,v u,v u,v …" drawn on the depth image (pixel coordinates, vertices in
+    /// order) gets the plane of its points (RANSAC, then least squares), its vertices on that
+    /// plane, edges, diagonals, perimeter, area and centroid in metres, each with a 1σ, and
+    /// for several polygons the angles between their planes and each centroid's distance to
+    /// the others' planes; --planes finds the dominant planes and the angles between them. A
+    /// polygon that cannot be measured (off the image, too few valid points, not flat, a
+    /// grazing view) says why instead of giving numbers. --json prints one object per frame
+    /// (docs/measure.md). Exit status 1 when the frame is not in the recording, 3 when a
+    /// polygon could not be measured.
+    Measure(MeasureArgs),
+}
+
+#[derive(clap::Args)]
+struct MeasureArgs {
+    /// The recording.
+    file: PathBuf,
+    /// The capture to measure, counting from 0, or `all`.
+    #[arg(long, value_name = "N|all", conflicts_with = "time")]
+    frame: Option<String>,
+    /// Measure the first capture at or after this many seconds from the first one.
+    #[arg(long, value_name = "SECONDS", value_parser = parse_seconds)]
+    time: Option<Duration>,
+    /// A polygon on the depth image, "u,v u,v u,v …" in pixels. Repeatable.
+    #[arg(long = "polygon", value_name = "\"u,v u,v u,v …\"", value_parser = parse_polygon_arg)]
+    polygons: Vec<PolygonArg>,
+    /// Find the dominant planes instead.
+    #[arg(long, conflicts_with = "polygons")]
+    planes: bool,
+    /// With --planes: at most this many.
+    #[arg(long, value_name = "N", default_value_t = 4, requires = "planes")]
+    max_planes: usize,
+    /// A point within this distance of a plane belongs to it.
+    #[arg(long, value_name = "MM", default_value_t = 15.0)]
+    threshold_mm: f64,
+    /// The pose of camera_link in base_link (as `kinectd run --camera-pose`): centroids are
+    /// also given in the robot's frame.
+    #[arg(long, value_name = "X,Y,Z,ROLL,PITCH,YAW", value_parser = parse_pose, allow_hyphen_values = true)]
+    camera_pose: Option<nalgebra::Isometry3<f64>>,
+    /// One JSON object per frame.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Clone)]
+struct PolygonArg(Vec<(f64, f64)>);
+
+fn parse_polygon_arg(text: &str) -> Result<PolygonArg, String> {
+    kinectd::measure::command::parse_polygon(text).map(PolygonArg)
 }
 
 #[derive(clap::Args)]
@@ -892,6 +944,7 @@ fn main() -> ExitCode {
         Command::Bench(args) => bench(args),
         Command::Subscribe(args) => subscribe(args),
         Command::Call(args) => call(args),
+        Command::Measure(args) => measure(args),
         Command::Info { file: None, json } => info(json),
         Command::Info {
             file: Some(file),
@@ -1193,6 +1246,54 @@ fn run(args: RunArgs) -> CliResult {
     };
     let outcome = session::run_session(sources, config, &stop, &mut |line| outln!("{line}"))?;
     Ok(ExitCode::from(outcome.exit_code))
+}
+
+fn measure(args: MeasureArgs) -> CliResult {
+    use kinectd::measure::command::{self, FrameChoice, MeasureOptions, Task};
+    let frames = match (args.frame.as_deref(), args.time) {
+        (Some("all"), _) => FrameChoice::All,
+        (Some(n), _) => FrameChoice::Index(n.parse().map_err(|_| {
+            usage(format!(
+                "--frame takes a capture number or `all`, not `{n}`"
+            ))
+        })?),
+        (None, Some(t)) => FrameChoice::Time(t.as_secs_f64()),
+        (None, None) => {
+            return Err(usage(
+                "say which frame: --frame N, --frame all or --time SECONDS",
+            ))
+        }
+    };
+    let task = match (args.planes, args.polygons.is_empty()) {
+        (true, _) => Task::Planes(args.max_planes.max(1)),
+        (false, false) => Task::Polygons(args.polygons.into_iter().map(|p| p.0).collect()),
+        (false, true) => {
+            return Err(usage(
+                "say what to measure: --polygon \"u,v u,v u,v …\" or --planes",
+            ))
+        }
+    };
+    if !(args.threshold_mm.is_finite() && args.threshold_mm > 0.0) {
+        return Err(usage(
+            "--threshold-mm must be a positive number of millimetres",
+        ));
+    }
+    let options = MeasureOptions {
+        frames,
+        task,
+        planes: kinectd::measure::plane::PlaneOptions {
+            threshold_m: args.threshold_mm * 1e-3,
+            ..Default::default()
+        },
+        base_from_camera: args.camera_pose,
+        json: args.json,
+    };
+    let stop = kinectd::stop::StopSignal::on_termination_signals()?;
+    let report = command::measure_recording(&args.file, &options, &stop, &mut |l| outln!("{l}"))?;
+    Ok(match report.refused {
+        0 => ExitCode::SUCCESS,
+        _ => ExitCode::from(3),
+    })
 }
 
 fn call(args: CallArgs) -> CliResult {

@@ -1,0 +1,434 @@
+//! `kinectd measure FILE.mcap`: replays a recording through the chain and measures the
+//! frames asked for — polygons drawn on the depth image, or the dominant planes — printing
+//! one JSON object (or a few text lines) per frame, and with `--frame all` a summary.
+
+use std::path::Path;
+
+use nalgebra::{Isometry3, Point3};
+use serde_json::{json, Value};
+use thiserror::Error;
+
+use crate::measure::plane::{PlaneFinder, PlaneFit, PlaneOptions};
+use crate::measure::polygon::{measure_polygon, Measured, PolygonMeasurement};
+use crate::process::chain::{Chain, ProcessError};
+use crate::process::demosaic::DemosaicMethod;
+use crate::source::replay::{ReplayOptions, ReplayRate, ReplaySource};
+use crate::source::{FrameSource, SourceError};
+use crate::stop::StopSignal;
+
+#[derive(Debug, Error)]
+pub enum MeasureError {
+    #[error(transparent)]
+    Source(#[from] SourceError),
+    #[error(transparent)]
+    Process(#[from] ProcessError),
+    #[error(
+        "{path}: holds {captures} captures; frame {frame} is not one of them (they count from 0)"
+    )]
+    NoSuchFrame {
+        path: String,
+        frame: u64,
+        captures: u64,
+    },
+    #[error(
+        "{path}: no capture at or after {seconds} s (the recording holds {captures} captures)"
+    )]
+    NoSuchTime {
+        path: String,
+        seconds: f64,
+        captures: u64,
+    },
+}
+
+/// Which frames are measured.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum FrameChoice {
+    /// The n-th capture, from 0.
+    Index(u64),
+    /// The first capture at or after this many seconds from the recording's first.
+    Time(f64),
+    All,
+}
+
+/// What is measured on each frame.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Task {
+    /// These polygons, in depth-image pixel coordinates.
+    Polygons(Vec<Vec<(f64, f64)>>),
+    /// Up to this many dominant planes.
+    Planes(usize),
+}
+
+pub struct MeasureOptions {
+    pub frames: FrameChoice,
+    pub task: Task,
+    pub planes: PlaneOptions,
+    /// `camera_link` in `base_link`, for centroids in the robot's frame.
+    pub base_from_camera: Option<Isometry3<f64>>,
+    pub json: bool,
+}
+
+/// What the command measured.
+#[derive(Debug, Default)]
+pub struct MeasureReport {
+    pub frames: u64,
+    /// Polygons that could not be measured (each said why in its frame's output).
+    pub refused: u64,
+}
+
+/// Measures the frames of `path` that `options` picks, printing through `print`.
+pub fn measure_recording(
+    path: &Path,
+    options: &MeasureOptions,
+    stop: &StopSignal,
+    print: &mut dyn FnMut(&str),
+) -> Result<MeasureReport, MeasureError> {
+    let mut source = ReplaySource::open(
+        path,
+        ReplayOptions {
+            rate: ReplayRate::Max,
+            ..ReplayOptions::default()
+        },
+    )?;
+    source.stop_on(stop.clone());
+    let calib = source.calibration().clone();
+    let mut chain = Chain::new(&calib, DemosaicMethod::default())?;
+    let optical = base_from_optical(options.base_from_camera);
+    let mut finder = PlaneFinder::default();
+    let mut report = MeasureReport::default();
+    let mut summary = Summary::default();
+    let (mut index, mut first_time) = (0u64, None);
+    while let Some(capture) = source.next_capture()? {
+        if stop.is_raised() {
+            break;
+        }
+        let time = capture.depth.info.host_wall;
+        let first = *first_time.get_or_insert(time);
+        let seconds = time.duration_since(first).map_or(0.0, |d| d.as_secs_f64());
+        let wanted = match options.frames {
+            FrameChoice::Index(n) => index == n,
+            FrameChoice::Time(t) => seconds + 1e-9 >= t,
+            FrameChoice::All => true,
+        };
+        if wanted {
+            let out = chain.process(&capture.depth, capture.video.as_deref())?;
+            let mut frame = json!({ "frame": index, "time_s": seconds });
+            let mut text = vec![format!("frame {index} ({seconds:.3} s):")];
+            match &options.task {
+                Task::Polygons(polygons) => {
+                    let mut measured = Vec::new();
+                    let mut items = Vec::new();
+                    for (k, polygon) in polygons.iter().enumerate() {
+                        match measure_polygon(
+                            &out.cloud,
+                            &calib,
+                            polygon,
+                            &options.planes,
+                            &mut finder,
+                        ) {
+                            Ok(m) => {
+                                text.extend(polygon_text(k, &m));
+                                items.push(polygon_json(&m, optical.as_ref()));
+                                summary.add(&m);
+                                measured.push(Some(m));
+                            }
+                            Err(refusal) => {
+                                report.refused += 1;
+                                text.push(format!("  polygon {k}: not measured: {refusal}"));
+                                items.push(json!({ "refused": refusal.to_string() }));
+                                measured.push(None);
+                            }
+                        }
+                    }
+                    frame["polygons"] = Value::Array(items);
+                    if polygons.len() > 1 {
+                        let (angles, distances) = between_polygons(&measured);
+                        frame["angles_deg"] = angles;
+                        frame["distances_m"] = distances;
+                    }
+                }
+                Task::Planes(max) => {
+                    let points: Vec<Point3<f32>> = out
+                        .cloud
+                        .points
+                        .iter()
+                        .map(|p| Point3::new(p.x, p.y, p.z))
+                        .collect();
+                    let planes = finder.dominant(&points, &options.planes, *max);
+                    for (k, p) in planes.iter().enumerate() {
+                        text.push(format!(
+                            "  plane {k}: normal ({:.4}, {:.4}, {:.4}), {:.4} m from the camera, rms {:.1} mm, {} points",
+                            p.plane.normal.x,
+                            p.plane.normal.y,
+                            p.plane.normal.z,
+                            -p.plane.offset_m,
+                            p.rms_m * 1e3,
+                            p.inliers
+                        ));
+                    }
+                    let angles = plane_angles(&planes);
+                    for a in &angles {
+                        text.push(format!(
+                            "  planes {} and {}: {:.2}°",
+                            a["planes"][0],
+                            a["planes"][1],
+                            a["angle_deg"].as_f64().unwrap_or(f64::NAN)
+                        ));
+                    }
+                    frame["planes"] = planes.iter().map(plane_json).collect();
+                    frame["angles_deg"] = Value::Array(angles);
+                }
+            }
+            match options.json {
+                true => print(&frame.to_string()),
+                false => text.iter().for_each(|l| print(l)),
+            }
+            report.frames += 1;
+            if options.frames != FrameChoice::All {
+                break;
+            }
+        }
+        index += 1;
+    }
+    if report.frames == 0 && !stop.is_raised() {
+        let path = path.display().to_string();
+        return Err(match options.frames {
+            FrameChoice::Index(frame) => MeasureError::NoSuchFrame {
+                path,
+                frame,
+                captures: index,
+            },
+            FrameChoice::Time(seconds) => MeasureError::NoSuchTime {
+                path,
+                seconds,
+                captures: index,
+            },
+            FrameChoice::All => MeasureError::NoSuchFrame {
+                path,
+                frame: 0,
+                captures: 0,
+            },
+        });
+    }
+    if options.frames == FrameChoice::All && matches!(options.task, Task::Polygons(_)) {
+        match options.json {
+            true => print(&json!({ "summary": summary.to_json() }).to_string()),
+            false => summary.text_lines().iter().for_each(|l| print(l)),
+        }
+    }
+    Ok(report)
+}
+
+/// The optical frame in `base_link`, when the camera's pose is known.
+fn base_from_optical(base_from_camera: Option<Isometry3<f64>>) -> Option<Isometry3<f64>> {
+    base_from_camera.map(|b| b * crate::record::codec::link_from_optical())
+}
+
+fn point_json(p: &Point3<f64>) -> Value {
+    json!([p.x, p.y, p.z])
+}
+
+fn plane_json(p: &PlaneFit) -> Value {
+    json!({
+        "normal": [p.plane.normal.x, p.plane.normal.y, p.plane.normal.z],
+        "offset_m": p.plane.offset_m,
+        "rms_m": p.rms_m,
+        "inliers": p.inliers,
+        "centroid_m": point_json(&p.centroid),
+    })
+}
+
+fn polygon_json(m: &PolygonMeasurement, base_from_optical: Option<&Isometry3<f64>>) -> Value {
+    let values = |v: &[Measured]| v.iter().map(|m| m.value).collect::<Vec<_>>();
+    let sigmas = |v: &[Measured]| v.iter().map(|m| m.sigma).collect::<Vec<_>>();
+    let mut out = json!({
+        "vertices_m": m.vertices_m.iter().map(point_json).collect::<Vec<_>>(),
+        "edges_m": values(&m.edges_m),
+        "diagonals_m": values(&m.diagonals_m),
+        "perimeter_m": m.perimeter_m.value,
+        "area_m2": m.area_m2.value,
+        "centroid_m": point_json(&m.centroid_m),
+        "plane": plane_json(&m.plane),
+        "points": m.points,
+        "sigma": {
+            "edges_m": sigmas(&m.edges_m),
+            "diagonals_m": sigmas(&m.diagonals_m),
+            "perimeter_m": m.perimeter_m.sigma,
+            "area_m2": m.area_m2.sigma,
+            "centroid_m": m.centroid_sigma_m,
+        },
+    });
+    if let Some(base) = base_from_optical {
+        out["centroid_base_m"] = point_json(&(base * m.centroid_m));
+    }
+    out
+}
+
+fn polygon_text(k: usize, m: &PolygonMeasurement) -> Vec<String> {
+    let edges: Vec<String> = m
+        .edges_m
+        .iter()
+        .map(|e| format!("{:.4} ± {:.4}", e.value, e.sigma))
+        .collect();
+    vec![
+        format!("  polygon {k}: edges {} m", edges.join(", ")),
+        format!(
+            "    perimeter {:.4} ± {:.4} m, area {:.5} ± {:.5} m², centroid ({:.4}, {:.4}, {:.4}) m, {} points, plane rms {:.1} mm",
+            m.perimeter_m.value,
+            m.perimeter_m.sigma,
+            m.area_m2.value,
+            m.area_m2.sigma,
+            m.centroid_m.x,
+            m.centroid_m.y,
+            m.centroid_m.z,
+            m.points,
+            m.plane.rms_m * 1e3
+        ),
+    ]
+}
+
+/// Angles between every two measured polygons' planes, and each centroid's distance from
+/// every other polygon's plane.
+fn between_polygons(measured: &[Option<PolygonMeasurement>]) -> (Value, Value) {
+    let mut angles = Vec::new();
+    let mut distances = Vec::new();
+    for (i, a) in measured.iter().enumerate() {
+        for (j, b) in measured.iter().enumerate() {
+            let (Some(a), Some(b)) = (a, b) else { continue };
+            if i < j {
+                angles.push(json!({
+                    "polygons": [i, j],
+                    "angle_deg": a.plane.plane.angle_deg(&b.plane.plane),
+                }));
+            }
+            if i != j {
+                distances.push(json!({
+                    "centroid_of": i,
+                    "plane_of": j,
+                    "distance_m": b.plane.plane.distance(&a.centroid_m).abs(),
+                }));
+            }
+        }
+    }
+    (Value::Array(angles), Value::Array(distances))
+}
+
+fn plane_angles(planes: &[PlaneFit]) -> Vec<Value> {
+    let mut out = Vec::new();
+    for i in 0..planes.len() {
+        for j in i + 1..planes.len() {
+            out.push(json!({
+                "planes": [i, j],
+                "angle_deg": planes[i].plane.angle_deg(&planes[j].plane),
+            }));
+        }
+    }
+    out
+}
+
+/// Means and standard deviations of the first polygon's figures over frames.
+#[derive(Default)]
+struct Summary {
+    count: u64,
+    edges: Vec<Vec<f64>>,
+    area: Vec<f64>,
+    perimeter: Vec<f64>,
+}
+
+impl Summary {
+    fn add(&mut self, m: &PolygonMeasurement) {
+        self.count += 1;
+        if self.edges.len() < m.edges_m.len() {
+            self.edges.resize(m.edges_m.len(), Vec::new());
+        }
+        for (k, e) in m.edges_m.iter().enumerate() {
+            self.edges[k].push(e.value);
+        }
+        self.area.push(m.area_m2.value);
+        self.perimeter.push(m.perimeter_m.value);
+    }
+
+    fn text_lines(&self) -> Vec<String> {
+        let mut lines = vec![format!(
+            "summary over {} measurement(s) (mean ± standard deviation):",
+            self.count
+        )];
+        for (k, e) in self.edges.iter().enumerate() {
+            let (mean, std) = mean_std(e);
+            lines.push(format!("  edge {k}: {mean:.5} ± {std:.5} m"));
+        }
+        let (mean, std) = mean_std(&self.perimeter);
+        lines.push(format!("  perimeter: {mean:.5} ± {std:.5} m"));
+        let (mean, std) = mean_std(&self.area);
+        lines.push(format!("  area: {mean:.6} ± {std:.6} m²"));
+        lines
+    }
+
+    fn to_json(&self) -> Value {
+        let stats = |v: &[f64]| {
+            let (mean, std) = mean_std(v);
+            json!({ "mean": mean, "std": std, "n": v.len() })
+        };
+        json!({
+            "edges_m": self.edges.iter().map(|e| stats(e)).collect::<Vec<_>>(),
+            "perimeter_m": stats(&self.perimeter),
+            "area_m2": stats(&self.area),
+        })
+    }
+}
+
+/// The mean and the sample standard deviation.
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len().max(1) as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+    (mean, var.sqrt())
+}
+
+/// A polygon written as `u,v u,v u,v …` (depth-image pixels).
+pub fn parse_polygon(text: &str) -> Result<Vec<(f64, f64)>, String> {
+    let vertices = text
+        .split_whitespace()
+        .map(|pair| {
+            let (u, v) = pair
+                .split_once(',')
+                .ok_or_else(|| format!("`{pair}` is not u,v"))?;
+            let number = |s: &str| {
+                s.trim()
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|x| x.is_finite())
+                    .ok_or_else(|| format!("`{pair}`: `{s}` is not a number"))
+            };
+            Ok((number(u)?, number(v)?))
+        })
+        .collect::<Result<Vec<_>, String>>()?;
+    if vertices.len() < 3 {
+        return Err(format!(
+            "a polygon needs at least 3 vertices (\"u,v u,v u,v\"), not {}",
+            vertices.len()
+        ));
+    }
+    Ok(vertices)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn polygons_parse_from_pixel_pairs_and_bad_ones_say_why() {
+        assert_eq!(
+            parse_polygon("10,20 30.5,20 30,40"),
+            Ok(vec![(10.0, 20.0), (30.5, 20.0), (30.0, 40.0)])
+        );
+        assert!(parse_polygon("10,20 30,20")
+            .unwrap_err()
+            .contains("3 vertices"));
+        assert!(parse_polygon("10,20 30;20 1,1")
+            .unwrap_err()
+            .contains("30;20"));
+        assert!(parse_polygon("10,20 x,20 1,1").unwrap_err().contains("`x`"));
+        assert!(parse_polygon("10,20 nan,20 1,1").is_err());
+    }
+}

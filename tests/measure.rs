@@ -1,0 +1,165 @@
+//! `kinectd measure`, used the way a user would, on the bundled synthetic desk recording
+//! (config/scenes/desk.toml: its geometry is the ground truth).
+
+mod common;
+
+use common::{kinectd, repo, text};
+
+/// The front face of the desk scene's box (0.55 m wide, 0.45 m high, 1.6 m away, seen 30°
+/// from above) on the depth image of the default calibration.
+const BOX_FRONT: &str = "303.72,127.50 500.52,127.50 481.31,263.40 307.99,263.40";
+
+fn json_lines(out: &std::process::Output) -> Vec<serde_json::Value> {
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+#[test]
+fn a_polygon_gives_the_boxs_real_size_with_its_uncertainty() {
+    // From anywhere: an absolute path works as well as the repository-relative ones.
+    let desk = repo("recordings/desk-sim.mcap");
+    let out = kinectd(&[
+        "measure",
+        desk.to_str().unwrap(),
+        "--frame",
+        "1",
+        "--polygon",
+        BOX_FRONT,
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let frames = json_lines(&out);
+    assert_eq!(frames.len(), 1);
+    assert_eq!(frames[0]["frame"], 1);
+    let polygon = &frames[0]["polygons"][0];
+    for (k, truth) in [0.55, 0.45, 0.55, 0.45].into_iter().enumerate() {
+        let edge = polygon["edges_m"][k].as_f64().unwrap();
+        let sigma = polygon["sigma"]["edges_m"][k].as_f64().unwrap();
+        assert!((edge - truth).abs() < 0.01 * truth, "edge {k}: {edge}");
+        assert!(sigma > 0.0 && sigma < 0.01, "edge {k}: 1σ {sigma}");
+    }
+    let area = polygon["area_m2"].as_f64().unwrap();
+    assert!((area - 0.2475).abs() < 0.03 * 0.2475, "{area}");
+    assert!(polygon["plane"]["inliers"].as_u64().unwrap() > 10_000);
+}
+
+#[test]
+fn every_frame_is_measured_and_summarised() {
+    let out = kinectd(&[
+        "measure",
+        "recordings/desk-sim.mcap",
+        "--frame",
+        "all",
+        "--polygon",
+        BOX_FRONT,
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let lines = json_lines(&out);
+    assert_eq!(lines.len(), 6, "5 frames and the summary");
+    let summary = &lines[5]["summary"];
+    assert_eq!(summary["edges_m"][0]["n"], 5);
+    let mean = summary["edges_m"][0]["mean"].as_f64().unwrap();
+    assert!((mean - 0.55).abs() < 0.005, "{mean}");
+}
+
+#[test]
+fn planes_are_found_with_their_distances_and_angles() {
+    let out = kinectd(&[
+        "measure",
+        "recordings/desk-sim.mcap",
+        "--time",
+        "0",
+        "--planes",
+        "--max-planes",
+        "3",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let frame = &json_lines(&out)[0];
+    let planes = frame["planes"].as_array().unwrap();
+    assert_eq!(planes.len(), 3);
+    // The floor 1 m below the camera, the panel 0.8 m and the box's front 1.6 m away.
+    let distances: Vec<f64> = planes
+        .iter()
+        .map(|p| -p["offset_m"].as_f64().unwrap())
+        .collect();
+    for (got, want) in distances.iter().zip([1.0, 0.8, 1.6]) {
+        assert!((got - want).abs() < 0.005, "{distances:?}");
+    }
+    let floor_panel = frame["angles_deg"][0]["angle_deg"].as_f64().unwrap();
+    assert!((floor_panel - 90.0).abs() < 0.5, "{floor_panel}");
+}
+
+#[test]
+fn the_centroid_is_given_in_the_robots_frame_too() {
+    let out = kinectd(&[
+        "measure",
+        "recordings/desk-sim.mcap",
+        "--frame",
+        "0",
+        "--polygon",
+        BOX_FRONT,
+        "--camera-pose",
+        "0.2,0,1,0,0,0",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let polygon = &json_lines(&out)[0]["polygons"][0];
+    let c: Vec<f64> = (0..3)
+        .map(|k| polygon["centroid_m"][k].as_f64().unwrap())
+        .collect();
+    let b: Vec<f64> = (0..3)
+        .map(|k| polygon["centroid_base_m"][k].as_f64().unwrap())
+        .collect();
+    // Optical z (forward) is the link's x, optical x (right) its −y, optical y (down) its −z.
+    let expected = [0.2 + c[2], -c[0], 1.0 - c[1]];
+    for k in 0..3 {
+        assert!((b[k] - expected[k]).abs() < 1e-9, "{b:?} vs {expected:?}");
+    }
+}
+
+#[test]
+fn what_cannot_be_measured_is_said_and_the_exit_status_shows_it() {
+    let off = kinectd(&[
+        "measure",
+        "recordings/desk-sim.mcap",
+        "--frame",
+        "0",
+        "--polygon",
+        "10,10 700,10 10,40",
+    ]);
+    assert_eq!(off.status.code(), Some(3), "{}", text(&off));
+    assert!(
+        text(&off).contains("off the 640x480 depth image"),
+        "{}",
+        text(&off)
+    );
+    let missing = kinectd(&[
+        "measure",
+        "recordings/desk-sim.mcap",
+        "--frame",
+        "9",
+        "--planes",
+    ]);
+    assert_eq!(missing.status.code(), Some(1));
+    assert!(
+        text(&missing).contains("holds 5 captures"),
+        "{}",
+        text(&missing)
+    );
+    let nothing = kinectd(&["measure", "recordings/desk-sim.mcap", "--frame", "0"]);
+    assert_eq!(nothing.status.code(), Some(2));
+    let bad = kinectd(&[
+        "measure",
+        "recordings/desk-sim.mcap",
+        "--frame",
+        "0",
+        "--polygon",
+        "1,2 3",
+    ]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(text(&bad).contains("`3` is not u,v"), "{}", text(&bad));
+}
