@@ -40,6 +40,12 @@ fn a_polygon_gives_the_boxs_real_size_with_its_uncertainty() {
         assert!((edge - truth).abs() < 0.01 * truth, "edge {k}: {edge}");
         assert!(sigma > 0.0 && sigma < 0.01, "edge {k}: 1σ {sigma}");
     }
+    // The per-pixel footprint baseline beside it: right across, short down (it ignores the
+    // face's tilt and takes the depth of whatever the edge pixels see).
+    let width = polygon["footprint"]["width_m"].as_f64().unwrap();
+    let height = polygon["footprint"]["height_m"].as_f64().unwrap();
+    assert!((width - 0.55).abs() < 0.01, "{width}");
+    assert!(height < 0.45 && height > 0.40, "{height}");
     let area = polygon["area_m2"].as_f64().unwrap();
     assert!((area - 0.2475).abs() < 0.03 * 0.2475, "{area}");
     assert!(polygon["plane"]["inliers"].as_u64().unwrap() > 10_000);

@@ -8,6 +8,7 @@ use nalgebra::{Isometry3, Point3};
 use serde_json::{json, Value};
 use thiserror::Error;
 
+use crate::measure::footprint::{footprint, Footprint, PixelScale};
 use crate::measure::plane::{PlaneFinder, PlaneFit, PlaneOptions};
 use crate::measure::polygon::{measure_polygon, Measured, PolygonMeasurement};
 use crate::process::chain::{Chain, ProcessError};
@@ -95,6 +96,8 @@ pub fn measure_recording(
     let mut chain = Chain::new(&calib, DemosaicMethod::default())?;
     let optical = base_from_optical(options.base_from_camera);
     let mut finder = PlaneFinder::default();
+    let scale = PixelScale::of_camera(&calib.depth_camera);
+    let mut filled = Vec::new();
     let mut report = MeasureReport::default();
     let mut summary = Summary::default();
     let (mut index, mut first_time) = (0u64, None);
@@ -119,6 +122,8 @@ pub fn measure_recording(
                     let mut measured = Vec::new();
                     let mut items = Vec::new();
                     for (k, polygon) in polygons.iter().enumerate() {
+                        let by_footprint =
+                            footprint(&out.metric_depth, scale, polygon, &mut filled);
                         match measure_polygon(
                             &out.cloud,
                             &calib,
@@ -127,8 +132,10 @@ pub fn measure_recording(
                             &mut finder,
                         ) {
                             Ok(m) => {
-                                text.extend(polygon_text(k, &m));
-                                items.push(polygon_json(&m, optical.as_ref()));
+                                text.extend(polygon_text(k, &m, &by_footprint));
+                                let mut item = polygon_json(&m, optical.as_ref());
+                                item["footprint"] = footprint_json(&by_footprint);
+                                items.push(item);
                                 summary.add(&m);
                                 measured.push(Some(m));
                             }
@@ -264,7 +271,11 @@ fn polygon_json(m: &PolygonMeasurement, base_from_optical: Option<&Isometry3<f64
     out
 }
 
-fn polygon_text(k: usize, m: &PolygonMeasurement) -> Vec<String> {
+fn footprint_json(f: &Footprint) -> Value {
+    json!({ "edges_m": f.edges_m, "width_m": f.width_m, "height_m": f.height_m })
+}
+
+fn polygon_text(k: usize, m: &PolygonMeasurement, by_footprint: &Footprint) -> Vec<String> {
     let edges: Vec<String> = m
         .edges_m
         .iter()
@@ -283,6 +294,15 @@ fn polygon_text(k: usize, m: &PolygonMeasurement) -> Vec<String> {
             m.centroid_m.z,
             m.points,
             m.plane.rms_m * 1e3
+        ),
+        format!(
+            "    per-pixel footprint (the published baseline): edges {} m",
+            by_footprint
+                .edges_m
+                .iter()
+                .map(|e| format!("{e:.4}"))
+                .collect::<Vec<_>>()
+                .join(", ")
         ),
     ]
 }

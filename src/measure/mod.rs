@@ -1,9 +1,11 @@
 //! Measurements on the metric, coloured clouds: planes and the angles between them
-//! ([`plane`]), a flat object's dimensions from a polygon drawn on the image ([`polygon`]),
+//! ([`plane`]), a flat object's dimensions from a polygon drawn on the image ([`polygon`];
+//! [`footprint`] the published per-pixel baseline beside it),
 //! each with a 1σ from the sensor's noise ([`noise`]). `kinectd measure` ([`command`]) runs
 //! them on recordings; docs/measure.md describes the methods and their accuracy.
 
 pub mod command;
+pub mod footprint;
 pub mod noise;
 pub mod plane;
 pub mod polygon;
