@@ -134,7 +134,9 @@ enum Command {
     /// Services: /kinectd/start_recording [{"name": "take.mcap", "products": "raw|images|all"}]
     /// records into the daemon's --record-dir (a timestamped name when none is given);
     /// /kinectd/stop_recording finishes it; /kinectd/set_tilt {"degrees": -31..31};
-    /// /kinectd/set_led {"mode": "off|green|red|yellow|blink-green|blink-red-yellow"}.
+    /// /kinectd/set_led {"mode": "off|green|red|yellow|blink-green|blink-red-yellow"};
+    /// /kinectd/measure {"polygons": [[[u, v], …]]} or {"planes": N} measures the next capture
+    /// (as `kinectd measure --json`).
     /// Prints the JSON answer; exit status 1 with the reason when the daemon refuses (already
     /// recording, a recording has no motor, …) or cannot be reached.
     Call(CallArgs),

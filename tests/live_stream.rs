@@ -1043,3 +1043,48 @@ fn the_organized_cloud_holds_a_point_for_every_depth_pixel() {
     assert_eq!(organized, 640 * 480);
     assert!(valid < organized && valid > organized / 2, "{valid}");
 }
+
+#[test]
+fn clients_ask_the_running_daemon_to_measure_the_next_capture() {
+    let daemon = Daemon::start(&["--source", "recordings/desk-sim.mcap", "--loop"]);
+    // The desk box's front face (0.55 × 0.45 m), as in tests/measure.rs.
+    let polygon = answer(&call(
+        &daemon.url,
+        "/kinectd/measure",
+        r#"{"polygons": [[[303.72, 127.5], [500.52, 127.5], [481.31, 263.4], [307.99, 263.4]]]}"#,
+    ));
+    let edges: Vec<f64> = (0..4)
+        .map(|k| polygon["polygons"][0]["edges_m"][k].as_f64().unwrap())
+        .collect();
+    for (edge, truth) in edges.iter().zip([0.55, 0.45, 0.55, 0.45]) {
+        assert!((edge - truth).abs() < 0.01 * truth, "{edges:?}");
+    }
+    assert!(polygon["sequence"].is_u64() && polygon["log_time_ns"].is_u64());
+    let planes = answer(&call(&daemon.url, "/kinectd/measure", r#"{"planes": 2}"#));
+    let angle = planes["angles_deg"][0]["angle_deg"].as_f64().unwrap();
+    assert!((angle - 90.0).abs() < 0.5, "{planes}");
+    let bad = call(
+        &daemon.url,
+        "/kinectd/measure",
+        r#"{"planes": 2, "polygons": []}"#,
+    );
+    assert_eq!(bad.status.code(), Some(1));
+    assert!(
+        text(&bad).contains("either polygons or planes"),
+        "{}",
+        text(&bad)
+    );
+    let off = answer(&call(
+        &daemon.url,
+        "/kinectd/measure",
+        r#"{"polygons": [[[1, 1], [900, 1], [1, 5]]]}"#,
+    ));
+    assert!(
+        off["polygons"][0]["refused"]
+            .as_str()
+            .unwrap()
+            .contains("off the"),
+        "{off}"
+    );
+    daemon.interrupt();
+}

@@ -1,8 +1,9 @@
 //! Requests clients make of a running daemon (the live server's services): start and stop a
-//! recording, tilt the head, set the LED. A request goes to the thread that owns what it
-//! changes: recordings to the chain thread (which owns the recorder), the head to the capture
-//! thread (which owns the device); each is served between two captures and answered through
-//! a one-shot channel, so the server's async thread never waits on either.
+//! recording, measure, tilt the head, set the LED. A request goes to the thread that owns what
+//! it needs: recordings and measurements to the chain thread (which owns the recorder and
+//! computes the cloud), the head to the capture thread (which owns the device); each is served
+//! between two captures and answered through a one-shot channel, so the server's async thread
+//! never waits on either.
 
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{self, Receiver, Sender};
@@ -29,6 +30,12 @@ pub enum Request {
     },
     SetLed {
         mode: LedMode,
+    },
+    /// Measure the next capture.
+    Measure {
+        task: crate::measure::command::Task,
+        /// A point this close to a plane belongs to it (the default when `None`).
+        threshold_m: Option<f64>,
     },
 }
 
@@ -68,13 +75,15 @@ pub struct Control {
 struct PipelineControl {
     /// The Kinect's id in a session of several; `None` alone.
     id: Option<String>,
-    recording: Sender<Call>,
+    /// Calls the chain thread serves: recordings and measurements.
+    chain: Sender<Call>,
     device: Sender<Call>,
 }
 
 /// The daemon's side: the requests waiting for each of its threads.
 pub struct ControlInbox {
-    pub recording: Receiver<Call>,
+    /// Calls the chain thread serves: recordings and measurements.
+    pub chain: Receiver<Call>,
     pub device: Receiver<Call>,
 }
 
@@ -99,16 +108,12 @@ pub fn control_channels(ids: &[String]) -> (Control, Vec<ControlInbox>) {
 }
 
 fn pipeline_channel(id: Option<String>) -> (PipelineControl, ControlInbox) {
-    let (recording, recording_rx) = mpsc::channel();
+    let (chain, chain_rx) = mpsc::channel();
     let (device, device_rx) = mpsc::channel();
     (
-        PipelineControl {
-            id,
-            recording,
-            device,
-        },
+        PipelineControl { id, chain, device },
         ControlInbox {
-            recording: recording_rx,
+            chain: chain_rx,
             device: device_rx,
         },
     )
@@ -123,7 +128,9 @@ impl Control {
         for pipeline in &self.pipelines {
             let (reply, answer) = oneshot::channel();
             let to = match request {
-                Request::StartRecording { .. } | Request::StopRecording => &pipeline.recording,
+                Request::StartRecording { .. }
+                | Request::StopRecording
+                | Request::Measure { .. } => &pipeline.chain,
                 Request::SetTilt { .. } | Request::SetLed { .. } => &pipeline.device,
             };
             let call = Call {
@@ -291,7 +298,7 @@ mod tests {
             .zip(["a.mcap", "b.mcap"])
             .map(|(inbox, path)| {
                 std::thread::spawn(move || {
-                    let call = inbox.recording.recv().unwrap();
+                    let call = inbox.chain.recv().unwrap();
                     call.answer(Ok(serde_json::json!({ "path": path })));
                 })
             })

@@ -198,7 +198,7 @@ pub fn run(
     let (items, queue) = mpsc::sync_channel(CHAIN_QUEUE);
     let halt = AtomicBool::new(false);
     let (device_calls, recording_calls) = match requests {
-        Some(r) => (Some(r.inbox.device), Some((r.inbox.recording, r.plan))),
+        Some(r) => (Some(r.inbox.device), Some((r.inbox.chain, r.plan))),
         None => (None, None),
     };
     let (captured, processed) = std::thread::scope(|scope| {
@@ -406,6 +406,9 @@ struct ChainLoop<'a> {
     recording_calls: Option<(Receiver<Call>, RecordingPlan)>,
     /// The latest capture's latency (ms), for the status channel.
     latency_ms: f64,
+    /// Measurements asked for, answered on the next capture.
+    pending_measures: Vec<Call>,
+    measurer: Option<crate::measure::command::Measurer>,
 }
 
 impl<'a> ChainLoop<'a> {
@@ -432,6 +435,8 @@ impl<'a> ChainLoop<'a> {
             source_dropped: 0,
             recording_calls: None,
             latency_ms: 0.0,
+            pending_measures: Vec::new(),
+            measurer: None,
             out: Processed {
                 captures: 0,
                 with_colour: 0,
@@ -458,7 +463,7 @@ impl<'a> ChainLoop<'a> {
 
     fn run(mut self, queue: Receiver<Item>) -> Processed {
         loop {
-            self.serve_recording_calls();
+            self.serve_chain_calls();
             let item = match queue.recv_timeout(REQUEST_POLL) {
                 Ok(item) => item,
                 Err(RecvTimeoutError::Timeout) => continue,
@@ -502,8 +507,9 @@ impl<'a> ChainLoop<'a> {
         self.out
     }
 
-    /// Starts and stops recordings as clients asked, between two captures.
-    fn serve_recording_calls(&mut self) {
+    /// Starts and stops recordings as clients asked, between two captures; measurements
+    /// wait for the next capture.
+    fn serve_chain_calls(&mut self) {
         let Some((calls, _)) = &self.recording_calls else {
             return;
         };
@@ -514,11 +520,55 @@ impl<'a> ChainLoop<'a> {
                     self.start_recording(name.as_deref(), *products)
                 }
                 Request::StopRecording => self.stop_recording(),
+                Request::Measure { .. } => {
+                    self.pending_measures.push(call);
+                    continue;
+                }
                 Request::SetTilt { .. } | Request::SetLed { .. } => {
-                    Err("the chain thread serves recordings only".into())
+                    Err("the chain thread serves recordings and measurements only".into())
                 }
             };
             call.answer(reply);
+        }
+    }
+
+    /// Answers the measurements asked for since the last capture, on this one.
+    fn answer_measures(&mut self, capture: &Capture) {
+        if self.pending_measures.is_empty() {
+            return;
+        }
+        let products = &capture.products;
+        let (Some(depth), Some(cloud)) = (products.metric_depth.get(), products.cloud.get()) else {
+            for call in self.pending_measures.drain(..) {
+                call.answer(Err(
+                    "this capture has no point cloud to measure (no colour frame or registration)"
+                        .into(),
+                ));
+            }
+            return;
+        };
+        let base_from_camera = self
+            .recording_calls
+            .as_ref()
+            .and_then(|(_, plan)| plan.header.base_from_camera);
+        let calib = self.chain.calibration();
+        let measurer = self.measurer.get_or_insert_with(|| {
+            crate::measure::command::Measurer::new(calib, Default::default(), base_from_camera)
+        });
+        for call in self.pending_measures.drain(..) {
+            let Request::Measure { task, threshold_m } = &call.request else {
+                continue;
+            };
+            let mut options = crate::measure::plane::PlaneOptions::default();
+            if let Some(t) = threshold_m {
+                options.threshold_m = *t;
+            }
+            measurer.set_plane_options(options);
+            let mut m = measurer.measure(depth, cloud, task);
+            m.json["sequence"] = capture.depth.info.sequence.into();
+            m.json["log_time_ns"] =
+                crate::record::codec::unix_nanos(capture.depth.info.host_wall).into();
+            call.answer(Ok(m.json));
         }
     }
 
@@ -577,9 +627,9 @@ impl<'a> ChainLoop<'a> {
         reply
     }
 
-    /// What the recorder, the sinks and the digest want computed.
+    /// What the recorder, the sinks, the digest and waiting measurements want computed.
     fn demand(&self) -> Demand {
-        let mut demand = if self.options.digest {
+        let mut demand = if self.options.digest || !self.pending_measures.is_empty() {
             Demand::EVERYTHING
         } else {
             Demand::NOTHING
@@ -644,6 +694,7 @@ impl<'a> ChainLoop<'a> {
             for sink in &mut self.sinks {
                 sink.capture(capture);
             }
+            self.answer_measures(capture);
         }
         let latency_ms = received.elapsed().as_secs_f64() * 1e3;
         self.latency_ms = latency_ms;

@@ -8,11 +8,14 @@ use nalgebra::{Isometry3, Point3};
 use serde_json::{json, Value};
 use thiserror::Error;
 
+use crate::calib::KinectCalibration;
 use crate::measure::footprint::{footprint, Footprint, PixelScale};
 use crate::measure::plane::{PlaneFinder, PlaneFit, PlaneOptions};
 use crate::measure::polygon::{measure_polygon, Measured, PolygonMeasurement};
 use crate::process::chain::{Chain, ProcessError};
 use crate::process::demosaic::DemosaicMethod;
+use crate::process::image::DepthImage;
+use crate::process::pointcloud::PointCloud;
 use crate::source::replay::{ReplayOptions, ReplayRate, ReplaySource};
 use crate::source::{FrameSource, SourceError};
 use crate::stop::StopSignal;
@@ -94,10 +97,7 @@ pub fn measure_recording(
     source.stop_on(stop.clone());
     let calib = source.calibration().clone();
     let mut chain = Chain::new(&calib, DemosaicMethod::default())?;
-    let optical = base_from_optical(options.base_from_camera);
-    let mut finder = PlaneFinder::default();
-    let scale = PixelScale::of_camera(&calib.depth_camera);
-    let mut filled = Vec::new();
+    let mut measurer = Measurer::new(&calib, options.planes, options.base_from_camera);
     let mut report = MeasureReport::default();
     let mut summary = Summary::default();
     let (mut index, mut first_time) = (0u64, None);
@@ -115,80 +115,19 @@ pub fn measure_recording(
         };
         if wanted {
             let out = chain.process(&capture.depth, capture.video.as_deref())?;
-            let mut frame = json!({ "frame": index, "time_s": seconds });
-            let mut text = vec![format!("frame {index} ({seconds:.3} s):")];
-            match &options.task {
-                Task::Polygons(polygons) => {
-                    let mut measured = Vec::new();
-                    let mut items = Vec::new();
-                    for (k, polygon) in polygons.iter().enumerate() {
-                        let by_footprint =
-                            footprint(&out.metric_depth, scale, polygon, &mut filled);
-                        match measure_polygon(
-                            &out.cloud,
-                            &calib,
-                            polygon,
-                            &options.planes,
-                            &mut finder,
-                        ) {
-                            Ok(m) => {
-                                text.extend(polygon_text(k, &m, &by_footprint));
-                                let mut item = polygon_json(&m, optical.as_ref());
-                                item["footprint"] = footprint_json(&by_footprint);
-                                items.push(item);
-                                summary.add(&m);
-                                measured.push(Some(m));
-                            }
-                            Err(refusal) => {
-                                report.refused += 1;
-                                text.push(format!("  polygon {k}: not measured: {refusal}"));
-                                items.push(json!({ "refused": refusal.to_string() }));
-                                measured.push(None);
-                            }
-                        }
-                    }
-                    frame["polygons"] = Value::Array(items);
-                    if polygons.len() > 1 {
-                        let (angles, distances) = between_polygons(&measured);
-                        frame["angles_deg"] = angles;
-                        frame["distances_m"] = distances;
-                    }
-                }
-                Task::Planes(max) => {
-                    let points: Vec<Point3<f32>> = out
-                        .cloud
-                        .points
-                        .iter()
-                        .map(|p| Point3::new(p.x, p.y, p.z))
-                        .collect();
-                    let planes = finder.dominant(&points, &options.planes, *max);
-                    for (k, p) in planes.iter().enumerate() {
-                        text.push(format!(
-                            "  plane {k}: normal ({:.4}, {:.4}, {:.4}), {:.4} m from the camera, rms {:.1} mm, {} points",
-                            p.plane.normal.x,
-                            p.plane.normal.y,
-                            p.plane.normal.z,
-                            -p.plane.offset_m,
-                            p.rms_m * 1e3,
-                            p.inliers
-                        ));
-                    }
-                    let angles = plane_angles(&planes);
-                    for a in &angles {
-                        text.push(format!(
-                            "  planes {} and {}: {:.2}°",
-                            a["planes"][0],
-                            a["planes"][1],
-                            a["angle_deg"].as_f64().unwrap_or(f64::NAN)
-                        ));
-                    }
-                    frame["planes"] = planes.iter().map(plane_json).collect();
-                    frame["angles_deg"] = Value::Array(angles);
-                }
+            let mut m = measurer.measure(&out.metric_depth, &out.cloud, &options.task);
+            m.json["frame"] = index.into();
+            m.json["time_s"] = seconds.into();
+            report.refused += m.refused;
+            if let Some(first) = m.polygons.first().and_then(Option::as_ref) {
+                summary.add(first);
             }
             match options.json {
-                true => print(&frame.to_string()),
-                false => text.iter().for_each(|l| print(l)),
+                true => print(&m.json.to_string()),
+                false => {
+                    print(&format!("frame {index} ({seconds:.3} s):"));
+                    m.text.iter().for_each(|l| print(l));
+                }
             }
             report.frames += 1;
             if options.frames != FrameChoice::All {
@@ -224,6 +163,135 @@ pub fn measure_recording(
         }
     }
     Ok(report)
+}
+
+/// What one frame's measurement gives.
+pub struct FrameMeasurement {
+    /// The frame's JSON object (without its frame number and time, which the caller knows).
+    pub json: Value,
+    /// The same as text lines.
+    pub text: Vec<String>,
+    /// Polygons that could not be measured.
+    pub refused: u64,
+    /// Each polygon's measurement, `None` where refused.
+    pub polygons: Vec<Option<PolygonMeasurement>>,
+}
+
+/// Measures frames of one camera, with buffers kept from one frame to the next (the
+/// command and the live daemon's `/kinectd/measure` service both use it).
+pub struct Measurer {
+    calib: KinectCalibration,
+    planes: PlaneOptions,
+    base_from_optical: Option<Isometry3<f64>>,
+    scale: PixelScale,
+    finder: PlaneFinder,
+    filled: Vec<f32>,
+    points: Vec<Point3<f32>>,
+}
+
+impl Measurer {
+    pub fn new(
+        calib: &KinectCalibration,
+        planes: PlaneOptions,
+        base_from_camera: Option<Isometry3<f64>>,
+    ) -> Measurer {
+        Measurer {
+            calib: calib.clone(),
+            planes,
+            base_from_optical: base_from_optical(base_from_camera),
+            scale: PixelScale::of_camera(&calib.depth_camera),
+            finder: PlaneFinder::default(),
+            filled: Vec::new(),
+            points: Vec::new(),
+        }
+    }
+
+    /// Plane searches from now on use `options`.
+    pub fn set_plane_options(&mut self, options: PlaneOptions) {
+        self.planes = options;
+    }
+
+    /// Runs `task` on a frame's metric depth and organized cloud.
+    pub fn measure(
+        &mut self,
+        depth: &DepthImage,
+        cloud: &PointCloud,
+        task: &Task,
+    ) -> FrameMeasurement {
+        let mut json = json!({});
+        let mut text = Vec::new();
+        let mut refused = 0;
+        let mut measured = Vec::new();
+        match task {
+            Task::Polygons(polygons) => {
+                let mut items = Vec::new();
+                for (k, polygon) in polygons.iter().enumerate() {
+                    let by_footprint = footprint(depth, self.scale, polygon, &mut self.filled);
+                    match measure_polygon(
+                        cloud,
+                        &self.calib,
+                        polygon,
+                        &self.planes,
+                        &mut self.finder,
+                    ) {
+                        Ok(m) => {
+                            text.extend(polygon_text(k, &m, &by_footprint));
+                            let mut item = polygon_json(&m, self.base_from_optical.as_ref());
+                            item["footprint"] = footprint_json(&by_footprint);
+                            items.push(item);
+                            measured.push(Some(m));
+                        }
+                        Err(refusal) => {
+                            refused += 1;
+                            text.push(format!("  polygon {k}: not measured: {refusal}"));
+                            items.push(json!({ "refused": refusal.to_string() }));
+                            measured.push(None);
+                        }
+                    }
+                }
+                json["polygons"] = Value::Array(items);
+                if polygons.len() > 1 {
+                    let (angles, distances) = between_polygons(&measured);
+                    json["angles_deg"] = angles;
+                    json["distances_m"] = distances;
+                }
+            }
+            Task::Planes(max) => {
+                self.points.clear();
+                self.points
+                    .extend(cloud.points.iter().map(|p| Point3::new(p.x, p.y, p.z)));
+                let planes = self.finder.dominant(&self.points, &self.planes, *max);
+                for (k, p) in planes.iter().enumerate() {
+                    text.push(format!(
+                        "  plane {k}: normal ({:.4}, {:.4}, {:.4}), {:.4} m from the camera, rms {:.1} mm, {} points",
+                        p.plane.normal.x,
+                        p.plane.normal.y,
+                        p.plane.normal.z,
+                        -p.plane.offset_m,
+                        p.rms_m * 1e3,
+                        p.inliers
+                    ));
+                }
+                let angles = plane_angles(&planes);
+                for a in &angles {
+                    text.push(format!(
+                        "  planes {} and {}: {:.2}°",
+                        a["planes"][0],
+                        a["planes"][1],
+                        a["angle_deg"].as_f64().unwrap_or(f64::NAN)
+                    ));
+                }
+                json["planes"] = planes.iter().map(plane_json).collect();
+                json["angles_deg"] = Value::Array(angles);
+            }
+        }
+        FrameMeasurement {
+            json,
+            text,
+            refused,
+            polygons: measured,
+        }
+    }
 }
 
 /// The optical frame in `base_link`, when the camera's pose is known.

@@ -82,6 +82,7 @@ impl RegistrationMethod {
 
 /// The processing chain for one calibration.
 pub struct Chain {
+    calib: KinectCalibration,
     lut: DepthLut,
     registration: Registration,
     /// Set when the calibration is a device's own: registration by its tables.
@@ -128,6 +129,7 @@ impl Chain {
         let (dw, dh) = (registration.depth_width, registration.depth_height);
         let (rw, rh) = (registration.rgb_width, registration.rgb_height);
         Ok(Chain {
+            calib: calib.clone(),
             lut,
             registration,
             tables,
@@ -154,6 +156,11 @@ impl Chain {
     /// The per-pixel kernels this chain runs.
     pub fn kernel(&self) -> Kernel {
         self.registration.kernel()
+    }
+
+    /// The calibration the chain applies.
+    pub fn calibration(&self) -> &KinectCalibration {
+        &self.calib
     }
 
     pub fn registration(&self) -> &Registration {

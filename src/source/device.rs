@@ -795,7 +795,7 @@ impl FrameSource for DeviceSource {
                     .unwrap_or_default();
                 serde_json::json!({ "mode": name })
             }),
-            Request::StartRecording { .. } | Request::StopRecording => {
+            Request::StartRecording { .. } | Request::StopRecording | Request::Measure { .. } => {
                 return Err("the device serves tilt and LED requests only".into())
             }
         }

@@ -18,14 +18,16 @@ pub enum Service {
     StopRecording,
     SetTilt,
     SetLed,
+    Measure,
 }
 
 impl Service {
-    pub const ALL: [Service; 4] = [
+    pub const ALL: [Service; 5] = [
         Service::StartRecording,
         Service::StopRecording,
         Service::SetTilt,
         Service::SetLed,
+        Service::Measure,
     ];
 
     pub fn id(self) -> u32 {
@@ -48,6 +50,7 @@ impl Service {
             Service::StopRecording => "/kinectd/stop_recording",
             Service::SetTilt => "/kinectd/set_tilt",
             Service::SetLed => "/kinectd/set_led",
+            Service::Measure => "/kinectd/measure",
         }
     }
 
@@ -57,6 +60,7 @@ impl Service {
             Service::StopRecording => "kinectd/StopRecording",
             Service::SetTilt => "kinectd/SetTilt",
             Service::SetLed => "kinectd/SetLed",
+            Service::Measure => "kinectd/Measure",
         }
     }
 
@@ -97,6 +101,21 @@ impl Service {
                     &["degrees"],
                 ),
                 object(json!({"degrees": {"type": "number"}}), &["degrees"]),
+            ),
+            Service::Measure => (
+                object(
+                    json!({
+                        "polygons": {
+                            "type": "array",
+                            "description": "polygons on the depth image, each an array of [u, v] pixel vertices in order",
+                            "items": {"type": "array", "minItems": 3, "items": {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}},
+                        },
+                        "planes": {"type": "integer", "minimum": 1, "maximum": 8, "description": "find this many dominant planes instead"},
+                        "threshold_mm": {"type": "number", "exclusiveMinimum": 0, "description": "plane inlier distance, 15 mm by default"},
+                    }),
+                    &[],
+                ),
+                json!({"type": "object", "description": "as one frame of `kinectd measure --json` (docs/measure.md), with the capture's sequence and log_time_ns"}),
             ),
             Service::SetLed => {
                 let modes = json!({"enum": LED_MODES});
@@ -159,6 +178,14 @@ struct SetLed {
     mode: String,
 }
 
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Measure {
+    polygons: Option<Vec<Vec<[f64; 2]>>>,
+    planes: Option<usize>,
+    threshold_mm: Option<f64>,
+}
+
 /// The request a call to `service` makes, from its payload; an empty payload is `{}`.
 pub fn parse_request(service: Service, encoding: &str, payload: &[u8]) -> Result<Request, String> {
     if encoding != SERVICE_ENCODING {
@@ -202,6 +229,36 @@ pub fn parse_request(service: Service, encoding: &str, payload: &[u8]) -> Result
             })?;
             Ok(Request::SetLed { mode })
         }
+        Service::Measure => {
+            use crate::measure::command::Task;
+            let r: Measure = serde_json::from_slice(payload).map_err(bad)?;
+            let task = match (r.polygons, r.planes) {
+                (Some(polygons), None) => {
+                    if polygons.is_empty() {
+                        return Err("polygons is empty".into());
+                    }
+                    let mut out = Vec::new();
+                    for (k, p) in polygons.into_iter().enumerate() {
+                        if p.len() < 3 || p.iter().flatten().any(|c| !c.is_finite()) {
+                            return Err(format!(
+                                "polygon {k} needs at least 3 vertices of finite [u, v]"
+                            ));
+                        }
+                        out.push(p.into_iter().map(|[u, v]| (u, v)).collect());
+                    }
+                    Task::Polygons(out)
+                }
+                (None, Some(n)) if (1..=8).contains(&n) => Task::Planes(n),
+                (None, Some(n)) => return Err(format!("planes is 1 to 8, not {n}")),
+                _ => return Err("give either polygons or planes".into()),
+            };
+            let threshold_m = match r.threshold_mm {
+                Some(t) if t.is_finite() && t > 0.0 => Some(t * 1e-3),
+                Some(t) => return Err(format!("threshold_mm must be positive, not {t}")),
+                None => None,
+            };
+            Ok(Request::Measure { task, threshold_m })
+        }
     }
 }
 
@@ -223,7 +280,7 @@ mod tests {
             }
         }
         assert_eq!(Service::from_id(0), None);
-        assert_eq!(Service::from_id(5), None);
+        assert_eq!(Service::from_id(6), None);
     }
 
     #[test]
@@ -267,6 +324,18 @@ mod tests {
             (Service::SetLed, br#"{"mode":"purple"}"#, "purple"),
             (Service::StopRecording, b"\xff", "bad request"),
             (Service::StartRecording, br#"{"products":"most"}"#, "most"),
+            (Service::Measure, br#"{}"#, "either polygons or planes"),
+            (
+                Service::Measure,
+                br#"{"polygons":[[[1,2],[3,4]]]}"#,
+                "3 vertices",
+            ),
+            (Service::Measure, br#"{"planes":20}"#, "1 to 8"),
+            (
+                Service::Measure,
+                br#"{"planes":2,"threshold_mm":-1}"#,
+                "positive",
+            ),
         ] {
             let e = parse_request(service, "json", payload).unwrap_err();
             assert!(e.contains(says), "{e}");
