@@ -169,3 +169,72 @@ fn what_cannot_be_measured_is_said_and_the_exit_status_shows_it() {
     assert_eq!(bad.status.code(), Some(2));
     assert!(text(&bad).contains("`3` is not u,v"), "{}", text(&bad));
 }
+
+/// The fr3/cabinet keyframe (tests/data/tum-fr3-cabinet-1, real Kinect v1 data; provenance in
+/// tests/data/README.md) imported as a TUM sequence.
+fn cabinet_recording(dir: &std::path::Path) -> std::path::PathBuf {
+    let seq = dir.join("rgbd_dataset_freiburg3_cabinet");
+    std::fs::create_dir_all(seq.join("rgb")).unwrap();
+    std::fs::create_dir_all(seq.join("depth")).unwrap();
+    let cab = repo("tests/data/tum-fr3-cabinet-1");
+    std::fs::copy(cab.join("0000_rgb_raw.jpg"), seq.join("rgb/0.jpg")).unwrap();
+    std::fs::copy(cab.join("0000_depth_raw.png"), seq.join("depth/0.png")).unwrap();
+    std::fs::write(seq.join("rgb.txt"), "1.000 rgb/0.jpg\n").unwrap();
+    std::fs::write(seq.join("depth.txt"), "1.001 depth/0.png\n").unwrap();
+    let rec = dir.join("cabinet.mcap");
+    let out = kinectd(&[
+        "import",
+        "tum",
+        seq.to_str().unwrap(),
+        "-o",
+        rec.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    rec
+}
+
+/// The real cabinet (78.7 × 43.7 × 56.5 cm by its maker's figures; CubeSLAM's cuboid gives
+/// 54.5 cm high): its top is found parallel to the floor at its height above it, its faces
+/// upright.
+#[test]
+fn the_real_cabinets_height_and_upright_faces_come_from_its_planes() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = cabinet_recording(dir.path());
+    let out = kinectd(&[
+        "measure",
+        rec.to_str().unwrap(),
+        "--frame",
+        "0",
+        "--planes",
+        "--max-planes",
+        "4",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let frame = &json_lines(&out)[0];
+    let planes = frame["planes"].as_array().unwrap();
+    let normal =
+        |p: &serde_json::Value| -> [f64; 3] { [0, 1, 2].map(|k| p["normal"][k].as_f64().unwrap()) };
+    let angle = |a: [f64; 3], b: [f64; 3]| {
+        let dot: f64 = (0..3).map(|k| a[k] * b[k]).sum();
+        dot.abs().min(1.0).acos().to_degrees()
+    };
+    // The floor is the largest plane; the cabinet's top is the one parallel to it.
+    let floor = &planes[0];
+    let top = planes[1..]
+        .iter()
+        .find(|p| angle(normal(floor), normal(p)) < 1.0)
+        .expect("a plane parallel to the floor");
+    let height = top["offset_m"].as_f64().unwrap() - floor["offset_m"].as_f64().unwrap();
+    println!("cabinet height above the floor: {height:.4} m");
+    assert!((0.535..0.575).contains(&height), "{height}");
+    let upright: Vec<f64> = planes[1..]
+        .iter()
+        .map(|p| angle(normal(floor), normal(p)))
+        .filter(|a| *a > 45.0)
+        .collect();
+    assert!(upright.len() >= 2, "the front and a side: {upright:?}");
+    for a in &upright {
+        assert!((a - 90.0).abs() < 1.5, "{upright:?}");
+    }
+}
