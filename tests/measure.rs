@@ -48,6 +48,10 @@ fn a_polygon_gives_the_boxs_real_size_with_its_uncertainty() {
     assert!(height < 0.45 && height > 0.40, "{height}");
     let area = polygon["area_m2"].as_f64().unwrap();
     assert!((area - 0.2475).abs() < 0.03 * 0.2475, "{area}");
+    let surface = polygon["surface_area_m2"].as_f64().unwrap();
+    assert!((surface - 0.2475).abs() < 0.03 * 0.2475, "{surface}");
+    let mean3 = polygon["surface_area_mean3_m2"].as_f64().unwrap();
+    assert!(mean3 > surface, "the 3×3 mean leaves more of the noise's area: {mean3}");
     assert!(polygon["plane"]["inliers"].as_u64().unwrap() > 10_000);
 }
 

@@ -11,7 +11,9 @@ use thiserror::Error;
 use crate::calib::KinectCalibration;
 use crate::measure::footprint::{footprint, Footprint, PixelScale};
 use crate::measure::plane::{PlaneFinder, PlaneFit, PlaneOptions};
-use crate::measure::polygon::{measure_polygon, Measured, PolygonMeasurement};
+use crate::measure::polygon::{
+    measure_polygon, surface_area, Measured, PolygonMeasurement, Smoothing,
+};
 use crate::process::chain::{Chain, ProcessError};
 use crate::process::demosaic::DemosaicMethod;
 use crate::process::image::DepthImage;
@@ -187,6 +189,8 @@ pub struct Measurer {
     finder: PlaneFinder,
     filled: Vec<f32>,
     points: Vec<Point3<f32>>,
+    depth: Vec<f32>,
+    filtered_depth: Vec<f32>,
 }
 
 impl Measurer {
@@ -203,6 +207,8 @@ impl Measurer {
             finder: PlaneFinder::default(),
             filled: Vec::new(),
             points: Vec::new(),
+            depth: Vec::new(),
+            filtered_depth: Vec::new(),
         }
     }
 
@@ -238,6 +244,27 @@ impl Measurer {
                             text.extend(polygon_text(k, &m, &by_footprint));
                             let mut item = polygon_json(&m, self.base_from_optical.as_ref());
                             item["footprint"] = footprint_json(&by_footprint);
+                            for (key, smoothing) in [
+                                ("surface_area_m2", Smoothing::Spatial),
+                                ("surface_area_mean3_m2", Smoothing::Mean3),
+                                ("surface_area_unsmoothed_m2", Smoothing::None),
+                            ] {
+                                let area = surface_area(
+                                    cloud,
+                                    polygon,
+                                    smoothing,
+                                    &mut self.depth,
+                                    &mut self.filtered_depth,
+                                );
+                                item[key] = area.into();
+                            }
+                            let area = |key: &str| item[key].as_f64().unwrap_or(f64::NAN);
+                            text.push(format!(
+                                "    surface area {:.5} m² (3×3 mean: {:.5}, unsmoothed: {:.5})",
+                                area("surface_area_m2"),
+                                area("surface_area_mean3_m2"),
+                                area("surface_area_unsmoothed_m2")
+                            ));
                             items.push(item);
                             measured.push(Some(m));
                         }

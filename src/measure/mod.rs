@@ -112,6 +112,26 @@ mod tests {
         for d in &m.diagonals_m {
             assert!((d.value - diagonal).abs() < 0.01 * diagonal, "{d:?}");
         }
+        // The surface's own area: what the squares of pixels wholly inside cover (a pixel's
+        // width short of the face on each side), more with the sensor's noise, less smoothed.
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        use crate::measure::polygon::{surface_area, Smoothing};
+        let mut area = |s| surface_area(&cloud, &polygon, s, &mut a, &mut b);
+        let (raw, mean3, spatial) = (
+            area(Smoothing::None),
+            area(Smoothing::Mean3),
+            area(Smoothing::Spatial),
+        );
+        println!("surface area {raw:.5} m², mean3 {mean3:.5}, spatial {spatial:.5} (true 0.2475)");
+        assert!((spatial - 0.2475).abs() < 0.03 * 0.2475, "{spatial}");
+        assert!(
+            mean3 < raw && (mean3 - 0.2475).abs() < 0.2 * 0.2475,
+            "{mean3}"
+        );
+        assert!(
+            raw > 2.0 * 0.2475,
+            "disparity steps tilt every unsmoothed triangle: {raw}"
+        );
         // The camera looks 30° down at the upright face.
         let tilt = m.plane.plane.normal.z.abs().acos().to_degrees();
         assert!((tilt - 30.0).abs() < 0.5, "{tilt}");

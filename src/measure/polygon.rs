@@ -175,6 +175,106 @@ pub fn measure_polygon(
     })
 }
 
+/// A depth step between neighbouring pixels larger than this share of their depth is a
+/// discontinuity (an object's edge), which no surface triangle spans.
+pub const DISCONTINUITY: f32 = 0.03;
+
+/// How depth is smoothed before a surface is triangulated: the sensor's noise and its
+/// disparity steps tilt every little triangle and so add area.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Smoothing {
+    None,
+    /// The 3×3 mean of the valid neighbours (the published method's).
+    Mean3,
+    /// The edge-preserving spatial filter (`--filter spatial`'s defaults).
+    Spatial,
+}
+
+/// The area of the surface itself inside the polygon (not of its image, nor of its plane):
+/// the organized cloud triangulated, two triangles per square of four valid neighbouring
+/// pixels whose centres are all inside, none across a depth discontinuity, their areas
+/// summed, depth smoothed first as `smoothing` says. `depth` and `filtered` are scratch.
+pub fn surface_area(
+    cloud: &PointCloud,
+    vertices: &[(f64, f64)],
+    smoothing: Smoothing,
+    depth: &mut Vec<f32>,
+    filtered: &mut Vec<f32>,
+) -> f64 {
+    let (w, h) = (cloud.width, cloud.height);
+    if vertices.len() < 3 || w < 2 || h < 2 {
+        return 0.0;
+    }
+    depth.clear();
+    depth.extend(cloud.points.iter().map(|p| p.z));
+    let scale_to = |i: usize, z: &[f32]| -> Option<Vector3<f64>> {
+        let p = &cloud.points[i];
+        let zf = z[i];
+        if !(p.z.is_finite() && zf.is_finite()) {
+            return None;
+        }
+        let k = f64::from(zf / p.z);
+        Some(Vector3::new(
+            f64::from(p.x) * k,
+            f64::from(p.y) * k,
+            f64::from(zf),
+        ))
+    };
+    let z: &[f32] = match smoothing {
+        Smoothing::None => depth,
+        Smoothing::Mean3 => {
+            filtered.resize(depth.len(), f32::NAN);
+            crate::process::filter::window::mean3(depth, w, h, filtered, &mut Vec::new());
+            filtered
+        }
+        Smoothing::Spatial => {
+            filtered.clear();
+            filtered.extend_from_slice(depth);
+            let crate::process::filter::FilterSpec::Spatial {
+                alpha,
+                delta,
+                iterations,
+            } = crate::process::filter::FilterSpec::SPATIAL
+            else {
+                unreachable!("SPATIAL is the spatial filter")
+            };
+            crate::process::filter::recursive::SpatialFilter::new(alpha, delta, iterations)
+                .apply(filtered, w, h);
+            filtered
+        }
+    };
+    let (u0, u1) = span(vertices.iter().map(|v| v.0), w);
+    let (v0, v1) = span(vertices.iter().map(|v| v.1), h);
+    let mut area = 0.0;
+    for v in v0..v1.min(h - 1) {
+        for u in u0..u1.min(w - 1) {
+            let corners = [(u, v), (u + 1, v), (u + 1, v + 1), (u, v + 1)];
+            if !corners
+                .iter()
+                .all(|&(x, y)| contains(vertices, x as f64, y as f64))
+            {
+                continue;
+            }
+            let index = corners.map(|(x, y)| y * w + x);
+            let points = index.map(|i| scale_to(i, z));
+            for tri in [[0, 1, 2], [0, 2, 3]] {
+                let [Some(a), Some(b), Some(c)] = tri.map(|k| points[k]) else {
+                    continue;
+                };
+                let depths = [a.z, b.z, c.z];
+                let mean = (a.z + b.z + c.z) / 3.0;
+                let spread = depths.iter().fold(f64::NEG_INFINITY, |m, d| m.max(*d))
+                    - depths.iter().fold(f64::INFINITY, |m, d| m.min(*d));
+                if spread > f64::from(DISCONTINUITY) * mean {
+                    continue;
+                }
+                area += 0.5 * (b - a).cross(&(c - a)).norm();
+            }
+        }
+    }
+    area
+}
+
 /// The valid points of the cloud whose pixels lie inside the polygon (even-odd rule).
 fn points_inside(cloud: &PointCloud, vertices: &[(f64, f64)]) -> Vec<Point3<f32>> {
     let (u0, u1) = span(vertices.iter().map(|v| v.0), cloud.width);
