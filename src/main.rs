@@ -148,7 +148,8 @@ enum Command {
     /// order) gets the plane of its points (RANSAC, then least squares), its vertices on that
     /// plane, edges, diagonals, perimeter, area and centroid in metres, each with a 1σ, and
     /// for several polygons the angles between their planes and each centroid's distance to
-    /// the others' planes; --planes finds the dominant planes and the angles between them. A
+    /// the others' planes; --planes finds the dominant planes and the angles between them;
+    /// --boxes dimensions the boxes standing on the largest plane. A
     /// polygon that cannot be measured (off the image, too few valid points, not flat, a
     /// grazing view) says why instead of giving numbers. --json prints one object per frame
     /// (docs/measure.md). Exit status 1 when the frame is not in the recording, 3 when a
@@ -172,6 +173,10 @@ struct MeasureArgs {
     /// Find the dominant planes instead.
     #[arg(long, conflicts_with = "polygons")]
     planes: bool,
+    /// Find the support plane (the largest: a floor, a table) and dimension the boxes
+    /// standing on it: length × width on the plane, height above it, centre and yaw.
+    #[arg(long, conflicts_with_all = ["polygons", "planes"])]
+    boxes: bool,
     /// With --planes: at most this many.
     #[arg(long, value_name = "N", default_value_t = 4, requires = "planes")]
     max_planes: usize,
@@ -1267,11 +1272,12 @@ fn measure(args: MeasureArgs) -> CliResult {
         }
     };
     let task = match (args.planes, args.polygons.is_empty()) {
+        _ if args.boxes => Task::Boxes,
         (true, _) => Task::Planes(args.max_planes.max(1)),
         (false, false) => Task::Polygons(args.polygons.into_iter().map(|p| p.0).collect()),
         (false, true) => {
             return Err(usage(
-                "say what to measure: --polygon \"u,v u,v u,v …\" or --planes",
+                "say what to measure: --polygon \"u,v u,v u,v …\", --planes or --boxes",
             ))
         }
     };

@@ -51,7 +51,10 @@ fn a_polygon_gives_the_boxs_real_size_with_its_uncertainty() {
     let surface = polygon["surface_area_m2"].as_f64().unwrap();
     assert!((surface - 0.2475).abs() < 0.03 * 0.2475, "{surface}");
     let mean3 = polygon["surface_area_mean3_m2"].as_f64().unwrap();
-    assert!(mean3 > surface, "the 3×3 mean leaves more of the noise's area: {mean3}");
+    assert!(
+        mean3 > surface,
+        "the 3×3 mean leaves more of the noise's area: {mean3}"
+    );
     assert!(polygon["plane"]["inliers"].as_u64().unwrap() > 10_000);
 }
 
@@ -240,5 +243,42 @@ fn the_real_cabinets_height_and_upright_faces_come_from_its_planes() {
     assert!(upright.len() >= 2, "the front and a side: {upright:?}");
     for a in &upright {
         assert!((a - 90.0).abs() < 1.5, "{upright:?}");
+    }
+}
+
+/// The `boxes` of a `--boxes --json` frame as (length, width, height).
+fn boxes(rec: &str) -> Vec<[f64; 3]> {
+    let out = kinectd(&["measure", rec, "--frame", "0", "--boxes", "--json"]);
+    assert!(out.status.success(), "{}", text(&out));
+    json_lines(&out)[0]["boxes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| [0, 1, 2].map(|k| b["size_m"][k].as_f64().unwrap()))
+        .collect()
+}
+
+#[test]
+fn the_simulated_box_on_the_floor_is_dimensioned() {
+    let found = boxes("recordings/desk-sim.mcap");
+    let b = found
+        .iter()
+        .find(|b| (b[2] - 0.45).abs() < 0.05)
+        .unwrap_or_else(|| panic!("no box 0.45 m high among {found:?}"));
+    for (got, want) in b.iter().zip([0.55, 0.40, 0.45]) {
+        assert!((got - want).abs() < 0.02 * want.max(0.5), "{b:?}");
+    }
+}
+
+#[test]
+fn the_real_cabinet_is_dimensioned_within_a_few_centimetres() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = cabinet_recording(dir.path());
+    let found = boxes(rec.to_str().unwrap());
+    // The largest object on the floor; the maker's 78.7 × 43.7 × 56.5 cm.
+    let b = found[0];
+    println!("cabinet {b:?}");
+    for (got, want) in b.iter().zip([0.787, 0.437, 0.565]) {
+        assert!((got - want).abs() < 0.03, "{b:?}");
     }
 }

@@ -9,6 +9,7 @@ use serde_json::{json, Value};
 use thiserror::Error;
 
 use crate::calib::KinectCalibration;
+use crate::measure::boxes::find_boxes;
 use crate::measure::footprint::{footprint, Footprint, PixelScale};
 use crate::measure::plane::{PlaneFinder, PlaneFit, PlaneOptions};
 use crate::measure::polygon::{
@@ -63,6 +64,8 @@ pub enum Task {
     Polygons(Vec<Vec<(f64, f64)>>),
     /// Up to this many dominant planes.
     Planes(usize),
+    /// The support plane and the boxes standing on it.
+    Boxes,
 }
 
 pub struct MeasureOptions {
@@ -311,6 +314,44 @@ impl Measurer {
                 json["planes"] = planes.iter().map(plane_json).collect();
                 json["angles_deg"] = Value::Array(angles);
             }
+            Task::Boxes => match find_boxes(cloud, &self.planes, &mut self.finder) {
+                None => text.push("  no support plane found".into()),
+                Some(found) => {
+                    text.push(format!(
+                        "  support plane {:.4} m from the camera, {} points",
+                        -found.support.plane.offset_m, found.support.inliers
+                    ));
+                    let mut items = Vec::new();
+                    for (k, b) in found.boxes.iter().enumerate() {
+                        let sigma = crate::measure::noise::pixel_depth_sigma(b.centre_m.z);
+                        text.push(format!(
+                            "  box {k}: {:.3} × {:.3} × {:.3} m (± {:.3}), centre ({:.3}, {:.3}, {:.3}) m, yaw {:.1}°, {} points",
+                            b.size_m[0],
+                            b.size_m[1],
+                            b.size_m[2],
+                            sigma,
+                            b.centre_m.x,
+                            b.centre_m.y,
+                            b.centre_m.z,
+                            b.yaw_deg,
+                            b.points
+                        ));
+                        let mut item = json!({
+                            "size_m": b.size_m,
+                            "centre_m": point_json(&b.centre_m),
+                            "yaw_deg": b.yaw_deg,
+                            "points": b.points,
+                            "sigma": { "size_m": [sigma, sigma, sigma] },
+                        });
+                        if let Some(base) = &self.base_from_optical {
+                            item["centre_base_m"] = point_json(&(base * b.centre_m));
+                        }
+                        items.push(item);
+                    }
+                    json["support_plane"] = plane_json(&found.support);
+                    json["boxes"] = Value::Array(items);
+                }
+            },
         }
         FrameMeasurement {
             json,

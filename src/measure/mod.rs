@@ -4,6 +4,7 @@
 //! each with a 1σ from the sensor's noise ([`noise`]). `kinectd measure` ([`command`]) runs
 //! them on recordings; docs/measure.md describes the methods and their accuracy.
 
+pub mod boxes;
 pub mod command;
 pub mod footprint;
 pub mod noise;
@@ -150,6 +151,36 @@ mod tests {
         let angle = planes[0].plane.angle_deg(&planes[1].plane);
         println!("floor/wall angle {angle:.3}°");
         assert!((angle - 90.0).abs() < 0.5, "{angle}");
+    }
+
+    #[test]
+    fn the_box_on_the_floor_is_found_and_dimensioned() {
+        let (_, _, cloud) = desk();
+        let found = crate::measure::boxes::find_boxes(
+            &cloud,
+            &PlaneOptions::default(),
+            &mut PlaneFinder::default(),
+        )
+        .unwrap();
+        for b in &found.boxes {
+            println!(
+                "box {:?} at {:.3} yaw {:.1}° ({} points)",
+                b.size_m, b.centre_m, b.yaw_deg, b.points
+            );
+        }
+        // The desk scene's box: 0.55 × 0.40 on the floor, 0.45 high (the panel and the ball
+        // float above the floor and stand on nothing).
+        let b = found
+            .boxes
+            .iter()
+            .find(|b| (b.size_m[2] - 0.45).abs() < 0.05)
+            .expect("the box");
+        let [l, w, h] = b.size_m;
+        assert!(
+            (l - 0.55).abs() < 0.02 && (w - 0.40).abs() < 0.02 && (h - 0.45).abs() < 0.02,
+            "{:?}",
+            b.size_m
+        );
     }
 
     #[test]

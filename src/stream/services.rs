@@ -111,6 +111,7 @@ impl Service {
                             "items": {"type": "array", "minItems": 3, "items": {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}},
                         },
                         "planes": {"type": "integer", "minimum": 1, "maximum": 8, "description": "find this many dominant planes instead"},
+                        "boxes": {"type": "boolean", "description": "dimension the boxes standing on the support plane instead"},
                         "threshold_mm": {"type": "number", "exclusiveMinimum": 0, "description": "plane inlier distance, 15 mm by default"},
                     }),
                     &[],
@@ -183,6 +184,8 @@ struct SetLed {
 struct Measure {
     polygons: Option<Vec<Vec<[f64; 2]>>>,
     planes: Option<usize>,
+    #[serde(default)]
+    boxes: bool,
     threshold_mm: Option<f64>,
 }
 
@@ -233,6 +236,8 @@ pub fn parse_request(service: Service, encoding: &str, payload: &[u8]) -> Result
             use crate::measure::command::Task;
             let r: Measure = serde_json::from_slice(payload).map_err(bad)?;
             let task = match (r.polygons, r.planes) {
+                (None, None) if r.boxes => Task::Boxes,
+                _ if r.boxes => return Err("give one of polygons, planes or boxes".into()),
                 (Some(polygons), None) => {
                     if polygons.is_empty() {
                         return Err("polygons is empty".into());
@@ -250,7 +255,7 @@ pub fn parse_request(service: Service, encoding: &str, payload: &[u8]) -> Result
                 }
                 (None, Some(n)) if (1..=8).contains(&n) => Task::Planes(n),
                 (None, Some(n)) => return Err(format!("planes is 1 to 8, not {n}")),
-                _ => return Err("give either polygons or planes".into()),
+                _ => return Err("give either polygons or planes (or boxes: true)".into()),
             };
             let threshold_m = match r.threshold_mm {
                 Some(t) if t.is_finite() && t > 0.0 => Some(t * 1e-3),

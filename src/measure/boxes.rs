@@ -1,0 +1,316 @@
+//! Automatic box dimensioning: the support plane (the largest plane, a floor or a table),
+//! the points standing on it, grouped into objects by connectivity on the image, and each
+//! object's oriented bounding box on the plane — its footprint the smallest rectangle around
+//! its points projected onto the plane, its height the highest point above it.
+
+use nalgebra::{Point2, Point3, Vector3};
+
+use crate::measure::plane::{PlaneFinder, PlaneFit, PlaneOptions};
+use crate::process::pointcloud::PointCloud;
+
+/// Points closer to the support plane than this belong to it, not to what stands on it.
+pub const ABOVE_PLANE_M: f64 = 0.02;
+/// Points this far above the plane at least outline an object's footprint.
+pub const FOOTPRINT_ABOVE_M: f64 = 0.04;
+/// An object's lowest point must be this close to the support plane: it stands on it.
+pub const STANDING_M: f64 = 0.05;
+/// Neighbouring pixels whose points are farther apart than this (relative to depth) belong
+/// to different objects.
+pub const CLUSTER_STEP: f32 = 0.03;
+/// Objects of fewer points are noise.
+pub const MIN_OBJECT_POINTS: usize = 400;
+
+/// A box standing on the support plane.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BoxFit {
+    /// Length (the footprint's longer side), width, height, metres.
+    pub size_m: [f64; 3],
+    /// The centre of the box, in the camera's frame.
+    pub centre_m: Point3<f64>,
+    /// The longer side's direction on the plane, from the plane's own x axis (degrees).
+    pub yaw_deg: f64,
+    pub points: usize,
+}
+
+/// The support plane and the boxes standing on it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Boxes {
+    pub support: PlaneFit,
+    pub boxes: Vec<BoxFit>,
+}
+
+/// Finds the support plane of the organized `cloud` and the boxes on it, largest first.
+pub fn find_boxes(
+    cloud: &PointCloud,
+    options: &PlaneOptions,
+    finder: &mut PlaneFinder,
+) -> Option<Boxes> {
+    let points: Vec<Point3<f32>> = cloud
+        .points
+        .iter()
+        .map(|p| Point3::new(p.x, p.y, p.z))
+        .collect();
+    let support = finder.fit(&points, options)?;
+    let plane = support.plane;
+    let (w, h) = (cloud.width, cloud.height);
+    // Height above the plane of every point on the camera's side of it (NaN for the rest).
+    let above: Vec<f64> = points
+        .iter()
+        .map(|p| {
+            let d = plane.distance(&Point3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z)));
+            if p.z.is_finite() && d > ABOVE_PLANE_M {
+                d
+            } else {
+                f64::NAN
+            }
+        })
+        .collect();
+    let labels = connected_objects(&points, &above, w, h);
+    let count = labels.iter().filter_map(|l| *l).max().map_or(0, |m| m + 1);
+    let (ex, ey) = plane_axes(&plane.normal);
+    let mut boxes = Vec::new();
+    for object in 0..count {
+        let members: Vec<usize> = (0..labels.len())
+            .filter(|&i| labels[i] == Some(object))
+            .collect();
+        if members.len() < MIN_OBJECT_POINTS {
+            continue;
+        }
+        let lowest = members
+            .iter()
+            .map(|&i| above[i])
+            .fold(f64::INFINITY, f64::min);
+        if lowest > STANDING_M {
+            continue;
+        }
+        let height = percentile(members.iter().map(|&i| above[i]).collect(), 0.995);
+        // The footprint from points clear of the plane's noise: stray plane points just
+        // above the threshold, touching the object's foot, would widen it.
+        let flat: Vec<Point2<f64>> = members
+            .iter()
+            .filter(|&&i| above[i] > FOOTPRINT_ABOVE_M)
+            .map(|&i| {
+                let p = point64(&points[i]);
+                Point2::new(p.coords.dot(&ex), p.coords.dot(&ey))
+            })
+            .collect();
+        let Some(rect) = robust_rectangle(&flat) else {
+            continue;
+        };
+        let (length, width, angle) = match rect.sides[0] >= rect.sides[1] {
+            true => (rect.sides[0], rect.sides[1], rect.angle),
+            false => (
+                rect.sides[1],
+                rect.sides[0],
+                rect.angle + std::f64::consts::FRAC_PI_2,
+            ),
+        };
+        // The footprint's centre on the plane, lifted half the height towards the camera.
+        let on_plane = ex * rect.centre.x + ey * rect.centre.y;
+        let base = on_plane + plane.normal * (plane.offset_m - plane.normal.dot(&on_plane));
+        boxes.push(BoxFit {
+            size_m: [length, width, height],
+            centre_m: Point3::from(base + plane.normal * (height / 2.0)),
+            yaw_deg: angle.to_degrees().rem_euclid(180.0),
+            points: members.len(),
+        });
+    }
+    boxes.sort_by(|a, b| b.points.cmp(&a.points));
+    Some(Boxes { support, boxes })
+}
+
+fn point64(p: &Point3<f32>) -> Point3<f64> {
+    Point3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z))
+}
+
+/// Two unit vectors spanning the plane with normal `n`.
+fn plane_axes(n: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    let helper = if n.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let ex = (helper - n * n.dot(&helper)).normalize();
+    (ex, n.cross(&ex))
+}
+
+/// Labels the pixels whose `above` is finite by 4-connectivity, neighbours joined when their
+/// points lie within [`CLUSTER_STEP`] of their depth of each other.
+fn connected_objects(
+    points: &[Point3<f32>],
+    above: &[f64],
+    w: usize,
+    h: usize,
+) -> Vec<Option<usize>> {
+    let mut labels = vec![None; points.len()];
+    let mut next = 0;
+    let mut stack = Vec::new();
+    for start in 0..points.len() {
+        if labels[start].is_some() || !above[start].is_finite() {
+            continue;
+        }
+        labels[start] = Some(next);
+        stack.push(start);
+        while let Some(i) = stack.pop() {
+            let (u, v) = (i % w, i / w);
+            let neighbours = [
+                (u > 0).then(|| i - 1),
+                (u + 1 < w).then(|| i + 1),
+                (v > 0).then(|| i - w),
+                (v + 1 < h).then(|| i + w),
+            ];
+            for j in neighbours.into_iter().flatten() {
+                if labels[j].is_some() || !above[j].is_finite() {
+                    continue;
+                }
+                let gap = (points[i] - points[j]).norm();
+                if gap < CLUSTER_STEP * points[i].z {
+                    labels[j] = Some(next);
+                    stack.push(j);
+                }
+            }
+        }
+        next += 1;
+    }
+    labels
+}
+
+/// The value below which `share` of `values` lie.
+fn percentile(mut values: Vec<f64>, share: f64) -> f64 {
+    values.sort_by(f64::total_cmp);
+    let k = ((values.len() as f64 - 1.0) * share).round() as usize;
+    values[k.min(values.len() - 1)]
+}
+
+/// A rectangle on the plane: its centre, its sides' lengths, the first side's direction.
+#[derive(Debug)]
+struct Rectangle {
+    centre: Point2<f64>,
+    sides: [f64; 2],
+    angle: f64,
+}
+
+/// The footprint: oriented as the smallest rectangle around the points, its sides from the
+/// 0.5 % and 99.5 % points along each side rather than the extremes, which the sensor's noise
+/// (largest where the surface is seen at a grazing angle) pushes outwards.
+fn robust_rectangle(points: &[Point2<f64>]) -> Option<Rectangle> {
+    let around = min_area_rectangle(points)?;
+    let (c, s) = (around.angle.cos(), around.angle.sin());
+    let along: Vec<f64> = points.iter().map(|p| p.x * c + p.y * s).collect();
+    let across: Vec<f64> = points.iter().map(|p| -p.x * s + p.y * c).collect();
+    let (a0, a1) = (percentile(along.clone(), 0.005), percentile(along, 0.995));
+    let (b0, b1) = (percentile(across.clone(), 0.005), percentile(across, 0.995));
+    let (ma, mb) = ((a0 + a1) / 2.0, (b0 + b1) / 2.0);
+    Some(Rectangle {
+        centre: Point2::new(ma * c - mb * s, ma * s + mb * c),
+        sides: [a1 - a0, b1 - b0],
+        angle: around.angle,
+    })
+}
+
+/// The smallest-area rectangle around `points`: one of its sides lies along an edge of their
+/// convex hull, so each edge's direction is tried.
+fn min_area_rectangle(points: &[Point2<f64>]) -> Option<Rectangle> {
+    let hull = convex_hull(points);
+    if hull.len() < 3 {
+        return None;
+    }
+    let mut best: Option<(f64, Rectangle)> = None;
+    for k in 0..hull.len() {
+        let edge = hull[(k + 1) % hull.len()] - hull[k];
+        let angle = edge.y.atan2(edge.x);
+        let (c, s) = (angle.cos(), angle.sin());
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for p in &hull {
+            let a = p.x * c + p.y * s;
+            let b = -p.x * s + p.y * c;
+            lo = [lo[0].min(a), lo[1].min(b)];
+            hi = [hi[0].max(a), hi[1].max(b)];
+        }
+        let sides = [hi[0] - lo[0], hi[1] - lo[1]];
+        let area = sides[0] * sides[1];
+        if best.as_ref().is_none_or(|(a, _)| area < *a) {
+            let (ma, mb) = ((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0);
+            let centre = Point2::new(ma * c - mb * s, ma * s + mb * c);
+            best = Some((
+                area,
+                Rectangle {
+                    centre,
+                    sides,
+                    angle,
+                },
+            ));
+        }
+    }
+    best.map(|(_, r)| r)
+}
+
+/// The convex hull, counter-clockwise (Andrew's monotone chain).
+fn convex_hull(points: &[Point2<f64>]) -> Vec<Point2<f64>> {
+    let mut sorted: Vec<Point2<f64>> = points.to_vec();
+    sorted.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
+    sorted.dedup();
+    if sorted.len() < 3 {
+        return sorted;
+    }
+    let cross = |o: &Point2<f64>, a: &Point2<f64>, b: &Point2<f64>| {
+        (a.x - o.x) * (b.y - o.y) - (a.y - o.y) * (b.x - o.x)
+    };
+    let mut hull: Vec<Point2<f64>> = Vec::with_capacity(sorted.len() * 2);
+    for pass in [false, true] {
+        let start = hull.len();
+        let iter: Box<dyn Iterator<Item = &Point2<f64>>> = match pass {
+            false => Box::new(sorted.iter()),
+            true => Box::new(sorted.iter().rev()),
+        };
+        for p in iter {
+            while hull.len() >= start + 2
+                && cross(&hull[hull.len() - 2], &hull[hull.len() - 1], p) <= 0.0
+            {
+                hull.pop();
+            }
+            hull.push(*p);
+        }
+        hull.pop();
+    }
+    hull
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_smallest_rectangle_around_a_turned_rectangle_is_itself() {
+        let angle = 0.4f64;
+        let (c, s) = (angle.cos(), angle.sin());
+        let mut points = Vec::new();
+        for i in 0..=20 {
+            for j in 0..=10 {
+                let (x, y) = (i as f64 * 0.05, j as f64 * 0.04);
+                points.push(Point2::new(x * c - y * s + 3.0, x * s + y * c - 1.0));
+            }
+        }
+        let r = min_area_rectangle(&points).unwrap();
+        let mut sides = r.sides;
+        sides.sort_by(f64::total_cmp);
+        assert!(
+            (sides[0] - 0.4).abs() < 1e-9 && (sides[1] - 1.0).abs() < 1e-9,
+            "{r:?}"
+        );
+    }
+
+    #[test]
+    fn a_hull_keeps_only_the_outer_points() {
+        let square = [
+            (0.0, 0.0),
+            (1.0, 0.0),
+            (1.0, 1.0),
+            (0.0, 1.0),
+            (0.5, 0.5),
+            (0.5, 0.0),
+        ]
+        .map(|(x, y)| Point2::new(x, y));
+        assert_eq!(convex_hull(&square).len(), 4);
+    }
+}
