@@ -115,7 +115,7 @@ pub fn find_boxes(
             points: members.len(),
         });
     }
-    boxes.sort_by(|a, b| b.points.cmp(&a.points));
+    boxes.sort_by_key(|b| std::cmp::Reverse(b.points));
     Some(Boxes { support, boxes })
 }
 
