@@ -311,6 +311,42 @@ pub fn run(
             black_box(finder.fit(black_box(&points), &plane_options));
         },
     ));
+    // A polygon on the desk box's front face (docs/measure.md), and box dimensioning.
+    let box_front = [
+        (303.72, 127.50),
+        (500.52, 127.50),
+        (481.31, 263.40),
+        (307.99, 263.40),
+    ];
+    record(selected_then(
+        &selected,
+        "kinectd measure polygon (3D, 25k points)",
+        iterations,
+        || {
+            black_box(
+                crate::measure::polygon::measure_polygon(
+                    &desk_cloud,
+                    &calib,
+                    &box_front,
+                    &crate::measure::plane::PlaneOptions::default(),
+                    &mut finder,
+                )
+                .is_ok(),
+            );
+        },
+    ));
+    record(selected_then(
+        &selected,
+        "kinectd measure boxes, full frame",
+        iterations,
+        || {
+            black_box(crate::measure::boxes::find_boxes(
+                &desk_cloud,
+                &crate::measure::plane::PlaneOptions::default(),
+                &mut finder,
+            ));
+        },
+    ));
     // Reassembly: one depth frame's 242 packets and one Bayer frame's 162 through the
     // assemblers, as the driver feeds them.
     let depth_layout = StreamLayout::new(StreamKind::Depth, packed.len());

@@ -67,12 +67,15 @@ pub fn find_boxes(
         .collect();
     let labels = connected_objects(&points, &above, w, h);
     let count = labels.iter().filter_map(|l| *l).max().map_or(0, |m| m + 1);
+    let mut objects: Vec<Vec<usize>> = vec![Vec::new(); count];
+    for (i, label) in labels.iter().enumerate() {
+        if let Some(l) = label {
+            objects[*l].push(i);
+        }
+    }
     let (ex, ey) = plane_axes(&plane.normal);
     let mut boxes = Vec::new();
-    for object in 0..count {
-        let members: Vec<usize> = (0..labels.len())
-            .filter(|&i| labels[i] == Some(object))
-            .collect();
+    for members in objects {
         if members.len() < MIN_OBJECT_POINTS {
             continue;
         }
@@ -177,9 +180,9 @@ fn connected_objects(
 
 /// The value below which `share` of `values` lie.
 fn percentile(mut values: Vec<f64>, share: f64) -> f64 {
-    values.sort_by(f64::total_cmp);
     let k = ((values.len() as f64 - 1.0) * share).round() as usize;
-    values[k.min(values.len() - 1)]
+    let k = k.min(values.len() - 1);
+    *values.select_nth_unstable_by(k, f64::total_cmp).1
 }
 
 /// A rectangle on the plane: its centre, its sides' lengths, the first side's direction.
@@ -248,7 +251,7 @@ fn min_area_rectangle(points: &[Point2<f64>]) -> Option<Rectangle> {
 /// The convex hull, counter-clockwise (Andrew's monotone chain).
 fn convex_hull(points: &[Point2<f64>]) -> Vec<Point2<f64>> {
     let mut sorted: Vec<Point2<f64>> = points.to_vec();
-    sorted.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
+    sorted.sort_unstable_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
     sorted.dedup();
     if sorted.len() < 3 {
         return sorted;
