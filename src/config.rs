@@ -2,8 +2,9 @@
 //! every one with its default). Each key is a `kinectd run` option without its dashes
 //! (`record_products = "all"` is `--record-products all`); the file's options come before
 //! the command line's, so a flag given on the command line overrides the file (repeatable
-//! options, such as `calib`, add to it). Unknown keys and bad values are errors that name the
-//! file and the key.
+//! options, such as `calib`, add to it, but the per-source ones — `source`, `camera_name`,
+//! `camera_pose` — given on the command line replace the file's). Unknown keys and bad
+//! values are errors that name the file and the key.
 
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
@@ -124,6 +125,36 @@ fn arguments(flag: &str, value: &toml::Value) -> Result<Vec<OsString>, String> {
 }
 
 /// The path given with `--config` (or `--config=`) in a `run` command line, if any.
+/// Options given once per source: the command line's replace the file's rather than add to
+/// them (another `--source` on the command line is a different run, not a second Kinect).
+pub const PER_SOURCE_OPTIONS: [&str; 3] = ["source", "camera-name", "camera-pose"];
+
+/// The file's arguments without those of the per-source options the command line gives.
+pub fn without_replaced(from_file: Vec<OsString>, command_line: &[OsString]) -> Vec<OsString> {
+    let given = |flag: &str| {
+        command_line.iter().any(|w| {
+            let w = w.to_string_lossy();
+            w == format!("--{flag}") || w.starts_with(&format!("--{flag}="))
+        })
+    };
+    let replaced: Vec<&str> = PER_SOURCE_OPTIONS
+        .into_iter()
+        .filter(|f| given(f))
+        .collect();
+    let mut out = Vec::with_capacity(from_file.len());
+    let mut words = from_file.into_iter();
+    while let Some(word) = words.next() {
+        let text = word.to_string_lossy();
+        if replaced.iter().any(|f| text == format!("--{f}")) {
+            // `arguments` writes every option with a value as `--flag VALUE`.
+            words.next();
+            continue;
+        }
+        out.push(word);
+    }
+    out
+}
+
 pub fn config_path(args: &[OsString]) -> Option<PathBuf> {
     if args.get(1).and_then(|a| a.to_str()) != Some("run") {
         return None;
@@ -147,6 +178,30 @@ pub fn config_path(args: &[OsString]) -> Option<PathBuf> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_source_on_the_command_line_replaces_the_files_while_other_options_stay() {
+        let words = |w: &[&str]| w.iter().map(OsString::from).collect::<Vec<_>>();
+        let file = words(&[
+            "--source",
+            "a.mcap",
+            "--filter",
+            "median3",
+            "--camera-name",
+            "x",
+        ]);
+        assert_eq!(
+            without_replaced(
+                file.clone(),
+                &words(&["kinectd", "run", "--source", "b.mcap"])
+            ),
+            words(&["--filter", "median3", "--camera-name", "x"])
+        );
+        assert_eq!(
+            without_replaced(file.clone(), &words(&["kinectd", "run", "--frames", "3"])),
+            file
+        );
+    }
 
     #[test]
     fn values_become_command_line_words() {

@@ -34,10 +34,13 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run the processing pipeline on a source and report what it produced.
+    /// The daemon: capture from a source, process, serve the live stream, record, report.
     ///
-    /// Every capture goes through unpack → metres → demosaic → depth-to-RGB registration →
-    /// coloured point cloud. At the end kinectd prints how many captures it processed, how
+    /// Every capture is unpacked to metres (and filtered, with --filter); demosaicing,
+    /// depth-to-RGB registration and the coloured point cloud run when the recording, a live
+    /// subscriber, a measurement or --digest asks for them. The live stream (Foxglove
+    /// WebSocket protocol, docs/stream.md) serves every channel, parameters and services. At
+    /// the end kinectd prints how many captures it processed, how
     /// much of each frame held valid depth, the per-frame processing time, and every frame
     /// the source had to skip (with the reason). Exit status 0 when all went through, 3 when
     /// the source dropped frames, some were not processed or not recorded (each is listed),
@@ -135,12 +138,12 @@ enum Command {
     /// records into the daemon's --record-dir (a timestamped name when none is given);
     /// /kinectd/stop_recording finishes it; /kinectd/set_tilt {"degrees": -31..31};
     /// /kinectd/set_led {"mode": "off|green|red|yellow|blink-green|blink-red-yellow"};
-    /// /kinectd/measure {"polygons": [[[u, v], …]]} or {"planes": N} measures the next capture
-    /// (as `kinectd measure --json`).
+    /// /kinectd/measure {"polygons": [[[u, v], …]]}, {"planes": N} or {"boxes": true}
+    /// measures the next capture (as `kinectd measure --json`).
     /// Prints the JSON answer; exit status 1 with the reason when the daemon refuses (already
     /// recording, a recording has no motor, …) or cannot be reached.
     Call(CallArgs),
-    /// Measure flat objects and surfaces in a recording: polygons' real size, or planes.
+    /// Measure objects and surfaces in a recording: polygons' real size, planes, boxes.
     ///
     /// Replays FILE.mcap through the chain (its own calibration) and measures the frame asked
     /// for (--frame N counting from 0, --time SECONDS from the first capture, or --frame all):
@@ -168,7 +171,7 @@ struct MeasureArgs {
     #[arg(long, value_name = "SECONDS", value_parser = parse_seconds)]
     time: Option<Duration>,
     /// A polygon on the depth image, "u,v u,v u,v …" in pixels. Repeatable.
-    #[arg(long = "polygon", value_name = "\"u,v u,v u,v …\"", value_parser = parse_polygon_arg)]
+    #[arg(long = "polygon", value_name = "\"u,v u,v u,v …\"", value_parser = parse_polygon_arg, allow_hyphen_values = true)]
     polygons: Vec<PolygonArg>,
     /// Find the dominant planes instead.
     #[arg(long, conflicts_with = "polygons")]
@@ -204,7 +207,7 @@ struct CallArgs {
     /// The service, e.g. /kinectd/start_recording.
     service: String,
     /// The request as JSON (`{}` when left out).
-    #[arg(default_value = "")]
+    #[arg(default_value = "{}")]
     request: String,
     /// The server, ws://HOST:PORT.
     #[arg(long, default_value = kinectd::stream::client::DEFAULT_URL)]
@@ -236,7 +239,8 @@ struct SubscribeArgs {
 #[derive(clap::Args)]
 struct RunArgs {
     /// Read options from this TOML file first (config/kinectd.toml documents every key);
-    /// options on the command line override the file's, repeatable ones add to them.
+    /// options on the command line override the file's, repeatable ones add to them (but
+    /// --source, --camera-name and --camera-pose, given per source, replace the file's).
     #[arg(long, value_name = "FILE.toml")]
     config: Option<PathBuf>,
     /// Where frames come from: a kinectd MCAP recording (.mcap), a fakenect folder (with
@@ -344,8 +348,8 @@ struct RunArgs {
     /// connect: give it only on a network you trust.
     #[arg(long, value_name = "HOST:PORT", default_value = kinectd::stream::server::DEFAULT_LISTEN)]
     listen: std::net::SocketAddr,
-    /// Serve no live stream.
-    #[arg(long, conflicts_with = "listen")]
+    /// Serve no live stream (whatever --listen, or a config file's `listen`, says).
+    #[arg(long)]
     no_listen: bool,
     /// JPEG quality (1-100) of the live /kinect/rgb/compressed channel.
     #[arg(long, value_name = "Q", default_value_t = 80, value_parser = clap::value_parser!(u8).range(1..=100))]
@@ -1022,6 +1026,7 @@ fn parse_command_line() -> Result<Cli, kinectd::config::ConfigError> {
             .find_subcommand("run")
             .expect("kinectd has a run command");
         let from_file = kinectd::config::run_arguments(&path, run)?;
+        let from_file = kinectd::config::without_replaced(from_file, &args);
         args.splice(2..2, from_file);
     }
     let matches = command.get_matches_from(args);

@@ -313,6 +313,25 @@ fn replay_at_the_recorded_rate_takes_the_recorded_time() {
 }
 
 #[test]
+fn a_looped_replay_keeps_the_recorded_rate_across_its_wraps() {
+    // 31 captures of the 5-frame recording: 30 frame periods (1.0 s), 6 of them the gaps
+    // between one pass's last frame and the next pass's first.
+    let start = Instant::now();
+    let out = kinectd(&[
+        "run",
+        "--no-listen",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--loop",
+        "--frames",
+        "31",
+    ]);
+    let took = start.elapsed();
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(took >= Duration::from_millis(990), "{took:?}");
+}
+
+#[test]
 fn start_end_and_loop_select_the_captures_replayed() {
     // Frames are 33.4 ms apart; 0.05..0.11 s holds captures 2 and 3 (of 0..4).
     let out = kinectd(&[

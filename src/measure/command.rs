@@ -261,6 +261,13 @@ impl Measurer {
                                 );
                                 item[key] = area.into();
                             }
+                            if let Some(base) = &self.base_from_optical {
+                                let c = base * m.centroid_m;
+                                text.push(format!(
+                                    "    centroid in base_link ({:.4}, {:.4}, {:.4}) m",
+                                    c.x, c.y, c.z
+                                ));
+                            }
                             let area = |key: &str| item[key].as_f64().unwrap_or(f64::NAN);
                             text.push(format!(
                                 "    surface area {:.5} m² (3×3 mean: {:.5}, unsmoothed: {:.5})",
@@ -282,6 +289,22 @@ impl Measurer {
                 json["polygons"] = Value::Array(items);
                 if polygons.len() > 1 {
                     let (angles, distances) = between_polygons(&measured);
+                    for a in angles.as_array().into_iter().flatten() {
+                        text.push(format!(
+                            "  polygons {} and {}: planes at {:.2}°",
+                            a["polygons"][0],
+                            a["polygons"][1],
+                            a["angle_deg"].as_f64().unwrap_or(f64::NAN)
+                        ));
+                    }
+                    for d in distances.as_array().into_iter().flatten() {
+                        text.push(format!(
+                            "  polygon {}'s centroid is {:.4} m from polygon {}'s plane",
+                            d["centroid_of"],
+                            d["distance_m"].as_f64().unwrap_or(f64::NAN),
+                            d["plane_of"]
+                        ));
+                    }
                     json["angles_deg"] = angles;
                     json["distances_m"] = distances;
                 }
@@ -344,7 +367,12 @@ impl Measurer {
                             "sigma": { "size_m": [sigma, sigma, sigma] },
                         });
                         if let Some(base) = &self.base_from_optical {
-                            item["centre_base_m"] = point_json(&(base * b.centre_m));
+                            let c = base * b.centre_m;
+                            text.push(format!(
+                                "    centre in base_link ({:.3}, {:.3}, {:.3}) m",
+                                c.x, c.y, c.z
+                            ));
+                            item["centre_base_m"] = point_json(&c);
                         }
                         items.push(item);
                     }

@@ -332,7 +332,8 @@ impl ReplaySource {
         log_time.saturating_add(self.time_shift.as_nanos() as u64)
     }
 
-    /// Waits until the frame at `log_time` is due; `false` when a stop request ended the wait.
+    /// Waits until the frame at `log_time` (on the replay's own time line, later passes of a
+    /// loop shifted) is due; `false` when a stop request ended the wait.
     fn pace(&mut self, log_time: u64) -> bool {
         let ReplayRate::Factor(factor) = self.options.rate else {
             return !self.stop.is_raised();
@@ -350,7 +351,8 @@ impl ReplaySource {
         );
         self.reader = RecordingReader::open(&self.path)?;
         self.video.reset();
-        self.pace_anchor = None;
+        // The pace runs on: the next pass's first frame is due a frame period after this
+        // pass's last, as its shifted time says.
         self.passes += 1;
         Ok(())
     }
@@ -445,7 +447,7 @@ impl ReplaySource {
                         }
                         None => None,
                     };
-                    if !self.pace(m.log_time) {
+                    if !self.pace(self.shifted_nanos(m.log_time)) {
                         return Ok(None);
                     }
                     return Ok(Some(Capture::new(Arc::new(depth), video)));
@@ -514,7 +516,7 @@ impl ReplaySource {
                     self.image_sequence += 1;
                     match codec::depth_from_image(&image, info) {
                         Ok(depth) => {
-                            if !self.pace(m.log_time) {
+                            if !self.pace(self.shifted_nanos(m.log_time)) {
                                 return Ok(None);
                             }
                             return Ok(Some(Capture::new(Arc::new(depth), self.video.take())));
