@@ -396,7 +396,9 @@ fn describe(channel: &AdvertisedChannel, log_time: u64, payload: &[u8], as_json:
 }
 
 fn summary(schema: &str, payload: &[u8]) -> Value {
-    use foxglove::messages::{CameraCalibration, CompressedImage, PointCloud, RawImage};
+    use foxglove::messages::{
+        CameraCalibration, CompressedImage, FrameTransform, PointCloud, RawImage,
+    };
     let undecodable = || json!({ "undecodable": schema });
     match schema {
         "foxglove.RawImage" => RawImage::decode(payload).map_or_else(
@@ -418,6 +420,19 @@ fn summary(schema: &str, payload: &[u8]) -> Value {
             |_| undecodable(),
             |m| json!({ "width": m.width, "height": m.height, "k": m.k, "frame_id": m.frame_id }),
         ),
+        "foxglove.FrameTransform" => FrameTransform::decode(payload).map_or_else(
+            |_| undecodable(),
+            |m| {
+                let t = m.translation.unwrap_or_default();
+                let q = m.rotation.unwrap_or_default();
+                json!({
+                    "parent_frame_id": m.parent_frame_id,
+                    "child_frame_id": m.child_frame_id,
+                    "translation": [t.x, t.y, t.z],
+                    "rotation": [q.x, q.y, q.z, q.w],
+                })
+            },
+        ),
         _ => json!({ "bytes": payload.len() }),
     }
 }
@@ -425,6 +440,23 @@ fn summary(schema: &str, payload: &[u8]) -> Value {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn transforms_are_summarised_by_their_frames() {
+        let tf = crate::record::codec::frame_transform(
+            "base_link",
+            "left_link",
+            &nalgebra::Isometry3::translation(0.0, 0.0, 1.0),
+            0,
+        );
+        let v = summary(
+            "foxglove.FrameTransform",
+            &crate::record::codec::foxglove_bytes(&tf),
+        );
+        assert_eq!(v["parent_frame_id"], "base_link");
+        assert_eq!(v["child_frame_id"], "left_link");
+        assert_eq!(v["translation"], json!([0.0, 0.0, 1.0]));
+    }
 
     #[test]
     fn urls_give_the_address_to_connect_to() {
