@@ -102,6 +102,9 @@ fn planes_are_found_with_their_distances_and_angles() {
     for (got, want) in distances.iter().zip([1.0, 0.8, 1.6]) {
         assert!((got - want).abs() < 0.005, "{distances:?}");
     }
+    // The box front's 0.2475 m², less the strip along its foot that the floor claims.
+    let front = planes[2]["area_m2"].as_f64().unwrap();
+    assert!((front - 0.2475).abs() < 0.04 * 0.2475, "{front}");
     let floor_panel = frame["angles_deg"][0]["angle_deg"].as_f64().unwrap();
     assert!((floor_panel - 90.0).abs() < 0.5, "{floor_panel}");
 }
@@ -281,4 +284,48 @@ fn the_real_cabinet_is_dimensioned_within_a_few_centimetres() {
     for (got, want) in b.iter().zip([0.787, 0.437, 0.565]) {
         assert!((got - want).abs() < 0.03, "{b:?}");
     }
+}
+
+/// A wall 1 m in front of the camera filling the view (config/scenes/plane-1m.toml): the area
+/// it shows is the depth camera's field of view at 1 m, less the sensor's 8 dead columns.
+#[test]
+fn a_planes_area_is_the_surface_the_camera_sees_of_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("wall.mcap");
+    let out = kinectd(&[
+        "sim",
+        "config/scenes/plane-1m.toml",
+        "--frames",
+        "1",
+        "--format",
+        "mcap",
+        "-o",
+        rec.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let out = kinectd(&[
+        "measure",
+        rec.to_str().unwrap(),
+        "--frame",
+        "0",
+        "--planes",
+        "--max-planes",
+        "1",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let plane = &json_lines(&out)[0]["planes"][0];
+    let area = plane["area_m2"].as_f64().unwrap();
+    let inliers = plane["inliers"].as_f64().unwrap();
+    // The default calibration's fx 594.21, fy 591.04: each pixel covers 1/(fx·fy) m² at 1 m.
+    let expected = inliers / (594.21 * 591.04);
+    assert!(
+        (area - expected).abs() < 0.002 * expected,
+        "{area} vs {expected}"
+    );
+    let field = 632.0 * 480.0 / (594.21 * 591.04);
+    assert!(
+        (area - field).abs() < 0.01 * field,
+        "{area} vs the field of view's {field}"
+    );
 }

@@ -314,15 +314,17 @@ impl Measurer {
                 self.points
                     .extend(cloud.points.iter().map(|p| Point3::new(p.x, p.y, p.z)));
                 let planes = self.finder.dominant(&self.points, &self.planes, *max);
+                let areas = plane_areas(&self.points, &planes, &self.planes, &self.calib);
                 for (k, p) in planes.iter().enumerate() {
                     text.push(format!(
-                        "  plane {k}: normal ({:.4}, {:.4}, {:.4}), {:.4} m from the camera, rms {:.1} mm, {} points",
+                        "  plane {k}: normal ({:.4}, {:.4}, {:.4}), {:.4} m from the camera, rms {:.1} mm, {} points, {:.4} m² seen",
                         p.plane.normal.x,
                         p.plane.normal.y,
                         p.plane.normal.z,
                         -p.plane.offset_m,
                         p.rms_m * 1e3,
-                        p.inliers
+                        p.inliers,
+                        areas[k]
                     ));
                 }
                 let angles = plane_angles(&planes);
@@ -334,7 +336,15 @@ impl Measurer {
                         a["angle_deg"].as_f64().unwrap_or(f64::NAN)
                     ));
                 }
-                json["planes"] = planes.iter().map(plane_json).collect();
+                json["planes"] = planes
+                    .iter()
+                    .zip(&areas)
+                    .map(|(p, area)| {
+                        let mut v = plane_json(p);
+                        v["area_m2"] = (*area).into();
+                        v
+                    })
+                    .collect();
                 json["angles_deg"] = Value::Array(angles);
             }
             Task::Boxes => match find_boxes(cloud, &self.planes, &mut self.finder) {
@@ -397,6 +407,34 @@ fn base_from_optical(base_from_camera: Option<Isometry3<f64>>) -> Option<Isometr
 
 fn point_json(p: &Point3<f64>) -> Value {
     json!([p.x, p.y, p.z])
+}
+
+/// The area of each plane the camera sees: every inlier (claimed by the first plane that
+/// holds it, as the search claimed them) covers its pixel's footprint on the plane.
+fn plane_areas(
+    points: &[Point3<f32>],
+    planes: &[PlaneFit],
+    options: &PlaneOptions,
+    calib: &KinectCalibration,
+) -> Vec<f64> {
+    let pixel = 1.0 / (calib.depth_camera.fx * calib.depth_camera.fy);
+    let mut areas = vec![0.0; planes.len()];
+    for p in points.iter().filter(|p| p.z.is_finite()) {
+        let q = Point3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z));
+        let Some(k) = planes
+            .iter()
+            .position(|f| f.plane.distance(&q).abs() < options.threshold_m)
+        else {
+            continue;
+        };
+        // A pixel sees the solid angle cos³α/(fx·fy) (α off the optical axis); at the ray's
+        // length Z/cosα, meeting the plane at θ, that is Z²·cosα/(fx·fy·cosθ) of it, and
+        // cosα/cosθ is Z/|n·p|.
+        let facing = planes[k].plane.normal.dot(&q.coords).abs();
+        let norm = q.coords.norm();
+        areas[k] += q.z.powi(3) * pixel / facing.max(0.05 * norm);
+    }
+    areas
 }
 
 fn plane_json(p: &PlaneFit) -> Value {
