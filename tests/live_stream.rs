@@ -122,10 +122,10 @@ fn channel_id(stream: Stream) -> u32 {
     Stream::ALL.iter().position(|s| *s == stream).unwrap() as u32 + 1
 }
 
-/// The @foxglove/ws-protocol client (tests/clients, installed by .ci/run with npm). Without
-/// it the test says so and passes, unless KINECTD_REQUIRE_NODE_CLIENT=1.
-#[test]
-fn the_foxglove_ws_protocol_client_decodes_a_cloud_an_image_and_the_calibration() {
+/// Whether node and the @foxglove/ws-protocol client (tests/clients, installed by .ci/run
+/// with npm) are there; without them a test says so and passes, unless
+/// KINECTD_REQUIRE_NODE_CLIENT=1.
+fn node_client_installed() -> bool {
     let installed = repo("tests/clients/node_modules/@foxglove/ws-protocol").exists()
         && Command::new("node").arg("--version").output().is_ok();
     if !installed {
@@ -134,6 +134,14 @@ fn the_foxglove_ws_protocol_client_decodes_a_cloud_an_image_and_the_calibration(
             "node and tests/clients/node_modules are required (npm ci --prefix tests/clients)"
         );
         eprintln!("skipped: node or tests/clients/node_modules not installed");
+    }
+    installed
+}
+
+/// The @foxglove/ws-protocol client decodes what kinectd publishes.
+#[test]
+fn the_foxglove_ws_protocol_client_decodes_a_cloud_an_image_and_the_calibration() {
+    if !node_client_installed() {
         return;
     }
     let daemon = Daemon::start(&["--source", "recordings/desk-sim.mcap", "--loop"]);
@@ -153,14 +161,7 @@ fn the_foxglove_ws_protocol_client_decodes_a_cloud_an_image_and_the_calibration(
 /// The same client library calls the services (tests/clients/foxglove-services.mjs).
 #[test]
 fn the_foxglove_ws_protocol_client_calls_the_services() {
-    let installed = repo("tests/clients/node_modules/@foxglove/ws-protocol").exists()
-        && Command::new("node").arg("--version").output().is_ok();
-    if !installed {
-        assert!(
-            std::env::var("KINECTD_REQUIRE_NODE_CLIENT").is_err(),
-            "node and tests/clients/node_modules are required (npm ci --prefix tests/clients)"
-        );
-        eprintln!("skipped: node or tests/clients/node_modules not installed");
+    if !node_client_installed() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();

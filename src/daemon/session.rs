@@ -211,14 +211,12 @@ pub fn run_session(
         }
         for (k, (sink, inbox)) in live.into_iter().zip(inboxes).enumerate() {
             sinks[k].push(Box::new(sink));
-            let mut options = config.recorder.clone();
-            options.wait_for_disk = !sources[k].is_live();
             requests[k] = Some(Requests {
                 inbox,
                 plan: RecordingPlan {
                     folder: config.record_dir.clone(),
                     header: headers[k].clone(),
-                    options,
+                    options: recorder_options(&config.recorder, sources[k].as_ref()),
                     inputs: config.inputs.clone(),
                     ground_truth: sources[k].has_ground_truth(),
                     kinect: several.then(|| ids[k].clone()),
@@ -245,16 +243,12 @@ pub fn run_session(
             (None, None) => None,
         };
         recorders.push(match pending {
-            Some(pending) => {
-                let mut options = config.recorder.clone();
-                options.wait_for_disk = !source.is_live();
-                Some(Recorder::create(
-                    pending,
-                    &headers[k],
-                    &options,
-                    source.has_ground_truth(),
-                )?)
-            }
+            Some(pending) => Some(Recorder::create(
+                pending,
+                &headers[k],
+                &recorder_options(&config.recorder, source.as_ref()),
+                source.has_ground_truth(),
+            )?),
             None => None,
         });
     }
@@ -281,6 +275,14 @@ pub fn run_session(
         .collect();
     let outcomes = super::run_all(pipelines, stop);
     report(outcomes, &ids, several, say)
+}
+
+/// The session's recorder options for `source`: a live one never waits for the disk.
+fn recorder_options(session: &RecorderOptions, source: &dyn FrameSource) -> RecorderOptions {
+    RecorderOptions {
+        wait_for_disk: !source.is_live(),
+        ..session.clone()
+    }
 }
 
 /// A source's recording header: the command line, the camera's pose and name, which it

@@ -16,7 +16,7 @@ mod tests {
     use nalgebra::Point3;
 
     use crate::calib::KinectCalibration;
-    use crate::frame::{DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoMode};
+    use crate::frame::{FrameInfo, SourceId};
     use crate::measure::plane::{PlaneFinder, PlaneOptions};
     use crate::measure::polygon::{measure_polygon, Refusal};
     use crate::process::chain::Chain;
@@ -29,20 +29,10 @@ mod tests {
         let scene =
             Scene::parse(std::path::Path::new("desk.toml"), crate::bench::BENCH_SCENE).unwrap();
         let calib = KinectCalibration::kinect_v1_default();
-        let frame = Renderer::new(&scene, &calib).unwrap().render(0);
-        let mut packed = vec![0u8; DepthMode::DEFAULT.frame_bytes()];
-        crate::process::raw::pack_11bit(&frame.raw_depth, &mut packed).unwrap();
-        let info = FrameInfo::untimed(SourceId::new("test"));
-        let depth = RawDepthFrame {
-            mode: DepthMode::DEFAULT,
-            payload: packed,
-            info: info.clone(),
-        };
-        let video = RawVideoFrame {
-            mode: VideoMode::DEFAULT,
-            payload: frame.bayer,
-            info,
-        };
+        let (depth, video) = Renderer::new(&scene, &calib)
+            .unwrap()
+            .render(0)
+            .into_device_frames(FrameInfo::untimed(SourceId::new("test")));
         let out = Chain::new(&calib, Default::default())
             .unwrap()
             .process(&depth, Some(&video))

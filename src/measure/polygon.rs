@@ -9,6 +9,7 @@ use thiserror::Error;
 use crate::calib::KinectCalibration;
 use crate::measure::noise;
 use crate::measure::plane::{PlaneFinder, PlaneFit, PlaneOptions};
+use crate::process::filter::{DepthFilters, FilterSpec};
 use crate::process::pointcloud::PointCloud;
 
 /// Fewer valid points inside a polygon than this give no trustworthy plane.
@@ -230,16 +231,7 @@ pub fn surface_area(
         Smoothing::Spatial => {
             filtered.clear();
             filtered.extend_from_slice(depth);
-            let crate::process::filter::FilterSpec::Spatial {
-                alpha,
-                delta,
-                iterations,
-            } = crate::process::filter::FilterSpec::SPATIAL
-            else {
-                unreachable!("SPATIAL is the spatial filter")
-            };
-            crate::process::filter::recursive::SpatialFilter::new(alpha, delta, iterations)
-                .apply(filtered, w, h);
+            DepthFilters::new(&[FilterSpec::SPATIAL]).apply(filtered, w, h, 0);
             filtered
         }
     };

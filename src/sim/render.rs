@@ -55,6 +55,31 @@ pub struct SimFrame {
     pub accelerometer: [i16; 3],
 }
 
+impl SimFrame {
+    /// The frame as a Kinect sends it, packed 11-bit depth and the Bayer mosaic, stamped with
+    /// `info` (its ground truth is left behind).
+    pub fn into_device_frames(
+        self,
+        info: crate::frame::FrameInfo,
+    ) -> (crate::frame::RawDepthFrame, crate::frame::RawVideoFrame) {
+        use crate::frame::{DepthMode, RawDepthFrame, RawVideoFrame, VideoMode};
+        let mut packed = vec![0; DepthMode::DEFAULT.frame_bytes()];
+        crate::process::raw::pack_11bit(&self.raw_depth, &mut packed)
+            .expect("rendered disparity is 11-bit");
+        let depth = RawDepthFrame {
+            mode: DepthMode::DEFAULT,
+            payload: packed,
+            info: info.clone(),
+        };
+        let video = RawVideoFrame {
+            mode: VideoMode::DEFAULT,
+            payload: self.bayer,
+            info,
+        };
+        (depth, video)
+    }
+}
+
 /// Renders frames of one scene with one calibration.
 pub struct Renderer {
     objects: Vec<PlacedObject>,
