@@ -342,6 +342,7 @@ pub fn run(
         || {
             black_box(crate::measure::boxes::find_boxes(
                 &desk_cloud,
+                &calib,
                 &crate::measure::plane::PlaneOptions::default(),
                 &mut finder,
             ));

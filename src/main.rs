@@ -158,6 +158,36 @@ enum Command {
     /// (docs/measure.md). Exit status 1 when the frame is not in the recording, 3 when a
     /// polygon could not be measured.
     Measure(MeasureArgs),
+    /// How accurate the measurements are, against exact ground truth.
+    ///
+    /// Renders synthetic scenes whose geometry is known exactly (rectangles of three sizes at
+    /// 0.6–3.5 m, frontal and turned up to 60°; two-wall corners of 60°, 90° and 120°; boxes
+    /// of three sizes on a floor at 1–3 m, square and turned 30°), sends every frame through
+    /// the chain and every method `kinectd measure` has (3D polygon, per-pixel footprint,
+    /// surface area, planes, boxes), and prints a Markdown report (docs/ACCURACY.md is one):
+    /// error tables per method, distance and angle, the targets and whether they are met, and
+    /// how often each stated 1σ covers the true error. A full run takes a few minutes on two
+    /// cores; --quick runs a reduced grid. Exit status 3 when a target is missed.
+    Accuracy(AccuracyArgs),
+}
+
+#[derive(clap::Args)]
+struct AccuracyArgs {
+    /// Write the report here instead of printing it (an existing file only with --force).
+    #[arg(long, value_name = "FILE.md")]
+    out: Option<PathBuf>,
+    /// Replace an existing --out file.
+    #[arg(long, requires = "out")]
+    force: bool,
+    /// Frames (independent sensor noise) per case.
+    #[arg(long, value_name = "N", default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=100))]
+    frames: u64,
+    /// A reduced grid: one size of each kind, 1, 2 and 3.5 m, 0, 30 and 45°.
+    #[arg(long)]
+    quick: bool,
+    /// Worker threads; the machine's cores by default.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=64))]
+    threads: Option<u64>,
 }
 
 #[derive(clap::Args)]
@@ -956,6 +986,7 @@ fn main() -> ExitCode {
         Command::Subscribe(args) => subscribe(args),
         Command::Call(args) => call(args),
         Command::Measure(args) => measure(args),
+        Command::Accuracy(args) => accuracy(args),
         Command::Info { file: None, json } => info(json),
         Command::Info {
             file: Some(file),
@@ -1304,6 +1335,67 @@ fn measure(args: MeasureArgs) -> CliResult {
     let stop = kinectd::stop::StopSignal::on_termination_signals()?;
     let report = command::measure_recording(&args.file, &options, &stop, &mut |l| outln!("{l}"))?;
     Ok(match report.refused {
+        0 => ExitCode::SUCCESS,
+        _ => ExitCode::from(3),
+    })
+}
+
+fn accuracy(args: AccuracyArgs) -> CliResult {
+    use kinectd::measure::accuracy;
+    let out = match &args.out {
+        Some(path) => Some(kinectd::output::PendingOutput::plan(
+            path,
+            kinectd::output::OutputKind::File,
+            &[],
+            args.force,
+            None,
+        )?),
+        None => None,
+    };
+    let options = accuracy::AccuracyOptions {
+        frames: args.frames,
+        quick: args.quick,
+        threads: args.threads.map_or_else(
+            || std::thread::available_parallelism().map_or(1, |n| n.get()),
+            |n| n as usize,
+        ),
+    };
+    let stop = kinectd::stop::StopSignal::on_termination_signals()?;
+    let bar = progress_bar(None, "accuracy");
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} cases, {eta} left")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    let report = accuracy::run_accuracy(&options, &stop, &|done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    });
+    bar.finish_and_clear();
+    let report = report?;
+    let mut command = String::from("kinectd accuracy");
+    if args.quick {
+        command.push_str(" --quick");
+    }
+    if args.frames != 3 {
+        command.push_str(&format!(" --frames {}", args.frames));
+    }
+    let text = accuracy::markdown(&report, &command);
+    let missed = accuracy::targets(&report).iter().filter(|t| !t.met).count();
+    match out {
+        Some(pending) => {
+            std::fs::write(pending.path(), &text)?;
+            let path = pending.commit()?;
+            outln!(
+                "wrote {} ({} cases, {} frames each; {missed} target(s) missed)",
+                path.display(),
+                report.cases,
+                report.frames
+            );
+        }
+        None => outln!("{text}"),
+    }
+    Ok(match missed {
         0 => ExitCode::SUCCESS,
         _ => ExitCode::from(3),
     })

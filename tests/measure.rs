@@ -87,23 +87,30 @@ fn planes_are_found_with_their_distances_and_angles() {
         "0",
         "--planes",
         "--max-planes",
-        "3",
+        "4",
         "--json",
     ]);
     assert!(out.status.success(), "{}", text(&out));
     let frame = &json_lines(&out)[0];
     let planes = frame["planes"].as_array().unwrap();
-    assert_eq!(planes.len(), 3);
-    // The floor 1 m below the camera, the panel 0.8 m and the box's front 1.6 m away.
+    assert_eq!(planes.len(), 4);
     let distances: Vec<f64> = planes
         .iter()
         .map(|p| -p["offset_m"].as_f64().unwrap())
         .collect();
-    for (got, want) in distances.iter().zip([1.0, 0.8, 1.6]) {
-        assert!((got - want).abs() < 0.005, "{distances:?}");
-    }
+    // The floor 1 m below the camera (the largest), the panel 0.8 m, the box's front 1.6 m
+    // and the wall 3.5 m away (its sensor noise 14 times the panel's).
+    assert!((distances[0] - 1.0).abs() < 0.005, "{distances:?}");
+    let plane_at = |want: f64, within: f64| {
+        distances
+            .iter()
+            .position(|d| (d - want).abs() < within)
+            .unwrap_or_else(|| panic!("no plane {want} m away in {distances:?}"))
+    };
+    plane_at(0.8, 0.005);
+    plane_at(3.5, 0.015);
     // The box front's 0.2475 m², less the strip along its foot that the floor claims.
-    let front = planes[2]["area_m2"].as_f64().unwrap();
+    let front = planes[plane_at(1.6, 0.005)]["area_m2"].as_f64().unwrap();
     assert!((front - 0.2475).abs() < 0.04 * 0.2475, "{front}");
     let floor_panel = frame["angles_deg"][0]["angle_deg"].as_f64().unwrap();
     assert!((floor_panel - 90.0).abs() < 0.5, "{floor_panel}");
@@ -264,10 +271,12 @@ fn boxes(rec: &str) -> Vec<[f64; 3]> {
 #[test]
 fn the_simulated_box_on_the_floor_is_dimensioned() {
     let found = boxes("recordings/desk-sim.mcap");
+    // The wall's foot stands on the floor too (a long, thin object at 3.5 m).
+    let off = |b: &[f64; 3]| (b[0] - 0.55).abs() + (b[1] - 0.40).abs() + (b[2] - 0.45).abs();
     let b = found
         .iter()
-        .find(|b| (b[2] - 0.45).abs() < 0.05)
-        .unwrap_or_else(|| panic!("no box 0.45 m high among {found:?}"));
+        .min_by(|a, b| off(a).total_cmp(&off(b)))
+        .unwrap_or_else(|| panic!("no boxes found"));
     for (got, want) in b.iter().zip([0.55, 0.40, 0.45]) {
         assert!((got - want).abs() < 0.02 * want.max(0.5), "{b:?}");
     }
@@ -328,4 +337,59 @@ fn a_planes_area_is_the_surface_the_camera_sees_of_it() {
         (area - field).abs() < 0.01 * field,
         "{area} vs the field of view's {field}"
     );
+}
+
+/// The rows of the report's targets table: (target, met).
+fn target_rows(report: &str) -> Vec<(String, bool)> {
+    report
+        .lines()
+        .skip_while(|l| !l.starts_with("## Targets"))
+        .skip(4)
+        .take_while(|l| l.starts_with('|'))
+        .map(|l| {
+            let cells: Vec<&str> = l.split('|').map(str::trim).collect();
+            (cells[1].to_string(), cells[4] == "yes")
+        })
+        .collect()
+}
+
+#[test]
+fn the_accuracy_run_meets_the_dimension_targets_against_exact_ground_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ACCURACY.md");
+    let run = kinectd(&[
+        "accuracy",
+        "--quick",
+        "--frames",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let report = std::fs::read_to_string(&out).unwrap_or_else(|_| panic!("{}", text(&run)));
+    let rows = target_rows(&report);
+    assert!(rows.len() >= 10, "{report}");
+    for (target, met) in &rows {
+        // How often a 1σ covers the error needs the full run's thousands of samples
+        // (docs/ACCURACY.md); a quick run's few dozen say little.
+        if !target.starts_with("1σ") {
+            assert!(met, "{target} missed:\n{report}");
+        }
+    }
+    assert!(rows.iter().any(|(t, _)| t.starts_with("1σ covers the error: 3D polygon edges")));
+    assert!(report.contains("**footprint edges**"), "{report}");
+    assert!(report.contains("**corner angles**"), "{report}");
+    assert!(report.contains("**box heights**"), "{report}");
+    let all_met = rows.iter().all(|(_, met)| *met);
+    assert_eq!(run.status.code(), Some(if all_met { 0 } else { 3 }), "{}", text(&run));
+}
+
+#[test]
+fn the_accuracy_report_never_replaces_a_file_unasked() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("notes.md");
+    std::fs::write(&out, "mine").unwrap();
+    let run = kinectd(&["accuracy", "--quick", "--out", out.to_str().unwrap()]);
+    assert_eq!(run.status.code(), Some(1), "{}", text(&run));
+    assert!(text(&run).contains("--force"), "{}", text(&run));
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), "mine");
 }

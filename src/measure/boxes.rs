@@ -3,8 +3,10 @@
 //! object's oriented bounding box on the plane — its footprint the smallest rectangle around
 //! its points projected onto the plane, its height the highest point above it.
 
-use nalgebra::{Point2, Point3, Vector3};
+use nalgebra::{Point2, Point3, Vector2, Vector3};
 
+use crate::calib::KinectCalibration;
+use crate::measure::noise;
 use crate::measure::plane::{PlaneFinder, PlaneFit, PlaneOptions};
 use crate::process::pointcloud::PointCloud;
 
@@ -29,6 +31,8 @@ pub struct BoxFit {
     pub centre_m: Point3<f64>,
     /// The longer side's direction on the plane, from the plane's own x axis (degrees).
     pub yaw_deg: f64,
+    /// 1σ of each of `size_m`.
+    pub sigma_m: [f64; 3],
     pub points: usize,
 }
 
@@ -42,6 +46,7 @@ pub struct Boxes {
 /// Finds the support plane of the organized `cloud` and the boxes on it, largest first.
 pub fn find_boxes(
     cloud: &PointCloud,
+    calib: &KinectCalibration,
     options: &PlaneOptions,
     finder: &mut PlaneFinder,
 ) -> Option<Boxes> {
@@ -86,7 +91,8 @@ pub fn find_boxes(
         if lowest > STANDING_M {
             continue;
         }
-        let height = percentile(members.iter().map(|&i| above[i]).collect(), 0.995);
+        let heights: Vec<f64> = members.iter().map(|&i| above[i]).collect();
+        let height = top_height(heights, options, points[members[0]].z);
         // The footprint from points clear of the plane's noise: stray plane points just
         // above the threshold, touching the object's foot, would widen it.
         let flat: Vec<Point2<f64>> = members
@@ -97,7 +103,10 @@ pub fn find_boxes(
                 Point2::new(p.coords.dot(&ex), p.coords.dot(&ey))
             })
             .collect();
-        let Some(rect) = robust_rectangle(&flat) else {
+        let sight = points[members[0]];
+        let sight = point64(&sight).coords.normalize();
+        let Some(rect) = robust_rectangle(&flat, Vector2::new(sight.dot(&ex), sight.dot(&ey)))
+        else {
             continue;
         };
         let (length, width, angle) = match rect.sides[0] >= rect.sides[1] {
@@ -111,15 +120,51 @@ pub fn find_boxes(
         // The footprint's centre on the plane, lifted half the height towards the camera.
         let on_plane = ex * rect.centre.x + ey * rect.centre.y;
         let base = on_plane + plane.normal * (plane.offset_m - plane.normal.dot(&on_plane));
+        let centre_m = Point3::from(base + plane.normal * (height / 2.0));
+        let along_length = ex * angle.cos() + ey * angle.sin();
+        let sight = centre_m.coords.normalize();
         boxes.push(BoxFit {
             size_m: [length, width, height],
-            centre_m: Point3::from(base + plane.normal * (height / 2.0)),
+            sigma_m: box_sigma(
+                centre_m.coords.norm(),
+                calib.depth_camera.fx,
+                [
+                    along_length.dot(&sight),
+                    plane.normal.cross(&along_length).dot(&sight),
+                ],
+            ),
+            centre_m,
             yaw_deg: angle.to_degrees().rem_euclid(180.0),
             points: members.len(),
         });
     }
     boxes.sort_by_key(|b| std::cmp::Reverse(b.points));
     Some(Boxes { support, boxes })
+}
+
+/// The height of an object's top over the plane: the median of the points in the top band
+/// (within the inlier threshold at its depth below the 99.5th percentile), so that
+/// neither the sensor's noise (which lifts the highest points) nor stray points raise it.
+fn top_height(heights: Vec<f64>, options: &PlaneOptions, depth: f32) -> f64 {
+    let highest = percentile(heights.clone(), 0.995);
+    let band = options.threshold_at(f64::from(depth));
+    let top: Vec<f64> = heights
+        .into_iter()
+        .filter(|h| *h >= highest - band)
+        .collect();
+    percentile(top, 0.5)
+}
+
+/// The 1σ of a box's length, width and height seen from `range` metres with focal length
+/// `fx`, its length and width running at `cosines` to the line of sight: each side runs
+/// between two outline points, each placed to within a pixel's footprint (uniform, so
+/// footprint/√12) and moved along the line of sight by a pixel's depth noise; the height is
+/// the top face's over the plane, known to a pixel's depth noise.
+fn box_sigma(range: f64, fx: f64, cosines: [f64; 2]) -> [f64; 3] {
+    let pixel = range / fx;
+    let depth = noise::pixel_depth_sigma(range);
+    let side = |cos: f64| (2.0 * (pixel * pixel / 12.0 + (depth * cos).powi(2))).sqrt();
+    [side(cosines[0]), side(cosines[1]), depth]
 }
 
 fn point64(p: &Point3<f32>) -> Point3<f64> {
@@ -180,6 +225,11 @@ fn connected_objects(
 
 /// The value below which `share` of `values` lie.
 fn percentile(mut values: Vec<f64>, share: f64) -> f64 {
+    percentile_in(&mut values, share)
+}
+
+/// [`percentile`] on a slice it may reorder.
+fn percentile_in(values: &mut [f64], share: f64) -> f64 {
     let k = ((values.len() as f64 - 1.0) * share).round() as usize;
     let k = k.min(values.len() - 1);
     *values.select_nth_unstable_by(k, f64::total_cmp).1
@@ -195,20 +245,35 @@ struct Rectangle {
 
 /// The footprint: oriented as the smallest rectangle around the points, its sides from the
 /// 0.5 % and 99.5 % points along each side rather than the extremes, which the sensor's noise
-/// (largest where the surface is seen at a grazing angle) pushes outwards.
-fn robust_rectangle(points: &[Point2<f64>]) -> Option<Rectangle> {
+/// (largest where the surface is seen at a grazing angle) pushes outwards. A side running
+/// across the line of sight (`sight`, on the plane) has its trimming undone ([`edges`]); one
+/// running with it keeps it, as the noise along the line of sight pushes its far edge out.
+fn robust_rectangle(points: &[Point2<f64>], sight: Vector2<f64>) -> Option<Rectangle> {
     let around = min_area_rectangle(points)?;
     let (c, s) = (around.angle.cos(), around.angle.sin());
     let along: Vec<f64> = points.iter().map(|p| p.x * c + p.y * s).collect();
     let across: Vec<f64> = points.iter().map(|p| -p.x * s + p.y * c).collect();
-    let (a0, a1) = (percentile(along.clone(), 0.005), percentile(along, 0.995));
-    let (b0, b1) = (percentile(across.clone(), 0.005), percentile(across, 0.995));
+    let across_sight = |direction: Vector2<f64>| direction.dot(&sight).abs() < 0.5;
+    let (a0, a1) = edges(along, across_sight(Vector2::new(c, s)));
+    let (b0, b1) = edges(across, across_sight(Vector2::new(-s, c)));
     let (ma, mb) = ((a0 + a1) / 2.0, (b0 + b1) / 2.0);
     Some(Rectangle {
         centre: Point2::new(ma * c - mb * s, ma * s + mb * c),
         sides: [a1 - a0, b1 - b0],
         angle: around.angle,
     })
+}
+
+/// Where a side's two edges lie, from positions along it: the 0.5 % and 99.5 % points, with
+/// `extrapolate` each moved out from the 1 % (99 %) point by as far again, which undoes the
+/// trimming wherever the points are about evenly spread near the edge.
+fn edges(mut positions: Vec<f64>, extrapolate: bool) -> (f64, f64) {
+    let mut at = |share: f64| percentile_in(&mut positions, share);
+    let (low, high) = (at(0.005), at(0.995));
+    match extrapolate {
+        true => (2.0 * low - at(0.01), 2.0 * high - at(0.99)),
+        false => (low, high),
+    }
 }
 
 /// The smallest-area rectangle around `points`: one of its sides lies along an edge of their

@@ -347,7 +347,7 @@ impl Measurer {
                     .collect();
                 json["angles_deg"] = Value::Array(angles);
             }
-            Task::Boxes => match find_boxes(cloud, &self.planes, &mut self.finder) {
+            Task::Boxes => match find_boxes(cloud, &self.calib, &self.planes, &mut self.finder) {
                 None => text.push("  no support plane found".into()),
                 Some(found) => {
                     text.push(format!(
@@ -356,13 +356,15 @@ impl Measurer {
                     ));
                     let mut items = Vec::new();
                     for (k, b) in found.boxes.iter().enumerate() {
-                        let sigma = crate::measure::noise::pixel_depth_sigma(b.centre_m.z);
+                        let sigma = b.sigma_m;
                         text.push(format!(
-                            "  box {k}: {:.3} × {:.3} × {:.3} m (± {:.3}), centre ({:.3}, {:.3}, {:.3}) m, yaw {:.1}°, {} points",
+                            "  box {k}: {:.3} × {:.3} × {:.3} m (± {:.3}, {:.3}, {:.3}), centre ({:.3}, {:.3}, {:.3}) m, yaw {:.1}°, {} points",
                             b.size_m[0],
                             b.size_m[1],
                             b.size_m[2],
-                            sigma,
+                            sigma[0],
+                            sigma[1],
+                            sigma[2],
                             b.centre_m.x,
                             b.centre_m.y,
                             b.centre_m.z,
@@ -374,7 +376,7 @@ impl Measurer {
                             "centre_m": point_json(&b.centre_m),
                             "yaw_deg": b.yaw_deg,
                             "points": b.points,
-                            "sigma": { "size_m": [sigma, sigma, sigma] },
+                            "sigma": { "size_m": sigma },
                         });
                         if let Some(base) = &self.base_from_optical {
                             let c = base * b.centre_m;
@@ -423,7 +425,7 @@ fn plane_areas(
         let q = Point3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z));
         let Some(k) = planes
             .iter()
-            .position(|f| f.plane.distance(&q).abs() < options.threshold_m)
+            .position(|f| crate::measure::plane::is_inlier(&f.plane, &q, options))
         else {
             continue;
         };

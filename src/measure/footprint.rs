@@ -2,7 +2,8 @@
 //! baseline the 3D methods are compared with: each pixel covers `Z/fx` × `Z/fy` metres at its
 //! depth (from the calibrated intrinsics, or from the IR camera's 58.5° × 45.6° field of view
 //! when there are none); holes are first filled with the statistical mode of their 5×5
-//! neighbourhood; an edge's length is the sum of the footprints of the pixels it crosses.
+//! neighbourhood; an edge's length is the sum of the footprints of the pixels it crosses,
+//! each at the depth of the object's pixel just inside it.
 //! It ignores how the surface is tilted, which is why it under-measures what is not square
 //! to the camera.
 
@@ -39,6 +40,10 @@ impl PixelScale {
     }
 }
 
+/// An edge's depth is read this far (pixels) inside the polygon: on the edge itself half
+/// the pixels see what lies behind the object.
+pub const INSET_PX: f64 = 2.0;
+
 /// A polygon's edges by footprints.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Footprint {
@@ -59,10 +64,21 @@ pub fn footprint(
     filled.resize(depth.metres.len(), f32::NAN);
     fill_holes_mode5(&depth.metres, depth.width, depth.height, 1, filled);
     let n = vertices.len();
+    // Which side of each edge is inside: the polygon's winding, from its signed area.
+    let winding: f64 = (0..n)
+        .map(|k| {
+            let ((x0, y0), (x1, y1)) = (vertices[k], vertices[(k + 1) % n]);
+            x0 * y1 - x1 * y0
+        })
+        .sum::<f64>()
+        .signum();
     let edges_m: Vec<f64> = (0..n)
         .map(|k| {
             let (a, b) = (vertices[k], vertices[(k + 1) % n]);
-            edge_length(filled, depth.width, depth.height, scale, a, b)
+            let (du, dv) = (b.0 - a.0, b.1 - a.1);
+            let norm = du.hypot(dv).max(1e-12);
+            let inward = (-dv / norm * winding * INSET_PX, du / norm * winding * INSET_PX);
+            edge_length(filled, depth.width, depth.height, scale, (a, b), inward)
         })
         .collect();
     let (width_m, height_m) = match n {
@@ -80,14 +96,15 @@ pub fn footprint(
 }
 
 /// Walks from `a` to `b` a pixel at a time, adding each step's footprint at the depth of
-/// the pixel it lands in (holes that filling left contribute nothing).
+/// the object's pixel beside it (`inward` of the edge; holes that filling left contribute
+/// nothing).
 fn edge_length(
     depth: &[f32],
     width: usize,
     height: usize,
     scale: PixelScale,
-    a: (f64, f64),
-    b: (f64, f64),
+    (a, b): ((f64, f64), (f64, f64)),
+    inward: (f64, f64),
 ) -> f64 {
     let (du, dv) = (b.0 - a.0, b.1 - a.1);
     let steps = du.abs().max(dv.abs()).ceil().max(1.0) as usize;
@@ -95,7 +112,7 @@ fn edge_length(
     let mut length = 0.0;
     for k in 0..steps {
         let (u, v) = (a.0 + su * (k as f64 + 0.5), a.1 + sv * (k as f64 + 0.5));
-        let (x, y) = (u.round(), v.round());
+        let (x, y) = ((u + inward.0).round(), (v + inward.1).round());
         if x < 0.0 || y < 0.0 || x >= width as f64 || y >= height as f64 {
             continue;
         }

@@ -4,6 +4,7 @@
 //! each with a 1σ from the sensor's noise ([`noise`]). `kinectd measure` ([`command`]) runs
 //! them on recordings; docs/measure.md describes the methods and their accuracy.
 
+pub mod accuracy;
 pub mod boxes;
 pub mod command;
 pub mod footprint;
@@ -145,9 +146,10 @@ mod tests {
 
     #[test]
     fn the_box_on_the_floor_is_found_and_dimensioned() {
-        let (_, _, cloud) = desk();
+        let (_, calib, cloud) = desk();
         let found = crate::measure::boxes::find_boxes(
             &cloud,
+            &calib,
             &PlaneOptions::default(),
             &mut PlaneFinder::default(),
         )

@@ -78,7 +78,20 @@ pub struct PlaneOptions {
     pub sample: usize,
     /// A plane needs at least this many inliers.
     pub min_inliers: usize,
+    /// Farther away, where the sensor's depth noise and disparity steps outgrow
+    /// `threshold_m`, a point is an inlier within this many times its depth's noise (1σ of
+    /// one pixel) instead: a fixed threshold there keeps only one disparity step of a plane,
+    /// and its distance is then off by up to half a step.
+    pub noise_widths: f64,
     pub seed: u64,
+}
+
+impl PlaneOptions {
+    /// How far from a plane a point at depth `z` may lie and still be one of its inliers.
+    pub fn threshold_at(&self, z: f64) -> f64 {
+        self.threshold_m
+            .max(self.noise_widths * crate::measure::noise::pixel_depth_sigma(z))
+    }
 }
 
 impl Default for PlaneOptions {
@@ -88,6 +101,7 @@ impl Default for PlaneOptions {
             iterations: 200,
             sample: 4096,
             min_inliers: 200,
+            noise_widths: 1.5,
             seed: 1,
         }
     }
@@ -130,8 +144,7 @@ impl PlaneFinder {
                 break;
             };
             let plane = fit.plane;
-            self.unclaimed
-                .retain(|&i| plane.distance(&point64(&points[i])).abs() >= options.threshold_m);
+            self.unclaimed.retain(|&i| !is_inlier(&plane, &point64(&points[i]), options));
             planes.push(fit);
         }
         planes
@@ -162,7 +175,7 @@ impl PlaneFinder {
                 self.unclaimed
                     .iter()
                     .copied()
-                    .filter(|&i| plane.distance(&point64(&points[i])).abs() < options.threshold_m),
+                    .filter(|&i| is_inlier(&plane, &point64(&points[i]), options)),
             );
             if self.inliers.len() < options.min_inliers.max(3) {
                 return fit;
@@ -173,6 +186,11 @@ impl PlaneFinder {
         }
         fit
     }
+}
+
+/// Whether `p` is one of the plane's inliers under `options` (see [`PlaneOptions::threshold_at`]).
+pub fn is_inlier(plane: &Plane, p: &Point3<f64>, options: &PlaneOptions) -> bool {
+    plane.distance(p).abs() < options.threshold_at(p.z)
 }
 
 fn point64(p: &Point3<f32>) -> Point3<f64> {
@@ -199,7 +217,7 @@ fn best_hypothesis(
         let plane = Plane::facing_camera(normal, normal.dot(&a.coords));
         let score = sample
             .iter()
-            .filter(|p| plane.distance(p).abs() < options.threshold_m)
+            .filter(|p| is_inlier(&plane, p, options))
             .count();
         if best.is_none_or(|(s, _)| score > s) {
             best = Some((score, plane));

@@ -14,6 +14,9 @@ use crate::process::pointcloud::PointCloud;
 
 /// Fewer valid points inside a polygon than this give no trustworthy plane.
 pub const MIN_POLYGON_POINTS: usize = 50;
+/// How far (1σ, pixels, each coordinate) a vertex is taken to be from where it was meant:
+/// the placement every polygon's uncertainty assumes.
+pub const CLICK_SIGMA_PX: f64 = 0.5;
 /// A ray meeting the plane at less than this angle (between ray and plane) is grazing.
 pub const MIN_RAY_ANGLE_DEG: f64 = 10.0;
 
@@ -55,7 +58,8 @@ pub struct PolygonMeasurement {
     pub diagonals_m: Vec<Measured>,
     pub perimeter_m: Measured,
     pub area_m2: Measured,
-    /// The centroid of the polygon on the plane, and its 1σ (metres, each axis).
+    /// The centroid of the polygon on the plane, and the 1σ of its position (metres, the
+    /// three axes together).
     pub centroid_m: Point3<f64>,
     pub centroid_sigma_m: f64,
     pub plane: PlaneFit,
@@ -112,12 +116,17 @@ pub fn measure_polygon(
     let plane = fit.plane;
     let offset = calib.ir_offset_px;
     let camera = &calib.depth_camera;
+    let on_plane = |u: f64, v: f64| {
+        camera
+            .ray(u + offset[0], v + offset[1])
+            .and_then(|ray| plane.intersect_ray(&ray).map(|p| (ray, p)))
+    };
     let mut corners = Vec::with_capacity(vertices.len());
+    // How each vertex moves on the plane per pixel it moves on the image, along u and v.
+    let mut moves = Vec::with_capacity(vertices.len());
     for (index, &(u, v)) in vertices.iter().enumerate() {
         let grazing = |angle_deg| Refusal::Grazing { index, angle_deg };
-        let ray = camera
-            .ray(u + offset[0], v + offset[1])
-            .ok_or(grazing(0.0))?;
+        let (ray, corner) = on_plane(u, v).ok_or(grazing(0.0))?;
         let angle_deg = (plane.normal.dot(&ray).abs() / ray.norm())
             .min(1.0)
             .asin()
@@ -125,51 +134,78 @@ pub fn measure_polygon(
         if angle_deg < MIN_RAY_ANGLE_DEG {
             return Err(grazing(angle_deg));
         }
-        corners.push(plane.intersect_ray(&ray).ok_or(grazing(angle_deg))?);
+        let step = |du: f64, dv: f64| -> Result<Vector3<f64>, Refusal> {
+            let (_, a) = on_plane(u - du, v - dv).ok_or(grazing(angle_deg))?;
+            let (_, b) = on_plane(u + du, v + dv).ok_or(grazing(angle_deg))?;
+            Ok((b - a) / 2.0)
+        };
+        moves.push([step(1.0, 0.0)?, step(0.0, 1.0)?]);
+        corners.push(corner);
     }
     let depth = fit.centroid.z;
-    // A vertex is placed to about half a pixel on the image, which is z/f on the plane, and
-    // the plane's distance is known to the sensor's noise over the points that fit it.
-    let pixel_m = 0.5 * depth / camera.fx;
+    // The plane's distance is known to the sensor's noise over the points that fit it; an
+    // error in it scales every length by the same share.
     let relative = noise::plane_depth_sigma(depth, fit.rms_m, fit.inliers) / depth;
-    let length = |a: &Point3<f64>, b: &Point3<f64>| {
-        let value = (b - a).norm();
-        Measured {
-            value,
-            sigma: (2.0 * pixel_m * pixel_m + (value * relative).powi(2)).sqrt(),
-        }
+    // The variance a quantity gains from the vertices' placement (CLICK_SIGMA_PX each way)
+    // when it changes by `gradient[k]` per metre vertex k moves.
+    let placement = |gradient: &dyn Fn(usize) -> Vector3<f64>| -> f64 {
+        (0..moves.len())
+            .map(|k| {
+                let g = gradient(k);
+                let [du, dv] = moves[k];
+                CLICK_SIGMA_PX.powi(2) * (g.dot(&du).powi(2) + g.dot(&dv).powi(2))
+            })
+            .sum()
     };
     let n = corners.len();
-    let edges_m: Vec<Measured> = (0..n)
-        .map(|k| length(&corners[k], &corners[(k + 1) % n]))
-        .collect();
+    let length = |a: usize, b: usize| {
+        let value = (corners[b] - corners[a]).norm();
+        let along = (corners[b] - corners[a]) / value.max(1e-12);
+        let variance = placement(&|k| match k {
+            k if k == a => -along,
+            k if k == b => along,
+            _ => Vector3::zeros(),
+        });
+        Measured {
+            value,
+            sigma: (variance + (value * relative).powi(2)).sqrt(),
+        }
+    };
+    let edges_m: Vec<Measured> = (0..n).map(|k| length(k, (k + 1) % n)).collect();
     let diagonals_m = match n {
-        4 => vec![
-            length(&corners[0], &corners[2]),
-            length(&corners[1], &corners[3]),
-        ],
+        4 => vec![length(0, 2), length(1, 3)],
         _ => Vec::new(),
     };
+    let unit = |a: usize, b: usize| (corners[b] - corners[a]).normalize();
     let perimeter = edges_m.iter().map(|e| e.value).sum::<f64>();
-    let perimeter_sigma = edges_m.iter().map(|e| e.sigma.powi(2)).sum::<f64>().sqrt();
+    let perimeter_variance = placement(&|k| unit((k + n - 1) % n, k) - unit(k, (k + 1) % n));
     let area = polygon_area(&corners, &plane.normal);
-    // Area scales with the square of the plane's depth; each vertex's half pixel moves it by
-    // about half the perimeter times that.
-    let area_sigma = ((2.0 * area * relative).powi(2) + (0.5 * perimeter * pixel_m).powi(2)).sqrt();
+    // Moving vertex k changes the area by half the cross product of its neighbours' chord
+    // with the normal; the plane's distance scales it by twice the length's share.
+    let area_variance = placement(&|k| {
+        (corners[(k + 1) % n] - corners[(k + n - 1) % n]).cross(&plane.normal) / 2.0
+    });
     let centroid = Point3::from(corners.iter().map(|c| c.coords).sum::<Vector3<f64>>() / n as f64);
+    // The centroid moves by 1/n of each vertex's move, and along its line of sight with the
+    // plane's distance; its 1σ is of its position (all three axes together).
+    let centroid_variance: f64 = moves
+        .iter()
+        .map(|[du, dv]| (CLICK_SIGMA_PX / n as f64).powi(2) * (du.norm_squared() + dv.norm_squared()))
+        .sum::<f64>()
+        + (centroid.coords.norm() * relative).powi(2);
     Ok(PolygonMeasurement {
         vertices_m: corners,
         edges_m,
         diagonals_m,
         perimeter_m: Measured {
             value: perimeter,
-            sigma: perimeter_sigma,
+            sigma: (perimeter_variance + (perimeter * relative).powi(2)).sqrt(),
         },
         area_m2: Measured {
             value: area,
-            sigma: area_sigma,
+            sigma: (area_variance + (2.0 * area * relative).powi(2)).sqrt(),
         },
-        centroid_sigma_m: (pixel_m.powi(2) + (depth * relative).powi(2)).sqrt(),
+        centroid_sigma_m: centroid_variance.sqrt(),
         centroid_m: centroid,
         plane: fit,
         points: inside.len(),
@@ -194,7 +230,8 @@ pub enum Smoothing {
 /// The area of the surface itself inside the polygon (not of its image, nor of its plane):
 /// the organized cloud triangulated, two triangles per square of four valid neighbouring
 /// pixels whose centres are all inside, none across a depth discontinuity, their areas
-/// summed, depth smoothed first as `smoothing` says. `depth` and `filtered` are scratch.
+/// summed and the strip along the edges between those squares and the polygon added at the
+/// same surface per image pixel, depth smoothed first as `smoothing` says. `depth` and `filtered` are scratch.
 pub fn surface_area(
     cloud: &PointCloud,
     vertices: &[(f64, f64)],
@@ -237,7 +274,7 @@ pub fn surface_area(
     };
     let (u0, u1) = span(vertices.iter().map(|v| v.0), w);
     let (v0, v1) = span(vertices.iter().map(|v| v.1), h);
-    let mut area = 0.0;
+    let (mut area, mut squares) = (0.0, 0usize);
     for v in v0..v1.min(h - 1) {
         for u in u0..u1.min(w - 1) {
             let corners = [(u, v), (u + 1, v), (u + 1, v + 1), (u, v + 1)];
@@ -247,6 +284,7 @@ pub fn surface_area(
             {
                 continue;
             }
+            squares += 1;
             let index = corners.map(|(x, y)| y * w + x);
             let points = index.map(|i| scale_to(i, z));
             for tri in [[0, 1, 2], [0, 2, 3]] {
@@ -264,7 +302,25 @@ pub fn surface_area(
             }
         }
     }
-    area
+    // The squares between pixel centres wholly inside miss a strip along the polygon's
+    // edges (half a pixel wide); it is taken to hold as much surface per pixel of image as
+    // the squares inside do.
+    match squares {
+        0 => 0.0,
+        _ => area * image_area(vertices) / squares as f64,
+    }
+}
+
+/// The area of a polygon on the image (pixels²), by the shoelace formula.
+fn image_area(vertices: &[(f64, f64)]) -> f64 {
+    let n = vertices.len();
+    let twice: f64 = (0..n)
+        .map(|k| {
+            let ((x0, y0), (x1, y1)) = (vertices[k], vertices[(k + 1) % n]);
+            x0 * y1 - x1 * y0
+        })
+        .sum();
+    twice.abs() / 2.0
 }
 
 /// The valid points of the cloud whose pixels lie inside the polygon (even-odd rule).
