@@ -228,6 +228,15 @@ struct MeasureArgs {
 #[derive(Clone)]
 struct PolygonArg(Vec<(f64, f64)>);
 
+fn parse_threshold_mm(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(mm) if mm.is_finite() && mm > 0.0 && mm <= 1000.0 => Ok(mm),
+        _ => Err(format!(
+            "`{text}` is not a threshold: a number of millimetres, 0 < MM ≤ 1000"
+        )),
+    }
+}
+
 fn parse_polygon_arg(text: &str) -> Result<PolygonArg, String> {
     kinectd::measure::command::parse_polygon(text).map(PolygonArg)
 }
@@ -300,6 +309,24 @@ struct RunArgs {
     /// docs/filters.md describes each.
     #[arg(long = "filter", value_name = "FILTER", value_parser = parse_filter)]
     filters: Vec<kinectd::process::filter::FilterSpec>,
+    /// Measure this polygon on the depth image ("u,v u,v u,v …" in pixels) on every
+    /// captured frame (see --measure-every) and publish it live on /kinect/measurements with
+    /// its outline on /kinect/measurements/markers, recorded too. Repeatable: the polygons
+    /// are measured together (angles and distances between them). docs/measure.md.
+    #[arg(long = "measure-polygon", value_name = "\"u,v u,v u,v …\"", value_parser = parse_polygon_arg, allow_hyphen_values = true)]
+    measure_polygons: Vec<PolygonArg>,
+    /// Find up to N dominant planes on every measured frame, published as above.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=16))]
+    measure_planes: Option<u64>,
+    /// Dimension the boxes standing on the support plane on every measured frame.
+    #[arg(long)]
+    measure_boxes: bool,
+    /// Measure only every N-th capture (planes cost about 3 ms a frame, boxes 15 ms).
+    #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    measure_every: u64,
+    /// The plane inlier threshold of live measurements.
+    #[arg(long, value_name = "MM", default_value_t = 15.0, value_parser = parse_threshold_mm)]
+    measure_threshold_mm: f64,
     /// Record to this MCAP file: raw frames, calibration, status, and the products chosen
     /// with --record-products. Ctrl-C (SIGINT) or SIGTERM finishes the file properly.
     #[arg(long, value_name = "OUT.mcap")]
@@ -1284,6 +1311,15 @@ fn run(args: RunArgs) -> CliResult {
                 OnRecordError::Continue => kinectd::daemon::OnRecordError::Continue,
             },
             label: None,
+            measure: kinectd::daemon::measurements::LiveMeasureOptions {
+                tasks: live_measure_tasks(&args),
+                every: args.measure_every,
+                planes: kinectd::measure::plane::PlaneOptions {
+                    threshold_m: args.measure_threshold_mm * 1e-3,
+                    ..Default::default()
+                },
+                ..Default::default()
+            },
         },
         command_line: std::env::args().collect::<Vec<_>>().join(" "),
     };
@@ -1399,6 +1435,24 @@ fn accuracy(args: AccuracyArgs) -> CliResult {
         0 => ExitCode::SUCCESS,
         _ => ExitCode::from(3),
     })
+}
+
+/// The tasks `--measure-*` ask `run` to measure on every frame.
+fn live_measure_tasks(args: &RunArgs) -> Vec<kinectd::measure::command::Task> {
+    use kinectd::measure::command::Task;
+    let mut tasks = Vec::new();
+    if !args.measure_polygons.is_empty() {
+        tasks.push(Task::Polygons(
+            args.measure_polygons.iter().map(|p| p.0.clone()).collect(),
+        ));
+    }
+    if let Some(n) = args.measure_planes {
+        tasks.push(Task::Planes(n as usize));
+    }
+    if args.measure_boxes {
+        tasks.push(Task::Boxes);
+    }
+    tasks
 }
 
 fn call(args: CallArgs) -> CliResult {

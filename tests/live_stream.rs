@@ -1089,3 +1089,138 @@ fn clients_ask_the_running_daemon_to_measure_the_next_capture() {
     );
     daemon.interrupt();
 }
+
+/// The desk box's front face (0.55 × 0.45 m) on the depth image, as in tests/measure.rs.
+const BOX_FRONT: &str = "303.72,127.50 500.52,127.50 481.31,263.40 307.99,263.40";
+
+/// The `message` of each JSON line `kinectd subscribe --json` printed.
+fn received(out: &Output) -> Vec<serde_json::Value> {
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .map(|v| v["message"].clone())
+        .collect()
+}
+
+#[test]
+fn configured_regions_are_measured_on_every_frame_and_published_with_markers() {
+    let daemon = Daemon::start(&[
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--loop",
+        "--measure-polygon",
+        BOX_FRONT,
+        "--measure-boxes",
+    ]);
+    let got = subscribe(
+        &daemon.url,
+        &["--topic", "/kinect/measurements", "--count", "4", "--json"],
+    );
+    assert!(got.status.success(), "{}", text(&got));
+    let messages = received(&got);
+    assert_eq!(messages.len(), 4, "{}", text(&got));
+    let polygon = messages
+        .iter()
+        .find(|m| m["task"] == "polygons")
+        .expect("a polygon measurement");
+    assert_eq!(polygon["origin"], "config");
+    assert_eq!(polygon["frame_id"], "camera_depth_optical_frame");
+    for (k, truth) in [0.55, 0.45, 0.55, 0.45].into_iter().enumerate() {
+        let edge = polygon["polygons"][0]["edges_m"][k].as_f64().unwrap();
+        assert!((edge - truth).abs() < 0.01 * truth, "{polygon}");
+    }
+    let boxes = messages
+        .iter()
+        .find(|m| m["task"] == "boxes")
+        .expect("a box measurement");
+    assert!(boxes["boxes"].as_array().is_some_and(|b| !b.is_empty()), "{boxes}");
+    // Every measured frame gives both tasks, in order.
+    let sequences: Vec<u64> = messages.iter().map(|m| m["sequence"].as_u64().unwrap()).collect();
+    assert!(sequences.windows(2).all(|w| w[0] <= w[1]), "{sequences:?}");
+
+    let markers = subscribe(
+        &daemon.url,
+        &["--topic", "/kinect/measurements/markers", "--count", "2", "--json"],
+    );
+    let markers = received(&markers);
+    let outline = markers
+        .iter()
+        .flat_map(|m| m["entities"].as_array().cloned().unwrap_or_default())
+        .find(|e| e["id"] == "config/0")
+        .expect("the polygon's markers");
+    assert_eq!(outline["lines"], 1, "{outline}");
+    assert!(outline["texts"][0].as_str().unwrap().contains("0.550 × 0.450"), "{outline}");
+    let cubes = markers
+        .iter()
+        .flat_map(|m| m["entities"].as_array().cloned().unwrap_or_default())
+        .find(|e| e["id"] == "config/1")
+        .expect("the boxes' markers");
+    assert!(cubes["cubes"].as_u64().unwrap() >= 1, "{cubes}");
+    let (code, said) = daemon.interrupt();
+    assert_eq!(code, Some(0), "{said}");
+    assert!(said.contains("published on /kinect/measurements"), "{said}");
+}
+
+#[test]
+fn a_requested_measurement_is_published_on_the_measurements_channel_and_recorded() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("m.mcap");
+    let daemon = Daemon::start(&[
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--loop",
+        "--record",
+        rec.to_str().unwrap(),
+    ]);
+    let url = daemon.url.clone();
+    let listener = std::thread::spawn(move || {
+        subscribe(
+            &url,
+            &["--topic", "/kinect/measurements", "--count", "1", "--json"],
+        )
+    });
+    // The subscriber connects before the request is made.
+    std::thread::sleep(Duration::from_millis(500));
+    let reply = answer(&call(&daemon.url, "/kinectd/measure", r#"{"planes": 2}"#));
+    let got = listener.join().unwrap();
+    let published = received(&got);
+    assert_eq!(published.len(), 1, "{}", text(&got));
+    assert_eq!(published[0]["origin"], "request");
+    assert_eq!(published[0]["sequence"], reply["sequence"]);
+    assert_eq!(published[0]["planes"], reply["planes"]);
+    let (code, said) = daemon.interrupt();
+    assert_eq!(code, Some(0), "{said}");
+    let recorded: Vec<serde_json::Value> = messages(&rec)
+        .into_iter()
+        .filter(|(topic, _, _)| topic == "/kinect/measurements")
+        .map(|(_, _, data)| serde_json::from_slice(&data).unwrap())
+        .collect();
+    assert_eq!(recorded.len(), 1);
+    assert_eq!(recorded[0], published[0]);
+    let markers = messages(&rec)
+        .into_iter()
+        .filter(|(topic, _, _)| topic == "/kinect/measurements/markers")
+        .count();
+    assert_eq!(markers, 1);
+}
+
+#[test]
+fn live_measurement_options_are_checked_before_the_daemon_starts() {
+    let bad = kinectd(&[
+        "run",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--measure-polygon",
+        "1,2 3",
+    ]);
+    assert_eq!(bad.status.code(), Some(2), "{}", text(&bad));
+    let zero = kinectd(&[
+        "run",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--measure-boxes",
+        "--measure-every",
+        "0",
+    ]);
+    assert_eq!(zero.status.code(), Some(2), "{}", text(&zero));
+}

@@ -375,12 +375,19 @@ fn the_accuracy_run_meets_the_dimension_targets_against_exact_ground_truth() {
             assert!(met, "{target} missed:\n{report}");
         }
     }
-    assert!(rows.iter().any(|(t, _)| t.starts_with("1σ covers the error: 3D polygon edges")));
+    assert!(rows
+        .iter()
+        .any(|(t, _)| t.starts_with("1σ covers the error: 3D polygon edges")));
     assert!(report.contains("**footprint edges**"), "{report}");
     assert!(report.contains("**corner angles**"), "{report}");
     assert!(report.contains("**box heights**"), "{report}");
     let all_met = rows.iter().all(|(_, met)| *met);
-    assert_eq!(run.status.code(), Some(if all_met { 0 } else { 3 }), "{}", text(&run));
+    assert_eq!(
+        run.status.code(),
+        Some(if all_met { 0 } else { 3 }),
+        "{}",
+        text(&run)
+    );
 }
 
 #[test]

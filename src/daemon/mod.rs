@@ -5,6 +5,7 @@
 //! run, and what the run says at its end ([`report`]).
 
 pub mod control;
+pub mod measurements;
 pub mod report;
 pub mod session;
 pub mod sink;
@@ -60,6 +61,8 @@ pub struct RunOptions {
     pub status_line: bool,
     /// The Kinect's id in a session of several, which its status lines start with.
     pub label: Option<String>,
+    /// What the run measures on its own, and where measurements are placed.
+    pub measure: measurements::LiveMeasureOptions,
 }
 
 /// Everything a finished run has to say (see [`report`] for how it is said).
@@ -84,6 +87,8 @@ pub struct RunOutcome {
     pub chain_dropped: u64,
     /// Report lines of the sinks (the live server's clients and messages).
     pub sink_lines: Vec<String>,
+    /// What the run measured (docs/measure.md), for its report.
+    pub measurement_lines: Vec<String>,
     /// Median chain time, milliseconds.
     pub median_ms: Option<f64>,
     pub kernel: &'static str,
@@ -253,6 +258,7 @@ pub fn run(
         registered_captures: p.registered_captures,
         chain_dropped: captured.chain_dropped,
         sink_lines: p.sink_lines,
+        measurement_lines: p.measurement_lines,
         median_ms: times.get(times.len() / 2).copied(),
         kernel: p.kernel,
         skew: skews.get(skews.len() / 2).map(|s| (*s, p.host_clock_skews)),
@@ -385,6 +391,7 @@ struct Processed {
     unprocessed: Vec<String>,
     sink_lines: Vec<String>,
     sink_dropped: Vec<String>,
+    measurement_lines: Vec<String>,
 }
 
 /// The chain thread: processes each capture for what is wanted and fans it out.
@@ -408,7 +415,7 @@ struct ChainLoop<'a> {
     latency_ms: f64,
     /// Measurements asked for, answered on the next capture.
     pending_measures: Vec<Call>,
-    measurer: Option<crate::measure::command::Measurer>,
+    measurements: measurements::LiveMeasurements,
 }
 
 impl<'a> ChainLoop<'a> {
@@ -420,6 +427,8 @@ impl<'a> ChainLoop<'a> {
         halt: &'a AtomicBool,
     ) -> ChainLoop<'a> {
         let kernel = chain.kernel().name();
+        let measurements =
+            measurements::LiveMeasurements::new(chain.calibration(), options.measure.clone());
         ChainLoop {
             chain,
             recorder,
@@ -436,7 +445,7 @@ impl<'a> ChainLoop<'a> {
             recording_calls: None,
             latency_ms: 0.0,
             pending_measures: Vec::new(),
-            measurer: None,
+            measurements,
             out: Processed {
                 captures: 0,
                 with_colour: 0,
@@ -457,6 +466,7 @@ impl<'a> ChainLoop<'a> {
                 unprocessed: Vec::new(),
                 sink_lines: Vec::new(),
                 sink_dropped: Vec::new(),
+                measurement_lines: Vec::new(),
             },
         }
     }
@@ -504,6 +514,7 @@ impl<'a> ChainLoop<'a> {
             self.out.sink_dropped.extend(sink.dropped());
             self.out.sink_lines.extend(sink.finish());
         }
+        self.out.measurement_lines = self.measurements.report_lines();
         self.out
     }
 
@@ -532,43 +543,32 @@ impl<'a> ChainLoop<'a> {
         }
     }
 
-    /// Answers the measurements asked for since the last capture, on this one.
-    fn answer_measures(&mut self, capture: &Capture) {
-        if self.pending_measures.is_empty() {
-            return;
-        }
-        let products = &capture.products;
-        let (Some(depth), Some(cloud)) = (products.metric_depth.get(), products.cloud.get()) else {
-            for call in self.pending_measures.drain(..) {
-                call.answer(Err(
-                    "this capture has no point cloud to measure (no colour frame or registration)"
-                        .into(),
-                ));
-            }
-            return;
-        };
-        let base_from_camera = self
-            .recording_calls
-            .as_ref()
-            .and_then(|(_, plan)| plan.header.base_from_camera);
-        let calib = self.chain.calibration();
-        let measurer = self.measurer.get_or_insert_with(|| {
-            crate::measure::command::Measurer::new(calib, Default::default(), base_from_camera)
-        });
-        for call in self.pending_measures.drain(..) {
+    /// Measures the run's tasks when this capture is due for them, and answers the
+    /// measurements asked for since the last capture; every result goes to the recording
+    /// and the sinks.
+    fn measure(&mut self, capture: &Capture) {
+        let mut published = self.measurements.on_capture(capture);
+        for call in std::mem::take(&mut self.pending_measures) {
             let Request::Measure { task, threshold_m } = &call.request else {
                 continue;
             };
-            let mut options = crate::measure::plane::PlaneOptions::default();
-            if let Some(t) = threshold_m {
-                options.threshold_m = *t;
+            match self.measurements.on_request(capture, task, *threshold_m) {
+                Ok(p) => {
+                    call.answer(Ok(p.json.clone()));
+                    published.push(p);
+                }
+                Err(why) => call.answer(Err(why)),
             }
-            measurer.set_plane_options(options);
-            let mut m = measurer.measure(depth, cloud, task);
-            m.json["sequence"] = capture.depth.info.sequence.into();
-            m.json["log_time_ns"] =
-                crate::record::codec::unix_nanos(capture.depth.info.host_wall).into();
-            call.answer(Ok(m.json));
+        }
+        for p in &published {
+            for (stream, data) in p.messages() {
+                if let Some(rec) = self.recorder.as_mut() {
+                    rec.record_message(stream, p.nanos, &data);
+                }
+                for sink in &mut self.sinks {
+                    sink.message(stream, p.nanos, &data);
+                }
+            }
         }
     }
 
@@ -629,7 +629,8 @@ impl<'a> ChainLoop<'a> {
 
     /// What the recorder, the sinks, the digest and waiting measurements want computed.
     fn demand(&self) -> Demand {
-        let mut demand = if self.options.digest || !self.pending_measures.is_empty() {
+        let measuring = !self.pending_measures.is_empty() || self.measurements.next_is_due();
+        let mut demand = if self.options.digest || measuring {
             Demand::EVERYTHING
         } else {
             Demand::NOTHING
@@ -694,7 +695,7 @@ impl<'a> ChainLoop<'a> {
             for sink in &mut self.sinks {
                 sink.capture(capture);
             }
-            self.answer_measures(capture);
+            self.measure(capture);
         }
         let latency_ms = received.elapsed().as_secs_f64() * 1e3;
         self.latency_ms = latency_ms;

@@ -78,6 +78,7 @@ impl RunOutcome {
             lines.extend(recording_lines(report));
         }
         lines.extend(self.sink_lines.iter().cloned());
+        lines.extend(self.measurement_lines.iter().cloned());
         lines.extend(self.source_statistics.iter().cloned());
         lines.push(format!("dropped by the source: {}", self.dropped.len()));
         lines.extend(self.dropped.iter().map(|r| format!("  {r}")));

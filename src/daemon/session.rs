@@ -10,6 +10,7 @@ use std::sync::Arc;
 use thiserror::Error;
 
 use crate::daemon::control::{self, RecordingPlan};
+use crate::daemon::measurements::LiveMeasureOptions;
 use crate::daemon::sink::Sink;
 use crate::daemon::{Pipeline, Requests, RunError, RunOptions};
 use crate::output::{OutputError, OutputKind, PendingOutput};
@@ -259,8 +260,9 @@ pub fn run_session(
         .zip(sinks)
         .zip(requests)
         .zip(&ids)
+        .zip(&headers)
         .map(
-            |(((((source, chain), recorder), sinks), requests), id)| Pipeline {
+            |((((((source, chain), recorder), sinks), requests), id), header)| Pipeline {
                 source: source.as_mut(),
                 chain,
                 recorder,
@@ -268,6 +270,11 @@ pub fn run_session(
                 requests,
                 options: RunOptions {
                     label: several.then(|| id.clone()),
+                    measure: LiveMeasureOptions {
+                        frames: header.frames.clone(),
+                        base_from_camera: header.base_from_camera,
+                        ..config.run.measure.clone()
+                    },
                     ..config.run.clone()
                 },
             },

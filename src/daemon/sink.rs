@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use crate::frame::Capture;
 use crate::source::SideEvent;
-use crate::stream::catalogue::Demand;
+use crate::stream::catalogue::{Demand, Stream};
 
 pub trait Sink: Send {
     /// What the chain must compute for this sink's next capture (its subscribers' wants).
@@ -16,6 +16,9 @@ pub trait Sink: Send {
     fn capture(&mut self, capture: &Arc<Capture>);
     /// What a source delivered outside a capture (unpaired video, motor readings).
     fn side_event(&mut self, event: &SideEvent);
+    /// A small message the pipeline made (a measurement and its markers), encoded for
+    /// `stream`.
+    fn message(&mut self, stream: Stream, nanos: u64, data: &[u8]);
     /// The pipeline's status report (JSON, once a second of log time).
     fn status(&mut self, nanos: u64, status: &serde_json::Value);
     /// Fields this sink adds to the status report (its subscribers, what it dropped).

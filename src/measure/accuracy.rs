@@ -340,8 +340,10 @@ impl Worker {
                     tilt_deg,
                 } => {
                     let corners = rectangle_corners(size_m, distance_m, tilt_deg);
-                    let exact: Vec<(f64, f64)> =
-                        corners.iter().map(|c| cloud_pixel(&self.calib, c)).collect();
+                    let exact: Vec<(f64, f64)> = corners
+                        .iter()
+                        .map(|c| cloud_pixel(&self.calib, c))
+                        .collect();
                     let mut rng = SimRng::new(0x5eed ^ (index << 16) ^ frame);
                     let clicked: Vec<(f64, f64)> = exact
                         .iter()
@@ -446,14 +448,11 @@ impl Worker {
                         .iter()
                         .map(|p| Point3::new(p.x, p.y, p.z))
                         .collect();
-                    let planes =
-                        self.finder
-                            .dominant(&points, &PlaneOptions::default(), 2);
+                    let planes = self.finder.dominant(&points, &PlaneOptions::default(), 2);
                     if planes.len() < 2 {
-                        result.failures.push((
-                            *case,
-                            format!("found {} of the 2 walls", planes.len()),
-                        ));
+                        result
+                            .failures
+                            .push((*case, format!("found {} of the 2 walls", planes.len())));
                         continue;
                     }
                     let truth_angle = 180.0 - inside_deg;
@@ -487,14 +486,12 @@ impl Worker {
                 Case::Box {
                     size_m, distance_m, ..
                 } => {
-                    let Some(found) =
-                        find_boxes(
+                    let Some(found) = find_boxes(
                         &out.cloud,
                         &self.calib,
                         &PlaneOptions::default(),
                         &mut self.finder,
-                    )
-                    else {
+                    ) else {
                         result.failures.push((*case, "no support plane".into()));
                         continue;
                     };
@@ -510,7 +507,9 @@ impl Worker {
                         })
                         .filter(|b| (b.centre_m - centre).norm() < size_m[0])
                     else {
-                        result.failures.push((*case, "the box was not found".into()));
+                        result
+                            .failures
+                            .push((*case, "the box was not found".into()));
                         continue;
                     };
                     for (k, metric) in [Metric::BoxLength, Metric::BoxWidth, Metric::BoxHeight]
@@ -604,7 +603,13 @@ fn box_centre(size_m: [f64; 3], distance_m: f64) -> Point3<f64> {
     Point3::new(0.0, BOX_CAMERA_HEIGHT_M - size_m[2] / 2.0, distance_m)
 }
 
-fn object(name: &str, shape: ShapeKind, size: Vec<f64>, pose: Pose, colour: [u8; 3]) -> SceneObject {
+fn object(
+    name: &str,
+    shape: ShapeKind,
+    size: Vec<f64>,
+    pose: Pose,
+    colour: [u8; 3],
+) -> SceneObject {
     SceneObject {
         name: name.into(),
         shape,
@@ -772,12 +777,7 @@ pub fn targets(report: &AccuracyReport) -> Vec<TargetCheck> {
         0.5,
         "°",
     );
-    bound(
-        "corner angles at 1 m (largest error)",
-        corner_1m,
-        0.5,
-        "°",
-    );
+    bound("corner angles at 1 m (largest error)", corner_1m, 0.5, "°");
     bound(
         "polygon areas at 1 m, 0–45° (largest error)",
         max_of(Metric::PolygonArea, 1.0),
@@ -861,7 +861,11 @@ fn table(
     column: impl Fn(&Case) -> Option<f64>,
     distance: impl Fn(&Case) -> f64,
 ) {
-    let samples: Vec<&Sample> = report.samples.iter().filter(|s| s.metric == metric).collect();
+    let samples: Vec<&Sample> = report
+        .samples
+        .iter()
+        .filter(|s| s.metric == metric)
+        .collect();
     let mut columns: Vec<f64> = samples.iter().filter_map(|s| column(&s.case)).collect();
     columns.sort_by(f64::total_cmp);
     columns.dedup();
@@ -970,7 +974,14 @@ pub fn markdown(report: &AccuracyReport, command: &str) -> String {
          the dominant two planes found by RANSAC (15 mm threshold)."
     );
     for metric in [Metric::CornerAngle, Metric::CornerOffset] {
-        table(&mut out, report, metric, "inside angle (°)", inside, case_distance);
+        table(
+            &mut out,
+            report,
+            metric,
+            "inside angle (°)",
+            inside,
+            case_distance,
+        );
     }
     let size = |c: &Case| match *c {
         Case::Box { size_m, .. } => Some(size_m[2]),
@@ -995,7 +1006,14 @@ pub fn markdown(report: &AccuracyReport, command: &str) -> String {
         Metric::BoxHeight,
         Metric::BoxCentre,
     ] {
-        table(&mut out, report, metric, "box height (m)", size, case_distance);
+        table(
+            &mut out,
+            report,
+            metric,
+            "box height (m)",
+            size,
+            case_distance,
+        );
     }
     let _ = writeln!(out, "\n## How often the 1σ covers the error\n");
     let _ = writeln!(out, "| quantity | within 1σ | samples |");
@@ -1030,7 +1048,10 @@ mod tests {
         for inside in CORNERS_DEG {
             let [a, b] = corner_normals(inside);
             let between = a.dot(&b).acos().to_degrees();
-            assert!((between - (180.0 - inside)).abs() < 1e-9, "{inside}: {between}");
+            assert!(
+                (between - (180.0 - inside)).abs() < 1e-9,
+                "{inside}: {between}"
+            );
         }
     }
 
@@ -1049,8 +1070,15 @@ mod tests {
         let centre = corners.iter().map(|c| c.coords).sum::<Vector3<f64>>() / 4.0;
         let (u, v) = calib.depth_camera.project(&Point3::from(centre)).unwrap();
         let depth = frame.true_depth[v.round() as usize * 640 + u.round() as usize];
-        assert!((f64::from(depth) - centre.z).abs() < 0.005, "{depth} vs {}", centre.z);
-        assert_eq!(frame.labels[v.round() as usize * 640 + u.round() as usize], 1);
+        assert!(
+            (f64::from(depth) - centre.z).abs() < 0.005,
+            "{depth} vs {}",
+            centre.z
+        );
+        assert_eq!(
+            frame.labels[v.round() as usize * 640 + u.round() as usize],
+            1
+        );
     }
 
     #[test]

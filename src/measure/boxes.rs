@@ -3,7 +3,7 @@
 //! object's oriented bounding box on the plane — its footprint the smallest rectangle around
 //! its points projected onto the plane, its height the highest point above it.
 
-use nalgebra::{Point2, Point3, Vector2, Vector3};
+use nalgebra::{Matrix3, Point2, Point3, Rotation3, UnitQuaternion, Vector2, Vector3};
 
 use crate::calib::KinectCalibration;
 use crate::measure::noise;
@@ -31,6 +31,9 @@ pub struct BoxFit {
     pub centre_m: Point3<f64>,
     /// The longer side's direction on the plane, from the plane's own x axis (degrees).
     pub yaw_deg: f64,
+    /// The box's axes in the camera's frame: x along its length, y along its width, z up
+    /// from the support plane (towards the camera's side).
+    pub orientation: UnitQuaternion<f64>,
     /// 1σ of each of `size_m`.
     pub sigma_m: [f64; 3],
     pub points: usize,
@@ -122,17 +125,19 @@ pub fn find_boxes(
         let base = on_plane + plane.normal * (plane.offset_m - plane.normal.dot(&on_plane));
         let centre_m = Point3::from(base + plane.normal * (height / 2.0));
         let along_length = ex * angle.cos() + ey * angle.sin();
+        let along_width = plane.normal.cross(&along_length);
         let sight = centre_m.coords.normalize();
+        let axes = Matrix3::from_columns(&[along_length, along_width, plane.normal]);
         boxes.push(BoxFit {
             size_m: [length, width, height],
             sigma_m: box_sigma(
                 centre_m.coords.norm(),
                 calib.depth_camera.fx,
-                [
-                    along_length.dot(&sight),
-                    plane.normal.cross(&along_length).dot(&sight),
-                ],
+                [along_length.dot(&sight), along_width.dot(&sight)],
             ),
+            orientation: UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+                axes,
+            )),
             centre_m,
             yaw_deg: angle.to_degrees().rem_euclid(180.0),
             points: members.len(),

@@ -180,6 +180,10 @@ pub struct FrameMeasurement {
     pub refused: u64,
     /// Each polygon's measurement, `None` where refused.
     pub polygons: Vec<Option<PolygonMeasurement>>,
+    /// The planes found, largest first.
+    pub planes: Vec<PlaneFit>,
+    /// The support plane and the boxes on it.
+    pub boxes: Option<crate::measure::boxes::Boxes>,
 }
 
 /// Measures frames of one camera, with buffers kept from one frame to the next (the
@@ -231,6 +235,8 @@ impl Measurer {
         let mut text = Vec::new();
         let mut refused = 0;
         let mut measured = Vec::new();
+        let mut found_planes = Vec::new();
+        let mut found_boxes = None;
         match task {
             Task::Polygons(polygons) => {
                 let mut items = Vec::new();
@@ -346,6 +352,7 @@ impl Measurer {
                     })
                     .collect();
                 json["angles_deg"] = Value::Array(angles);
+                found_planes = planes;
             }
             Task::Boxes => match find_boxes(cloud, &self.calib, &self.planes, &mut self.finder) {
                 None => text.push("  no support plane found".into()),
@@ -390,6 +397,7 @@ impl Measurer {
                     }
                     json["support_plane"] = plane_json(&found.support);
                     json["boxes"] = Value::Array(items);
+                    found_boxes = Some(found);
                 }
             },
         }
@@ -398,6 +406,8 @@ impl Measurer {
             text,
             refused,
             polygons: measured,
+            planes: found_planes,
+            boxes: found_boxes,
         }
     }
 }

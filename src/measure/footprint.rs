@@ -77,7 +77,10 @@ pub fn footprint(
             let (a, b) = (vertices[k], vertices[(k + 1) % n]);
             let (du, dv) = (b.0 - a.0, b.1 - a.1);
             let norm = du.hypot(dv).max(1e-12);
-            let inward = (-dv / norm * winding * INSET_PX, du / norm * winding * INSET_PX);
+            let inward = (
+                -dv / norm * winding * INSET_PX,
+                du / norm * winding * INSET_PX,
+            );
             edge_length(filled, depth.width, depth.height, scale, (a, b), inward)
         })
         .collect();

@@ -8,6 +8,7 @@ pub mod accuracy;
 pub mod boxes;
 pub mod command;
 pub mod footprint;
+pub mod markers;
 pub mod noise;
 pub mod plane;
 pub mod polygon;

@@ -144,7 +144,8 @@ impl PlaneFinder {
                 break;
             };
             let plane = fit.plane;
-            self.unclaimed.retain(|&i| !is_inlier(&plane, &point64(&points[i]), options));
+            self.unclaimed
+                .retain(|&i| !is_inlier(&plane, &point64(&points[i]), options));
             planes.push(fit);
         }
         planes

@@ -190,7 +190,9 @@ pub fn measure_polygon(
     // plane's distance; its 1σ is of its position (all three axes together).
     let centroid_variance: f64 = moves
         .iter()
-        .map(|[du, dv]| (CLICK_SIGMA_PX / n as f64).powi(2) * (du.norm_squared() + dv.norm_squared()))
+        .map(|[du, dv]| {
+            (CLICK_SIGMA_PX / n as f64).powi(2) * (du.norm_squared() + dv.norm_squared())
+        })
         .sum::<f64>()
         + (centroid.coords.norm() * relative).powi(2);
     Ok(PolygonMeasurement {

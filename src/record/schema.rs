@@ -44,6 +44,11 @@ pub const TOPIC_POINTS: &str = "/kinect/points";
 pub const TOPIC_MOTOR: &str = "/kinect/motor";
 /// Device and pipeline status once a second (JSON: rates, drops, accelerometer, tilt).
 pub const TOPIC_STATUS: &str = "/kinect/status";
+/// Measurements made live: regions of the run's options on every frame, and clients'
+/// requests (JSON, `kinectd.Measurement`).
+pub const TOPIC_MEASUREMENTS: &str = "/kinect/measurements";
+/// The measured shapes as markers (`foxglove.SceneUpdate`, in the depth optical frame).
+pub const TOPIC_MEASUREMENT_MARKERS: &str = "/kinect/measurements/markers";
 /// True depth of synthetic recordings (`foxglove.RawImage`, `32FC1` metres).
 pub const TOPIC_GROUND_TRUTH_DEPTH: &str = "/groundtruth/depth";
 
@@ -126,6 +131,7 @@ pub const SCHEMA_DEVICE_CALIBRATION: &str = "kinectd.DeviceCalibration";
 pub const SCHEMA_APPLIED_CALIBRATION: &str = "kinectd.AppliedCalibration";
 pub const SCHEMA_STATUS: &str = "kinectd.Status";
 pub const SCHEMA_MOTOR: &str = "kinectd.MotorState";
+pub const SCHEMA_MEASUREMENT: &str = "kinectd.Measurement";
 
 /// One raw frame of either stream. Field numbers are part of the recording format.
 #[derive(Clone, PartialEq, prost::Message)]
@@ -345,6 +351,28 @@ pub const STATUS_JSON_SCHEMA: &str = r#"{
     "live_small_dropped": {"type": "integer", "description": "status and motor messages the live publisher could not queue"}
   },
   "required": ["elapsed_s", "captures", "depth_fps", "video_fps", "dropped_by_source", "dropped_by_recorder"]
+}"#;
+
+/// JSON Schema of the measurements channel: one message per task and measured capture, the
+/// task's results as `kinectd measure --json` gives them (docs/measure.md).
+pub const MEASUREMENT_JSON_SCHEMA: &str = r#"{
+  "title": "kinectd.Measurement",
+  "type": "object",
+  "properties": {
+    "sequence": {"type": "integer", "description": "the measured capture's depth frame number"},
+    "log_time_ns": {"type": "integer"},
+    "frame_id": {"type": "string", "description": "the frame of every point and plane (the depth optical frame)"},
+    "origin": {"type": "string", "enum": ["config", "request"], "description": "a region of the run's options, or a client's /kinectd/measure request"},
+    "task": {"type": "string", "enum": ["polygons", "planes", "boxes"]},
+    "index": {"type": "integer", "description": "which of the run's tasks (origin config)"},
+    "polygons": {"type": "array", "items": {"type": "object"}},
+    "angles_deg": {"type": "array", "items": {"type": "object"}},
+    "distances_m": {"type": "array", "items": {"type": "object"}},
+    "planes": {"type": "array", "items": {"type": "object"}},
+    "support_plane": {"type": "object"},
+    "boxes": {"type": "array", "items": {"type": "object"}}
+  },
+  "required": ["sequence", "log_time_ns", "frame_id", "origin", "task"]
 }"#;
 
 /// JSON Schema of the motor channel: the raw reading as libfreenect's

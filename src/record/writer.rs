@@ -225,6 +225,8 @@ impl Channels {
             Stream::AppliedCalibration,
             Stream::Status,
             Stream::Motor,
+            Stream::Measurements,
+            Stream::MeasurementMarkers,
             Stream::DepthCameraInfo,
             Stream::RgbCameraInfo,
             Stream::Transforms,
@@ -651,6 +653,17 @@ impl Recorder {
                 )
             }
         }
+    }
+
+    /// Queues a small message the pipeline made (a measurement, its markers) on `stream`'s
+    /// channel.
+    pub fn record_message(
+        &mut self,
+        stream: crate::stream::catalogue::Stream,
+        nanos: u64,
+        data: &[u8],
+    ) -> bool {
+        self.queue_message(stream.topic(), nanos, data.to_vec())
     }
 
     /// Queues a status report (JSON) on the status channel.

@@ -82,6 +82,10 @@ pub enum Stream {
     AppliedCalibration,
     Status,
     Motor,
+    /// Measurements made live (JSON).
+    Measurements,
+    /// The measured shapes, `foxglove.SceneUpdate`.
+    MeasurementMarkers,
     /// True depth of synthetic sources.
     GroundTruthDepth,
 }
@@ -123,7 +127,7 @@ impl Stream {
     }
 
     /// Every stream, in the order channels are advertised.
-    pub const ALL: [Stream; 20] = [
+    pub const ALL: [Stream; 22] = [
         Stream::RawDepth,
         Stream::RawVideo,
         Stream::Disparity,
@@ -143,6 +147,8 @@ impl Stream {
         Stream::AppliedCalibration,
         Stream::Status,
         Stream::Motor,
+        Stream::Measurements,
+        Stream::MeasurementMarkers,
         Stream::GroundTruthDepth,
     ];
 
@@ -167,6 +173,8 @@ impl Stream {
             Stream::AppliedCalibration => TOPIC_APPLIED_CALIBRATION,
             Stream::Status => TOPIC_STATUS,
             Stream::Motor => TOPIC_MOTOR,
+            Stream::Measurements => TOPIC_MEASUREMENTS,
+            Stream::MeasurementMarkers => TOPIC_MEASUREMENT_MARKERS,
             Stream::GroundTruthDepth => TOPIC_GROUND_TRUTH_DEPTH,
         }
     }
@@ -178,14 +186,14 @@ impl Stream {
     /// `protobuf` or `json`.
     pub fn message_encoding(self) -> &'static str {
         match self {
-            Stream::Status | Stream::Motor => "json",
+            Stream::Status | Stream::Motor | Stream::Measurements => "json",
             _ => "protobuf",
         }
     }
 
     pub fn schema(self) -> ChannelSchema {
         use foxglove::messages::{
-            CameraCalibration, CompressedImage, FrameTransform, PointCloud, RawImage,
+            CameraCalibration, CompressedImage, FrameTransform, PointCloud, RawImage, SceneUpdate,
         };
         let own = |name: &str, data: Vec<u8>| ChannelSchema {
             name: name.to_string(),
@@ -207,6 +215,8 @@ impl Stream {
             }
             Stream::Status => json(SCHEMA_STATUS, schema::STATUS_JSON_SCHEMA),
             Stream::Motor => json(SCHEMA_MOTOR, schema::MOTOR_JSON_SCHEMA),
+            Stream::Measurements => json(SCHEMA_MEASUREMENT, schema::MEASUREMENT_JSON_SCHEMA),
+            Stream::MeasurementMarkers => foxglove_schema::<SceneUpdate>(),
             Stream::DepthCameraInfo | Stream::RgbCameraInfo => {
                 foxglove_schema::<CameraCalibration>()
             }
@@ -233,7 +243,9 @@ impl Stream {
             | Stream::DeviceCalibration
             | Stream::AppliedCalibration
             | Stream::Status
-            | Stream::Motor => Weight::Small,
+            | Stream::Motor
+            | Stream::Measurements
+            | Stream::MeasurementMarkers => Weight::Small,
             _ => Weight::Heavy,
         }
     }

@@ -397,7 +397,7 @@ fn describe(channel: &AdvertisedChannel, log_time: u64, payload: &[u8], as_json:
 
 fn summary(schema: &str, payload: &[u8]) -> Value {
     use foxglove::messages::{
-        CameraCalibration, CompressedImage, FrameTransform, PointCloud, RawImage,
+        CameraCalibration, CompressedImage, FrameTransform, PointCloud, RawImage, SceneUpdate,
     };
     let undecodable = || json!({ "undecodable": schema });
     match schema {
@@ -431,6 +431,26 @@ fn summary(schema: &str, payload: &[u8]) -> Value {
                     "translation": [t.x, t.y, t.z],
                     "rotation": [q.x, q.y, q.z, q.w],
                 })
+            },
+        ),
+        "foxglove.SceneUpdate" => SceneUpdate::decode(payload).map_or_else(
+            |_| undecodable(),
+            |m| {
+                let entities: Vec<Value> = m
+                    .entities
+                    .iter()
+                    .map(|e| {
+                        json!({
+                            "id": e.id,
+                            "frame_id": e.frame_id,
+                            "lines": e.lines.len(),
+                            "cubes": e.cubes.len(),
+                            "arrows": e.arrows.len(),
+                            "texts": e.texts.iter().map(|t| t.text.as_str()).collect::<Vec<_>>(),
+                        })
+                    })
+                    .collect();
+                json!({ "entities": entities })
             },
         ),
         _ => json!({ "bytes": payload.len() }),

@@ -25,6 +25,7 @@ const DRAIN: Duration = Duration::from_secs(2);
 enum SmallJob {
     Side(SideEvent),
     Status(u64, Vec<u8>),
+    Message(Stream, u64, Vec<u8>),
 }
 
 #[derive(Default)]
@@ -232,6 +233,10 @@ impl Sink for LiveSink {
         self.push_small(SmallJob::Side(event.clone()));
     }
 
+    fn message(&mut self, stream: Stream, nanos: u64, data: &[u8]) {
+        self.push_small(SmallJob::Message(stream, nanos, data.to_vec()));
+    }
+
     fn status(&mut self, nanos: u64, status: &serde_json::Value) {
         self.push_small(SmallJob::Status(nanos, status.to_string().into_bytes()));
     }
@@ -252,7 +257,7 @@ impl Sink for LiveSink {
         let mut lines = Vec::new();
         if small_dropped > 0 {
             lines.push(format!(
-                "live: {small_dropped} status/motor message(s) not published (the publisher fell behind)"
+                "live: {small_dropped} status/motor/measurement message(s) not published (the publisher fell behind)"
             ));
         }
         lines
@@ -349,6 +354,7 @@ impl Publisher {
     fn small(&mut self, job: SmallJob) {
         match job {
             SmallJob::Status(nanos, data) => self.server.publish(Stream::Status, nanos, &data),
+            SmallJob::Message(stream, nanos, data) => self.server.publish(stream, nanos, &data),
             SmallJob::Side(SideEvent::Motor(m)) => {
                 let json = schema::motor_json(m.device_timestamp, &m.state).to_string();
                 let nanos = codec::unix_nanos(m.host_wall);

@@ -1,0 +1,222 @@
+//! Measurements made while the daemon runs: the tasks of the run's options (`--measure-*`,
+//! the config's `measure_*` keys) on every n-th capture, and clients' `/kinectd/measure`
+//! requests on the next one. Each result goes out on the measurements channel (JSON) with
+//! its shapes on the markers channel (`foxglove.SceneUpdate`), to the recording and every
+//! sink alike; a request is also answered with it.
+
+use nalgebra::Isometry3;
+use serde_json::Value;
+
+use crate::calib::KinectCalibration;
+use crate::frame::Capture;
+use crate::measure::command::{FrameMeasurement, Measurer, Task};
+use crate::measure::markers::scene_update;
+use crate::measure::plane::PlaneOptions;
+use crate::record::codec::{foxglove_encode, unix_nanos};
+use crate::record::schema::CameraFrames;
+use crate::stream::catalogue::Stream;
+
+/// What a run measures on its own, and where its measurements are placed.
+#[derive(Clone, Debug)]
+pub struct LiveMeasureOptions {
+    /// Measured on every `every`-th capture; none: only what clients ask for.
+    pub tasks: Vec<Task>,
+    pub every: u64,
+    pub planes: PlaneOptions,
+    /// The camera's frames (measurements are in its depth optical frame).
+    pub frames: CameraFrames,
+    /// `camera_link` in `base_link`, for positions in the robot's frame.
+    pub base_from_camera: Option<Isometry3<f64>>,
+}
+
+impl Default for LiveMeasureOptions {
+    fn default() -> LiveMeasureOptions {
+        LiveMeasureOptions {
+            tasks: Vec::new(),
+            every: 1,
+            planes: PlaneOptions::default(),
+            frames: CameraFrames::default(),
+            base_from_camera: None,
+        }
+    }
+}
+
+/// Where a measurement came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Origin {
+    /// The run's task of this index.
+    Config(usize),
+    /// A client's request.
+    Request,
+}
+
+/// One measurement ready to send: its JSON (the measurements channel and a request's
+/// answer) and its markers.
+pub struct Published {
+    pub nanos: u64,
+    pub json: Value,
+    pub markers: Vec<u8>,
+}
+
+impl Published {
+    /// The two messages, by channel.
+    pub fn messages(&self) -> [(Stream, Vec<u8>); 2] {
+        [
+            (Stream::Measurements, self.json.to_string().into_bytes()),
+            (Stream::MeasurementMarkers, self.markers.clone()),
+        ]
+    }
+}
+
+/// The run's measurer and its schedule.
+pub struct LiveMeasurements {
+    options: LiveMeasureOptions,
+    measurer: Measurer,
+    /// Captures seen, for `every`.
+    captures: u64,
+    /// Measurements sent, of the run's tasks and on request.
+    published: u64,
+    requested: u64,
+    /// Due captures of the run's tasks that could not be measured, and the latest reason.
+    unmeasured: u64,
+    reason: Option<String>,
+}
+
+impl LiveMeasurements {
+    pub fn new(calib: &KinectCalibration, options: LiveMeasureOptions) -> LiveMeasurements {
+        LiveMeasurements {
+            measurer: Measurer::new(calib, options.planes, options.base_from_camera),
+            options,
+            captures: 0,
+            published: 0,
+            requested: 0,
+            unmeasured: 0,
+            reason: None,
+        }
+    }
+
+    /// What the end-of-run report says about measurements (nothing when none were made or
+    /// asked for).
+    pub fn report_lines(&self) -> Vec<String> {
+        let mut lines = Vec::new();
+        if self.published + self.requested > 0 {
+            lines.push(format!(
+                "measurements: {} published on /kinect/measurements ({} on request)",
+                self.published + self.requested,
+                self.requested
+            ));
+        }
+        if self.unmeasured > 0 {
+            lines.push(format!(
+                "measurements: {} due capture(s) not measured: {}",
+                self.unmeasured,
+                self.reason.as_deref().unwrap_or("")
+            ));
+        }
+        lines
+    }
+
+    /// Whether the next capture is one the run's tasks measure (it then needs the cloud).
+    pub fn next_is_due(&self) -> bool {
+        !self.options.tasks.is_empty() && self.captures.is_multiple_of(self.options.every.max(1))
+    }
+
+    /// Measures the run's tasks on `capture` if it is due; every capture counts towards the
+    /// schedule.
+    pub fn on_capture(&mut self, capture: &Capture) -> Vec<Published> {
+        let due = self.next_is_due();
+        self.captures += 1;
+        if !due {
+            return Vec::new();
+        }
+        let tasks = self.options.tasks.clone();
+        let planes = self.options.planes;
+        let mut out = Vec::new();
+        for (k, task) in tasks.iter().enumerate() {
+            match self.measure(capture, task, planes, Origin::Config(k)) {
+                Ok(p) => {
+                    self.published += 1;
+                    out.push(p);
+                }
+                Err(why) => {
+                    self.unmeasured += 1;
+                    self.reason = Some(why);
+                }
+            }
+        }
+        out
+    }
+
+    /// Measures a client's `task` on `capture` (with its own plane threshold, if it gave
+    /// one); the error says why it cannot be.
+    pub fn on_request(
+        &mut self,
+        capture: &Capture,
+        task: &Task,
+        threshold_m: Option<f64>,
+    ) -> Result<Published, String> {
+        let mut planes = self.options.planes;
+        if let Some(t) = threshold_m {
+            planes.threshold_m = t;
+        }
+        let p = self.measure(capture, task, planes, Origin::Request)?;
+        self.requested += 1;
+        Ok(p)
+    }
+
+    fn measure(
+        &mut self,
+        capture: &Capture,
+        task: &Task,
+        planes: PlaneOptions,
+        origin: Origin,
+    ) -> Result<Published, String> {
+        let products = &capture.products;
+        let (Some(depth), Some(cloud)) = (products.metric_depth.get(), products.cloud.get()) else {
+            return Err(
+                "this capture has no point cloud to measure (no colour frame or registration)"
+                    .into(),
+            );
+        };
+        self.measurer.set_plane_options(planes);
+        let m = self.measurer.measure(depth, cloud, task);
+        let nanos = unix_nanos(capture.depth.info.host_wall);
+        Ok(self.published(m, task, origin, capture.depth.info.sequence, nanos))
+    }
+
+    fn published(
+        &self,
+        m: FrameMeasurement,
+        task: &Task,
+        origin: Origin,
+        sequence: u64,
+        nanos: u64,
+    ) -> Published {
+        let frame_id = &self.options.frames.depth;
+        let task_name = match task {
+            Task::Polygons(_) => "polygons",
+            Task::Planes(_) => "planes",
+            Task::Boxes => "boxes",
+        };
+        let (origin_name, entity) = match origin {
+            Origin::Config(k) => ("config", format!("config/{k}")),
+            Origin::Request => ("request", format!("request/{task_name}")),
+        };
+        let mut json = m.json.clone();
+        json["sequence"] = sequence.into();
+        json["log_time_ns"] = nanos.into();
+        json["frame_id"] = frame_id.as_str().into();
+        json["origin"] = origin_name.into();
+        json["task"] = task_name.into();
+        if let Origin::Config(k) = origin {
+            json["index"] = k.into();
+        }
+        let mut markers = Vec::new();
+        foxglove_encode(&scene_update(frame_id, nanos, &entity, &m), &mut markers);
+        Published {
+            nanos,
+            json,
+            markers,
+        }
+    }
+}
