@@ -200,9 +200,13 @@ struct MeasureArgs {
     /// Measure the first capture at or after this many seconds from the first one.
     #[arg(long, value_name = "SECONDS", value_parser = parse_seconds)]
     time: Option<Duration>,
-    /// A polygon on the depth image, "u,v u,v u,v …" in pixels. Repeatable.
+    /// A polygon, "u,v u,v u,v …" in pixels of the depth image (or of --image). Repeatable.
     #[arg(long = "polygon", value_name = "\"u,v u,v u,v …\"", value_parser = parse_polygon_arg, allow_hyphen_values = true)]
     polygons: Vec<PolygonArg>,
+    /// The image the polygons are drawn on: depth, or rgb (carried onto the depth image
+    /// through the plane the RGB camera sees inside each).
+    #[arg(long, value_enum, value_name = "depth|rgb")]
+    image: Option<PolygonImageArg>,
     /// Find the dominant planes instead.
     #[arg(long, conflicts_with = "polygons")]
     planes: bool,
@@ -227,6 +231,21 @@ struct MeasureArgs {
 
 #[derive(Clone)]
 struct PolygonArg(Vec<(f64, f64)>);
+
+#[derive(Clone, Copy, ValueEnum)]
+enum PolygonImageArg {
+    Depth,
+    Rgb,
+}
+
+impl From<PolygonImageArg> for kinectd::measure::command::PolygonImage {
+    fn from(a: PolygonImageArg) -> Self {
+        match a {
+            PolygonImageArg::Depth => kinectd::measure::command::PolygonImage::Depth,
+            PolygonImageArg::Rgb => kinectd::measure::command::PolygonImage::Rgb,
+        }
+    }
+}
 
 fn parse_threshold_mm(text: &str) -> Result<f64, String> {
     match text.parse::<f64>() {
@@ -315,6 +334,9 @@ struct RunArgs {
     /// are measured together (angles and distances between them). docs/measure.md.
     #[arg(long = "measure-polygon", value_name = "\"u,v u,v u,v …\"", value_parser = parse_polygon_arg, allow_hyphen_values = true)]
     measure_polygons: Vec<PolygonArg>,
+    /// The image --measure-polygon's pixels are on: depth, or rgb.
+    #[arg(long, value_enum, default_value_t = PolygonImageArg::Depth)]
+    measure_image: PolygonImageArg,
     /// Find up to N dominant planes on every measured frame, published as above.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=16))]
     measure_planes: Option<u64>,
@@ -1343,10 +1365,18 @@ fn measure(args: MeasureArgs) -> CliResult {
             ))
         }
     };
+    if args.image.is_some() && args.polygons.is_empty() {
+        return Err(usage(
+            "--image says which image the --polygon pixels are on; it needs --polygon",
+        ));
+    }
     let task = match (args.planes, args.polygons.is_empty()) {
         _ if args.boxes => Task::Boxes,
         (true, _) => Task::Planes(args.max_planes.max(1)),
-        (false, false) => Task::Polygons(args.polygons.into_iter().map(|p| p.0).collect()),
+        (false, false) => Task::Polygons(
+            args.polygons.into_iter().map(|p| p.0).collect(),
+            args.image.unwrap_or(PolygonImageArg::Depth).into(),
+        ),
         (false, true) => {
             return Err(usage(
                 "say what to measure: --polygon \"u,v u,v u,v …\", --planes or --boxes",
@@ -1444,6 +1474,7 @@ fn live_measure_tasks(args: &RunArgs) -> Vec<kinectd::measure::command::Task> {
     if !args.measure_polygons.is_empty() {
         tasks.push(Task::Polygons(
             args.measure_polygons.iter().map(|p| p.0.clone()).collect(),
+            args.measure_image.into(),
         ));
     }
     if let Some(n) = args.measure_planes {

@@ -400,3 +400,114 @@ fn the_accuracy_report_never_replaces_a_file_unasked() {
     assert!(text(&run).contains("--force"), "{}", text(&run));
     assert_eq!(std::fs::read_to_string(&out).unwrap(), "mine");
 }
+
+#[test]
+fn a_polygon_drawn_on_the_rgb_image_gives_the_same_size() {
+    // The box front's corners as the RGB camera sees them (the default calibration).
+    let out = kinectd(&[
+        "measure",
+        "recordings/desk-sim.mcap",
+        "--frame",
+        "0",
+        "--image",
+        "rgb",
+        "--polygon",
+        "287.93,165.06 466.66,164.01 449.13,287.35 293.04,287.18",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let polygon = &json_lines(&out)[0]["polygons"][0];
+    for (k, truth) in [0.55, 0.45, 0.55, 0.45].into_iter().enumerate() {
+        let edge = polygon["edges_m"][k].as_f64().unwrap();
+        assert!((edge - truth).abs() < 0.01 * truth, "{polygon}");
+    }
+    // Where it lies on the depth image (BOX_FRONT's corners, to a pixel).
+    let on_depth = polygon["depth_polygon"].as_array().unwrap();
+    let expected: Vec<(f64, f64)> = BOX_FRONT
+        .split_whitespace()
+        .map(|p| {
+            let (u, v) = p.split_once(',').unwrap();
+            (u.parse().unwrap(), v.parse().unwrap())
+        })
+        .collect();
+    for (got, want) in on_depth.iter().zip(&expected) {
+        let (u, v) = (got[0].as_f64().unwrap(), got[1].as_f64().unwrap());
+        assert!((u - want.0).abs() < 1.0 && (v - want.1).abs() < 1.0, "{got} vs {want:?}");
+    }
+}
+
+#[test]
+fn image_rgb_is_only_for_polygons() {
+    let out = kinectd(&[
+        "measure",
+        "recordings/desk-sim.mcap",
+        "--frame",
+        "0",
+        "--image",
+        "rgb",
+        "--planes",
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+}
+
+/// The book of the TUM fr1/xyz frame (tests/data/tum-fr1-xyz-1, real Kinect v1 data) as a
+/// TUM sequence recording; TUM's depth is registered to its RGB image, so a polygon placed
+/// on the colour image is one on the depth image.
+fn fr1_recording(dir: &std::path::Path) -> std::path::PathBuf {
+    let seq = dir.join("rgbd_dataset_freiburg1_xyz");
+    std::fs::create_dir_all(seq.join("rgb")).unwrap();
+    std::fs::create_dir_all(seq.join("depth")).unwrap();
+    let data = repo("tests/data/tum-fr1-xyz-1");
+    for (folder, name) in [
+        ("rgb", "1305031102.175304.png"),
+        ("depth", "1305031102.160407.png"),
+    ] {
+        std::fs::copy(data.join(name), seq.join(folder).join(name)).unwrap();
+    }
+    std::fs::write(seq.join("rgb.txt"), "1305031102.175304 rgb/1305031102.175304.png\n").unwrap();
+    std::fs::write(
+        seq.join("depth.txt"),
+        "1305031102.160407 depth/1305031102.160407.png\n",
+    )
+    .unwrap();
+    let rec = dir.join("fr1.mcap");
+    let out = kinectd(&["import", "tum", seq.to_str().unwrap(), "-o", rec.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out));
+    rec
+}
+
+/// The "Multiple View Geometry" book lying on the desk, 1.3 m from a real Kinect: its cover
+/// (24.3 × 17.0 cm) with its corners placed by eye on the colour image (to about a pixel,
+/// 2.5 mm there).
+#[test]
+fn the_real_books_cover_is_measured_within_a_few_percent() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = fr1_recording(dir.path());
+    let out = kinectd(&[
+        "measure",
+        rec.to_str().unwrap(),
+        "--frame",
+        "0",
+        "--polygon",
+        "57.3,261.3 126.6,257.3 107.4,327.0 22.6,335.4",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let polygon = &json_lines(&out)[0]["polygons"][0];
+    let edges: Vec<f64> = (0..4)
+        .map(|k| polygon["edges_m"][k].as_f64().unwrap())
+        .collect();
+    let (width, length) = ((edges[0] + edges[2]) / 2.0, (edges[1] + edges[3]) / 2.0);
+    println!(
+        "book cover: edges {edges:.4?} m; width {width:.4} m (true 0.170), length {length:.4} m (true 0.243); area {:.5} m² (true 0.04131)",
+        polygon["area_m2"].as_f64().unwrap()
+    );
+    assert!((width - 0.170).abs() < 0.05 * 0.170, "{width}");
+    assert!((length - 0.243).abs() < 0.05 * 0.243, "{length}");
+    for (edge, truth) in edges.iter().zip([0.170, 0.243, 0.170, 0.243]) {
+        assert!((edge - truth).abs() < 0.08 * truth, "{edges:?}");
+    }
+    // The cover is the top of a 4 cm thick book on the desk: flat to the sensor's noise.
+    let rms = polygon["plane"]["rms_m"].as_f64().unwrap();
+    assert!(rms < 0.005, "{rms}");
+}

@@ -194,7 +194,7 @@ impl LiveMeasurements {
     ) -> Published {
         let frame_id = &self.options.frames.depth;
         let task_name = match task {
-            Task::Polygons(_) => "polygons",
+            Task::Polygons(..) => "polygons",
             Task::Planes(_) => "planes",
             Task::Boxes => "boxes",
         };

@@ -13,7 +13,8 @@ use crate::measure::boxes::find_boxes;
 use crate::measure::footprint::{footprint, Footprint, PixelScale};
 use crate::measure::plane::{PlaneFinder, PlaneFit, PlaneOptions};
 use crate::measure::polygon::{
-    measure_polygon, surface_area, Measured, PolygonMeasurement, Smoothing,
+    depth_polygon_from_rgb, measure_polygon, surface_area, Measured, PolygonMeasurement,
+    Smoothing,
 };
 use crate::process::chain::{Chain, ProcessError};
 use crate::process::demosaic::DemosaicMethod;
@@ -57,11 +58,21 @@ pub enum FrameChoice {
     All,
 }
 
+/// Which image a polygon's pixel coordinates are on.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum PolygonImage {
+    #[default]
+    Depth,
+    /// The RGB image: each polygon is carried onto the depth image through the plane the
+    /// RGB camera sees inside it ([`depth_polygon_from_rgb`]).
+    Rgb,
+}
+
 /// What is measured on each frame.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Task {
-    /// These polygons, in depth-image pixel coordinates.
-    Polygons(Vec<Vec<(f64, f64)>>),
+    /// These polygons, in pixel coordinates of the image given.
+    Polygons(Vec<Vec<(f64, f64)>>, PolygonImage),
     /// Up to this many dominant planes.
     Planes(usize),
     /// The support plane and the boxes standing on it.
@@ -161,7 +172,7 @@ pub fn measure_recording(
             },
         });
     }
-    if options.frames == FrameChoice::All && matches!(options.task, Task::Polygons(_)) {
+    if options.frames == FrameChoice::All && matches!(options.task, Task::Polygons(..)) {
         match options.json {
             true => print(&json!({ "summary": summary.to_json() }).to_string()),
             false => summary.text_lines().iter().for_each(|l| print(l)),
@@ -238,20 +249,42 @@ impl Measurer {
         let mut found_planes = Vec::new();
         let mut found_boxes = None;
         match task {
-            Task::Polygons(polygons) => {
+            Task::Polygons(polygons, image) => {
                 let mut items = Vec::new();
-                for (k, polygon) in polygons.iter().enumerate() {
-                    let by_footprint = footprint(depth, self.scale, polygon, &mut self.filled);
-                    match measure_polygon(
-                        cloud,
-                        &self.calib,
-                        polygon,
-                        &self.planes,
-                        &mut self.finder,
-                    ) {
-                        Ok(m) => {
+                for (k, drawn) in polygons.iter().enumerate() {
+                    let on_depth = match image {
+                        PolygonImage::Depth => Ok(drawn.clone()),
+                        PolygonImage::Rgb => depth_polygon_from_rgb(
+                            cloud,
+                            &self.calib,
+                            drawn,
+                            &self.planes,
+                            &mut self.finder,
+                        ),
+                    };
+                    let measured_polygon = on_depth.and_then(|polygon| {
+                        measure_polygon(
+                            cloud,
+                            &self.calib,
+                            &polygon,
+                            &self.planes,
+                            &mut self.finder,
+                        )
+                        .map(|m| (polygon, m))
+                    });
+                    match measured_polygon {
+                        Ok((polygon, m)) => {
+                            let polygon = &polygon;
+                            let by_footprint =
+                                footprint(depth, self.scale, polygon, &mut self.filled);
                             text.extend(polygon_text(k, &m, &by_footprint));
                             let mut item = polygon_json(&m, self.base_from_optical.as_ref());
+                            if *image == PolygonImage::Rgb {
+                                item["depth_polygon"] = polygon
+                                    .iter()
+                                    .map(|&(u, v)| json!([u, v]))
+                                    .collect();
+                            }
                             item["footprint"] = footprint_json(&by_footprint);
                             for (key, smoothing) in [
                                 ("surface_area_m2", Smoothing::Spatial),

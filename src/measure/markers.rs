@@ -185,7 +185,7 @@ mod tests {
             (500.52, 127.50),
             (481.31, 263.40),
             (307.99, 263.40),
-        ]]);
+        ]], crate::measure::command::PolygonImage::Depth);
         let m = desk_measurement(&task);
         let update = scene_update("kinect_depth_optical_frame", 5, "config/0", &m);
         let entity = &update.entities[0];

@@ -177,6 +177,54 @@ mod tests {
     }
 
     #[test]
+    fn a_polygon_drawn_on_the_rgb_image_measures_the_same_face() {
+        let (scene, calib, cloud) = desk();
+        let truth = in_camera(
+            &scene,
+            "box",
+            &[
+                [-0.275, -0.225, -0.2],
+                [0.275, -0.225, -0.2],
+                [0.275, 0.225, -0.2],
+                [-0.275, 0.225, -0.2],
+            ],
+        );
+        let on_rgb: Vec<(f64, f64)> = truth
+            .iter()
+            .map(|p| calib.rgb_camera.project(&(calib.depth_to_rgb * p)).unwrap())
+            .collect();
+        println!("the box front on the RGB image: {on_rgb:.2?}");
+        let mut finder = PlaneFinder::default();
+        let options = PlaneOptions::default();
+        let on_depth = crate::measure::polygon::depth_polygon_from_rgb(
+            &cloud,
+            &calib,
+            &on_rgb,
+            &options,
+            &mut finder,
+        )
+        .unwrap();
+        for (d, t) in on_depth.iter().zip(&truth) {
+            let (u, v) = pixel(&calib, t);
+            assert!((d.0 - u).abs() < 0.5 && (d.1 - v).abs() < 0.5, "{d:?} vs {u}, {v}");
+        }
+        let m = measure_polygon(&cloud, &calib, &on_depth, &options, &mut finder).unwrap();
+        for (edge, want) in m.edges_m.iter().zip([0.55, 0.45, 0.55, 0.45]) {
+            assert!((edge.value - want).abs() < 0.01 * want, "{edge:?} vs {want}");
+        }
+        assert!(matches!(
+            crate::measure::polygon::depth_polygon_from_rgb(
+                &cloud,
+                &calib,
+                &[(1.0, 1.0), (700.0, 1.0), (1.0, 9.0)],
+                &options,
+                &mut finder
+            ),
+            Err(Refusal::OffImage { index: 1, image: "RGB", .. })
+        ));
+    }
+
+    #[test]
     fn polygons_that_cannot_be_measured_say_why() {
         let (_, calib, cloud) = desk();
         let measure = |polygon: &[(f64, f64)]| {

@@ -24,13 +24,14 @@ pub const MIN_RAY_ANGLE_DEG: f64 = 10.0;
 pub enum Refusal {
     #[error("a polygon needs at least 3 vertices, not {0}")]
     TooFewVertices(usize),
-    #[error("vertex {index} ({u}, {v}) is off the {width}x{height} depth image")]
+    #[error("vertex {index} ({u}, {v}) is off the {width}x{height} {image} image")]
     OffImage {
         index: usize,
         u: f64,
         v: f64,
         width: usize,
         height: usize,
+        image: &'static str,
     },
     #[error("only {found} valid depth points inside the polygon; at least {needed} are needed")]
     TooFewPoints { found: usize, needed: usize },
@@ -92,6 +93,7 @@ pub fn measure_polygon(
                 v,
                 width,
                 height,
+                image: "depth",
             });
         }
     }
@@ -212,6 +214,97 @@ pub fn measure_polygon(
         plane: fit,
         points: inside.len(),
     })
+}
+
+/// A polygon drawn on the RGB image (`vertices` in its pixels) as the same polygon on the
+/// depth image: the plane of the cloud's points that the RGB camera sees inside it (RANSAC
+/// and least squares, as [`measure_polygon`] fits), each vertex's RGB ray met with that
+/// plane, and the point projected into the depth image. Measuring the result with
+/// [`measure_polygon`] gives the object's size, whichever image it was drawn on.
+pub fn depth_polygon_from_rgb(
+    cloud: &PointCloud,
+    calib: &KinectCalibration,
+    vertices: &[(f64, f64)],
+    options: &PlaneOptions,
+    finder: &mut PlaneFinder,
+) -> Result<Vec<(f64, f64)>, Refusal> {
+    if vertices.len() < 3 {
+        return Err(Refusal::TooFewVertices(vertices.len()));
+    }
+    let rgb = &calib.rgb_camera;
+    let (width, height) = (rgb.width as usize, rgb.height as usize);
+    for (index, &(u, v)) in vertices.iter().enumerate() {
+        let inside = u.is_finite()
+            && v.is_finite()
+            && (0.0..=(width - 1) as f64).contains(&u)
+            && (0.0..=(height - 1) as f64).contains(&v);
+        if !inside {
+            return Err(Refusal::OffImage {
+                index,
+                u,
+                v,
+                width,
+                height,
+                image: "RGB",
+            });
+        }
+    }
+    let to_rgb = calib.depth_to_rgb;
+    let inside: Vec<Point3<f32>> = cloud
+        .points
+        .iter()
+        .filter(|p| p.is_valid())
+        .map(|p| Point3::new(p.x, p.y, p.z))
+        .filter(|p| {
+            let q = to_rgb * Point3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z));
+            rgb.project(&q)
+                .is_some_and(|(u, v)| contains(vertices, u, v))
+        })
+        .collect();
+    if inside.len() < MIN_POLYGON_POINTS {
+        return Err(Refusal::TooFewPoints {
+            found: inside.len(),
+            needed: MIN_POLYGON_POINTS,
+        });
+    }
+    let needed = (inside.len() / 2).max(MIN_POLYGON_POINTS);
+    let fit = finder
+        .fit(
+            &inside,
+            &PlaneOptions {
+                min_inliers: needed,
+                ..*options
+            },
+        )
+        .ok_or(Refusal::NotFlat {
+            needed,
+            threshold_mm: options.threshold_m * 1e3,
+        })?;
+    let plane = fit.plane;
+    // The RGB camera's centre and rays in the depth camera's frame.
+    let to_depth = to_rgb.inverse();
+    let centre = to_depth * Point3::origin();
+    let mut out = Vec::with_capacity(vertices.len());
+    for (index, &(u, v)) in vertices.iter().enumerate() {
+        let grazing = |angle_deg| Refusal::Grazing { index, angle_deg };
+        let ray = to_depth.rotation * rgb.ray(u, v).ok_or(grazing(0.0))?;
+        let along = plane.normal.dot(&ray);
+        let angle_deg = (along.abs() / ray.norm()).min(1.0).asin().to_degrees();
+        if angle_deg < MIN_RAY_ANGLE_DEG {
+            return Err(grazing(angle_deg));
+        }
+        let t = (plane.offset_m - plane.normal.dot(&centre.coords)) / along;
+        if t <= 0.0 {
+            return Err(grazing(angle_deg));
+        }
+        let corner = centre + ray * t;
+        let (du, dv) = calib
+            .depth_camera
+            .project(&corner)
+            .ok_or(grazing(angle_deg))?;
+        out.push((du - calib.ir_offset_px[0], dv - calib.ir_offset_px[1]));
+    }
+    Ok(out)
 }
 
 /// A depth step between neighbouring pixels larger than this share of their depth is a

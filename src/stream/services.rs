@@ -107,12 +107,13 @@ impl Service {
                     json!({
                         "polygons": {
                             "type": "array",
-                            "description": "polygons on the depth image, each an array of [u, v] pixel vertices in order",
+                            "description": "polygons on the depth image (or the RGB image with image: rgb), each an array of [u, v] pixel vertices in order",
                             "items": {"type": "array", "minItems": 3, "items": {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}},
                         },
                         "planes": {"type": "integer", "minimum": 1, "maximum": 8, "description": "find this many dominant planes instead"},
                         "boxes": {"type": "boolean", "description": "dimension the boxes standing on the support plane instead"},
                         "threshold_mm": {"type": "number", "exclusiveMinimum": 0, "description": "plane inlier distance, 15 mm by default"},
+                        "image": {"enum": ["depth", "rgb"], "description": "the image the polygons' pixels are on, depth by default"},
                     }),
                     &[],
                 ),
@@ -187,6 +188,7 @@ struct Measure {
     #[serde(default)]
     boxes: bool,
     threshold_mm: Option<f64>,
+    image: Option<String>,
 }
 
 /// The request a call to `service` makes, from its payload; an empty payload is `{}`.
@@ -233,8 +235,14 @@ pub fn parse_request(service: Service, encoding: &str, payload: &[u8]) -> Result
             Ok(Request::SetLed { mode })
         }
         Service::Measure => {
-            use crate::measure::command::Task;
+            use crate::measure::command::{PolygonImage, Task};
             let r: Measure = serde_json::from_slice(payload).map_err(bad)?;
+            let image = match (r.image.as_deref(), &r.polygons) {
+                (None | Some("depth"), _) => PolygonImage::Depth,
+                (Some("rgb"), Some(_)) => PolygonImage::Rgb,
+                (Some("rgb"), None) => return Err("image is for polygons".into()),
+                (Some(other), _) => return Err(format!("image is depth or rgb, not `{other}`")),
+            };
             let task = match (r.polygons, r.planes) {
                 (None, None) if r.boxes => Task::Boxes,
                 _ if r.boxes => return Err("give one of polygons, planes or boxes".into()),
@@ -251,7 +259,7 @@ pub fn parse_request(service: Service, encoding: &str, payload: &[u8]) -> Result
                         }
                         out.push(p.into_iter().map(|[u, v]| (u, v)).collect());
                     }
-                    Task::Polygons(out)
+                    Task::Polygons(out, image)
                 }
                 (None, Some(n)) if (1..=8).contains(&n) => Task::Planes(n),
                 (None, Some(n)) => return Err(format!("planes is 1 to 8, not {n}")),
