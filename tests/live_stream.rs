@@ -20,7 +20,18 @@ struct Daemon {
     child: Child,
     url: String,
     stdout: Arc<Mutex<String>>,
-    stderr: std::thread::JoinHandle<String>,
+    /// Taken when the daemon is waited for.
+    stderr: Option<std::thread::JoinHandle<String>>,
+}
+
+/// A test that fails before it stops its daemon must not leave it running.
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        if self.stderr.is_some() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
 }
 
 impl Daemon {
@@ -64,7 +75,7 @@ impl Daemon {
             child,
             url,
             stdout,
-            stderr,
+            stderr: Some(stderr),
         }
     }
 
@@ -81,7 +92,7 @@ impl Daemon {
 
     fn finish(mut self) -> (Option<i32>, String) {
         let status = self.child.wait().unwrap();
-        let err = self.stderr.join().unwrap();
+        let err = self.stderr.take().expect("waited once").join().unwrap();
         // The reader thread ends with the pipe.
         std::thread::sleep(Duration::from_millis(100));
         let out = self.stdout.lock().unwrap().clone();
@@ -1133,14 +1144,26 @@ fn configured_regions_are_measured_on_every_frame_and_published_with_markers() {
         .iter()
         .find(|m| m["task"] == "boxes")
         .expect("a box measurement");
-    assert!(boxes["boxes"].as_array().is_some_and(|b| !b.is_empty()), "{boxes}");
+    assert!(
+        boxes["boxes"].as_array().is_some_and(|b| !b.is_empty()),
+        "{boxes}"
+    );
     // Every measured frame gives both tasks, in order.
-    let sequences: Vec<u64> = messages.iter().map(|m| m["sequence"].as_u64().unwrap()).collect();
+    let sequences: Vec<u64> = messages
+        .iter()
+        .map(|m| m["sequence"].as_u64().unwrap())
+        .collect();
     assert!(sequences.windows(2).all(|w| w[0] <= w[1]), "{sequences:?}");
 
     let markers = subscribe(
         &daemon.url,
-        &["--topic", "/kinect/measurements/markers", "--count", "2", "--json"],
+        &[
+            "--topic",
+            "/kinect/measurements/markers",
+            "--count",
+            "2",
+            "--json",
+        ],
     );
     let markers = received(&markers);
     let outline = markers
@@ -1149,7 +1172,13 @@ fn configured_regions_are_measured_on_every_frame_and_published_with_markers() {
         .find(|e| e["id"] == "config/0")
         .expect("the polygon's markers");
     assert_eq!(outline["lines"], 1, "{outline}");
-    assert!(outline["texts"][0].as_str().unwrap().contains("0.550 × 0.450"), "{outline}");
+    assert!(
+        outline["texts"][0]
+            .as_str()
+            .unwrap()
+            .contains("0.550 × 0.450"),
+        "{outline}"
+    );
     let cubes = markers
         .iter()
         .flat_map(|m| m["entities"].as_array().cloned().unwrap_or_default())

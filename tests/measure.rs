@@ -432,7 +432,10 @@ fn a_polygon_drawn_on_the_rgb_image_gives_the_same_size() {
         .collect();
     for (got, want) in on_depth.iter().zip(&expected) {
         let (u, v) = (got[0].as_f64().unwrap(), got[1].as_f64().unwrap());
-        assert!((u - want.0).abs() < 1.0 && (v - want.1).abs() < 1.0, "{got} vs {want:?}");
+        assert!(
+            (u - want.0).abs() < 1.0 && (v - want.1).abs() < 1.0,
+            "{got} vs {want:?}"
+        );
     }
 }
 
@@ -464,14 +467,24 @@ fn fr1_recording(dir: &std::path::Path) -> std::path::PathBuf {
     ] {
         std::fs::copy(data.join(name), seq.join(folder).join(name)).unwrap();
     }
-    std::fs::write(seq.join("rgb.txt"), "1305031102.175304 rgb/1305031102.175304.png\n").unwrap();
+    std::fs::write(
+        seq.join("rgb.txt"),
+        "1305031102.175304 rgb/1305031102.175304.png\n",
+    )
+    .unwrap();
     std::fs::write(
         seq.join("depth.txt"),
         "1305031102.160407 depth/1305031102.160407.png\n",
     )
     .unwrap();
     let rec = dir.join("fr1.mcap");
-    let out = kinectd(&["import", "tum", seq.to_str().unwrap(), "-o", rec.to_str().unwrap()]);
+    let out = kinectd(&[
+        "import",
+        "tum",
+        seq.to_str().unwrap(),
+        "-o",
+        rec.to_str().unwrap(),
+    ]);
     assert!(out.status.success(), "{}", text(&out));
     rec
 }

@@ -73,20 +73,10 @@ pub fn find_boxes(
             }
         })
         .collect();
-    let labels = connected_objects(&points, &above, w, h);
-    let count = labels.iter().filter_map(|l| *l).max().map_or(0, |m| m + 1);
-    let mut objects: Vec<Vec<usize>> = vec![Vec::new(); count];
-    for (i, label) in labels.iter().enumerate() {
-        if let Some(l) = label {
-            objects[*l].push(i);
-        }
-    }
+    let objects = connected_objects(&points, &above, w, h);
     let (ex, ey) = plane_axes(&plane.normal);
     let mut boxes = Vec::new();
     for members in objects {
-        if members.len() < MIN_OBJECT_POINTS {
-            continue;
-        }
         let lowest = members
             .iter()
             .map(|&i| above[i])
@@ -187,24 +177,25 @@ fn plane_axes(n: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
     (ex, n.cross(&ex))
 }
 
-/// Labels the pixels whose `above` is finite by 4-connectivity, neighbours joined when their
-/// points lie within [`CLUSTER_STEP`] of their depth of each other.
-fn connected_objects(
-    points: &[Point3<f32>],
-    above: &[f64],
-    w: usize,
-    h: usize,
-) -> Vec<Option<usize>> {
-    let mut labels = vec![None; points.len()];
-    let mut next = 0;
-    let mut stack = Vec::new();
+/// The objects among the pixels whose `above` is finite, by 4-connectivity, neighbours
+/// joined when their points lie within [`CLUSTER_STEP`] of their depth of each other: each
+/// object's pixels, objects of fewer than [`MIN_OBJECT_POINTS`] left out.
+fn connected_objects(points: &[Point3<f32>], above: &[f64], w: usize, h: usize) -> Vec<Vec<usize>> {
+    let mut seen: Vec<bool> = above.iter().map(|a| !a.is_finite()).collect();
+    let mut objects = Vec::new();
+    let mut members = Vec::new();
     for start in 0..points.len() {
-        if labels[start].is_some() || !above[start].is_finite() {
+        if seen[start] {
             continue;
         }
-        labels[start] = Some(next);
-        stack.push(start);
-        while let Some(i) = stack.pop() {
+        seen[start] = true;
+        members.clear();
+        members.push(start);
+        // `members` is the flood's stack too: everything before `next` has been expanded.
+        let mut next = 0;
+        while next < members.len() {
+            let i = members[next];
+            next += 1;
             let (u, v) = (i % w, i / w);
             let neighbours = [
                 (u > 0).then(|| i - 1),
@@ -213,19 +204,21 @@ fn connected_objects(
                 (v + 1 < h).then(|| i + w),
             ];
             for j in neighbours.into_iter().flatten() {
-                if labels[j].is_some() || !above[j].is_finite() {
+                if seen[j] {
                     continue;
                 }
                 let gap = (points[i] - points[j]).norm();
                 if gap < CLUSTER_STEP * points[i].z {
-                    labels[j] = Some(next);
-                    stack.push(j);
+                    seen[j] = true;
+                    members.push(j);
                 }
             }
         }
-        next += 1;
+        if members.len() >= MIN_OBJECT_POINTS {
+            objects.push(members.clone());
+        }
     }
-    labels
+    objects
 }
 
 /// The value below which `share` of `values` lie.
@@ -281,6 +274,50 @@ fn edges(mut positions: Vec<f64>, extrapolate: bool) -> (f64, f64) {
     }
 }
 
+/// Columns this wide (metres) keep only their lowest and highest point for the hull: the
+/// hull of what is kept lies within a column's width of the whole one, and is found from a
+/// few hundred points rather than tens of thousands.
+const HULL_COLUMN_M: f64 = 0.002;
+
+/// The lowest and highest point of each [`HULL_COLUMN_M`] column along x (and the points
+/// farthest left and right), at most a few thousand.
+fn column_extremes(points: &[Point2<f64>]) -> Vec<Point2<f64>> {
+    let (lo, hi) = points
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(p.x), hi.max(p.x))
+        });
+    if hi.partial_cmp(&lo) != Some(std::cmp::Ordering::Greater) {
+        return points.to_vec();
+    }
+    let columns = (((hi - lo) / HULL_COLUMN_M).ceil() as usize).clamp(1, 4096);
+    let width = (hi - lo) / columns as f64;
+    let mut extremes: Vec<Option<(Point2<f64>, Point2<f64>)>> = vec![None; columns];
+    for p in points {
+        let k = (((p.x - lo) / width) as usize).min(columns - 1);
+        let e = extremes[k].get_or_insert((*p, *p));
+        if p.y < e.0.y {
+            e.0 = *p;
+        }
+        if p.y > e.1.y {
+            e.1 = *p;
+        }
+    }
+    let mut out: Vec<Point2<f64>> = extremes
+        .into_iter()
+        .flatten()
+        .flat_map(|(a, b)| [a, b])
+        .collect();
+    let (left, right) = points.iter().fold((points[0], points[0]), |(l, r), p| {
+        (
+            if p.x < l.x { *p } else { l },
+            if p.x > r.x { *p } else { r },
+        )
+    });
+    out.extend([left, right]);
+    out
+}
+
 /// The smallest-area rectangle around `points`: one of its sides lies along an edge of their
 /// convex hull, so each edge's direction is tried.
 fn min_area_rectangle(points: &[Point2<f64>]) -> Option<Rectangle> {
@@ -320,7 +357,7 @@ fn min_area_rectangle(points: &[Point2<f64>]) -> Option<Rectangle> {
 
 /// The convex hull, counter-clockwise (Andrew's monotone chain).
 fn convex_hull(points: &[Point2<f64>]) -> Vec<Point2<f64>> {
-    let mut sorted: Vec<Point2<f64>> = points.to_vec();
+    let mut sorted = column_extremes(points);
     sorted.sort_unstable_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
     sorted.dedup();
     if sorted.len() < 3 {

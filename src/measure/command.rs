@@ -13,8 +13,7 @@ use crate::measure::boxes::find_boxes;
 use crate::measure::footprint::{footprint, Footprint, PixelScale};
 use crate::measure::plane::{PlaneFinder, PlaneFit, PlaneOptions};
 use crate::measure::polygon::{
-    depth_polygon_from_rgb, measure_polygon, surface_area, Measured, PolygonMeasurement,
-    Smoothing,
+    depth_polygon_from_rgb, measure_polygon, surface_area, Measured, PolygonMeasurement, Smoothing,
 };
 use crate::process::chain::{Chain, ProcessError};
 use crate::process::demosaic::DemosaicMethod;
@@ -280,10 +279,8 @@ impl Measurer {
                             text.extend(polygon_text(k, &m, &by_footprint));
                             let mut item = polygon_json(&m, self.base_from_optical.as_ref());
                             if *image == PolygonImage::Rgb {
-                                item["depth_polygon"] = polygon
-                                    .iter()
-                                    .map(|&(u, v)| json!([u, v]))
-                                    .collect();
+                                item["depth_polygon"] =
+                                    polygon.iter().map(|&(u, v)| json!([u, v])).collect();
                             }
                             item["footprint"] = footprint_json(&by_footprint);
                             for (key, smoothing) in [
@@ -468,7 +465,7 @@ fn plane_areas(
         let q = Point3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z));
         let Some(k) = planes
             .iter()
-            .position(|f| crate::measure::plane::is_inlier(&f.plane, &q, options))
+            .position(|f| crate::measure::plane::is_inlier(&f.plane, p, options))
         else {
             continue;
         };

@@ -180,12 +180,15 @@ mod tests {
 
     #[test]
     fn a_polygon_is_drawn_as_its_outline_on_the_plane_with_its_size() {
-        let task = Task::Polygons(vec![vec![
-            (303.72, 127.50),
-            (500.52, 127.50),
-            (481.31, 263.40),
-            (307.99, 263.40),
-        ]], crate::measure::command::PolygonImage::Depth);
+        let task = Task::Polygons(
+            vec![vec![
+                (303.72, 127.50),
+                (500.52, 127.50),
+                (481.31, 263.40),
+                (307.99, 263.40),
+            ]],
+            crate::measure::command::PolygonImage::Depth,
+        );
         let m = desk_measurement(&task);
         let update = scene_update("kinect_depth_optical_frame", 5, "config/0", &m);
         let entity = &update.entities[0];

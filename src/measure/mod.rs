@@ -206,11 +206,17 @@ mod tests {
         .unwrap();
         for (d, t) in on_depth.iter().zip(&truth) {
             let (u, v) = pixel(&calib, t);
-            assert!((d.0 - u).abs() < 0.5 && (d.1 - v).abs() < 0.5, "{d:?} vs {u}, {v}");
+            assert!(
+                (d.0 - u).abs() < 0.5 && (d.1 - v).abs() < 0.5,
+                "{d:?} vs {u}, {v}"
+            );
         }
         let m = measure_polygon(&cloud, &calib, &on_depth, &options, &mut finder).unwrap();
         for (edge, want) in m.edges_m.iter().zip([0.55, 0.45, 0.55, 0.45]) {
-            assert!((edge.value - want).abs() < 0.01 * want, "{edge:?} vs {want}");
+            assert!(
+                (edge.value - want).abs() < 0.01 * want,
+                "{edge:?} vs {want}"
+            );
         }
         assert!(matches!(
             crate::measure::polygon::depth_polygon_from_rgb(
@@ -220,7 +226,11 @@ mod tests {
                 &options,
                 &mut finder
             ),
-            Err(Refusal::OffImage { index: 1, image: "RGB", .. })
+            Err(Refusal::OffImage {
+                index: 1,
+                image: "RGB",
+                ..
+            })
         ));
     }
 

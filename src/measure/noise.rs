@@ -3,11 +3,13 @@
 //! simulator's default), and disparity steps of 0.00307·Z² m quantise it further (the
 //! reciprocal model's slope; uniform over a step: step/√12).
 
+/// Both terms grow with Z², so one pixel's 1σ is this times Z²:
+/// √((1.4·10⁻³)² + (0.0030711/√12)²).
+pub const PIXEL_SIGMA_PER_Z2: f64 = 1.657_097e-3;
+
 /// The depth noise of one pixel at depth `z` (metres), 1σ.
 pub fn pixel_depth_sigma(z: f64) -> f64 {
-    let scatter = 1.4e-3 * z * z;
-    let quantisation = 0.003_071_1 * z * z / 12f64.sqrt();
-    (scatter * scatter + quantisation * quantisation).sqrt()
+    PIXEL_SIGMA_PER_Z2 * z * z
 }
 
 /// How well the distance of a plane at depth `z` is known from `points` points that fit it
@@ -19,6 +21,14 @@ pub fn plane_depth_sigma(z: f64, rms_m: f64, points: usize) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_per_z2_constant_combines_scatter_and_quantisation() {
+        let scatter: f64 = 1.4e-3;
+        let quantisation = 0.003_071_1 / 12f64.sqrt();
+        let combined = (scatter * scatter + quantisation * quantisation).sqrt();
+        assert!((PIXEL_SIGMA_PER_Z2 - combined).abs() < 1e-9, "{combined}");
+    }
 
     #[test]
     fn depth_noise_grows_with_the_square_of_depth() {

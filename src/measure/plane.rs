@@ -110,9 +110,8 @@ impl Default for PlaneOptions {
 /// Searches point sets for planes, with buffers kept from one search to the next.
 #[derive(Default)]
 pub struct PlaneFinder {
-    sample: Vec<Point3<f64>>,
+    sample: Sample,
     unclaimed: Vec<usize>,
-    inliers: Vec<usize>,
 }
 
 impl PlaneFinder {
@@ -145,7 +144,7 @@ impl PlaneFinder {
             };
             let plane = fit.plane;
             self.unclaimed
-                .retain(|&i| !is_inlier(&plane, &point64(&points[i]), options));
+                .retain(|&i| !is_inlier(&plane, &points[i], options));
             planes.push(fit);
         }
         planes
@@ -164,24 +163,24 @@ impl PlaneFinder {
         self.sample.clear();
         for _ in 0..options.sample.min(n) {
             let pick = self.unclaimed[(rng.next_u64() % n as u64) as usize];
-            self.sample.push(point64(&points[pick]));
+            self.sample.push(&points[pick], options);
         }
         let best = best_hypothesis(&self.sample, options, rng)?;
         let mut plane = best;
         let mut fit = None;
-        // Least squares on the inliers, then again on the inliers of the refined plane.
+        // Least squares on the inliers, then again on the inliers of the refined plane; each
+        // in one pass that tests and accumulates together.
         for _ in 0..2 {
-            self.inliers.clear();
-            self.inliers.extend(
-                self.unclaimed
-                    .iter()
-                    .copied()
-                    .filter(|&i| is_inlier(&plane, &point64(&points[i]), options)),
-            );
-            if self.inliers.len() < options.min_inliers.max(3) {
+            let mut moments = Moments::about(&points[self.unclaimed[0]]);
+            for &i in &self.unclaimed {
+                if is_inlier(&plane, &points[i], options) {
+                    moments.add(&points[i]);
+                }
+            }
+            if moments.count < options.min_inliers.max(3) {
                 return fit;
             }
-            let refined = least_squares(points, &self.inliers)?;
+            let refined = moments.plane()?;
             plane = refined.plane;
             fit = Some(refined);
         }
@@ -190,24 +189,74 @@ impl PlaneFinder {
 }
 
 /// Whether `p` is one of the plane's inliers under `options` (see [`PlaneOptions::threshold_at`]).
-pub fn is_inlier(plane: &Plane, p: &Point3<f64>, options: &PlaneOptions) -> bool {
-    plane.distance(p).abs() < options.threshold_at(p.z)
+#[inline]
+pub fn is_inlier(plane: &Plane, p: &Point3<f32>, options: &PlaneOptions) -> bool {
+    let d = plane.distance(&point64(p)).abs();
+    // The fixed threshold decides most points; only the rest pay for the depth's noise.
+    d < options.threshold_m || d < options.threshold_at(f64::from(p.z))
 }
 
 fn point64(p: &Point3<f32>) -> Point3<f64> {
     Point3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z))
 }
 
+/// The points hypotheses are scored on, by coordinate, with each point's inlier threshold,
+/// so that scoring runs as one branch-free pass the compiler vectorises.
+#[derive(Default)]
+struct Sample {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
+    threshold: Vec<f32>,
+}
+
+impl Sample {
+    fn clear(&mut self) {
+        self.x.clear();
+        self.y.clear();
+        self.z.clear();
+        self.threshold.clear();
+    }
+
+    fn push(&mut self, p: &Point3<f32>, options: &PlaneOptions) {
+        self.x.push(p.x);
+        self.y.push(p.y);
+        self.z.push(p.z);
+        self.threshold
+            .push(options.threshold_at(f64::from(p.z)) as f32);
+    }
+
+    fn len(&self) -> usize {
+        self.x.len()
+    }
+
+    fn point(&self, k: usize) -> Point3<f64> {
+        Point3::new(
+            f64::from(self.x[k]),
+            f64::from(self.y[k]),
+            f64::from(self.z[k]),
+        )
+    }
+
+    /// How many sample points lie within their threshold of `plane`.
+    fn score(&self, plane: &Plane) -> usize {
+        let [nx, ny, nz] = [plane.normal.x, plane.normal.y, plane.normal.z].map(|c| c as f32);
+        let offset = plane.offset_m as f32;
+        let mut count = 0;
+        for k in 0..self.x.len() {
+            let d = nx * self.x[k] + ny * self.y[k] + nz * self.z[k] - offset;
+            count += usize::from(d.abs() < self.threshold[k]);
+        }
+        count
+    }
+}
+
 /// The hypothesis through three sample points that most sample points lie near.
-fn best_hypothesis(
-    sample: &[Point3<f64>],
-    options: &PlaneOptions,
-    rng: &mut SimRng,
-) -> Option<Plane> {
+fn best_hypothesis(sample: &Sample, options: &PlaneOptions, rng: &mut SimRng) -> Option<Plane> {
     let n = sample.len() as u64;
     let mut best: Option<(usize, Plane)> = None;
     for _ in 0..options.iterations {
-        let [a, b, c] = [0; 3].map(|_| &sample[(rng.next_u64() % n) as usize]);
+        let [a, b, c] = [0; 3].map(|_| sample.point((rng.next_u64() % n) as usize));
         let normal = (b - a).cross(&(c - a));
         let length = normal.norm();
         // Nearly collinear points (or the same one twice) say nothing about a plane.
@@ -216,10 +265,7 @@ fn best_hypothesis(
         }
         let normal = normal / length;
         let plane = Plane::facing_camera(normal, normal.dot(&a.coords));
-        let score = sample
-            .iter()
-            .filter(|p| is_inlier(&plane, p, options))
-            .count();
+        let score = sample.score(&plane);
         if best.is_none_or(|(s, _)| score > s) {
             best = Some((score, plane));
         }
@@ -227,36 +273,64 @@ fn best_hypothesis(
     best.map(|(_, plane)| plane)
 }
 
-/// The least-squares plane of the points `indices` picks.
-pub fn least_squares(points: &[Point3<f32>], indices: &[usize]) -> Option<PlaneFit> {
-    let n = indices.len();
-    if n < 3 {
-        return None;
+/// The first and second moments of points, taken about a reference point near them (so that
+/// one pass in f64 loses nothing to cancellation), for their least-squares plane.
+struct Moments {
+    reference: Vector3<f64>,
+    count: usize,
+    sum: Vector3<f64>,
+    /// xx, xy, xz, yy, yz, zz of the offsets from the reference.
+    products: [f64; 6],
+}
+
+impl Moments {
+    fn about(reference: &Point3<f32>) -> Moments {
+        Moments {
+            reference: point64(reference).coords,
+            count: 0,
+            sum: Vector3::zeros(),
+            products: [0.0; 6],
+        }
     }
-    let mut sum = Vector3::zeros();
-    for &i in indices {
-        sum += point64(&points[i]).coords;
+
+    #[inline]
+    fn add(&mut self, p: &Point3<f32>) {
+        let d = point64(p).coords - self.reference;
+        self.count += 1;
+        self.sum += d;
+        let [xx, xy, xz, yy, yz, zz] = &mut self.products;
+        *xx += d.x * d.x;
+        *xy += d.x * d.y;
+        *xz += d.x * d.z;
+        *yy += d.y * d.y;
+        *yz += d.y * d.z;
+        *zz += d.z * d.z;
     }
-    let centroid = sum / n as f64;
-    let mut covariance = Matrix3::zeros();
-    for &i in indices {
-        let d = point64(&points[i]).coords - centroid;
-        covariance += d * d.transpose();
+
+    /// The plane through the centroid whose normal is the covariance's smallest eigenvector.
+    fn plane(&self) -> Option<PlaneFit> {
+        if self.count < 3 {
+            return None;
+        }
+        let n = self.count as f64;
+        let mean = self.sum / n;
+        let [xx, xy, xz, yy, yz, zz] = self.products.map(|v| v / n);
+        let covariance = Matrix3::new(xx, xy, xz, xy, yy, yz, xz, yz, zz) - mean * mean.transpose();
+        let eigen = SymmetricEigen::new(covariance);
+        let smallest = eigen.eigenvalues.imin();
+        let normal = eigen.eigenvectors.column(smallest).into_owned();
+        if !normal.iter().all(|c| c.is_finite()) {
+            return None;
+        }
+        let centroid = mean + self.reference;
+        let plane = Plane::facing_camera(normal, normal.dot(&centroid));
+        Some(PlaneFit {
+            plane,
+            rms_m: eigen.eigenvalues[smallest].max(0.0).sqrt(),
+            inliers: self.count,
+            centroid: Point3::from(centroid),
+        })
     }
-    let eigen = SymmetricEigen::new(covariance / n as f64);
-    let smallest = eigen.eigenvalues.imin();
-    let normal = eigen.eigenvectors.column(smallest).into_owned();
-    if !normal.iter().all(|c| c.is_finite()) {
-        return None;
-    }
-    let plane = Plane::facing_camera(normal, normal.dot(&centroid));
-    let rms_m = (eigen.eigenvalues[smallest].max(0.0)).sqrt();
-    Some(PlaneFit {
-        plane,
-        rms_m,
-        inliers: n,
-        centroid: Point3::from(centroid),
-    })
 }
 
 #[cfg(test)]
