@@ -1253,3 +1253,51 @@ fn live_measurement_options_are_checked_before_the_daemon_starts() {
     ]);
     assert_eq!(zero.status.code(), Some(2), "{}", text(&zero));
 }
+
+/// The next frame the server sends: (opcode, payload).
+fn read_frame(tcp: &mut TcpStream) -> (u8, Vec<u8>) {
+    let mut head = [0u8; 2];
+    tcp.read_exact(&mut head).unwrap();
+    assert_eq!(head[1] & 0x80, 0, "server frames are unmasked");
+    let length = match head[1] & 0x7F {
+        126 => {
+            let mut n = [0u8; 2];
+            tcp.read_exact(&mut n).unwrap();
+            u16::from_be_bytes(n) as usize
+        }
+        127 => {
+            let mut n = [0u8; 8];
+            tcp.read_exact(&mut n).unwrap();
+            u64::from_be_bytes(n) as usize
+        }
+        n => n as usize,
+    };
+    let mut payload = vec![0u8; length];
+    tcp.read_exact(&mut payload).unwrap();
+    (head[0] & 0x0F, payload)
+}
+
+#[test]
+fn the_server_answers_pings_and_closes_as_the_websocket_rfc_says() {
+    let daemon = Daemon::start(&["--source", "recordings/desk-sim.mcap", "--loop"]);
+    let mut tcp = stalled_client(daemon.port(), channel_id(Stream::Status));
+    tcp.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    send_masked(&mut tcp, 0x9, b"are you there");
+    let pong = loop {
+        let (opcode, payload) = read_frame(&mut tcp);
+        if opcode == 0xA {
+            break payload;
+        }
+    };
+    assert_eq!(pong, b"are you there");
+    send_masked(&mut tcp, 0x8, &1000u16.to_be_bytes());
+    let close = loop {
+        let (opcode, payload) = read_frame(&mut tcp);
+        if opcode == 0x8 {
+            break payload;
+        }
+    };
+    assert_eq!(u16::from_be_bytes([close[0], close[1]]), 1000);
+    let (code, said) = daemon.interrupt();
+    assert_eq!(code, Some(0), "{said}");
+}

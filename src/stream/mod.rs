@@ -1,6 +1,6 @@
 //! The live stream: what kinectd publishes while it runs and how clients receive it.
 //! [`catalogue`] names every channel (the recorder's too), [`protocol`] is the Foxglove
-//! WebSocket protocol's wire format, [`outbox`] a client's queue, [`server`] serves the
+//! WebSocket protocol's wire format, [`frames`] writes its WebSocket frames, [`outbox`] a client's queue, [`server`] serves the
 //! protocol, [`settings`] what clients may change, [`services`] what they may ask for,
 //! [`publish`] turns captures into channel messages, [`client`] is `kinectd subscribe` and
 //! [`call`] is `kinectd call`.
@@ -8,6 +8,7 @@
 pub mod call;
 pub mod catalogue;
 pub mod client;
+pub mod frames;
 pub mod outbox;
 pub mod protocol;
 pub mod publish;

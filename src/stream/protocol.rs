@@ -389,14 +389,13 @@ pub fn parse_service_call_response(bytes: &[u8]) -> Result<(u32, u32, &[u8]), Pr
     ))
 }
 
-/// A message-data frame: opcode, subscription id, log time (ns), payload.
-pub fn message_data(subscription: u32, log_time: u64, payload: &[u8]) -> Vec<u8> {
-    let mut frame = Vec::with_capacity(MESSAGE_DATA_HEADER + payload.len());
-    frame.push(OP_MESSAGE_DATA);
-    frame.extend_from_slice(&subscription.to_le_bytes());
-    frame.extend_from_slice(&log_time.to_le_bytes());
-    frame.extend_from_slice(payload);
-    frame
+/// A message-data frame's header: opcode, subscription id, log time (ns); the payload follows.
+pub fn message_data_header(subscription: u32, log_time: u64) -> [u8; MESSAGE_DATA_HEADER] {
+    let mut header = [0; MESSAGE_DATA_HEADER];
+    header[0] = OP_MESSAGE_DATA;
+    header[1..5].copy_from_slice(&subscription.to_le_bytes());
+    header[5..].copy_from_slice(&log_time.to_le_bytes());
+    header
 }
 
 /// A client's `subscribe` operation.
@@ -610,7 +609,8 @@ mod tests {
 
     #[test]
     fn message_data_frames_carry_subscription_time_and_payload() {
-        let frame = message_data(5, 1_700_000_000_123, b"abc");
+        let mut frame = message_data_header(5, 1_700_000_000_123).to_vec();
+        frame.extend_from_slice(b"abc");
         assert_eq!(frame.len(), MESSAGE_DATA_HEADER + 3);
         assert_eq!(
             parse_message_data(&frame),

@@ -9,16 +9,16 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use futures_util::{SinkExt, StreamExt};
+use futures_util::StreamExt;
 use thiserror::Error;
 use tokio::sync::{oneshot, Notify};
 use tokio_tungstenite::tungstenite::handshake::server::{Request, Response};
-use tokio_tungstenite::tungstenite::protocol::frame::coding::CloseCode;
-use tokio_tungstenite::tungstenite::protocol::{CloseFrame, WebSocketConfig};
+use tokio_tungstenite::tungstenite::protocol::{Role, WebSocketConfig};
 use tokio_tungstenite::tungstenite::Message;
 
 use crate::daemon::control::Control;
 use crate::stream::catalogue::{Demand, Stream, Weight, POINTS_DECIMATION};
+use crate::stream::frames::{FrameWriter, ReadOnly};
 use crate::stream::outbox::{Outbox, OutboxLimits, Outgoing};
 use crate::stream::protocol::{self, ClientBinary, ClientRequest, StatusLevel};
 use crate::stream::services::{self, Service, SERVICE_ENCODING};
@@ -628,6 +628,10 @@ async fn serve(shared: Arc<Shared>, listener: StdListener, stop: oneshot::Receiv
     let _ = tokio::time::timeout(drain, async { while tasks.join_next().await.is_some() {} }).await;
 }
 
+/// Close codes (RFC 6455 §7.4.1): a normal close, and the server going away.
+const CLOSE_NORMAL: u16 = 1000;
+const CLOSE_GOING_AWAY: u16 = 1001;
+
 /// Picks the protocol's subprotocol when the client offers it.
 #[allow(clippy::result_large_err)]
 fn choose_subprotocol(
@@ -685,30 +689,35 @@ async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: So
     lock(&shared.clients).push(Arc::clone(&client));
     shared.clients_served.fetch_add(1, Ordering::Relaxed);
     tracing::info!("live client {addr} connected");
-    let (mut tx, mut rx) = ws.split();
+    // tungstenite has read the handshake and nothing more (a client sends no frame before
+    // the server's answer), so the socket is split here: tungstenite reads the client's
+    // frames, the server writes its own (see `frames`).
+    let (read, write) = ws.into_inner().into_split();
+    let mut rx = tokio_tungstenite::WebSocketStream::from_raw_socket(
+        ReadOnly(read),
+        Role::Server,
+        Some(config),
+    )
+    .await;
+    let mut tx = FrameWriter::new(write);
     'serving: loop {
         loop {
             let next = lock(&client.outbox).pop();
-            let message = match next {
+            let sent = match next {
                 None => break,
-                Some(Outgoing::Text(t)) => Message::text(t),
-                Some(Outgoing::Binary(b)) => Message::binary(b),
+                Some(Outgoing::Text(t)) => tx.text(&t).await,
+                Some(Outgoing::Binary(b)) => tx.binary(&b).await,
                 Some(Outgoing::Data {
                     subscription,
                     log_time,
                     payload,
-                }) => Message::binary(protocol::message_data(subscription, log_time, &payload)),
+                }) => tx.message_data(subscription, log_time, &payload).await,
                 Some(Outgoing::Close(reason)) => {
-                    let _ = tx
-                        .send(Message::Close(Some(CloseFrame {
-                            code: CloseCode::Away,
-                            reason: reason.into(),
-                        })))
-                        .await;
+                    let _ = tx.close(CLOSE_GOING_AWAY, reason).await;
                     break 'serving;
                 }
             };
-            if tx.send(message).await.is_err() {
+            if sent.is_err() {
                 break 'serving;
             }
         }
@@ -716,7 +725,17 @@ async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: So
             incoming = rx.next() => match incoming {
                 Some(Ok(Message::Text(text))) => shared.handle_text(&client, text.as_str()),
                 Some(Ok(Message::Binary(bytes))) => shared.handle_binary(&client, &bytes),
-                Some(Ok(Message::Close(_))) | None => break,
+                Some(Ok(Message::Ping(payload))) => {
+                    if tx.pong(&payload).await.is_err() {
+                        break;
+                    }
+                }
+                Some(Ok(Message::Close(frame))) => {
+                    let code = frame.map_or(CLOSE_NORMAL, |f| u16::from(f.code));
+                    let _ = tx.close(code, "").await;
+                    break;
+                }
+                None => break,
                 Some(Ok(_)) => {}
                 Some(Err(e)) => {
                     tracing::info!("live client {addr}: {e}");
