@@ -288,11 +288,11 @@ pub fn run(
         },
     ));
     // The dominant plane of the desk's full cloud (the floor), seeded: the same each run.
-    let desk_cloud = Chain::with_kernel(&calib, DemosaicMethod::Bilinear, kernel)
+    let desk = Chain::with_kernel(&calib, DemosaicMethod::Bilinear, kernel)
         .expect("valid calibration")
         .process(&depth, Some(&video))
-        .expect("valid frames")
-        .cloud;
+        .expect("valid frames");
+    let desk_cloud = desk.cloud;
     let points: Vec<nalgebra::Point3<f32>> = desk_cloud
         .points
         .iter()
@@ -333,6 +333,34 @@ pub fn run(
                 )
                 .is_ok(),
             );
+        },
+    ));
+    let (mut filled, mut scratch, mut smoothed) = (Vec::new(), Vec::new(), Vec::new());
+    record(selected_then(
+        &selected,
+        "kinectd measure footprint baseline (polygon)",
+        iterations,
+        || {
+            black_box(crate::measure::footprint::footprint(
+                &desk.metric_depth,
+                crate::measure::footprint::PixelScale::of_camera(&calib.depth_camera),
+                &box_front,
+                &mut filled,
+            ));
+        },
+    ));
+    record(selected_then(
+        &selected,
+        "kinectd measure surface area (polygon, spatial)",
+        iterations,
+        || {
+            black_box(crate::measure::polygon::surface_area(
+                &desk_cloud,
+                &box_front,
+                crate::measure::polygon::Smoothing::Spatial,
+                &mut scratch,
+                &mut smoothed,
+            ));
         },
     ));
     record(selected_then(
