@@ -95,7 +95,8 @@ pub fn run_arguments(path: &Path, run: &clap::Command) -> Result<Vec<OsString>, 
 }
 
 /// A key's value as command-line words: a flag for `true`, nothing for `false`, one
-/// `--flag VALUE` per array element, `--flag VALUE` otherwise.
+/// `--flag=VALUE` per array element, `--flag=VALUE` otherwise (one word, so that a value
+/// starting with `-` is the option's value and its checks speak of it).
 fn arguments(flag: &str, value: &toml::Value) -> Result<Vec<OsString>, String> {
     let word = |v: &toml::Value| -> Result<String, String> {
         match v {
@@ -115,12 +116,11 @@ fn arguments(flag: &str, value: &toml::Value) -> Result<Vec<OsString>, String> {
         toml::Value::Array(items) => {
             let mut out = Vec::new();
             for item in items {
-                out.push(dashed.clone().into());
-                out.push(word(item)?.into());
+                out.push(format!("{dashed}={}", word(item)?).into());
             }
             out
         }
-        other => vec![dashed.into(), word(other)?.into()],
+        other => vec![format!("{dashed}={}", word(other)?).into()],
     })
 }
 
@@ -142,12 +142,13 @@ pub fn without_replaced(from_file: Vec<OsString>, command_line: &[OsString]) -> 
         .filter(|f| given(f))
         .collect();
     let mut out = Vec::with_capacity(from_file.len());
-    let mut words = from_file.into_iter();
-    while let Some(word) = words.next() {
+    for word in from_file {
         let text = word.to_string_lossy();
-        if replaced.iter().any(|f| text == format!("--{f}")) {
-            // `arguments` writes every option with a value as `--flag VALUE`.
-            words.next();
+        // `arguments` writes every option with a value as one `--flag=VALUE` word.
+        if replaced
+            .iter()
+            .any(|f| text.starts_with(&format!("--{f}=")))
+        {
             continue;
         }
         out.push(word);
@@ -182,20 +183,13 @@ mod tests {
     #[test]
     fn a_source_on_the_command_line_replaces_the_files_while_other_options_stay() {
         let words = |w: &[&str]| w.iter().map(OsString::from).collect::<Vec<_>>();
-        let file = words(&[
-            "--source",
-            "a.mcap",
-            "--filter",
-            "median3",
-            "--camera-name",
-            "x",
-        ]);
+        let file = words(&["--source=a.mcap", "--filter=median3", "--camera-name=x"]);
         assert_eq!(
             without_replaced(
                 file.clone(),
                 &words(&["kinectd", "run", "--source", "b.mcap"])
             ),
-            words(&["--filter", "median3", "--camera-name", "x"])
+            words(&["--filter=median3", "--camera-name=x"])
         );
         assert_eq!(
             without_replaced(file.clone(), &words(&["kinectd", "run", "--frames", "3"])),
@@ -217,16 +211,15 @@ mod tests {
         assert!(words("loop = false").unwrap().is_empty());
         assert_eq!(
             words("record_products = \"all\"").unwrap(),
-            vec![OsString::from("--record-products"), "all".into()]
+            vec![OsString::from("--record-products=all")]
         );
         assert_eq!(
             words("calib = [\"a.toml\", \"b.yaml\"]").unwrap(),
-            vec![
-                OsString::from("--calib"),
-                "a.toml".into(),
-                "--calib".into(),
-                "b.yaml".into()
-            ]
+            vec![OsString::from("--calib=a.toml"), "--calib=b.yaml".into()]
+        );
+        assert_eq!(
+            words("measure_every = -1").unwrap(),
+            vec![OsString::from("--measure-every=-1")]
         );
         assert!(words("rate = { x = 1 }").is_err());
     }

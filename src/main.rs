@@ -132,14 +132,16 @@ enum Command {
     /// advertised, as MCAP; Ctrl-C finishes the file. Exit status 1 when the server cannot be
     /// reached, offers no such topic, or closes before --count messages.
     Subscribe(SubscribeArgs),
-    /// Call a service of a running kinectd: start or stop a recording, tilt, set the LED.
+    /// Call a service of a running kinectd: record, tilt, set the LED, measure.
     ///
     /// Services: /kinectd/start_recording [{"name": "take.mcap", "products": "raw|images|all"}]
     /// records into the daemon's --record-dir (a timestamped name when none is given);
     /// /kinectd/stop_recording finishes it; /kinectd/set_tilt {"degrees": -31..31};
     /// /kinectd/set_led {"mode": "off|green|red|yellow|blink-green|blink-red-yellow"};
-    /// /kinectd/measure {"polygons": [[[u, v], …]]}, {"planes": N} or {"boxes": true}
-    /// measures the next capture (as `kinectd measure --json`).
+    /// /kinectd/measure {"polygons": [[[u, v], …]]} (with "image": "rgb" for RGB-image
+    /// pixels), {"planes": 1..16} or {"boxes": true}, each with an optional "threshold_mm",
+    /// measures the next capture (as `kinectd measure --json`) and publishes it on
+    /// /kinect/measurements.
     /// Prints the JSON answer; exit status 1 with the reason when the daemon refuses (already
     /// recording, a recording has no motor, …) or cannot be reached.
     Call(CallArgs),
@@ -166,8 +168,9 @@ enum Command {
     /// the chain and every method `kinectd measure` has (3D polygon, per-pixel footprint,
     /// surface area, planes, boxes), and prints a Markdown report (docs/ACCURACY.md is one):
     /// error tables per method, distance and angle, the targets and whether they are met, and
-    /// how often each stated 1σ covers the true error. A full run takes a few minutes on two
-    /// cores; --quick runs a reduced grid. Exit status 3 when a target is missed.
+    /// how often each stated 1σ covers the true error (judged on 100 samples or more). A full
+    /// run takes about 15 s on two cores (22 s with --frames 5); --quick runs a reduced grid
+    /// in under 2 s. Exit status 3 when a target is missed.
     Accuracy(AccuracyArgs),
 }
 
@@ -182,7 +185,8 @@ struct AccuracyArgs {
     /// Frames (independent sensor noise) per case.
     #[arg(long, value_name = "N", default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=100))]
     frames: u64,
-    /// A reduced grid: one size of each kind, 1, 2 and 3.5 m, 0, 30 and 45°.
+    /// A reduced grid: one size of each kind; rectangles and corners at 1, 2 and 3.5 m turned
+    /// 0, 30 and 45°, boxes at 1.5 and 2.5 m turned 30°.
     #[arg(long)]
     quick: bool,
     /// Worker threads; the machine's cores by default.
@@ -214,9 +218,9 @@ struct MeasureArgs {
     /// standing on it: length × width on the plane, height above it, centre and yaw.
     #[arg(long, conflicts_with_all = ["polygons", "planes"])]
     boxes: bool,
-    /// With --planes: at most this many.
-    #[arg(long, value_name = "N", default_value_t = 4, requires = "planes")]
-    max_planes: usize,
+    /// With --planes: at most this many (1–16).
+    #[arg(long, value_name = "N", default_value_t = 4, requires = "planes", value_parser = clap::value_parser!(u64).range(1..=16))]
+    max_planes: u64,
     /// A point within this distance of a plane belongs to it.
     #[arg(long, value_name = "MM", default_value_t = 15.0)]
     threshold_mm: f64,
@@ -244,6 +248,15 @@ impl From<PolygonImageArg> for kinectd::measure::command::PolygonImage {
             PolygonImageArg::Depth => kinectd::measure::command::PolygonImage::Depth,
             PolygonImageArg::Rgb => kinectd::measure::command::PolygonImage::Rgb,
         }
+    }
+}
+
+fn parse_every(text: &str) -> Result<u64, String> {
+    match text.parse::<u64>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err(format!(
+            "`{text}` is not a number of captures: a whole number, 1 or more"
+        )),
     }
 }
 
@@ -328,23 +341,24 @@ struct RunArgs {
     /// docs/filters.md describes each.
     #[arg(long = "filter", value_name = "FILTER", value_parser = parse_filter)]
     filters: Vec<kinectd::process::filter::FilterSpec>,
-    /// Measure this polygon on the depth image ("u,v u,v u,v …" in pixels) on every
-    /// captured frame (see --measure-every) and publish it live on /kinect/measurements with
+    /// Measure this polygon on the depth image (or the RGB image with --measure-image rgb;
+    /// "u,v u,v u,v …" in pixels) on every captured frame (see --measure-every) and
+    /// publish it live on /kinect/measurements with
     /// its outline on /kinect/measurements/markers, recorded too. Repeatable: the polygons
     /// are measured together (angles and distances between them). docs/measure.md.
     #[arg(long = "measure-polygon", value_name = "\"u,v u,v u,v …\"", value_parser = parse_polygon_arg, allow_hyphen_values = true)]
     measure_polygons: Vec<PolygonArg>,
-    /// The image --measure-polygon's pixels are on: depth, or rgb.
-    #[arg(long, value_enum, default_value_t = PolygonImageArg::Depth)]
-    measure_image: PolygonImageArg,
-    /// Find up to N dominant planes on every measured frame, published as above.
+    /// The image --measure-polygon's pixels are on: depth (the default), or rgb.
+    #[arg(long, value_enum, value_name = "depth|rgb")]
+    measure_image: Option<PolygonImageArg>,
+    /// Find up to N (1–16) dominant planes on every measured frame, published as above.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=16))]
     measure_planes: Option<u64>,
     /// Dimension the boxes standing on the support plane on every measured frame.
     #[arg(long)]
     measure_boxes: bool,
-    /// Measure only every N-th capture (planes cost about 3 ms a frame, boxes 15 ms).
-    #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    /// Measure only every N-th capture (planes cost about 3 ms a frame, boxes 10 ms).
+    #[arg(long, value_name = "N", default_value_t = 1, value_parser = parse_every)]
     measure_every: u64,
     /// The plane inlier threshold of live measurements.
     #[arg(long, value_name = "MM", default_value_t = 15.0, value_parser = parse_threshold_mm)]
@@ -1269,6 +1283,11 @@ fn run(args: RunArgs) -> CliResult {
     let stop = kinectd::stop::StopSignal::on_termination_signals()?;
     let specs = expand_sources(&args.source)?;
     let several = specs.len() > 1;
+    if args.measure_image.is_some() && args.measure_polygons.is_empty() {
+        return Err(usage(
+            "--measure-image says which image the --measure-polygon pixels are on; it needs --measure-polygon",
+        ));
+    }
     if several && !args.calib.is_empty() {
         return Err(usage(
             "--calib applies to one source; with several, each Kinect or recording brings its own calibration",
@@ -1372,7 +1391,7 @@ fn measure(args: MeasureArgs) -> CliResult {
     }
     let task = match (args.planes, args.polygons.is_empty()) {
         _ if args.boxes => Task::Boxes,
-        (true, _) => Task::Planes(args.max_planes.max(1)),
+        (true, _) => Task::Planes(args.max_planes as usize),
         (false, false) => Task::Polygons(
             args.polygons.into_iter().map(|p| p.0).collect(),
             args.image.unwrap_or(PolygonImageArg::Depth).into(),
@@ -1447,7 +1466,10 @@ fn accuracy(args: AccuracyArgs) -> CliResult {
         command.push_str(&format!(" --frames {}", args.frames));
     }
     let text = accuracy::markdown(&report, &command);
-    let missed = accuracy::targets(&report).iter().filter(|t| !t.met).count();
+    let missed = accuracy::targets(&report)
+        .iter()
+        .filter(|t| t.met == Some(false))
+        .count();
     match out {
         Some(pending) => {
             std::fs::write(pending.path(), &text)?;
@@ -1474,7 +1496,7 @@ fn live_measure_tasks(args: &RunArgs) -> Vec<kinectd::measure::command::Task> {
     if !args.measure_polygons.is_empty() {
         tasks.push(Task::Polygons(
             args.measure_polygons.iter().map(|p| p.0.clone()).collect(),
-            args.measure_image.into(),
+            args.measure_image.unwrap_or(PolygonImageArg::Depth).into(),
         ));
     }
     if let Some(n) = args.measure_planes {

@@ -348,7 +348,7 @@ fn target_rows(report: &str) -> Vec<(String, bool)> {
         .take_while(|l| l.starts_with('|'))
         .map(|l| {
             let cells: Vec<&str> = l.split('|').map(str::trim).collect();
-            (cells[1].to_string(), cells[4] == "yes")
+            (cells[1].to_string(), cells[4] != "**no**")
         })
         .collect()
 }
@@ -369,11 +369,7 @@ fn the_accuracy_run_meets_the_dimension_targets_against_exact_ground_truth() {
     let rows = target_rows(&report);
     assert!(rows.len() >= 10, "{report}");
     for (target, met) in &rows {
-        // How often a 1σ covers the error needs the full run's thousands of samples
-        // (docs/ACCURACY.md); a quick run's few dozen say little.
-        if !target.starts_with("1σ") {
-            assert!(met, "{target} missed:\n{report}");
-        }
+        assert!(met, "{target} missed:\n{report}");
     }
     assert!(rows
         .iter()

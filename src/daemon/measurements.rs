@@ -80,6 +80,10 @@ pub struct LiveMeasurements {
     /// Due captures of the run's tasks that could not be measured, and the latest reason.
     unmeasured: u64,
     reason: Option<String>,
+    /// Polygons of the run's tasks refused (measured, but the polygon could not be), and
+    /// the latest reason.
+    refused: u64,
+    refusal: Option<String>,
 }
 
 impl LiveMeasurements {
@@ -92,6 +96,8 @@ impl LiveMeasurements {
             requested: 0,
             unmeasured: 0,
             reason: None,
+            refused: 0,
+            refusal: None,
         }
     }
 
@@ -111,6 +117,13 @@ impl LiveMeasurements {
                 "measurements: {} due capture(s) not measured: {}",
                 self.unmeasured,
                 self.reason.as_deref().unwrap_or("")
+            ));
+        }
+        if self.refused > 0 {
+            lines.push(format!(
+                "measurements: {} polygon measurement(s) refused: {}",
+                self.refused,
+                self.refusal.as_deref().unwrap_or("")
             ));
         }
         lines
@@ -180,6 +193,20 @@ impl LiveMeasurements {
         };
         self.measurer.set_plane_options(planes);
         let m = self.measurer.measure(depth, cloud, task);
+        if m.refused > 0 && matches!(origin, Origin::Config(_)) {
+            let why = m.json["polygons"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .find_map(|p| p["refused"].as_str())
+                .unwrap_or("")
+                .to_string();
+            if self.refused == 0 {
+                eprintln!("kinectd: warning: a --measure-polygon could not be measured: {why} (each refusal is published, and counted in the report)");
+            }
+            self.refused += m.refused;
+            self.refusal = Some(why);
+        }
         let nanos = unix_nanos(capture.depth.info.host_wall);
         Ok(self.published(m, task, origin, capture.depth.info.sequence, nanos))
     }
@@ -204,6 +231,7 @@ impl LiveMeasurements {
         };
         let mut json = m.json.clone();
         json["sequence"] = sequence.into();
+        json["capture"] = self.captures.saturating_sub(1).into();
         json["log_time_ns"] = nanos.into();
         json["frame_id"] = frame_id.as_str().into();
         json["origin"] = origin_name.into();

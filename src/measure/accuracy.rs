@@ -51,7 +51,8 @@ const MARGIN_PX: f64 = 6.0;
 pub struct AccuracyOptions {
     /// Noise realisations (frames) per case.
     pub frames: u64,
-    /// A reduced grid (1, 2 and 3.5 m; 0, 30 and 45°; one size of each), for tests.
+    /// A reduced grid (one size of each; rectangles and corners at 1, 2 and 3.5 m, turned
+    /// 0, 30 and 45°; boxes at 1.5 and 2.5 m, turned 30°), for tests.
     pub quick: bool,
     /// Worker threads (cases run independently).
     pub threads: usize,
@@ -147,14 +148,19 @@ pub struct AccuracyReport {
     pub frames: u64,
 }
 
-/// A target the issue holds the methods to, and whether the run met it.
+/// A target the issue holds the methods to, and whether the run met it (`None`: too few
+/// samples to judge).
 #[derive(Clone, Debug, PartialEq)]
 pub struct TargetCheck {
     pub name: String,
     pub limit: String,
     pub found: String,
-    pub met: bool,
+    pub met: Option<bool>,
 }
+
+/// Fewer samples than this say too little about how often a 1σ covers the error (a
+/// binomial share of 68 % is then known only to ±10 % or worse).
+pub const MIN_COVERAGE_SAMPLES: usize = 100;
 
 #[derive(Debug, thiserror::Error)]
 pub enum AccuracyError {
@@ -751,7 +757,7 @@ pub fn targets(report: &AccuracyReport) -> Vec<TargetCheck> {
             name: name.into(),
             limit: format!("≤ {limit} {unit}"),
             found: found.map_or("not measured".into(), |f| format!("{f:.3} {unit}")),
-            met: found.is_some_and(|f| f <= limit),
+            met: Some(found.is_some_and(|f| f <= limit)),
         })
     };
     bound(
@@ -803,7 +809,10 @@ pub fn targets(report: &AccuracyReport) -> Vec<TargetCheck> {
             name: format!("1σ covers the error: {}", metric_name(metric)),
             limit: "about 68 % (55–80 %)".into(),
             found: share.map_or("not measured".into(), |s| format!("{s:.1} % of {n}")),
-            met: share.is_some_and(|s| (55.0..=80.0).contains(&s)),
+            met: match n >= MIN_COVERAGE_SAMPLES {
+                true => Some(share.is_some_and(|s| (55.0..=80.0).contains(&s))),
+                false => None,
+            },
         });
     }
     out
@@ -906,6 +915,19 @@ fn case_distance(case: &Case) -> f64 {
     }
 }
 
+/// What `describe` says of the cases run, each once, in the order first run.
+fn sizes_run(report: &AccuracyReport, describe: impl Fn(&Case) -> Option<String>) -> String {
+    let mut seen: Vec<String> = Vec::new();
+    for s in &report.samples {
+        if let Some(d) = describe(&s.case) {
+            if !seen.contains(&d) {
+                seen.push(d);
+            }
+        }
+    }
+    seen.join(", ")
+}
+
 /// The report as Markdown (docs/ACCURACY.md is this, from a full run).
 pub fn markdown(report: &AccuracyReport, command: &str) -> String {
     let mut out = String::new();
@@ -932,7 +954,11 @@ pub fn markdown(report: &AccuracyReport, command: &str) -> String {
             t.name,
             t.limit,
             t.found,
-            if t.met { "yes" } else { "**no**" }
+            match t.met {
+                Some(true) => "yes".to_string(),
+                Some(false) => "**no**".to_string(),
+                None => format!("not judged (under {MIN_COVERAGE_SAMPLES} samples)"),
+            }
         );
     }
     let tilt = |c: &Case| match *c {
@@ -943,11 +969,10 @@ pub fn markdown(report: &AccuracyReport, command: &str) -> String {
         out,
         "\n## Rectangles\n\nRectangles of {} m (width × height) with a wall behind, turned \
          about the vertical axis; the 3D methods beside the per-pixel footprint baseline.",
-        RECTANGLES_M
-            .iter()
-            .map(|[w, h]| format!("{w} × {h}"))
-            .collect::<Vec<_>>()
-            .join(", ")
+        sizes_run(report, |c| match c {
+            Case::Rectangle { size_m: [w, h], .. } => Some(format!("{w} × {h}")),
+            _ => None,
+        })
     );
     for metric in [
         Metric::PolygonEdge,
@@ -990,15 +1015,19 @@ pub fn markdown(report: &AccuracyReport, command: &str) -> String {
     let _ = writeln!(
         out,
         "\n## Boxes\n\nBoxes of {} m (length × width × height) on a floor, the camera \
-         {BOX_CAMERA_HEIGHT_M} m above it looking down at the box, turned {:?}° on the floor; \
+         {BOX_CAMERA_HEIGHT_M} m above it looking down at the box, turned {}° on the floor; \
          found by `--boxes` (support plane, segmentation, oriented footprint, height). \
          Columns are the boxes' heights.",
-        BOXES_M
-            .iter()
-            .map(|[l, w, h]| format!("{l} × {w} × {h}"))
-            .collect::<Vec<_>>()
-            .join(", "),
-        BOX_YAWS_DEG
+        sizes_run(report, |c| match c {
+            Case::Box {
+                size_m: [l, w, h], ..
+            } => Some(format!("{l} × {w} × {h}")),
+            _ => None,
+        }),
+        sizes_run(report, |c| match c {
+            Case::Box { yaw_deg, .. } => Some(format!("{yaw_deg}")),
+            _ => None,
+        })
     );
     for metric in [
         Metric::BoxLength,

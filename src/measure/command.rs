@@ -13,7 +13,8 @@ use crate::measure::boxes::find_boxes;
 use crate::measure::footprint::{footprint, Footprint, PixelScale};
 use crate::measure::plane::{PlaneFinder, PlaneFit, PlaneOptions};
 use crate::measure::polygon::{
-    depth_polygon_from_rgb, measure_polygon, surface_area, Measured, PolygonMeasurement, Smoothing,
+    depth_polygon_from_rgb, measure_polygon, surface_area, Measured, PolygonMeasurement, Refusal,
+    Smoothing,
 };
 use crate::process::chain::{Chain, ProcessError};
 use crate::process::demosaic::DemosaicMethod;
@@ -270,6 +271,17 @@ impl Measurer {
                             &mut self.finder,
                         )
                         .map(|m| (polygon, m))
+                        .map_err(|refusal| match refusal {
+                            // Said of the vertex the user drew, not of where it landed.
+                            Refusal::OffImage { index, .. } if *image == PolygonImage::Rgb => {
+                                Refusal::LandsOffDepth {
+                                    index,
+                                    u: drawn[index].0,
+                                    v: drawn[index].1,
+                                }
+                            }
+                            other => other,
+                        })
                     });
                     match measured_polygon {
                         Ok((polygon, m)) => {

@@ -33,6 +33,8 @@ pub enum Refusal {
         height: usize,
         image: &'static str,
     },
+    #[error("vertex {index} ({u}, {v}) of the RGB image lands off the depth image")]
+    LandsOffDepth { index: usize, u: f64, v: f64 },
     #[error("only {found} valid depth points inside the polygon; at least {needed} are needed")]
     TooFewPoints { found: usize, needed: usize },
     #[error("the points inside the polygon are not flat: no plane holds {needed} of them within {threshold_mm} mm")]
@@ -82,11 +84,7 @@ pub fn measure_polygon(
     }
     let (width, height) = (cloud.width, cloud.height);
     for (index, &(u, v)) in vertices.iter().enumerate() {
-        let inside = u.is_finite()
-            && v.is_finite()
-            && (0.0..=(width - 1) as f64).contains(&u)
-            && (0.0..=(height - 1) as f64).contains(&v);
-        if !inside {
+        if !on_image(u, v, width, height) {
             return Err(Refusal::OffImage {
                 index,
                 u,
@@ -234,11 +232,7 @@ pub fn depth_polygon_from_rgb(
     let rgb = &calib.rgb_camera;
     let (width, height) = (rgb.width as usize, rgb.height as usize);
     for (index, &(u, v)) in vertices.iter().enumerate() {
-        let inside = u.is_finite()
-            && v.is_finite()
-            && (0.0..=(width - 1) as f64).contains(&u)
-            && (0.0..=(height - 1) as f64).contains(&v);
-        if !inside {
+        if !on_image(u, v, width, height) {
             return Err(Refusal::OffImage {
                 index,
                 u,
@@ -416,6 +410,15 @@ fn image_area(vertices: &[(f64, f64)]) -> f64 {
         })
         .sum();
     twice.abs() / 2.0
+}
+
+/// Whether (u, v) lies on a `width`×`height` image: within its pixels' squares, which reach
+/// half a pixel past the first and last pixel centres.
+fn on_image(u: f64, v: f64, width: usize, height: usize) -> bool {
+    u.is_finite()
+        && v.is_finite()
+        && (-0.5..=width as f64 - 0.5).contains(&u)
+        && (-0.5..=height as f64 - 0.5).contains(&v)
 }
 
 /// The valid points of the cloud whose pixels lie inside the polygon (even-odd rule).

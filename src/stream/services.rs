@@ -110,7 +110,7 @@ impl Service {
                             "description": "polygons on the depth image (or the RGB image with image: rgb), each an array of [u, v] pixel vertices in order",
                             "items": {"type": "array", "minItems": 3, "items": {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}},
                         },
-                        "planes": {"type": "integer", "minimum": 1, "maximum": 8, "description": "find this many dominant planes instead"},
+                        "planes": {"type": "integer", "minimum": 1, "maximum": 16, "description": "find this many dominant planes instead"},
                         "boxes": {"type": "boolean", "description": "dimension the boxes standing on the support plane instead"},
                         "threshold_mm": {"type": "number", "exclusiveMinimum": 0, "description": "plane inlier distance, 15 mm by default"},
                         "image": {"enum": ["depth", "rgb"], "description": "the image the polygons' pixels are on, depth by default"},
@@ -261,8 +261,8 @@ pub fn parse_request(service: Service, encoding: &str, payload: &[u8]) -> Result
                     }
                     Task::Polygons(out, image)
                 }
-                (None, Some(n)) if (1..=8).contains(&n) => Task::Planes(n),
-                (None, Some(n)) => return Err(format!("planes is 1 to 8, not {n}")),
+                (None, Some(n)) if (1..=16).contains(&n) => Task::Planes(n),
+                (None, Some(n)) => return Err(format!("planes is 1 to 16, not {n}")),
                 _ => return Err("give either polygons or planes (or boxes: true)".into()),
             };
             let threshold_m = match r.threshold_mm {
@@ -343,7 +343,7 @@ mod tests {
                 br#"{"polygons":[[[1,2],[3,4]]]}"#,
                 "3 vertices",
             ),
-            (Service::Measure, br#"{"planes":20}"#, "1 to 8"),
+            (Service::Measure, br#"{"planes":20}"#, "1 to 16"),
             (
                 Service::Measure,
                 br#"{"planes":2,"threshold_mm":-1}"#,
