@@ -8,6 +8,7 @@ use nalgebra::{Matrix3, Point2, Point3, Rotation3, UnitQuaternion, Vector2, Vect
 use crate::calib::KinectCalibration;
 use crate::measure::noise;
 use crate::measure::plane::{PlaneFinder, PlaneFit, PlaneOptions};
+use crate::measure::polygon::Measured;
 use crate::process::pointcloud::PointCloud;
 
 /// Points closer to the support plane than this belong to it, not to what stands on it.
@@ -75,6 +76,12 @@ pub fn find_boxes(
         .collect();
     let objects = connected_objects(&points, &above, w, h);
     let (ex, ey) = plane_axes(&plane.normal);
+    // How well the support plane's distance is known, which every height shares.
+    let support_sigma = noise::plane_depth_sigma(
+        support.centroid.coords.norm(),
+        support.rms_m,
+        support.inliers,
+    );
     let mut boxes = Vec::new();
     for members in objects {
         let lowest = members
@@ -85,7 +92,8 @@ pub fn find_boxes(
             continue;
         }
         let heights: Vec<f64> = members.iter().map(|&i| above[i]).collect();
-        let height = top_height(heights, options, points[members[0]].z);
+        let top = top_height(heights, options, points[members[0]].z);
+        let height = top.value;
         // The footprint from points clear of the plane's noise: stray plane points just
         // above the threshold, touching the object's foot, would widen it.
         let flat: Vec<Point2<f64>> = members
@@ -124,6 +132,7 @@ pub fn find_boxes(
                 centre_m.coords.norm(),
                 calib.depth_camera.fx,
                 [along_length.dot(&sight), along_width.dot(&sight)],
+                (top.sigma.powi(2) + support_sigma.powi(2)).sqrt(),
             ),
             orientation: UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
                 axes,
@@ -140,26 +149,39 @@ pub fn find_boxes(
 /// The height of an object's top over the plane: the median of the points in the top band
 /// (within the inlier threshold at its depth below the 99.5th percentile), so that
 /// neither the sensor's noise (which lifts the highest points) nor stray points raise it.
-fn top_height(heights: Vec<f64>, options: &PlaneOptions, depth: f32) -> f64 {
+fn top_height(heights: Vec<f64>, options: &PlaneOptions, depth: f32) -> Measured {
     let highest = percentile(heights.clone(), 0.995);
     let band = options.threshold_at(f64::from(depth));
     let top: Vec<f64> = heights
         .into_iter()
         .filter(|h| *h >= highest - band)
         .collect();
-    percentile(top, 0.5)
+    let n = top.len() as f64;
+    let mean = top.iter().sum::<f64>() / n;
+    let spread = (top.iter().map(|h| (h - mean).powi(2)).sum::<f64>() / n).sqrt();
+    let median = percentile(top, 0.5);
+    // A median's scatter is 1.25 times the mean's; the points of the sides that reach into
+    // the band pull the median down by about as far as the band's mean lies from it.
+    Measured {
+        value: median,
+        sigma: ((1.25 * spread).powi(2) / n + (mean - median).powi(2)).sqrt(),
+    }
 }
 
 /// The 1σ of a box's length, width and height seen from `range` metres with focal length
 /// `fx`, its length and width running at `cosines` to the line of sight: each side runs
 /// between two outline points, each placed to within a pixel's footprint (uniform, so
-/// footprint/√12) and moved along the line of sight by a pixel's depth noise; the height is
-/// the top face's over the plane, known to a pixel's depth noise.
-fn box_sigma(range: f64, fx: f64, cosines: [f64; 2]) -> [f64; 3] {
+/// footprint/√12) and moved along the line of sight by a pixel's depth noise, and its far
+/// end found only to a disparity step along the line of sight (where in its last step the
+/// surface ends, the trimmed points cannot tell); the height is given its own `height_sigma`.
+fn box_sigma(range: f64, fx: f64, cosines: [f64; 2], height_sigma: f64) -> [f64; 3] {
     let pixel = range / fx;
     let depth = noise::pixel_depth_sigma(range);
-    let side = |cos: f64| (2.0 * (pixel * pixel / 12.0 + (depth * cos).powi(2))).sqrt();
-    [side(cosines[0]), side(cosines[1]), depth]
+    let step = noise::DISPARITY_STEP_PER_Z2 * range * range;
+    let side = |cos: f64| {
+        (2.0 * (pixel * pixel / 12.0 + (depth * cos).powi(2)) + (step * cos).powi(2)).sqrt()
+    };
+    [side(cosines[0]), side(cosines[1]), height_sigma]
 }
 
 fn point64(p: &Point3<f32>) -> Point3<f64> {

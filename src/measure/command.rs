@@ -407,7 +407,7 @@ impl Measurer {
                     for (k, b) in found.boxes.iter().enumerate() {
                         let sigma = b.sigma_m;
                         text.push(format!(
-                            "  box {k}: {:.3} × {:.3} × {:.3} m (± {:.3}, {:.3}, {:.3}), centre ({:.3}, {:.3}, {:.3}) m, yaw {:.1}°, {} points",
+                            "  box {k}: {:.3} × {:.3} × {:.3} m (± {:.4}, {:.4}, {:.4}), centre ({:.3}, {:.3}, {:.3}) m, yaw {:.1}°, {} points",
                             b.size_m[0],
                             b.size_m[1],
                             b.size_m[2],

@@ -3,6 +3,9 @@
 //! simulator's default), and disparity steps of 0.00307·Z² m quantise it further (the
 //! reciprocal model's slope; uniform over a step: step/√12).
 
+/// One disparity step, in depth, is this times Z² (metres).
+pub const DISPARITY_STEP_PER_Z2: f64 = 0.003_071_1;
+
 /// Both terms grow with Z², so one pixel's 1σ is this times Z²:
 /// √((1.4·10⁻³)² + (0.0030711/√12)²).
 pub const PIXEL_SIGMA_PER_Z2: f64 = 1.657_097e-3;
@@ -25,7 +28,7 @@ mod tests {
     #[test]
     fn the_per_z2_constant_combines_scatter_and_quantisation() {
         let scatter: f64 = 1.4e-3;
-        let quantisation = 0.003_071_1 / 12f64.sqrt();
+        let quantisation = DISPARITY_STEP_PER_Z2 / 12f64.sqrt();
         let combined = (scatter * scatter + quantisation * quantisation).sqrt();
         assert!((PIXEL_SIGMA_PER_Z2 - combined).abs() < 1e-9, "{combined}");
     }
