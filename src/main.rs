@@ -183,7 +183,7 @@ struct AccuracyArgs {
     #[arg(long, requires = "out")]
     force: bool,
     /// Frames (independent sensor noise) per case.
-    #[arg(long, value_name = "N", default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=100))]
+    #[arg(long, value_name = "N", default_value_t = kinectd::measure::accuracy::DEFAULT_FRAMES, value_parser = clap::value_parser!(u64).range(1..=100))]
     frames: u64,
     /// A reduced grid: one size of each kind; rectangles and corners at 1, 2 and 3.5 m turned
     /// 0, 30 and 45°, boxes at 1.5 and 2.5 m turned 30°.
@@ -1427,16 +1427,6 @@ fn measure(args: MeasureArgs) -> CliResult {
 
 fn accuracy(args: AccuracyArgs) -> CliResult {
     use kinectd::measure::accuracy;
-    let out = match &args.out {
-        Some(path) => Some(kinectd::output::PendingOutput::plan(
-            path,
-            kinectd::output::OutputKind::File,
-            &[],
-            args.force,
-            None,
-        )?),
-        None => None,
-    };
     let options = accuracy::AccuracyOptions {
         frames: args.frames,
         quick: args.quick,
@@ -1452,38 +1442,23 @@ fn accuracy(args: AccuracyArgs) -> CliResult {
             .expect("valid template")
             .progress_chars("=> "),
     );
-    let report = accuracy::run_accuracy(&options, &stop, &|done, total| {
+    let progress = |done: usize, total: usize| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
-    });
+    };
+    let missed = accuracy::accuracy_command(
+        &options,
+        args.out.as_deref(),
+        args.force,
+        &stop,
+        &progress,
+        &mut |line| {
+            bar.finish_and_clear();
+            outln!("{line}");
+        },
+    );
     bar.finish_and_clear();
-    let report = report?;
-    let mut command = String::from("kinectd accuracy");
-    if args.quick {
-        command.push_str(" --quick");
-    }
-    if args.frames != 3 {
-        command.push_str(&format!(" --frames {}", args.frames));
-    }
-    let text = accuracy::markdown(&report, &command);
-    let missed = accuracy::targets(&report)
-        .iter()
-        .filter(|t| t.met == Some(false))
-        .count();
-    match out {
-        Some(pending) => {
-            std::fs::write(pending.path(), &text)?;
-            let path = pending.commit()?;
-            outln!(
-                "wrote {} ({} cases, {} frames each; {missed} target(s) missed)",
-                path.display(),
-                report.cases,
-                report.frames
-            );
-        }
-        None => outln!("{text}"),
-    }
-    Ok(match missed {
+    Ok(match missed? {
         0 => ExitCode::SUCCESS,
         _ => ExitCode::from(3),
     })

@@ -187,18 +187,28 @@ fn what_cannot_be_measured_is_said_and_the_exit_status_shows_it() {
     assert!(text(&bad).contains("`3` is not u,v"), "{}", text(&bad));
 }
 
-/// The fr3/cabinet keyframe (tests/data/tum-fr3-cabinet-1, real Kinect v1 data; provenance in
-/// tests/data/README.md) imported as a TUM sequence.
-fn cabinet_recording(dir: &std::path::Path) -> std::path::PathBuf {
-    let seq = dir.join("rgbd_dataset_freiburg3_cabinet");
-    std::fs::create_dir_all(seq.join("rgb")).unwrap();
-    std::fs::create_dir_all(seq.join("depth")).unwrap();
-    let cab = repo("tests/data/tum-fr3-cabinet-1");
-    std::fs::copy(cab.join("0000_rgb_raw.jpg"), seq.join("rgb/0.jpg")).unwrap();
-    std::fs::copy(cab.join("0000_depth_raw.png"), seq.join("depth/0.png")).unwrap();
-    std::fs::write(seq.join("rgb.txt"), "1.000 rgb/0.jpg\n").unwrap();
-    std::fs::write(seq.join("depth.txt"), "1.001 depth/0.png\n").unwrap();
-    let rec = dir.join("cabinet.mcap");
+/// A one-pair TUM sequence in `dir`, in a folder named `sequence` (the name says which TUM
+/// camera's intrinsics the import takes), imported as `dir/NAME.mcap`. Each image is
+/// (file in `data`, its name in the sequence, its time).
+fn tum_recording(
+    dir: &std::path::Path,
+    sequence: &str,
+    data: &str,
+    rgb: (&str, &str, &str),
+    depth: (&str, &str, &str),
+) -> std::path::PathBuf {
+    let seq = dir.join(sequence);
+    let data = repo(data);
+    for (folder, (file, name, time)) in [("rgb", rgb), ("depth", depth)] {
+        std::fs::create_dir_all(seq.join(folder)).unwrap();
+        std::fs::copy(data.join(file), seq.join(folder).join(name)).unwrap();
+        std::fs::write(
+            seq.join(format!("{folder}.txt")),
+            format!("{time} {folder}/{name}\n"),
+        )
+        .unwrap();
+    }
+    let rec = dir.join(format!("{sequence}.mcap"));
     let out = kinectd(&[
         "import",
         "tum",
@@ -208,6 +218,18 @@ fn cabinet_recording(dir: &std::path::Path) -> std::path::PathBuf {
     ]);
     assert!(out.status.success(), "{}", text(&out));
     rec
+}
+
+/// The fr3/cabinet keyframe (tests/data/tum-fr3-cabinet-1, real Kinect v1 data; provenance in
+/// tests/data/README.md) imported as a TUM sequence.
+fn cabinet_recording(dir: &std::path::Path) -> std::path::PathBuf {
+    tum_recording(
+        dir,
+        "rgbd_dataset_freiburg3_cabinet",
+        "tests/data/tum-fr3-cabinet-1",
+        ("0000_rgb_raw.jpg", "0.jpg", "1.000"),
+        ("0000_depth_raw.png", "0.png", "1.001"),
+    )
 }
 
 /// The real cabinet (78.7 × 43.7 × 56.5 cm by its maker's figures; CubeSLAM's cuboid gives
@@ -453,36 +475,14 @@ fn image_rgb_is_only_for_polygons() {
 /// TUM sequence recording; TUM's depth is registered to its RGB image, so a polygon placed
 /// on the colour image is one on the depth image.
 fn fr1_recording(dir: &std::path::Path) -> std::path::PathBuf {
-    let seq = dir.join("rgbd_dataset_freiburg1_xyz");
-    std::fs::create_dir_all(seq.join("rgb")).unwrap();
-    std::fs::create_dir_all(seq.join("depth")).unwrap();
-    let data = repo("tests/data/tum-fr1-xyz-1");
-    for (folder, name) in [
-        ("rgb", "1305031102.175304.png"),
-        ("depth", "1305031102.160407.png"),
-    ] {
-        std::fs::copy(data.join(name), seq.join(folder).join(name)).unwrap();
-    }
-    std::fs::write(
-        seq.join("rgb.txt"),
-        "1305031102.175304 rgb/1305031102.175304.png\n",
+    let (rgb, depth) = ("1305031102.175304.png", "1305031102.160407.png");
+    tum_recording(
+        dir,
+        "rgbd_dataset_freiburg1_xyz",
+        "tests/data/tum-fr1-xyz-1",
+        (rgb, rgb, "1305031102.175304"),
+        (depth, depth, "1305031102.160407"),
     )
-    .unwrap();
-    std::fs::write(
-        seq.join("depth.txt"),
-        "1305031102.160407 depth/1305031102.160407.png\n",
-    )
-    .unwrap();
-    let rec = dir.join("fr1.mcap");
-    let out = kinectd(&[
-        "import",
-        "tum",
-        seq.to_str().unwrap(),
-        "-o",
-        rec.to_str().unwrap(),
-    ]);
-    assert!(out.status.success(), "{}", text(&out));
-    rec
 }
 
 /// The "Multiple View Geometry" book lying on the desk, 1.3 m from a real Kinect: its cover

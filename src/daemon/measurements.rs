@@ -4,6 +4,8 @@
 //! its shapes on the markers channel (`foxglove.SceneUpdate`), to the recording and every
 //! sink alike; a request is also answered with it.
 
+use std::borrow::Cow;
+
 use nalgebra::Isometry3;
 use serde_json::Value;
 
@@ -60,10 +62,13 @@ pub struct Published {
 
 impl Published {
     /// The two messages, by channel.
-    pub fn messages(&self) -> [(Stream, Vec<u8>); 2] {
+    pub fn messages(&self) -> [(Stream, Cow<'_, [u8]>); 2] {
         [
-            (Stream::Measurements, self.json.to_string().into_bytes()),
-            (Stream::MeasurementMarkers, self.markers.clone()),
+            (
+                Stream::Measurements,
+                Cow::Owned(self.json.to_string().into_bytes()),
+            ),
+            (Stream::MeasurementMarkers, Cow::Borrowed(&self.markers)),
         ]
     }
 }
@@ -142,7 +147,8 @@ impl LiveMeasurements {
         if !due {
             return Vec::new();
         }
-        let tasks = self.options.tasks.clone();
+        // Taken out while they are measured (the measurer borrows the rest), not copied.
+        let tasks = std::mem::take(&mut self.options.tasks);
         let planes = self.options.planes;
         let mut out = Vec::new();
         for (k, task) in tasks.iter().enumerate() {
@@ -157,6 +163,7 @@ impl LiveMeasurements {
                 }
             }
         }
+        self.options.tasks = tasks;
         out
     }
 
@@ -229,7 +236,9 @@ impl LiveMeasurements {
             Origin::Config(k) => ("config", format!("config/{k}")),
             Origin::Request => ("request", format!("request/{task_name}")),
         };
-        let mut json = m.json.clone();
+        let mut markers = Vec::new();
+        foxglove_encode(&scene_update(frame_id, nanos, &entity, &m), &mut markers);
+        let mut json = m.json;
         json["sequence"] = sequence.into();
         json["capture"] = self.captures.saturating_sub(1).into();
         json["log_time_ns"] = nanos.into();
@@ -239,8 +248,6 @@ impl LiveMeasurements {
         if let Origin::Config(k) = origin {
             json["index"] = k.into();
         }
-        let mut markers = Vec::new();
-        foxglove_encode(&scene_update(frame_id, nanos, &entity, &m), &mut markers);
         Published {
             nanos,
             json,

@@ -170,6 +170,70 @@ pub enum AccuracyError {
     Calibration(String),
     #[error("stopped after {done} of {total} cases")]
     Stopped { done: usize, total: usize },
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
+    #[error("{}: cannot write the report: {source}", path.display())]
+    Write {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
+}
+
+/// Frames per case unless told.
+pub const DEFAULT_FRAMES: u64 = 3;
+
+/// `kinectd accuracy`: runs the cases, then prints the report through `say` or writes it
+/// to `out` (planned first, so a path that cannot be written fails before the run; an
+/// existing file only with `force`). Returns how many targets were missed.
+pub fn accuracy_command(
+    options: &AccuracyOptions,
+    out: Option<&std::path::Path>,
+    force: bool,
+    stop: &StopSignal,
+    progress: &(dyn Fn(usize, usize) + Sync),
+    say: &mut dyn FnMut(&str),
+) -> Result<usize, AccuracyError> {
+    use crate::output::{OutputKind, PendingOutput};
+    let pending = match out {
+        Some(path) => Some(PendingOutput::plan(
+            path,
+            OutputKind::File,
+            &[],
+            force,
+            None,
+        )?),
+        None => None,
+    };
+    let report = run_accuracy(options, stop, progress)?;
+    let mut command = String::from("kinectd accuracy");
+    if options.quick {
+        command.push_str(" --quick");
+    }
+    if options.frames != DEFAULT_FRAMES {
+        command.push_str(&format!(" --frames {}", options.frames));
+    }
+    let text = markdown(&report, &command);
+    let missed = targets(&report)
+        .iter()
+        .filter(|t| t.met == Some(false))
+        .count();
+    match pending {
+        Some(pending) => {
+            std::fs::write(pending.path(), &text).map_err(|source| AccuracyError::Write {
+                path: pending.target().to_path_buf(),
+                source,
+            })?;
+            let path = pending.commit()?;
+            say(&format!(
+                "wrote {} ({} cases, {} frames each; {missed} target(s) missed)",
+                path.display(),
+                report.cases,
+                report.frames
+            ));
+        }
+        None => say(&text),
+    }
+    Ok(missed)
 }
 
 /// The cases of a full (or quick) run, in a fixed order; also the rectangle configurations

@@ -52,6 +52,21 @@ mod tests {
             .collect()
     }
 
+    /// The corners of the face of the desk box (0.55 m wide, 0.45 m high, 0.40 m deep) that
+    /// faces the camera, in the camera's frame.
+    fn box_front(scene: &Scene) -> Vec<Point3<f64>> {
+        in_camera(
+            scene,
+            "box",
+            &[
+                [-0.275, -0.225, -0.2],
+                [0.275, -0.225, -0.2],
+                [0.275, 0.225, -0.2],
+                [-0.275, 0.225, -0.2],
+            ],
+        )
+    }
+
     /// Where the cloud's pixel grid sees a point (the IR offset undone).
     fn pixel(calib: &KinectCalibration, p: &Point3<f64>) -> (f64, f64) {
         let (u, v) = calib.depth_camera.project(p).unwrap();
@@ -61,18 +76,8 @@ mod tests {
     #[test]
     fn the_box_fronts_edges_and_corners_are_measured_within_a_percent() {
         let (scene, calib, cloud) = desk();
-        // The face of the box (0.55 m wide, 0.45 m high, 0.40 m deep) that faces the camera,
         // 1.6–1.9 m away.
-        let truth = in_camera(
-            &scene,
-            "box",
-            &[
-                [-0.275, -0.225, -0.2],
-                [0.275, -0.225, -0.2],
-                [0.275, 0.225, -0.2],
-                [-0.275, 0.225, -0.2],
-            ],
-        );
+        let truth = box_front(&scene);
         let polygon: Vec<(f64, f64)> = truth.iter().map(|p| pixel(&calib, p)).collect();
         let m = measure_polygon(
             &cloud,
@@ -179,16 +184,7 @@ mod tests {
     #[test]
     fn a_polygon_drawn_on_the_rgb_image_measures_the_same_face() {
         let (scene, calib, cloud) = desk();
-        let truth = in_camera(
-            &scene,
-            "box",
-            &[
-                [-0.275, -0.225, -0.2],
-                [0.275, -0.225, -0.2],
-                [0.275, 0.225, -0.2],
-                [-0.275, 0.225, -0.2],
-            ],
-        );
+        let truth = box_front(&scene);
         let on_rgb: Vec<(f64, f64)> = truth
             .iter()
             .map(|p| calib.rgb_camera.project(&(calib.depth_to_rgb * p)).unwrap())

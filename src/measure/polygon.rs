@@ -79,40 +79,9 @@ pub fn measure_polygon(
     options: &PlaneOptions,
     finder: &mut PlaneFinder,
 ) -> Result<PolygonMeasurement, Refusal> {
-    if vertices.len() < 3 {
-        return Err(Refusal::TooFewVertices(vertices.len()));
-    }
-    let (width, height) = (cloud.width, cloud.height);
-    for (index, &(u, v)) in vertices.iter().enumerate() {
-        if !on_image(u, v, width, height) {
-            return Err(Refusal::OffImage {
-                index,
-                u,
-                v,
-                width,
-                height,
-                image: "depth",
-            });
-        }
-    }
+    check_vertices(vertices, cloud.width, cloud.height, "depth")?;
     let inside = points_inside(cloud, vertices);
-    if inside.len() < MIN_POLYGON_POINTS {
-        return Err(Refusal::TooFewPoints {
-            found: inside.len(),
-            needed: MIN_POLYGON_POINTS,
-        });
-    }
-    let needed = (inside.len() / 2).max(MIN_POLYGON_POINTS);
-    let plane_options = PlaneOptions {
-        min_inliers: needed,
-        ..*options
-    };
-    let fit = finder
-        .fit(&inside, &plane_options)
-        .ok_or(Refusal::NotFlat {
-            needed,
-            threshold_mm: options.threshold_m * 1e3,
-        })?;
+    let fit = region_plane(&inside, options, finder)?;
     let plane = fit.plane;
     let offset = calib.ir_offset_px;
     let camera = &calib.depth_camera;
@@ -226,23 +195,8 @@ pub fn depth_polygon_from_rgb(
     options: &PlaneOptions,
     finder: &mut PlaneFinder,
 ) -> Result<Vec<(f64, f64)>, Refusal> {
-    if vertices.len() < 3 {
-        return Err(Refusal::TooFewVertices(vertices.len()));
-    }
     let rgb = &calib.rgb_camera;
-    let (width, height) = (rgb.width as usize, rgb.height as usize);
-    for (index, &(u, v)) in vertices.iter().enumerate() {
-        if !on_image(u, v, width, height) {
-            return Err(Refusal::OffImage {
-                index,
-                u,
-                v,
-                width,
-                height,
-                image: "RGB",
-            });
-        }
-    }
+    check_vertices(vertices, rgb.width as usize, rgb.height as usize, "RGB")?;
     let to_rgb = calib.depth_to_rgb;
     let inside: Vec<Point3<f32>> = cloud
         .points
@@ -255,26 +209,7 @@ pub fn depth_polygon_from_rgb(
                 .is_some_and(|(u, v)| contains(vertices, u, v))
         })
         .collect();
-    if inside.len() < MIN_POLYGON_POINTS {
-        return Err(Refusal::TooFewPoints {
-            found: inside.len(),
-            needed: MIN_POLYGON_POINTS,
-        });
-    }
-    let needed = (inside.len() / 2).max(MIN_POLYGON_POINTS);
-    let fit = finder
-        .fit(
-            &inside,
-            &PlaneOptions {
-                min_inliers: needed,
-                ..*options
-            },
-        )
-        .ok_or(Refusal::NotFlat {
-            needed,
-            threshold_mm: options.threshold_m * 1e3,
-        })?;
-    let plane = fit.plane;
+    let plane = region_plane(&inside, options, finder)?.plane;
     // The RGB camera's centre and rays in the depth camera's frame.
     let to_depth = to_rgb.inverse();
     let centre = to_depth * Point3::origin();
@@ -410,6 +345,56 @@ fn image_area(vertices: &[(f64, f64)]) -> f64 {
         })
         .sum();
     twice.abs() / 2.0
+}
+
+/// Refuses fewer than three vertices, or one off the `width`×`height` `image`.
+fn check_vertices(
+    vertices: &[(f64, f64)],
+    width: usize,
+    height: usize,
+    image: &'static str,
+) -> Result<(), Refusal> {
+    if vertices.len() < 3 {
+        return Err(Refusal::TooFewVertices(vertices.len()));
+    }
+    match vertices
+        .iter()
+        .position(|&(u, v)| !on_image(u, v, width, height))
+    {
+        Some(index) => Err(Refusal::OffImage {
+            index,
+            u: vertices[index].0,
+            v: vertices[index].1,
+            width,
+            height,
+            image,
+        }),
+        None => Ok(()),
+    }
+}
+
+/// The plane of the points inside a polygon: enough of them, and a plane holding at least
+/// half.
+fn region_plane(
+    inside: &[Point3<f32>],
+    options: &PlaneOptions,
+    finder: &mut PlaneFinder,
+) -> Result<PlaneFit, Refusal> {
+    if inside.len() < MIN_POLYGON_POINTS {
+        return Err(Refusal::TooFewPoints {
+            found: inside.len(),
+            needed: MIN_POLYGON_POINTS,
+        });
+    }
+    let needed = (inside.len() / 2).max(MIN_POLYGON_POINTS);
+    let plane_options = PlaneOptions {
+        min_inliers: needed,
+        ..*options
+    };
+    finder.fit(inside, &plane_options).ok_or(Refusal::NotFlat {
+        needed,
+        threshold_mm: options.threshold_m * 1e3,
+    })
 }
 
 /// Whether (u, v) lies on a `width`×`height` image: within its pixels' squares, which reach
