@@ -7,10 +7,13 @@
 
 use std::hint::black_box;
 use std::path::Path;
+use std::sync::Arc;
 use std::time::Instant;
 
 use crate::calib::KinectCalibration;
-use crate::frame::{DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoMode};
+use crate::frame::{
+    Capture, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoMode,
+};
 use crate::process::chain::Chain;
 use crate::process::demosaic::{demosaic_grbg, demosaic_grbg_with, DemosaicMethod};
 use crate::process::kernel::Kernel;
@@ -19,6 +22,7 @@ use crate::process::raw::{pack_11bit, unpack_11bit, unpack_11bit_lookup_with};
 use crate::process::registration::{Registration, Rgba};
 use crate::sim::render::Renderer;
 use crate::sim::scene::Scene;
+use crate::stream::catalogue::Stream;
 use crate::usb::iso::{DamagePolicy, FrameAssembler, StreamKind, StreamLayout};
 
 /// The scene the benchmarks render.
@@ -244,6 +248,23 @@ pub fn run(
             );
         },
     ));
+    let mut points = crate::process::pointcloud::WireCloud::with_capacity(640 * 480);
+    record(selected_then(
+        &selected,
+        "kinectd register+colour, wire points only, device tables",
+        iterations,
+        || {
+            tables.register(
+                black_box(&metric),
+                Some(&rgb),
+                crate::process::registration::table::TableOutputs {
+                    registered: None,
+                    organized: None,
+                    points: Some(&mut points),
+                },
+            );
+        },
+    ));
 
     let info = FrameInfo::untimed(SourceId::new("bench"));
     let depth = RawDepthFrame {
@@ -285,6 +306,20 @@ pub fn run(
                 .process(black_box(&depth), Some(&video))
                 .expect("valid frames");
             black_box(out);
+        },
+    ));
+    // What a live points subscriber alone asks of the chain.
+    let (depth_arc, video_arc) = (Arc::new(depth.clone()), Arc::new(video.clone()));
+    record(selected_then(
+        &selected,
+        "kinectd chain, device tables, the points channel's demand",
+        iterations,
+        || {
+            let capture = Capture::new(Arc::clone(&depth_arc), Some(Arc::clone(&video_arc)));
+            device_chain
+                .attach_for(black_box(&capture), Stream::Points.demand())
+                .expect("valid frames");
+            black_box(capture);
         },
     ));
     // The dominant plane of the desk's full cloud (the floor), seeded: the same each run.

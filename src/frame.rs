@@ -10,7 +10,7 @@ use std::sync::{Arc, OnceLock};
 use std::time::{Duration, SystemTime};
 
 use crate::process::image::{DepthImage, RgbImage};
-use crate::process::pointcloud::PointCloud;
+use crate::process::pointcloud::{PointCloud, WireCloud};
 
 /// Width and height of an image in pixels.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -248,8 +248,11 @@ pub struct Products {
     pub registered_depth: OnceLock<Arc<DepthImage>>,
     /// Demosaiced colour.
     pub rgb: OnceLock<Arc<RgbImage>>,
-    /// Coloured point cloud in the depth camera frame.
+    /// Coloured point cloud in the depth camera frame, organized (one point per depth
+    /// pixel).
     pub cloud: OnceLock<Arc<PointCloud>>,
+    /// The same cloud's valid points in their wire layout, for the points channel.
+    pub points: OnceLock<Arc<WireCloud>>,
 }
 
 /// A depth frame and the video frame paired with it, plus everything derived from them.

@@ -21,6 +21,14 @@ impl<T> Pool<T> {
 
     /// Fills a free buffer (allocating one only if all are still in use) and shares it.
     pub fn fill<E>(&mut self, f: impl FnOnce(&mut T) -> Result<(), E>) -> Result<Arc<T>, E> {
+        let mut lease = self.lease();
+        f(&mut lease)?;
+        Ok(lease.share())
+    }
+
+    /// A free buffer to fill (allocated only if all are still in use); [`Lease::share`]
+    /// hands it on, and a lease dropped unshared leaves it free.
+    pub fn lease(&mut self) -> Lease<'_, T> {
         let free = self.items.iter().position(|a| Arc::strong_count(a) == 1);
         let index = match free {
             Some(i) => i,
@@ -30,15 +38,44 @@ impl<T> Pool<T> {
                 self.items.len() - 1
             }
         };
-        let slot = &mut self.items[index];
-        let buffer = Arc::get_mut(slot).expect("a pooled buffer with one owner is unique");
-        f(buffer)?;
-        Ok(Arc::clone(slot))
+        Lease {
+            items: &mut self.items,
+            index,
+        }
     }
 
     /// How many buffers were ever allocated.
     pub fn allocations(&self) -> usize {
         self.allocations
+    }
+}
+
+/// A pooled buffer nobody else holds, being filled.
+pub struct Lease<'a, T> {
+    items: &'a mut Vec<Arc<T>>,
+    index: usize,
+}
+
+impl<T> Lease<'_, T> {
+    /// The filled buffer, shared.
+    pub fn share(self) -> Arc<T> {
+        Arc::clone(&self.items[self.index])
+    }
+}
+
+impl<T> std::ops::Deref for Lease<'_, T> {
+    type Target = T;
+
+    fn deref(&self) -> &T {
+        &self.items[self.index]
+    }
+}
+
+impl<T> std::ops::DerefMut for Lease<'_, T> {
+    fn deref_mut(&mut self) -> &mut T {
+        // The lease was made of a buffer with no other owner, and the pool hands out no other
+        // reference to it while the lease borrows the pool.
+        Arc::get_mut(&mut self.items[self.index]).expect("a leased buffer has one owner")
     }
 }
 

@@ -123,10 +123,13 @@ fn chain_reuses_its_buffers_once_consumers_let_go() {
     for _ in 0..5 {
         drop(chain.process(&depth, Some(&video)).unwrap());
     }
-    assert_eq!(after_first, 4, "metric, registered, rgb, cloud");
+    assert_eq!(
+        after_first, 5,
+        "metric, registered, rgb, cloud, wire points"
+    );
     assert_eq!(
         chain.allocations(),
-        8,
+        10,
         "one more set while the first is held, then reuse"
     );
     assert!(held.metric_depth.metres.iter().all(|z| z.is_finite()));

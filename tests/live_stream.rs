@@ -285,7 +285,7 @@ fn nobody_subscribed_and_nothing_recorded_means_no_registration() {
 }
 
 #[test]
-fn a_cloud_subscriber_gets_coloured_clouds_and_turns_registration_on() {
+fn a_cloud_subscriber_gets_coloured_clouds_without_the_registered_image_being_made() {
     let daemon = Daemon::start(&["--source", "recordings/desk-sim.mcap", "--loop"]);
     let out = subscribe(
         &daemon.url,
@@ -304,7 +304,11 @@ fn a_cloud_subscriber_gets_coloured_clouds_and_turns_registration_on() {
         assert!(l["message"]["points"].as_u64().unwrap() > 100_000, "{l}");
     }
     assert_eq!(code, Some(0), "{said}");
-    assert!(said.contains("registered depth: "), "{said}");
+    assert!(said.contains("coloured points: "), "{said}");
+    assert!(
+        said.contains("registered depth: not computed (only the cloud was asked for)"),
+        "{said}"
+    );
 }
 
 #[test]
@@ -321,11 +325,15 @@ fn what_a_subscriber_receives_equals_what_the_recording_holds() {
         "--record",
         rec.to_str().unwrap(),
         "--record-products",
-        "images",
+        "all",
+        "--cloud-decimation",
+        "1",
     ]);
     let out = subscribe(
         &daemon.url,
         &[
+            "--topic",
+            "/kinect/points",
             "--topic",
             "/kinect/depth/image",
             "--topic",
@@ -344,6 +352,7 @@ fn what_a_subscriber_receives_equals_what_the_recording_holds() {
     let recorded = messages(&rec);
     let live = messages(&saved);
     assert_eq!(live.len(), 20);
+    assert!(live.iter().any(|(topic, _, _)| topic == "/kinect/points"));
     for (topic, time, data) in &live {
         let same = recorded
             .iter()

@@ -5,10 +5,11 @@
 //! the plate's colour (the z-buffered registration shows the plate at their RGB pixels).
 
 use std::path::Path;
+use std::sync::Arc;
 
 use kinectd::calib::KinectCalibration;
 use kinectd::frame::{
-    DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoFormat, VideoMode,
+    Capture, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoFormat, VideoMode,
 };
 use kinectd::process::chain::{Chain, RegistrationMethod};
 use kinectd::process::demosaic::DemosaicMethod;
@@ -16,6 +17,7 @@ use kinectd::process::kernel::Kernel;
 use kinectd::process::raw::pack_11bit;
 use kinectd::sim::render::Renderer;
 use kinectd::sim::scene::Scene;
+use kinectd::stream::catalogue::Stream;
 use kinectd::usb::emulator::Personality;
 
 const PLATE_IN_FRONT_OF_WALL: &str = r#"
@@ -49,7 +51,8 @@ struct Outcome {
     method: RegistrationMethod,
 }
 
-fn process(calib: &KinectCalibration, kernel: Kernel) -> Outcome {
+/// The scene's depth frame and its exact colour image.
+fn frames(calib: &KinectCalibration) -> (RawDepthFrame, RawVideoFrame, Vec<u8>) {
     let scene = Scene::parse(Path::new("plate.toml"), PLATE_IN_FRONT_OF_WALL).unwrap();
     let frame = Renderer::new(&scene, calib).unwrap().render(0);
     let mut packed = vec![0u8; DepthMode::DEFAULT.frame_bytes()];
@@ -69,10 +72,15 @@ fn process(calib: &KinectCalibration, kernel: Kernel) -> Outcome {
         payload: frame.rgb_truth.clone(),
         info,
     };
+    (depth, video, frame.labels)
+}
+
+fn process(calib: &KinectCalibration, kernel: Kernel) -> Outcome {
+    let (depth, video, labels) = frames(calib);
     let mut chain = Chain::with_kernel(calib, DemosaicMethod::Bilinear, kernel).unwrap();
     let out = chain.process(&depth, Some(&video)).unwrap();
     Outcome {
-        labels: frame.labels,
+        labels,
         colours: out.cloud.points.iter().map(|p| p.rgba).collect(),
         method: chain.registration_method(),
     }
@@ -167,4 +175,42 @@ fn wall_points_hidden_behind_a_plate_stay_uncoloured_with_the_device_tables() {
         plate_like <= 2.0,
         "{plate_like:.2} px of wall coloured like the plate"
     );
+}
+
+#[test]
+fn a_points_subscriber_alone_gets_the_same_points_without_the_registered_image() {
+    let device = Personality::xbox_1414_2010().device_calibration().unwrap();
+    let calib = KinectCalibration::from_device(&device, "xbox-1414-2010").unwrap();
+    let (depth, video, _) = frames(&calib);
+    let mut chain = Chain::with_kernel(&calib, DemosaicMethod::Bilinear, Kernel::detect()).unwrap();
+    let everything = chain.process(&depth, Some(&video)).unwrap();
+    let capture = Capture::new(Arc::new(depth), Some(Arc::new(video)));
+    chain.attach_for(&capture, Stream::Points.demand()).unwrap();
+    let p = &capture.products;
+    assert!(
+        p.registered_depth.get().is_none(),
+        "no registered image was made"
+    );
+    assert!(p.cloud.get().is_none(), "no organized cloud was made");
+    let points: Vec<_> = p
+        .points
+        .get()
+        .expect("the points were made")
+        .points()
+        .collect();
+    let valid: Vec<_> = everything
+        .cloud
+        .points
+        .iter()
+        .filter(|q| q.is_valid())
+        .copied()
+        .collect();
+    assert!(valid.len() > 100_000);
+    assert_eq!(points.len(), valid.len());
+    let first_difference = points.iter().zip(&valid).position(|(a, b)| a != b);
+    assert_eq!(
+        first_difference, None,
+        "the points are the organized cloud's valid points"
+    );
+    assert!(points.iter().any(|q| q.rgba[3] == 0) && points.iter().any(|q| q.rgba[3] == 255));
 }

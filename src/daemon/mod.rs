@@ -81,8 +81,10 @@ pub struct RunOutcome {
     /// Means over the captures registered (`None`: no capture was, nothing asked for it).
     pub registered_pct: Option<f64>,
     pub coloured_pct: Option<f64>,
-    /// Captures the chain registered and made a cloud of.
+    /// Captures whose registered image was sampled for `registered_pct`.
     pub registered_captures: u64,
+    /// Captures whose cloud was sampled for `coloured_pct`.
+    pub coloured_captures: u64,
     /// Captures the chain thread was too far behind to take (live sources only).
     pub chain_dropped: u64,
     /// Report lines of the sinks (the live server's clients and messages).
@@ -111,8 +113,9 @@ pub struct RunOutcome {
 /// dropped and counted (an offline source waits instead).
 const CHAIN_QUEUE: usize = 8;
 
-/// Every how many registered captures the registration's coverage is measured for the report.
-const REGISTRATION_SAMPLE: u64 = 4;
+/// Every how many registered captures the registration's coverage is measured for the report
+/// (the counts cost as much as a third of the registration itself).
+const COVERAGE_SAMPLE: u64 = 8;
 
 /// How long the chain thread waits for a capture before it looks at clients' requests.
 const REQUEST_POLL: Duration = Duration::from_millis(50);
@@ -225,8 +228,8 @@ pub fn run(
     });
     let captured = captured?;
     let p = processed;
-    let n = p.captures.max(1) as f64;
     let registered_n = p.registered_captures.max(1) as f64;
+    let coloured_n = p.coloured_captures.max(1) as f64;
     let mut times = p.times;
     let mut skews = p.skews;
     times.sort_by(f64::total_cmp);
@@ -252,10 +255,11 @@ pub fn run(
         with_colour: p.with_colour,
         raw_only: p.raw_only,
         video_alone: captured.video_alone,
-        valid_depth_pct: 100.0 * p.valid_depth / n,
+        valid_depth_pct: 100.0 * p.valid_depth / p.captures.max(1) as f64,
         registered_pct: (p.registered_captures > 0).then(|| 100.0 * p.registered / registered_n),
-        coloured_pct: (p.registered_captures > 0).then(|| 100.0 * p.coloured / registered_n),
+        coloured_pct: (p.coloured_captures > 0).then(|| 100.0 * p.coloured / coloured_n),
         registered_captures: p.registered_captures,
+        coloured_captures: p.coloured_captures,
         chain_dropped: captured.chain_dropped,
         sink_lines: p.sink_lines,
         measurement_lines: p.measurement_lines,
@@ -377,8 +381,10 @@ struct Processed {
     valid_depth: f64,
     registered: f64,
     coloured: f64,
-    /// Captures whose registration coverage was measured (every REGISTRATION_SAMPLE-th).
+    /// Captures whose registered image, and whose cloud, was measured (every
+    /// COVERAGE_SAMPLE-th of those that have one).
     registered_captures: u64,
+    coloured_captures: u64,
     registration_runs: u64,
     times: Vec<f64>,
     skews: Vec<f64>,
@@ -454,6 +460,7 @@ impl<'a> ChainLoop<'a> {
                 registered: 0.0,
                 coloured: 0.0,
                 registered_captures: 0,
+                coloured_captures: 0,
                 registration_runs: 0,
                 times: Vec::new(),
                 skews: Vec::new(),
@@ -630,10 +637,11 @@ impl<'a> ChainLoop<'a> {
     /// What the recorder, the sinks, the digest and waiting measurements want computed.
     fn demand(&self) -> Demand {
         let measuring = !self.pending_measures.is_empty() || self.measurements.next_is_due();
-        let mut demand = if self.options.digest || measuring {
-            Demand::EVERYTHING
-        } else {
-            Demand::NOTHING
+        // The digest covers every product; measurements work on the organized cloud.
+        let mut demand = match (self.options.digest, measuring) {
+            (true, _) => Demand::EVERYTHING,
+            (false, true) => Demand::ORGANIZED_CLOUD,
+            (false, false) => Demand::NOTHING,
         };
         if let Some(rec) = &self.recorder {
             demand = demand.union(rec.demand());
@@ -764,14 +772,25 @@ impl<'a> ChainLoop<'a> {
         let (out, p) = (&mut self.out, &capture.products);
         let metric = p.metric_depth.get().expect("attached by the chain");
         out.valid_depth += metric.valid_count() as f64 / metric.metres.len() as f64;
-        if let (Some(reg), Some(cloud)) = (p.registered_depth.get(), p.cloud.get()) {
-            // Sampled: the counts cost as much as a third of the registration itself.
-            if out.registration_runs % REGISTRATION_SAMPLE == 0 {
-                out.registered += reg.valid_count() as f64 / reg.metres.len() as f64;
-                let valid = cloud.valid_count().max(1) as f64;
-                out.coloured +=
-                    cloud.points.iter().filter(|q| q.rgba[3] == 255).count() as f64 / valid;
-                out.registered_captures += 1;
+        let (registered, cloud, points) = (p.registered_depth.get(), p.cloud.get(), p.points.get());
+        if registered.is_some() || cloud.is_some() || points.is_some() {
+            if out.registration_runs % COVERAGE_SAMPLE == 0 {
+                if let Some(reg) = registered {
+                    out.registered += reg.valid_count() as f64 / reg.metres.len() as f64;
+                    out.registered_captures += 1;
+                }
+                let coloured = match (cloud, points) {
+                    (Some(cloud), _) => Some((
+                        cloud.points.iter().filter(|q| q.rgba[3] == 255).count(),
+                        cloud.valid_count(),
+                    )),
+                    (None, Some(points)) => Some((points.coloured_count(), points.len())),
+                    (None, None) => None,
+                };
+                if let Some((coloured, valid)) = coloured {
+                    out.coloured += coloured as f64 / valid.max(1) as f64;
+                    out.coloured_captures += 1;
+                }
             }
             out.registration_runs += 1;
         }

@@ -31,20 +31,30 @@ impl RunOutcome {
             "valid depth: {:.1} % of pixels (mean)",
             self.valid_depth_pct
         ));
+        if let Some(registered) = self.registered_pct {
+            lines.push(format!(
+                "registered depth: {registered:.1} % of RGB pixels (mean of {} captures sampled)",
+                self.registered_captures
+            ));
+        }
+        if let Some(coloured) = self.coloured_pct {
+            lines.push(format!(
+                "coloured points: {coloured:.1} % of valid points (mean of {} captures sampled)",
+                self.coloured_captures
+            ));
+        }
         match (self.registered_pct, self.coloured_pct) {
-            (Some(registered), Some(coloured)) => {
-                lines.push(format!(
-                    "registered depth: {registered:.1} % of RGB pixels (mean of {} captures sampled)",
-                    self.registered_captures
-                ));
-                lines.push(format!(
-                    "coloured points: {coloured:.1} % of valid points (mean)"
-                ));
-            }
-            _ => lines.push(
+            (None, None) => lines.push(
                 "registered depth and cloud: not computed (no subscriber or recording asked for them)"
                     .to_string(),
             ),
+            (None, Some(_)) => lines.push(
+                "registered depth: not computed (only the cloud was asked for)".to_string(),
+            ),
+            (Some(_), None) => lines.push(
+                "cloud: not computed (only the registered depth was asked for)".to_string(),
+            ),
+            (Some(_), Some(_)) => {}
         }
         if let Some(median) = self.median_ms {
             lines.push(format!(

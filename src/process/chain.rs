@@ -8,14 +8,14 @@ use thiserror::Error;
 use crate::calib::depth_model::{DepthLut, DepthModelError};
 use crate::calib::KinectCalibration;
 use crate::frame::{Capture, DepthFormat, RawDepthFrame, RawVideoFrame, Resolution, VideoFormat};
-use crate::pool::Pool;
+use crate::pool::{Lease, Pool};
 use crate::process::demosaic::{demosaic_grbg_with, DemosaicError, DemosaicMethod};
 use crate::process::filter::{DepthFilters, FilterSetting, FilterSpec};
 use crate::process::image::{DepthImage, RgbImage};
 use crate::process::kernel::Kernel;
-use crate::process::pointcloud::PointCloud;
+use crate::process::pointcloud::{PointCloud, WireCloud};
 use crate::process::raw::{self, RawFormatError};
-use crate::process::registration::table::TableRegistration;
+use crate::process::registration::table::{TableOutputs, TableRegistration};
 use crate::process::registration::{Registration, RowProjection};
 use crate::stream::catalogue::Demand;
 
@@ -53,13 +53,23 @@ pub struct ChainOutput {
     pub registered_depth: Arc<DepthImage>,
     pub rgb: Option<Arc<RgbImage>>,
     pub cloud: Arc<PointCloud>,
+    /// The cloud's valid points in their wire layout.
+    pub points: Arc<WireCloud>,
 }
 
 /// What one pass produced for a demand.
 struct DemandedOutput {
     metric_depth: Arc<DepthImage>,
     rgb: Option<Arc<RgbImage>>,
-    registration: Option<(Arc<DepthImage>, Arc<PointCloud>)>,
+    registration: RegistrationProducts,
+}
+
+/// What the registration pass wrote, as demanded.
+#[derive(Default)]
+struct RegistrationProducts {
+    registered_depth: Option<Arc<DepthImage>>,
+    cloud: Option<Arc<PointCloud>>,
+    points: Option<Arc<WireCloud>>,
 }
 
 /// How depth is registered to colour.
@@ -100,6 +110,7 @@ pub struct Chain {
     registered: Pool<DepthImage>,
     rgb: Pool<RgbImage>,
     cloud: Pool<PointCloud>,
+    points: Pool<WireCloud>,
 }
 
 impl Chain {
@@ -150,6 +161,7 @@ impl Chain {
             registered: Pool::new(move || DepthImage::new(rw, rh)),
             rgb: Pool::new(move || RgbImage::new(rw, rh)),
             cloud: Pool::new(move || PointCloud::organized(dw, dh)),
+            points: Pool::new(move || WireCloud::with_capacity(dw * dh)),
         })
     }
 
@@ -203,6 +215,7 @@ impl Chain {
             + self.registered.allocations()
             + self.rgb.allocations()
             + self.cloud.allocations()
+            + self.points.allocations()
     }
 
     /// Runs the whole chain and attaches its products to the capture.
@@ -219,9 +232,15 @@ impl Chain {
         if let Some(rgb) = out.rgb {
             let _ = products.rgb.set(rgb);
         }
-        if let Some((registered, cloud)) = out.registration {
+        let r = out.registration;
+        if let Some(registered) = r.registered_depth {
             let _ = products.registered_depth.set(registered);
+        }
+        if let Some(cloud) = r.cloud {
             let _ = products.cloud.set(cloud);
+        }
+        if let Some(points) = r.points {
+            let _ = products.points.set(points);
         }
         Ok(())
     }
@@ -234,12 +253,13 @@ impl Chain {
         video: Option<&RawVideoFrame>,
     ) -> Result<ChainOutput, ProcessError> {
         let out = self.run(depth, video, Demand::EVERYTHING)?;
-        let (registered_depth, cloud) = out.registration.expect("demanded");
+        let r = out.registration;
         Ok(ChainOutput {
             metric_depth: out.metric_depth,
-            registered_depth,
+            registered_depth: r.registered_depth.expect("demanded"),
             rgb: out.rgb,
-            cloud,
+            cloud: r.cloud.expect("demanded"),
+            points: r.points.expect("demanded"),
         })
     }
 
@@ -325,42 +345,65 @@ impl Chain {
             Ok(())
         })?;
         drop(metres_span);
-        if !demand.registration {
+        if !demand.registration() {
             return Ok(DemandedOutput {
                 metric_depth: metric,
                 rgb,
-                registration: None,
+                registration: RegistrationProducts::default(),
             });
         }
-        let (reg, proj, cloud_pool) = (&self.registration, &mut self.projection, &mut self.cloud);
-        let tables = &mut self.tables;
         let _span = tracing::trace_span!("registration").entered();
-        let mut cloud = None;
-        let registered = self.registered.fill(|registered: &mut DepthImage| {
-            let filled = cloud_pool.fill(|c: &mut PointCloud| {
-                let rgb = rgb.as_deref().map(|i| i.data.as_slice());
-                match tables {
-                    Some(t) => {
-                        t.register_and_build_cloud(&metric.metres, rgb, &mut registered.metres, c)
-                    }
-                    None => reg.register_and_build_cloud(
-                        &metric.metres,
-                        rgb,
-                        &mut registered.metres,
-                        c,
-                        proj,
-                    ),
+        let rgb_pixels = rgb.as_deref().map(|i| i.data.as_slice());
+        let registration = match &mut self.tables {
+            Some(tables) => {
+                // Only what is demanded is written: a points subscriber alone costs neither
+                // the z-buffer nor the organized cloud.
+                let mut registered = demand.registered_depth.then(|| self.registered.lease());
+                let mut organized = demand.organized_cloud.then(|| self.cloud.lease());
+                let mut points = demand.points.then(|| self.points.lease());
+                tables.register(
+                    &metric.metres,
+                    rgb_pixels,
+                    TableOutputs {
+                        registered: registered.as_mut().map(|r| r.metres.as_mut_slice()),
+                        organized: organized.as_deref_mut(),
+                        points: points.as_deref_mut(),
+                    },
+                );
+                RegistrationProducts {
+                    registered_depth: registered.map(Lease::share),
+                    cloud: organized.map(Lease::share),
+                    points: points.map(Lease::share),
                 }
-                Ok::<_, ProcessError>(())
-            })?;
-            cloud = Some(filled);
-            Ok::<_, ProcessError>(())
-        })?;
-        let cloud = cloud.expect("filled together with the registered depth");
+            }
+            None => {
+                // The pinhole pass makes the registered image and the organized cloud
+                // together (its occlusion test is the z-buffer); the points are copied out.
+                let mut registered = self.registered.lease();
+                let mut organized = self.cloud.lease();
+                self.registration.register_and_build_cloud(
+                    &metric.metres,
+                    rgb_pixels,
+                    &mut registered.metres,
+                    &mut organized,
+                    &mut self.projection,
+                );
+                let points = demand.points.then(|| {
+                    let mut points = self.points.lease();
+                    points.fill_from(&organized);
+                    points.share()
+                });
+                RegistrationProducts {
+                    registered_depth: demand.registered_depth.then(|| registered.share()),
+                    cloud: demand.organized_cloud.then(|| organized.share()),
+                    points,
+                }
+            }
+        };
         Ok(DemandedOutput {
             metric_depth: metric,
             rgb,
-            registration: Some((registered, cloud)),
+            registration,
         })
     }
 

@@ -63,6 +63,129 @@ pub fn append_wire_bytes(points: &[PointXyzRgba], out: &mut Vec<u8>) {
     }
 }
 
+/// The valid points of a cloud, in pixel order, kept in their wire layout (little-endian
+/// x y z `f32`, then r g b a): the `data` of a `foxglove.PointCloud` as it is sent. The
+/// registration pass writes it directly, so the points channel sends these bytes without
+/// encoding or copying them.
+#[derive(Clone, Debug, Default)]
+pub struct WireCloud {
+    /// Room for the points, each with its fields already in wire byte order (a no-op on
+    /// little-endian CPUs), so the memory of the first `len` is the wire bytes. Initialized
+    /// once, at its largest, so that filling it costs only the points written.
+    buffer: Vec<PointXyzRgba>,
+    len: usize,
+}
+
+/// A point with its fields in wire byte order.
+#[inline(always)]
+fn to_wire(p: PointXyzRgba) -> PointXyzRgba {
+    let le = |v: f32| f32::from_bits(v.to_bits().to_le());
+    PointXyzRgba {
+        x: le(p.x),
+        y: le(p.y),
+        z: le(p.z),
+        rgba: p.rgba,
+    }
+}
+
+impl WireCloud {
+    /// An empty cloud with room for `capacity` points (filled frame after frame without
+    /// growing).
+    pub fn with_capacity(capacity: usize) -> WireCloud {
+        WireCloud {
+            buffer: vec![PointXyzRgba::INVALID; capacity],
+            len: 0,
+        }
+    }
+
+    /// Replaces the contents with up to `max` points that `fill` writes in order, through
+    /// the writer it is given.
+    #[inline(always)]
+    pub fn fill_with(&mut self, max: usize, fill: impl FnOnce(&mut WirePoints<'_>)) {
+        if self.buffer.len() < max {
+            self.buffer.resize(max, PointXyzRgba::INVALID);
+        }
+        let mut writer = WirePoints {
+            room: &mut self.buffer[..max],
+            len: 0,
+        };
+        fill(&mut writer);
+        self.len = writer.len;
+    }
+
+    /// Replaces the contents with the valid points of `cloud`.
+    pub fn fill_from(&mut self, cloud: &PointCloud) {
+        self.fill_with(cloud.points.len(), |out| {
+            for p in cloud.points.iter().filter(|p| p.is_valid()) {
+                out.push(*p);
+            }
+        });
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// How many points have a colour (alpha 255).
+    pub fn coloured_count(&self) -> usize {
+        self.buffer[..self.len]
+            .iter()
+            .filter(|p| p.rgba[3] == 255)
+            .count()
+    }
+
+    /// The points as this CPU reads them.
+    pub fn points(&self) -> impl Iterator<Item = PointXyzRgba> + '_ {
+        // Converting from wire order is the same swap as converting to it.
+        self.buffer[..self.len].iter().map(|p| to_wire(*p))
+    }
+
+    /// The wire bytes, 16 per point.
+    pub fn as_bytes(&self) -> &[u8] {
+        let points = &self.buffer[..self.len];
+        // SAFETY: PointXyzRgba is repr(C): three f32 and a [u8; 4], 16 bytes with no padding
+        // (asserted above), so every byte of the points is initialized, and u8 has no
+        // alignment to meet. The slice covers exactly those points and borrows `self`.
+        unsafe {
+            std::slice::from_raw_parts(points.as_ptr().cast::<u8>(), std::mem::size_of_val(points))
+        }
+    }
+}
+
+impl PartialEq for WireCloud {
+    fn eq(&self, other: &WireCloud) -> bool {
+        self.as_bytes() == other.as_bytes()
+    }
+}
+
+/// Writes the points of a [`WireCloud`] being filled.
+pub struct WirePoints<'a> {
+    room: &'a mut [PointXyzRgba],
+    len: usize,
+}
+
+impl WirePoints<'_> {
+    /// Appends a valid point; a point past the room asked for is not kept (the filling
+    /// pass writes at most one point per pixel, the room it asks for).
+    #[inline(always)]
+    pub fn push(&mut self, p: PointXyzRgba) {
+        if let Some(slot) = self.room.get_mut(self.len) {
+            *slot = to_wire(p);
+            self.len += 1;
+        }
+    }
+}
+
+impl AsRef<[u8]> for WireCloud {
+    fn as_ref(&self) -> &[u8] {
+        self.as_bytes()
+    }
+}
+
 /// A cloud; `height == 1` for dense clouds, the depth image's size for organized ones.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PointCloud {
@@ -121,5 +244,49 @@ pub fn organized_cloud(
         } else {
             *p = PointXyzRgba::INVALID;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn point(x: f32, alpha: u8) -> PointXyzRgba {
+        PointXyzRgba {
+            x,
+            y: -x,
+            z: 1.5,
+            rgba: [1, 2, 3, alpha],
+        }
+    }
+
+    #[test]
+    fn wire_points_are_the_valid_points_in_their_wire_bytes() {
+        let mut cloud = PointCloud::organized(2, 2);
+        cloud.points[1] = point(0.25, 255);
+        cloud.points[3] = point(-1.0, 0);
+        let mut wire = WireCloud::with_capacity(1);
+        wire.fill_from(&cloud);
+        assert_eq!(wire.len(), 2);
+        let expected = [cloud.points[1].wire_bytes(), cloud.points[3].wire_bytes()].concat();
+        assert_eq!(wire.as_bytes(), &expected[..]);
+        assert_eq!(
+            wire.points().collect::<Vec<_>>(),
+            vec![cloud.points[1], cloud.points[3]]
+        );
+        assert_eq!(wire.coloured_count(), 1);
+    }
+
+    #[test]
+    fn refilling_wire_points_replaces_what_they_held() {
+        let mut cloud = PointCloud::organized(3, 1);
+        cloud.points.fill(point(1.0, 255));
+        let mut wire = WireCloud::with_capacity(3);
+        wire.fill_from(&cloud);
+        cloud.points[0] = PointXyzRgba::INVALID;
+        cloud.points[1] = PointXyzRgba::INVALID;
+        wire.fill_from(&cloud);
+        assert_eq!(wire.len(), 1);
+        assert_eq!(wire.as_bytes().len(), 16);
     }
 }

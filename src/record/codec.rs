@@ -19,7 +19,7 @@ use crate::frame::{
     VideoFormat, VideoMode,
 };
 use crate::process::image::{DepthImage, RgbImage};
-use crate::process::pointcloud::PointCloud;
+use crate::process::pointcloud::{PointCloud, WireCloud};
 use crate::record::schema::{self, CameraFrames, RawFrameMessage};
 
 #[derive(Debug, Error, PartialEq)]
@@ -686,6 +686,11 @@ const DATA_FIELD: u32 = 6;
 /// encoded it with the data, which is copied once, straight into `out`.
 fn begin_data_message(header: &impl Message, len: usize, out: &mut Vec<u8>) {
     out.reserve(header.encoded_len() + len + 16);
+    data_message_head(header, len, out);
+}
+
+/// [`begin_data_message`] without room for the data, which is sent from elsewhere.
+fn data_message_head(header: &impl Message, len: usize, out: &mut Vec<u8>) {
     header.encode(out).expect("a Vec grows to fit any message");
     prost::encoding::encode_key(DATA_FIELD, prost::encoding::WireType::LengthDelimited, out);
     prost::encoding::encode_varint(len as u64, out);
@@ -755,6 +760,22 @@ pub fn encode_organized_cloud(cloud: &PointCloud, frame_id: &str, nanos: u64, ou
 
 /// Appends the valid points of every `decimation`-th row and column as a
 /// `foxglove.PointCloud` (what [`point_cloud`] gives).
+/// A `foxglove.PointCloud` of `points` up to its `data` bytes: the header, then the data
+/// field's key and length. The points' wire bytes follow it unchanged, whether appended
+/// ([`encode_points`]) or sent beside it.
+pub fn encode_points_head(points: &WireCloud, frame_id: &str, nanos: u64, out: &mut Vec<u8>) {
+    let mut header = point_cloud_header(frame_id, nanos);
+    header.data = Default::default();
+    data_message_head(&header, points.as_bytes().len(), out);
+}
+
+/// A `foxglove.PointCloud` of `points`, whole.
+pub fn encode_points(points: &WireCloud, frame_id: &str, nanos: u64, out: &mut Vec<u8>) {
+    out.reserve(points.as_bytes().len() + 256);
+    encode_points_head(points, frame_id, nanos, out);
+    out.extend_from_slice(points.as_bytes());
+}
+
 pub fn encode_point_cloud(
     cloud: &PointCloud,
     decimation: usize,

@@ -55,6 +55,11 @@ pub enum RecordError {
     },
 }
 
+/// zstd's fastest regular level. On the NYU sample's raw frames it writes 1.5 % more bytes
+/// than zstd's default (level 3) in about 60 % of the time, which a recorder keeping up with
+/// 30 frames a second beside the chain wants.
+const ZSTD_LEVEL: u32 = 1;
+
 /// How chunks are compressed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ChunkCompression {
@@ -410,11 +415,19 @@ impl WriterThread {
             }
         }
         if self.products.cloud {
-            if let Some(cloud) = p.cloud.get() {
-                let decimation = self.products.cloud_decimation;
-                self.write_with(TOPIC_POINTS, nanos, |out| {
-                    codec::encode_point_cloud(cloud, decimation, &frames.depth, nanos, out)
-                })?;
+            let decimation = self.products.cloud_decimation;
+            match (p.points.get(), p.cloud.get()) {
+                (Some(points), _) if decimation <= 1 => {
+                    self.write_with(TOPIC_POINTS, nanos, |out| {
+                        codec::encode_points(points, &frames.depth, nanos, out)
+                    })?;
+                }
+                (_, Some(cloud)) => {
+                    self.write_with(TOPIC_POINTS, nanos, |out| {
+                        codec::encode_point_cloud(cloud, decimation, &frames.depth, nanos, out)
+                    })?;
+                }
+                _ => {}
             }
         }
         self.report.captures_written += 1;
@@ -538,6 +551,11 @@ impl Recorder {
             .profile(PROFILE)
             .library(format!("kinectd {}", env!("CARGO_PKG_VERSION")))
             .compression(compression)
+            .compression_level(match options.compression {
+                ChunkCompression::Zstd => ZSTD_LEVEL,
+                // The library's default.
+                ChunkCompression::Lz4 | ChunkCompression::None => 0,
+            })
             .chunk_size(Some(options.chunk_bytes))
             .disable_seeking(true)
             .create(file)
@@ -609,9 +627,13 @@ impl Recorder {
     /// What the chain must compute for the products this recording keeps.
     pub fn demand(&self) -> crate::stream::catalogue::Demand {
         let p = self.products;
+        // A full cloud is written from the points as they are; a decimated one is taken from
+        // the organized cloud's grid.
         crate::stream::catalogue::Demand {
             rgb: p.images || p.cloud,
-            registration: p.images || p.cloud,
+            registered_depth: p.images,
+            organized_cloud: p.cloud && p.cloud_decimation > 1,
+            points: p.cloud && p.cloud_decimation <= 1,
         }
     }
 

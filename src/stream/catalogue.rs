@@ -8,31 +8,54 @@ use foxglove::Encode;
 use crate::record::schema::{self, *};
 
 /// What the chain computes for a capture. Metric depth is always computed (everything else
-/// starts from it, and the run reports its coverage); registration and the point cloud come
-/// from one pass (the cloud's occlusion test is the registered image's z-buffer).
+/// starts from it, and the run reports its coverage); the registered image and the two forms
+/// of the cloud come from one registration pass, each written only when asked for.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Demand {
     /// Colour (demosaiced RGB) for the images or to colour the cloud.
     pub rgb: bool,
-    /// The registration pass: registered depth and the coloured cloud.
-    pub registration: bool,
+    /// Depth on the RGB camera's grid (the z-buffered registered image).
+    pub registered_depth: bool,
+    /// The organized cloud, one point per depth pixel (the organized and decimated
+    /// channels, measurements).
+    pub organized_cloud: bool,
+    /// The valid points in their wire layout (the points channel, recorded clouds).
+    pub points: bool,
 }
 
 impl Demand {
     pub const NOTHING: Demand = Demand {
         rgb: false,
-        registration: false,
+        registered_depth: false,
+        organized_cloud: false,
+        points: false,
     };
     pub const EVERYTHING: Demand = Demand {
         rgb: true,
-        registration: true,
+        registered_depth: true,
+        organized_cloud: true,
+        points: true,
+    };
+    /// The organized cloud, coloured: what measurements and the decimated channel start from.
+    pub const ORGANIZED_CLOUD: Demand = Demand {
+        rgb: true,
+        registered_depth: false,
+        organized_cloud: true,
+        points: false,
     };
 
     pub fn union(self, other: Demand) -> Demand {
         Demand {
             rgb: self.rgb || other.rgb,
-            registration: self.registration || other.registration,
+            registered_depth: self.registered_depth || other.registered_depth,
+            organized_cloud: self.organized_cloud || other.organized_cloud,
+            points: self.points || other.points,
         }
+    }
+
+    /// Whether the registration pass runs at all.
+    pub fn registration(self) -> bool {
+        self.registered_depth || self.organized_cloud || self.points
     }
 }
 
@@ -268,15 +291,18 @@ impl Stream {
         match self {
             Stream::Rgb | Stream::RgbJpeg => Demand {
                 rgb: true,
-                registration: false,
+                ..Demand::NOTHING
             },
             Stream::RegisteredDepth => Demand {
-                rgb: false,
-                registration: true,
+                registered_depth: true,
+                ..Demand::NOTHING
             },
-            Stream::Points | Stream::PointsDecimated | Stream::PointsOrganized => {
-                Demand::EVERYTHING
-            }
+            Stream::Points => Demand {
+                rgb: true,
+                points: true,
+                ..Demand::NOTHING
+            },
+            Stream::PointsDecimated | Stream::PointsOrganized => Demand::ORGANIZED_CLOUD,
             _ => Demand::NOTHING,
         }
     }
@@ -299,9 +325,19 @@ mod tests {
 
     #[test]
     fn clouds_need_colour_and_registration_and_depth_images_need_neither() {
-        assert_eq!(Stream::Points.demand(), Demand::EVERYTHING);
+        let points = Stream::Points.demand();
+        assert!(points.rgb && points.registration() && points.points);
         assert_eq!(Stream::DepthImageMm.demand(), Demand::NOTHING);
-        assert!(Stream::RgbJpeg.demand().rgb && !Stream::RgbJpeg.demand().registration);
+        assert!(Stream::RgbJpeg.demand().rgb && !Stream::RgbJpeg.demand().registration());
+    }
+
+    #[test]
+    fn the_points_channel_needs_neither_the_registered_image_nor_the_organized_cloud() {
+        let points = Stream::Points.demand();
+        assert!(!points.registered_depth && !points.organized_cloud);
+        let decimated = Stream::PointsDecimated.demand();
+        assert!(decimated.organized_cloud && !decimated.registered_depth && !decimated.points);
+        assert!(Stream::RegisteredDepth.demand().registered_depth);
     }
 
     #[test]

@@ -42,28 +42,29 @@ impl<W: AsyncWrite + Unpin> FrameWriter<W> {
     }
 
     pub async fn text(&mut self, text: &str) -> io::Result<()> {
-        self.frame(OP_TEXT, &[], text.as_bytes()).await
+        self.frame(OP_TEXT, &[], [text.as_bytes(), &[]]).await
     }
 
     pub async fn binary(&mut self, bytes: &[u8]) -> io::Result<()> {
-        self.frame(OP_BINARY, &[], bytes).await
+        self.frame(OP_BINARY, &[], [bytes, &[]]).await
     }
 
-    /// A channel message (the protocol's message-data operation) of `payload`.
+    /// A channel message (the protocol's message-data operation) whose payload is the
+    /// `parts` in order.
     pub async fn message_data(
         &mut self,
         subscription: u32,
         log_time: u64,
-        payload: &[u8],
+        parts: [&[u8]; 2],
     ) -> io::Result<()> {
         let prefix = protocol::message_data_header(subscription, log_time);
-        self.frame(OP_BINARY, &prefix, payload).await
+        self.frame(OP_BINARY, &prefix, parts).await
     }
 
     /// The answer to a ping, echoing its payload.
     pub async fn pong(&mut self, payload: &[u8]) -> io::Result<()> {
         let payload = &payload[..payload.len().min(CONTROL_PAYLOAD_MAX)];
-        self.frame(OP_PONG, &[], payload).await
+        self.frame(OP_PONG, &[], [payload, &[]]).await
     }
 
     /// A close frame with `code` and as much of `reason` as fits a control frame.
@@ -72,13 +73,17 @@ impl<W: AsyncWrite + Unpin> FrameWriter<W> {
         while !reason.is_char_boundary(end) {
             end -= 1;
         }
-        self.frame(OP_CLOSE, &code.to_be_bytes(), &reason.as_bytes()[..end])
-            .await?;
+        self.frame(
+            OP_CLOSE,
+            &code.to_be_bytes(),
+            [&reason.as_bytes()[..end], &[]],
+        )
+        .await?;
         self.out.flush().await
     }
 
-    async fn frame(&mut self, opcode: u8, prefix: &[u8], payload: &[u8]) -> io::Result<()> {
-        let length = prefix.len() + payload.len();
+    async fn frame(&mut self, opcode: u8, prefix: &[u8], payload: [&[u8]; 2]) -> io::Result<()> {
+        let length = prefix.len() + payload[0].len() + payload[1].len();
         self.head.clear();
         self.head.push(FIN | opcode);
         match length {
@@ -93,23 +98,22 @@ impl<W: AsyncWrite + Unpin> FrameWriter<W> {
             }
         }
         self.head.extend_from_slice(prefix);
-        write_both(&mut self.out, &self.head, payload).await
+        write_all(&mut self.out, [&self.head, payload[0], payload[1]]).await
     }
 }
 
-/// Writes `a` then `b`, as few writes as the socket takes.
-async fn write_both<W: AsyncWrite + Unpin>(out: &mut W, a: &[u8], b: &[u8]) -> io::Result<()> {
-    let (mut a, mut b) = (a, b);
-    while !a.is_empty() || !b.is_empty() {
-        let written = out
-            .write_vectored(&[IoSlice::new(a), IoSlice::new(b)])
-            .await?;
+/// Writes `parts` in order, in as few writes as the socket takes.
+async fn write_all<W: AsyncWrite + Unpin>(out: &mut W, mut parts: [&[u8]; 3]) -> io::Result<()> {
+    while parts.iter().any(|p| !p.is_empty()) {
+        let mut written = out.write_vectored(&parts.map(IoSlice::new)).await?;
         if written == 0 {
             return Err(io::ErrorKind::WriteZero.into());
         }
-        let from_a = written.min(a.len());
-        a = &a[from_a..];
-        b = &b[written - from_a..];
+        for part in parts.iter_mut() {
+            let taken = written.min(part.len());
+            *part = &part[taken..];
+            written -= taken;
+        }
     }
     Ok(())
 }
@@ -195,13 +199,25 @@ mod tests {
 
     #[test]
     fn a_channel_message_carries_its_subscription_time_and_payload() {
-        let bytes = written(async |w| w.message_data(5, 1_700_000_000_123, b"abc").await);
+        let bytes = written(async |w| w.message_data(5, 1_700_000_000_123, [b"abc", b""]).await);
         let frames = parse(&bytes);
         assert_eq!(frames.len(), 1);
         assert_eq!(
             protocol::parse_message_data(&frames[0].1),
             Ok((5, 1_700_000_000_123, &b"abc"[..]))
         );
+    }
+
+    #[test]
+    fn a_message_sent_as_a_head_and_a_body_arrives_as_one_payload() {
+        let body = vec![9u8; 70_000];
+        let bytes = written(async |w| w.message_data(2, 42, [b"head", &body]).await);
+        let frames = parse(&bytes);
+        assert_eq!(frames.len(), 1);
+        let (subscription, time, payload) = protocol::parse_message_data(&frames[0].1).unwrap();
+        assert_eq!((subscription, time), (2, 42));
+        assert_eq!(&payload[..4], b"head");
+        assert_eq!(&payload[4..], &body[..]);
     }
 
     #[test]

@@ -7,6 +7,71 @@
 use std::collections::VecDeque;
 use std::sync::Arc;
 
+/// A channel message's bytes, shared by every client it goes to: one encoded buffer, or the
+/// message's head followed by a body a capture already holds (a cloud's points), sent one
+/// after the other and never joined.
+#[derive(Clone)]
+pub struct Payload {
+    head: Arc<Vec<u8>>,
+    body: Option<Arc<dyn AsRef<[u8]> + Send + Sync>>,
+}
+
+impl Payload {
+    /// A message encoded whole in one buffer.
+    pub fn whole(bytes: Arc<Vec<u8>>) -> Payload {
+        Payload {
+            head: bytes,
+            body: None,
+        }
+    }
+
+    /// A message whose bytes are `head` then `body`.
+    pub fn with_body(head: Arc<Vec<u8>>, body: Arc<dyn AsRef<[u8]> + Send + Sync>) -> Payload {
+        Payload {
+            head,
+            body: Some(body),
+        }
+    }
+
+    /// The message's bytes, in order.
+    pub fn parts(&self) -> [&[u8]; 2] {
+        let body = self.body.as_ref().map_or(&[][..], |b| (**b).as_ref());
+        [self.head.as_slice(), body]
+    }
+
+    pub fn len(&self) -> usize {
+        self.parts().iter().map(|p| p.len()).sum()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The bytes joined (for tests and small messages).
+    pub fn to_vec(&self) -> Vec<u8> {
+        self.parts().concat()
+    }
+}
+
+impl From<Arc<Vec<u8>>> for Payload {
+    fn from(bytes: Arc<Vec<u8>>) -> Payload {
+        Payload::whole(bytes)
+    }
+}
+
+impl std::fmt::Debug for Payload {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let [head, body] = self.parts();
+        write!(f, "Payload({} + {} bytes)", head.len(), body.len())
+    }
+}
+
+impl PartialEq for Payload {
+    fn eq(&self, other: &Payload) -> bool {
+        self.len() == other.len() && self.to_vec() == other.to_vec()
+    }
+}
+
 /// A WebSocket message waiting to be sent.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Outgoing {
@@ -17,7 +82,7 @@ pub enum Outgoing {
     Data {
         subscription: u32,
         log_time: u64,
-        payload: Arc<Vec<u8>>,
+        payload: Payload,
     },
     /// Close the connection once everything before it is sent, saying why.
     Close(&'static str),

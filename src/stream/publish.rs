@@ -15,6 +15,7 @@ use crate::record::schema::{self, CameraFrames};
 use crate::record::writer::RecordingHeader;
 use crate::source::SideEvent;
 use crate::stream::catalogue::{Demand, Stream};
+use crate::stream::outbox::Payload;
 use crate::stream::server::{LiveChannel, LiveServer, ServeError, ServerOptions, ServerStatistics};
 
 /// Small messages that may wait for the publisher thread before new ones are dropped.
@@ -62,7 +63,7 @@ impl DeviceChannels {
         self.server.publish(self.device, stream, nanos, data);
     }
 
-    fn publish_shared(&self, stream: Stream, nanos: u64, data: Arc<Vec<u8>>) {
+    fn publish_shared(&self, stream: Stream, nanos: u64, data: impl Into<Payload>) {
         self.server.publish_shared(self.device, stream, nanos, data);
     }
 
@@ -328,6 +329,30 @@ impl Publisher {
 
     /// Encodes a message of `stream` with `encode` into a buffer of its own and publishes it.
     fn publish_with(&mut self, stream: Stream, nanos: u64, encode: impl FnOnce(&mut Vec<u8>)) {
+        let head = self.encode_in_own_buffer(stream, encode);
+        self.server.publish_shared(stream, nanos, head);
+    }
+
+    /// Publishes a message of `stream` made of a head `encode` writes and `body` as it is.
+    fn publish_with_body(
+        &mut self,
+        stream: Stream,
+        nanos: u64,
+        encode: impl FnOnce(&mut Vec<u8>),
+        body: Arc<dyn AsRef<[u8]> + Send + Sync>,
+    ) {
+        let head = self.encode_in_own_buffer(stream, encode);
+        self.server
+            .publish_shared(stream, nanos, Payload::with_body(head, body));
+    }
+
+    /// `stream`'s buffer, filled by `encode`: the last one again once no client's outbox
+    /// holds it, so steady streaming allocates nothing.
+    fn encode_in_own_buffer(
+        &mut self,
+        stream: Stream,
+        encode: impl FnOnce(&mut Vec<u8>),
+    ) -> Arc<Vec<u8>> {
         let slot = match self.buffers.iter().position(|(s, _)| *s == stream) {
             Some(i) => i,
             None => {
@@ -343,8 +368,7 @@ impl Publisher {
         let bytes = Arc::get_mut(buffer).expect("not shared");
         bytes.clear();
         encode(bytes);
-        self.server
-            .publish_shared(stream, nanos, Arc::clone(buffer));
+        Arc::clone(buffer)
     }
 
     fn publish_foxglove<T: foxglove::Encode>(&mut self, stream: Stream, nanos: u64, message: &T) {
@@ -441,12 +465,18 @@ impl Publisher {
                 }
             }
         }
-        if let Some(cloud) = p.cloud.get() {
+        if let Some(points) = p.points.get() {
             if self.server.wants(Stream::Points) {
-                self.publish_with(Stream::Points, nanos, |out| {
-                    codec::encode_point_cloud(cloud, 1, &frames.depth, nanos, out)
-                });
+                // The points go out as the chain wrote them, after a head encoded here.
+                self.publish_with_body(
+                    Stream::Points,
+                    nanos,
+                    |out| codec::encode_points_head(points, &frames.depth, nanos, out),
+                    Arc::clone(points) as Arc<dyn AsRef<[u8]> + Send + Sync>,
+                );
             }
+        }
+        if let Some(cloud) = p.cloud.get() {
             if self.server.wants(Stream::PointsOrganized) {
                 self.publish_with(Stream::PointsOrganized, nanos, |out| {
                     codec::encode_organized_cloud(cloud, &frames.depth, nanos, out)

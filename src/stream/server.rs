@@ -19,7 +19,7 @@ use tokio_tungstenite::tungstenite::Message;
 use crate::daemon::control::Control;
 use crate::stream::catalogue::{Demand, Stream, Weight, POINTS_DECIMATION};
 use crate::stream::frames::{FrameWriter, ReadOnly};
-use crate::stream::outbox::{Outbox, OutboxLimits, Outgoing};
+use crate::stream::outbox::{Outbox, OutboxLimits, Outgoing, Payload};
 use crate::stream::protocol::{self, ClientBinary, ClientRequest, StatusLevel};
 use crate::stream::services::{self, Service, SERVICE_ENCODING};
 use crate::stream::settings::LiveSettings;
@@ -105,7 +105,7 @@ struct ClientHandle {
 }
 
 /// The last messages of a latched channel: (log time, payload).
-type Latched = Vec<(u64, Arc<Vec<u8>>)>;
+type Latched = Vec<(u64, Payload)>;
 
 /// One advertised channel: a stream of one device (its index in the session) under its
 /// topic.
@@ -315,7 +315,7 @@ impl Shared {
                     let data = Outgoing::Data {
                         subscription,
                         log_time: *time,
-                        payload: Arc::clone(payload),
+                        payload: payload.clone(),
                     };
                     if outbox.push_small(data).is_err() {
                         self.too_slow(&mut outbox);
@@ -498,8 +498,9 @@ impl LiveServer {
         device: usize,
         stream: Stream,
         log_time: u64,
-        payload: Arc<Vec<u8>>,
+        payload: impl Into<Payload>,
     ) {
+        let payload = payload.into();
         let Some(channel) = self.shared.channel_id(device, stream) else {
             return;
         };
@@ -514,7 +515,7 @@ impl LiveServer {
             if kept.len() == LATCHED_KEPT {
                 kept.remove(0);
             }
-            kept.push((log_time, Arc::clone(&payload)));
+            kept.push((log_time, payload.clone()));
         }
         if !subscribed {
             return;
@@ -531,7 +532,7 @@ impl LiveServer {
             let frame = Outgoing::Data {
                 subscription,
                 log_time,
-                payload: Arc::clone(&payload),
+                payload: payload.clone(),
             };
             let mut outbox = lock(&client.outbox);
             match stream.weight() {
@@ -711,7 +712,10 @@ async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: So
                     subscription,
                     log_time,
                     payload,
-                }) => tx.message_data(subscription, log_time, &payload).await,
+                }) => {
+                    tx.message_data(subscription, log_time, payload.parts())
+                        .await
+                }
                 Some(Outgoing::Close(reason)) => {
                     let _ = tx.close(CLOSE_GOING_AWAY, reason).await;
                     break 'serving;

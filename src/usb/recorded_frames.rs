@@ -28,6 +28,9 @@ pub enum RecordedFramesError {
 #[derive(Clone, Debug)]
 pub struct RecordedFrames {
     depth: Arc<Vec<Vec<u16>>>,
+    /// The same frames packed as the default 11-bit mode sends them, packed once: the
+    /// stand-in for the camera should not cost the host what the camera's own chip does.
+    packed11: Arc<Vec<Vec<u8>>>,
     bayer: Option<Arc<Vec<u8>>>,
 }
 
@@ -71,8 +74,17 @@ impl RecordedFrames {
             }
             None => None,
         };
+        let packed11 = frames
+            .iter()
+            .map(|raw: &Vec<u16>| {
+                let mut packed = vec![0u8; DepthMode::DEFAULT.frame_bytes()];
+                crate::process::raw::pack_11bit(raw, &mut packed).expect("11-bit values");
+                packed
+            })
+            .collect();
         Ok(RecordedFrames {
             depth: Arc::new(frames),
+            packed11: Arc::new(packed11),
             bayer,
         })
     }
@@ -85,7 +97,11 @@ impl RecordedFrames {
 
 impl FrameSupplier for RecordedFrames {
     fn depth(&mut self, index: u64, mode: DepthMode) -> Vec<u8> {
-        let raw = &self.depth[(index % self.depth.len() as u64) as usize];
+        let i = (index % self.depth.len() as u64) as usize;
+        if mode == DepthMode::DEFAULT {
+            return self.packed11[i].clone();
+        }
+        let raw = &self.depth[i];
         let mut packed = vec![0u8; mode.frame_bytes()];
         match mode.format {
             DepthFormat::Packed10 => {
