@@ -228,6 +228,22 @@ impl Daemon {
         cpu_seconds(Path::new(&format!("/proc/{}/stat", self.child.id()))).unwrap_or(f64::NAN)
     }
 
+    /// CPU seconds so far per thread name (threads of one name summed; a thread that ended
+    /// is not counted, which the per-process figure still holds).
+    fn cpu_by_thread(&self) -> std::collections::BTreeMap<String, f64> {
+        let mut by_name = std::collections::BTreeMap::new();
+        let Ok(tasks) = std::fs::read_dir(format!("/proc/{}/task", self.child.id())) else {
+            return by_name;
+        };
+        for task in tasks.flatten() {
+            let name = std::fs::read_to_string(task.path().join("comm")).unwrap_or_default();
+            if let Some(cpu) = cpu_seconds(&task.path().join("stat")) {
+                *by_name.entry(name.trim().to_string()).or_insert(0.0) += cpu;
+            }
+        }
+        by_name
+    }
+
     fn stop(mut self) {
         // SAFETY: kill(2) on the child this process started and has not yet waited on.
         unsafe { libc::kill(self.child.id() as i32, libc::SIGINT) };
@@ -331,17 +347,29 @@ fn measure(
     )?;
     // Let the stream settle before measuring.
     std::thread::sleep(Duration::from_millis(500));
-    let (cpu_start, wall) = (daemon.cpu(), Instant::now());
+    let (cpu_start, threads_start, wall) = (daemon.cpu(), daemon.cpu_by_thread(), Instant::now());
     let live = cloud_latencies(&daemon.url, Stream::Points, seconds)?;
-    let daemon_cpu = (daemon.cpu() - cpu_start) / wall.elapsed().as_secs_f64();
+    let elapsed = wall.elapsed().as_secs_f64();
+    let daemon_cpu = (daemon.cpu() - cpu_start) / elapsed;
+    let threads: Vec<String> = daemon
+        .cpu_by_thread()
+        .into_iter()
+        .map(|(name, cpu)| {
+            let before = threads_start.get(&name).copied().unwrap_or(0.0);
+            (thread_role(&name), 100.0 * (cpu - before) / elapsed)
+        })
+        .filter(|(_, pct)| *pct >= 0.05)
+        .map(|(role, pct)| format!("{role}:{pct:.1}"))
+        .collect();
     let decimated = cloud_latencies(&daemon.url, Stream::PointsDecimated, seconds)?;
     daemon.stop();
     latency_lines("live_cloud_latency", &live, out);
     latency_lines("live_decimated_cloud_latency", &decimated, out);
     out(format!(
-        "RESULT stage=live_cpu_30fps core_pct={:.1} floor_core_pct={:.1} (daemon process: emulated Kinect and its USB packets, chain, one cloud subscriber, raw recording)",
+        "RESULT stage=live_cpu_30fps core_pct={:.1} floor_core_pct={:.1} threads_pct={} (daemon process: emulated Kinect and its USB packets, chain, one cloud subscriber, raw recording)",
         daemon_cpu * 100.0,
-        floor_cpu * 100.0
+        floor_cpu * 100.0,
+        threads.join(",")
     ));
 
     // Throughput: a raw recording of the scene (30 frames, as a Kinect records them) as
@@ -390,6 +418,20 @@ fn measure(
         "RESULT stage=live_captures_per_s_rate_max captures_per_s={rate:.0} (replay of a raw recording of the desk scene, one cloud subscriber: every product computed)"
     ));
     Ok(())
+}
+
+/// What a daemon thread does, from its name.
+fn thread_role(name: &str) -> String {
+    match name {
+        "kinectd-pipelin" | "kinectd-pipeline" => "capture".into(),
+        "kinectd-chain" => "chain".into(),
+        "kinectd-recorde" | "kinectd-recorder" => "recorder".into(),
+        "kinectd-publish" => "publisher".into(),
+        "kinectd-live" => "server".into(),
+        // The main thread waits; zstd's compression workers take its name.
+        "kinectd" => "main+zstd".into(),
+        other => other.to_string(),
+    }
 }
 
 fn path_str(p: &Path) -> Result<&str, BenchError> {

@@ -116,8 +116,13 @@ impl WireCloud {
     /// Replaces the contents with the valid points of `cloud`.
     pub fn fill_from(&mut self, cloud: &PointCloud) {
         self.fill_with(cloud.points.len(), |out| {
-            for p in cloud.points.iter().filter(|p| p.is_valid()) {
-                out.push(*p);
+            let mut rest = cloud.points.as_slice();
+            while !rest.is_empty() {
+                let skip = rest.iter().take_while(|p| !p.is_valid()).count();
+                rest = &rest[skip..];
+                let run = rest.iter().take_while(|p| p.is_valid()).count();
+                out.extend(&rest[..run]);
+                rest = &rest[run..];
             }
         });
     }
@@ -169,6 +174,21 @@ pub struct WirePoints<'a> {
 }
 
 impl WirePoints<'_> {
+    /// Appends valid points, copied whole on little-endian CPUs (where the wire order is
+    /// the CPU's); points past the room asked for are not kept.
+    pub fn extend(&mut self, points: &[PointXyzRgba]) {
+        let room = &mut self.room[self.len..];
+        let n = points.len().min(room.len());
+        if cfg!(target_endian = "little") {
+            room[..n].copy_from_slice(&points[..n]);
+        } else {
+            for (slot, p) in room.iter_mut().zip(&points[..n]) {
+                *slot = to_wire(*p);
+            }
+        }
+        self.len += n;
+    }
+
     /// Appends a valid point; a point past the room asked for is not kept (the filling
     /// pass writes at most one point per pixel, the room it asks for).
     #[inline(always)]

@@ -55,11 +55,6 @@ pub enum RecordError {
     },
 }
 
-/// zstd's fastest regular level. On the NYU sample's raw frames it writes 1.5 % more bytes
-/// than zstd's default (level 3) in about 60 % of the time, which a recorder keeping up with
-/// 30 frames a second beside the chain wants.
-const ZSTD_LEVEL: u32 = 1;
-
 /// How chunks are compressed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ChunkCompression {
@@ -551,11 +546,6 @@ impl Recorder {
             .profile(PROFILE)
             .library(format!("kinectd {}", env!("CARGO_PKG_VERSION")))
             .compression(compression)
-            .compression_level(match options.compression {
-                ChunkCompression::Zstd => ZSTD_LEVEL,
-                // The library's default.
-                ChunkCompression::Lz4 | ChunkCompression::None => 0,
-            })
             .chunk_size(Some(options.chunk_bytes))
             .disable_seeking(true)
             .create(file)
