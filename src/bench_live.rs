@@ -8,8 +8,9 @@
 //! - CPU: per second of a 30 fps stream (an emulated Kinect, its USB packets included, with
 //!   one cloud subscriber and a raw recording), as a share of one core; the floor is the bare
 //!   server's threads sending the same bytes.
-//! - Throughput: captures per second replaying a raw recording of the desk scene at
-//!   `--rate max` with a cloud subscriber, so every product is computed.
+//! - Throughput: captures per second replaying a raw recording of the desk scene made by the
+//!   emulated Kinect (so with its device calibration, as a user's recording is) at
+//!   `--rate max` with a cloud subscriber.
 //!
 //! The daemon runs as a child process (`kinectd run`), measured through /proc.
 
@@ -372,17 +373,23 @@ fn measure(
         threads.join(",")
     ));
 
-    // Throughput: a raw recording of the scene (30 frames, as a Kinect records them) as
-    // fast as the pipeline runs, every product on.
+    // Throughput: a raw recording of the scene as a Kinect records it (the emulated one's,
+    // so it carries the device's calibration and replays through its tables, as a user's own
+    // recording does), replayed as fast as the pipeline runs with a cloud subscriber.
     let raw = dir.join("desk-raw.mcap");
-    crate::sim::simulate_to_mcap(
-        Path::new("config/scenes/desk.toml"),
-        30,
-        &raw,
-        true,
-        crate::record::writer::RecordedProducts::RAW_ONLY,
-        |_| crate::stop::Progress::Continue,
-    )?;
+    let recorded = Command::new(exe)
+        .args(["run", "--no-listen", "--source", "emulated", "--emulated-depth"])
+        .arg(&pgm)
+        .arg("--emulated-bayer")
+        .arg(&bayer)
+        .args(["--frames", "30", "--record"])
+        .arg(&raw)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()?;
+    if !recorded.success() {
+        return Err(format!("recording {} failed: {recorded}", raw.display()).into());
+    }
     let daemon = Daemon::start(
         exe,
         &["--source", path_str(&raw)?, "--loop", "--rate", "max"],
@@ -415,7 +422,7 @@ fn measure(
         _ => f64::NAN,
     };
     out(format!(
-        "RESULT stage=live_captures_per_s_rate_max captures_per_s={rate:.0} (replay of a raw recording of the desk scene, one cloud subscriber: every product computed)"
+        "RESULT stage=live_captures_per_s_rate_max captures_per_s={rate:.0} (replay of the emulated Kinect's raw recording of the desk scene, device tables, one cloud subscriber)"
     ));
     Ok(())
 }

@@ -311,17 +311,14 @@ fn a_cloud_subscriber_gets_coloured_clouds_without_the_registered_image_being_ma
     );
 }
 
-#[test]
-fn what_a_subscriber_receives_equals_what_the_recording_holds() {
+/// Subscribes to the points, images and camera info of a daemon recording everything, and
+/// checks each message received against the recording, byte for byte.
+fn received_messages_are_in_the_recording(source: &[&str]) {
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("rec.mcap");
     let saved = dir.path().join("live.mcap");
-    let daemon = Daemon::start(&[
-        "--source",
-        "recordings/desk-sim.mcap",
-        "--loop",
-        "--rate",
-        "2",
+    let mut args = source.to_vec();
+    args.extend([
         "--record",
         rec.to_str().unwrap(),
         "--record-products",
@@ -329,6 +326,7 @@ fn what_a_subscriber_receives_equals_what_the_recording_holds() {
         "--cloud-decimation",
         "1",
     ]);
+    let daemon = Daemon::start(&args);
     let out = subscribe(
         &daemon.url,
         &[
@@ -363,6 +361,31 @@ fn what_a_subscriber_receives_equals_what_the_recording_holds() {
             "{topic} at {time}: not in the recording byte for byte"
         );
     }
+}
+
+#[test]
+fn what_a_subscriber_receives_equals_what_the_recording_holds() {
+    // The sample's calibration is a pinhole one: the exact pass, points encoded from the
+    // organized cloud.
+    received_messages_are_in_the_recording(&[
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--loop",
+        "--rate",
+        "2",
+    ]);
+}
+
+#[test]
+fn what_a_subscriber_receives_from_a_kinect_equals_what_the_recording_holds() {
+    // A device's own calibration: the table pass, points sent as the chain wrote them.
+    received_messages_are_in_the_recording(&[
+        "--source",
+        "emulated",
+        "--real-time",
+        "--frames",
+        "300",
+    ]);
 }
 
 #[test]

@@ -254,12 +254,18 @@ impl Chain {
     ) -> Result<ChainOutput, ProcessError> {
         let out = self.run(depth, video, Demand::EVERYTHING)?;
         let r = out.registration;
+        let cloud = r.cloud.expect("demanded");
+        let points = r.points.unwrap_or_else(|| {
+            let mut points = self.points.lease();
+            points.fill_from(&cloud);
+            points.share()
+        });
         Ok(ChainOutput {
             metric_depth: out.metric_depth,
             registered_depth: r.registered_depth.expect("demanded"),
             rgb: out.rgb,
-            cloud: r.cloud.expect("demanded"),
-            points: r.points.expect("demanded"),
+            cloud,
+            points,
         })
     }
 
@@ -378,7 +384,8 @@ impl Chain {
             }
             None => {
                 // The pinhole pass makes the registered image and the organized cloud
-                // together (its occlusion test is the z-buffer); the points are copied out.
+                // together (its occlusion test is the z-buffer). The points are left to
+                // whoever sends them to take from the organized cloud, off this thread.
                 let mut registered = self.registered.lease();
                 let mut organized = self.cloud.lease();
                 self.registration.register_and_build_cloud(
@@ -388,15 +395,10 @@ impl Chain {
                     &mut organized,
                     &mut self.projection,
                 );
-                let points = demand.points.then(|| {
-                    let mut points = self.points.lease();
-                    points.fill_from(&organized);
-                    points.share()
-                });
                 RegistrationProducts {
                     registered_depth: demand.registered_depth.then(|| registered.share()),
-                    cloud: demand.organized_cloud.then(|| organized.share()),
-                    points,
+                    cloud: (demand.organized_cloud || demand.points).then(|| organized.share()),
+                    points: None,
                 }
             }
         };

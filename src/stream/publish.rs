@@ -465,16 +465,21 @@ impl Publisher {
                 }
             }
         }
-        if let Some(points) = p.points.get() {
-            if self.server.wants(Stream::Points) {
-                // The points go out as the chain wrote them, after a head encoded here.
-                self.publish_with_body(
-                    Stream::Points,
-                    nanos,
-                    |out| codec::encode_points_head(points, &frames.depth, nanos, out),
-                    Arc::clone(points) as Arc<dyn AsRef<[u8]> + Send + Sync>,
-                );
+        match (p.points.get(), p.cloud.get()) {
+            // The points go out as the chain wrote them, after a head encoded here.
+            (Some(points), _) if self.server.wants(Stream::Points) => self.publish_with_body(
+                Stream::Points,
+                nanos,
+                |out| codec::encode_points_head(points, &frames.depth, nanos, out),
+                Arc::clone(points) as Arc<dyn AsRef<[u8]> + Send + Sync>,
+            ),
+            // The pinhole pass leaves them in the organized cloud.
+            (None, Some(cloud)) if self.server.wants(Stream::Points) => {
+                self.publish_with(Stream::Points, nanos, |out| {
+                    codec::encode_point_cloud(cloud, 1, &frames.depth, nanos, out)
+                });
             }
+            _ => {}
         }
         if let Some(cloud) = p.cloud.get() {
             if self.server.wants(Stream::PointsOrganized) {
