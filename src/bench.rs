@@ -261,6 +261,7 @@ pub fn run(
                     registered: None,
                     organized: None,
                     points: Some(&mut points),
+                    decimated: None,
                 },
             );
         },

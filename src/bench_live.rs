@@ -378,7 +378,13 @@ fn measure(
     // recording does), replayed as fast as the pipeline runs with a cloud subscriber.
     let raw = dir.join("desk-raw.mcap");
     let recorded = Command::new(exe)
-        .args(["run", "--no-listen", "--source", "emulated", "--emulated-depth"])
+        .args([
+            "run",
+            "--no-listen",
+            "--source",
+            "emulated",
+            "--emulated-depth",
+        ])
         .arg(&pgm)
         .arg("--emulated-bayer")
         .arg(&bayer)

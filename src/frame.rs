@@ -10,7 +10,7 @@ use std::sync::{Arc, OnceLock};
 use std::time::{Duration, SystemTime};
 
 use crate::process::image::{DepthImage, RgbImage};
-use crate::process::pointcloud::{PointCloud, WireCloud};
+use crate::process::pointcloud::{DecimatedPoints, PointCloud, WireCloud};
 
 /// Width and height of an image in pixels.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -253,6 +253,8 @@ pub struct Products {
     pub cloud: OnceLock<Arc<PointCloud>>,
     /// The same cloud's valid points in their wire layout, for the points channel.
     pub points: OnceLock<Arc<WireCloud>>,
+    /// Every n-th row and column of them, for the decimated channel.
+    pub decimated_points: OnceLock<Arc<DecimatedPoints>>,
 }
 
 /// A depth frame and the video frame paired with it, plus everything derived from them.

@@ -377,6 +377,60 @@ fn what_a_subscriber_receives_equals_what_the_recording_holds() {
 }
 
 #[test]
+fn a_kinects_decimated_cloud_is_sent_as_its_decimated_recording_holds_it() {
+    // The recorder and the subscriber both want every 4th row and column: the chain makes
+    // them once, the server sends them as made and the recorder writes them.
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec.mcap");
+    let saved = dir.path().join("live.mcap");
+    let daemon = Daemon::start(&[
+        "--source",
+        "emulated",
+        "--real-time",
+        "--frames",
+        "300",
+        "--record",
+        rec.to_str().unwrap(),
+        "--record-products",
+        "all",
+        "--cloud-decimation",
+        "4",
+    ]);
+    let out = subscribe(
+        &daemon.url,
+        &[
+            "--topic",
+            "/kinect/points/decimated",
+            "--count",
+            "5",
+            "--save",
+            saved.to_str().unwrap(),
+        ],
+    );
+    let (code, said) = daemon.interrupt();
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(code, Some(0), "{said}");
+    let recorded = messages(&rec);
+    let live = messages(&saved);
+    assert_eq!(live.len(), 5);
+    for (_, time, data) in &live {
+        assert!(
+            data.len() > 100_000,
+            "a decimated cloud of {} bytes",
+            data.len()
+        );
+        let same = recorded
+            .iter()
+            .filter(|(t, at, _)| t == "/kinect/points" && at == time)
+            .any(|(_, _, d)| d == data);
+        assert!(
+            same,
+            "decimated cloud at {time}: not recorded byte for byte"
+        );
+    }
+}
+
+#[test]
 fn what_a_subscriber_receives_from_a_kinect_equals_what_the_recording_holds() {
     // A device's own calibration: the table pass, points sent as the chain wrote them.
     received_messages_are_in_the_recording(&[

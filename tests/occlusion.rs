@@ -17,7 +17,7 @@ use kinectd::process::kernel::Kernel;
 use kinectd::process::raw::pack_11bit;
 use kinectd::sim::render::Renderer;
 use kinectd::sim::scene::Scene;
-use kinectd::stream::catalogue::Stream;
+use kinectd::stream::catalogue::{Demand, Stream};
 use kinectd::usb::emulator::Personality;
 
 const PLATE_IN_FRONT_OF_WALL: &str = r#"
@@ -213,4 +213,34 @@ fn a_points_subscriber_alone_gets_the_same_points_without_the_registered_image()
         "the points are the organized cloud's valid points"
     );
     assert!(points.iter().any(|q| q.rgba[3] == 0) && points.iter().any(|q| q.rgba[3] == 255));
+}
+
+#[test]
+fn a_decimated_subscriber_alone_gets_every_nth_row_and_column_of_the_same_points() {
+    let device = Personality::xbox_1414_2010().device_calibration().unwrap();
+    let calib = KinectCalibration::from_device(&device, "xbox-1414-2010").unwrap();
+    let (depth, video, _) = frames(&calib);
+    let mut chain = Chain::with_kernel(&calib, DemosaicMethod::Bilinear, Kernel::detect()).unwrap();
+    let everything = chain.process(&depth, Some(&video)).unwrap();
+    let capture = Capture::new(Arc::new(depth), Some(Arc::new(video)));
+    chain
+        .attach_for(&capture, Demand::decimated_cloud(3))
+        .unwrap();
+    let p = &capture.products;
+    assert!(
+        p.cloud.get().is_none() && p.points.get().is_none() && p.registered_depth.get().is_none()
+    );
+    let decimated = p
+        .decimated_points
+        .get()
+        .expect("the decimated points were made");
+    assert_eq!(decimated.decimation, 3);
+    let expected: Vec<_> = (0..480)
+        .step_by(3)
+        .flat_map(|v| (0..640).step_by(3).map(move |u| v * 640 + u))
+        .map(|i| everything.cloud.points[i])
+        .filter(|q| q.is_valid())
+        .collect();
+    assert!(expected.len() > 10_000);
+    assert_eq!(decimated.points.points().collect::<Vec<_>>(), expected);
 }

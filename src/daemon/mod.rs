@@ -772,8 +772,13 @@ impl<'a> ChainLoop<'a> {
         let (out, p) = (&mut self.out, &capture.products);
         let metric = p.metric_depth.get().expect("attached by the chain");
         out.valid_depth += metric.valid_count() as f64 / metric.metres.len() as f64;
-        let (registered, cloud, points) = (p.registered_depth.get(), p.cloud.get(), p.points.get());
-        if registered.is_some() || cloud.is_some() || points.is_some() {
+        let (registered, cloud, points, decimated) = (
+            p.registered_depth.get(),
+            p.cloud.get(),
+            p.points.get(),
+            p.decimated_points.get(),
+        );
+        if registered.is_some() || cloud.is_some() || points.is_some() || decimated.is_some() {
             if out.registration_runs % COVERAGE_SAMPLE == 0 {
                 if let Some(reg) = registered {
                     out.registered += reg.valid_count() as f64 / reg.metres.len() as f64;
@@ -785,7 +790,7 @@ impl<'a> ChainLoop<'a> {
                         cloud.valid_count(),
                     )),
                     (None, Some(points)) => Some((points.coloured_count(), points.len())),
-                    (None, None) => None,
+                    (None, None) => decimated.map(|d| (d.points.coloured_count(), d.points.len())),
                 };
                 if let Some((coloured, valid)) = coloured {
                     out.coloured += coloured as f64 / valid.max(1) as f64;

@@ -13,7 +13,7 @@ use crate::process::demosaic::{demosaic_grbg_with, DemosaicError, DemosaicMethod
 use crate::process::filter::{DepthFilters, FilterSetting, FilterSpec};
 use crate::process::image::{DepthImage, RgbImage};
 use crate::process::kernel::Kernel;
-use crate::process::pointcloud::{PointCloud, WireCloud};
+use crate::process::pointcloud::{DecimatedPoints, PointCloud, WireCloud};
 use crate::process::raw::{self, RawFormatError};
 use crate::process::registration::table::{TableOutputs, TableRegistration};
 use crate::process::registration::{Registration, RowProjection};
@@ -70,6 +70,7 @@ struct RegistrationProducts {
     registered_depth: Option<Arc<DepthImage>>,
     cloud: Option<Arc<PointCloud>>,
     points: Option<Arc<WireCloud>>,
+    decimated_points: Option<Arc<DecimatedPoints>>,
 }
 
 /// How depth is registered to colour.
@@ -111,6 +112,7 @@ pub struct Chain {
     rgb: Pool<RgbImage>,
     cloud: Pool<PointCloud>,
     points: Pool<WireCloud>,
+    decimated: Pool<DecimatedPoints>,
 }
 
 impl Chain {
@@ -162,6 +164,7 @@ impl Chain {
             rgb: Pool::new(move || RgbImage::new(rw, rh)),
             cloud: Pool::new(move || PointCloud::organized(dw, dh)),
             points: Pool::new(move || WireCloud::with_capacity(dw * dh)),
+            decimated: Pool::new(DecimatedPoints::default),
         })
     }
 
@@ -216,6 +219,7 @@ impl Chain {
             + self.rgb.allocations()
             + self.cloud.allocations()
             + self.points.allocations()
+            + self.decimated.allocations()
     }
 
     /// Runs the whole chain and attaches its products to the capture.
@@ -241,6 +245,9 @@ impl Chain {
         }
         if let Some(points) = r.points {
             let _ = products.points.set(points);
+        }
+        if let Some(decimated) = r.decimated_points {
+            let _ = products.decimated_points.set(decimated);
         }
         Ok(())
     }
@@ -367,6 +374,8 @@ impl Chain {
                 let mut registered = demand.registered_depth.then(|| self.registered.lease());
                 let mut organized = demand.organized_cloud.then(|| self.cloud.lease());
                 let mut points = demand.points.then(|| self.points.lease());
+                let decimation = usize::from(demand.decimated_points);
+                let mut decimated = (decimation > 1).then(|| self.decimated.lease());
                 tables.register(
                     &metric.metres,
                     rgb_pixels,
@@ -374,12 +383,17 @@ impl Chain {
                         registered: registered.as_mut().map(|r| r.metres.as_mut_slice()),
                         organized: organized.as_deref_mut(),
                         points: points.as_deref_mut(),
+                        decimated: decimated.as_deref_mut().map(|d| {
+                            d.decimation = decimation;
+                            (&mut d.points, decimation)
+                        }),
                     },
                 );
                 RegistrationProducts {
                     registered_depth: registered.map(Lease::share),
                     cloud: organized.map(Lease::share),
                     points: points.map(Lease::share),
+                    decimated_points: decimated.map(Lease::share),
                 }
             }
             None => {
@@ -397,8 +411,10 @@ impl Chain {
                 );
                 RegistrationProducts {
                     registered_depth: demand.registered_depth.then(|| registered.share()),
-                    cloud: (demand.organized_cloud || demand.points).then(|| organized.share()),
+                    cloud: (demand.organized_cloud || demand.points || demand.decimated_points > 0)
+                        .then(|| organized.share()),
                     points: None,
+                    decimated_points: None,
                 }
             }
         };

@@ -200,6 +200,21 @@ impl WirePoints<'_> {
     }
 }
 
+/// Every `decimation`-th row and column of a cloud's valid points (rows and columns 0,
+/// n, 2n, …), in their wire layout: the decimated channel's points, made by the registration
+/// pass for that channel alone.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct DecimatedPoints {
+    pub decimation: usize,
+    pub points: WireCloud,
+}
+
+impl AsRef<[u8]> for DecimatedPoints {
+    fn as_ref(&self) -> &[u8] {
+        self.points.as_bytes()
+    }
+}
+
 impl AsRef<[u8]> for WireCloud {
     fn as_ref(&self) -> &[u8] {
         self.as_bytes()

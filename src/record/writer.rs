@@ -411,13 +411,22 @@ impl WriterThread {
         }
         if self.products.cloud {
             let decimation = self.products.cloud_decimation;
-            match (p.points.get(), p.cloud.get()) {
-                (Some(points), _) if decimation <= 1 => {
+            let decimated = p
+                .decimated_points
+                .get()
+                .filter(|d| d.decimation == decimation);
+            match (p.points.get(), decimated, p.cloud.get()) {
+                (Some(points), _, _) if decimation <= 1 => {
                     self.write_with(TOPIC_POINTS, nanos, |out| {
                         codec::encode_points(points, &frames.depth, nanos, out)
                     })?;
                 }
-                (_, Some(cloud)) => {
+                (_, Some(d), _) => {
+                    self.write_with(TOPIC_POINTS, nanos, |out| {
+                        codec::encode_points(&d.points, &frames.depth, nanos, out)
+                    })?;
+                }
+                (_, _, Some(cloud)) => {
                     self.write_with(TOPIC_POINTS, nanos, |out| {
                         codec::encode_point_cloud(cloud, decimation, &frames.depth, nanos, out)
                     })?;
@@ -619,11 +628,16 @@ impl Recorder {
         let p = self.products;
         // A full cloud is written from the points as they are; a decimated one is taken from
         // the organized cloud's grid.
-        crate::stream::catalogue::Demand {
-            rgb: p.images || p.cloud,
+        let images = crate::stream::catalogue::Demand {
+            rgb: p.images,
             registered_depth: p.images,
-            organized_cloud: p.cloud && p.cloud_decimation > 1,
-            points: p.cloud && p.cloud_decimation <= 1,
+            ..crate::stream::catalogue::Demand::NOTHING
+        };
+        match p.cloud {
+            true => images.union(crate::stream::catalogue::Demand::decimated_cloud(
+                p.cloud_decimation,
+            )),
+            false => images,
         }
     }
 

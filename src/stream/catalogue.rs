@@ -21,6 +21,9 @@ pub struct Demand {
     pub organized_cloud: bool,
     /// The valid points in their wire layout (the points channel, recorded clouds).
     pub points: bool,
+    /// Every n-th row and column of the valid points, in their wire layout (the decimated
+    /// channel, recordings of a decimated cloud); 0: not wanted.
+    pub decimated_points: u8,
 }
 
 impl Demand {
@@ -29,33 +32,63 @@ impl Demand {
         registered_depth: false,
         organized_cloud: false,
         points: false,
+        decimated_points: 0,
     };
+    /// Every product but a decimated cloud (which the organized one holds).
     pub const EVERYTHING: Demand = Demand {
         rgb: true,
         registered_depth: true,
         organized_cloud: true,
         points: true,
+        decimated_points: 0,
     };
-    /// The organized cloud, coloured: what measurements and the decimated channel start from.
+    /// The organized cloud, coloured: what measurements start from.
     pub const ORGANIZED_CLOUD: Demand = Demand {
         rgb: true,
         registered_depth: false,
         organized_cloud: true,
         points: false,
+        decimated_points: 0,
     };
 
+    /// Every `decimation`-th row and column of the coloured cloud (1 is the whole cloud).
+    pub fn decimated_cloud(decimation: usize) -> Demand {
+        match u8::try_from(decimation) {
+            Ok(0 | 1) => Demand {
+                rgb: true,
+                points: true,
+                ..Demand::NOTHING
+            },
+            Ok(n) => Demand {
+                rgb: true,
+                decimated_points: n,
+                ..Demand::NOTHING
+            },
+            // Not a decimation any setting allows: the organized cloud holds every one.
+            Err(_) => Demand::ORGANIZED_CLOUD,
+        }
+    }
+
     pub fn union(self, other: Demand) -> Demand {
+        let (decimated_points, organized_fallback) =
+            match (self.decimated_points, other.decimated_points) {
+                (0, n) | (n, 0) => (n, false),
+                (a, b) if a == b => (a, false),
+                // Two decimations: one pass makes one; both are taken from the organized cloud.
+                _ => (0, true),
+            };
         Demand {
             rgb: self.rgb || other.rgb,
             registered_depth: self.registered_depth || other.registered_depth,
-            organized_cloud: self.organized_cloud || other.organized_cloud,
+            organized_cloud: self.organized_cloud || other.organized_cloud || organized_fallback,
             points: self.points || other.points,
+            decimated_points,
         }
     }
 
     /// Whether the registration pass runs at all.
     pub fn registration(self) -> bool {
-        self.registered_depth || self.organized_cloud || self.points
+        self.registered_depth || self.organized_cloud || self.points || self.decimated_points > 0
     }
 }
 
@@ -302,7 +335,9 @@ impl Stream {
                 points: true,
                 ..Demand::NOTHING
             },
-            Stream::PointsDecimated | Stream::PointsOrganized => Demand::ORGANIZED_CLOUD,
+            // At the default decimation; the live server asks for the one its clients set.
+            Stream::PointsDecimated => Demand::decimated_cloud(POINTS_DECIMATION),
+            Stream::PointsOrganized => Demand::ORGANIZED_CLOUD,
             _ => Demand::NOTHING,
         }
     }
@@ -336,8 +371,18 @@ mod tests {
         let points = Stream::Points.demand();
         assert!(!points.registered_depth && !points.organized_cloud);
         let decimated = Stream::PointsDecimated.demand();
-        assert!(decimated.organized_cloud && !decimated.registered_depth && !decimated.points);
+        assert!(!decimated.organized_cloud && !decimated.registered_depth && !decimated.points);
+        assert_eq!(decimated.decimated_points as usize, POINTS_DECIMATION);
         assert!(Stream::RegisteredDepth.demand().registered_depth);
+    }
+
+    #[test]
+    fn two_decimations_are_both_taken_from_the_organized_cloud() {
+        let same = Demand::decimated_cloud(4).union(Demand::decimated_cloud(4));
+        assert_eq!((same.decimated_points, same.organized_cloud), (4, false));
+        let two = Demand::decimated_cloud(4).union(Demand::decimated_cloud(2));
+        assert_eq!((two.decimated_points, two.organized_cloud), (0, true));
+        assert!(Demand::decimated_cloud(1).points);
     }
 
     #[test]

@@ -487,11 +487,25 @@ impl Publisher {
                     codec::encode_organized_cloud(cloud, &frames.depth, nanos, out)
                 });
             }
-            if self.server.wants(Stream::PointsDecimated) {
-                let decimation = self.server.settings().points_decimation();
-                self.publish_with(Stream::PointsDecimated, nanos, |out| {
+        }
+        if self.server.wants(Stream::PointsDecimated) {
+            let decimation = self.server.settings().points_decimation();
+            match (p.decimated_points.get(), p.cloud.get()) {
+                // As the chain wrote them (at the decimation asked for when the capture was
+                // processed, should a client have changed it since and no organized cloud
+                // be there to take the new one from).
+                (Some(d), cloud) if d.decimation == decimation || cloud.is_none() => {
+                    self.publish_with_body(
+                        Stream::PointsDecimated,
+                        nanos,
+                        |out| codec::encode_points_head(&d.points, &frames.depth, nanos, out),
+                        Arc::clone(d) as Arc<dyn AsRef<[u8]> + Send + Sync>,
+                    );
+                }
+                (_, Some(cloud)) => self.publish_with(Stream::PointsDecimated, nanos, |out| {
                     codec::encode_point_cloud(cloud, decimation, &frames.depth, nanos, out)
-                });
+                }),
+                _ => {}
             }
         }
     }

@@ -480,7 +480,14 @@ impl LiveServer {
             .iter()
             .zip(&self.shared.subscribers)
             .filter(|((d, _), n)| *d == device && n.load(Ordering::Relaxed) > 0)
-            .fold(Demand::NOTHING, |d, ((_, s), _)| d.union(s.demand()))
+            .fold(Demand::NOTHING, |d, ((_, s), _)| {
+                d.union(match s {
+                    Stream::PointsDecimated => {
+                        Demand::decimated_cloud(self.settings().points_decimation())
+                    }
+                    s => s.demand(),
+                })
+            })
     }
 
     /// Sends a message to every subscriber of `device`'s `stream` (and keeps it for late

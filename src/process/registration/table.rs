@@ -123,6 +123,7 @@ impl TableRegistration {
                 registered: Some(registered),
                 organized: Some(cloud),
                 points: None,
+                decimated: None,
             },
         );
     }
@@ -172,6 +173,11 @@ impl TableRegistration {
             rgb: rgb.map_or(&[][..], |rgb| &rgb[..pixels * 3]),
             near_moves_right: self.near_moves_right,
         };
+        if let Some((points, decimation)) = out.decimated {
+            let step = decimation.max(1);
+            let room = HEIGHT.div_ceil(step) * WIDTH.div_ceil(step);
+            points.fill_with(room, |w| pass.run_decimated(step, |_, p| w.push(p)));
+        }
         match (out.organized, out.points) {
             (None, Some(points)) => {
                 points.fill_with(pixels, |w| pass.run(false, |_, p| w.push(p)));
@@ -275,12 +281,23 @@ impl ColourPass<'_> {
     /// for each pixel without depth too, with an invalid point, if `with_invalid`),
     /// coloured where the RGB camera sees it.
     #[inline(always)]
-    fn run(&self, with_invalid: bool, mut emit: impl FnMut(usize, PointXyzRgba)) {
+    fn run(&self, with_invalid: bool, emit: impl FnMut(usize, PointXyzRgba)) {
+        self.run_rows(1, with_invalid, emit);
+    }
+
+    /// [`ColourPass::run`] for every `step`-th row and column (from 0) only, valid points
+    /// only. Occlusion is still judged on the whole row.
+    fn run_decimated(&self, step: usize, emit: impl FnMut(usize, PointXyzRgba)) {
+        self.run_rows(step, false, emit);
+    }
+
+    #[inline(always)]
+    fn run_rows(&self, step: usize, with_invalid: bool, mut emit: impl FnMut(usize, PointXyzRgba)) {
         let rgb = self.rgb;
         let mut seen = [false; WIDTH];
         let mut row_targets = [-1i32; WIDTH];
         let mut row_ys = [0f32; WIDTH];
-        for v in 0..HEIGHT {
+        for v in (0..HEIGHT).step_by(step) {
             let line = v * WIDTH..(v + 1) * WIDTH;
             let targets = match self.whole_frame {
                 Some(all) => &all[line.clone()],
@@ -303,7 +320,7 @@ impl ColourPass<'_> {
                 Rays::PerPixel { x, y } => (&x[line.clone()], &y[line.clone()]),
             };
             let zs = &self.metric[line];
-            for u in 0..WIDTH {
+            for u in (0..WIDTH).step_by(step) {
                 let z = zs[u];
                 if z.is_nan() || z <= 0.0 {
                     if with_invalid {
@@ -337,6 +354,8 @@ pub struct TableOutputs<'a> {
     pub registered: Option<&'a mut [f32]>,
     pub organized: Option<&'a mut PointCloud>,
     pub points: Option<&'a mut WireCloud>,
+    /// Every n-th row and column of the valid points, and n.
+    pub decimated: Option<(&'a mut WireCloud, usize)>,
 }
 
 /// Which of a row's points the RGB camera sees: scanning the row in the direction the
