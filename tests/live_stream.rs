@@ -870,6 +870,31 @@ fn clients_read_and_set_the_jpeg_quality_and_the_cloud_decimation_as_parameters(
 }
 
 #[test]
+fn a_kinects_decimated_cloud_follows_the_decimation_parameter_down_to_the_whole_cloud() {
+    // A device's own calibration: the table pass makes the decimated points it is asked for.
+    let daemon = Daemon::start(&["--source", "emulated", "--real-time", "--frames", "900"]);
+    let every_fourth = decimated_points(&daemon.url);
+    let set = ask(
+        &daemon.url,
+        &[r#"{"op":"setParameters","parameters":[{"name":"/kinectd/points_decimation","value":1}],"id":"w"}"#.to_string()],
+        1,
+    );
+    assert_eq!(set[0]["parameters"][0]["value"], 1);
+    let whole = decimated_points(&daemon.url);
+    let full = subscribe(
+        &daemon.url,
+        &["--topic", "/kinect/points", "--count", "1", "--json"],
+    );
+    daemon.interrupt();
+    let line: serde_json::Value = serde_json::from_slice(&full.stdout).unwrap();
+    let points = line["message"]["points"].as_u64().unwrap();
+    let ratio = whole as f64 / every_fourth as f64;
+    assert!((12.0..20.0).contains(&ratio), "{every_fourth} → {whole}");
+    // The emulated scene is still: every frame has the same valid points.
+    assert_eq!(whole, points, "a decimation of 1 is the whole cloud");
+}
+
+#[test]
 fn clients_change_the_depth_filters_while_the_daemon_runs() {
     let daemon = Daemon::start(&["--source", "recordings/desk-sim.mcap", "--loop"]);
     let unfiltered = decimated_points(&daemon.url);

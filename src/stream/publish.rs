@@ -490,11 +490,11 @@ impl Publisher {
         }
         if self.server.wants(Stream::PointsDecimated) {
             let decimation = self.server.settings().points_decimation();
-            match (p.decimated_points.get(), p.cloud.get()) {
+            match (p.decimated_points.get(), p.points.get(), p.cloud.get()) {
                 // As the chain wrote them (at the decimation asked for when the capture was
                 // processed, should a client have changed it since and no organized cloud
                 // be there to take the new one from).
-                (Some(d), cloud) if d.decimation == decimation || cloud.is_none() => {
+                (Some(d), _, cloud) if d.decimation == decimation || cloud.is_none() => {
                     self.publish_with_body(
                         Stream::PointsDecimated,
                         nanos,
@@ -502,7 +502,14 @@ impl Publisher {
                         Arc::clone(d) as Arc<dyn AsRef<[u8]> + Send + Sync>,
                     );
                 }
-                (_, Some(cloud)) => self.publish_with(Stream::PointsDecimated, nanos, |out| {
+                // A decimation of 1 is the whole cloud.
+                (_, Some(points), _) if decimation <= 1 => self.publish_with_body(
+                    Stream::PointsDecimated,
+                    nanos,
+                    |out| codec::encode_points_head(points, &frames.depth, nanos, out),
+                    Arc::clone(points) as Arc<dyn AsRef<[u8]> + Send + Sync>,
+                ),
+                (_, _, Some(cloud)) => self.publish_with(Stream::PointsDecimated, nanos, |out| {
                     codec::encode_point_cloud(cloud, decimation, &frames.depth, nanos, out)
                 }),
                 _ => {}
