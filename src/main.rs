@@ -879,6 +879,25 @@ enum ExportCommand {
         #[arg(long)]
         force: bool,
     },
+    /// A ROS 2 bag (MCAP of CDR-encoded ROS 2 messages) that `ros2 bag play` plays.
+    ///
+    /// Every capture replayed through the chain: metric and registered depth (32FC1
+    /// metres) and colour (rgb8) as sensor_msgs/Image, both cameras' sensor_msgs/CameraInfo
+    /// with each capture, the coloured cloud's valid points as sensor_msgs/PointCloud2
+    /// (x y z float32, rgba packed as PCL's PointXYZRGBA), and camera_link → depth optical
+    /// → RGB optical frames on /tf_static; the topics are kinectd's (docs/stream.md). The
+    /// bag holds ROS 2 messages only, since rosbag2 refuses files that mix serializations;
+    /// replaying still needs the kinectd recording.
+    Ros2 {
+        /// The kinectd recording to export.
+        input: PathBuf,
+        /// The bag to write; it takes this name when the export is complete.
+        #[arg(short, long, value_name = "OUT.mcap")]
+        output: PathBuf,
+        /// Replace OUT.mcap if it exists (never the input).
+        #[arg(long)]
+        force: bool,
+    },
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -1804,6 +1823,25 @@ fn export(cmd: ExportCommand) -> CliResult {
             outln!(
                 "wrote {} captures as PNG to {}",
                 report.captures,
+                output.display()
+            );
+            Ok(report_not_exported(&report.skipped))
+        }
+        ExportCommand::Ros2 {
+            input,
+            output,
+            force,
+        } => {
+            let bar = progress_bar(None, "exporting");
+            let report = kinectd::export::ros2::export_ros2(&input, &output, force, |n| {
+                bar.set_position(n);
+                stop.progress()
+            })?;
+            bar.finish_and_clear();
+            outln!(
+                "wrote {} captures ({} ROS 2 messages) to {}",
+                report.captures,
+                report.messages,
                 output.display()
             );
             Ok(report_not_exported(&report.skipped))

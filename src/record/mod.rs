@@ -5,5 +5,6 @@ pub mod codec;
 pub mod inspect;
 pub mod reader;
 pub mod recover;
+pub mod ros2;
 pub mod schema;
 pub mod writer;

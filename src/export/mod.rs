@@ -1,6 +1,8 @@
 //! Exports from recordings: a libfreenect fakenect folder (raw disparity, RGB and
 //! accelerometer, so libfreenect's fakenect can play a kinectd recording), PLY point clouds,
-//! and PNG images (16-bit millimetre depth, 8-bit RGB).
+//! PNG images (16-bit millimetre depth, 8-bit RGB), and ROS 2 bags ([`ros2`]).
+
+pub mod ros2;
 
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
@@ -10,7 +12,6 @@ use std::path::{Path, PathBuf};
 
 use thiserror::Error;
 
-use crate::calib::KinectCalibration;
 use crate::fakenect::{FakenectError, FakenectWriter};
 use crate::frame::{Capture, DepthFormat, VideoFormat};
 use crate::output::{holds_only, OutputError, OutputKind, PendingOutput};
@@ -299,11 +300,12 @@ pub struct ProcessedReport {
 }
 
 /// Replays `input` through the pipeline and hands each processed capture (with its index and
-/// the calibration it was processed with) to `each` until it returns `false`.
+/// the replay, which knows the calibration it was processed with and the camera's frames) to
+/// `each` until it returns `false`.
 pub fn for_each_processed(
     input: &Path,
     options: ReplayOptions,
-    mut each: impl FnMut(u64, &Capture, &KinectCalibration) -> Result<bool, ExportError>,
+    mut each: impl FnMut(u64, &Capture, &ReplaySource) -> Result<bool, ExportError>,
 ) -> Result<ProcessedReport, ExportError> {
     let mut source = ReplaySource::open(input, options)?;
     let mut chain = Chain::new(source.calibration(), DemosaicMethod::MalvarHeCutler)?;
@@ -318,7 +320,7 @@ pub fn for_each_processed(
             ));
             continue;
         }
-        let more = each(index, &capture, source.calibration())?;
+        let more = each(index, &capture, &source)?;
         index += 1;
         if !more {
             break;
@@ -365,7 +367,8 @@ pub fn export_ply(
 ) -> Result<(usize, Vec<String>), ExportError> {
     let pending = PendingOutput::plan(out, OutputKind::File, &[input.to_path_buf()], force, None)?;
     let mut written = None;
-    let seen = for_each_processed(input, ReplayOptions::default(), |i, capture, calib| {
+    let seen = for_each_processed(input, ReplayOptions::default(), |i, capture, source| {
+        let calib = source.calibration();
         if i < frame {
             return Ok(true);
         }
