@@ -145,6 +145,16 @@ enum Command {
     /// Prints the JSON answer; exit status 1 with the reason when the daemon refuses (already
     /// recording, a recording has no motor, …) or cannot be reached.
     Call(CallArgs),
+    /// Read or set a running kinectd's parameters: JPEG quality, cloud decimation, filters.
+    ///
+    /// Parameters: /kinectd/jpeg_quality (1–100, of /kinect/rgb/compressed),
+    /// /kinectd/points_decimation (1–16, every n-th row and column in
+    /// /kinect/points/decimated), /kinectd/filters (the depth filters, as --filter writes
+    /// them, space-separated; "" for none; docs/filters.md). With no NAME prints them all,
+    /// with NAME that one, with NAME VALUE sets it (VALUE as JSON when it reads as JSON, else
+    /// as text) and prints the value it then has, as one JSON object. Exit status 1 with the
+    /// daemon's reason when it refuses the value, or when it cannot be reached.
+    Param(ParamArgs),
     /// Measure objects and surfaces in a recording: polygons' real size, planes, boxes.
     ///
     /// Replays FILE.mcap through the chain (its own calibration) and measures the frame asked
@@ -280,6 +290,17 @@ struct CallArgs {
     /// The request as JSON (`{}` when left out).
     #[arg(default_value = "{}")]
     request: String,
+    /// The server, ws://HOST:PORT.
+    #[arg(long, default_value = kinectd::stream::client::DEFAULT_URL)]
+    url: String,
+}
+
+#[derive(clap::Args)]
+struct ParamArgs {
+    /// The parameter, e.g. /kinectd/points_decimation (all of them when left out).
+    name: Option<String>,
+    /// The value to set it to.
+    value: Option<String>,
     /// The server, ws://HOST:PORT.
     #[arg(long, default_value = kinectd::stream::client::DEFAULT_URL)]
     url: String,
@@ -992,7 +1013,8 @@ struct BenchArgs {
     /// Instead of the stages: the live stream's cost, each beside its floor in the same run
     /// (a bare server sending the same bytes): cloud latency from capture to a decoded cloud
     /// at a loopback subscriber (p50, p99), CPU of a 30 fps stream with one subscriber and a
-    /// raw recording, captures per second at --rate max with every product on. Run it from
+    /// raw recording (its CPU also split by thread), captures per second at --rate max
+    /// replaying the emulated Kinect's raw recording with one cloud subscriber. Run it from
     /// the repository (it renders config/scenes/desk.toml).
     #[arg(long)]
     live: bool,
@@ -1067,6 +1089,7 @@ fn main() -> ExitCode {
         Command::Bench(args) => bench(args),
         Command::Subscribe(args) => subscribe(args),
         Command::Call(args) => call(args),
+        Command::Param(args) => param(args),
         Command::Measure(args) => measure(args),
         Command::Accuracy(args) => accuracy(args),
         Command::Info { file: None, json } => info(json),
@@ -1505,6 +1528,16 @@ fn live_measure_tasks(args: &RunArgs) -> Vec<kinectd::measure::command::Task> {
 fn call(args: CallArgs) -> CliResult {
     let answer = kinectd::stream::call::call(&args.url, &args.service, &args.request)?;
     outln!("{answer}");
+    Ok(ExitCode::SUCCESS)
+}
+
+fn param(args: ParamArgs) -> CliResult {
+    let value = args
+        .value
+        .as_deref()
+        .map(kinectd::stream::param::value_from_text);
+    let values = kinectd::stream::param::param(&args.url, args.name.as_deref(), value)?;
+    outln!("{values}");
     Ok(ExitCode::SUCCESS)
 }
 

@@ -895,6 +895,45 @@ fn a_kinects_decimated_cloud_follows_the_decimation_parameter_down_to_the_whole_
 }
 
 #[test]
+fn kinectd_param_reads_and_sets_parameters_and_says_why_a_value_is_refused() {
+    let daemon = Daemon::start(&["--source", "recordings/desk-sim.mcap", "--loop"]);
+    let url = daemon.url.as_str();
+    let all = kinectd(&["param", "--url", url]);
+    assert!(all.status.success(), "{}", text(&all));
+    let values: serde_json::Value = serde_json::from_slice(&all.stdout).unwrap();
+    assert_eq!(values["/kinectd/points_decimation"], 4);
+    assert_eq!(values["/kinectd/jpeg_quality"], 80);
+    assert_eq!(values["/kinectd/filters"], "");
+    let set = kinectd(&["param", "/kinectd/points_decimation", "8", "--url", url]);
+    assert!(set.status.success(), "{}", text(&set));
+    let set: serde_json::Value = serde_json::from_slice(&set.stdout).unwrap();
+    assert_eq!(set, serde_json::json!({"/kinectd/points_decimation": 8}));
+    let filters = kinectd(&["param", "/kinectd/filters", "median3", "--url", url]);
+    assert!(filters.status.success(), "{}", text(&filters));
+    let refused = kinectd(&["param", "/kinectd/points_decimation", "99", "--url", url]);
+    assert_eq!(refused.status.code(), Some(1));
+    assert!(
+        text(&refused).contains("from 1 to 16"),
+        "{}",
+        text(&refused)
+    );
+    let unknown = kinectd(&["param", "/kinectd/nope", "--url", url]);
+    assert_eq!(unknown.status.code(), Some(1));
+    assert!(
+        text(&unknown).contains("no parameter /kinectd/nope"),
+        "{}",
+        text(&unknown)
+    );
+    let now = kinectd(&["param", "/kinectd/points_decimation", "--url", url]);
+    let now: serde_json::Value = serde_json::from_slice(&now.stdout).unwrap();
+    assert_eq!(
+        now["/kinectd/points_decimation"], 8,
+        "the refused value changed nothing"
+    );
+    daemon.interrupt();
+}
+
+#[test]
 fn clients_change_the_depth_filters_while_the_daemon_runs() {
     let daemon = Daemon::start(&["--source", "recordings/desk-sim.mcap", "--loop"]);
     let unfiltered = decimated_points(&daemon.url);

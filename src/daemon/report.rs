@@ -33,13 +33,13 @@ impl RunOutcome {
         ));
         if let Some(registered) = self.registered_pct {
             lines.push(format!(
-                "registered depth: {registered:.1} % of RGB pixels (mean of {} captures sampled)",
+                "registered depth: {registered:.1} % of RGB pixels (mean of {} capture(s) sampled)",
                 self.registered_captures
             ));
         }
         if let Some(coloured) = self.coloured_pct {
             lines.push(format!(
-                "coloured points: {coloured:.1} % of valid points (mean of {} captures sampled)",
+                "coloured points: {coloured:.1} % of valid points (mean of {} capture(s) sampled)",
                 self.coloured_captures
             ));
         }
@@ -58,7 +58,7 @@ impl RunOutcome {
         }
         if let Some(median) = self.median_ms {
             lines.push(format!(
-                "processing: median {median:.3} ms per capture (one core, {} kernels)",
+                "processing: median {median:.3} ms per capture (one core, {} kernels; each capture computes only what was asked for then)",
                 self.kernel
             ));
         }

@@ -10,6 +10,7 @@ pub mod catalogue;
 pub mod client;
 pub mod frames;
 pub mod outbox;
+pub mod param;
 pub mod protocol;
 pub mod publish;
 pub mod server;
