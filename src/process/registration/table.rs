@@ -130,8 +130,8 @@ impl TableRegistration {
 
     /// The registration pass, writing only the outputs given: where each point lands on
     /// the RGB grid; the z-buffered registered image; then each point, coloured by the RGB
-    /// pixel it landed on unless a nearer surface hides it there, into the organized cloud
-    /// and the wire-layout points.
+    /// pixel it landed on unless a nearer surface hides it there, into the organized cloud,
+    /// the wire-layout points, and every n-th row and column of those.
     ///
     /// A point is hidden when, along its row in the direction the parallax pushes nearer
     /// surfaces, an earlier point already reached past its RGB column: the RGB camera sits
