@@ -136,18 +136,25 @@ fn cpu_seconds(stat: &Path) -> Option<f64> {
     Some(ticks / hz)
 }
 
+/// CPU seconds so far per thread name of the process whose threads `/proc` lists in
+/// `tasks` (threads of one name summed; a thread that ended is no longer counted).
+fn cpu_by_thread(tasks: &Path) -> std::collections::BTreeMap<String, f64> {
+    let mut by_name = std::collections::BTreeMap::new();
+    for task in std::fs::read_dir(tasks).into_iter().flatten().flatten() {
+        let name = std::fs::read_to_string(task.path().join("comm")).unwrap_or_default();
+        if let Some(cpu) = cpu_seconds(&task.path().join("stat")) {
+            *by_name.entry(name.trim().to_string()).or_insert(0.0) += cpu;
+        }
+    }
+    by_name
+}
+
 /// CPU seconds of this process's threads whose names start with one of `prefixes`.
 fn threads_cpu(prefixes: &[&str]) -> f64 {
-    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
-        return f64::NAN;
-    };
-    tasks
-        .flatten()
-        .filter(|t| {
-            std::fs::read_to_string(t.path().join("comm"))
-                .is_ok_and(|name| prefixes.iter().any(|p| name.starts_with(p)))
-        })
-        .filter_map(|t| cpu_seconds(&t.path().join("stat")))
+    cpu_by_thread(Path::new("/proc/self/task"))
+        .into_iter()
+        .filter(|(name, _)| prefixes.iter().any(|p| name.starts_with(p)))
+        .map(|(_, cpu)| cpu)
         .sum()
 }
 
@@ -229,20 +236,10 @@ impl Daemon {
         cpu_seconds(Path::new(&format!("/proc/{}/stat", self.child.id()))).unwrap_or(f64::NAN)
     }
 
-    /// CPU seconds so far per thread name (threads of one name summed; a thread that ended
-    /// is not counted, which the per-process figure still holds).
+    /// CPU seconds so far per thread name (a thread that ended is not counted, which the
+    /// per-process figure still holds).
     fn cpu_by_thread(&self) -> std::collections::BTreeMap<String, f64> {
-        let mut by_name = std::collections::BTreeMap::new();
-        let Ok(tasks) = std::fs::read_dir(format!("/proc/{}/task", self.child.id())) else {
-            return by_name;
-        };
-        for task in tasks.flatten() {
-            let name = std::fs::read_to_string(task.path().join("comm")).unwrap_or_default();
-            if let Some(cpu) = cpu_seconds(&task.path().join("stat")) {
-                *by_name.entry(name.trim().to_string()).or_insert(0.0) += cpu;
-            }
-        }
-        by_name
+        cpu_by_thread(Path::new(&format!("/proc/{}/task", self.child.id())))
     }
 
     fn stop(mut self) {

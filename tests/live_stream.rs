@@ -311,24 +311,46 @@ fn a_cloud_subscriber_gets_coloured_clouds_without_the_registered_image_being_ma
     );
 }
 
-/// Subscribes to the points, images and camera info of a daemon recording everything, and
-/// checks each message received against the recording, byte for byte.
-fn received_messages_are_in_the_recording(source: &[&str]) {
+/// A message of an MCAP file: topic, log time, data.
+type Recorded = (String, u64, Vec<u8>);
+
+/// Runs a daemon with `args` recording everything, saves what a subscriber with
+/// `subscription` (its topics and count) receives, and returns (recorded, received).
+fn recorded_and_received(args: &[&str], subscription: &[&str]) -> (Vec<Recorded>, Vec<Recorded>) {
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("rec.mcap");
     let saved = dir.path().join("live.mcap");
-    let mut args = source.to_vec();
+    let mut args = args.to_vec();
     args.extend([
         "--record",
         rec.to_str().unwrap(),
         "--record-products",
         "all",
-        "--cloud-decimation",
-        "1",
     ]);
     let daemon = Daemon::start(&args);
-    let out = subscribe(
-        &daemon.url,
+    let mut subscription = subscription.to_vec();
+    subscription.extend(["--save", saved.to_str().unwrap()]);
+    let out = subscribe(&daemon.url, &subscription);
+    let (code, said) = daemon.interrupt();
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(code, Some(0), "{said}");
+    (messages(&rec), messages(&saved))
+}
+
+/// Whether `recorded` holds a message on `topic` at `time` with exactly `data`.
+fn recorded_as(recorded: &[Recorded], topic: &str, time: u64, data: &[u8]) -> bool {
+    recorded
+        .iter()
+        .any(|(t, at, d)| t == topic && *at == time && d == data)
+}
+
+/// Subscribes to the points, images and camera info of a daemon recording everything, and
+/// checks each message received against the recording, byte for byte.
+fn received_messages_are_in_the_recording(source: &[&str]) {
+    let mut args = source.to_vec();
+    args.extend(["--cloud-decimation", "1"]);
+    let (recorded, live) = recorded_and_received(
+        &args,
         &[
             "--topic",
             "/kinect/points",
@@ -340,24 +362,13 @@ fn received_messages_are_in_the_recording(source: &[&str]) {
             "/kinect/depth/camera_info",
             "--count",
             "20",
-            "--save",
-            saved.to_str().unwrap(),
         ],
     );
-    let (code, said) = daemon.interrupt();
-    assert!(out.status.success(), "{}", text(&out));
-    assert_eq!(code, Some(0), "{said}");
-    let recorded = messages(&rec);
-    let live = messages(&saved);
     assert_eq!(live.len(), 20);
     assert!(live.iter().any(|(topic, _, _)| topic == "/kinect/points"));
     for (topic, time, data) in &live {
-        let same = recorded
-            .iter()
-            .filter(|(t, at, _)| t == topic && at == time)
-            .any(|(_, _, d)| d == data);
         assert!(
-            same,
+            recorded_as(&recorded, topic, *time, data),
             "{topic} at {time}: not in the recording byte for byte"
         );
     }
@@ -380,38 +391,18 @@ fn what_a_subscriber_receives_equals_what_the_recording_holds() {
 fn a_kinects_decimated_cloud_is_sent_as_its_decimated_recording_holds_it() {
     // The recorder and the subscriber both want every 4th row and column: the chain makes
     // them once, the server sends them as made and the recorder writes them.
-    let dir = tempfile::tempdir().unwrap();
-    let rec = dir.path().join("rec.mcap");
-    let saved = dir.path().join("live.mcap");
-    let daemon = Daemon::start(&[
-        "--source",
-        "emulated",
-        "--real-time",
-        "--frames",
-        "300",
-        "--record",
-        rec.to_str().unwrap(),
-        "--record-products",
-        "all",
-        "--cloud-decimation",
-        "4",
-    ]);
-    let out = subscribe(
-        &daemon.url,
+    let (recorded, live) = recorded_and_received(
         &[
-            "--topic",
-            "/kinect/points/decimated",
-            "--count",
-            "5",
-            "--save",
-            saved.to_str().unwrap(),
+            "--source",
+            "emulated",
+            "--real-time",
+            "--frames",
+            "300",
+            "--cloud-decimation",
+            "4",
         ],
+        &["--topic", "/kinect/points/decimated", "--count", "5"],
     );
-    let (code, said) = daemon.interrupt();
-    assert!(out.status.success(), "{}", text(&out));
-    assert_eq!(code, Some(0), "{said}");
-    let recorded = messages(&rec);
-    let live = messages(&saved);
     assert_eq!(live.len(), 5);
     for (_, time, data) in &live {
         assert!(
@@ -419,12 +410,8 @@ fn a_kinects_decimated_cloud_is_sent_as_its_decimated_recording_holds_it() {
             "a decimated cloud of {} bytes",
             data.len()
         );
-        let same = recorded
-            .iter()
-            .filter(|(t, at, _)| t == "/kinect/points" && at == time)
-            .any(|(_, _, d)| d == data);
         assert!(
-            same,
+            recorded_as(&recorded, "/kinect/points", *time, data),
             "decimated cloud at {time}: not recorded byte for byte"
         );
     }

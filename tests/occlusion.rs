@@ -11,7 +11,7 @@ use kinectd::calib::KinectCalibration;
 use kinectd::frame::{
     Capture, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoFormat, VideoMode,
 };
-use kinectd::process::chain::{Chain, RegistrationMethod};
+use kinectd::process::chain::{Chain, ChainOutput, RegistrationMethod};
 use kinectd::process::demosaic::DemosaicMethod;
 use kinectd::process::kernel::Kernel;
 use kinectd::process::raw::pack_11bit;
@@ -159,9 +159,7 @@ fn wall_points_hidden_behind_a_plate_stay_uncoloured_with_pinhole_registration()
 
 #[test]
 fn wall_points_hidden_behind_a_plate_stay_uncoloured_with_the_device_tables() {
-    let device = Personality::xbox_1414_2010().device_calibration().unwrap();
-    let calib = KinectCalibration::from_device(&device, "xbox-1414-2010").unwrap();
-    let o = process(&calib, Kernel::detect());
+    let o = process(&device_tables(), Kernel::detect());
     assert_eq!(o.method, RegistrationMethod::DeviceTables);
     let (plate_like, uncoloured) = bands(&o);
     // The tables' parallax: 575.8 px · 2.4 cm · (1/1 − 1/2) ≈ 6.9 px.
@@ -177,15 +175,27 @@ fn wall_points_hidden_behind_a_plate_stay_uncoloured_with_the_device_tables() {
     );
 }
 
-#[test]
-fn a_points_subscriber_alone_gets_the_same_points_without_the_registered_image() {
+/// The 2010 Xbox Kinect's own calibration: registration by its tables.
+fn device_tables() -> KinectCalibration {
     let device = Personality::xbox_1414_2010().device_calibration().unwrap();
-    let calib = KinectCalibration::from_device(&device, "xbox-1414-2010").unwrap();
+    KinectCalibration::from_device(&device, "xbox-1414-2010").unwrap()
+}
+
+/// The scene through the device tables' chain, with every product, and again for `demand`
+/// alone.
+fn everything_and_demanded(demand: Demand) -> (ChainOutput, Arc<Capture>) {
+    let calib = device_tables();
     let (depth, video, _) = frames(&calib);
     let mut chain = Chain::with_kernel(&calib, DemosaicMethod::Bilinear, Kernel::detect()).unwrap();
     let everything = chain.process(&depth, Some(&video)).unwrap();
     let capture = Capture::new(Arc::new(depth), Some(Arc::new(video)));
-    chain.attach_for(&capture, Stream::Points.demand()).unwrap();
+    chain.attach_for(&capture, demand).unwrap();
+    (everything, capture)
+}
+
+#[test]
+fn a_points_subscriber_alone_gets_the_same_points_without_the_registered_image() {
+    let (everything, capture) = everything_and_demanded(Stream::Points.demand());
     let p = &capture.products;
     assert!(
         p.registered_depth.get().is_none(),
@@ -217,15 +227,7 @@ fn a_points_subscriber_alone_gets_the_same_points_without_the_registered_image()
 
 #[test]
 fn a_decimated_subscriber_alone_gets_every_nth_row_and_column_of_the_same_points() {
-    let device = Personality::xbox_1414_2010().device_calibration().unwrap();
-    let calib = KinectCalibration::from_device(&device, "xbox-1414-2010").unwrap();
-    let (depth, video, _) = frames(&calib);
-    let mut chain = Chain::with_kernel(&calib, DemosaicMethod::Bilinear, Kernel::detect()).unwrap();
-    let everything = chain.process(&depth, Some(&video)).unwrap();
-    let capture = Capture::new(Arc::new(depth), Some(Arc::new(video)));
-    chain
-        .attach_for(&capture, Demand::decimated_cloud(3))
-        .unwrap();
+    let (everything, capture) = everything_and_demanded(Demand::decimated_cloud(3));
     let p = &capture.products;
     assert!(
         p.cloud.get().is_none() && p.points.get().is_none() && p.registered_depth.get().is_none()

@@ -95,18 +95,25 @@ fn decoded(bag: &Path) -> Option<serde_json::Value> {
     Some(serde_json::from_slice(&out.stdout).unwrap())
 }
 
+/// `kinectd export ros2 INPUT -o OUTPUT` and `extra` options.
+fn export_ros2(input: &Path, output: &Path, extra: &[&str]) -> std::process::Output {
+    let mut args = vec![
+        "export",
+        "ros2",
+        input.to_str().unwrap(),
+        "-o",
+        output.to_str().unwrap(),
+    ];
+    args.extend(extra);
+    kinectd(&args)
+}
+
 #[test]
 fn a_ros2_bag_decodes_with_an_independent_cdr_reader_to_what_the_chain_made() {
     let dir = tempfile::tempdir().unwrap();
     let bag = dir.path().join("desk-ros2.mcap");
     let recording = repo("recordings/desk-sim.mcap");
-    let out = kinectd(&[
-        "export",
-        "ros2",
-        recording.to_str().unwrap(),
-        "-o",
-        bag.to_str().unwrap(),
-    ]);
+    let out = export_ros2(&recording, &bag, &[]);
     assert!(out.status.success(), "{}", text(&out));
     let truth = first_capture(&recording);
     assert!(text(&out).contains(&format!("wrote {} captures", truth.captures)));
@@ -207,14 +214,7 @@ fn a_ros2_export_never_writes_onto_its_input_or_an_existing_bag_unasked() {
     let input = dir.path().join("in.mcap");
     std::fs::copy(repo("recordings/desk-sim.mcap"), &input).unwrap();
     let before = std::fs::read(&input).unwrap();
-    let onto_input = kinectd(&[
-        "export",
-        "ros2",
-        input.to_str().unwrap(),
-        "-o",
-        input.to_str().unwrap(),
-        "--force",
-    ]);
+    let onto_input = export_ros2(&input, &input, &["--force"]);
     assert!(!onto_input.status.success());
     assert!(text(&onto_input).contains("input"), "{}", text(&onto_input));
     assert_eq!(
@@ -225,13 +225,7 @@ fn a_ros2_export_never_writes_onto_its_input_or_an_existing_bag_unasked() {
 
     let bag = dir.path().join("bag.mcap");
     std::fs::write(&bag, b"someone's file").unwrap();
-    let unasked = kinectd(&[
-        "export",
-        "ros2",
-        input.to_str().unwrap(),
-        "-o",
-        bag.to_str().unwrap(),
-    ]);
+    let unasked = export_ros2(&input, &bag, &[]);
     assert!(!unasked.status.success());
     assert!(text(&unasked).contains("--force"), "{}", text(&unasked));
     assert_eq!(std::fs::read(&bag).unwrap(), b"someone's file");
@@ -243,13 +237,7 @@ fn a_ros2_export_of_a_file_that_is_no_recording_is_a_clear_error() {
     let junk = dir.path().join("junk.mcap");
     std::fs::write(&junk, b"not an mcap file at all").unwrap();
     let bag = dir.path().join("bag.mcap");
-    let out = kinectd(&[
-        "export",
-        "ros2",
-        junk.to_str().unwrap(),
-        "-o",
-        bag.to_str().unwrap(),
-    ]);
+    let out = export_ros2(&junk, &bag, &[]);
     assert!(!out.status.success());
     assert!(text(&out).contains("junk.mcap"), "{}", text(&out));
     assert!(!bag.exists(), "no partial bag is left");

@@ -11,9 +11,9 @@ use std::path::Path;
 use crate::export::{for_each_processed, ExportError};
 use crate::output::{OutputKind, PendingOutput};
 use crate::process::pointcloud::WireCloud;
-use crate::record::codec::{link_from_optical, unix_nanos};
-use crate::record::ros2::{self, Transform};
-use crate::record::schema::{self, CameraFrames};
+use crate::record::codec::{camera_frame_poses, unix_nanos};
+use crate::record::ros2;
+use crate::record::schema;
 use crate::source::replay::ReplayOptions;
 use crate::source::FrameSource;
 use crate::stop::Progress;
@@ -97,7 +97,7 @@ pub fn export_ros2(
     let channels = Channels::declare(&mut writer).map_err(mcap_error)?;
     let mut report = Ros2Report::default();
     let mut buffer = Vec::new();
-    let mut points = WireCloud::default();
+    let mut from_cloud = WireCloud::default();
     let mut wrote_transforms = false;
     let seen = for_each_processed(input, ReplayOptions::default(), |_, capture, source| {
         let frames = source.camera_frames().unwrap_or_default();
@@ -117,7 +117,7 @@ pub fn export_ros2(
         };
         if !wrote_transforms {
             buffer.clear();
-            ros2::tf_message(&mut buffer, &camera_transforms(&frames, calib), nanos);
+            ros2::tf_message(&mut buffer, &camera_frame_poses(calib, &frames), nanos);
             write(channels.tf_static, &buffer)?;
             wrote_transforms = true;
         }
@@ -145,10 +145,19 @@ pub fn export_ros2(
             ros2::rgb_image(&mut buffer, rgb, &frames.rgb, nanos);
             write(channels.rgb, &buffer)?;
         }
-        if let Some(cloud) = p.cloud.get() {
-            points.fill_from(cloud);
+        // The table pass made the points; the pinhole one leaves them in the organized cloud.
+        let made = p.points.get().map(|points| &**points);
+        let points = match (made, p.cloud.get()) {
+            (Some(points), _) => Some(points),
+            (None, Some(cloud)) => {
+                from_cloud.fill_from(cloud);
+                Some(&from_cloud)
+            }
+            (None, None) => None,
+        };
+        if let Some(points) = points {
             buffer.clear();
-            ros2::point_cloud2(&mut buffer, &points, &frames.depth, nanos);
+            ros2::point_cloud2(&mut buffer, points, &frames.depth, nanos);
             write(channels.points, &buffer)?;
         }
         report.captures += 1;
@@ -172,24 +181,4 @@ pub fn export_ros2(
     pending.commit()?;
     report.skipped = seen.skipped;
     Ok(report)
-}
-
-/// The camera's frames: the depth optical frame under `camera_link`, and the RGB optical
-/// frame in the depth one (from the calibration).
-fn camera_transforms<'a>(
-    frames: &'a CameraFrames,
-    calib: &crate::calib::KinectCalibration,
-) -> [Transform<'a>; 2] {
-    [
-        Transform {
-            parent: &frames.link,
-            child: &frames.depth,
-            parent_from_child: link_from_optical(),
-        },
-        Transform {
-            parent: &frames.depth,
-            child: &frames.rgb,
-            parent_from_child: calib.depth_to_rgb.inverse(),
-        },
-    ]
 }

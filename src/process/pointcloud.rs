@@ -43,24 +43,34 @@ impl PointXyzRgba {
     }
 }
 
+/// The memory of `points` as bytes: on a little-endian CPU, their wire bytes.
+fn memory_of(points: &[PointXyzRgba]) -> &[u8] {
+    // SAFETY: PointXyzRgba is repr(C): three f32 and a [u8; 4], 16 bytes with no padding
+    // (asserted above), so every byte of the slice's memory is initialized, and u8 has no
+    // alignment to meet. The byte slice covers exactly the points' memory and lives no
+    // longer than the borrow of `points`.
+    unsafe {
+        std::slice::from_raw_parts(points.as_ptr().cast::<u8>(), std::mem::size_of_val(points))
+    }
+}
+
 /// Appends the points' wire bytes ([`PointXyzRgba::wire_bytes`]) to `out`.
 pub fn append_wire_bytes(points: &[PointXyzRgba], out: &mut Vec<u8>) {
-    #[cfg(target_endian = "little")]
-    {
-        // SAFETY: PointXyzRgba is repr(C): three f32 and a [u8; 4], 16 bytes with no padding
-        // (asserted above), so every byte of the slice's memory is initialized, and u8 has no
-        // alignment to meet. The byte slice covers exactly the points' memory and lives no
-        // longer than the borrow of `points`. On a little-endian target those bytes are the
-        // wire layout.
-        let bytes = unsafe {
-            std::slice::from_raw_parts(points.as_ptr().cast::<u8>(), std::mem::size_of_val(points))
-        };
-        out.extend_from_slice(bytes);
+    if cfg!(target_endian = "little") {
+        out.extend_from_slice(memory_of(points));
+    } else {
+        for p in points {
+            out.extend_from_slice(&p.wire_bytes());
+        }
     }
-    #[cfg(not(target_endian = "little"))]
-    for p in points {
-        out.extend_from_slice(&p.wire_bytes());
-    }
+}
+
+/// The runs of consecutive valid points in `points`, in order (each copied whole where
+/// points are copied).
+pub fn valid_runs(points: &[PointXyzRgba]) -> impl Iterator<Item = &[PointXyzRgba]> {
+    points
+        .split(|p| !p.is_valid())
+        .filter(|run| !run.is_empty())
 }
 
 /// The valid points of a cloud, in pixel order, kept in their wire layout (little-endian
@@ -116,13 +126,8 @@ impl WireCloud {
     /// Replaces the contents with the valid points of `cloud`.
     pub fn fill_from(&mut self, cloud: &PointCloud) {
         self.fill_with(cloud.points.len(), |out| {
-            let mut rest = cloud.points.as_slice();
-            while !rest.is_empty() {
-                let skip = rest.iter().take_while(|p| !p.is_valid()).count();
-                rest = &rest[skip..];
-                let run = rest.iter().take_while(|p| p.is_valid()).count();
-                out.extend(&rest[..run]);
-                rest = &rest[run..];
+            for run in valid_runs(&cloud.points) {
+                out.extend(run);
             }
         });
     }
@@ -151,13 +156,8 @@ impl WireCloud {
 
     /// The wire bytes, 16 per point.
     pub fn as_bytes(&self) -> &[u8] {
-        let points = &self.buffer[..self.len];
-        // SAFETY: PointXyzRgba is repr(C): three f32 and a [u8; 4], 16 bytes with no padding
-        // (asserted above), so every byte of the points is initialized, and u8 has no
-        // alignment to meet. The slice covers exactly those points and borrows `self`.
-        unsafe {
-            std::slice::from_raw_parts(points.as_ptr().cast::<u8>(), std::mem::size_of_val(points))
-        }
+        // The points are kept in wire byte order, so their memory is the wire bytes.
+        memory_of(&self.buffer[..self.len])
     }
 }
 

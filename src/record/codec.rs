@@ -387,23 +387,40 @@ pub fn video_from_image(image: &RawImage, info: FrameInfo) -> Result<RawVideoFra
     })
 }
 
+/// A camera's `camera_info` matrices, row-major as ROS gives them: K (its intrinsics), R
+/// (identity: the images are not rectified) and P = [K 0].
+pub struct CameraMatrices {
+    pub k: [f64; 9],
+    pub r: [f64; 9],
+    pub p: [f64; 12],
+}
+
+impl CameraMatrices {
+    pub fn of(camera: &PinholeCamera) -> CameraMatrices {
+        let (fx, fy, cx, cy) = (camera.fx, camera.fy, camera.cx, camera.cy);
+        CameraMatrices {
+            k: [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+            r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            p: [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+        }
+    }
+}
+
+/// The distortion model `camera_info` names; its coefficients are OpenCV's five.
+pub const DISTORTION_MODEL: &str = "plumb_bob";
+
 pub fn camera_calibration(camera: &PinholeCamera, frame_id: &str, nanos: u64) -> CameraCalibration {
-    let k = vec![
-        camera.fx, 0.0, camera.cx, 0.0, camera.fy, camera.cy, 0.0, 0.0, 1.0,
-    ];
-    let p = vec![
-        camera.fx, 0.0, camera.cx, 0.0, 0.0, camera.fy, camera.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
-    ];
+    let m = CameraMatrices::of(camera);
     CameraCalibration {
         timestamp: Some(timestamp(nanos)),
         frame_id: frame_id.to_string(),
         width: camera.width,
         height: camera.height,
-        distortion_model: "plumb_bob".to_string(),
+        distortion_model: DISTORTION_MODEL.to_string(),
         d: camera.distortion.to_opencv().to_vec(),
-        k,
-        r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        p,
+        k: m.k.to_vec(),
+        r: m.r.to_vec(),
+        p: m.p.to_vec(),
     }
 }
 
@@ -449,19 +466,18 @@ pub fn link_from_optical() -> Isometry3<f64> {
     )
 }
 
-pub fn depth_to_rgb_transform(
+/// The camera's own frames as (parent, child, pose of child in parent): the depth optical
+/// frame under the camera's link, and the RGB optical frame in the depth one.
+pub fn camera_frame_poses<'a>(
     calib: &KinectCalibration,
-    frames: &CameraFrames,
-    nanos: u64,
-) -> FrameTransform {
-    // depth_to_rgb maps depth-frame points into the RGB frame, i.e. rgb_from_depth; the pose of
-    // the RGB frame in the depth frame is its inverse.
-    frame_transform(
-        &frames.depth,
-        &frames.rgb,
-        &calib.depth_to_rgb.inverse(),
-        nanos,
-    )
+    frames: &'a CameraFrames,
+) -> [(&'a str, &'a str, Isometry3<f64>); 2] {
+    [
+        (&frames.link, &frames.depth, link_from_optical()),
+        // depth_to_rgb maps depth-frame points into the RGB frame, i.e. rgb_from_depth; the
+        // pose of the RGB frame in the depth frame is its inverse.
+        (&frames.depth, &frames.rgb, calib.depth_to_rgb.inverse()),
+    ]
 }
 
 /// Valid points, every `decimation`-th column and row, as x y z f32 + rgba u8 (16 bytes).
@@ -558,10 +574,10 @@ pub fn header_messages(
     let rgb_info = camera_calibration(&calib.rgb_camera, &frames.rgb, t);
     out.push((Stream::DepthCameraInfo, foxglove_bytes(&depth_info)));
     out.push((Stream::RgbCameraInfo, foxglove_bytes(&rgb_info)));
-    let link = frame_transform(&frames.link, &frames.depth, &link_from_optical(), t);
-    out.push((Stream::Transforms, foxglove_bytes(&link)));
-    let tf = depth_to_rgb_transform(calib, frames, t);
-    out.push((Stream::Transforms, foxglove_bytes(&tf)));
+    for (parent, child, pose) in camera_frame_poses(calib, frames) {
+        let tf = frame_transform(parent, child, &pose, t);
+        out.push((Stream::Transforms, foxglove_bytes(&tf)));
+    }
     if let Some(pose) = &header.base_from_camera {
         let tf = frame_transform(schema::FRAME_BASE, &frames.link, pose, t);
         out.push((Stream::Transforms, foxglove_bytes(&tf)));
@@ -760,19 +776,19 @@ pub fn encode_organized_cloud(cloud: &PointCloud, frame_id: &str, nanos: u64, ou
 
 /// Appends the valid points of every `decimation`-th row and column as a
 /// `foxglove.PointCloud` (what [`point_cloud`] gives).
-/// A `foxglove.PointCloud` of `points` up to its `data` bytes: the header, then the data
+/// A `foxglove.PointCloud` up to its `data_bytes` of point data: the header, then the data
 /// field's key and length. The points' wire bytes follow it unchanged, whether appended
 /// ([`encode_points`]) or sent beside it.
-pub fn encode_points_head(points: &WireCloud, frame_id: &str, nanos: u64, out: &mut Vec<u8>) {
+pub fn encode_points_head(data_bytes: usize, frame_id: &str, nanos: u64, out: &mut Vec<u8>) {
     let mut header = point_cloud_header(frame_id, nanos);
     header.data = Default::default();
-    data_message_head(&header, points.as_bytes().len(), out);
+    data_message_head(&header, data_bytes, out);
 }
 
 /// A `foxglove.PointCloud` of `points`, whole.
 pub fn encode_points(points: &WireCloud, frame_id: &str, nanos: u64, out: &mut Vec<u8>) {
     out.reserve(points.as_bytes().len() + 256);
-    encode_points_head(points, frame_id, nanos, out);
+    encode_points_head(points.as_bytes().len(), frame_id, nanos, out);
     out.extend_from_slice(points.as_bytes());
 }
 
@@ -796,14 +812,8 @@ pub fn encode_point_cloud(
     for y in (0..h).step_by(step) {
         let points = row(y);
         if step == 1 {
-            // Runs of valid points are copied whole.
-            let mut rest = points;
-            while !rest.is_empty() {
-                let skip = rest.iter().take_while(|p| !p.is_valid()).count();
-                rest = &rest[skip..];
-                let run = rest.iter().take_while(|p| p.is_valid()).count();
-                crate::process::pointcloud::append_wire_bytes(&rest[..run], out);
-                rest = &rest[run..];
+            for run in crate::process::pointcloud::valid_runs(points) {
+                crate::process::pointcloud::append_wire_bytes(run, out);
             }
         } else {
             for p in points.iter().step_by(step).filter(|p| p.is_valid()) {

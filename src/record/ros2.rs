@@ -10,6 +10,7 @@ use nalgebra::Isometry3;
 use crate::calib::camera::PinholeCamera;
 use crate::process::image::{DepthImage, RgbImage};
 use crate::process::pointcloud::WireCloud;
+use crate::record::codec;
 
 /// MCAP message encoding of CDR-encoded ROS 2 messages.
 pub const MESSAGE_ENCODING: &str = "cdr";
@@ -228,17 +229,14 @@ pub fn camera_info(out: &mut Vec<u8>, camera: &PinholeCamera, frame_id: &str, na
     w.header(nanos, frame_id);
     w.u32(camera.height);
     w.u32(camera.width);
-    w.string("plumb_bob");
+    w.string(codec::DISTORTION_MODEL);
     let d = camera.distortion.to_opencv();
     w.count(d.len());
     w.f64_array(&d);
-    w.f64_array(&[
-        camera.fx, 0.0, camera.cx, 0.0, camera.fy, camera.cy, 0.0, 0.0, 1.0,
-    ]);
-    w.f64_array(&[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
-    w.f64_array(&[
-        camera.fx, 0.0, camera.cx, 0.0, 0.0, camera.fy, camera.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
-    ]);
+    let m = codec::CameraMatrices::of(camera);
+    w.f64_array(&m.k);
+    w.f64_array(&m.r);
+    w.f64_array(&m.p);
     // binning_x, binning_y, then the whole image as the region of interest.
     for v in [0, 0, 0, 0, 0, 0] {
         w.u32(v);
@@ -284,22 +282,16 @@ pub fn point_cloud2(out: &mut Vec<u8>, points: &WireCloud, frame_id: &str, nanos
     w.bool(true);
 }
 
-/// A transform for `tf2_msgs/TFMessage`: the pose of `child` in `parent`.
-pub struct Transform<'a> {
-    pub parent: &'a str,
-    pub child: &'a str,
-    pub parent_from_child: Isometry3<f64>,
-}
-
-/// `tf2_msgs/TFMessage` of `transforms`, all stamped `nanos`.
-pub fn tf_message(out: &mut Vec<u8>, transforms: &[Transform<'_>], nanos: u64) {
+/// `tf2_msgs/TFMessage` of `transforms` (parent, child, the pose of child in parent), all
+/// stamped `nanos`.
+pub fn tf_message(out: &mut Vec<u8>, transforms: &[(&str, &str, Isometry3<f64>)], nanos: u64) {
     let mut w = Cdr::begin(out);
     w.count(transforms.len());
-    for t in transforms {
-        w.header(nanos, t.parent);
-        w.string(t.child);
-        let v = t.parent_from_child.translation.vector;
-        let q = t.parent_from_child.rotation.quaternion();
+    for (parent, child, parent_from_child) in transforms {
+        w.header(nanos, parent);
+        w.string(child);
+        let v = parent_from_child.translation.vector;
+        let q = parent_from_child.rotation.quaternion();
         w.f64_array(&[v.x, v.y, v.z, q.i, q.j, q.k, q.w]);
     }
 }

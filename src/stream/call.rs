@@ -48,12 +48,16 @@ pub fn call(url: &str, service: &str, request: &str) -> Result<Value, CallError>
         "" => Value::Object(Default::default()),
         text => serde_json::from_str(text).map_err(CallError::Request)?,
     };
-    let runtime = tokio::runtime::Builder::new_current_thread()
+    client_runtime()?.block_on(session(url, service, &payload))
+}
+
+/// The single-threaded runtime a one-request client runs on.
+pub(crate) fn client_runtime() -> Result<tokio::runtime::Runtime, CallError> {
+    tokio::runtime::Builder::new_current_thread()
         .enable_io()
         .enable_time()
         .build()
-        .map_err(CallError::Runtime)?;
-    runtime.block_on(session(url, service, &payload))
+        .map_err(CallError::Runtime)
 }
 
 async fn session(url: &str, service: &str, payload: &Value) -> Result<Value, CallError> {

@@ -8,7 +8,7 @@ use futures_util::{SinkExt, StreamExt};
 use serde_json::{json, Map, Value};
 use tokio_tungstenite::tungstenite::Message;
 
-use crate::stream::call::CallError;
+use crate::stream::call::{client_runtime, CallError};
 use crate::stream::client;
 use crate::stream::protocol::StatusLevel;
 
@@ -38,12 +38,7 @@ pub fn param(url: &str, name: Option<&str>, value: Option<Value>) -> Result<Valu
             "id": REQUEST_ID,
         }),
     };
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_io()
-        .enable_time()
-        .build()
-        .map_err(CallError::Runtime)?;
-    let values = runtime.block_on(session(url, &request))?;
+    let values = client_runtime()?.block_on(session(url, &request))?;
     if let Some(name) = name {
         if !values.contains_key(name) {
             return Err(CallError::Refused {

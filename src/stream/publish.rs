@@ -333,17 +333,21 @@ impl Publisher {
         self.server.publish_shared(stream, nanos, head);
     }
 
-    /// Publishes a message of `stream` made of a head `encode` writes and `body` as it is.
-    fn publish_with_body(
+    /// Publishes a `foxglove.PointCloud` of `stream` whose point data is `points`, wire bytes
+    /// the chain wrote: a head is encoded here and the points are sent after it as they are.
+    fn publish_points(
         &mut self,
         stream: Stream,
         nanos: u64,
-        encode: impl FnOnce(&mut Vec<u8>),
-        body: Arc<dyn AsRef<[u8]> + Send + Sync>,
+        points: Arc<dyn AsRef<[u8]> + Send + Sync>,
     ) {
-        let head = self.encode_in_own_buffer(stream, encode);
+        let frames = Arc::clone(&self.frames);
+        let data_bytes = (*points).as_ref().len();
+        let head = self.encode_in_own_buffer(stream, |out| {
+            codec::encode_points_head(data_bytes, &frames.depth, nanos, out)
+        });
         self.server
-            .publish_shared(stream, nanos, Payload::with_body(head, body));
+            .publish_shared(stream, nanos, Payload::with_body(head, points));
     }
 
     /// `stream`'s buffer, filled by `encode`: the last one again once no client's outbox
@@ -467,12 +471,9 @@ impl Publisher {
         }
         match (p.points.get(), p.cloud.get()) {
             // The points go out as the chain wrote them, after a head encoded here.
-            (Some(points), _) if self.server.wants(Stream::Points) => self.publish_with_body(
-                Stream::Points,
-                nanos,
-                |out| codec::encode_points_head(points, &frames.depth, nanos, out),
-                Arc::clone(points) as Arc<dyn AsRef<[u8]> + Send + Sync>,
-            ),
+            (Some(points), _) if self.server.wants(Stream::Points) => {
+                self.publish_points(Stream::Points, nanos, Arc::clone(points) as _)
+            }
             // The pinhole pass leaves them in the organized cloud.
             (None, Some(cloud)) if self.server.wants(Stream::Points) => {
                 self.publish_with(Stream::Points, nanos, |out| {
@@ -495,20 +496,12 @@ impl Publisher {
                 // processed, should a client have changed it since and no organized cloud
                 // be there to take the new one from).
                 (Some(d), _, cloud) if d.decimation == decimation || cloud.is_none() => {
-                    self.publish_with_body(
-                        Stream::PointsDecimated,
-                        nanos,
-                        |out| codec::encode_points_head(&d.points, &frames.depth, nanos, out),
-                        Arc::clone(d) as Arc<dyn AsRef<[u8]> + Send + Sync>,
-                    );
+                    self.publish_points(Stream::PointsDecimated, nanos, Arc::clone(d) as _)
                 }
                 // A decimation of 1 is the whole cloud.
-                (_, Some(points), _) if decimation <= 1 => self.publish_with_body(
-                    Stream::PointsDecimated,
-                    nanos,
-                    |out| codec::encode_points_head(points, &frames.depth, nanos, out),
-                    Arc::clone(points) as Arc<dyn AsRef<[u8]> + Send + Sync>,
-                ),
+                (_, Some(points), _) if decimation <= 1 => {
+                    self.publish_points(Stream::PointsDecimated, nanos, Arc::clone(points) as _)
+                }
                 (_, _, Some(cloud)) => self.publish_with(Stream::PointsDecimated, nanos, |out| {
                     codec::encode_point_cloud(cloud, decimation, &frames.depth, nanos, out)
                 }),

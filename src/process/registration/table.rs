@@ -176,18 +176,18 @@ impl TableRegistration {
         if let Some((points, decimation)) = out.decimated {
             let step = decimation.max(1);
             let room = HEIGHT.div_ceil(step) * WIDTH.div_ceil(step);
-            points.fill_with(room, |w| pass.run_decimated(step, |_, p| w.push(p)));
+            points.fill_with(room, |w| pass.run(step, false, |_, p| w.push(p)));
         }
         match (out.organized, out.points) {
             (None, Some(points)) => {
-                points.fill_with(pixels, |w| pass.run(false, |_, p| w.push(p)));
+                points.fill_with(pixels, |w| pass.run(1, false, |_, p| w.push(p)));
             }
             (Some(cloud), points) => {
                 cloud.width = WIDTH;
                 cloud.height = HEIGHT;
                 cloud.points.resize(pixels, PointXyzRgba::INVALID);
                 let organized = &mut cloud.points[..pixels];
-                pass.run(true, |i, p| organized[i] = p);
+                pass.run(1, true, |i, p| organized[i] = p);
                 if let Some(points) = points {
                     points.fill_from(cloud);
                 }
@@ -277,22 +277,12 @@ struct ColourPass<'a> {
 }
 
 impl ColourPass<'_> {
-    /// Calls `emit(pixel, point)` for each valid point of the frame in pixel order (and
-    /// for each pixel without depth too, with an invalid point, if `with_invalid`),
-    /// coloured where the RGB camera sees it.
+    /// Calls `emit(pixel, point)` for each valid point of every `step`-th row and column
+    /// (from 0) in pixel order (and for each pixel without depth too, with an invalid point,
+    /// if `with_invalid`), coloured where the RGB camera sees it. Occlusion is judged on
+    /// whole rows whatever the step.
     #[inline(always)]
-    fn run(&self, with_invalid: bool, emit: impl FnMut(usize, PointXyzRgba)) {
-        self.run_rows(1, with_invalid, emit);
-    }
-
-    /// [`ColourPass::run`] for every `step`-th row and column (from 0) only, valid points
-    /// only. Occlusion is still judged on the whole row.
-    fn run_decimated(&self, step: usize, emit: impl FnMut(usize, PointXyzRgba)) {
-        self.run_rows(step, false, emit);
-    }
-
-    #[inline(always)]
-    fn run_rows(&self, step: usize, with_invalid: bool, mut emit: impl FnMut(usize, PointXyzRgba)) {
+    fn run(&self, step: usize, with_invalid: bool, mut emit: impl FnMut(usize, PointXyzRgba)) {
         let rgb = self.rgb;
         let mut seen = [false; WIDTH];
         let mut row_targets = [-1i32; WIDTH];
