@@ -20,6 +20,7 @@ pub mod measure;
 pub mod output;
 pub mod pool;
 pub mod process;
+pub mod pubsub;
 pub mod record;
 pub mod sim;
 pub mod source;

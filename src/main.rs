@@ -311,6 +311,19 @@ struct SubscribeArgs {
     /// The server, ws://HOST:PORT.
     #[arg(default_value = kinectd::stream::client::DEFAULT_URL)]
     url: String,
+    /// Subscribe on Zenoh instead (needs a kinectd built with `--features zenoh`): to the
+    /// --key expressions, with --zenoh-connect, --zenoh-mode … as `run` takes them. Latched
+    /// messages (calibration, camera info, transforms) are asked for at once; a gap in a
+    /// key's sequence numbers is printed as it is seen, and counted at the end.
+    #[arg(long, conflicts_with_all = ["topics", "save"])]
+    zenoh: bool,
+    /// A Zenoh key expression to subscribe to, e.g. kinect/*/points/decimated or kinect/**
+    /// (every key of every Kinect: every product is then computed). Repeatable; default
+    /// PREFIX/*/status.
+    #[arg(long = "key", value_name = "KEYEXPR", requires = "zenoh")]
+    keys: Vec<String>,
+    #[command(flatten)]
+    zenoh_session: ZenohSessionArgs,
     /// A topic to subscribe to (exactly as advertised, e.g. /kinect/points). Repeatable.
     #[arg(long = "topic", value_name = "TOPIC")]
     topics: Vec<String>,
@@ -468,8 +481,66 @@ struct RunArgs {
     /// JPEG quality (1-100) of the live /kinect/rgb/compressed channel.
     #[arg(long, value_name = "Q", default_value_t = 80, value_parser = clap::value_parser!(u8).range(1..=100))]
     jpeg_quality: u8,
+    /// Publish every channel on Zenoh too (docs/multihost.md; needs a kinectd built with
+    /// `--features zenoh`): under PREFIX/ID/… (ID the Kinect's serial), calibration and
+    /// transforms answered to late joiners, the services as queries on PREFIX/ID/@srv/NAME.
+    #[arg(long)]
+    zenoh: bool,
+    /// The last chunk of a Kinect's Zenoh keys instead of its serial (letters, digits, - and
+    /// _). Repeatable: one per source.
+    #[arg(long = "zenoh-id", value_name = "ID", value_parser = parse_key_id, requires = "zenoh")]
+    zenoh_id: Vec<String>,
+    #[command(flatten)]
+    zenoh_session: ZenohSessionArgs,
     #[command(flatten)]
     emulator: EmulatorArgs,
+}
+
+/// How a Zenoh session joins the network (`run --zenoh`, `subscribe --zenoh`).
+#[derive(clap::Args)]
+struct ZenohSessionArgs {
+    /// Zenoh: peer (talks to other peers directly, found by multicast scouting or
+    /// --zenoh-connect, and to routers) or client (through the router or peer given by
+    /// --zenoh-connect).
+    #[arg(long = "zenoh-mode", value_enum, value_name = "MODE", default_value_t = ZenohModeArg::Peer)]
+    zenoh_mode: ZenohModeArg,
+    /// Zenoh: connect to this endpoint, tcp/HOST:PORT (retried until it answers, and again
+    /// whenever the link is lost). Repeatable.
+    #[arg(long = "zenoh-connect", value_name = "ENDPOINT")]
+    zenoh_connect: Vec<String>,
+    /// Zenoh: listen on this endpoint, tcp/HOST:PORT (a peer listens on a free port of every
+    /// interface when none is given). Repeatable.
+    #[arg(long = "zenoh-listen", value_name = "ENDPOINT")]
+    zenoh_listen: Vec<String>,
+    /// Zenoh: no multicast scouting (peers are found through --zenoh-connect only).
+    #[arg(long = "zenoh-no-multicast")]
+    zenoh_no_multicast: bool,
+    /// Zenoh: the first chunk(s) of every key.
+    #[arg(long = "zenoh-prefix", value_name = "PREFIX", default_value = kinectd::pubsub::DEFAULT_PREFIX)]
+    zenoh_prefix: String,
+}
+
+impl ZenohSessionArgs {
+    fn options(&self) -> Result<kinectd::pubsub::PubSubOptions, kinectd::pubsub::PubSubError> {
+        let options = kinectd::pubsub::PubSubOptions {
+            mode: match self.zenoh_mode {
+                ZenohModeArg::Peer => kinectd::pubsub::Mode::Peer,
+                ZenohModeArg::Client => kinectd::pubsub::Mode::Client,
+            },
+            connect: self.zenoh_connect.clone(),
+            listen: self.zenoh_listen.clone(),
+            multicast_scouting: !self.zenoh_no_multicast,
+            prefix: self.zenoh_prefix.clone(),
+        };
+        options.check()?;
+        Ok(options)
+    }
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum ZenohModeArg {
+    Peer,
+    Client,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -579,6 +650,10 @@ struct EmulatorArgs {
     /// Stall the stream: nothing arrives for SECONDS before frame period FRAME.
     #[arg(long, value_name = "FRAME:SECONDS", value_parser = parse_stall)]
     stall: Option<(u64, Duration)>,
+    /// The emulated Kinect's serial number (EMULATED00000001, …02 for the next source, …),
+    /// which names it on the stream and on Zenoh. Repeatable: one per emulated source.
+    #[arg(long = "emulated-serial", value_name = "SERIAL", value_parser = parse_serial)]
+    emulated_serial: Vec<String>,
     /// Unplug the emulated Kinect after it sent this many frame periods.
     #[arg(long, value_name = "N", value_parser = parse_count)]
     unplug_after: Option<u64>,
@@ -756,6 +831,25 @@ fn parse_count(text: &str) -> Result<u64, String> {
     match text.parse::<u64>() {
         Ok(n) if n >= 1 => Ok(n),
         _ => Err(format!("`{text}` is not a count of frames (1 or more)")),
+    }
+}
+
+fn parse_serial(text: &str) -> Result<String, String> {
+    match (1..=32).contains(&text.len()) && text.chars().all(|c| c.is_ascii_alphanumeric()) {
+        true => Ok(text.to_string()),
+        false => Err(format!(
+            "`{text}` is not a serial number (1 to 32 letters and digits)"
+        )),
+    }
+}
+
+fn parse_key_id(text: &str) -> Result<String, String> {
+    let plain = |c: char| c.is_ascii_alphanumeric() || c == '-' || c == '_';
+    match (1..=64).contains(&text.len()) && text.chars().all(plain) {
+        true => Ok(text.to_string()),
+        false => Err(format!(
+            "`{text}` is not an id (1 to 64 letters, digits, - and _)"
+        )),
     }
 }
 
@@ -1257,7 +1351,12 @@ fn open_source(
     }
     let setup = if emulated {
         let mut setup = args.emulator.setup()?;
-        setup.options.serial = format!("EMULATED{:08}", index + 1);
+        setup.options.serial = args
+            .emulator
+            .emulated_serial
+            .get(index)
+            .cloned()
+            .unwrap_or_else(|| format!("EMULATED{:08}", index + 1));
         setup
     } else {
         Default::default()
@@ -1377,6 +1476,13 @@ fn run(args: RunArgs) -> CliResult {
         demosaic: args.demosaic.into(),
         filters: args.filters.clone(),
         listen: (!args.no_listen).then_some(args.listen),
+        zenoh: match args.zenoh {
+            true => Some(kinectd::daemon::session::ZenohConfig {
+                options: args.zenoh_session.options()?,
+                ids: args.zenoh_id.clone(),
+            }),
+            false => None,
+        },
         jpeg_quality: args.jpeg_quality,
         camera_names: args.camera_name.clone(),
         camera_poses: args.camera_pose.clone(),
@@ -1541,7 +1647,33 @@ fn param(args: ParamArgs) -> CliResult {
     Ok(ExitCode::SUCCESS)
 }
 
+#[cfg(feature = "zenoh")]
+fn subscribe_zenoh(args: SubscribeArgs) -> CliResult {
+    let stop = kinectd::stop::StopSignal::on_termination_signals()?;
+    let started = std::time::Instant::now();
+    let options = kinectd::pubsub::subscriber::ZenohSubscribeOptions {
+        session: args.zenoh_session.options()?,
+        keys: args.keys,
+        count: args.count,
+        json: args.json,
+    };
+    let report =
+        kinectd::pubsub::subscriber::subscribe(options, &stop, &mut |line| outln!("{line}"))?;
+    for line in kinectd::pubsub::subscriber::report_lines(&report, started) {
+        eprintln!("kinectd: {line}");
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(not(feature = "zenoh"))]
+fn subscribe_zenoh(_: SubscribeArgs) -> CliResult {
+    Err(kinectd::pubsub::PubSubError::NotBuilt.into())
+}
+
 fn subscribe(args: SubscribeArgs) -> CliResult {
+    if args.zenoh {
+        return subscribe_zenoh(args);
+    }
     let stop = kinectd::stop::StopSignal::on_termination_signals()?;
     let save = match &args.save {
         Some(path) => Some(kinectd::output::PendingOutput::plan(

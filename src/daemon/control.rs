@@ -120,6 +120,18 @@ fn pipeline_channel(id: Option<String>) -> (PipelineControl, ControlInbox) {
 }
 
 impl Control {
+    /// The handle of the `index`-th Kinect alone, answering for itself (no id around its
+    /// answer): for a transport that names each Kinect on its own (Zenoh's keys).
+    pub fn for_kinect(&self, index: usize) -> Option<Control> {
+        let pipeline = self.pipelines.get(index)?;
+        Some(Control {
+            pipelines: vec![PipelineControl {
+                id: None,
+                ..pipeline.clone()
+            }],
+        })
+    }
+
     /// Sends `request` to the thread that serves it in every pipeline and waits (without
     /// blocking a thread) for the answers: alone, the answer itself; with several Kinects
     /// an object of the answers by Kinect id, or every refusal with the Kinect's id.

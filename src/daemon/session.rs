@@ -41,6 +41,8 @@ pub enum SessionError {
     NoDepth(String),
     #[error("{0}")]
     CameraName(String),
+    #[error(transparent)]
+    PubSub(#[from] crate::pubsub::PubSubError),
 }
 
 /// How a session runs, besides its sources.
@@ -49,6 +51,8 @@ pub struct SessionConfig {
     pub filters: Vec<FilterSpec>,
     /// Where to serve the live stream; `None`: no server.
     pub listen: Option<SocketAddr>,
+    /// Publish on Zenoh as well (or instead); `None`: not.
+    pub zenoh: Option<ZenohConfig>,
     pub jpeg_quality: u8,
     /// One per source, or none (each source's own name, else `camera` alone or
     /// `kinect_ID` among several).
@@ -66,6 +70,13 @@ pub struct SessionConfig {
     pub run: RunOptions,
     /// Recorded in each recording's metadata.
     pub command_line: String,
+}
+
+/// The Zenoh side of a session.
+pub struct ZenohConfig {
+    pub options: crate::pubsub::PubSubOptions,
+    /// Each source's key chunk, or none (each Kinect's id: its serial, else its place).
+    pub ids: Vec<String>,
 }
 
 /// The `--record` of a session.
@@ -169,25 +180,27 @@ pub fn run_session(
     }
     let mut sinks: Vec<Vec<Box<dyn Sink>>> = sources.iter().map(|_| Vec::new()).collect();
     let mut requests: Vec<Option<Requests>> = sources.iter().map(|_| None).collect();
+    let serving = config.listen.is_some() || config.zenoh.is_some();
+    let (control, inboxes) = match several {
+        true => control::control_channels(&ids),
+        false => {
+            let (control, inbox) = control::control_channel();
+            (control, vec![inbox])
+        }
+    };
+    let settings = Arc::new(LiveSettings::new(
+        config.jpeg_quality,
+        crate::stream::catalogue::POINTS_DECIMATION as u8,
+        filters,
+    ));
     if let Some(listen) = config.listen {
         let name = match several {
             true => format!("{} Kinects", sources.len()),
             false => sources[0].name().to_string(),
         };
         let mut server = ServerOptions::new(listen, &name);
-        let (control, inboxes) = match several {
-            true => control::control_channels(&ids),
-            false => {
-                let (control, inbox) = control::control_channel();
-                (control, vec![inbox])
-            }
-        };
-        server.control = Some(control);
-        server.settings = Arc::new(LiveSettings::new(
-            config.jpeg_quality,
-            crate::stream::catalogue::POINTS_DECIMATION as u8,
-            filters,
-        ));
+        server.control = Some(control.clone());
+        server.settings = Arc::clone(&settings);
         let devices: Vec<LiveDevice> = sources
             .iter()
             .zip(&headers)
@@ -210,8 +223,20 @@ pub fn run_session(
                 namespaces.join(", ")
             ));
         }
-        for (k, (sink, inbox)) in live.into_iter().zip(inboxes).enumerate() {
+        for (k, sink) in live.into_iter().enumerate() {
             sinks[k].push(Box::new(sink));
+        }
+    }
+    if let Some(zenoh) = &config.zenoh {
+        for (k, sink) in open_zenoh(zenoh, &sources, &headers, &ids, &control, &settings, say)?
+            .into_iter()
+            .enumerate()
+        {
+            sinks[k].push(sink);
+        }
+    }
+    if serving {
+        for (k, inbox) in inboxes.into_iter().enumerate() {
             requests[k] = Some(Requests {
                 inbox,
                 plan: RecordingPlan {
@@ -282,6 +307,68 @@ pub fn run_session(
         .collect();
     let outcomes = super::run_all(pipelines, stop);
     report(outcomes, &ids, several, say)
+}
+
+/// Opens the session's Zenoh sinks, one per source, and says where each publishes.
+#[cfg(feature = "zenoh")]
+fn open_zenoh(
+    zenoh: &ZenohConfig,
+    sources: &[Box<dyn FrameSource>],
+    headers: &[RecordingHeader],
+    ids: &[String],
+    control: &control::Control,
+    settings: &Arc<LiveSettings>,
+    say: &mut dyn FnMut(&str),
+) -> Result<Vec<Box<dyn Sink>>, SessionError> {
+    use crate::pubsub::sink::{ZenohDevice, ZenohSink};
+    let devices: Vec<ZenohDevice> = sources
+        .iter()
+        .enumerate()
+        .map(|(k, source)| ZenohDevice {
+            id: zenoh.ids.get(k).unwrap_or(&ids[k]).clone(),
+            header: &headers[k],
+            ground_truth: source.has_ground_truth(),
+            control: control.for_kinect(k),
+        })
+        .collect();
+    let sinks = ZenohSink::open_all(&zenoh.options, &devices, Arc::clone(settings))?;
+    let o = &zenoh.options;
+    let mut how = vec![format!("mode {}", o.mode.name())];
+    if !o.listen.is_empty() {
+        how.push(format!("listening on {}", o.listen.join(", ")));
+    }
+    if !o.connect.is_empty() {
+        how.push(format!("connecting to {}", o.connect.join(", ")));
+    }
+    how.push(match o.multicast_scouting {
+        true => "multicast scouting".into(),
+        false => "no multicast scouting".into(),
+    });
+    for sink in &sinks {
+        say(&format!(
+            "zenoh: {}/** (session {}, {}; `kinectd subscribe --zenoh`)",
+            sink.device_key(),
+            sink.zid(),
+            how.join(", ")
+        ));
+    }
+    Ok(sinks
+        .into_iter()
+        .map(|s| Box::new(s) as Box<dyn Sink>)
+        .collect())
+}
+
+#[cfg(not(feature = "zenoh"))]
+fn open_zenoh(
+    _: &ZenohConfig,
+    _: &[Box<dyn FrameSource>],
+    _: &[RecordingHeader],
+    _: &[String],
+    _: &control::Control,
+    _: &Arc<LiveSettings>,
+    _: &mut dyn FnMut(&str),
+) -> Result<Vec<Box<dyn Sink>>, SessionError> {
+    Err(crate::pubsub::PubSubError::NotBuilt.into())
 }
 
 /// The session's recorder options for `source`: a live one never waits for the disk.

@@ -395,7 +395,7 @@ fn describe(channel: &AdvertisedChannel, log_time: u64, payload: &[u8], as_json:
     }
 }
 
-fn summary(schema: &str, payload: &[u8]) -> Value {
+pub(crate) fn summary(schema: &str, payload: &[u8]) -> Value {
     use foxglove::messages::{
         CameraCalibration, CompressedImage, FrameTransform, PointCloud, RawImage, SceneUpdate,
     };

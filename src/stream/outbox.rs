@@ -33,6 +33,11 @@ impl Payload {
         }
     }
 
+    /// The head and the body, to hand on without a copy.
+    pub fn into_parts(self) -> (Arc<Vec<u8>>, Option<Arc<dyn AsRef<[u8]> + Send + Sync>>) {
+        (self.head, self.body)
+    }
+
     /// The message's bytes, in order.
     pub fn parts(&self) -> [&[u8]; 2] {
         let body = self.body.as_ref().map_or(&[][..], |b| (**b).as_ref());

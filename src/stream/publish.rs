@@ -47,14 +47,27 @@ fn lock(m: &Mutex<Queue>) -> MutexGuard<'_, Queue> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
+/// Where a publisher thread sends one device's messages: the live server's channels, or a
+/// pub/sub engine's publishers. Each decides on its own what a subscriber that falls behind
+/// loses (by [`crate::stream::catalogue::Weight`]) and never waits long for one.
+pub trait Channels: Send + 'static {
+    /// Whether anyone subscribes to `stream` (nothing is encoded for a stream nobody takes).
+    fn wants(&self, stream: Stream) -> bool;
+    /// Sends a message the publisher keeps no buffer for.
+    fn publish(&self, stream: Stream, nanos: u64, data: &[u8]);
+    /// Sends a message whose buffer the publisher reuses once nobody holds it any more.
+    fn publish_shared(&self, stream: Stream, nanos: u64, data: Payload);
+    /// What subscribers may change (JPEG quality, the decimated cloud's decimation).
+    fn settings(&self) -> &crate::stream::settings::LiveSettings;
+}
+
 /// The live server's channels of one device of the session.
-#[derive(Clone)]
 struct DeviceChannels {
     server: Arc<LiveServer>,
     device: usize,
 }
 
-impl DeviceChannels {
+impl Channels for DeviceChannels {
     fn wants(&self, stream: Stream) -> bool {
         self.server.wants(self.device, stream)
     }
@@ -63,12 +76,98 @@ impl DeviceChannels {
         self.server.publish(self.device, stream, nanos, data);
     }
 
-    fn publish_shared(&self, stream: Stream, nanos: u64, data: impl Into<Payload>) {
+    fn publish_shared(&self, stream: Stream, nanos: u64, data: Payload) {
         self.server.publish_shared(self.device, stream, nanos, data);
     }
 
     fn settings(&self) -> &crate::stream::settings::LiveSettings {
         self.server.settings()
+    }
+}
+
+/// A publisher thread and the queue the chain hands it work through: the latest capture
+/// (one not yet encoded when the next arrives is skipped and counted) and small messages
+/// (dropped and counted beyond [`SMALL_QUEUE`]).
+pub struct PublisherThread {
+    shared: Arc<Shared>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl PublisherThread {
+    /// Starts a thread called `name` publishing to `channels`, with `frames` as the frame ids.
+    pub fn spawn(
+        name: &str,
+        channels: impl Channels,
+        frames: CameraFrames,
+    ) -> std::io::Result<PublisherThread> {
+        let shared = Arc::new(Shared {
+            queue: Mutex::new(Queue::default()),
+            ready: Condvar::new(),
+        });
+        let thread = {
+            let shared = Arc::clone(&shared);
+            std::thread::Builder::new()
+                .name(name.into())
+                .spawn(move || Publisher::new(channels, frames).run(&shared))?
+        };
+        Ok(PublisherThread {
+            shared,
+            thread: Some(thread),
+        })
+    }
+
+    /// Hands over a capture, replacing (and counting) one still waiting.
+    pub fn capture(&self, capture: &Arc<Capture>) {
+        let mut q = lock(&self.shared.queue);
+        if q.capture.replace(Arc::clone(capture)).is_some() {
+            q.captures_skipped += 1;
+        }
+        drop(q);
+        self.shared.ready.notify_one();
+    }
+
+    pub fn side_event(&self, event: &SideEvent) {
+        self.push_small(SmallJob::Side(event.clone()));
+    }
+
+    pub fn message(&self, stream: Stream, nanos: u64, data: &[u8]) {
+        self.push_small(SmallJob::Message(stream, nanos, data.to_vec()));
+    }
+
+    pub fn status(&self, nanos: u64, status: &serde_json::Value) {
+        self.push_small(SmallJob::Status(nanos, status.to_string().into_bytes()));
+    }
+
+    fn push_small(&self, job: SmallJob) {
+        let mut q = lock(&self.shared.queue);
+        if q.small.len() >= SMALL_QUEUE {
+            q.small_dropped += 1;
+        } else {
+            q.small.push_back(job);
+        }
+        drop(q);
+        self.shared.ready.notify_one();
+    }
+
+    /// Captures skipped and small messages dropped so far.
+    pub fn counts(&self) -> (u64, u64) {
+        let q = lock(&self.shared.queue);
+        (q.captures_skipped, q.small_dropped)
+    }
+
+    /// Publishes what is queued, then ends the thread.
+    pub fn stop(&mut self) {
+        lock(&self.shared.queue).closed = true;
+        self.shared.ready.notify_one();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for PublisherThread {
+    fn drop(&mut self) {
+        self.stop();
     }
 }
 
@@ -86,8 +185,7 @@ pub struct LiveSink {
     /// Published at the first capture's time, so calibration and transforms carry the
     /// session's times (a replay's are those of its recording).
     pending_header: Option<RecordingHeader>,
-    shared: Arc<Shared>,
-    thread: Option<JoinHandle<()>>,
+    publisher: PublisherThread,
 }
 
 impl LiveSink {
@@ -130,28 +228,18 @@ impl LiveSink {
         let server = Arc::new(LiveServer::start(server, &channels)?);
         let mut sinks = Vec::new();
         for (device, spec) in devices.iter().enumerate() {
-            let shared = Arc::new(Shared {
-                queue: Mutex::new(Queue::default()),
-                ready: Condvar::new(),
-            });
-            let thread = {
-                let channels = DeviceChannels {
-                    server: Arc::clone(&server),
-                    device,
-                };
-                let shared = Arc::clone(&shared);
-                let frames = spec.header.frames.clone();
-                std::thread::Builder::new()
-                    .name("kinectd-publish".into())
-                    .spawn(move || Publisher::new(channels, frames).run(&shared))
-                    .map_err(ServeError::Runtime)?
+            let channels = DeviceChannels {
+                server: Arc::clone(&server),
+                device,
             };
+            let publisher =
+                PublisherThread::spawn("kinectd-publish", channels, spec.header.frames.clone())
+                    .map_err(ServeError::Runtime)?;
             sinks.push(LiveSink {
                 server: Arc::clone(&server),
                 device,
                 pending_header: Some(spec.header.clone()),
-                shared,
-                thread: Some(thread),
+                publisher,
             });
         }
         Ok(sinks)
@@ -167,36 +255,6 @@ impl LiveSink {
                 self.server.publish(self.device, stream, nanos, &data);
             }
         }
-    }
-
-    fn push_small(&self, job: SmallJob) {
-        let mut q = lock(&self.shared.queue);
-        if q.small.len() >= SMALL_QUEUE {
-            q.small_dropped += 1;
-        } else {
-            q.small.push_back(job);
-        }
-        drop(q);
-        self.shared.ready.notify_one();
-    }
-
-    fn counts(&self) -> (u64, u64) {
-        let q = lock(&self.shared.queue);
-        (q.captures_skipped, q.small_dropped)
-    }
-
-    fn stop_thread(&mut self) {
-        lock(&self.shared.queue).closed = true;
-        self.shared.ready.notify_one();
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
-impl Drop for LiveSink {
-    fn drop(&mut self) {
-        self.stop_thread();
     }
 }
 
@@ -219,32 +277,26 @@ impl Sink for LiveSink {
 
     fn capture(&mut self, capture: &Arc<Capture>) {
         self.publish_header(codec::unix_nanos(capture.depth.info.host_wall));
-        if self.server.client_count() == 0 {
-            return;
+        if self.server.client_count() > 0 {
+            self.publisher.capture(capture);
         }
-        let mut q = lock(&self.shared.queue);
-        if q.capture.replace(Arc::clone(capture)).is_some() {
-            q.captures_skipped += 1;
-        }
-        drop(q);
-        self.shared.ready.notify_one();
     }
 
     fn side_event(&mut self, event: &SideEvent) {
-        self.push_small(SmallJob::Side(event.clone()));
+        self.publisher.side_event(event);
     }
 
     fn message(&mut self, stream: Stream, nanos: u64, data: &[u8]) {
-        self.push_small(SmallJob::Message(stream, nanos, data.to_vec()));
+        self.publisher.message(stream, nanos, data);
     }
 
     fn status(&mut self, nanos: u64, status: &serde_json::Value) {
-        self.push_small(SmallJob::Status(nanos, status.to_string().into_bytes()));
+        self.publisher.status(nanos, status);
     }
 
     fn status_fields(&self) -> Vec<(&'static str, serde_json::Value)> {
         let stats = self.server.statistics();
-        let (skipped, small_dropped) = self.counts();
+        let (skipped, small_dropped) = self.publisher.counts();
         vec![
             ("subscribers", stats.clients_now.into()),
             ("live_heavy_dropped", stats.heavy_dropped.into()),
@@ -254,7 +306,7 @@ impl Sink for LiveSink {
     }
 
     fn dropped(&self) -> Vec<String> {
-        let (_, small_dropped) = self.counts();
+        let (_, small_dropped) = self.publisher.counts();
         let mut lines = Vec::new();
         if small_dropped > 0 {
             lines.push(format!(
@@ -265,8 +317,8 @@ impl Sink for LiveSink {
     }
 
     fn finish(mut self: Box<Self>) -> Vec<String> {
-        self.stop_thread();
-        let (skipped, _) = self.counts();
+        self.publisher.stop();
+        let (skipped, _) = self.publisher.counts();
         let addr = self.server.local_addr();
         let server = Arc::clone(&self.server);
         drop(self);
@@ -286,8 +338,8 @@ impl Sink for LiveSink {
 }
 
 /// The publisher thread's state: buffers reused from capture to capture.
-struct Publisher {
-    server: DeviceChannels,
+struct Publisher<C> {
+    server: C,
     /// Per stream, the buffer its last message was encoded into: reused once no client's
     /// outbox holds it any more, so steady streaming allocates nothing.
     buffers: Vec<(Stream, Arc<Vec<u8>>)>,
@@ -296,8 +348,8 @@ struct Publisher {
     frames: Arc<CameraFrames>,
 }
 
-impl Publisher {
-    fn new(server: DeviceChannels, frames: CameraFrames) -> Publisher {
+impl<C: Channels> Publisher<C> {
+    fn new(server: C, frames: CameraFrames) -> Publisher<C> {
         Publisher {
             server,
             buffers: Vec::new(),
@@ -330,7 +382,7 @@ impl Publisher {
     /// Encodes a message of `stream` with `encode` into a buffer of its own and publishes it.
     fn publish_with(&mut self, stream: Stream, nanos: u64, encode: impl FnOnce(&mut Vec<u8>)) {
         let head = self.encode_in_own_buffer(stream, encode);
-        self.server.publish_shared(stream, nanos, head);
+        self.server.publish_shared(stream, nanos, head.into());
     }
 
     /// Publishes a `foxglove.PointCloud` of `stream` whose point data is `points`, wire bytes

@@ -1,0 +1,293 @@
+//! `kinectd subscribe --zenoh`: a Zenoh subscriber of kinectd's keys. It subscribes to the
+//! key expressions asked for, asks the network once for what is latched under them
+//! (calibration, camera info, transforms: a late joiner gets them at once), prints each
+//! message as a line (JSON with `--json`), and reports every gap in a key's sequence
+//! numbers: messages a cut link, a slow subscriber or a restarted daemon lost.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use serde_json::{json, Value};
+use zenoh::sample::Sample;
+use zenoh::Wait;
+
+use crate::pubsub::{self, Attachment, PubSubError, PubSubOptions};
+use crate::stop::StopSignal;
+
+/// Samples that may wait for this subscriber's printing before new ones are dropped (and
+/// counted).
+const BACKLOG: usize = 4096;
+/// How long the late joiner's query waits for its answers.
+const QUERY_TIMEOUT: Duration = Duration::from_secs(5);
+
+pub struct ZenohSubscribeOptions {
+    pub session: PubSubOptions,
+    /// Key expressions; empty means every device's status (`PREFIX/*/status`).
+    pub keys: Vec<String>,
+    /// Stop after this many messages (the latched answers count).
+    pub count: Option<u64>,
+    pub json: bool,
+}
+
+/// What a key's messages looked like.
+#[derive(Debug, Default, Clone)]
+pub struct KeyTally {
+    pub messages: u64,
+    pub bytes: u64,
+    /// Messages the sequence numbers say never arrived.
+    pub missed: u64,
+    /// Gaps: places where some were missed.
+    pub gaps: u64,
+    /// Times its sequence started again (its daemon restarted).
+    pub restarts: u64,
+    last_sequence: Option<u64>,
+}
+
+/// How the subscription ended and what it received.
+#[derive(Debug, Default)]
+pub struct ZenohReport {
+    pub keys: BTreeMap<String, KeyTally>,
+    /// Devices (`PREFIX/ID`) heard from.
+    pub devices: BTreeSet<String>,
+    /// Messages received as answers to the late joiner's query.
+    pub latched: u64,
+    /// Samples this subscriber dropped because it printed too slowly.
+    pub dropped_here: u64,
+    /// Messages without kinectd's attachment (published by something else).
+    pub foreign: u64,
+    /// Log time to arrival, ms, of the messages that carry a log time.
+    pub latency_ms: Vec<f64>,
+}
+
+impl ZenohReport {
+    pub fn total(&self) -> u64 {
+        self.keys.values().map(|k| k.messages).sum()
+    }
+
+    pub fn bytes(&self) -> u64 {
+        self.keys.values().map(|k| k.bytes).sum()
+    }
+
+    pub fn missed(&self) -> u64 {
+        self.keys.values().map(|k| k.missed).sum()
+    }
+}
+
+enum Event {
+    Live(Sample),
+    Latched(Sample),
+}
+
+/// Subscribes and prints (through `print`) until `count` messages or `stop`.
+pub fn subscribe(
+    options: ZenohSubscribeOptions,
+    stop: &StopSignal,
+    print: &mut dyn FnMut(&str),
+) -> Result<ZenohReport, PubSubError> {
+    let session = pubsub::session::open(&options.session)?;
+    let keys = match options.keys.is_empty() {
+        true => vec![format!("{}/*/status", options.session.prefix)],
+        false => options.keys.clone(),
+    };
+    let (events, inbox) = mpsc::sync_channel::<Event>(BACKLOG);
+    let dropped = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    for key in &keys {
+        let (events, dropped) = (events.clone(), std::sync::Arc::clone(&dropped));
+        session
+            .declare_subscriber(key.as_str())
+            .callback(move |sample| {
+                if events.try_send(Event::Live(sample)).is_err() {
+                    dropped.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                }
+            })
+            .background()
+            .wait()
+            .map_err(|e| PubSubError::Declare {
+                what: "a subscriber",
+                key: key.clone(),
+                reason: e.to_string(),
+            })?;
+    }
+    for key in &keys {
+        let (answers, dropped) = (events.clone(), std::sync::Arc::clone(&dropped));
+        let asked = session
+            .get(key.as_str())
+            .timeout(QUERY_TIMEOUT)
+            .callback(move |reply| {
+                if let Ok(sample) = reply.into_result() {
+                    if answers.try_send(Event::Latched(sample)).is_err() {
+                        dropped.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    }
+                }
+            })
+            .wait();
+        if let Err(e) = asked {
+            tracing::warn!("zenoh: asking for {key}'s latched messages failed: {e}");
+        }
+    }
+    drop(events);
+    let mut report = ZenohReport::default();
+    let prefix = options.session.prefix.clone();
+    let result = loop {
+        if stop.is_raised() {
+            break Ok(());
+        }
+        if options.count.is_some_and(|n| report.total() >= n) {
+            break Ok(());
+        }
+        let event = match inbox.recv_timeout(Duration::from_millis(100)) {
+            Ok(e) => e,
+            Err(mpsc::RecvTimeoutError::Timeout) => continue,
+            Err(mpsc::RecvTimeoutError::Disconnected) => break Ok(()),
+        };
+        match event {
+            Event::Live(sample) => take(&mut report, &prefix, &sample, false, options.json, print),
+            Event::Latched(sample) => {
+                take(&mut report, &prefix, &sample, true, options.json, print)
+            }
+        }
+    };
+    report.dropped_here = dropped.load(std::sync::atomic::Ordering::Relaxed);
+    if let Err(e) = session.close().wait() {
+        tracing::warn!("zenoh: closing the session: {e}");
+    }
+    result.map(|()| report)
+}
+
+fn take(
+    report: &mut ZenohReport,
+    prefix: &str,
+    sample: &Sample,
+    latched: bool,
+    as_json: bool,
+    print: &mut dyn FnMut(&str),
+) {
+    let key = sample.key_expr().as_str().to_string();
+    let payload = sample.payload().to_bytes();
+    let attachment = sample
+        .attachment()
+        .and_then(|a| Attachment::decode(&a.to_bytes()));
+    if let Some((device, _)) = pubsub::split_key(prefix, &key) {
+        report.devices.insert(device.to_string());
+    }
+    let tally = report.keys.entry(key.clone()).or_default();
+    let Some(attachment) = attachment else {
+        report.foreign += 1;
+        tally.messages += 1;
+        tally.bytes += payload.len() as u64;
+        return;
+    };
+    match (tally.last_sequence, latched) {
+        // A latched answer already seen live (or the other way round).
+        (Some(last), true) if attachment.sequence <= last => return,
+        (Some(last), false) if attachment.sequence == last => return,
+        (Some(last), false) if attachment.sequence < last => {
+            tally.restarts += 1;
+            let line = match as_json {
+                true => json!({ "restart": { "key": key, "sequence": attachment.sequence } })
+                    .to_string(),
+                false => {
+                    format!("restart: {key}: its sequence began again (the publisher restarted)")
+                }
+            };
+            print(&line);
+        }
+        (Some(last), false) if attachment.sequence > last + 1 => {
+            let missed = attachment.sequence - last - 1;
+            tally.missed += missed;
+            tally.gaps += 1;
+            let line = match as_json {
+                true => json!({ "gap": {
+                    "key": key,
+                    "missed": missed,
+                    "after_sequence": last,
+                    "sequence": attachment.sequence,
+                }})
+                .to_string(),
+                false => format!(
+                    "gap: {key}: {missed} message(s) missed (sequence {last} to {})",
+                    attachment.sequence
+                ),
+            };
+            print(&line);
+        }
+        _ => {}
+    }
+    tally.last_sequence = Some(tally.last_sequence.unwrap_or(0).max(attachment.sequence));
+    tally.messages += 1;
+    tally.bytes += payload.len() as u64;
+    if latched {
+        report.latched += 1;
+    } else if let Some(ms) = age_ms(attachment.log_time) {
+        report.latency_ms.push(ms);
+    }
+    let encoding = sample.encoding().to_string();
+    let (kind, schema) = encoding.split_once(';').unwrap_or((&encoding, ""));
+    let content: Value = if kind == "application/json" {
+        serde_json::from_slice(&payload)
+            .unwrap_or_else(|_| json!({ "invalid_json_bytes": payload.len() }))
+    } else {
+        crate::stream::client::summary(schema, &payload)
+    };
+    let line = match as_json {
+        true => json!({
+            "key": key,
+            "log_time_ns": attachment.log_time,
+            "sequence": attachment.sequence,
+            "latched": latched,
+            "schema": schema,
+            "bytes": payload.len(),
+            "message": content,
+        })
+        .to_string(),
+        false => format!("{key} {} {content}", attachment.log_time),
+    };
+    print(&line);
+}
+
+/// How long ago `log_time` (ns since the Unix epoch) was, in ms.
+fn age_ms(log_time: u64) -> Option<f64> {
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .ok()?
+        .as_nanos() as u64;
+    now.checked_sub(log_time).map(|ns| ns as f64 / 1e6)
+}
+
+/// The end-of-run lines: per key its messages and gaps, then the devices and the totals.
+pub fn report_lines(report: &ZenohReport, started: Instant) -> Vec<String> {
+    let mut lines = Vec::new();
+    for (key, t) in &report.keys {
+        let mut line = format!("{key}: {} messages, {} bytes", t.messages, t.bytes);
+        if t.missed > 0 {
+            line.push_str(&format!(", {} missed in {} gap(s)", t.missed, t.gaps));
+        }
+        if t.restarts > 0 {
+            line.push_str(&format!(", restarted {} time(s)", t.restarts));
+        }
+        lines.push(line);
+    }
+    lines.push(format!(
+        "received {} messages ({} bytes) from {} device(s) in {:.1} s; {} latched answer(s) to the late joiner's query; {} missed",
+        report.total(),
+        report.bytes(),
+        report.devices.len(),
+        started.elapsed().as_secs_f64(),
+        report.latched,
+        report.missed(),
+    ));
+    if report.dropped_here > 0 {
+        lines.push(format!(
+            "{} message(s) dropped here: this subscriber printed too slowly",
+            report.dropped_here
+        ));
+    }
+    if report.foreign > 0 {
+        lines.push(format!(
+            "{} message(s) without kinectd's attachment (not published by kinectd)",
+            report.foreign
+        ));
+    }
+    lines
+}
