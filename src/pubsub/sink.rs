@@ -320,9 +320,10 @@ impl ZenohSink {
         let session = pubsub::session::open(options)?;
         let counters = Arc::new(Counters::default());
         let (calls, inbox) = mpsc::channel::<PendingCall>();
+        let serving = Arc::clone(&counters);
         let requests = std::thread::Builder::new()
             .name("kinectd-zenoh-requests".into())
-            .spawn(move || serve_calls(inbox))
+            .spawn(move || serve_calls(inbox, serving))
             .map_err(PubSubError::Thread)?;
         let shared = Arc::new(Shared {
             session: session.clone(),
@@ -501,7 +502,7 @@ fn declare_answers(
 
 /// The request thread: parses each call's JSON, asks the daemon, replies (or replies an
 /// error saying why), one call at a time, until the sink closes.
-fn serve_calls(inbox: mpsc::Receiver<PendingCall>) {
+fn serve_calls(inbox: mpsc::Receiver<PendingCall>, counters: Arc<Counters>) {
     let runtime = match tokio::runtime::Builder::new_current_thread()
         .enable_time()
         .build()
@@ -519,20 +520,18 @@ fn serve_calls(inbox: mpsc::Receiver<PendingCall>) {
             .payload()
             .map(|p| p.to_bytes().into_owned())
             .unwrap_or_default();
-        let payload = if payload.is_empty() {
-            b"{}".to_vec()
-        } else {
-            payload
-        };
         let reply =
             match services::parse_request(call.service, services::SERVICE_ENCODING, &payload) {
-                Err(e) => Err(format!("{name}: {e}")),
+                Err(e) => {
+                    counters.bad_requests.fetch_add(1, Ordering::Relaxed);
+                    Err(format!("{name}: {e}"))
+                }
                 Ok(request) => {
                     tracing::info!("zenoh: {name} called");
-                    let answer = runtime.block_on(tokio::time::timeout(
-                        SERVICE_TIMEOUT,
-                        call.control.call(request),
-                    ));
+                    // The timer is made inside the runtime, which drives it.
+                    let answer = runtime.block_on(async {
+                        tokio::time::timeout(SERVICE_TIMEOUT, call.control.call(request)).await
+                    });
                     match answer {
                         Ok(Ok(value)) => Ok(value),
                         Ok(Err(e)) => Err(format!("{name}: {e}")),

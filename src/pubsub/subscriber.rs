@@ -20,6 +20,8 @@ use crate::stop::StopSignal;
 const BACKLOG: usize = 4096;
 /// How long the late joiner's query waits for its answers.
 const QUERY_TIMEOUT: Duration = Duration::from_secs(5);
+/// How often the subscriber looks for peers and routers that joined.
+const PEER_POLL: Duration = Duration::from_millis(250);
 
 pub struct ZenohSubscribeOptions {
     pub session: PubSubOptions,
@@ -109,8 +111,62 @@ pub fn subscribe(
                 reason: e.to_string(),
             })?;
     }
-    for key in &keys {
-        let (answers, dropped) = (events.clone(), std::sync::Arc::clone(&dropped));
+    let mut report = ZenohReport::default();
+    let prefix = options.session.prefix.clone();
+    let mut peers = BTreeSet::new();
+    let mut looked = Instant::now() - PEER_POLL;
+    let result = loop {
+        if stop.is_raised() {
+            break Ok(());
+        }
+        // Whenever a peer or router joins (a daemon starts, a link comes back), what is
+        // latched is asked for again: the answers already seen are told apart by sequence.
+        if looked.elapsed() >= PEER_POLL {
+            looked = Instant::now();
+            let now = connected(&session);
+            if now.iter().any(|p| !peers.contains(p)) {
+                ask_latched(&session, &keys, &events, &dropped);
+            }
+            peers = now;
+        }
+        if options.count.is_some_and(|n| report.total() >= n) {
+            break Ok(());
+        }
+        let event = match inbox.recv_timeout(Duration::from_millis(50)) {
+            Ok(e) => e,
+            Err(_) => continue,
+        };
+        match event {
+            Event::Live(sample) => take(&mut report, &prefix, &sample, false, options.json, print),
+            Event::Latched(sample) => {
+                take(&mut report, &prefix, &sample, true, options.json, print)
+            }
+        }
+    };
+    report.dropped_here = dropped.load(std::sync::atomic::Ordering::Relaxed);
+    if let Err(e) = session.close().wait() {
+        tracing::warn!("zenoh: closing the session: {e}");
+    }
+    result.map(|()| report)
+}
+
+/// The Zenoh ids of the peers and routers the session is connected to.
+fn connected(session: &zenoh::Session) -> BTreeSet<String> {
+    let info = session.info();
+    let peers = info.peers_zid().wait().map(|z| z.to_string());
+    let routers = info.routers_zid().wait().map(|z| z.to_string());
+    peers.chain(routers).collect()
+}
+
+/// Asks for the latched messages under `keys`; the answers arrive as events.
+fn ask_latched(
+    session: &zenoh::Session,
+    keys: &[String],
+    events: &mpsc::SyncSender<Event>,
+    dropped: &std::sync::Arc<std::sync::atomic::AtomicU64>,
+) {
+    for key in keys {
+        let (answers, dropped) = (events.clone(), std::sync::Arc::clone(dropped));
         let asked = session
             .get(key.as_str())
             .timeout(QUERY_TIMEOUT)
@@ -126,33 +182,6 @@ pub fn subscribe(
             tracing::warn!("zenoh: asking for {key}'s latched messages failed: {e}");
         }
     }
-    drop(events);
-    let mut report = ZenohReport::default();
-    let prefix = options.session.prefix.clone();
-    let result = loop {
-        if stop.is_raised() {
-            break Ok(());
-        }
-        if options.count.is_some_and(|n| report.total() >= n) {
-            break Ok(());
-        }
-        let event = match inbox.recv_timeout(Duration::from_millis(100)) {
-            Ok(e) => e,
-            Err(mpsc::RecvTimeoutError::Timeout) => continue,
-            Err(mpsc::RecvTimeoutError::Disconnected) => break Ok(()),
-        };
-        match event {
-            Event::Live(sample) => take(&mut report, &prefix, &sample, false, options.json, print),
-            Event::Latched(sample) => {
-                take(&mut report, &prefix, &sample, true, options.json, print)
-            }
-        }
-    };
-    report.dropped_here = dropped.load(std::sync::atomic::Ordering::Relaxed);
-    if let Err(e) = session.close().wait() {
-        tracing::warn!("zenoh: closing the session: {e}");
-    }
-    result.map(|()| report)
 }
 
 fn take(

@@ -1,0 +1,529 @@
+//! Several kinectd hosts on one machine: each daemon, with an emulated Kinect of its own
+//! serial, runs in a network namespace of its own, joined to a hub namespace by a veth pair;
+//! the subscribers (kinectd's own and the independent Python `eclipse-zenoh` one) run in the
+//! hub and reach every daemon over Zenoh on TCP. The namespaces are made by the test and
+//! removed after it. They need root and iproute2: without them a test says so and passes,
+//! unless KINECTD_REQUIRE_NETNS=1 (as CI sets) makes that a failure.
+#![cfg(feature = "zenoh")]
+
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+const PORT: u16 = 7447;
+
+fn run(cmd: &[&str]) -> Result<(), String> {
+    let out = Command::new(cmd[0])
+        .args(&cmd[1..])
+        .output()
+        .map_err(|e| format!("{}: {e}", cmd[0]))?;
+    match out.status.success() {
+        true => Ok(()),
+        false => Err(format!(
+            "{}: {}",
+            cmd.join(" "),
+            String::from_utf8_lossy(&out.stderr).trim()
+        )),
+    }
+}
+
+/// A hub namespace and one namespace per daemon host, each joined to the hub by a veth pair
+/// on a /24 of its own (hub .1, host .2).
+struct Network {
+    hub: String,
+    hosts: Vec<Host>,
+}
+
+struct Host {
+    namespace: String,
+    /// The veth end in the hub: set down to cut the host off.
+    hub_link: String,
+    address: String,
+}
+
+static NETWORKS: AtomicUsize = AtomicUsize::new(0);
+
+impl Network {
+    /// `None` (after saying why) when this machine cannot make namespaces.
+    fn new(hosts: usize) -> Option<Network> {
+        // Tests run in parallel: each network gets names and subnets of its own.
+        let n = std::process::id() % 1000 * 10 + NETWORKS.fetch_add(1, Ordering::Relaxed) as u32;
+        let tag = format!("kd{n}");
+        let hub = format!("{tag}hub");
+        let mut network = Network {
+            hub: hub.clone(),
+            hosts: Vec::new(),
+        };
+        let made = (|| {
+            run(&["ip", "netns", "add", &hub])?;
+            run(&["ip", "-n", &hub, "link", "set", "lo", "up"])?;
+            for k in 1..=hosts {
+                let namespace = format!("{tag}h{k}");
+                let (hub_link, host_link) = (format!("{tag}a{k}"), format!("{tag}b{k}"));
+                let subnet = format!("10.{}.{}", 100 + n % 150, k);
+                run(&["ip", "netns", "add", &namespace])?;
+                network.hosts.push(Host {
+                    namespace: namespace.clone(),
+                    hub_link: hub_link.clone(),
+                    address: format!("{subnet}.2"),
+                });
+                run(&[
+                    "ip", "link", "add", &hub_link, "netns", &hub, "type", "veth", "peer", "name",
+                    &host_link, "netns", &namespace,
+                ])?;
+                run(&[
+                    "ip",
+                    "-n",
+                    &hub,
+                    "addr",
+                    "add",
+                    &format!("{subnet}.1/24"),
+                    "dev",
+                    &hub_link,
+                ])?;
+                run(&[
+                    "ip",
+                    "-n",
+                    &namespace,
+                    "addr",
+                    "add",
+                    &format!("{subnet}.2/24"),
+                    "dev",
+                    &host_link,
+                ])?;
+                run(&["ip", "-n", &hub, "link", "set", &hub_link, "up"])?;
+                run(&["ip", "-n", &namespace, "link", "set", &host_link, "up"])?;
+                run(&["ip", "-n", &namespace, "link", "set", "lo", "up"])?;
+            }
+            Ok::<(), String>(())
+        })();
+        match made {
+            Ok(()) => Some(network),
+            Err(e) => {
+                assert!(
+                    std::env::var_os("KINECTD_REQUIRE_NETNS").is_none(),
+                    "network namespaces are required here but cannot be made: {e}"
+                );
+                eprintln!(
+                    "skipped: cannot make network namespaces here (root and iproute2 needed): {e}"
+                );
+                None
+            }
+        }
+    }
+
+    fn endpoint(&self, k: usize) -> String {
+        format!("tcp/{}:{PORT}", self.hosts[k].address)
+    }
+
+    fn endpoints(&self) -> Vec<String> {
+        (0..self.hosts.len()).map(|k| self.endpoint(k)).collect()
+    }
+
+    /// Cuts (or restores) host `k`'s link to the hub.
+    fn set_link(&self, k: usize, up: bool) {
+        let state = if up { "up" } else { "down" };
+        run(&[
+            "ip",
+            "-n",
+            &self.hub,
+            "link",
+            "set",
+            &self.hosts[k].hub_link,
+            state,
+        ])
+        .unwrap();
+    }
+
+    /// A command run in `namespace`.
+    fn command(namespace: &str, program: &str) -> Command {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", namespace, program]);
+        c
+    }
+}
+
+impl Drop for Network {
+    fn drop(&mut self) {
+        // Deleting a namespace deletes the veth ends in it, and so their peers.
+        for host in &self.hosts {
+            let _ = run(&["ip", "netns", "del", &host.namespace]);
+        }
+        let _ = run(&["ip", "netns", "del", &self.hub]);
+    }
+}
+
+/// A process that is stopped (SIGINT, as Ctrl-C) and reaped when dropped.
+struct Process {
+    child: Child,
+    log: std::path::PathBuf,
+}
+
+impl Process {
+    /// Stops it as Ctrl-C does and returns what it wrote.
+    fn stop(mut self) -> String {
+        self.interrupt();
+        let _ = self.child.wait();
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    fn interrupt(&mut self) {
+        let _ = Command::new("kill")
+            .args(["-INT", &self.child.id().to_string()])
+            .status();
+    }
+}
+
+impl Drop for Process {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            self.interrupt();
+            let deadline = Instant::now() + Duration::from_secs(10);
+            while Instant::now() < deadline {
+                if let Ok(Some(_)) = self.child.try_wait() {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// A daemon in host `k`'s namespace: an emulated Kinect (serial KINECTHOSTk) streaming real
+/// raw frames at 30 fps, published on Zenoh only, listening on the host's address.
+fn daemon(network: &Network, k: usize, dir: &std::path::Path) -> Process {
+    let log = dir.join(format!("daemon{k}.log"));
+    let file = std::fs::File::create(&log).unwrap();
+    let listen = network.endpoint(k);
+    let serial = format!("KINECTHOST{}", k + 1);
+    let child = Network::command(&network.hosts[k].namespace, env!("CARGO_BIN_EXE_kinectd"))
+        .args([
+            "run",
+            "--source",
+            "emulated",
+            "--emulated-serial",
+            &serial,
+            "--emulated-depth",
+            common::repo("tests/data/nyu-raw-depth.pgm")
+                .to_str()
+                .unwrap(),
+            "--emulated-bayer",
+            common::repo("tests/data/libfreenect-2010-bayer-grbg-640x480.raw")
+                .to_str()
+                .unwrap(),
+            "--real-time",
+            "--frames",
+            "100000",
+            "--no-listen",
+            "--zenoh",
+            "--zenoh-no-multicast",
+            "--zenoh-listen",
+            &listen,
+        ])
+        .current_dir(dir)
+        .stdin(Stdio::null())
+        .stdout(file.try_clone().unwrap())
+        .stderr(file)
+        .spawn()
+        .unwrap();
+    Process { child, log }
+}
+
+/// `kinectd subscribe --zenoh --json` in the hub, connected to every host; its lines arrive
+/// on the receiver as they are printed.
+fn subscriber(
+    network: &Network,
+    keys: &[&str],
+    dir: &std::path::Path,
+) -> (Process, mpsc::Receiver<Value>) {
+    let log = dir.join("subscriber.log");
+    let mut command = Network::command(&network.hub, env!("CARGO_BIN_EXE_kinectd"));
+    command.args(["subscribe", "--zenoh", "--json", "--zenoh-no-multicast"]);
+    for endpoint in network.endpoints() {
+        command.args(["--zenoh-connect", &endpoint]);
+    }
+    for key in keys {
+        command.args(["--key", key]);
+    }
+    let mut child = command
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    let stdout = child.stdout.take().unwrap();
+    let (lines, inbox) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            let value = serde_json::from_str(&line).unwrap_or_else(|e| panic!("{e}: {line}"));
+            if lines.send(value).is_err() {
+                return;
+            }
+        }
+    });
+    (Process { child, log }, inbox)
+}
+
+/// Takes lines until `done` says so or `seconds` pass; returns them.
+fn until(
+    inbox: &mpsc::Receiver<Value>,
+    seconds: u64,
+    mut done: impl FnMut(&Value) -> bool,
+) -> Vec<Value> {
+    let deadline = Instant::now() + Duration::from_secs(seconds);
+    let mut seen = Vec::new();
+    while let Some(left) = deadline.checked_duration_since(Instant::now()) {
+        match inbox.recv_timeout(left) {
+            Ok(v) => {
+                let finished = done(&v);
+                seen.push(v);
+                if finished {
+                    break;
+                }
+            }
+            Err(_) => break,
+        }
+    }
+    seen
+}
+
+fn key_of(v: &Value) -> &str {
+    v["key"].as_str().unwrap_or_default()
+}
+
+fn device_key(k: usize) -> String {
+    format!("kinect/KINECTHOST{}", k + 1)
+}
+
+#[test]
+fn one_subscriber_in_another_namespace_receives_every_daemon_with_its_calibration() {
+    let Some(network) = Network::new(3) else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let daemons: Vec<Process> = (0..3).map(|k| daemon(&network, k, dir.path())).collect();
+    let (sub, inbox) = subscriber(
+        &network,
+        &[
+            "kinect/*/points/decimated",
+            "kinect/*/depth/camera_info",
+            "kinect/*/tf",
+        ],
+        dir.path(),
+    );
+    let mut clouds = [0; 3];
+    let mut infos = [false; 3];
+    let mut transforms = [false; 3];
+    let seen = until(&inbox, 90, |v| {
+        for k in 0..3 {
+            let key = key_of(v);
+            if key == format!("{}/points/decimated", device_key(k)) {
+                clouds[k] += 1;
+            }
+            infos[k] |= key == format!("{}/depth/camera_info", device_key(k));
+            transforms[k] |= key == format!("{}/tf", device_key(k));
+        }
+        clouds.iter().all(|&n| n >= 5) && infos.iter().chain(&transforms).all(|&i| i)
+    });
+    let report = sub.stop();
+    let logs: Vec<String> = daemons.into_iter().map(Process::stop).collect();
+    assert!(
+        clouds.iter().all(|&n| n >= 5) && infos.iter().chain(&transforms).all(|&i| i),
+        "clouds {clouds:?}, camera infos {infos:?}, transforms {transforms:?}\nsubscriber: {report}\ndaemons: {logs:#?}"
+    );
+    for k in 0..3 {
+        let info = seen
+            .iter()
+            .find(|v| key_of(v) == format!("{}/depth/camera_info", device_key(k)))
+            .unwrap();
+        assert_eq!(info["schema"], "foxglove.CameraCalibration");
+        assert_eq!(info["message"]["width"], 640);
+        assert_eq!(info["message"]["frame_id"], "camera_depth_optical_frame");
+        // Each daemon's own calibration: the emulated Kinect's stored one.
+        let fx = info["message"]["k"][0].as_f64().unwrap();
+        assert!((500.0..650.0).contains(&fx), "fx {fx}");
+        let tf = seen
+            .iter()
+            .find(|v| key_of(v) == format!("{}/tf", device_key(k)))
+            .unwrap();
+        assert_eq!(tf["schema"], "foxglove.FrameTransform");
+        assert!(
+            tf["message"]["child_frame_id"]
+                .as_str()
+                .unwrap()
+                .starts_with("camera_"),
+            "{tf}"
+        );
+        let cloud = seen
+            .iter()
+            .find(|v| key_of(v) == format!("{}/points/decimated", device_key(k)))
+            .unwrap();
+        assert_eq!(cloud["schema"], "foxglove.PointCloud");
+        assert!(
+            cloud["message"]["points"].as_u64().unwrap() > 10_000,
+            "{cloud}"
+        );
+        assert!(
+            logs[k].contains(&format!("zenoh: {}/**", device_key(k))),
+            "{}",
+            logs[k]
+        );
+    }
+    assert!(report.contains("from 3 device(s)"), "{report}");
+}
+
+#[test]
+fn a_cut_link_shows_as_a_gap_and_the_subscriber_resumes_after_it() {
+    let Some(network) = Network::new(2) else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let daemons: Vec<Process> = (0..2).map(|k| daemon(&network, k, dir.path())).collect();
+    let (sub, inbox) = subscriber(&network, &["kinect/*/points/decimated"], dir.path());
+    let cut_key = format!("{}/points/decimated", device_key(1));
+    let other_key = format!("{}/points/decimated", device_key(0));
+    let mut counts = [0; 2];
+    until(&inbox, 90, |v| {
+        counts[0] += (key_of(v) == other_key) as usize;
+        counts[1] += (key_of(v) == cut_key) as usize;
+        counts.iter().all(|&n| n >= 5)
+    });
+    assert!(counts.iter().all(|&n| n >= 5), "before the cut: {counts:?}");
+
+    network.set_link(1, false);
+    // Whatever was in flight when the link went down may still arrive: wait it out.
+    until(&inbox, 1, |_| false);
+    let during = until(&inbox, 3, |_| false);
+    network.set_link(1, true);
+    let from_cut = during.iter().filter(|v| key_of(v) == cut_key).count();
+    let from_other = during.iter().filter(|v| key_of(v) == other_key).count();
+    assert_eq!(from_cut, 0, "messages crossed a cut link");
+    assert!(
+        from_other >= 10,
+        "the other host stopped too: {from_other} in 3 s"
+    );
+
+    let mut gap = None;
+    let mut after = 0;
+    let resumed = until(&inbox, 60, |v| {
+        if v["gap"]["key"] == cut_key.as_str() {
+            gap = Some(v["gap"].clone());
+        }
+        after += (key_of(v) == cut_key) as usize;
+        gap.is_some() && after >= 5
+    });
+    let report = sub.stop();
+    for d in daemons {
+        d.stop();
+    }
+    let gap = gap.unwrap_or_else(|| panic!("no gap reported: {resumed:?}\n{report}"));
+    assert!(after >= 5, "the cut host did not resume: {after}\n{report}");
+    // Three seconds at up to 30 clouds a second were lost, and said to be.
+    let missed = gap["missed"].as_u64().unwrap();
+    assert!(missed >= 10, "{gap}");
+    assert_eq!(
+        gap["sequence"].as_u64().unwrap() - gap["after_sequence"].as_u64().unwrap() - 1,
+        missed
+    );
+    assert!(
+        report.contains(&format!("{cut_key}: ")) && report.contains("missed in"),
+        "{report}"
+    );
+}
+
+#[test]
+fn an_independent_zenoh_client_decodes_every_daemon_and_calls_its_services() {
+    let Some(network) = Network::new(2) else {
+        return;
+    };
+    let ok = Command::new("python3")
+        .args(["-c", "import zenoh, google.protobuf"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !ok {
+        assert!(
+            std::env::var_os("KINECTD_REQUIRE_PYZENOH").is_none(),
+            "the Python eclipse-zenoh and protobuf packages are required here"
+        );
+        eprintln!("skipped: pip install eclipse-zenoh protobuf");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let daemons: Vec<Process> = (0..2).map(|k| daemon(&network, k, dir.path())).collect();
+    let tilt = format!("{}/@srv/set_tilt", device_key(0));
+    let measure = format!("{}/@srv/measure", device_key(1));
+    let mut command = Network::command(&network.hub, "python3");
+    command.arg(common::repo("tests/python/zenoh_subscribe.py"));
+    command.args(network.endpoints());
+    command.args(["--seconds", "4"]);
+    command.args(["--call", &tilt, r#"{"degrees": 10}"#]);
+    command.args(["--call", &tilt, r#"{"degrees": 99}"#]);
+    command.args(["--call", &measure, r#"{"planes": 1}"#]);
+    command.args(["--call", &measure, "not json"]);
+    let out = command.output().unwrap();
+    let logs: Vec<String> = daemons.into_iter().map(Process::stop).collect();
+    assert!(
+        out.status.success(),
+        "{}\n{logs:#?}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    for k in 0..2 {
+        let d = &v["devices"][device_key(k)];
+        assert!(d["channels"].as_u64().unwrap() >= 20, "{d}");
+        let depth = &d["camera_info"]["depth/camera_info"];
+        assert_eq!(depth["width"], 640);
+        assert_eq!(depth["height"], 480);
+        assert_eq!(depth["frame_id"], "camera_depth_optical_frame");
+        assert_eq!(
+            depth["encoding"],
+            "application/protobuf;foxglove.CameraCalibration"
+        );
+        assert_eq!(
+            d["camera_info"]["rgb/camera_info"]["frame_id"],
+            "camera_rgb_optical_frame"
+        );
+        assert!(d["clouds"].as_u64().unwrap() >= 10, "{d}");
+        let sequences: Vec<u64> = d["sequences"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| s.as_u64().unwrap())
+            .collect();
+        assert!(sequences.windows(2).all(|w| w[1] > w[0]), "{sequences:?}");
+        let cloud = &d["cloud"];
+        assert_eq!(cloud["point_stride"], 16);
+        assert_eq!(
+            cloud["fields"],
+            serde_json::json!(["x", "y", "z", "red", "green", "blue", "alpha"])
+        );
+        assert!(cloud["points"].as_u64().unwrap() > 10_000, "{cloud}");
+    }
+    assert_eq!(v["wildcard_reached_services"], false);
+    let calls = v["calls"].as_array().unwrap();
+    assert_eq!(calls.len(), 4, "{calls:?}");
+    assert_eq!(calls[0]["ok"]["degrees"], 10.0);
+    assert!(
+        calls[1]["error"].as_str().unwrap().contains("±31°"),
+        "{}",
+        calls[1]
+    );
+    assert_eq!(calls[2]["ok"]["task"], "planes");
+    assert_eq!(calls[2]["ok"]["planes"].as_array().unwrap().len(), 1);
+    assert!(
+        calls[3]["error"].as_str().unwrap().contains("bad request"),
+        "{}",
+        calls[3]
+    );
+    for log in &logs {
+        assert!(log.contains("1 bad request(s)"), "{log}");
+    }
+}
