@@ -37,16 +37,16 @@ use crate::stream::catalogue::Stream;
 use crate::stream::protocol::{self, ServerText};
 use crate::stream::server::{LiveChannel, LiveServer, ServerOptions};
 
-type BenchError = Box<dyn std::error::Error>;
+pub(crate) type BenchError = Box<dyn std::error::Error>;
 
-fn now_ns() -> u64 {
+pub(crate) fn now_ns() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
 /// Percentile of sorted values.
-fn percentile(sorted: &[f64], p: f64) -> f64 {
+pub(crate) fn percentile(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
     }
@@ -55,7 +55,7 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 
 /// Subscribes to `topics` and calls `each(topic, log_time, payload)` for every message until
 /// it returns false or `seconds` pass.
-fn listen(
+pub(crate) fn listen(
     url: &str,
     topics: &[&str],
     seconds: f64,
@@ -160,14 +160,30 @@ fn threads_cpu(prefixes: &[&str]) -> f64 {
 
 /// The frames the benchmarks use: the desk scene as the sensor sends it, and its cloud
 /// message as the daemon publishes it.
-struct BenchFrames {
+pub(crate) struct BenchFrames {
     disparity: Vec<u16>,
     bayer: Vec<u8>,
     cloud_message: Vec<u8>,
     decimated_message: Vec<u8>,
 }
 
-fn bench_frames() -> Result<BenchFrames, BenchError> {
+impl BenchFrames {
+    /// The scene's frames as the emulated Kinect streams them (`--emulated-depth` PGM,
+    /// `--emulated-bayer` mosaic), written into `dir`.
+    pub(crate) fn write_for_emulator(&self, dir: &Path) -> Result<(PathBuf, PathBuf), BenchError> {
+        let pgm = dir.join("depth.pgm");
+        let mut bytes = b"P5\n640 480\n65535\n".to_vec();
+        for d in &self.disparity {
+            bytes.extend_from_slice(&d.to_be_bytes());
+        }
+        std::fs::write(&pgm, bytes)?;
+        let bayer = dir.join("bayer.raw");
+        std::fs::write(&bayer, &self.bayer)?;
+        Ok((pgm, bayer))
+    }
+}
+
+pub(crate) fn bench_frames() -> Result<BenchFrames, BenchError> {
     let scene = Scene::parse(
         Path::new("config/scenes/desk.toml"),
         crate::bench::BENCH_SCENE,
@@ -204,13 +220,13 @@ fn bench_frames() -> Result<BenchFrames, BenchError> {
 }
 
 /// A `kinectd run` child serving on a free loopback port.
-struct Daemon {
+pub(crate) struct Daemon {
     child: Child,
-    url: String,
+    pub(crate) url: String,
 }
 
 impl Daemon {
-    fn start(exe: &Path, args: &[&str]) -> Result<Daemon, BenchError> {
+    pub(crate) fn start(exe: &Path, args: &[&str]) -> Result<Daemon, BenchError> {
         let mut child = Command::new(exe)
             .args(["run", "--listen", "127.0.0.1:0"])
             .args(args)
@@ -242,7 +258,7 @@ impl Daemon {
         cpu_by_thread(Path::new(&format!("/proc/{}/task", self.child.id())))
     }
 
-    fn stop(mut self) {
+    pub(crate) fn stop(mut self) {
         // SAFETY: kill(2) on the child this process started and has not yet waited on.
         unsafe { libc::kill(self.child.id() as i32, libc::SIGINT) };
         let _ = self.child.wait();
@@ -317,14 +333,7 @@ fn measure(
     latency_lines("live_decimated_cloud_latency_floor", &floor_decimated, out);
 
     // The daemon: an emulated Kinect streaming the same scene at 30 fps, recording raw.
-    let pgm = dir.join("depth.pgm");
-    let mut bytes = b"P5\n640 480\n65535\n".to_vec();
-    for d in &frames.disparity {
-        bytes.extend_from_slice(&d.to_be_bytes());
-    }
-    std::fs::write(&pgm, bytes)?;
-    let bayer = dir.join("bayer.raw");
-    std::fs::write(&bayer, &frames.bayer)?;
+    let (pgm, bayer) = frames.write_for_emulator(dir)?;
     let rec = dir.join("bench.mcap");
     let frames_wanted = ((2.0 * seconds + 5.0) * 30.0) as u64;
     let daemon = Daemon::start(
@@ -444,7 +453,7 @@ fn thread_role(name: &str) -> String {
     }
 }
 
-fn path_str(p: &Path) -> Result<&str, BenchError> {
+pub(crate) fn path_str(p: &Path) -> Result<&str, BenchError> {
     p.to_str()
         .ok_or_else(|| format!("{}: not UTF-8", p.display()).into())
 }

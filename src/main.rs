@@ -1112,8 +1112,18 @@ struct BenchArgs {
     /// the repository (it renders config/scenes/desk.toml).
     #[arg(long)]
     live: bool,
-    /// With --live: seconds per measurement.
-    #[arg(long, value_name = "SECONDS", default_value_t = 5.0, requires = "live")]
+    /// Instead of the stages: fleets of daemons (--daemons) to one loopback subscriber, on
+    /// Zenoh and on the WebSocket stream in the same run: clouds and MB per second in all,
+    /// cloud latency from capture to decoded (p50, p99), clouds missed. Each daemon streams
+    /// the desk scene from an emulated Kinect at 30 fps. Needs a kinectd built with
+    /// `--features zenoh`; run it from the repository.
+    #[arg(long, conflicts_with = "live")]
+    fleet: bool,
+    /// With --fleet: the fleet sizes, comma-separated.
+    #[arg(long, value_name = "N,N,…", value_delimiter = ',', default_value = "1,2,4", value_parser = clap::value_parser!(u16).range(1..=16))]
+    daemons: Vec<u16>,
+    /// With --live or --fleet: seconds per measurement.
+    #[arg(long, value_name = "SECONDS", default_value_t = 5.0)]
     seconds: f64,
 }
 
@@ -2177,8 +2187,29 @@ fn drive_live(
     Ok(kinectd::usb::head::drive(&bus, index, tilt, led)?)
 }
 
+#[cfg(feature = "zenoh")]
+fn bench_fleet(args: &BenchArgs) -> CliResult {
+    outln!(
+        "# kinectd {} fleet bench: {} s per measurement, loopback, full /kinect/points",
+        env!("CARGO_PKG_VERSION"),
+        args.seconds
+    );
+    let exe = kinectd::bench_live::this_executable()?;
+    let sizes: Vec<usize> = args.daemons.iter().map(|&n| usize::from(n)).collect();
+    kinectd::bench_fleet::run(&exe, args.seconds, &sizes, |line| outln!("{line}"))?;
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(not(feature = "zenoh"))]
+fn bench_fleet(_: &BenchArgs) -> CliResult {
+    Err(kinectd::pubsub::PubSubError::NotBuilt.into())
+}
+
 fn bench(args: BenchArgs) -> CliResult {
     use kinectd::process::kernel::Kernel;
+    if args.fleet {
+        return bench_fleet(&args);
+    }
     if args.live {
         outln!(
             "# kinectd {} live bench: {} s per measurement, loopback",

@@ -6,8 +6,6 @@
 //! unless KINECTD_REQUIRE_NETNS=1 (as CI sets) makes that a failure.
 #![cfg(feature = "zenoh")]
 
-mod common;
-
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -17,6 +15,10 @@ use std::time::{Duration, Instant};
 use serde_json::Value;
 
 const PORT: u16 = 7447;
+
+fn repo(p: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
+}
 
 fn run(cmd: &[&str]) -> Result<(), String> {
     let out = Command::new(cmd[0])
@@ -212,11 +214,9 @@ fn daemon(network: &Network, k: usize, dir: &std::path::Path) -> Process {
             "--emulated-serial",
             &serial,
             "--emulated-depth",
-            common::repo("tests/data/nyu-raw-depth.pgm")
-                .to_str()
-                .unwrap(),
+            repo("tests/data/nyu-raw-depth.pgm").to_str().unwrap(),
             "--emulated-bayer",
-            common::repo("tests/data/libfreenect-2010-bayer-grbg-640x480.raw")
+            repo("tests/data/libfreenect-2010-bayer-grbg-640x480.raw")
                 .to_str()
                 .unwrap(),
             "--real-time",
@@ -339,7 +339,7 @@ fn one_subscriber_in_another_namespace_receives_every_daemon_with_its_calibratio
         clouds.iter().all(|&n| n >= 5) && infos.iter().chain(&transforms).all(|&i| i),
         "clouds {clouds:?}, camera infos {infos:?}, transforms {transforms:?}\nsubscriber: {report}\ndaemons: {logs:#?}"
     );
-    for k in 0..3 {
+    for (k, log) in logs.iter().enumerate() {
         let info = seen
             .iter()
             .find(|v| key_of(v) == format!("{}/depth/camera_info", device_key(k)))
@@ -372,9 +372,8 @@ fn one_subscriber_in_another_namespace_receives_every_daemon_with_its_calibratio
             "{cloud}"
         );
         assert!(
-            logs[k].contains(&format!("zenoh: {}/**", device_key(k))),
-            "{}",
-            logs[k]
+            log.contains(&format!("zenoh: {}/**", device_key(k))),
+            "{log}"
         );
     }
     assert!(report.contains("from 3 device(s)"), "{report}");
@@ -461,7 +460,7 @@ fn an_independent_zenoh_client_decodes_every_daemon_and_calls_its_services() {
     let tilt = format!("{}/@srv/set_tilt", device_key(0));
     let measure = format!("{}/@srv/measure", device_key(1));
     let mut command = Network::command(&network.hub, "python3");
-    command.arg(common::repo("tests/python/zenoh_subscribe.py"));
+    command.arg(repo("tests/python/zenoh_subscribe.py"));
     command.args(network.endpoints());
     command.args(["--seconds", "4"]);
     command.args(["--call", &tilt, r#"{"degrees": 10}"#]);

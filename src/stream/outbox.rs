@@ -13,8 +13,11 @@ use std::sync::Arc;
 #[derive(Clone)]
 pub struct Payload {
     head: Arc<Vec<u8>>,
-    body: Option<Arc<dyn AsRef<[u8]> + Send + Sync>>,
+    body: Option<SharedBody>,
 }
+
+/// Bytes that go after a message's head as they are (the chain's wire points).
+pub type SharedBody = Arc<dyn AsRef<[u8]> + Send + Sync>;
 
 impl Payload {
     /// A message encoded whole in one buffer.
@@ -26,7 +29,7 @@ impl Payload {
     }
 
     /// A message whose bytes are `head` then `body`.
-    pub fn with_body(head: Arc<Vec<u8>>, body: Arc<dyn AsRef<[u8]> + Send + Sync>) -> Payload {
+    pub fn with_body(head: Arc<Vec<u8>>, body: SharedBody) -> Payload {
         Payload {
             head,
             body: Some(body),
@@ -34,7 +37,7 @@ impl Payload {
     }
 
     /// The head and the body, to hand on without a copy.
-    pub fn into_parts(self) -> (Arc<Vec<u8>>, Option<Arc<dyn AsRef<[u8]> + Send + Sync>>) {
+    pub fn into_parts(self) -> (Arc<Vec<u8>>, Option<SharedBody>) {
         (self.head, self.body)
     }
 
