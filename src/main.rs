@@ -401,8 +401,16 @@ struct RunArgs {
     /// with --record-products. Ctrl-C (SIGINT) or SIGTERM finishes the file properly.
     #[arg(long, value_name = "OUT.mcap")]
     record: Option<PathBuf>,
-    /// Replace the --record file if it exists (never one of the run's inputs).
-    #[arg(long, requires = "record")]
+    /// Record a ROS 2 bag too (or instead): an MCAP file of CDR-encoded sensor_msgs (depth,
+    /// registered depth and colour Images, both CameraInfos, the coloured PointCloud2) and
+    /// the camera's frames on /tf_static, which `ros2 bag play` reads (docs/ros2.md). A
+    /// capture the disk is too slow for is dropped from it and counted. Several Kinects:
+    /// BAG-ID.mcap each.
+    #[arg(long, value_name = "BAG.mcap")]
+    record_ros2: Option<PathBuf>,
+    /// Replace the --record (and --record-ros2) file if it exists (never one of the run's
+    /// inputs).
+    #[arg(long)]
     force: bool,
     /// What to do when the recording cannot be written (a full disk, a failing drive): stop
     /// the run, or go on processing without recording. Either way it is reported at once.
@@ -1456,6 +1464,15 @@ fn run(args: RunArgs) -> CliResult {
         }
     }
     // Planned before any source opens, so a bad --record fails at once.
+    if let (Some(record), Some(bag)) = (&args.record, &args.record_ros2) {
+        if record == bag || kinectd::output::same_file(record, bag) {
+            return Err(format!(
+                "--record and --record-ros2 are both {}: give them different files",
+                bag.display()
+            )
+            .into());
+        }
+    }
     let record = match (&args.record, several) {
         (Some(path), false) => Some(Recording::Planned(kinectd::output::PendingOutput::plan(
             path,
@@ -1486,6 +1503,7 @@ fn run(args: RunArgs) -> CliResult {
         demosaic: args.demosaic.into(),
         filters: args.filters.clone(),
         listen: (!args.no_listen).then_some(args.listen),
+        record_ros2: args.record_ros2.clone().map(|path| (path, args.force)),
         zenoh: match args.zenoh {
             true => Some(kinectd::daemon::session::ZenohConfig {
                 options: args.zenoh_session.options()?,

@@ -206,6 +206,74 @@ fn a_ros2_bag_decodes_with_an_independent_cdr_reader_to_what_the_chain_made() {
         .collect();
     assert!((q.iter().map(|v| v * v).sum::<f64>() - 1.0).abs() < 1e-9);
     assert!((q[3].abs() - 0.5).abs() < 1e-9, "{q:?}");
+    // Offered latched, as a static transform broadcaster does.
+    let qos = first["/tf_static"]["qos"].as_str().unwrap();
+    assert!(qos.contains("durability: 1") && qos.contains("reliability: 1"), "{qos}");
+    assert!(first["/kinect/points"]["qos"].is_null());
+}
+
+#[test]
+fn a_run_records_a_ros2_bag_with_what_the_export_of_the_same_recording_holds() {
+    let dir = tempfile::tempdir().unwrap();
+    let recording = repo("recordings/desk-sim.mcap");
+    let (live, exported) = (dir.path().join("live.mcap"), dir.path().join("exported.mcap"));
+    let kept = dir.path().join("kept.mcap");
+    let out = kinectd(&[
+        "run",
+        "--source",
+        recording.to_str().unwrap(),
+        "--rate",
+        "max",
+        "--no-listen",
+        "--record",
+        kept.to_str().unwrap(),
+        "--record-ros2",
+        live.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let truth = first_capture(&recording);
+    let said = format!("ros2 bag: {}: {} captures", live.display(), truth.captures);
+    assert!(text(&out).contains(&said), "{}", text(&out));
+    assert!(kept.exists(), "the kinectd recording is made beside it");
+    assert!(export_ros2(&recording, &exported, &[]).status.success());
+    let (Some(live), Some(exported)) = (decoded(&live), decoded(&exported)) else {
+        return;
+    };
+    assert_eq!(live["counts"], exported["counts"]);
+    for topic in [
+        "/kinect/depth/image",
+        "/kinect/depth_registered/image",
+        "/kinect/rgb/image",
+        "/kinect/depth/camera_info",
+        "/kinect/points",
+        "/tf_static",
+    ] {
+        assert_eq!(live["first"][topic], exported["first"][topic], "{topic}");
+    }
+}
+
+#[test]
+fn a_ros2_bag_is_never_the_runs_own_recording_nor_an_existing_file_unasked() {
+    let dir = tempfile::tempdir().unwrap();
+    let recording = repo("recordings/desk-sim.mcap");
+    let bag = dir.path().join("bag.mcap");
+    let run = |extra: &[&str]| {
+        let mut args = vec!["run", "--source", recording.to_str().unwrap(), "--no-listen"];
+        args.extend(extra);
+        kinectd(&args)
+    };
+    let both = run(&["--record", bag.to_str().unwrap(), "--record-ros2", bag.to_str().unwrap()]);
+    assert!(!both.status.success());
+    assert!(text(&both).contains("different files"), "{}", text(&both));
+    assert!(!bag.exists());
+    std::fs::write(&bag, b"someone's file").unwrap();
+    let unasked = run(&["--record-ros2", bag.to_str().unwrap()]);
+    assert!(!unasked.status.success());
+    assert!(text(&unasked).contains("--force"), "{}", text(&unasked));
+    assert_eq!(std::fs::read(&bag).unwrap(), b"someone's file");
+    let onto_input = run(&["--record-ros2", recording.to_str().unwrap(), "--force"]);
+    assert!(!onto_input.status.success());
+    assert!(text(&onto_input).contains("input"), "{}", text(&onto_input));
 }
 
 #[test]

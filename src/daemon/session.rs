@@ -17,6 +17,7 @@ use crate::output::{OutputError, OutputKind, PendingOutput};
 use crate::process::chain::{Chain, ProcessError};
 use crate::process::demosaic::DemosaicMethod;
 use crate::process::filter::{spec, FilterSetting, FilterSpec};
+use crate::record::ros2_recording::Ros2Recording;
 use crate::record::schema::{CameraFrames, METADATA_CAMERA_NAME};
 use crate::record::writer::{RecordError, Recorder, RecorderOptions, RecordingHeader};
 use crate::source::FrameSource;
@@ -43,6 +44,8 @@ pub enum SessionError {
     CameraName(String),
     #[error(transparent)]
     PubSub(#[from] crate::pubsub::PubSubError),
+    #[error("ros2 bag: {0}")]
+    Ros2Bag(String),
 }
 
 /// How a session runs, besides its sources.
@@ -51,6 +54,9 @@ pub struct SessionConfig {
     pub filters: Vec<FilterSpec>,
     /// Where to serve the live stream; `None`: no server.
     pub listen: Option<SocketAddr>,
+    /// A ROS 2 bag to record too, and whether it may replace a file (several Kinects:
+    /// BAG-ID.mcap each).
+    pub record_ros2: Option<(PathBuf, bool)>,
     /// Publish on Zenoh as well (or instead); `None`: not.
     pub zenoh: Option<ZenohConfig>,
     pub jpeg_quality: u8,
@@ -248,6 +254,26 @@ pub fn run_session(
                     kinect: several.then(|| ids[k].clone()),
                 },
             });
+        }
+    }
+    if let Some((path, force)) = &config.record_ros2 {
+        for (k, source) in sources.iter().enumerate() {
+            let path = match several {
+                true => per_kinect_path(path, &ids[k]),
+                false => path.clone(),
+            };
+            let pending =
+                PendingOutput::plan(&path, OutputKind::File, &config.inputs, *force, None)?;
+            let bag = Ros2Recording::create(
+                pending,
+                source.calibration().clone(),
+                headers[k].frames.clone(),
+                config.recorder.compression,
+                !source.is_live(),
+            )
+            .map_err(SessionError::Ros2Bag)?;
+            say(&format!("ros2 bag: {}", path.display()));
+            sinks[k].push(Box::new(bag));
         }
     }
     let mut recorders = Vec::new();

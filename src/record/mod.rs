@@ -6,5 +6,7 @@ pub mod inspect;
 pub mod reader;
 pub mod recover;
 pub mod ros2;
+pub mod ros2_bag;
+pub mod ros2_recording;
 pub mod schema;
 pub mod writer;

@@ -15,7 +15,8 @@ for m in read_ros2_messages(sys.argv[1]):
     if topic in first:
         continue
     msg = m.ros_msg
-    entry = {"schema": m.schema.name, "log_time": m.log_time_ns}
+    entry = {"schema": m.schema.name, "log_time": m.log_time_ns,
+             "qos": m.channel.metadata.get("offered_qos_profiles")}
     if hasattr(msg, "header"):
         entry["frame_id"] = msg.header.frame_id
         entry["stamp"] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
