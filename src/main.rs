@@ -293,6 +293,15 @@ struct CallArgs {
     /// The server, ws://HOST:PORT.
     #[arg(long, default_value = kinectd::stream::client::DEFAULT_URL)]
     url: String,
+    /// Call it as a Zenoh query instead, on PREFIX/ID/@srv/NAME (needs a kinectd built with
+    /// `--features zenoh`), with --zenoh-connect, --zenoh-mode … as `run` takes them.
+    #[arg(long, requires = "zenoh_id", conflicts_with = "url")]
+    zenoh: bool,
+    /// With --zenoh: the Kinect's key chunk (its serial, or the daemon's --zenoh-id).
+    #[arg(long = "zenoh-id", value_name = "ID", value_parser = parse_key_id, requires = "zenoh")]
+    zenoh_id: Option<String>,
+    #[command(flatten)]
+    zenoh_session: ZenohSessionArgs,
 }
 
 #[derive(clap::Args)]
@@ -1659,7 +1668,25 @@ fn live_measure_tasks(args: &RunArgs) -> Vec<kinectd::measure::command::Task> {
     tasks
 }
 
+#[cfg(feature = "zenoh")]
+fn call_zenoh(args: &CallArgs) -> CliResult {
+    let options = args.zenoh_session.options()?;
+    let id = args.zenoh_id.as_deref().unwrap_or_default();
+    let device = kinectd::pubsub::device_key(&options.prefix, id)?;
+    let answer = kinectd::pubsub::call::call(&options, &device, &args.service, &args.request)?;
+    outln!("{answer}");
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(not(feature = "zenoh"))]
+fn call_zenoh(_: &CallArgs) -> CliResult {
+    Err(kinectd::pubsub::PubSubError::NotBuilt.into())
+}
+
 fn call(args: CallArgs) -> CliResult {
+    if args.zenoh {
+        return call_zenoh(&args);
+    }
     let answer = kinectd::stream::call::call(&args.url, &args.service, &args.request)?;
     outln!("{answer}");
     Ok(ExitCode::SUCCESS)

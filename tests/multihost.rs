@@ -526,3 +526,74 @@ fn an_independent_zenoh_client_decodes_every_daemon_and_calls_its_services() {
         assert!(log.contains("1 bad request(s)"), "{log}");
     }
 }
+
+/// A free loopback TCP port.
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+#[test]
+fn kinectd_call_over_zenoh_is_answered_and_a_refusal_says_why() {
+    let dir = tempfile::tempdir().unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let log = dir.path().join("daemon.log");
+    let file = std::fs::File::create(&log).unwrap();
+    let child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
+        .args([
+            "run",
+            "--source",
+            "emulated",
+            "--real-time",
+            "--frames",
+            "100000",
+        ])
+        .args([
+            "--no-listen",
+            "--zenoh",
+            "--zenoh-no-multicast",
+            "--zenoh-listen",
+            &endpoint,
+        ])
+        .current_dir(dir.path())
+        .stdin(Stdio::null())
+        .stdout(file.try_clone().unwrap())
+        .stderr(file)
+        .spawn()
+        .unwrap();
+    let daemon = Process { child, log };
+    let call = |service: &str, request: &str| {
+        Command::new(env!("CARGO_BIN_EXE_kinectd"))
+            .args([
+                "call",
+                service,
+                request,
+                "--zenoh",
+                "--zenoh-id",
+                "EMULATED00000001",
+            ])
+            .args(["--zenoh-no-multicast", "--zenoh-connect", &endpoint])
+            .output()
+            .unwrap()
+    };
+    let tilted = call("/kinectd/set_tilt", r#"{"degrees": 5}"#);
+    let refused = call("set_tilt", r#"{"degrees": 99}"#);
+    let unknown = call("/kinectd/dance", "{}");
+    let report = daemon.stop();
+    assert!(tilted.status.success(), "{tilted:?}\n{report}");
+    let answer: Value = serde_json::from_slice(&tilted.stdout).unwrap();
+    assert_eq!(answer["degrees"], 5.0);
+    assert!(!refused.status.success());
+    let why = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        why.contains("/kinectd/set_tilt") && why.contains("±31°"),
+        "{why}"
+    );
+    assert!(!unknown.status.success());
+    let why = String::from_utf8_lossy(&unknown.stderr);
+    assert!(why.contains("/kinectd/start_recording"), "{why}");
+    assert!(report.contains("1 bad request(s)"), "{report}");
+}

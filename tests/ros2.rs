@@ -208,7 +208,10 @@ fn a_ros2_bag_decodes_with_an_independent_cdr_reader_to_what_the_chain_made() {
     assert!((q[3].abs() - 0.5).abs() < 1e-9, "{q:?}");
     // Offered latched, as a static transform broadcaster does.
     let qos = first["/tf_static"]["qos"].as_str().unwrap();
-    assert!(qos.contains("durability: 1") && qos.contains("reliability: 1"), "{qos}");
+    assert!(
+        qos.contains("durability: 1") && qos.contains("reliability: 1"),
+        "{qos}"
+    );
     assert!(first["/kinect/points"]["qos"].is_null());
 }
 
@@ -216,7 +219,10 @@ fn a_ros2_bag_decodes_with_an_independent_cdr_reader_to_what_the_chain_made() {
 fn a_run_records_a_ros2_bag_with_what_the_export_of_the_same_recording_holds() {
     let dir = tempfile::tempdir().unwrap();
     let recording = repo("recordings/desk-sim.mcap");
-    let (live, exported) = (dir.path().join("live.mcap"), dir.path().join("exported.mcap"));
+    let (live, exported) = (
+        dir.path().join("live.mcap"),
+        dir.path().join("exported.mcap"),
+    );
     let kept = dir.path().join("kept.mcap");
     let out = kinectd(&[
         "run",
@@ -258,11 +264,21 @@ fn a_ros2_bag_is_never_the_runs_own_recording_nor_an_existing_file_unasked() {
     let recording = repo("recordings/desk-sim.mcap");
     let bag = dir.path().join("bag.mcap");
     let run = |extra: &[&str]| {
-        let mut args = vec!["run", "--source", recording.to_str().unwrap(), "--no-listen"];
+        let mut args = vec![
+            "run",
+            "--source",
+            recording.to_str().unwrap(),
+            "--no-listen",
+        ];
         args.extend(extra);
         kinectd(&args)
     };
-    let both = run(&["--record", bag.to_str().unwrap(), "--record-ros2", bag.to_str().unwrap()]);
+    let both = run(&[
+        "--record",
+        bag.to_str().unwrap(),
+        "--record-ros2",
+        bag.to_str().unwrap(),
+    ]);
     assert!(!both.status.success());
     assert!(text(&both).contains("different files"), "{}", text(&both));
     assert!(!bag.exists());

@@ -3,9 +3,11 @@
 //! late joiners, requests served as queries. This module is what needs no engine, so every
 //! build checks the options alike: the session's options, the key expressions, and the
 //! attachment that carries each message's log time and sequence number. The engine's side,
-//! built with the `zenoh` feature, is [`session`] (opening one), [`sink`] (the daemon's) and
-//! [`subscriber`] (`kinectd subscribe --zenoh`).
+//! built with the `zenoh` feature, is [`session`] (opening one), [`sink`] (the daemon's),
+//! [`subscriber`] (`kinectd subscribe --zenoh`) and [`call`] (`kinectd call --zenoh`).
 
+#[cfg(feature = "zenoh")]
+pub mod call;
 #[cfg(feature = "zenoh")]
 pub mod session;
 #[cfg(feature = "zenoh")]

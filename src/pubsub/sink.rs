@@ -569,10 +569,11 @@ impl Sink for ZenohSink {
     }
 
     fn capture(&mut self, capture: &Arc<Capture>) {
+        // Through the publisher thread, which may wait on a blocked link; the chain never.
         if let Some(header) = self.pending_header.take() {
             let nanos = codec::unix_nanos(capture.depth.info.host_wall);
             for (stream, data) in codec::header_messages(&header, nanos) {
-                self.device.put(stream, nanos, ZBytes::from(data));
+                self.publisher.message(stream, nanos, &data);
             }
         }
         if self.device.any_matching() {

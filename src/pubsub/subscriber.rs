@@ -43,7 +43,58 @@ pub struct KeyTally {
     pub gaps: u64,
     /// Times its sequence started again (its daemon restarted).
     pub restarts: u64,
-    last_sequence: Option<u64>,
+    /// The last live message's sequence number (gaps are judged on live messages only).
+    last_live: Option<u64>,
+    /// The first sequence numbers received, live or as answers: a latched answer among them
+    /// was already taken.
+    first_seen: BTreeSet<u64>,
+}
+
+/// Sequence numbers a key remembers, for telling latched answers already taken (a key's
+/// latched messages are its first few).
+const REMEMBERED: usize = 64;
+
+/// What a message's sequence number says.
+#[derive(Debug, PartialEq, Eq)]
+enum Seen {
+    /// The next one, or the first.
+    First,
+    /// Taken already (a latched answer also received live, a duplicate).
+    Again,
+    /// After `missed` that never arrived, the last one before it being `last`.
+    AfterGap { missed: u64, last: u64 },
+    /// Lower than the last: its publisher started again.
+    Restart,
+}
+
+impl KeyTally {
+    /// Judges a message's sequence number (a live one, or a latched answer) and remembers it.
+    fn observe(&mut self, sequence: u64, latched: bool) -> Seen {
+        if latched && self.first_seen.contains(&sequence) {
+            return Seen::Again;
+        }
+        let seen = match (self.last_live, latched) {
+            (Some(last), false) if sequence == last => return Seen::Again,
+            (Some(last), false) if sequence < last => {
+                self.restarts += 1;
+                Seen::Restart
+            }
+            (Some(last), false) if sequence > last + 1 => {
+                let missed = sequence - last - 1;
+                self.missed += missed;
+                self.gaps += 1;
+                Seen::AfterGap { missed, last }
+            }
+            _ => Seen::First,
+        };
+        if !latched {
+            self.last_live = Some(sequence);
+        }
+        if self.first_seen.len() < REMEMBERED {
+            self.first_seen.insert(sequence);
+        }
+        seen
+    }
 }
 
 /// How the subscription ended and what it received.
@@ -207,43 +258,35 @@ fn take(
         tally.bytes += payload.len() as u64;
         return;
     };
-    match (tally.last_sequence, latched) {
-        // A latched answer already seen live (or the other way round).
-        (Some(last), true) if attachment.sequence <= last => return,
-        (Some(last), false) if attachment.sequence == last => return,
-        (Some(last), false) if attachment.sequence < last => {
-            tally.restarts += 1;
+    let sequence = attachment.sequence;
+    match tally.observe(sequence, latched) {
+        Seen::Again => return,
+        Seen::First => {}
+        Seen::Restart => {
             let line = match as_json {
-                true => json!({ "restart": { "key": key, "sequence": attachment.sequence } })
-                    .to_string(),
+                true => json!({ "restart": { "key": key, "sequence": sequence } }).to_string(),
                 false => {
                     format!("restart: {key}: its sequence began again (the publisher restarted)")
                 }
             };
             print(&line);
         }
-        (Some(last), false) if attachment.sequence > last + 1 => {
-            let missed = attachment.sequence - last - 1;
-            tally.missed += missed;
-            tally.gaps += 1;
+        Seen::AfterGap { missed, last } => {
             let line = match as_json {
                 true => json!({ "gap": {
                     "key": key,
                     "missed": missed,
                     "after_sequence": last,
-                    "sequence": attachment.sequence,
+                    "sequence": sequence,
                 }})
                 .to_string(),
                 false => format!(
-                    "gap: {key}: {missed} message(s) missed (sequence {last} to {})",
-                    attachment.sequence
+                    "gap: {key}: {missed} message(s) missed (sequence {last} to {sequence})"
                 ),
             };
             print(&line);
         }
-        _ => {}
     }
-    tally.last_sequence = Some(tally.last_sequence.unwrap_or(0).max(attachment.sequence));
     tally.messages += 1;
     tally.bytes += payload.len() as u64;
     if latched {
@@ -319,4 +362,47 @@ pub fn report_lines(report: &ZenohReport, started: Instant) -> Vec<String> {
         ));
     }
     lines
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_jump_in_live_sequence_numbers_is_a_gap_of_the_ones_between() {
+        let mut t = KeyTally::default();
+        assert_eq!(t.observe(7, false), Seen::First);
+        assert_eq!(t.observe(8, false), Seen::First);
+        assert_eq!(
+            t.observe(20, false),
+            Seen::AfterGap {
+                missed: 11,
+                last: 8
+            }
+        );
+        assert_eq!(t.observe(21, false), Seen::First);
+        assert_eq!((t.missed, t.gaps), (11, 1));
+    }
+
+    #[test]
+    fn latched_answers_in_any_order_are_taken_once_and_make_no_gap() {
+        let mut t = KeyTally::default();
+        // Three transforms answered out of order, then the same three put live.
+        assert_eq!(t.observe(3, true), Seen::First);
+        assert_eq!(t.observe(1, true), Seen::First);
+        assert_eq!(t.observe(2, true), Seen::First);
+        assert_eq!(t.observe(1, true), Seen::Again);
+        assert_eq!(t.observe(4, false), Seen::First);
+        assert_eq!(t.observe(4, false), Seen::Again);
+        assert_eq!(t.missed, 0);
+    }
+
+    #[test]
+    fn a_lower_sequence_number_is_a_restarted_publisher() {
+        let mut t = KeyTally::default();
+        t.observe(100, false);
+        assert_eq!(t.observe(1, false), Seen::Restart);
+        assert_eq!(t.observe(2, false), Seen::First);
+        assert_eq!((t.restarts, t.missed), (1, 0));
+    }
 }

@@ -45,11 +45,14 @@ fn lock(m: &Mutex<Queue>) -> MutexGuard<'_, Queue> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
+/// A finished bag: where it is, its captures and messages; or why it is not.
+type Written = Result<(PathBuf, u64, u64), String>;
+
 pub struct Ros2Recording {
     shared: Arc<Shared>,
     /// A replay waits for the disk; a live source never does (it drops and counts).
     wait_for_disk: bool,
-    thread: Option<JoinHandle<Result<(PathBuf, u64, u64), String>>>,
+    thread: Option<JoinHandle<Written>>,
 }
 
 impl Ros2Recording {
@@ -99,7 +102,7 @@ fn write_bag(
     calibration: &KinectCalibration,
     frames: &CameraFrames,
     shared: &Shared,
-) -> Result<(PathBuf, u64, u64), String> {
+) -> Written {
     let target = pending.target().display().to_string();
     loop {
         let capture = {
