@@ -539,6 +539,9 @@ struct ZenohSessionArgs {
 
 impl ZenohSessionArgs {
     fn options(&self) -> Result<kinectd::pubsub::PubSubOptions, kinectd::pubsub::PubSubError> {
+        if !cfg!(feature = "zenoh") {
+            return Err(kinectd::pubsub::PubSubError::NotBuilt);
+        }
         let options = kinectd::pubsub::PubSubOptions {
             mode: match self.zenoh_mode {
                 ZenohModeArg::Peer => kinectd::pubsub::Mode::Peer,
@@ -1449,6 +1452,12 @@ fn run(args: RunArgs) -> CliResult {
     use kinectd::daemon::session::{self, Recording, SessionConfig};
     // Before anything can wait: a stop request must end every wait and finish the outputs.
     let stop = kinectd::stop::StopSignal::on_termination_signals()?;
+    // The Zenoh options are checked (and a build without Zenoh refuses them) before any
+    // source opens or the server starts.
+    let zenoh = match args.zenoh {
+        true => Some(args.zenoh_session.options()?),
+        false => None,
+    };
     let specs = expand_sources(&args.source)?;
     let several = specs.len() > 1;
     if args.measure_image.is_some() && args.measure_polygons.is_empty() {
@@ -1513,13 +1522,10 @@ fn run(args: RunArgs) -> CliResult {
         filters: args.filters.clone(),
         listen: (!args.no_listen).then_some(args.listen),
         record_ros2: args.record_ros2.clone().map(|path| (path, args.force)),
-        zenoh: match args.zenoh {
-            true => Some(kinectd::daemon::session::ZenohConfig {
-                options: args.zenoh_session.options()?,
-                ids: args.zenoh_id.clone(),
-            }),
-            false => None,
-        },
+        zenoh: zenoh.map(|options| kinectd::daemon::session::ZenohConfig {
+            options,
+            ids: args.zenoh_id.clone(),
+        }),
         jpeg_quality: args.jpeg_quality,
         camera_names: args.camera_name.clone(),
         camera_poses: args.camera_pose.clone(),
