@@ -348,7 +348,11 @@ pub const STATUS_JSON_SCHEMA: &str = r#"{
     "subscribers": {"type": "integer", "description": "clients of the live stream"},
     "live_heavy_dropped": {"type": "integer", "description": "images and clouds slow clients missed (replaced by newer ones)"},
     "live_captures_skipped": {"type": "integer", "description": "captures the live publisher skipped (newer ones came first)"},
-    "live_small_dropped": {"type": "integer", "description": "status and motor messages the live publisher could not queue"}
+    "live_small_dropped": {"type": "integer", "description": "status and motor messages the live publisher could not queue"},
+    "zenoh_keys_subscribed": {"type": "integer", "description": "this Kinect's Zenoh keys some subscriber matches"},
+    "zenoh_captures_skipped": {"type": "integer", "description": "captures the Zenoh publisher skipped (newer ones came first)"},
+    "zenoh_small_dropped": {"type": "integer", "description": "status and motor messages the Zenoh publisher could not queue"},
+    "ros2_bag_dropped": {"type": "integer", "description": "captures not written to the --record-ros2 bag"}
   },
   "required": ["elapsed_s", "captures", "depth_fps", "video_fps", "dropped_by_source", "dropped_by_recorder"]
 }"#;
