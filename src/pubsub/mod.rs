@@ -114,20 +114,23 @@ pub fn check_prefix(prefix: &str) -> Result<(), PubSubError> {
     if prefix.is_empty() {
         return fail("empty");
     }
-    for chunk in prefix.split('/') {
-        if chunk.is_empty() {
-            return fail("an empty chunk (a leading, trailing or doubled /)");
-        }
-        if chunk.contains(['*', '$', '?', '#']) {
-            return fail("keys may not hold *, $, ? or #");
-        }
-        if chunk.starts_with('@') {
-            return fail(
-                "a chunk may not start with @ (kinectd keeps those for its catalogue and services)",
-            );
-        }
+    match prefix.split('/').find_map(chunk_problem) {
+        Some(problem) => fail(problem),
+        None => Ok(()),
     }
-    Ok(())
+}
+
+/// What makes `chunk` no plain chunk of a key, if anything.
+fn chunk_problem(chunk: &str) -> Option<&'static str> {
+    if chunk.is_empty() {
+        Some("an empty chunk (a leading, trailing or doubled /)")
+    } else if chunk.contains(['*', '$', '?', '#']) {
+        Some("keys may not hold *, $, ? or #")
+    } else if chunk.starts_with('@') {
+        Some("a chunk may not start with @ (kinectd keeps those for its catalogue and services)")
+    } else {
+        None
+    }
 }
 
 /// This build speaks Zenoh over TCP: an endpoint is `tcp/HOST:PORT` (an IPv6 host in
@@ -165,13 +168,13 @@ pub fn device_key(prefix: &str, id: &str) -> Result<String, PubSubError> {
             reason: reason.to_string(),
         })
     };
-    if id.is_empty() || id.contains('/') {
-        return fail("an id is one chunk: not empty, no /");
+    if id.contains('/') {
+        return fail("an id is one chunk: no /");
     }
-    if id.contains(['*', '$', '?', '#']) || id.starts_with('@') {
-        return fail("an id may not hold *, $, ? or # nor start with @");
+    match chunk_problem(id) {
+        Some(problem) => fail(problem),
+        None => Ok(key),
     }
-    Ok(key)
 }
 
 /// A stream's key under a device's: its topic without `/kinect/` (`kinect/ID/points`,

@@ -33,7 +33,7 @@ use crate::pubsub::{self, Attachment, PubSubError, PubSubOptions};
 use crate::record::codec;
 use crate::record::writer::RecordingHeader;
 use crate::source::SideEvent;
-use crate::stream::catalogue::{Demand, Stream, Weight};
+use crate::stream::catalogue::{self, Demand, Stream, Weight};
 use crate::stream::outbox::Payload;
 use crate::stream::publish::{Channels, PublisherThread};
 use crate::stream::services::{self, Service};
@@ -92,17 +92,9 @@ struct DevicePublishers {
 }
 
 /// A buffer the publisher shares, seen as bytes by Zenoh without a copy.
-struct SharedBytes(Arc<Vec<u8>>);
+struct SharedBuffer<T: ?Sized>(Arc<T>);
 
-impl AsRef<[u8]> for SharedBytes {
-    fn as_ref(&self) -> &[u8] {
-        &self.0
-    }
-}
-
-struct SharedBody(Arc<dyn AsRef<[u8]> + Send + Sync>);
-
-impl AsRef<[u8]> for SharedBody {
+impl<T: AsRef<[u8]> + ?Sized> AsRef<[u8]> for SharedBuffer<T> {
     fn as_ref(&self) -> &[u8] {
         (*self.0).as_ref()
     }
@@ -111,9 +103,9 @@ impl AsRef<[u8]> for SharedBody {
 fn zbytes_of(payload: Payload) -> ZBytes {
     let (head, body) = payload.into_parts();
     let mut writer = ZBytes::writer();
-    writer.append(ZBytes::from(bytes::Bytes::from_owner(SharedBytes(head))));
+    writer.append(ZBytes::from(bytes::Bytes::from_owner(SharedBuffer(head))));
     if let Some(body) = body {
-        writer.append(ZBytes::from(bytes::Bytes::from_owner(SharedBody(body))));
+        writer.append(ZBytes::from(bytes::Bytes::from_owner(SharedBuffer(body))));
     }
     writer.finish()
 }
@@ -124,17 +116,12 @@ impl DevicePublishers {
     }
 
     fn demand(&self) -> Demand {
-        self.streams
+        let matched = self
+            .streams
             .iter()
             .filter(|s| s.matching.load(Ordering::Relaxed))
-            .fold(Demand::NOTHING, |d, s| {
-                d.union(match s.stream {
-                    Stream::PointsDecimated => {
-                        Demand::decimated_cloud(self.settings.points_decimation())
-                    }
-                    other => other.demand(),
-                })
-            })
+            .map(|s| s.stream);
+        catalogue::demand_of(matched, self.settings.points_decimation())
     }
 
     fn any_matching(&self) -> bool {
@@ -169,7 +156,7 @@ impl DevicePublishers {
         match target
             .publisher
             .put(bytes)
-            .attachment(attachment.encode().to_vec())
+            .attachment(attachment.encode())
             .wait()
         {
             Ok(()) => {
@@ -202,7 +189,7 @@ impl DevicePublishers {
             let sent = query
                 .reply(target.key.as_str(), bytes)
                 .encoding(stream_encoding(stream))
-                .attachment(attachment.encode().to_vec())
+                .attachment(attachment.encode())
                 .wait();
             if let Err(e) = sent {
                 tracing::debug!("zenoh: a reply on {} failed: {e}", target.key);
@@ -217,17 +204,13 @@ impl DevicePublishers {
             .iter()
             .map(|s| {
                 let schema = s.stream.schema();
-                let schema_text = match schema.encoding {
-                    "protobuf" => crate::stream::protocol::base64(&schema.data),
-                    _ => String::from_utf8_lossy(&schema.data).into_owned(),
-                };
                 json!({
                     "key": s.key,
                     "topic": s.stream.topic(),
                     "encoding": s.stream.message_encoding(),
                     "schemaName": schema.name,
                     "schemaEncoding": schema.encoding,
-                    "schema": schema_text,
+                    "schema": schema.text(),
                     "latched": s.stream.latched(),
                 })
             })
@@ -609,19 +592,12 @@ impl Sink for ZenohSink {
     }
 
     fn dropped(&self) -> Vec<String> {
-        let (_, small_dropped) = self.publisher.counts();
-        let mut lines = Vec::new();
-        if small_dropped > 0 {
-            lines.push(format!(
-                "zenoh: {small_dropped} status/motor/measurement message(s) not published (the publisher fell behind)"
-            ));
-        }
-        lines
+        self.publisher.dropped_lines("zenoh")
     }
 
     fn finish(mut self: Box<Self>) -> Vec<String> {
         self.publisher.stop();
-        let (skipped, _) = self.publisher.counts();
+        let skipped = self.publisher.skipped_lines("zenoh");
         let shared = Arc::clone(&self.shared);
         drop(self);
         // One session serves every Kinect of a run: the last sink to finish closes it.
@@ -629,11 +605,7 @@ impl Sink for ZenohSink {
             Ok(shared) => shared.close(),
             Err(_) => Vec::new(),
         };
-        if skipped > 0 {
-            lines.push(format!(
-                "zenoh: {skipped} capture(s) not published (newer ones came before they were encoded)"
-            ));
-        }
+        lines.extend(skipped);
         lines
     }
 }

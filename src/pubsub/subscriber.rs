@@ -8,7 +8,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use serde_json::{json, Value};
+use serde_json::json;
 use zenoh::sample::Sample;
 use zenoh::Wait;
 
@@ -296,12 +296,7 @@ fn take(
     }
     let encoding = sample.encoding().to_string();
     let (kind, schema) = encoding.split_once(';').unwrap_or((&encoding, ""));
-    let content: Value = if kind == "application/json" {
-        serde_json::from_slice(&payload)
-            .unwrap_or_else(|_| json!({ "invalid_json_bytes": payload.len() }))
-    } else {
-        crate::stream::client::summary(schema, &payload)
-    };
+    let content = crate::stream::client::content(kind == "application/json", schema, &payload);
     let line = match as_json {
         true => json!({
             "key": key,

@@ -158,6 +158,28 @@ pub struct ChannelSchema {
     pub data: Vec<u8>,
 }
 
+impl ChannelSchema {
+    /// The schema as the Foxglove protocol's advertisement (and kinectd's Zenoh catalogue)
+    /// carries it: base64 of a protobuf FileDescriptorSet, a JSON Schema as its text.
+    pub fn text(&self) -> String {
+        match self.encoding {
+            "protobuf" => crate::stream::protocol::base64(&self.data),
+            _ => String::from_utf8_lossy(&self.data).into_owned(),
+        }
+    }
+}
+
+/// What the chain must compute for subscribers of `streams`, the decimated cloud at
+/// `points_decimation` (the one the subscribers set).
+pub fn demand_of(streams: impl IntoIterator<Item = Stream>, points_decimation: usize) -> Demand {
+    streams.into_iter().fold(Demand::NOTHING, |d, s| {
+        d.union(match s {
+            Stream::PointsDecimated => Demand::decimated_cloud(points_decimation),
+            s => s.demand(),
+        })
+    })
+}
+
 fn foxglove_schema<T: Encode>() -> ChannelSchema {
     let schema = T::get_schema().expect("foxglove messages carry schemas");
     ChannelSchema {

@@ -375,12 +375,7 @@ fn declare(
 
 /// A line for one message: JSON channels as they are, Foxglove messages summarised.
 fn describe(channel: &AdvertisedChannel, log_time: u64, payload: &[u8], as_json: bool) -> String {
-    let content: Value = if channel.encoding == "json" {
-        serde_json::from_slice(payload)
-            .unwrap_or_else(|_| json!({ "invalid_json_bytes": payload.len() }))
-    } else {
-        summary(&channel.schema_name, payload)
-    };
+    let content = content(channel.encoding == "json", &channel.schema_name, payload);
     if as_json {
         json!({
             "topic": channel.topic,
@@ -395,7 +390,16 @@ fn describe(channel: &AdvertisedChannel, log_time: u64, payload: &[u8], as_json:
     }
 }
 
-pub(crate) fn summary(schema: &str, payload: &[u8]) -> Value {
+/// A message as a line shows it: a JSON message as it is, a Foxglove one summarised.
+pub(crate) fn content(is_json: bool, schema: &str, payload: &[u8]) -> Value {
+    match is_json {
+        true => serde_json::from_slice(payload)
+            .unwrap_or_else(|_| json!({ "invalid_json_bytes": payload.len() })),
+        false => summary(schema, payload),
+    }
+}
+
+fn summary(schema: &str, payload: &[u8]) -> Value {
     use foxglove::messages::{
         CameraCalibration, CompressedImage, FrameTransform, PointCloud, RawImage, SceneUpdate,
     };

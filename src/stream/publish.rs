@@ -155,6 +155,30 @@ impl PublisherThread {
         (q.captures_skipped, q.small_dropped)
     }
 
+    /// What the thread lost, for the end-of-run report, each line starting with `label`.
+    pub fn dropped_lines(&self, label: &str) -> Vec<String> {
+        let (_, small_dropped) = self.counts();
+        let mut lines = Vec::new();
+        if small_dropped > 0 {
+            lines.push(format!(
+                "{label}: {small_dropped} status/motor/measurement message(s) not published (the publisher fell behind)"
+            ));
+        }
+        lines
+    }
+
+    /// The captures it skipped, said once it stopped.
+    pub fn skipped_lines(&self, label: &str) -> Vec<String> {
+        let (skipped, _) = self.counts();
+        let mut lines = Vec::new();
+        if skipped > 0 {
+            lines.push(format!(
+                "{label}: {skipped} capture(s) not published (newer ones came before they were encoded)"
+            ));
+        }
+        lines
+    }
+
     /// Publishes what is queued, then ends the thread.
     pub fn stop(&mut self) {
         lock(&self.shared.queue).closed = true;
@@ -306,19 +330,12 @@ impl Sink for LiveSink {
     }
 
     fn dropped(&self) -> Vec<String> {
-        let (_, small_dropped) = self.publisher.counts();
-        let mut lines = Vec::new();
-        if small_dropped > 0 {
-            lines.push(format!(
-                "live: {small_dropped} status/motor/measurement message(s) not published (the publisher fell behind)"
-            ));
-        }
-        lines
+        self.publisher.dropped_lines("live")
     }
 
     fn finish(mut self: Box<Self>) -> Vec<String> {
         self.publisher.stop();
-        let (skipped, _) = self.publisher.counts();
+        let skipped = self.publisher.skipped_lines("live");
         let addr = self.server.local_addr();
         let server = Arc::clone(&self.server);
         drop(self);
@@ -328,11 +345,7 @@ impl Sink for LiveSink {
             Ok(server) => report_lines(addr, &server.finish(DRAIN)),
             Err(_) => Vec::new(),
         };
-        if skipped > 0 {
-            lines.push(format!(
-                "live: {skipped} capture(s) not published (newer ones came before they were encoded)"
-            ));
-        }
+        lines.extend(skipped);
         lines
     }
 }

@@ -17,7 +17,7 @@ use tokio_tungstenite::tungstenite::protocol::{Role, WebSocketConfig};
 use tokio_tungstenite::tungstenite::Message;
 
 use crate::daemon::control::Control;
-use crate::stream::catalogue::{Demand, Stream, Weight, POINTS_DECIMATION};
+use crate::stream::catalogue::{self, Demand, Stream, Weight, POINTS_DECIMATION};
 use crate::stream::frames::{FrameWriter, ReadOnly};
 use crate::stream::outbox::{Outbox, OutboxLimits, Outgoing, Payload};
 use crate::stream::protocol::{self, ClientBinary, ClientRequest, StatusLevel};
@@ -404,11 +404,8 @@ impl LiveServer {
                     id: i as u32 + 1,
                     topic: c.topic.clone(),
                     encoding: s.message_encoding().to_string(),
+                    schema: schema.text(),
                     schema_name: schema.name,
-                    schema: match schema.encoding {
-                        "protobuf" => protocol::base64(&schema.data),
-                        _ => String::from_utf8_lossy(&schema.data).into_owned(),
-                    },
                     schema_encoding: schema.encoding.to_string(),
                 }
             })
@@ -475,19 +472,14 @@ impl LiveServer {
 
     /// What `device`'s chain must compute for the current subscribers.
     pub fn demand(&self, device: usize) -> Demand {
-        self.shared
+        let subscribed = self
+            .shared
             .streams
             .iter()
             .zip(&self.shared.subscribers)
             .filter(|((d, _), n)| *d == device && n.load(Ordering::Relaxed) > 0)
-            .fold(Demand::NOTHING, |d, ((_, s), _)| {
-                d.union(match s {
-                    Stream::PointsDecimated => {
-                        Demand::decimated_cloud(self.settings().points_decimation())
-                    }
-                    s => s.demand(),
-                })
-            })
+            .map(|((_, s), _)| *s);
+        catalogue::demand_of(subscribed, self.settings().points_decimation())
     }
 
     /// Sends a message to every subscriber of `device`'s `stream` (and keeps it for late
