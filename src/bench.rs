@@ -267,6 +267,39 @@ pub fn run(
         },
     ));
 
+    // The live stream's cloud in each format, from the points the pass wrote: Foxglove's
+    // sends them after a small head (timed here with the copy a recording makes of them),
+    // ROS 2's reorders each point's colour into `PointCloud2`'s packing.
+    tables.register(
+        &metric,
+        Some(&rgb),
+        crate::process::registration::table::TableOutputs {
+            registered: None,
+            organized: None,
+            points: Some(&mut points),
+            decimated: None,
+        },
+    );
+    let mut encoded = Vec::with_capacity(points.as_bytes().len() + 4096);
+    record(selected_then(
+        &selected,
+        "kinectd encode cloud, foxglove.PointCloud",
+        iterations,
+        || {
+            encoded.clear();
+            crate::record::codec::encode_points(black_box(&points), "camera", 0, &mut encoded);
+        },
+    ));
+    record(selected_then(
+        &selected,
+        "kinectd encode cloud, sensor_msgs/PointCloud2 (CDR)",
+        iterations,
+        || {
+            encoded.clear();
+            crate::record::ros2::point_cloud2(&mut encoded, black_box(&points), "camera", 0);
+        },
+    ));
+
     let info = FrameInfo::untimed(SourceId::new("bench"));
     let depth = RawDepthFrame {
         mode: DepthMode::DEFAULT,

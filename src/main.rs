@@ -498,6 +498,14 @@ struct RunArgs {
     /// JPEG quality (1-100) of the live /kinect/rgb/compressed channel.
     #[arg(long, value_name = "Q", default_value_t = 80, value_parser = clap::value_parser!(u8).range(1..=100))]
     jpeg_quality: u8,
+    /// How the live stream (WebSocket and Zenoh) encodes its images, camera infos, clouds
+    /// and transforms: foxglove (Foxglove's protobuf schemas, as recordings hold them) or
+    /// ros2 (sensor_msgs/Image, CompressedImage, CameraInfo, PointCloud2 and
+    /// tf2_msgs/TFMessage, CDR with ros2msg schemas, the transforms on /tf_static; for ROS 2
+    /// tools and Foxglove's ROS panels). Raw frames, calibration, status, motor and
+    /// measurements are the same in both (docs/ros2.md).
+    #[arg(long, value_enum, value_name = "FORMAT", default_value_t = StreamFormatArg::Foxglove)]
+    stream_format: StreamFormatArg,
     /// Publish every channel on Zenoh too (docs/multihost.md; needs a kinectd built with
     /// `--features zenoh`): under PREFIX/ID/… (ID the Kinect's serial), calibration and
     /// transforms answered to late joiners, the services as queries on PREFIX/ID/@srv/NAME.
@@ -555,6 +563,12 @@ impl ZenohSessionArgs {
         options.check()?;
         Ok(options)
     }
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum StreamFormatArg {
+    Foxglove,
+    Ros2,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -1527,6 +1541,10 @@ fn run(args: RunArgs) -> CliResult {
             ids: args.zenoh_id.clone(),
         }),
         jpeg_quality: args.jpeg_quality,
+        format: match args.stream_format {
+            StreamFormatArg::Foxglove => kinectd::stream::catalogue::MessageFormat::Foxglove,
+            StreamFormatArg::Ros2 => kinectd::stream::catalogue::MessageFormat::Ros2,
+        },
         camera_names: args.camera_name.clone(),
         camera_poses: args.camera_pose.clone(),
         record,

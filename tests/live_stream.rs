@@ -169,6 +169,230 @@ fn the_foxglove_ws_protocol_client_decodes_a_cloud_an_image_and_the_calibration(
     assert_eq!(decoded["/kinect/depth/camera_info"]["width"], 640);
 }
 
+/// A wall of one colour filling the view, `z` metres in front of the Kinect: what a depth
+/// image, a cloud and a colour hold there is known.
+fn one_colour_wall(dir: &Path, z: f64, colour: [u8; 3]) -> PathBuf {
+    let path = dir.join("wall.toml");
+    let [r, g, b] = colour;
+    std::fs::write(
+        &path,
+        format!(
+            "name = \"wall\"\n[sensor]\nnoise_coefficient = 1.4e-3\nseed = 3\n\
+             [[object]]\nname = \"wall\"\nshape = \"plane\"\n\
+             pose = {{ position = [0.0, 0.0, {z}] }}\n\
+             texture = {{ kind = \"solid\", colour = [{r}, {g}, {b}] }}\n"
+        ),
+    )
+    .unwrap();
+    path
+}
+
+/// What tests/clients/ros2-client.mjs decoded from a daemon serving `source` in the ROS 2
+/// format, with the calibration the daemon used.
+fn ros2_stream_of(
+    source: &str,
+    pacing: &[&str],
+) -> (serde_json::Value, kinectd::calib::KinectCalibration) {
+    let opened = kinectd::source::open(
+        Path::new(source),
+        None,
+        Some(1),
+        Default::default(),
+        Default::default(),
+    )
+    .unwrap();
+    let calibration = opened.calibration().clone();
+    drop(opened);
+    let mut args = vec!["--source", source, "--stream-format", "ros2"];
+    args.extend_from_slice(pacing);
+    let daemon = Daemon::start(&args);
+    let out = Command::new("node")
+        .arg(repo("tests/clients/ros2-client.mjs"))
+        .arg(&daemon.url)
+        .output()
+        .unwrap();
+    let (_, said) = daemon.interrupt();
+    assert!(out.status.success(), "{}\n{said}", text(&out));
+    (serde_json::from_slice(&out.stdout).unwrap(), calibration)
+}
+
+fn close(a: &serde_json::Value, b: f64, tolerance: f64) -> bool {
+    (a.as_f64().unwrap() - b).abs() <= tolerance
+}
+
+/// Foxglove's ROS 2 decoders read the ROS 2 format's images, camera infos, clouds and
+/// transforms with the values the scene and the calibration give.
+fn ros2_messages_hold_the_scene(source: &str, pacing: &[&str], wall: f64, colour: [u8; 3]) {
+    let (m, calib) = ros2_stream_of(source, pacing);
+    let cloud = &m["/kinect/points"];
+    assert_eq!(cloud["frame_id"], "camera_depth_optical_frame");
+    assert_eq!(
+        cloud["fields"],
+        serde_json::json!([
+            ["x", 0, 7, 1],
+            ["y", 4, 7, 1],
+            ["z", 8, 7, 1],
+            ["rgba", 12, 6, 1]
+        ])
+    );
+    assert_eq!(cloud["point_step"], 16);
+    assert_eq!(cloud["height"], 1);
+    assert_eq!(cloud["is_dense"], true);
+    let points = cloud["width"].as_u64().unwrap();
+    assert!(points > 200_000, "{cloud}");
+    assert_eq!(cloud["valid"], points);
+    assert_eq!(cloud["data_bytes"].as_u64(), Some(points * 16));
+    assert_eq!(cloud["row_step"].as_u64(), Some(points * 16));
+    // The wall, within the sensor's noise at that distance.
+    assert!(
+        close(&cloud["z_min"], wall, 0.03) && close(&cloud["z_max"], wall, 0.03),
+        "{cloud}"
+    );
+    // Red, green and blue where RViz unpacks them (a swap would show here); the edges of
+    // the demosaiced image and the scene's shading pull the mean by up to 20 levels.
+    for (channel, want) in colour.iter().enumerate() {
+        let mean = &cloud["mean_rgb"][channel];
+        assert!(close(mean, f64::from(*want), 20.0), "{cloud}");
+    }
+    let organized = &m["/kinect/points/organized"];
+    assert_eq!(
+        (organized["width"].as_u64(), organized["height"].as_u64()),
+        (Some(640), Some(480))
+    );
+    assert_eq!(organized["is_dense"], false);
+    assert_eq!(organized["row_step"], 640 * 16);
+    assert!(organized["valid"].as_u64().unwrap() > 200_000);
+
+    let depth = &m["/kinect/depth/image"];
+    assert_eq!(depth["encoding"], "32FC1");
+    assert_eq!(depth["step"], 640 * 4);
+    assert!(close(&depth["median"], wall, 0.01), "{depth}");
+    let mm = &m["/kinect/depth/image_mm"];
+    assert_eq!(mm["encoding"], "16UC1");
+    assert_eq!(mm["step"], 640 * 2);
+    assert!(close(&mm["median"], wall * 1000.0, 10.0), "{mm}");
+    let rgb = &m["/kinect/rgb/image"];
+    assert_eq!(rgb["encoding"], "rgb8");
+    assert_eq!(rgb["frame_id"], "camera_rgb_optical_frame");
+    assert_eq!(rgb["data_bytes"], 640 * 480 * 3);
+    let jpeg = &m["/kinect/rgb/compressed"];
+    assert_eq!(jpeg["format"], "jpeg");
+    assert_eq!(jpeg["jpeg_soi"], true);
+
+    for (topic, camera, frame) in [
+        (
+            "/kinect/depth/camera_info",
+            &calib.depth_camera,
+            "camera_depth_optical_frame",
+        ),
+        (
+            "/kinect/rgb/camera_info",
+            &calib.rgb_camera,
+            "camera_rgb_optical_frame",
+        ),
+    ] {
+        let info = &m[topic];
+        assert_eq!(info["frame_id"], frame);
+        assert_eq!(info["distortion_model"], "plumb_bob");
+        let k: Vec<f64> = serde_json::from_value(info["k"].clone()).unwrap();
+        let want = [
+            camera.fx, 0.0, camera.cx, 0.0, camera.fy, camera.cy, 0.0, 0.0, 1.0,
+        ];
+        for (got, want) in k.iter().zip(want) {
+            assert!((got - want).abs() < 1e-9, "{topic}: K {k:?}, want {want:?}");
+        }
+    }
+    let tf: Vec<serde_json::Value> = serde_json::from_value(m["/tf_static"].clone()).unwrap();
+    let rgb_in_depth = tf
+        .iter()
+        .find(|t| {
+            t["parent"] == "camera_depth_optical_frame" && t["child"] == "camera_rgb_optical_frame"
+        })
+        .unwrap_or_else(|| panic!("no depth → rgb transform in {tf:?}"));
+    let want = calib.depth_to_rgb.inverse().translation.vector;
+    for (axis, want) in want.iter().enumerate() {
+        assert!(
+            close(&rgb_in_depth["translation"][axis], *want, 1e-9),
+            "{rgb_in_depth}"
+        );
+    }
+    assert!(tf
+        .iter()
+        .any(|t| t["parent"] == "camera_link" && t["child"] == "camera_depth_optical_frame"));
+}
+
+#[test]
+fn ros2_format_messages_from_an_emulated_kinect_decode_with_the_scenes_values() {
+    if !node_client_installed() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let scene = one_colour_wall(dir.path(), 1.2, [200, 60, 20]);
+    let source = format!("emulated:{}", scene.display());
+    let pacing = ["--real-time", "--frames", "900"];
+    ros2_messages_hold_the_scene(&source, &pacing, 1.2, [200, 60, 20]);
+}
+
+#[test]
+fn ros2_format_messages_of_a_pinhole_calibration_decode_with_the_scenes_values() {
+    if !node_client_installed() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let scene = one_colour_wall(dir.path(), 1.5, [30, 90, 210]);
+    let pacing = ["--frames", "100000"];
+    ros2_messages_hold_the_scene(scene.to_str().unwrap(), &pacing, 1.5, [30, 90, 210]);
+}
+
+#[test]
+fn kinectd_subscribe_summarises_the_ros2_formats_messages() {
+    let daemon = Daemon::start(&[
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--loop",
+        "--stream-format",
+        "ros2",
+    ]);
+    let out = subscribe(
+        &daemon.url,
+        &[
+            "--topic",
+            "/kinect/points",
+            "--topic",
+            "/tf_static",
+            "--topic",
+            "/kinect/depth/camera_info",
+            "--count",
+            "3",
+            "--json",
+        ],
+    );
+    let (_, said) = daemon.interrupt();
+    assert!(out.status.success(), "{}\n{said}", text(&out));
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let on = |topic: &str| {
+        lines
+            .iter()
+            .find(|l| l["topic"] == topic)
+            .unwrap_or_else(|| panic!("nothing on {topic}: {lines:?}"))
+    };
+    let cloud = on("/kinect/points");
+    assert_eq!(cloud["schema"], "sensor_msgs/msg/PointCloud2");
+    assert!(
+        cloud["message"]["points"].as_u64().unwrap() > 100_000,
+        "{cloud}"
+    );
+    let tf = &on("/tf_static")["message"]["transforms"];
+    assert_eq!(tf[0]["parent_frame_id"], "camera_link");
+    assert_eq!(tf[0]["child_frame_id"], "camera_depth_optical_frame");
+    let info = &on("/kinect/depth/camera_info")["message"];
+    assert_eq!(info["width"], 640);
+    assert!(info["k"][0].as_f64().unwrap() > 400.0, "{info}");
+}
+
 /// The same client library calls the services (tests/clients/foxglove-services.mjs).
 #[test]
 fn the_foxglove_ws_protocol_client_calls_the_services() {

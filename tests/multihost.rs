@@ -597,3 +597,120 @@ fn kinectd_call_over_zenoh_is_answered_and_a_refusal_says_why() {
     assert!(why.contains("/kinectd/start_recording"), "{why}");
     assert!(report.contains("1 bad request(s)"), "{report}");
 }
+
+#[test]
+fn in_the_ros2_format_an_independent_zenoh_client_decodes_cdr_by_the_catalogues_definitions() {
+    let ok = Command::new("python3")
+        .args(["-c", "import zenoh, mcap_ros2._dynamic"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !ok {
+        assert!(
+            std::env::var_os("KINECTD_REQUIRE_PYZENOH").is_none(),
+            "the Python eclipse-zenoh and mcap-ros2-support packages are required here"
+        );
+        eprintln!("skipped: pip install eclipse-zenoh mcap-ros2-support");
+        return;
+    }
+    let calibration = kinectd::source::open(
+        std::path::Path::new("emulated"),
+        None,
+        Some(1),
+        Default::default(),
+        Default::default(),
+    )
+    .unwrap()
+    .calibration()
+    .clone();
+    let dir = tempfile::tempdir().unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let log = dir.path().join("daemon.log");
+    let file = std::fs::File::create(&log).unwrap();
+    let child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
+        .args(["run", "--source", "emulated", "--real-time"])
+        .args([
+            "--frames",
+            "100000",
+            "--stream-format",
+            "ros2",
+            "--no-listen",
+        ])
+        .args([
+            "--zenoh",
+            "--zenoh-no-multicast",
+            "--zenoh-listen",
+            &endpoint,
+        ])
+        .current_dir(dir.path())
+        .stdin(Stdio::null())
+        .stdout(file.try_clone().unwrap())
+        .stderr(file)
+        .spawn()
+        .unwrap();
+    let daemon = Process { child, log };
+    let out = Command::new("python3")
+        .arg(repo("tests/python/zenoh_ros2.py"))
+        .args([endpoint.as_str(), "--seconds", "20"])
+        .output()
+        .unwrap();
+    let report = daemon.stop();
+    assert!(
+        out.status.success(),
+        "{}\n{report}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let d = &v["kinect/EMULATED00000001"];
+    let catalogue = &d["catalogue"];
+    assert_eq!(catalogue["tf"]["topic"], "/tf_static");
+    assert_eq!(catalogue["tf"]["schemaName"], "tf2_msgs/msg/TFMessage");
+    assert_eq!(catalogue["points"]["encoding"], "cdr");
+    assert_eq!(catalogue["points"]["schemaEncoding"], "ros2msg");
+    assert_eq!(catalogue["depth/camera_info"]["latched"], true);
+
+    let m = &d["messages"];
+    let info = &m["depth/camera_info"];
+    assert_eq!(
+        info["encoding"],
+        "application/cdr;sensor_msgs/msg/CameraInfo"
+    );
+    assert_eq!(info["frame_id"], "camera_depth_optical_frame");
+    let c = &calibration.depth_camera;
+    let k: Vec<f64> = serde_json::from_value(info["k"].clone()).unwrap();
+    let want = [c.fx, 0.0, c.cx, 0.0, c.fy, c.cy, 0.0, 0.0, 1.0];
+    assert!(
+        k.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-9),
+        "{k:?}"
+    );
+    assert_eq!(m["rgb/camera_info"]["frame_id"], "camera_rgb_optical_frame");
+    let tf = m["tf"].as_array().unwrap();
+    let rgb = tf
+        .iter()
+        .find(|t| t["child"] == "camera_rgb_optical_frame")
+        .unwrap();
+    let want = calibration.depth_to_rgb.inverse().translation.vector;
+    let got: Vec<f64> = serde_json::from_value(rgb["translation"].clone()).unwrap();
+    assert!(
+        got.iter().zip(&want).all(|(a, b)| (a - b).abs() < 1e-9),
+        "{got:?}"
+    );
+
+    let cloud = &m["points"];
+    assert_eq!(
+        cloud["encoding"],
+        "application/cdr;sensor_msgs/msg/PointCloud2"
+    );
+    assert_eq!(
+        cloud["fields"],
+        serde_json::json!([
+            ["x", 0, 7, 1],
+            ["y", 4, 7, 1],
+            ["z", 8, 7, 1],
+            ["rgba", 12, 6, 1]
+        ])
+    );
+    let points = cloud["width"].as_u64().unwrap();
+    assert!(points > 100_000, "{cloud}");
+    assert_eq!(cloud["data_bytes"].as_u64(), Some(points * 16));
+    assert!(cloud["z_min"].as_f64().unwrap() > 0.3 && cloud["z_max"].as_f64().unwrap() < 10.0);
+}

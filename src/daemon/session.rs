@@ -22,6 +22,7 @@ use crate::record::schema::{CameraFrames, METADATA_CAMERA_NAME};
 use crate::record::writer::{RecordError, Recorder, RecorderOptions, RecordingHeader};
 use crate::source::FrameSource;
 use crate::stop::StopSignal;
+use crate::stream::catalogue::MessageFormat;
 use crate::stream::publish::{LiveDevice, LiveSink};
 use crate::stream::server::{ServeError, ServerOptions};
 use crate::stream::settings::LiveSettings;
@@ -60,6 +61,8 @@ pub struct SessionConfig {
     /// Publish on Zenoh as well (or instead); `None`: not.
     pub zenoh: Option<ZenohConfig>,
     pub jpeg_quality: u8,
+    /// How the live stream (WebSocket and Zenoh) encodes its channels.
+    pub format: MessageFormat,
     /// One per source, or none (each source's own name, else `camera` alone or
     /// `kinect_ID` among several).
     pub camera_names: Vec<CameraFrames>,
@@ -207,6 +210,7 @@ pub fn run_session(
         let mut server = ServerOptions::new(listen, &name);
         server.control = Some(control.clone());
         server.settings = Arc::clone(&settings);
+        server.format = config.format;
         let devices: Vec<LiveDevice> = sources
             .iter()
             .zip(&headers)
@@ -234,7 +238,8 @@ pub fn run_session(
         }
     }
     if let Some(zenoh) = &config.zenoh {
-        for (k, sink) in open_zenoh(zenoh, &sources, &headers, &ids, &control, &settings, say)?
+        let format = config.format;
+        for (k, sink) in open_zenoh(zenoh, format, &sources, &headers, &control, &settings, say)?
             .into_iter()
             .enumerate()
         {
@@ -339,14 +344,15 @@ pub fn run_session(
 #[cfg(feature = "zenoh")]
 fn open_zenoh(
     zenoh: &ZenohConfig,
+    format: MessageFormat,
     sources: &[Box<dyn FrameSource>],
     headers: &[RecordingHeader],
-    ids: &[String],
     control: &control::Control,
     settings: &Arc<LiveSettings>,
     say: &mut dyn FnMut(&str),
 ) -> Result<Vec<Box<dyn Sink>>, SessionError> {
     use crate::pubsub::sink::{ZenohDevice, ZenohSink};
+    let ids = kinect_ids(sources);
     let devices: Vec<ZenohDevice> = sources
         .iter()
         .enumerate()
@@ -357,7 +363,7 @@ fn open_zenoh(
             control: control.for_kinect(k),
         })
         .collect();
-    let sinks = ZenohSink::open_all(&zenoh.options, &devices, Arc::clone(settings))?;
+    let sinks = ZenohSink::open_all(&zenoh.options, &devices, Arc::clone(settings), format)?;
     let o = &zenoh.options;
     let mut how = vec![format!("mode {}", o.mode.name())];
     if !o.listen.is_empty() {
@@ -387,9 +393,9 @@ fn open_zenoh(
 #[cfg(not(feature = "zenoh"))]
 fn open_zenoh(
     _: &ZenohConfig,
+    _: MessageFormat,
     _: &[Box<dyn FrameSource>],
     _: &[RecordingHeader],
-    _: &[String],
     _: &control::Control,
     _: &Arc<LiveSettings>,
     _: &mut dyn FnMut(&str),

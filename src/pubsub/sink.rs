@@ -33,7 +33,7 @@ use crate::pubsub::{self, Attachment, PubSubError, PubSubOptions};
 use crate::record::codec;
 use crate::record::writer::RecordingHeader;
 use crate::source::SideEvent;
-use crate::stream::catalogue::{self, Demand, Stream, Weight};
+use crate::stream::catalogue::{self, Demand, MessageFormat, Stream, Weight};
 use crate::stream::outbox::Payload;
 use crate::stream::publish::{Channels, PublisherThread};
 use crate::stream::services::{self, Service};
@@ -54,12 +54,14 @@ pub struct ZenohDevice<'a> {
     pub control: Option<Control>,
 }
 
-/// The encoding a stream's messages carry: the message encoding with the schema's name
-/// (`application/protobuf;foxglove.PointCloud`), so a subscriber knows what it holds.
-pub fn stream_encoding(stream: Stream) -> Encoding {
-    let schema = stream.schema().name;
-    match stream.message_encoding() {
+/// The encoding a stream's messages carry in `format`: the message encoding with the
+/// schema's name (`application/protobuf;foxglove.PointCloud`,
+/// `application/cdr;sensor_msgs/msg/PointCloud2`), so a subscriber knows what it holds.
+pub fn stream_encoding(stream: Stream, format: MessageFormat) -> Encoding {
+    let schema = stream.schema_in(format).name;
+    match stream.message_encoding_in(format) {
         "json" => Encoding::APPLICATION_JSON.with_schema(schema),
+        "cdr" => Encoding::APPLICATION_CDR.with_schema(schema),
         _ => Encoding::APPLICATION_PROTOBUF.with_schema(schema),
     }
 }
@@ -89,6 +91,7 @@ struct DevicePublishers {
     latched: Mutex<Vec<(Stream, ZBytes, Attachment)>>,
     settings: Arc<LiveSettings>,
     counters: Arc<Counters>,
+    format: MessageFormat,
 }
 
 /// A buffer the publisher shares, seen as bytes by Zenoh without a copy.
@@ -188,7 +191,7 @@ impl DevicePublishers {
         for (bytes, attachment) in kept {
             let sent = query
                 .reply(target.key.as_str(), bytes)
-                .encoding(stream_encoding(stream))
+                .encoding(stream_encoding(stream, self.format))
                 .attachment(attachment.encode())
                 .wait();
             if let Err(e) = sent {
@@ -203,11 +206,11 @@ impl DevicePublishers {
             .streams
             .iter()
             .map(|s| {
-                let schema = s.stream.schema();
+                let schema = s.stream.schema_in(self.format);
                 json!({
                     "key": s.key,
-                    "topic": s.stream.topic(),
-                    "encoding": s.stream.message_encoding(),
+                    "topic": s.stream.topic_in(self.format),
+                    "encoding": s.stream.message_encoding_in(self.format),
                     "schemaName": schema.name,
                     "schemaEncoding": schema.encoding,
                     "schema": schema.text(),
@@ -294,11 +297,13 @@ pub struct ZenohSink {
 
 impl ZenohSink {
     /// Opens one session and declares every device's publishers, latched keys, catalogue
-    /// and services; a sink (with its publisher thread) per device, in the order given.
+    /// and services, its messages in `format`; a sink (with its publisher thread) per
+    /// device, in the order given.
     pub fn open_all(
         options: &PubSubOptions,
         devices: &[ZenohDevice<'_>],
         settings: Arc<LiveSettings>,
+        format: MessageFormat,
     ) -> Result<Vec<ZenohSink>, PubSubError> {
         let session = pubsub::session::open(options)?;
         let counters = Arc::new(Counters::default());
@@ -323,12 +328,14 @@ impl ZenohSink {
                 spec.ground_truth,
                 Arc::clone(&settings),
                 Arc::clone(&counters),
+                format,
             )?);
             declare_answers(&session, &device, spec.control.as_ref(), &shared)?;
             let publisher = PublisherThread::spawn(
                 "kinectd-zenoh-publish",
                 ZenohChannels(Arc::clone(&device)),
                 spec.header.frames.clone(),
+                format,
             )
             .map_err(PubSubError::Thread)?;
             sinks.push(ZenohSink {
@@ -369,6 +376,7 @@ fn declare_device(
     ground_truth: bool,
     settings: Arc<LiveSettings>,
     counters: Arc<Counters>,
+    format: MessageFormat,
 ) -> Result<DevicePublishers, PubSubError> {
     let mut streams = Vec::new();
     for stream in Stream::ALL {
@@ -382,7 +390,7 @@ fn declare_device(
         };
         let publisher = session
             .declare_publisher(key.clone())
-            .encoding(stream_encoding(stream))
+            .encoding(stream_encoding(stream, format))
             .congestion_control(congestion)
             .priority(priority)
             .wait()
@@ -412,6 +420,7 @@ fn declare_device(
         latched: Mutex::new(Vec::new()),
         settings,
         counters,
+        format,
     })
 }
 
@@ -555,7 +564,7 @@ impl Sink for ZenohSink {
         // Through the publisher thread, which may wait on a blocked link; the chain never.
         if let Some(header) = self.pending_header.take() {
             let nanos = codec::unix_nanos(capture.depth.info.host_wall);
-            for (stream, data) in codec::header_messages(&header, nanos) {
+            for (stream, data) in codec::header_messages(&header, nanos, self.device.format) {
                 self.publisher.message(stream, nanos, &data);
             }
         }

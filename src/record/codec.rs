@@ -67,6 +67,11 @@ pub fn timestamp(nanos: u64) -> Timestamp {
     Timestamp::new(sec, (nanos % 1_000_000_000) as u32)
 }
 
+/// A timestamp's nanoseconds since the Unix epoch.
+pub fn nanos_of(t: &Timestamp) -> u64 {
+    u64::from(t.sec()) * 1_000_000_000 + u64::from(t.nsec())
+}
+
 pub fn depth_format_name(format: DepthFormat) -> &'static str {
     match format {
         DepthFormat::Packed11 => "packed11",
@@ -547,12 +552,14 @@ fn point_cloud_header(frame_id: &str, nanos: u64) -> FoxglovePointCloud {
 
 /// The messages a recording and a live session start with, at log time `t`: the applied and
 /// device calibrations, both cameras' `CameraCalibration`, and the transforms (depth → RGB,
-/// and `base_link` → camera when the pose on the robot is known).
+/// and `base_link` → camera when the pose on the robot is known). In the ROS 2 format the
+/// camera infos are `sensor_msgs/CameraInfo` and the transforms one `tf2_msgs/TFMessage`.
 pub fn header_messages(
     header: &crate::record::writer::RecordingHeader,
     t: u64,
+    format: crate::stream::catalogue::MessageFormat,
 ) -> Vec<(crate::stream::catalogue::Stream, Vec<u8>)> {
-    use crate::stream::catalogue::Stream;
+    use crate::stream::catalogue::{MessageFormat, Stream};
     let calib = &header.calibration;
     // The applied calibration names the depth model the pipeline used, even where it stood
     // in for one the calibration did not give.
@@ -570,17 +577,35 @@ pub fn header_messages(
         out.push((Stream::DeviceCalibration, device.encode_to_vec()));
     }
     let frames = &header.frames;
-    let depth_info = camera_calibration(&calib.depth_camera, &frames.depth, t);
-    let rgb_info = camera_calibration(&calib.rgb_camera, &frames.rgb, t);
-    out.push((Stream::DepthCameraInfo, foxglove_bytes(&depth_info)));
-    out.push((Stream::RgbCameraInfo, foxglove_bytes(&rgb_info)));
-    for (parent, child, pose) in camera_frame_poses(calib, frames) {
-        let tf = frame_transform(parent, child, &pose, t);
-        out.push((Stream::Transforms, foxglove_bytes(&tf)));
-    }
+    let cameras = [
+        (Stream::DepthCameraInfo, &calib.depth_camera, &frames.depth),
+        (Stream::RgbCameraInfo, &calib.rgb_camera, &frames.rgb),
+    ];
+    let mut poses = camera_frame_poses(calib, frames).to_vec();
     if let Some(pose) = &header.base_from_camera {
-        let tf = frame_transform(schema::FRAME_BASE, &frames.link, pose, t);
-        out.push((Stream::Transforms, foxglove_bytes(&tf)));
+        poses.push((schema::FRAME_BASE, &frames.link, *pose));
+    }
+    match format {
+        MessageFormat::Foxglove => {
+            for (stream, camera, frame_id) in cameras {
+                let info = camera_calibration(camera, frame_id, t);
+                out.push((stream, foxglove_bytes(&info)));
+            }
+            for (parent, child, pose) in poses {
+                let tf = frame_transform(parent, child, &pose, t);
+                out.push((Stream::Transforms, foxglove_bytes(&tf)));
+            }
+        }
+        MessageFormat::Ros2 => {
+            for (stream, camera, frame_id) in cameras {
+                let mut info = Vec::new();
+                crate::record::ros2::camera_info(&mut info, camera, frame_id, t);
+                out.push((stream, info));
+            }
+            let mut tf = Vec::new();
+            crate::record::ros2::tf_message(&mut tf, &poses, t);
+            out.push((Stream::Transforms, tf));
+        }
     }
     out
 }
@@ -599,7 +624,7 @@ pub fn foxglove_encode<T: foxglove::Encode>(message: &T, out: &mut Vec<u8>) {
 }
 
 /// Metres to whole millimetres, 0 for no depth (NaN fails the comparison), saturating.
-fn millimetres(z: f32) -> u16 {
+pub(crate) fn millimetres(z: f32) -> u16 {
     if z > 0.0 {
         (z * 1000.0).round().min(f32::from(u16::MAX)) as u16
     } else {

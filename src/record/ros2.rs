@@ -1,15 +1,16 @@
 //! ROS 2 messages, for files that ROS 2 tools read: the CDR encoding ROS 2's middleware
 //! writes (little-endian, XCDR1: each value aligned to its size from the end of the 4-byte
 //! encapsulation header, strings with their terminating NUL counted, sequences after a
-//! `uint32` count) of `sensor_msgs/msg/Image`, `CameraInfo`, `PointCloud2` and
-//! `tf2_msgs/msg/TFMessage`, and their `ros2msg` schemas as rosbag2 stores them (the type's
-//! definition, then each type it uses after a line of `=` and `MSG: package/Type`).
+//! `uint32` count) of `sensor_msgs/msg/Image`, `CompressedImage`, `CameraInfo`,
+//! `PointCloud2` and `tf2_msgs/msg/TFMessage`, and their `ros2msg` schemas as rosbag2 stores
+//! them (the type's definition, then each type it uses after a line of `=` and
+//! `MSG: package/Type`). The bags and the live stream's ROS 2 format both write them.
 
 use nalgebra::Isometry3;
 
 use crate::calib::camera::PinholeCamera;
 use crate::process::image::{DepthImage, RgbImage};
-use crate::process::pointcloud::WireCloud;
+use crate::process::pointcloud::{PointCloud, PointXyzRgba, WireCloud};
 use crate::record::codec;
 
 /// MCAP message encoding of CDR-encoded ROS 2 messages.
@@ -18,6 +19,7 @@ pub const MESSAGE_ENCODING: &str = "cdr";
 pub const SCHEMA_ENCODING: &str = "ros2msg";
 
 pub const IMAGE: &str = "sensor_msgs/msg/Image";
+pub const COMPRESSED_IMAGE: &str = "sensor_msgs/msg/CompressedImage";
 pub const CAMERA_INFO: &str = "sensor_msgs/msg/CameraInfo";
 pub const POINT_CLOUD2: &str = "sensor_msgs/msg/PointCloud2";
 pub const TF_MESSAGE: &str = "tf2_msgs/msg/TFMessage";
@@ -36,6 +38,7 @@ const HEADER_MSG: &str = "builtin_interfaces/Time stamp\nstring frame_id\n";
 const TIME_MSG: &str = "int32 sec\nuint32 nanosec\n";
 const IMAGE_MSG: &str = "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\n\
 uint8 is_bigendian\nuint32 step\nuint8[] data\n";
+const COMPRESSED_IMAGE_MSG: &str = "std_msgs/Header header\nstring format\nuint8[] data\n";
 const CAMERA_INFO_MSG: &str = "std_msgs/Header header\nuint32 height\nuint32 width\n\
 string distortion_model\nfloat64[] d\nfloat64[9] k\nfloat64[9] r\nfloat64[12] p\n\
 uint32 binning_x\nuint32 binning_y\nsensor_msgs/RegionOfInterest roi\n";
@@ -60,6 +63,13 @@ pub fn schema(type_name: &str) -> Option<String> {
     let (definition, uses): (&str, &[(&str, &str)]) = match type_name {
         IMAGE => (
             IMAGE_MSG,
+            &[
+                ("std_msgs/Header", HEADER_MSG),
+                ("builtin_interfaces/Time", TIME_MSG),
+            ],
+        ),
+        COMPRESSED_IMAGE => (
+            COMPRESSED_IMAGE_MSG,
             &[
                 ("std_msgs/Header", HEADER_MSG),
                 ("builtin_interfaces/Time", TIME_MSG),
@@ -214,6 +224,39 @@ pub fn depth_image(out: &mut Vec<u8>, depth: &DepthImage, frame_id: &str, nanos:
     });
 }
 
+/// Metric depth as `sensor_msgs/Image` `16UC1` millimetres (0 where there is none), as ROS
+/// drivers publish `depth/image_raw`.
+pub fn depth_image_mm(out: &mut Vec<u8>, depth: &DepthImage, frame_id: &str, nanos: u64) {
+    let size = (depth.width, depth.height);
+    image(out, nanos, frame_id, size, "16UC1", 2, |o| {
+        for z in &depth.metres {
+            o.extend_from_slice(&codec::millimetres(*z).to_le_bytes());
+        }
+    });
+}
+
+/// A `foxglove.RawImage` (the disparity and Bayer images) as the same `sensor_msgs/Image`.
+pub fn image_of(out: &mut Vec<u8>, m: &foxglove::messages::RawImage) {
+    let nanos = m.timestamp.as_ref().map_or(0, codec::nanos_of);
+    let mut w = Cdr::begin(out);
+    w.header(nanos, &m.frame_id);
+    w.u32(m.height);
+    w.u32(m.width);
+    w.string(&m.encoding);
+    w.u8(0);
+    w.u32(m.step);
+    w.bytes(m.data.len(), |o| o.extend_from_slice(&m.data));
+}
+
+/// A `foxglove.CompressedImage` (the JPEG colour) as `sensor_msgs/CompressedImage`.
+pub fn compressed_image_of(out: &mut Vec<u8>, m: &foxglove::messages::CompressedImage) {
+    let nanos = m.timestamp.as_ref().map_or(0, codec::nanos_of);
+    let mut w = Cdr::begin(out);
+    w.header(nanos, &m.frame_id);
+    w.string(&m.format);
+    w.bytes(m.data.len(), |o| o.extend_from_slice(&m.data));
+}
+
 /// Colour as `sensor_msgs/Image` `rgb8`.
 pub fn rgb_image(out: &mut Vec<u8>, rgb: &RgbImage, frame_id: &str, nanos: u64) {
     let size = (rgb.width, rgb.height);
@@ -248,12 +291,81 @@ pub fn camera_info(out: &mut Vec<u8>, camera: &PinholeCamera, frame_id: &str, na
 /// `float32`, then `rgba` as PCL's `PointXYZRGBA` packs it (a `uint32` whose bytes are blue,
 /// green, red, alpha), which RViz colours points by.
 pub fn point_cloud2(out: &mut Vec<u8>, points: &WireCloud, frame_id: &str, nanos: u64) {
+    cloud2(out, (points.len(), 1), true, frame_id, nanos, |dst| {
+        // The wire points' bytes are x y z (little-endian) then red, green, blue, alpha.
+        for (d, s) in dst
+            .chunks_exact_mut(16)
+            .zip(points.as_bytes().chunks_exact(16))
+        {
+            d[..12].copy_from_slice(&s[..12]);
+            d[12..].copy_from_slice(&[s[14], s[13], s[12], s[15]]);
+        }
+    });
+}
+
+/// Every point of an organized cloud as an organized `sensor_msgs/PointCloud2` (its width
+/// and height, not dense: NaN where there is no depth), fields as [`point_cloud2`]'s.
+pub fn organized_point_cloud2(out: &mut Vec<u8>, cloud: &PointCloud, frame_id: &str, nanos: u64) {
+    let size = (cloud.width, cloud.height);
+    cloud2(out, size, false, frame_id, nanos, |dst| {
+        write_points(dst, cloud.points.iter().copied())
+    });
+}
+
+/// The valid points of every `decimation`-th row and column of an organized cloud as
+/// [`point_cloud2`] writes them.
+pub fn decimated_point_cloud2(
+    out: &mut Vec<u8>,
+    cloud: &PointCloud,
+    decimation: usize,
+    frame_id: &str,
+    nanos: u64,
+) {
+    let step = decimation.max(1);
+    let width = cloud.width.max(1);
+    let kept = || {
+        cloud
+            .points
+            .chunks(width)
+            .step_by(step)
+            .flat_map(move |row| row.iter().step_by(step))
+            .filter(|p| p.is_valid())
+            .copied()
+    };
+    let n = kept().count();
+    cloud2(out, (n, 1), true, frame_id, nanos, |dst| {
+        write_points(dst, kept())
+    });
+}
+
+/// Writes points in `PointCloud2`'s layout, 16 bytes each.
+fn write_points(dst: &mut [u8], points: impl Iterator<Item = PointXyzRgba>) {
+    for (d, p) in dst.chunks_exact_mut(16).zip(points) {
+        d[0..4].copy_from_slice(&p.x.to_le_bytes());
+        d[4..8].copy_from_slice(&p.y.to_le_bytes());
+        d[8..12].copy_from_slice(&p.z.to_le_bytes());
+        let [r, g, b, a] = p.rgba;
+        d[12..16].copy_from_slice(&[b, g, r, a]);
+    }
+}
+
+/// A `sensor_msgs/PointCloud2` of `width`×`height` points, 16 bytes each, which `fill`
+/// writes into the data it is given.
+fn cloud2(
+    out: &mut Vec<u8>,
+    (width, height): (usize, usize),
+    dense: bool,
+    frame_id: &str,
+    nanos: u64,
+    fill: impl FnOnce(&mut [u8]),
+) {
     const POINT_STEP: usize = 16;
-    let n = points.len();
+    let data_len = POINT_STEP * width * height;
+    out.reserve(data_len + 256);
     let mut w = Cdr::begin(out);
     w.header(nanos, frame_id);
-    w.u32(1);
-    w.u32(n as u32);
+    w.u32(height as u32);
+    w.u32(width as u32);
     let fields = [
         ("x", 0, FLOAT32),
         ("y", 4, FLOAT32),
@@ -269,17 +381,12 @@ pub fn point_cloud2(out: &mut Vec<u8>, points: &WireCloud, frame_id: &str, nanos
     }
     w.bool(false);
     w.u32(POINT_STEP as u32);
-    w.u32((POINT_STEP * n) as u32);
-    w.bytes(POINT_STEP * n, |o| {
-        for p in points.points() {
-            o.extend_from_slice(&p.x.to_le_bytes());
-            o.extend_from_slice(&p.y.to_le_bytes());
-            o.extend_from_slice(&p.z.to_le_bytes());
-            let [r, g, b, a] = p.rgba;
-            o.extend_from_slice(&[b, g, r, a]);
-        }
-    });
-    w.bool(true);
+    w.u32((POINT_STEP * width) as u32);
+    w.count(data_len);
+    let start = w.out.len();
+    w.out.resize(start + data_len, 0);
+    fill(&mut w.out[start..]);
+    w.bool(dense);
 }
 
 /// `tf2_msgs/TFMessage` of `transforms` (parent, child, the pose of child in parent), all
@@ -293,6 +400,135 @@ pub fn tf_message(out: &mut Vec<u8>, transforms: &[(&str, &str, Isometry3<f64>)]
         let v = parent_from_child.translation.vector;
         let q = parent_from_child.rotation.quaternion();
         w.f64_array(&[v.x, v.y, v.z, q.i, q.j, q.k, q.w]);
+    }
+}
+
+/// Reads the CDR messages this module writes, for summaries (`kinectd subscribe`): every
+/// length is checked against what is left, so a damaged message reads as `None`.
+struct CdrReader<'a> {
+    body: &'a [u8],
+    at: usize,
+}
+
+impl<'a> CdrReader<'a> {
+    fn new(payload: &'a [u8]) -> Option<CdrReader<'a>> {
+        let body = payload.strip_prefix(&CDR_LE)?;
+        Some(CdrReader { body, at: 0 })
+    }
+
+    fn take(&mut self, n: usize) -> Option<&'a [u8]> {
+        let end = self.at.checked_add(n).filter(|&e| e <= self.body.len())?;
+        let bytes = &self.body[self.at..end];
+        self.at = end;
+        Some(bytes)
+    }
+
+    fn aligned(&mut self, size: usize) -> Option<&'a [u8]> {
+        let padding = (size - self.at % size) % size;
+        self.take(padding)?;
+        self.take(size)
+    }
+
+    fn u32(&mut self) -> Option<u32> {
+        Some(u32::from_le_bytes(self.aligned(4)?.try_into().ok()?))
+    }
+
+    fn i32(&mut self) -> Option<i32> {
+        Some(i32::from_le_bytes(self.aligned(4)?.try_into().ok()?))
+    }
+
+    fn f64(&mut self) -> Option<f64> {
+        Some(f64::from_le_bytes(self.aligned(8)?.try_into().ok()?))
+    }
+
+    /// A sequence's element count, at most what the bytes left could hold.
+    fn count(&mut self) -> Option<usize> {
+        let n = self.u32()? as usize;
+        (n <= self.body.len() - self.at).then_some(n)
+    }
+
+    fn string(&mut self) -> Option<String> {
+        let n = self.count()?;
+        let bytes = self.take(n)?;
+        let text = bytes.strip_suffix(&[0]).unwrap_or(bytes);
+        Some(String::from_utf8_lossy(text).into_owned())
+    }
+
+    /// A `uint8[]`'s length, its bytes skipped.
+    fn byte_sequence(&mut self) -> Option<usize> {
+        let n = self.count()?;
+        self.take(n)?;
+        Some(n)
+    }
+
+    /// A `std_msgs/Header`: its stamp in nanoseconds and its frame id.
+    fn header(&mut self) -> Option<(i64, String)> {
+        let sec = self.i32()?;
+        let nanosec = self.u32()?;
+        let frame_id = self.string()?;
+        Some((
+            i64::from(sec) * 1_000_000_000 + i64::from(nanosec),
+            frame_id,
+        ))
+    }
+}
+
+/// What a message of `type_name` (one of this module's) holds, in the fields the Foxglove
+/// summaries of `kinectd subscribe` use; `None` when it does not decode.
+pub fn summary(type_name: &str, payload: &[u8]) -> Option<serde_json::Value> {
+    use serde_json::json;
+    let mut r = CdrReader::new(payload)?;
+    match type_name {
+        IMAGE => {
+            let (_, frame_id) = r.header()?;
+            let height = r.u32()?;
+            let width = r.u32()?;
+            let encoding = r.string()?;
+            Some(
+                json!({ "width": width, "height": height, "encoding": encoding, "frame_id": frame_id }),
+            )
+        }
+        COMPRESSED_IMAGE => {
+            let (_, frame_id) = r.header()?;
+            let format = r.string()?;
+            let bytes = r.byte_sequence()?;
+            Some(json!({ "format": format, "bytes": bytes, "frame_id": frame_id }))
+        }
+        CAMERA_INFO => {
+            let (_, frame_id) = r.header()?;
+            let height = r.u32()?;
+            let width = r.u32()?;
+            r.string()?;
+            let d = r.count()?;
+            for _ in 0..d {
+                r.f64()?;
+            }
+            let k: Vec<f64> = (0..9).map(|_| r.f64()).collect::<Option<_>>()?;
+            Some(json!({ "width": width, "height": height, "k": k, "frame_id": frame_id }))
+        }
+        POINT_CLOUD2 => {
+            let (_, frame_id) = r.header()?;
+            let height = r.u32()?;
+            let width = r.u32()?;
+            Some(json!({ "points": u64::from(height) * u64::from(width), "frame_id": frame_id }))
+        }
+        TF_MESSAGE => {
+            let n = r.count()?;
+            let mut transforms = Vec::new();
+            for _ in 0..n {
+                let (_, parent) = r.header()?;
+                let child = r.string()?;
+                let v: Vec<f64> = (0..7).map(|_| r.f64()).collect::<Option<_>>()?;
+                transforms.push(json!({
+                    "parent_frame_id": parent,
+                    "child_frame_id": child,
+                    "translation": [v[0], v[1], v[2]],
+                    "rotation": [v[3], v[4], v[5], v[6]],
+                }));
+            }
+            Some(json!({ "transforms": transforms }))
+        }
+        _ => None,
     }
 }
 
@@ -334,5 +570,80 @@ mod tests {
             );
         }
         assert!(schema("std_msgs/msg/String").is_none());
+        assert!(schema(COMPRESSED_IMAGE)
+            .unwrap()
+            .contains("string format\nuint8[] data\n"));
+    }
+
+    #[test]
+    fn summaries_read_back_what_the_encoders_wrote() {
+        let mut out = Vec::new();
+        let depth = DepthImage {
+            width: 4,
+            height: 2,
+            metres: vec![1.0; 8],
+        };
+        depth_image_mm(
+            &mut out,
+            &depth,
+            "camera_depth_optical_frame",
+            1_500_000_000,
+        );
+        let image = summary(IMAGE, &out).unwrap();
+        assert_eq!(image["width"], 4);
+        assert_eq!(image["height"], 2);
+        assert_eq!(image["encoding"], "16UC1");
+        assert_eq!(image["frame_id"], "camera_depth_optical_frame");
+        let pose = Isometry3::translation(0.025, 0.0, 0.0);
+        out.clear();
+        tf_message(&mut out, &[("a", "b", pose), ("b", "c", pose)], 7);
+        let tf = summary(TF_MESSAGE, &out).unwrap();
+        assert_eq!(tf["transforms"][1]["parent_frame_id"], "b");
+        assert_eq!(tf["transforms"][0]["translation"][0], 0.025);
+        assert_eq!(tf["transforms"][0]["rotation"][3], 1.0);
+    }
+
+    #[test]
+    fn a_truncated_or_foreign_message_has_no_summary() {
+        let mut out = Vec::new();
+        let rgb = RgbImage {
+            width: 2,
+            height: 2,
+            data: vec![0; 12],
+        };
+        rgb_image(&mut out, &rgb, "camera_rgb_optical_frame", 0);
+        assert!(summary(COMPRESSED_IMAGE, &out[..10]).is_none());
+        assert!(summary(IMAGE, &out[..8]).is_none());
+        assert!(summary(IMAGE, b"not cdr at all").is_none());
+        assert!(summary("std_msgs/msg/String", &out).is_none());
+        // A count past the message's end reads as damage, not as an allocation.
+        let mut hostile = CDR_LE.to_vec();
+        hostile.extend_from_slice(&u32::MAX.to_le_bytes());
+        assert!(summary(TF_MESSAGE, &hostile).is_none());
+    }
+
+    #[test]
+    fn an_organized_cloud_keeps_its_grid_and_nan_points_and_is_not_dense() {
+        let mut cloud = PointCloud::organized(3, 2);
+        cloud.points[4] = PointXyzRgba {
+            x: 0.1,
+            y: 0.2,
+            z: 1.5,
+            rgba: [10, 20, 30, 255],
+        };
+        let mut out = Vec::new();
+        organized_point_cloud2(&mut out, &cloud, "f", 0);
+        let s = summary(POINT_CLOUD2, &out).unwrap();
+        assert_eq!(s["points"], 6);
+        // The last byte is is_dense; the 96 bytes of points end before it.
+        assert_eq!(*out.last().unwrap(), 0);
+        let data = &out[out.len() - 1 - 96..out.len() - 1];
+        let point = &data[4 * 16..5 * 16];
+        assert_eq!(f32::from_le_bytes(point[8..12].try_into().unwrap()), 1.5);
+        assert_eq!(&point[12..16], &[30, 20, 10, 255]);
+        assert!(f32::from_le_bytes(data[8..12].try_into().unwrap()).is_nan());
+        out.clear();
+        decimated_point_cloud2(&mut out, &cloud, 1, "f", 0);
+        assert_eq!(summary(POINT_CLOUD2, &out).unwrap()["points"], 1);
     }
 }

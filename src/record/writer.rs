@@ -839,7 +839,9 @@ impl Drop for Recorder {
 
 impl WriterThread {
     fn header(&mut self, header: &RecordingHeader, t: u64) -> Result<(), RecordError> {
-        for (stream, data) in codec::header_messages(header, t) {
+        for (stream, data) in
+            codec::header_messages(header, t, crate::stream::catalogue::MessageFormat::Foxglove)
+        {
             self.write(stream.topic(), t, &data)?;
         }
         Ok(())

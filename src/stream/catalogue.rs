@@ -146,6 +146,26 @@ pub enum Stream {
     GroundTruthDepth,
 }
 
+/// How the live stream (WebSocket and Zenoh) encodes the channels that have a ROS 2 message:
+/// as Foxglove's protobuf schemas (what recordings hold), or as ROS 2 messages, CDR with
+/// `ros2msg` schemas, for ROS 2 tools and Foxglove's ROS panels. Raw frames, calibration,
+/// status, motor, measurements and markers have no ROS 2 message here and stay as they are.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum MessageFormat {
+    #[default]
+    Foxglove,
+    Ros2,
+}
+
+impl MessageFormat {
+    pub fn name(self) -> &'static str {
+        match self {
+            MessageFormat::Foxglove => "foxglove",
+            MessageFormat::Ros2 => "ros2",
+        }
+    }
+}
+
 /// The decimation of [`Stream::PointsDecimated`] until a client changes it.
 pub const POINTS_DECIMATION: usize = 4;
 
@@ -153,14 +173,15 @@ pub const POINTS_DECIMATION: usize = 4;
 #[derive(Clone, Debug)]
 pub struct ChannelSchema {
     pub name: String,
-    /// `protobuf` (a serialized FileDescriptorSet) or `jsonschema`.
+    /// `protobuf` (a serialized FileDescriptorSet), `jsonschema` or `ros2msg`.
     pub encoding: &'static str,
     pub data: Vec<u8>,
 }
 
 impl ChannelSchema {
     /// The schema as the Foxglove protocol's advertisement (and kinectd's Zenoh catalogue)
-    /// carries it: base64 of a protobuf FileDescriptorSet, a JSON Schema as its text.
+    /// carries it: base64 of a protobuf FileDescriptorSet, a JSON Schema or a ROS 2
+    /// definition as its text.
     pub fn text(&self) -> String {
         match self.encoding {
             "protobuf" => crate::stream::protocol::base64(&self.data),
@@ -190,11 +211,11 @@ fn foxglove_schema<T: Encode>() -> ChannelSchema {
 }
 
 impl Stream {
-    /// The topic under a device's namespace (`/kinect/<id>` when a session has several
-    /// Kinects): `/kinect/depth/image` becomes `/kinect/<id>/depth/image`, other topics
-    /// (`/tf`, the ground truth) go under it whole. No namespace: the topic itself.
-    pub fn topic_under(self, namespace: Option<&str>) -> String {
-        let topic = self.topic();
+    /// The topic in `format` under a device's namespace (`/kinect/<id>` when a session has
+    /// several Kinects): `/kinect/depth/image` becomes `/kinect/<id>/depth/image`, other
+    /// topics (`/tf`, the ground truth) go under it whole. No namespace: the topic itself.
+    pub fn topic_under(self, namespace: Option<&str>, format: MessageFormat) -> String {
+        let topic = self.topic_in(format);
         match namespace {
             None => topic.to_string(),
             Some(ns) => match topic.strip_prefix("/kinect/") {
@@ -254,6 +275,66 @@ impl Stream {
             Stream::Measurements => TOPIC_MEASUREMENTS,
             Stream::MeasurementMarkers => TOPIC_MEASUREMENT_MARKERS,
             Stream::GroundTruthDepth => TOPIC_GROUND_TRUTH_DEPTH,
+        }
+    }
+
+    /// The topic in `format`: ROS 2 keeps transforms that do not change on `/tf_static`, so
+    /// that is where its format publishes them; every other topic is the same in both.
+    pub fn topic_in(self, format: MessageFormat) -> &'static str {
+        match (self, format) {
+            (Stream::Transforms, MessageFormat::Ros2) => crate::record::ros2_bag::TOPIC_TF_STATIC,
+            _ => self.topic(),
+        }
+    }
+
+    /// The ROS 2 message type this stream is published as in the ROS 2 format; `None`: it
+    /// has none here (its messages are the same in both formats).
+    pub fn ros2_type(self) -> Option<&'static str> {
+        use crate::record::ros2;
+        match self {
+            Stream::Disparity
+            | Stream::Bayer
+            | Stream::DepthImage
+            | Stream::DepthImageMm
+            | Stream::RegisteredDepth
+            | Stream::Rgb => Some(ros2::IMAGE),
+            Stream::RgbJpeg => Some(ros2::COMPRESSED_IMAGE),
+            Stream::Points | Stream::PointsDecimated | Stream::PointsOrganized => {
+                Some(ros2::POINT_CLOUD2)
+            }
+            Stream::DepthCameraInfo | Stream::RgbCameraInfo => Some(ros2::CAMERA_INFO),
+            Stream::Transforms => Some(ros2::TF_MESSAGE),
+            _ => None,
+        }
+    }
+
+    /// Whether this stream's messages are ROS 2 messages in `format`.
+    pub fn is_ros2_in(self, format: MessageFormat) -> bool {
+        format == MessageFormat::Ros2 && self.ros2_type().is_some()
+    }
+
+    /// The message encoding in `format`: `cdr` for a ROS 2 message, else
+    /// [`Stream::message_encoding`].
+    pub fn message_encoding_in(self, format: MessageFormat) -> &'static str {
+        match self.is_ros2_in(format) {
+            true => crate::record::ros2::MESSAGE_ENCODING,
+            false => self.message_encoding(),
+        }
+    }
+
+    /// The schema in `format`: a ROS 2 message's `ros2msg` definition, else
+    /// [`Stream::schema`].
+    pub fn schema_in(self, format: MessageFormat) -> ChannelSchema {
+        use crate::record::ros2;
+        match self.ros2_type().filter(|_| format == MessageFormat::Ros2) {
+            Some(type_name) => ChannelSchema {
+                name: type_name.to_string(),
+                encoding: ros2::SCHEMA_ENCODING,
+                data: ros2::schema(type_name)
+                    .expect("every ROS 2 type of the catalogue has its schema")
+                    .into_bytes(),
+            },
+            None => self.schema(),
         }
     }
 
@@ -368,6 +449,55 @@ impl Stream {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn in_the_ros2_format_images_infos_clouds_and_transforms_are_cdr_the_rest_unchanged() {
+        let ros2 = MessageFormat::Ros2;
+        for s in Stream::ALL {
+            let schema = s.schema_in(ros2);
+            match s.ros2_type() {
+                Some(t) => {
+                    assert_eq!(s.message_encoding_in(ros2), "cdr", "{s:?}");
+                    assert_eq!((schema.name.as_str(), schema.encoding), (t, "ros2msg"));
+                    assert!(
+                        schema.text().starts_with("std_msgs/Header header\n")
+                            || t.starts_with("tf2")
+                    );
+                }
+                None => {
+                    assert_eq!(s.message_encoding_in(ros2), s.message_encoding(), "{s:?}");
+                    assert_eq!(schema.name, s.schema().name);
+                }
+            }
+            assert_eq!(s.schema_in(MessageFormat::Foxglove).name, s.schema().name);
+        }
+        assert_eq!(
+            Stream::Points.schema_in(ros2).name,
+            "sensor_msgs/msg/PointCloud2"
+        );
+        assert_eq!(
+            Stream::RgbJpeg.schema_in(ros2).name,
+            "sensor_msgs/msg/CompressedImage"
+        );
+        assert!(Stream::RawDepth.ros2_type().is_none() && Stream::Status.ros2_type().is_none());
+    }
+
+    #[test]
+    fn the_ros2_format_puts_the_transforms_on_tf_static_under_a_namespace_too() {
+        assert_eq!(
+            Stream::Transforms.topic_in(MessageFormat::Ros2),
+            "/tf_static"
+        );
+        assert_eq!(Stream::Transforms.topic_in(MessageFormat::Foxglove), "/tf");
+        assert_eq!(
+            Stream::Transforms.topic_under(Some("/kinect/A"), MessageFormat::Ros2),
+            "/kinect/A/tf_static"
+        );
+        assert_eq!(
+            Stream::Points.topic_under(Some("/kinect/A"), MessageFormat::Ros2),
+            "/kinect/A/points"
+        );
+    }
 
     #[test]
     fn every_stream_has_its_own_topic() {

@@ -404,6 +404,9 @@ fn summary(schema: &str, payload: &[u8]) -> Value {
         CameraCalibration, CompressedImage, FrameTransform, PointCloud, RawImage, SceneUpdate,
     };
     let undecodable = || json!({ "undecodable": schema });
+    if schema.contains("/msg/") {
+        return crate::record::ros2::summary(schema, payload).unwrap_or_else(undecodable);
+    }
     match schema {
         "foxglove.RawImage" => RawImage::decode(payload).map_or_else(
             |_| undecodable(),

@@ -10,11 +10,13 @@ use std::time::Duration;
 
 use crate::daemon::sink::Sink;
 use crate::frame::Capture;
+use crate::process::pointcloud::{DecimatedPoints, WireCloud};
 use crate::record::codec;
+use crate::record::ros2;
 use crate::record::schema::{self, CameraFrames};
 use crate::record::writer::RecordingHeader;
 use crate::source::SideEvent;
-use crate::stream::catalogue::{Demand, Stream};
+use crate::stream::catalogue::{Demand, MessageFormat, Stream};
 use crate::stream::outbox::Payload;
 use crate::stream::server::{LiveChannel, LiveServer, ServeError, ServerOptions, ServerStatistics};
 
@@ -94,11 +96,13 @@ pub struct PublisherThread {
 }
 
 impl PublisherThread {
-    /// Starts a thread called `name` publishing to `channels`, with `frames` as the frame ids.
+    /// Starts a thread called `name` publishing to `channels` in `format`, with `frames` as
+    /// the frame ids.
     pub fn spawn(
         name: &str,
         channels: impl Channels,
         frames: CameraFrames,
+        format: MessageFormat,
     ) -> std::io::Result<PublisherThread> {
         let shared = Arc::new(Shared {
             queue: Mutex::new(Queue::default()),
@@ -108,7 +112,7 @@ impl PublisherThread {
             let shared = Arc::clone(&shared);
             std::thread::Builder::new()
                 .name(name.into())
-                .spawn(move || Publisher::new(channels, frames).run(&shared))?
+                .spawn(move || Publisher::new(channels, frames, format).run(&shared))?
         };
         Ok(PublisherThread {
             shared,
@@ -209,6 +213,7 @@ pub struct LiveSink {
     /// Published at the first capture's time, so calibration and transforms carry the
     /// session's times (a replay's are those of its recording).
     pending_header: Option<RecordingHeader>,
+    format: MessageFormat,
     publisher: PublisherThread,
 }
 
@@ -237,6 +242,7 @@ impl LiveSink {
         server: ServerOptions,
         devices: &[LiveDevice<'_>],
     ) -> Result<Vec<LiveSink>, ServeError> {
+        let format = server.format;
         let mut channels = Vec::new();
         for (device, spec) in devices.iter().enumerate() {
             for stream in Stream::ALL {
@@ -244,7 +250,7 @@ impl LiveSink {
                     channels.push(LiveChannel {
                         device,
                         stream,
-                        topic: stream.topic_under(spec.namespace.as_deref()),
+                        topic: stream.topic_under(spec.namespace.as_deref(), format),
                     });
                 }
             }
@@ -256,13 +262,14 @@ impl LiveSink {
                 server: Arc::clone(&server),
                 device,
             };
-            let publisher =
-                PublisherThread::spawn("kinectd-publish", channels, spec.header.frames.clone())
-                    .map_err(ServeError::Runtime)?;
+            let frames = spec.header.frames.clone();
+            let publisher = PublisherThread::spawn("kinectd-publish", channels, frames, format)
+                .map_err(ServeError::Runtime)?;
             sinks.push(LiveSink {
                 server: Arc::clone(&server),
                 device,
                 pending_header: Some(spec.header.clone()),
+                format,
                 publisher,
             });
         }
@@ -275,7 +282,7 @@ impl LiveSink {
 
     fn publish_header(&mut self, nanos: u64) {
         if let Some(header) = self.pending_header.take() {
-            for (stream, data) in codec::header_messages(&header, nanos) {
+            for (stream, data) in codec::header_messages(&header, nanos, self.format) {
                 self.server.publish(self.device, stream, nanos, &data);
             }
         }
@@ -350,6 +357,23 @@ impl Sink for LiveSink {
     }
 }
 
+/// Points the chain wrote in their wire layout: the whole cloud or a decimated one.
+trait WirePoints: AsRef<[u8]> + Send + Sync + 'static {
+    fn cloud(&self) -> &WireCloud;
+}
+
+impl WirePoints for WireCloud {
+    fn cloud(&self) -> &WireCloud {
+        self
+    }
+}
+
+impl WirePoints for DecimatedPoints {
+    fn cloud(&self) -> &WireCloud {
+        &self.points
+    }
+}
+
 /// The publisher thread's state: buffers reused from capture to capture.
 struct Publisher<C> {
     server: C,
@@ -359,15 +383,37 @@ struct Publisher<C> {
     last_video: Option<u64>,
     /// The camera's frame ids (shared, so encoding borrows no `self`).
     frames: Arc<CameraFrames>,
+    format: MessageFormat,
 }
 
 impl<C: Channels> Publisher<C> {
-    fn new(server: C, frames: CameraFrames) -> Publisher<C> {
+    fn new(server: C, frames: CameraFrames, format: MessageFormat) -> Publisher<C> {
         Publisher {
             server,
             buffers: Vec::new(),
             last_video: None,
             frames: Arc::new(frames),
+            format,
+        }
+    }
+
+    /// Whether `stream` goes out as a ROS 2 message.
+    fn ros2(&self, stream: Stream) -> bool {
+        stream.is_ros2_in(self.format)
+    }
+
+    /// Publishes a message of `stream` encoded by `foxglove` or, in the ROS 2 format, by
+    /// `ros2`.
+    fn publish_in_format(
+        &mut self,
+        stream: Stream,
+        nanos: u64,
+        foxglove: impl FnOnce(&mut Vec<u8>),
+        ros2: impl FnOnce(&mut Vec<u8>),
+    ) {
+        match self.ros2(stream) {
+            true => self.publish_with(stream, nanos, ros2),
+            false => self.publish_with(stream, nanos, foxglove),
         }
     }
 
@@ -398,15 +444,18 @@ impl<C: Channels> Publisher<C> {
         self.server.publish_shared(stream, nanos, head.into());
     }
 
-    /// Publishes a `foxglove.PointCloud` of `stream` whose point data is `points`, wire bytes
-    /// the chain wrote: a head is encoded here and the points are sent after it as they are.
-    fn publish_points(
-        &mut self,
-        stream: Stream,
-        nanos: u64,
-        points: Arc<dyn AsRef<[u8]> + Send + Sync>,
-    ) {
+    /// Publishes a cloud of `stream` whose points the chain wrote in their wire layout: as a
+    /// `foxglove.PointCloud` a head is encoded here and the points are sent after it as they
+    /// are; as a `sensor_msgs/PointCloud2` they are copied (its colour bytes are in another
+    /// order).
+    fn publish_points(&mut self, stream: Stream, nanos: u64, points: Arc<impl WirePoints>) {
         let frames = Arc::clone(&self.frames);
+        if self.ros2(stream) {
+            return self.publish_with(stream, nanos, |out| {
+                ros2::point_cloud2(out, points.cloud(), &frames.depth, nanos)
+            });
+        }
+        let points: Arc<dyn AsRef<[u8]> + Send + Sync> = points;
         let data_bytes = (*points).as_ref().len();
         let head = self.encode_in_own_buffer(stream, |out| {
             codec::encode_points_head(data_bytes, &frames.depth, nanos, out)
@@ -440,8 +489,19 @@ impl<C: Channels> Publisher<C> {
         Arc::clone(buffer)
     }
 
-    fn publish_foxglove<T: foxglove::Encode>(&mut self, stream: Stream, nanos: u64, message: &T) {
-        self.publish_with(stream, nanos, |out| codec::foxglove_encode(message, out));
+    /// Publishes a `foxglove.RawImage`, or in the ROS 2 format the same `sensor_msgs/Image`.
+    fn publish_raw_image(
+        &mut self,
+        stream: Stream,
+        nanos: u64,
+        image: &foxglove::messages::RawImage,
+    ) {
+        self.publish_in_format(
+            stream,
+            nanos,
+            |out| codec::foxglove_encode(image, out),
+            |out| ros2::image_of(out, image),
+        );
     }
 
     fn small(&mut self, job: SmallJob) {
@@ -476,7 +536,7 @@ impl<C: Channels> Publisher<C> {
         }
         if self.server.wants(Stream::Bayer) {
             if let Some(image) = codec::bayer_image(video, &frames.rgb) {
-                self.publish_foxglove(Stream::Bayer, nanos, &image);
+                self.publish_raw_image(Stream::Bayer, nanos, &image);
             }
         }
     }
@@ -497,39 +557,56 @@ impl<C: Channels> Publisher<C> {
         }
         if self.server.wants(Stream::Disparity) {
             if let Some(image) = codec::disparity_image(&capture.depth, &frames.depth, nanos) {
-                self.publish_foxglove(Stream::Disparity, nanos, &image);
+                self.publish_raw_image(Stream::Disparity, nanos, &image);
             }
         }
         let p = &capture.products;
         if let Some(d) = p.metric_depth.get() {
             if self.server.wants(Stream::DepthImage) {
-                self.publish_with(Stream::DepthImage, nanos, |out| {
-                    codec::encode_depth_image(d, &frames.depth, nanos, out)
-                });
+                self.publish_in_format(
+                    Stream::DepthImage,
+                    nanos,
+                    |out| codec::encode_depth_image(d, &frames.depth, nanos, out),
+                    |out| ros2::depth_image(out, d, &frames.depth, nanos),
+                );
             }
             if self.server.wants(Stream::DepthImageMm) {
-                self.publish_with(Stream::DepthImageMm, nanos, |out| {
-                    codec::encode_depth_image_mm(d, &frames.depth, nanos, out)
-                });
+                self.publish_in_format(
+                    Stream::DepthImageMm,
+                    nanos,
+                    |out| codec::encode_depth_image_mm(d, &frames.depth, nanos, out),
+                    |out| ros2::depth_image_mm(out, d, &frames.depth, nanos),
+                );
             }
         }
         if let Some(d) = p.registered_depth.get() {
             if self.server.wants(Stream::RegisteredDepth) {
-                self.publish_with(Stream::RegisteredDepth, nanos, |out| {
-                    codec::encode_depth_image(d, &frames.rgb, nanos, out)
-                });
+                self.publish_in_format(
+                    Stream::RegisteredDepth,
+                    nanos,
+                    |out| codec::encode_depth_image(d, &frames.rgb, nanos, out),
+                    |out| ros2::depth_image(out, d, &frames.rgb, nanos),
+                );
             }
         }
         if let Some(rgb) = p.rgb.get() {
             if self.server.wants(Stream::Rgb) {
-                self.publish_with(Stream::Rgb, nanos, |out| {
-                    codec::encode_rgb_image(rgb, &frames.rgb, nanos, out)
-                });
+                self.publish_in_format(
+                    Stream::Rgb,
+                    nanos,
+                    |out| codec::encode_rgb_image(rgb, &frames.rgb, nanos, out),
+                    |out| ros2::rgb_image(out, rgb, &frames.rgb, nanos),
+                );
             }
             if self.server.wants(Stream::RgbJpeg) {
                 let quality = self.server.settings().jpeg_quality();
                 match codec::rgb_jpeg(rgb, quality, &frames.rgb, nanos) {
-                    Ok(image) => self.publish_foxglove(Stream::RgbJpeg, nanos, &image),
+                    Ok(image) => self.publish_in_format(
+                        Stream::RgbJpeg,
+                        nanos,
+                        |out| codec::foxglove_encode(&image, out),
+                        |out| ros2::compressed_image_of(out, &image),
+                    ),
                     Err(e) => tracing::warn!("live: JPEG encoding failed: {e}"),
                 }
             }
@@ -537,21 +614,25 @@ impl<C: Channels> Publisher<C> {
         match (p.points.get(), p.cloud.get()) {
             // The points go out as the chain wrote them, after a head encoded here.
             (Some(points), _) if self.server.wants(Stream::Points) => {
-                self.publish_points(Stream::Points, nanos, Arc::clone(points) as _)
+                self.publish_points(Stream::Points, nanos, Arc::clone(points))
             }
             // The pinhole pass leaves them in the organized cloud.
-            (None, Some(cloud)) if self.server.wants(Stream::Points) => {
-                self.publish_with(Stream::Points, nanos, |out| {
-                    codec::encode_point_cloud(cloud, 1, &frames.depth, nanos, out)
-                });
-            }
+            (None, Some(cloud)) if self.server.wants(Stream::Points) => self.publish_in_format(
+                Stream::Points,
+                nanos,
+                |out| codec::encode_point_cloud(cloud, 1, &frames.depth, nanos, out),
+                |out| ros2::decimated_point_cloud2(out, cloud, 1, &frames.depth, nanos),
+            ),
             _ => {}
         }
         if let Some(cloud) = p.cloud.get() {
             if self.server.wants(Stream::PointsOrganized) {
-                self.publish_with(Stream::PointsOrganized, nanos, |out| {
-                    codec::encode_organized_cloud(cloud, &frames.depth, nanos, out)
-                });
+                self.publish_in_format(
+                    Stream::PointsOrganized,
+                    nanos,
+                    |out| codec::encode_organized_cloud(cloud, &frames.depth, nanos, out),
+                    |out| ros2::organized_point_cloud2(out, cloud, &frames.depth, nanos),
+                );
             }
         }
         if self.server.wants(Stream::PointsDecimated) {
@@ -561,15 +642,20 @@ impl<C: Channels> Publisher<C> {
                 // processed, should a client have changed it since and no organized cloud
                 // be there to take the new one from).
                 (Some(d), _, cloud) if d.decimation == decimation || cloud.is_none() => {
-                    self.publish_points(Stream::PointsDecimated, nanos, Arc::clone(d) as _)
+                    self.publish_points(Stream::PointsDecimated, nanos, Arc::clone(d))
                 }
                 // A decimation of 1 is the whole cloud.
                 (_, Some(points), _) if decimation <= 1 => {
-                    self.publish_points(Stream::PointsDecimated, nanos, Arc::clone(points) as _)
+                    self.publish_points(Stream::PointsDecimated, nanos, Arc::clone(points))
                 }
-                (_, _, Some(cloud)) => self.publish_with(Stream::PointsDecimated, nanos, |out| {
-                    codec::encode_point_cloud(cloud, decimation, &frames.depth, nanos, out)
-                }),
+                (_, _, Some(cloud)) => self.publish_in_format(
+                    Stream::PointsDecimated,
+                    nanos,
+                    |out| codec::encode_point_cloud(cloud, decimation, &frames.depth, nanos, out),
+                    |out| {
+                        ros2::decimated_point_cloud2(out, cloud, decimation, &frames.depth, nanos)
+                    },
+                ),
                 _ => {}
             }
         }

@@ -17,7 +17,7 @@ use tokio_tungstenite::tungstenite::protocol::{Role, WebSocketConfig};
 use tokio_tungstenite::tungstenite::Message;
 
 use crate::daemon::control::Control;
-use crate::stream::catalogue::{self, Demand, Stream, Weight, POINTS_DECIMATION};
+use crate::stream::catalogue::{self, Demand, MessageFormat, Stream, Weight, POINTS_DECIMATION};
 use crate::stream::frames::{FrameWriter, ReadOnly};
 use crate::stream::outbox::{Outbox, OutboxLimits, Outgoing, Payload};
 use crate::stream::protocol::{self, ClientBinary, ClientRequest, StatusLevel};
@@ -60,6 +60,8 @@ pub struct ServerOptions {
     pub settings: Arc<LiveSettings>,
     /// Where service calls go; no services are advertised without it.
     pub control: Option<Control>,
+    /// Foxglove's schemas, or ROS 2 messages where a channel has one.
+    pub format: MessageFormat,
 }
 
 impl ServerOptions {
@@ -76,6 +78,7 @@ impl ServerOptions {
                 Arc::default(),
             )),
             control: None,
+            format: MessageFormat::Foxglove,
         }
     }
 }
@@ -399,11 +402,11 @@ impl LiveServer {
             .enumerate()
             .map(|(i, c)| {
                 let s = c.stream;
-                let schema = s.schema();
+                let schema = s.schema_in(options.format);
                 protocol::AdvertisedChannel {
                     id: i as u32 + 1,
                     topic: c.topic.clone(),
-                    encoding: s.message_encoding().to_string(),
+                    encoding: s.message_encoding_in(options.format).to_string(),
                     schema: schema.text(),
                     schema_name: schema.name,
                     schema_encoding: schema.encoding.to_string(),
