@@ -515,6 +515,10 @@ struct RunArgs {
     /// _). Repeatable: one per source.
     #[arg(long = "zenoh-id", value_name = "ID", value_parser = parse_key_id, requires = "zenoh")]
     zenoh_id: Vec<String>,
+    /// The ROS domain id of the topics that --zenoh with --stream-format ros2 publishes for
+    /// ROS 2 nodes using rmw_zenoh (0-232; default: $ROS_DOMAIN_ID, else 0).
+    #[arg(long = "ros-domain-id", value_name = "N", value_parser = clap::value_parser!(u32).range(0..=232))]
+    ros_domain_id: Option<u32>,
     #[command(flatten)]
     zenoh_session: ZenohSessionArgs,
     #[command(flatten)]
@@ -1462,6 +1466,23 @@ fn expand_sources(sources: &[PathBuf]) -> Result<Vec<PathBuf>, Box<dyn Error>> {
     Ok(out)
 }
 
+/// `ROS_DOMAIN_ID`, as ROS 2 nodes read it: 0 when unset.
+fn ros_domain_from_environment() -> Result<u32, Box<dyn Error>> {
+    match std::env::var("ROS_DOMAIN_ID") {
+        Err(_) => Ok(0),
+        Ok(text) => text
+            .trim()
+            .parse()
+            .ok()
+            .filter(|d| *d <= 232)
+            .ok_or_else(|| {
+                usage(format!(
+                    "ROS_DOMAIN_ID={text:?} is not a ROS domain id (0-232)"
+                ))
+            }),
+    }
+}
+
 fn run(args: RunArgs) -> CliResult {
     use kinectd::daemon::session::{self, Recording, SessionConfig};
     // Before anything can wait: a stop request must end every wait and finish the outputs.
@@ -1471,6 +1492,14 @@ fn run(args: RunArgs) -> CliResult {
     let zenoh = match args.zenoh {
         true => Some(args.zenoh_session.options()?),
         false => None,
+    };
+    // Only the ROS 2 format on Zenoh names a domain: a stray ROS_DOMAIN_ID stops no other run.
+    let ros_domain = match args.ros_domain_id {
+        Some(domain) => domain,
+        None if args.zenoh && args.stream_format == StreamFormatArg::Ros2 => {
+            ros_domain_from_environment()?
+        }
+        None => 0,
     };
     let specs = expand_sources(&args.source)?;
     let several = specs.len() > 1;
@@ -1539,6 +1568,7 @@ fn run(args: RunArgs) -> CliResult {
         zenoh: zenoh.map(|options| kinectd::daemon::session::ZenohConfig {
             options,
             ids: args.zenoh_id.clone(),
+            ros_domain,
         }),
         jpeg_quality: args.jpeg_quality,
         format: match args.stream_format {

@@ -363,7 +363,7 @@ fn kinectd_subscribe_summarises_the_ros2_formats_messages() {
             "--topic",
             "/kinect/depth/camera_info",
             "--count",
-            "3",
+            "12",
             "--json",
         ],
     );

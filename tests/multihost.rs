@@ -714,3 +714,131 @@ fn in_the_ros2_format_an_independent_zenoh_client_decodes_cdr_by_the_catalogues_
     assert_eq!(cloud["data_bytes"].as_u64(), Some(points * 16));
     assert!(cloud["z_min"].as_f64().unwrap() > 0.3 && cloud["z_max"].as_f64().unwrap() < 10.0);
 }
+
+#[test]
+fn ros_2_nodes_on_rmw_zenoh_find_kinectds_topics_and_receive_them() {
+    let ok = Command::new("python3")
+        .args(["-c", "import zenoh, zenoh_ros2_sdk"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !ok {
+        assert!(
+            std::env::var_os("KINECTD_REQUIRE_PYZENOH").is_none(),
+            "the Python eclipse-zenoh and zenoh-ros2-sdk packages are required here"
+        );
+        eprintln!("skipped: pip install eclipse-zenoh zenoh-ros2-sdk");
+        return;
+    }
+    let calibration = kinectd::source::open(
+        std::path::Path::new("emulated"),
+        None,
+        Some(1),
+        Default::default(),
+        Default::default(),
+    )
+    .unwrap()
+    .calibration()
+    .clone();
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let log = dir.path().join("daemon.log");
+    let file = std::fs::File::create(&log).unwrap();
+    let child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
+        .args(["run", "--source", "emulated", "--real-time"])
+        .args([
+            "--frames",
+            "100000",
+            "--stream-format",
+            "ros2",
+            "--no-listen",
+        ])
+        .args([
+            "--zenoh",
+            "--zenoh-no-multicast",
+            "--zenoh-listen",
+            &endpoint,
+        ])
+        .env_remove("ROS_DOMAIN_ID")
+        .current_dir(dir.path())
+        .stdin(Stdio::null())
+        .stdout(file.try_clone().unwrap())
+        .stderr(file)
+        .spawn()
+        .unwrap();
+    let daemon = Process { child, log };
+    let messages = dir.path().join("msg");
+    let out = Command::new("python3")
+        .arg(repo("tests/python/ros2_node.py"))
+        .args(["127.0.0.1", &port.to_string(), messages.to_str().unwrap()])
+        .args(["--seconds", "30"])
+        .output()
+        .unwrap();
+    let report = daemon.stop();
+    assert!(
+        out.status.success(),
+        "{}\n{report}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(
+        report.contains("ROS 2 node /kinectd on domain 0"),
+        "{report}"
+    );
+    assert!(report.contains("messages put on ROS 2 topics"), "{report}");
+
+    // `ros2 topic list -t`, by liveliness tokens.
+    let topics = &v["topics"];
+    for (topic, type_name) in [
+        ("/kinect/points", "sensor_msgs/msg/PointCloud2"),
+        ("/kinect/points/organized", "sensor_msgs/msg/PointCloud2"),
+        ("/kinect/depth/image", "sensor_msgs/msg/Image"),
+        ("/kinect/rgb/compressed", "sensor_msgs/msg/CompressedImage"),
+        ("/kinect/depth/camera_info", "sensor_msgs/msg/CameraInfo"),
+        ("/tf_static", "tf2_msgs/msg/TFMessage"),
+    ] {
+        assert_eq!(topics[topic], serde_json::json!([type_name]), "{topics}");
+    }
+    assert!(topics.get("/kinect/status").is_none(), "{topics}");
+    // The SDK's own type hashes (from the definitions) are those in kinectd's keys.
+    for (topic, type_name) in [
+        ("/kinect/points", "sensor_msgs/msg/PointCloud2"),
+        ("/kinect/depth/camera_info", "sensor_msgs/msg/CameraInfo"),
+        ("/tf_static", "tf2_msgs/msg/TFMessage"),
+    ] {
+        let ours = kinectd::pubsub::type_hash::rihs01(type_name).unwrap();
+        assert_eq!(v["hashes"][topic], ours.as_str(), "{topic}");
+    }
+    let publishers = v["tf_static_publishers"].as_array().unwrap();
+    assert_eq!(publishers.len(), 1, "{publishers:?}");
+    assert_eq!(publishers[0]["node"], "kinectd");
+    assert_eq!(publishers[0]["qos"], ":1:,1:,:,:,,");
+
+    // What a subscription receives, decoded by rosbags.
+    let points = &v["points"];
+    assert_eq!(points["frame_id"], "camera_depth_optical_frame");
+    assert_eq!(
+        points["fields"],
+        serde_json::json!([["x", 0, 7], ["y", 4, 7], ["z", 8, 7], ["rgba", 12, 6]])
+    );
+    let n = points["width"].as_u64().unwrap();
+    assert!(n > 100_000, "{points}");
+    assert_eq!(points["data_bytes"].as_u64(), Some(n * 16));
+    assert_eq!(points["z_in_range"], true);
+    let info = &v["camera_info"];
+    assert_eq!(info["frame_id"], "camera_depth_optical_frame");
+    let c = &calibration.depth_camera;
+    let k: Vec<f64> = serde_json::from_value(info["k"].clone()).unwrap();
+    let want = [c.fx, 0.0, c.cx, 0.0, c.fy, c.cy, 0.0, 0.0, 1.0];
+    assert!(
+        k.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-9),
+        "{k:?}"
+    );
+    // The late joiner's transforms came from the publisher's history.
+    let tf = v["tf_static"].as_array().unwrap();
+    assert!(
+        tf.iter()
+            .any(|t| t["parent"] == "camera_link" && t["child"] == "camera_depth_optical_frame"),
+        "{tf:?}"
+    );
+}

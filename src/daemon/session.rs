@@ -86,6 +86,8 @@ pub struct ZenohConfig {
     pub options: crate::pubsub::PubSubOptions,
     /// Each source's key chunk, or none (each Kinect's id: its serial, else its place).
     pub ids: Vec<String>,
+    /// The ROS domain id of the ROS 2 format's topics on Zenoh.
+    pub ros_domain: u32,
 }
 
 /// The `--record` of a session.
@@ -361,9 +363,13 @@ fn open_zenoh(
             header: &headers[k],
             ground_truth: source.has_ground_truth(),
             control: control.for_kinect(k),
+            namespace: (sources.len() > 1).then(|| format!("/kinect/{}", ids[k])),
         })
         .collect();
-    let sinks = ZenohSink::open_all(&zenoh.options, &devices, Arc::clone(settings), format)?;
+    let ros = crate::pubsub::sink::RosGraph {
+        domain: zenoh.ros_domain,
+    };
+    let sinks = ZenohSink::open_all(&zenoh.options, &devices, Arc::clone(settings), format, ros)?;
     let o = &zenoh.options;
     let mut how = vec![format!("mode {}", o.mode.name())];
     if !o.listen.is_empty() {
@@ -382,6 +388,13 @@ fn open_zenoh(
             sink.device_key(),
             sink.zid(),
             how.join(", ")
+        ));
+    }
+    if format == MessageFormat::Ros2 {
+        say(&format!(
+            "zenoh: ROS 2 node /{} on domain {} (rmw_zenoh): `ros2 topic list` shows its topics",
+            crate::pubsub::ros2_graph::NODE_NAME,
+            zenoh.ros_domain
         ));
     }
     Ok(sinks

@@ -9,11 +9,15 @@
 #[cfg(feature = "zenoh")]
 pub mod call;
 #[cfg(feature = "zenoh")]
+pub mod ros2_graph;
+#[cfg(feature = "zenoh")]
 pub mod session;
 #[cfg(feature = "zenoh")]
 pub mod sink;
 #[cfg(feature = "zenoh")]
 pub mod subscriber;
+#[cfg(feature = "zenoh")]
+pub mod type_hash;
 
 use thiserror::Error;
 

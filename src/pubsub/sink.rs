@@ -29,7 +29,7 @@ use zenoh::Wait;
 use crate::daemon::control::Control;
 use crate::daemon::sink::Sink;
 use crate::frame::Capture;
-use crate::pubsub::{self, Attachment, PubSubError, PubSubOptions};
+use crate::pubsub::{self, ros2_graph, Attachment, PubSubError, PubSubOptions};
 use crate::record::codec;
 use crate::record::writer::RecordingHeader;
 use crate::source::SideEvent;
@@ -52,6 +52,16 @@ pub struct ZenohDevice<'a> {
     pub ground_truth: bool,
     /// Where its requests go; `None`: it serves no services.
     pub control: Option<Control>,
+    /// Its topics' namespace as a ROS 2 node's (`/kinect/ID` when a session has several
+    /// Kinects; `None`: `/kinect/…`).
+    pub namespace: Option<String>,
+}
+
+/// ROS 2's graph on Zenoh, which the ROS 2 format joins (docs/ros2.md).
+#[derive(Clone, Copy, Debug)]
+pub struct RosGraph {
+    /// The ROS domain id (`ROS_DOMAIN_ID`) of the topic keys and tokens.
+    pub domain: u32,
 }
 
 /// The encoding a stream's messages carry in `format`: the message encoding with the
@@ -72,6 +82,33 @@ struct StreamPublisher {
     publisher: zenoh::pubsub::Publisher<'static>,
     matching: Arc<AtomicBool>,
     sequence: AtomicU64,
+    /// The same messages on the stream's ROS 2 topic key, in the ROS 2 format.
+    ros: Option<RosPublisher>,
+}
+
+impl StreamPublisher {
+    /// Whether a subscriber of its key or of its ROS 2 topic is there.
+    fn matched(&self) -> bool {
+        self.matching.load(Ordering::Relaxed)
+            || self
+                .ros
+                .as_ref()
+                .is_some_and(|r| r.matching.load(Ordering::Relaxed))
+    }
+}
+
+/// A stream's ROS 2 topic as `rmw_zenoh` sees a publisher of it.
+struct RosPublisher {
+    topic: ros2_graph::RosTopic,
+    key: String,
+    publisher: zenoh::pubsub::Publisher<'static>,
+    matching: Arc<AtomicBool>,
+    sequence: AtomicU64,
+    /// Its entity id in kinectd's node, and its GID.
+    entity: u64,
+    gid: [u8; 16],
+    /// Its place in ROS 2's graph (and, transient local, its history's), while it lives.
+    _tokens: Vec<zenoh::liveliness::LivelinessToken>,
 }
 
 /// What the session's Zenoh side has done, for the status and the report.
@@ -82,6 +119,7 @@ struct Counters {
     failed: AtomicU64,
     queries: AtomicU64,
     bad_requests: AtomicU64,
+    ros_messages: AtomicU64,
 }
 
 /// A device's publishers and its latched messages.
@@ -122,15 +160,13 @@ impl DevicePublishers {
         let matched = self
             .streams
             .iter()
-            .filter(|s| s.matching.load(Ordering::Relaxed))
+            .filter(|s| s.matched())
             .map(|s| s.stream);
         catalogue::demand_of(matched, self.settings.points_decimation())
     }
 
     fn any_matching(&self) -> bool {
-        self.streams
-            .iter()
-            .any(|s| s.matching.load(Ordering::Relaxed))
+        self.streams.iter().any(StreamPublisher::matched)
     }
 
     fn put(&self, stream: Stream, nanos: u64, bytes: ZBytes) {
@@ -138,8 +174,11 @@ impl DevicePublishers {
             return;
         };
         let latched = stream.latched();
-        if !latched && !target.matching.load(Ordering::Relaxed) {
+        if !latched && !target.matched() {
             return;
+        }
+        if let Some(ros) = &target.ros {
+            self.put_ros(ros, nanos, &bytes);
         }
         let attachment = Attachment {
             log_time: nanos,
@@ -170,6 +209,59 @@ impl DevicePublishers {
                 if self.counters.failed.fetch_add(1, Ordering::Relaxed) == 0 {
                     tracing::warn!("zenoh: put on {} failed: {e}", target.key);
                 }
+            }
+        }
+    }
+
+    /// Puts a message on its ROS 2 topic, with the attachment `rmw_zenoh` reads.
+    fn put_ros(&self, ros: &RosPublisher, nanos: u64, bytes: &ZBytes) {
+        let transient = ros.topic.transient_local;
+        if !transient && !ros.matching.load(Ordering::Relaxed) {
+            return;
+        }
+        let sequence = ros.sequence.fetch_add(1, Ordering::Relaxed) + 1;
+        let attachment = ros2_graph::attachment(sequence, nanos, &ros.gid);
+        match ros
+            .publisher
+            .put(bytes.clone())
+            .attachment(&attachment[..])
+            .wait()
+        {
+            Ok(()) => {
+                self.counters.ros_messages.fetch_add(1, Ordering::Relaxed);
+            }
+            Err(e) => {
+                if self.counters.failed.fetch_add(1, Ordering::Relaxed) == 0 {
+                    tracing::warn!("zenoh: put on {} failed: {e}", ros.key);
+                }
+            }
+        }
+    }
+
+    /// Answers a late joiner of a transient-local ROS 2 topic (a query on its history key)
+    /// with the last message kept for it, on the topic's key.
+    fn answer_history(&self, stream: Stream, query: &Query) {
+        self.counters.queries.fetch_add(1, Ordering::Relaxed);
+        let Some(ros) = self.find(stream).and_then(|s| s.ros.as_ref()) else {
+            return;
+        };
+        let last = self
+            .latched
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .iter()
+            .rev()
+            .find(|(s, _, _)| *s == stream)
+            .map(|(_, b, a)| (b.clone(), *a));
+        if let Some((bytes, kept)) = last {
+            let attachment = ros2_graph::attachment(kept.sequence, kept.log_time, &ros.gid);
+            let sent = query
+                .reply(ros.key.as_str(), bytes)
+                .encoding(stream_encoding(stream, self.format))
+                .attachment(&attachment[..])
+                .wait();
+            if let Err(e) = sent {
+                tracing::debug!("zenoh: a reply on {} failed: {e}", ros.key);
             }
         }
     }
@@ -226,9 +318,7 @@ struct ZenohChannels(Arc<DevicePublishers>);
 
 impl Channels for ZenohChannels {
     fn wants(&self, stream: Stream) -> bool {
-        self.0
-            .find(stream)
-            .is_some_and(|s| s.matching.load(Ordering::Relaxed))
+        self.0.find(stream).is_some_and(StreamPublisher::matched)
     }
 
     fn publish(&self, stream: Stream, nanos: u64, data: &[u8]) {
@@ -260,6 +350,8 @@ struct Shared {
     /// alive); taken at the end, which ends the request thread.
     calls: Arc<Mutex<Option<mpsc::Sender<PendingCall>>>>,
     requests: Option<JoinHandle<()>>,
+    /// kinectd's node in ROS 2's graph, in the ROS 2 format.
+    _node_token: Option<zenoh::liveliness::LivelinessToken>,
 }
 
 impl Shared {
@@ -280,6 +372,10 @@ impl Shared {
             c.queries.load(Ordering::Relaxed),
             c.bad_requests.load(Ordering::Relaxed),
         )];
+        let ros = c.ros_messages.load(Ordering::Relaxed);
+        if ros > 0 {
+            lines.push(format!("zenoh: {ros} messages put on ROS 2 topics"));
+        }
         let failed = c.failed.load(Ordering::Relaxed);
         if failed > 0 {
             lines.push(format!("zenoh: {failed} message(s) could not be put"));
@@ -304,8 +400,29 @@ impl ZenohSink {
         devices: &[ZenohDevice<'_>],
         settings: Arc<LiveSettings>,
         format: MessageFormat,
+        ros: RosGraph,
     ) -> Result<Vec<ZenohSink>, PubSubError> {
         let session = pubsub::session::open(options)?;
+        let zid = session.zid().to_string();
+        // In the ROS 2 format kinectd is a ROS 2 node too: each stream with a ROS 2 message
+        // is one of its topics.
+        let graph = match format {
+            MessageFormat::Ros2 => Some(Graph {
+                domain: ros.domain,
+                zid: zid.clone(),
+                zid_bytes: session.zid().to_le_bytes(),
+                entities: AtomicU64::new(0),
+            }),
+            MessageFormat::Foxglove => None,
+        };
+        let node_token = match &graph {
+            Some(g) => {
+                let key = ros2_graph::node_token(g.domain, &g.zid);
+                let token = session.liveliness().declare_token(key.clone()).wait();
+                Some(token.map_err(declare_error("a liveliness token", &key))?)
+            }
+            None => None,
+        };
         let counters = Arc::new(Counters::default());
         let (calls, inbox) = mpsc::channel::<PendingCall>();
         let serving = Arc::clone(&counters);
@@ -318,6 +435,7 @@ impl ZenohSink {
             counters: Arc::clone(&counters),
             calls: Arc::new(Mutex::new(Some(calls))),
             requests: Some(requests),
+            _node_token: node_token,
         });
         let mut sinks = Vec::new();
         for spec in devices {
@@ -325,16 +443,19 @@ impl ZenohSink {
             let device = Arc::new(declare_device(
                 &session,
                 &device_key,
-                spec.ground_truth,
-                Arc::clone(&settings),
-                Arc::clone(&counters),
-                format,
+                spec,
+                graph.as_ref(),
+                DeviceSharing {
+                    settings: Arc::clone(&settings),
+                    counters: Arc::clone(&counters),
+                    format,
+                },
             )?);
             declare_answers(&session, &device, spec.control.as_ref(), &shared)?;
             let publisher = PublisherThread::spawn(
                 "kinectd-zenoh-publish",
                 ZenohChannels(Arc::clone(&device)),
-                spec.header.frames.clone(),
+                spec.header,
                 format,
             )
             .map_err(PubSubError::Thread)?;
@@ -370,48 +491,118 @@ fn declare_error<'k>(
     }
 }
 
-fn declare_device(
-    session: &zenoh::Session,
-    device_key: &str,
-    ground_truth: bool,
+/// The session's place in ROS 2's graph: its domain, its id, the next entity id.
+struct Graph {
+    domain: u32,
+    zid: String,
+    zid_bytes: [u8; 16],
+    entities: AtomicU64,
+}
+
+/// What every device of a session shares.
+struct DeviceSharing {
     settings: Arc<LiveSettings>,
     counters: Arc<Counters>,
     format: MessageFormat,
+}
+
+/// A publisher with a listener that keeps `matching` saying whether anyone subscribes.
+fn matched_publisher(
+    session: &zenoh::Session,
+    key: &str,
+    stream: Stream,
+    format: MessageFormat,
+) -> Result<(zenoh::pubsub::Publisher<'static>, Arc<AtomicBool>), PubSubError> {
+    let (congestion, priority) = match stream.weight() {
+        Weight::Heavy => (CongestionControl::Drop, Priority::Data),
+        Weight::Small => (CongestionControl::Block, Priority::DataHigh),
+    };
+    let publisher = session
+        .declare_publisher(key.to_string())
+        .encoding(stream_encoding(stream, format))
+        .congestion_control(congestion)
+        .priority(priority)
+        .wait()
+        .map_err(declare_error("a publisher", key))?;
+    let matching = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&matching);
+    publisher
+        .matching_listener()
+        .callback(move |status| flag.store(status.matching(), Ordering::Relaxed))
+        .background()
+        .wait()
+        .map_err(declare_error("a matching listener", key))?;
+    if let Ok(status) = publisher.matching_status().wait() {
+        matching.fetch_or(status.matching(), Ordering::Relaxed);
+    }
+    Ok((publisher, matching))
+}
+
+/// `stream`'s ROS 2 topic: its publisher, and its token in ROS 2's graph (with a history
+/// token when it is transient local).
+fn declare_ros_topic(
+    session: &zenoh::Session,
+    graph: &Graph,
+    stream: Stream,
+    namespace: Option<&str>,
+) -> Result<Option<RosPublisher>, PubSubError> {
+    let Some(topic) = ros2_graph::RosTopic::of(stream, namespace) else {
+        return Ok(None);
+    };
+    let entity = graph.entities.fetch_add(1, Ordering::Relaxed) + 1;
+    let key = topic.data_key(graph.domain);
+    let (publisher, matching) = matched_publisher(session, &key, stream, MessageFormat::Ros2)?;
+    let mut tokens = Vec::new();
+    let mut token_keys = vec![topic.publisher_token(graph.domain, &graph.zid, entity)];
+    if topic.transient_local {
+        token_keys.push(ros2_graph::history_key(&key, &graph.zid, entity));
+    }
+    for token_key in token_keys {
+        let token = session.liveliness().declare_token(token_key.clone()).wait();
+        tokens.push(token.map_err(declare_error("a liveliness token", &token_key))?);
+    }
+    Ok(Some(RosPublisher {
+        gid: ros2_graph::gid(&graph.zid_bytes, entity),
+        entity,
+        topic,
+        key,
+        publisher,
+        matching,
+        sequence: AtomicU64::new(0),
+        _tokens: tokens,
+    }))
+}
+
+fn declare_device(
+    session: &zenoh::Session,
+    device_key: &str,
+    spec: &ZenohDevice<'_>,
+    graph: Option<&Graph>,
+    sharing: DeviceSharing,
 ) -> Result<DevicePublishers, PubSubError> {
+    let DeviceSharing {
+        settings,
+        counters,
+        format,
+    } = sharing;
     let mut streams = Vec::new();
     for stream in Stream::ALL {
-        if stream == Stream::GroundTruthDepth && !ground_truth {
+        if stream == Stream::GroundTruthDepth && !spec.ground_truth {
             continue;
         }
         let key = pubsub::stream_key(device_key, stream);
-        let (congestion, priority) = match stream.weight() {
-            Weight::Heavy => (CongestionControl::Drop, Priority::Data),
-            Weight::Small => (CongestionControl::Block, Priority::DataHigh),
+        let (publisher, matching) = matched_publisher(session, &key, stream, format)?;
+        let ros = match graph {
+            Some(graph) => declare_ros_topic(session, graph, stream, spec.namespace.as_deref())?,
+            None => None,
         };
-        let publisher = session
-            .declare_publisher(key.clone())
-            .encoding(stream_encoding(stream, format))
-            .congestion_control(congestion)
-            .priority(priority)
-            .wait()
-            .map_err(declare_error("a publisher", &key))?;
-        let matching = Arc::new(AtomicBool::new(false));
-        let flag = Arc::clone(&matching);
-        publisher
-            .matching_listener()
-            .callback(move |status| flag.store(status.matching(), Ordering::Relaxed))
-            .background()
-            .wait()
-            .map_err(declare_error("a matching listener", &key))?;
-        if let Ok(status) = publisher.matching_status().wait() {
-            matching.fetch_or(status.matching(), Ordering::Relaxed);
-        }
         streams.push(StreamPublisher {
             stream,
             key,
             publisher,
             matching,
             sequence: AtomicU64::new(0),
+            ros,
         });
     }
     Ok(DevicePublishers {
@@ -439,6 +630,19 @@ fn declare_answers(
             .background()
             .wait()
             .map_err(declare_error("a queryable", &s.key))?;
+    }
+    for s in &device.streams {
+        let Some(ros) = s.ros.as_ref().filter(|r| r.topic.transient_local) else {
+            continue;
+        };
+        let key = ros2_graph::history_key(&ros.key, &session.zid().to_string(), ros.entity);
+        let (answering, stream) = (Arc::clone(device), s.stream);
+        session
+            .declare_queryable(key.clone())
+            .callback(move |query| answering.answer_history(stream, &query))
+            .background()
+            .wait()
+            .map_err(declare_error("a queryable", &key))?;
     }
     let key = format!("{}/{}", device.device_key, pubsub::CHANNELS_CHUNK);
     let catalogue = device.catalogue();
@@ -587,12 +791,7 @@ impl Sink for ZenohSink {
 
     fn status_fields(&self) -> Vec<(&'static str, serde_json::Value)> {
         let (skipped, small_dropped) = self.publisher.counts();
-        let matched = self
-            .device
-            .streams
-            .iter()
-            .filter(|s| s.matching.load(Ordering::Relaxed))
-            .count();
+        let matched = self.device.streams.iter().filter(|s| s.matched()).count();
         vec![
             ("zenoh_keys_subscribed", matched.into()),
             ("zenoh_captures_skipped", skipped.into()),

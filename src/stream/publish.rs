@@ -8,6 +8,7 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
+use crate::calib::camera::PinholeCamera;
 use crate::daemon::sink::Sink;
 use crate::frame::Capture;
 use crate::process::pointcloud::{DecimatedPoints, WireCloud};
@@ -96,14 +97,17 @@ pub struct PublisherThread {
 }
 
 impl PublisherThread {
-    /// Starts a thread called `name` publishing to `channels` in `format`, with `frames` as
-    /// the frame ids.
+    /// Starts a thread called `name` publishing to `channels` in `format`, with the frame ids
+    /// and cameras of `header`.
     pub fn spawn(
         name: &str,
         channels: impl Channels,
-        frames: CameraFrames,
+        header: &RecordingHeader,
         format: MessageFormat,
     ) -> std::io::Result<PublisherThread> {
+        let frames = header.frames.clone();
+        let calibration = &header.calibration;
+        let cameras = [calibration.depth_camera, calibration.rgb_camera];
         let shared = Arc::new(Shared {
             queue: Mutex::new(Queue::default()),
             ready: Condvar::new(),
@@ -112,7 +116,7 @@ impl PublisherThread {
             let shared = Arc::clone(&shared);
             std::thread::Builder::new()
                 .name(name.into())
-                .spawn(move || Publisher::new(channels, frames, format).run(&shared))?
+                .spawn(move || Publisher::new(channels, frames, cameras, format).run(&shared))?
         };
         Ok(PublisherThread {
             shared,
@@ -262,9 +266,9 @@ impl LiveSink {
                 server: Arc::clone(&server),
                 device,
             };
-            let frames = spec.header.frames.clone();
-            let publisher = PublisherThread::spawn("kinectd-publish", channels, frames, format)
-                .map_err(ServeError::Runtime)?;
+            let publisher =
+                PublisherThread::spawn("kinectd-publish", channels, spec.header, format)
+                    .map_err(ServeError::Runtime)?;
             sinks.push(LiveSink {
                 server: Arc::clone(&server),
                 device,
@@ -383,16 +387,24 @@ struct Publisher<C> {
     last_video: Option<u64>,
     /// The camera's frame ids (shared, so encoding borrows no `self`).
     frames: Arc<CameraFrames>,
+    /// The depth and RGB cameras, whose infos the ROS 2 format sends with every capture.
+    cameras: [PinholeCamera; 2],
     format: MessageFormat,
 }
 
 impl<C: Channels> Publisher<C> {
-    fn new(server: C, frames: CameraFrames, format: MessageFormat) -> Publisher<C> {
+    fn new(
+        server: C,
+        frames: CameraFrames,
+        cameras: [PinholeCamera; 2],
+        format: MessageFormat,
+    ) -> Publisher<C> {
         Publisher {
             server,
             buffers: Vec::new(),
             last_video: None,
             frames: Arc::new(frames),
+            cameras,
             format,
         }
     }
@@ -558,6 +570,21 @@ impl<C: Channels> Publisher<C> {
         if self.server.wants(Stream::Disparity) {
             if let Some(image) = codec::disparity_image(&capture.depth, &frames.depth, nanos) {
                 self.publish_raw_image(Stream::Disparity, nanos, &image);
+            }
+        }
+        if self.format == MessageFormat::Ros2 {
+            // As ROS drivers publish them: beside every image, with its stamp, so that a
+            // node pairing images with their camera info finds one for each.
+            let cameras = self.cameras;
+            for (stream, camera, frame_id) in [
+                (Stream::DepthCameraInfo, &cameras[0], &frames.depth),
+                (Stream::RgbCameraInfo, &cameras[1], &frames.rgb),
+            ] {
+                if self.server.wants(stream) {
+                    self.publish_with(stream, nanos, |out| {
+                        ros2::camera_info(out, camera, frame_id, nanos)
+                    });
+                }
             }
         }
         let p = &capture.products;
