@@ -1493,12 +1493,16 @@ fn run(args: RunArgs) -> CliResult {
         true => Some(args.zenoh_session.options()?),
         false => None,
     };
+    let ros_graph = args.zenoh && args.stream_format == StreamFormatArg::Ros2;
+    if args.ros_domain_id.is_some() && !ros_graph {
+        return Err(usage(
+            "--ros-domain-id is the domain of the ROS 2 topics kinectd publishes on Zenoh: it needs --zenoh and --stream-format ros2",
+        ));
+    }
     // Only the ROS 2 format on Zenoh names a domain: a stray ROS_DOMAIN_ID stops no other run.
     let ros_domain = match args.ros_domain_id {
         Some(domain) => domain,
-        None if args.zenoh && args.stream_format == StreamFormatArg::Ros2 => {
-            ros_domain_from_environment()?
-        }
+        None if ros_graph => ros_domain_from_environment()?,
         None => 0,
     };
     let specs = expand_sources(&args.source)?;

@@ -586,3 +586,23 @@ fn an_unknown_key_or_a_bad_value_in_the_config_is_a_startup_error_naming_it() {
     assert_eq!(out.status.code(), Some(2));
     assert!(text(&out).contains("/nonexistent/k.toml"), "{}", text(&out));
 }
+
+#[test]
+fn a_ros_domain_needs_the_ros2_format_on_zenoh_and_is_a_ros_domain() {
+    let alone = kinectd(&[
+        "run",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--ros-domain-id",
+        "3",
+    ]);
+    assert!(!alone.status.success());
+    let said = text(&alone);
+    assert!(
+        said.contains("--ros-domain-id") && said.contains("--zenoh and --stream-format ros2"),
+        "{said}"
+    );
+    let too_big = kinectd(&["run", "--ros-domain-id", "300"]);
+    assert!(!too_big.status.success());
+    assert!(text(&too_big).contains("300"), "{}", text(&too_big));
+}

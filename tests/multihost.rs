@@ -842,3 +842,19 @@ fn ros_2_nodes_on_rmw_zenoh_find_kinectds_topics_and_receive_them() {
         "{tf:?}"
     );
 }
+
+#[test]
+fn a_ros_domain_id_in_the_environment_that_is_no_domain_stops_the_run_saying_so() {
+    let out = Command::new(env!("CARGO_BIN_EXE_kinectd"))
+        .args(["run", "--source", "emulated", "--stream-format", "ros2"])
+        .args(["--no-listen", "--zenoh", "--zenoh-no-multicast"])
+        .env("ROS_DOMAIN_ID", "seven")
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        said.contains("ROS_DOMAIN_ID=\"seven\" is not a ROS domain id"),
+        "{said}"
+    );
+}
