@@ -85,11 +85,11 @@ impl RosTopic {
             false => QOS_VOLATILE,
         };
         format!(
-            "{}/{}/{}/{}",
+            "{}/{}/{}/{}/{qos}",
             node_prefix(domain, zid, entity, "MP"),
             mangle(&self.name),
             self.dds_type,
-            format_args!("{}/{qos}", self.hash)
+            self.hash
         )
     }
 }
