@@ -369,6 +369,7 @@ fn kinectd_subscribe_summarises_the_ros2_formats_messages() {
     );
     let (_, said) = daemon.interrupt();
     assert!(out.status.success(), "{}\n{said}", text(&out));
+    assert!(said.contains("stream format: ros2"), "{said}");
     let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())

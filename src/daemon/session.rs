@@ -228,6 +228,9 @@ pub fn run_session(
         say(&format!(
             "live: ws://{addr} (Foxglove: Open connection → Foxglove WebSocket; or `kinectd subscribe ws://{addr}`)"
         ));
+        if config.format == MessageFormat::Ros2 {
+            say("stream format: ros2 (images, camera infos, clouds and transforms as ROS 2 messages: CDR, ros2msg schemas, /tf_static)");
+        }
         if several {
             let namespaces: Vec<String> = ids.iter().map(|id| format!("/kinect/{id}")).collect();
             say(&format!(
