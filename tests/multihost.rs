@@ -834,13 +834,17 @@ fn ros_2_nodes_on_rmw_zenoh_find_kinectds_topics_and_receive_them() {
         k.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-9),
         "{k:?}"
     );
-    // The late joiner's transforms came from the publisher's history.
-    let tf = v["tf_static"].as_array().unwrap();
-    assert!(
-        tf.iter()
-            .any(|t| t["parent"] == "camera_link" && t["child"] == "camera_depth_optical_frame"),
-        "{tf:?}"
-    );
+    // The late joiners' transforms came from the publisher's history: to the SDK's
+    // subscription, and to zenoh-ext's advanced subscriber (rmw_zenoh's transient local).
+    for tf in [&v["tf_static"], &v["advanced_tf_static"]] {
+        let tf = tf
+            .as_array()
+            .unwrap_or_else(|| panic!("no transforms in {v}"));
+        assert!(
+            tf.iter().any(|t| t["parent"] == "camera_link" && t["child"] == "camera_depth_optical_frame"),
+            "{tf:?}"
+        );
+    }
 }
 
 #[test]

@@ -7,7 +7,9 @@ Connects to kinectd's Zenoh endpoint (as an rmw_zenoh session connects to its ro
 lists the ROS 2 topics of domain 0 with their types (`ros2 topic list -t`) and kinectd's
 publishers' QoS (`ros2 topic info -v`), then subscribes as ROS 2 subscriptions do: to
 `/kinect/points` and `/kinect/depth/camera_info` (volatile), and to `/tf_static` (transient
-local, so the latched transforms come from the publisher's history). The message
+local, so the latched transforms come from the publisher's history), and to `/tf_static`
+again as zenoh-ext's advanced subscriber, which rmw_zenoh's transient-local subscriptions
+are. The message
 definitions the SDK computes type hashes from and decodes with are written into MESSAGES_DIR
 from kinectd's `@channels` catalogue (the SDK would otherwise fetch them from GitHub). Prints one JSON
 object of what it found.
@@ -110,10 +112,27 @@ def main():
             topic=topic, msg_type=type_name, callback=keep(topic),
             domain_id=0, qos=qos, **at))
     out["hashes"] = {s.topic: s.type_hash for s in subscriptions}
-    while len(received) < 3 and time.time() < deadline:
+    # rmw_zenoh's own transient-local subscription is zenoh-ext's advanced subscriber
+    # (history from late-detected publishers, heartbeat recovery): the same, joining late.
+    import zenoh.ext
+    session_mgr = ros.ZenohSession.get_instance()
+    tf_key = next(s.keyexpr for s in subscriptions if s.topic == "/tf_static")
+    advanced = []
+    advanced_subscriber = zenoh.ext.declare_advanced_subscriber(
+        session_mgr.session, tf_key, lambda sample: advanced.append(sample.payload.to_bytes()),
+        history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+        recovery=zenoh.ext.RecoveryConfig(heartbeat=True),
+        subscriber_detection=True)
+    while (len(received) < 3 or not advanced) and time.time() < deadline:
         time.sleep(0.1)
+    advanced_subscriber.undeclare()
     for s in subscriptions:
         s.close()
+    if advanced:
+        m = session_mgr.store.deserialize_cdr(advanced[0], "tf2_msgs/msg/TFMessage")
+        out["advanced_tf_static"] = [
+            {"parent": t.header.frame_id, "child": t.child_frame_id} for t in m.transforms
+        ]
 
     if "/kinect/points" in received:
         m = received["/kinect/points"]
