@@ -249,37 +249,30 @@ pub fn run(
         },
     ));
     let mut points = crate::process::pointcloud::WireCloud::with_capacity(640 * 480);
+    let mut wire_points = |points: &mut crate::process::pointcloud::WireCloud| {
+        tables.register(
+            black_box(&metric),
+            Some(&rgb),
+            crate::process::registration::table::TableOutputs {
+                registered: None,
+                organized: None,
+                points: Some(points),
+                decimated: None,
+            },
+        )
+    };
     record(selected_then(
         &selected,
         "kinectd register+colour, wire points only, device tables",
         iterations,
-        || {
-            tables.register(
-                black_box(&metric),
-                Some(&rgb),
-                crate::process::registration::table::TableOutputs {
-                    registered: None,
-                    organized: None,
-                    points: Some(&mut points),
-                    decimated: None,
-                },
-            );
-        },
+        || wire_points(&mut points),
     ));
 
-    // The live stream's cloud in each format, from the points the pass wrote: Foxglove's
-    // sends them after a small head (timed here with the copy a recording makes of them),
-    // ROS 2's reorders each point's colour into `PointCloud2`'s packing.
-    tables.register(
-        &metric,
-        Some(&rgb),
-        crate::process::registration::table::TableOutputs {
-            registered: None,
-            organized: None,
-            points: Some(&mut points),
-            decimated: None,
-        },
-    );
+    // The live stream's cloud in each format, from the points the pass wrote (whether or
+    // not that stage was timed): Foxglove's sends them after a small head (timed here with
+    // the copy a recording makes of them), ROS 2's reorders each point's colour into
+    // `PointCloud2`'s packing.
+    wire_points(&mut points);
     let mut encoded = Vec::with_capacity(points.as_bytes().len() + 4096);
     record(selected_then(
         &selected,

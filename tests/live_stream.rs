@@ -149,6 +149,15 @@ fn node_client_installed() -> bool {
     installed
 }
 
+/// Runs the Node client `tests/clients/SCRIPT` against the live stream at `url`.
+fn node_client(script: &str, url: &str) -> Output {
+    Command::new("node")
+        .arg(repo(&format!("tests/clients/{script}")))
+        .arg(url)
+        .output()
+        .unwrap()
+}
+
 /// The @foxglove/ws-protocol client decodes what kinectd publishes.
 #[test]
 fn the_foxglove_ws_protocol_client_decodes_a_cloud_an_image_and_the_calibration() {
@@ -156,11 +165,7 @@ fn the_foxglove_ws_protocol_client_decodes_a_cloud_an_image_and_the_calibration(
         return;
     }
     let daemon = Daemon::start(&["--source", "recordings/desk-sim.mcap", "--loop"]);
-    let out = Command::new("node")
-        .arg(repo("tests/clients/foxglove-client.mjs"))
-        .arg(&daemon.url)
-        .output()
-        .unwrap();
+    let out = node_client("foxglove-client.mjs", &daemon.url);
     let (_, said) = daemon.interrupt();
     assert!(out.status.success(), "{}\n{said}", text(&out));
     let decoded: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
@@ -193,24 +198,11 @@ fn ros2_stream_of(
     source: &str,
     pacing: &[&str],
 ) -> (serde_json::Value, kinectd::calib::KinectCalibration) {
-    let opened = kinectd::source::open(
-        Path::new(source),
-        None,
-        Some(1),
-        Default::default(),
-        Default::default(),
-    )
-    .unwrap();
-    let calibration = opened.calibration().clone();
-    drop(opened);
+    let calibration = common::source_calibration(source);
     let mut args = vec!["--source", source, "--stream-format", "ros2"];
     args.extend_from_slice(pacing);
     let daemon = Daemon::start(&args);
-    let out = Command::new("node")
-        .arg(repo("tests/clients/ros2-client.mjs"))
-        .arg(&daemon.url)
-        .output()
-        .unwrap();
+    let out = node_client("ros2-client.mjs", &daemon.url);
     let (_, said) = daemon.interrupt();
     assert!(out.status.success(), "{}\n{said}", text(&out));
     (serde_json::from_slice(&out.stdout).unwrap(), calibration)
@@ -226,15 +218,7 @@ fn ros2_messages_hold_the_scene(source: &str, pacing: &[&str], wall: f64, colour
     let (m, calib) = ros2_stream_of(source, pacing);
     let cloud = &m["/kinect/points"];
     assert_eq!(cloud["frame_id"], "camera_depth_optical_frame");
-    assert_eq!(
-        cloud["fields"],
-        serde_json::json!([
-            ["x", 0, 7, 1],
-            ["y", 4, 7, 1],
-            ["z", 8, 7, 1],
-            ["rgba", 12, 6, 1]
-        ])
-    );
+    assert_eq!(cloud["fields"], common::point_cloud2_fields());
     assert_eq!(cloud["point_step"], 16);
     assert_eq!(cloud["height"], 1);
     assert_eq!(cloud["is_dense"], true);
@@ -294,13 +278,7 @@ fn ros2_messages_hold_the_scene(source: &str, pacing: &[&str], wall: f64, colour
         let info = &m[topic];
         assert_eq!(info["frame_id"], frame);
         assert_eq!(info["distortion_model"], "plumb_bob");
-        let k: Vec<f64> = serde_json::from_value(info["k"].clone()).unwrap();
-        let want = [
-            camera.fx, 0.0, camera.cx, 0.0, camera.fy, camera.cy, 0.0, 0.0, 1.0,
-        ];
-        for (got, want) in k.iter().zip(want) {
-            assert!((got - want).abs() < 1e-9, "{topic}: K {k:?}, want {want:?}");
-        }
+        common::assert_k_is(&info["k"], camera);
     }
     let tf: Vec<serde_json::Value> = serde_json::from_value(m["/tf_static"].clone()).unwrap();
     let rgb_in_depth = tf
@@ -408,11 +386,7 @@ fn the_foxglove_ws_protocol_client_calls_the_services() {
         "--record-dir",
         dir.path().to_str().unwrap(),
     ]);
-    let out = Command::new("node")
-        .arg(repo("tests/clients/foxglove-services.mjs"))
-        .arg(&daemon.url)
-        .output()
-        .unwrap();
+    let out = node_client("foxglove-services.mjs", &daemon.url);
     let (_, said) = daemon.interrupt();
     assert!(out.status.success(), "{}\n{said}", text(&out));
     let answers: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();

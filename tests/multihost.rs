@@ -14,10 +14,28 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+mod common;
+
+use common::repo;
+
 const PORT: u16 = 7447;
 
-fn repo(p: &str) -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
+/// Whether Python has `packages` (`imports` is the import line that needs them); without them
+/// a test says so and passes, unless KINECTD_REQUIRE_PYZENOH=1 (as CI sets).
+fn python_has(imports: &str, packages: &[&str]) -> bool {
+    let ok = Command::new("python3")
+        .args(["-c", &format!("import {imports}")])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !ok {
+        assert!(
+            std::env::var_os("KINECTD_REQUIRE_PYZENOH").is_none(),
+            "the Python {} packages are required here",
+            packages.join(" and ")
+        );
+        eprintln!("skipped: pip install {}", packages.join(" "));
+    }
+    ok
 }
 
 fn run(cmd: &[&str]) -> Result<(), String> {
@@ -443,16 +461,7 @@ fn an_independent_zenoh_client_decodes_every_daemon_and_calls_its_services() {
     let Some(network) = Network::new(2) else {
         return;
     };
-    let ok = Command::new("python3")
-        .args(["-c", "import zenoh, google.protobuf"])
-        .output()
-        .is_ok_and(|o| o.status.success());
-    if !ok {
-        assert!(
-            std::env::var_os("KINECTD_REQUIRE_PYZENOH").is_none(),
-            "the Python eclipse-zenoh and protobuf packages are required here"
-        );
-        eprintln!("skipped: pip install eclipse-zenoh protobuf");
+    if !python_has("zenoh, google.protobuf", &["eclipse-zenoh", "protobuf"]) {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
@@ -527,20 +536,10 @@ fn an_independent_zenoh_client_decodes_every_daemon_and_calls_its_services() {
     }
 }
 
-/// A free loopback TCP port.
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-#[test]
-fn kinectd_call_over_zenoh_is_answered_and_a_refusal_says_why() {
-    let dir = tempfile::tempdir().unwrap();
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let log = dir.path().join("daemon.log");
+/// A daemon on this host with an emulated Kinect at 30 fps, on Zenoh only, listening on
+/// `endpoint` (no multicast), with `extra` options; its output in `dir/daemon.log`.
+fn loopback_daemon(dir: &std::path::Path, endpoint: &str, extra: &[&str]) -> Process {
+    let log = dir.join("daemon.log");
     let file = std::fs::File::create(&log).unwrap();
     let child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
         .args([
@@ -556,15 +555,35 @@ fn kinectd_call_over_zenoh_is_answered_and_a_refusal_says_why() {
             "--zenoh",
             "--zenoh-no-multicast",
             "--zenoh-listen",
-            &endpoint,
+            endpoint,
         ])
-        .current_dir(dir.path())
+        .args(extra)
+        // The ROS 2 format's domain is the default one, whatever the environment says.
+        .env_remove("ROS_DOMAIN_ID")
+        .current_dir(dir)
         .stdin(Stdio::null())
         .stdout(file.try_clone().unwrap())
         .stderr(file)
         .spawn()
         .unwrap();
-    let daemon = Process { child, log };
+    Process { child, log }
+}
+
+/// A free loopback TCP port.
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+#[test]
+fn kinectd_call_over_zenoh_is_answered_and_a_refusal_says_why() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let daemon = loopback_daemon(dir.path(), &endpoint, &[]);
     let call = |service: &str, request: &str| {
         Command::new(env!("CARGO_BIN_EXE_kinectd"))
             .args([
@@ -600,54 +619,17 @@ fn kinectd_call_over_zenoh_is_answered_and_a_refusal_says_why() {
 
 #[test]
 fn in_the_ros2_format_an_independent_zenoh_client_decodes_cdr_by_the_catalogues_definitions() {
-    let ok = Command::new("python3")
-        .args(["-c", "import zenoh, mcap_ros2._dynamic"])
-        .output()
-        .is_ok_and(|o| o.status.success());
-    if !ok {
-        assert!(
-            std::env::var_os("KINECTD_REQUIRE_PYZENOH").is_none(),
-            "the Python eclipse-zenoh and mcap-ros2-support packages are required here"
-        );
-        eprintln!("skipped: pip install eclipse-zenoh mcap-ros2-support");
+    if !python_has(
+        "zenoh, mcap_ros2._dynamic",
+        &["eclipse-zenoh", "mcap-ros2-support"],
+    ) {
         return;
     }
-    let calibration = kinectd::source::open(
-        std::path::Path::new("emulated"),
-        None,
-        Some(1),
-        Default::default(),
-        Default::default(),
-    )
-    .unwrap()
-    .calibration()
-    .clone();
+    let calibration = common::source_calibration("emulated");
     let dir = tempfile::tempdir().unwrap();
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let log = dir.path().join("daemon.log");
-    let file = std::fs::File::create(&log).unwrap();
-    let child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
-        .args(["run", "--source", "emulated", "--real-time"])
-        .args([
-            "--frames",
-            "100000",
-            "--stream-format",
-            "ros2",
-            "--no-listen",
-        ])
-        .args([
-            "--zenoh",
-            "--zenoh-no-multicast",
-            "--zenoh-listen",
-            &endpoint,
-        ])
-        .current_dir(dir.path())
-        .stdin(Stdio::null())
-        .stdout(file.try_clone().unwrap())
-        .stderr(file)
-        .spawn()
-        .unwrap();
-    let daemon = Process { child, log };
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let daemon = loopback_daemon(dir.path(), &endpoint, &["--stream-format", "ros2"]);
     let out = Command::new("python3")
         .arg(repo("tests/python/zenoh_ros2.py"))
         .args([endpoint.as_str(), "--seconds", "20"])
@@ -675,13 +657,7 @@ fn in_the_ros2_format_an_independent_zenoh_client_decodes_cdr_by_the_catalogues_
         "application/cdr;sensor_msgs/msg/CameraInfo"
     );
     assert_eq!(info["frame_id"], "camera_depth_optical_frame");
-    let c = &calibration.depth_camera;
-    let k: Vec<f64> = serde_json::from_value(info["k"].clone()).unwrap();
-    let want = [c.fx, 0.0, c.cx, 0.0, c.fy, c.cy, 0.0, 0.0, 1.0];
-    assert!(
-        k.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-9),
-        "{k:?}"
-    );
+    common::assert_k_is(&info["k"], &calibration.depth_camera);
     assert_eq!(m["rgb/camera_info"]["frame_id"], "camera_rgb_optical_frame");
     let tf = m["tf"].as_array().unwrap();
     let rgb = tf
@@ -700,15 +676,7 @@ fn in_the_ros2_format_an_independent_zenoh_client_decodes_cdr_by_the_catalogues_
         cloud["encoding"],
         "application/cdr;sensor_msgs/msg/PointCloud2"
     );
-    assert_eq!(
-        cloud["fields"],
-        serde_json::json!([
-            ["x", 0, 7, 1],
-            ["y", 4, 7, 1],
-            ["z", 8, 7, 1],
-            ["rgba", 12, 6, 1]
-        ])
-    );
+    assert_eq!(cloud["fields"], common::point_cloud2_fields());
     let points = cloud["width"].as_u64().unwrap();
     assert!(points > 100_000, "{cloud}");
     assert_eq!(cloud["data_bytes"].as_u64(), Some(points * 16));
@@ -717,56 +685,17 @@ fn in_the_ros2_format_an_independent_zenoh_client_decodes_cdr_by_the_catalogues_
 
 #[test]
 fn ros_2_nodes_on_rmw_zenoh_find_kinectds_topics_and_receive_them() {
-    let ok = Command::new("python3")
-        .args(["-c", "import zenoh, zenoh_ros2_sdk"])
-        .output()
-        .is_ok_and(|o| o.status.success());
-    if !ok {
-        assert!(
-            std::env::var_os("KINECTD_REQUIRE_PYZENOH").is_none(),
-            "the Python eclipse-zenoh and zenoh-ros2-sdk packages are required here"
-        );
-        eprintln!("skipped: pip install eclipse-zenoh zenoh-ros2-sdk");
+    if !python_has(
+        "zenoh, zenoh_ros2_sdk",
+        &["eclipse-zenoh", "zenoh-ros2-sdk"],
+    ) {
         return;
     }
-    let calibration = kinectd::source::open(
-        std::path::Path::new("emulated"),
-        None,
-        Some(1),
-        Default::default(),
-        Default::default(),
-    )
-    .unwrap()
-    .calibration()
-    .clone();
+    let calibration = common::source_calibration("emulated");
     let dir = tempfile::tempdir().unwrap();
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let log = dir.path().join("daemon.log");
-    let file = std::fs::File::create(&log).unwrap();
-    let child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
-        .args(["run", "--source", "emulated", "--real-time"])
-        .args([
-            "--frames",
-            "100000",
-            "--stream-format",
-            "ros2",
-            "--no-listen",
-        ])
-        .args([
-            "--zenoh",
-            "--zenoh-no-multicast",
-            "--zenoh-listen",
-            &endpoint,
-        ])
-        .env_remove("ROS_DOMAIN_ID")
-        .current_dir(dir.path())
-        .stdin(Stdio::null())
-        .stdout(file.try_clone().unwrap())
-        .stderr(file)
-        .spawn()
-        .unwrap();
-    let daemon = Process { child, log };
+    let daemon = loopback_daemon(dir.path(), &endpoint, &["--stream-format", "ros2"]);
     let messages = dir.path().join("msg");
     let out = Command::new("python3")
         .arg(repo("tests/python/ros2_node.py"))
@@ -827,13 +756,7 @@ fn ros_2_nodes_on_rmw_zenoh_find_kinectds_topics_and_receive_them() {
     assert_eq!(points["z_in_range"], true);
     let info = &v["camera_info"];
     assert_eq!(info["frame_id"], "camera_depth_optical_frame");
-    let c = &calibration.depth_camera;
-    let k: Vec<f64> = serde_json::from_value(info["k"].clone()).unwrap();
-    let want = [c.fx, 0.0, c.cx, 0.0, c.fy, c.cy, 0.0, 0.0, 1.0];
-    assert!(
-        k.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-9),
-        "{k:?}"
-    );
+    common::assert_k_is(&info["k"], &calibration.depth_camera);
     // The late joiners' transforms came from the publisher's history: to the SDK's
     // subscription, and to zenoh-ext's advanced subscriber (rmw_zenoh's transient local).
     for tf in [&v["tf_static"], &v["advanced_tf_static"]] {

@@ -160,15 +160,7 @@ fn a_ros2_bag_decodes_with_an_independent_cdr_reader_to_what_the_chain_made() {
     assert_eq!(cloud["height"], 1);
     assert_eq!(cloud["point_step"], 16);
     assert_eq!(cloud["is_dense"], true);
-    assert_eq!(
-        cloud["fields"],
-        serde_json::json!([
-            ["x", 0, 7, 1],
-            ["y", 4, 7, 1],
-            ["z", 8, 7, 1],
-            ["rgba", 12, 6, 1]
-        ])
-    );
+    assert_eq!(cloud["fields"], common::point_cloud2_fields());
     let p = cloud["first"].as_array().unwrap();
     for (k, &v) in truth.first_point.iter().enumerate() {
         assert_eq!(p[k].as_f64().unwrap() as f32, v, "coordinate {k}");

@@ -103,6 +103,11 @@ pub struct SessionOutcome {
     pub exit_code: u8,
 }
 
+/// A Kinect's channels' namespace: `/kinect/ID` in a session of several, none alone.
+fn kinect_namespace(id: &str, several: bool) -> Option<String> {
+    several.then(|| format!("/kinect/{id}"))
+}
+
 /// A Kinect's id in a session of several: its serial (letters and digits), or its place
 /// among the sources; made unique with its place when two agree.
 pub fn kinect_ids(sources: &[Box<dyn FrameSource>]) -> Vec<String> {
@@ -218,7 +223,7 @@ pub fn run_session(
             .zip(&headers)
             .zip(&ids)
             .map(|((source, header), id)| LiveDevice {
-                namespace: several.then(|| format!("/kinect/{id}")),
+                namespace: kinect_namespace(id, several),
                 header,
                 ground_truth: source.has_ground_truth(),
             })
@@ -366,7 +371,7 @@ fn open_zenoh(
             header: &headers[k],
             ground_truth: source.has_ground_truth(),
             control: control.for_kinect(k),
-            namespace: (sources.len() > 1).then(|| format!("/kinect/{}", ids[k])),
+            namespace: kinect_namespace(&ids[k], sources.len() > 1),
         })
         .collect();
     let ros = crate::pubsub::sink::RosGraph {

@@ -245,15 +245,7 @@ impl DevicePublishers {
         let Some(ros) = self.find(stream).and_then(|s| s.ros.as_ref()) else {
             return;
         };
-        let last = self
-            .latched
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .iter()
-            .rev()
-            .find(|(s, _, _)| *s == stream)
-            .map(|(_, b, a)| (b.clone(), *a));
-        if let Some((bytes, kept)) = last {
+        if let Some((bytes, kept)) = self.kept(stream).pop() {
             let attachment = ros2_graph::attachment(kept.sequence, kept.log_time, &ros.gid);
             let sent = query
                 .reply(ros.key.as_str(), bytes)
@@ -266,21 +258,24 @@ impl DevicePublishers {
         }
     }
 
+    /// The latched messages kept for `stream`, oldest first.
+    fn kept(&self, stream: Stream) -> Vec<(ZBytes, Attachment)> {
+        self.latched
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .iter()
+            .filter(|(s, _, _)| *s == stream)
+            .map(|(_, b, a)| (b.clone(), *a))
+            .collect()
+    }
+
     /// Answers a query on a latched key with the messages kept for it.
     fn answer_latched(&self, stream: Stream, query: &Query) {
         self.counters.queries.fetch_add(1, Ordering::Relaxed);
         let Some(target) = self.find(stream) else {
             return;
         };
-        let kept: Vec<(ZBytes, Attachment)> = self
-            .latched
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .iter()
-            .filter(|(s, _, _)| *s == stream)
-            .map(|(_, b, a)| (b.clone(), *a))
-            .collect();
-        for (bytes, attachment) in kept {
+        for (bytes, attachment) in self.kept(stream) {
             let sent = query
                 .reply(target.key.as_str(), bytes)
                 .encoding(stream_encoding(stream, self.format))

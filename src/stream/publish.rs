@@ -362,17 +362,17 @@ impl Sink for LiveSink {
 }
 
 /// Points the chain wrote in their wire layout: the whole cloud or a decimated one.
-trait WirePoints: AsRef<[u8]> + Send + Sync + 'static {
+trait SharedPoints: AsRef<[u8]> + Send + Sync + 'static {
     fn cloud(&self) -> &WireCloud;
 }
 
-impl WirePoints for WireCloud {
+impl SharedPoints for WireCloud {
     fn cloud(&self) -> &WireCloud {
         self
     }
 }
 
-impl WirePoints for DecimatedPoints {
+impl SharedPoints for DecimatedPoints {
     fn cloud(&self) -> &WireCloud {
         &self.points
     }
@@ -460,7 +460,7 @@ impl<C: Channels> Publisher<C> {
     /// `foxglove.PointCloud` a head is encoded here and the points are sent after it as they
     /// are; as a `sensor_msgs/PointCloud2` they are copied (its colour bytes are in another
     /// order).
-    fn publish_points(&mut self, stream: Stream, nanos: u64, points: Arc<impl WirePoints>) {
+    fn publish_points(&mut self, stream: Stream, nanos: u64, points: Arc<impl SharedPoints>) {
         let frames = Arc::clone(&self.frames);
         if self.ros2(stream) {
             return self.publish_with(stream, nanos, |out| {

@@ -4,44 +4,15 @@
 // Usage: node foxglove-client.mjs ws://HOST:PORT
 // Prints one JSON line with what it decoded; exit status 0 when all three were decoded and
 // are plausible, 1 otherwise (the reason on standard error).
-import wsProtocol from "@foxglove/ws-protocol";
-import WebSocket from "ws";
 import protobuf from "protobufjs";
 import descriptor from "protobufjs/ext/descriptor/index.js";
+import { firstMessages } from "./first-messages.mjs";
 
-const { FoxgloveClient } = wsProtocol;
-const url = process.argv[2];
 const wanted = {
   "/kinect/points": "foxglove.PointCloud",
   "/kinect/rgb/image": "foxglove.RawImage",
   "/kinect/depth/camera_info": "foxglove.CameraCalibration",
 };
-const decoded = {};
-const subscriptions = new Map();
-
-function fail(reason) {
-  console.error(`foxglove-client: ${reason}`);
-  process.exit(1);
-}
-
-const timer = setTimeout(() => fail(`timed out; decoded only ${Object.keys(decoded)}`), 30000);
-const client = new FoxgloveClient({
-  ws: new WebSocket(url, [FoxgloveClient.SUPPORTED_SUBPROTOCOL]),
-});
-client.on("error", (e) => fail(`connection error: ${e}`));
-client.on("advertise", (channels) => {
-  for (const channel of channels) {
-    const schemaName = wanted[channel.topic];
-    if (!schemaName) continue;
-    if (channel.schemaName !== schemaName || channel.encoding !== "protobuf") {
-      fail(`${channel.topic} advertised as ${channel.schemaName} (${channel.encoding})`);
-    }
-    const set = descriptor.FileDescriptorSet.decode(Buffer.from(channel.schema, "base64"));
-    const type = protobuf.Root.fromDescriptor(set).lookupType(schemaName);
-    subscriptions.set(client.subscribe(channel.id), { topic: channel.topic, type });
-  }
-  if (subscriptions.size !== 3) fail(`only ${subscriptions.size} of the 3 topics advertised`);
-});
 
 function check(topic, m) {
   if (topic === "/kinect/points") {
@@ -72,19 +43,17 @@ function check(topic, m) {
   return { width: m.width, height: m.height, fx, fy, cx, cy, frame_id: m.frame_id };
 }
 
-client.on("message", ({ subscriptionId, data }) => {
-  const sub = subscriptions.get(subscriptionId);
-  if (!sub || decoded[sub.topic]) return;
-  const bytes = new Uint8Array(data.buffer, data.byteOffset, data.byteLength);
-  // Field names as the schema spells them (point_stride, frame_id).
-  const message = sub.type.toObject(sub.type.decode(bytes), { defaults: true });
-  const result = check(sub.topic, message);
-  if (typeof result === "string") fail(`${sub.topic}: ${result}`);
-  decoded[sub.topic] = result;
-  if (Object.keys(decoded).length === 3) {
-    clearTimeout(timer);
-    console.log(JSON.stringify(decoded));
-    client.close();
-    process.exit(0);
-  }
+firstMessages({
+  name: "foxglove-client",
+  url: process.argv[2],
+  wanted,
+  encoding: (channel) => channel.encoding === "protobuf",
+  timeoutMs: 30000,
+  decoderFor: (channel) => {
+    const set = descriptor.FileDescriptorSet.decode(Buffer.from(channel.schema, "base64"));
+    const type = protobuf.Root.fromDescriptor(set).lookupType(channel.schemaName);
+    // Field names as the schema spells them (point_stride, frame_id).
+    return (bytes) => type.toObject(type.decode(bytes), { defaults: true });
+  },
+  summarise: check,
 });

@@ -5,13 +5,10 @@
 // Usage: node ros2-client.mjs ws://HOST:PORT
 // Prints one JSON object, by topic, of what the first message of each topic held; exit
 // status 0 when every topic was decoded, 1 otherwise (the reason on standard error).
-import wsProtocol from "@foxglove/ws-protocol";
 import { parse } from "@foxglove/rosmsg";
 import { MessageReader } from "@foxglove/rosmsg2-serialization";
-import WebSocket from "ws";
+import { firstMessages } from "./first-messages.mjs";
 
-const { FoxgloveClient } = wsProtocol;
-const url = process.argv[2];
 const wanted = {
   "/kinect/points": "sensor_msgs/msg/PointCloud2",
   "/kinect/points/organized": "sensor_msgs/msg/PointCloud2",
@@ -23,36 +20,6 @@ const wanted = {
   "/kinect/rgb/camera_info": "sensor_msgs/msg/CameraInfo",
   "/tf_static": "tf2_msgs/msg/TFMessage",
 };
-const decoded = {};
-const subscriptions = new Map();
-
-function fail(reason) {
-  console.error(`ros2-client: ${reason}`);
-  process.exit(1);
-}
-
-const timer = setTimeout(() => fail(`timed out; decoded only ${Object.keys(decoded)}`), 40000);
-const client = new FoxgloveClient({
-  ws: new WebSocket(url, [FoxgloveClient.SUPPORTED_SUBPROTOCOL]),
-});
-client.on("error", (e) => fail(`connection error: ${e}`));
-client.on("advertise", (channels) => {
-  for (const channel of channels) {
-    const schemaName = wanted[channel.topic];
-    if (!schemaName) continue;
-    if (
-      channel.schemaName !== schemaName ||
-      channel.encoding !== "cdr" ||
-      channel.schemaEncoding !== "ros2msg"
-    ) {
-      fail(`${channel.topic} advertised as ${channel.schemaName} (${channel.encoding}, ${channel.schemaEncoding})`);
-    }
-    const reader = new MessageReader(parse(channel.schema, { ros2: true }));
-    subscriptions.set(client.subscribe(channel.id), { topic: channel.topic, reader });
-  }
-  const count = Object.keys(wanted).length;
-  if (subscriptions.size !== count) fail(`only ${subscriptions.size} of the ${count} topics advertised`);
-});
 
 const FLOAT32 = 7;
 
@@ -149,19 +116,15 @@ function summary(topic, m) {
   return image;
 }
 
-client.on("message", ({ subscriptionId, data }) => {
-  const sub = subscriptions.get(subscriptionId);
-  if (!sub || decoded[sub.topic]) return;
-  const bytes = new Uint8Array(data.buffer, data.byteOffset, data.byteLength);
-  try {
-    decoded[sub.topic] = summary(sub.topic, sub.reader.readMessage(bytes));
-  } catch (e) {
-    fail(`${sub.topic}: ${e}`);
-  }
-  if (Object.keys(decoded).length === Object.keys(wanted).length) {
-    clearTimeout(timer);
-    console.log(JSON.stringify(decoded));
-    client.close();
-    process.exit(0);
-  }
+firstMessages({
+  name: "ros2-client",
+  url: process.argv[2],
+  wanted,
+  encoding: (channel) => channel.encoding === "cdr" && channel.schemaEncoding === "ros2msg",
+  timeoutMs: 40000,
+  decoderFor: (channel) => {
+    const reader = new MessageReader(parse(channel.schema, { ros2: true }));
+    return (bytes) => reader.readMessage(bytes);
+  },
+  summarise: summary,
 });
