@@ -777,3 +777,43 @@ fn ctrl_c_of_a_conversion_leaves_no_half_written_output() {
     let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
     assert!(left.is_empty(), "{left:?}");
 }
+
+#[test]
+fn a_chain_too_slow_for_a_live_kinect_skips_live_products_but_records_every_capture() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("slow.mcap");
+    // Twenty spatial filters make each capture take several frame periods to process.
+    let mut args = vec![
+        "run",
+        "--no-listen",
+        "--source",
+        "emulated",
+        "--real-time",
+        "--frames",
+        "60",
+        "--record",
+        s(&out),
+    ];
+    for _ in 0..20 {
+        args.extend(["--filter", "spatial"]);
+    }
+    let run = kinectd(&args);
+    let t = text(&run);
+    assert_eq!(
+        run.status.code(),
+        Some(3),
+        "skipped captures are reported: {t}"
+    );
+    assert_eq!(depth_frames(&out), 60, "every capture recorded: {t}");
+    let skipped = t
+        .lines()
+        .find(|l| l.contains("recorded but not processed or published"))
+        .unwrap_or_else(|| panic!("{t}"));
+    let n: u64 = skipped.split_whitespace().next().unwrap().parse().unwrap();
+    assert_eq!(
+        common::captures_processed(&t) + n,
+        60,
+        "each capture processed or skipped: {t}"
+    );
+    assert!(!t.contains("not processed or recorded"), "{t}");
+}

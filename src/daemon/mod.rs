@@ -13,7 +13,7 @@ pub mod session;
 pub mod sink;
 pub mod status_line;
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -28,7 +28,9 @@ use crate::stream::catalogue::Demand;
 use crate::digest::OutputDigest;
 use crate::process::chain::Chain;
 use crate::record::writer::{RecordError, Recorder, RecordingReport};
-use crate::source::{FrameSource, FramesDropped, SideEvent, SourceError};
+use crate::source::{
+    FrameSource, FramesDropped, SideEvent, SourceError, SourceState, SourceStateCell,
+};
 use crate::stop::{InputLines, LineWait, StopSignal};
 
 #[derive(Debug, Error)]
@@ -89,6 +91,8 @@ pub struct RunOutcome {
     pub coloured_captures: u64,
     /// Captures the chain thread was too far behind to take (live sources only).
     pub chain_dropped: u64,
+    /// Captures recorded raw but not processed: the chain was behind (live sources only).
+    pub chain_skipped: u64,
     /// Report lines of the sinks (the live server's clients and messages).
     pub sink_lines: Vec<String>,
     /// What the run measured (docs/measure.md), for its report.
@@ -105,15 +109,34 @@ pub struct RunOutcome {
     /// Recordings that clients stopped during the run, in order.
     pub recordings_stopped: Vec<Result<RecordingReport, RecordError>>,
     pub source_statistics: Vec<String>,
+    /// What the source dropped.
     pub dropped: Vec<String>,
+    /// What the pipeline did not process, record or publish (the chain or a sink behind).
+    pub pipeline_dropped: Vec<String>,
     pub unprocessed: Vec<String>,
     /// The source gave nothing at all (no capture, nothing kept raw, no video).
     pub nothing: bool,
 }
 
-/// Captures that may wait for the chain thread; beyond them a live source's captures are
-/// dropped and counted (an offline source waits instead).
+/// Captures that may wait for the chain thread to process them; beyond them a live
+/// source's captures skip the live products (counted) and are only recorded.
 const CHAIN_QUEUE: usize = 8;
+
+/// Captures that may wait in all: those beyond [`CHAIN_QUEUE`] wait only to be recorded
+/// raw, which takes a fraction of a millisecond, so a chain that falls behind costs the
+/// recording nothing. Past this a live source's captures are dropped and counted (an
+/// offline source waits instead).
+const CAPTURE_QUEUE: usize = CHAIN_QUEUE + 32;
+
+/// A source that was streaming and sent nothing for this long is said to be stalled.
+const STALLED_AFTER: Duration = Duration::from_secs(1);
+
+/// How often the status goes out when captures do not drive it (a device gone, a stall).
+const STATUS_EVERY: Duration = Duration::from_secs(1);
+
+/// Without a capture for this long, captures no longer drive the status (it goes out
+/// [`STATUS_EVERY`] regardless).
+const QUIET: Duration = Duration::from_millis(250);
 
 /// Every how many registered captures the registration's coverage is measured for the report
 /// (the counts cost as much as a third of the registration itself).
@@ -142,13 +165,44 @@ enum Item {
     Side(SideEvent),
 }
 
-/// Frame counts over the last second of log time, for the status channel.
-#[derive(Default)]
+/// Frame counts over the last second of log time, for the status channel, and when it
+/// last went out.
 struct StatusClock {
     window_start: Option<u64>,
     depth: u64,
     video: u64,
     last_video: Option<u64>,
+    /// When the latest status went out, and its log time.
+    sent: Instant,
+    sent_nanos: Option<u64>,
+    /// When the latest capture arrived.
+    last_capture: Option<Instant>,
+    /// Captures that reached the chain thread (processed or only recorded).
+    captures: u64,
+}
+
+impl StatusClock {
+    fn new() -> StatusClock {
+        StatusClock {
+            window_start: None,
+            depth: 0,
+            video: 0,
+            last_video: None,
+            sent: Instant::now(),
+            sent_nanos: None,
+            last_capture: None,
+            captures: 0,
+        }
+    }
+}
+
+/// What the capture and chain threads share besides the queue: the captures waiting in it,
+/// those a live source lost because [`CAPTURE_QUEUE`] were waiting, and the source's state.
+#[derive(Default)]
+struct Handover {
+    waiting: AtomicUsize,
+    lost: AtomicU64,
+    source_state: SourceStateCell,
 }
 
 /// One Kinect's part of a session of several: its source, chain, recording, sinks and
@@ -205,23 +259,29 @@ pub fn run(
     options: &RunOptions,
     stop: &StopSignal,
 ) -> Result<RunOutcome, RunError> {
-    let (items, queue) = mpsc::sync_channel(CHAIN_QUEUE);
+    let (items, queue) = mpsc::sync_channel(CAPTURE_QUEUE);
     let halt = AtomicBool::new(false);
+    let handover = Handover::default();
+    source.report_state_to(handover.source_state.clone());
+    let live = source.is_live();
     let (device_calls, recording_calls) = match requests {
         Some(r) => (Some(r.inbox.device), Some((r.inbox.chain, r.plan))),
         None => (None, None),
     };
     let (captured, processed) = std::thread::scope(|scope| {
-        let halt = &halt;
+        let (halt, handover) = (&halt, &handover);
         let chain_thread = std::thread::Builder::new()
             .name("kinectd-chain".into())
             .spawn_scoped(scope, move || {
                 let mut chain_loop = ChainLoop::new(chain, recorder, sinks, options, halt);
                 chain_loop.recording_calls = recording_calls;
+                chain_loop.live = live;
+                chain_loop.handover = Some(handover);
                 chain_loop.run(queue)
             })
             .expect("a thread can be started");
-        let captured = capture_loop(source, items, device_calls, options, stop, halt);
+        let captured = capture_loop(source, items, device_calls, options, stop, halt, handover);
+        handover.source_state.set(SourceState::Ended);
         let processed = match chain_thread.join() {
             Ok(p) => p,
             Err(panic) => std::panic::resume_unwind(panic),
@@ -236,20 +296,27 @@ pub fn run(
     let mut skews = p.skews;
     times.sort_by(f64::total_cmp);
     skews.sort_by(f64::total_cmp);
-    let mut dropped = source.dropped().to_vec();
+    let dropped = source.dropped().to_vec();
+    let mut pipeline_dropped = Vec::new();
+    if p.chain_skipped > 0 {
+        pipeline_dropped.push(format!(
+            "{} capture(s) recorded but not processed or published: the chain thread was behind (live products skip captures, the recording does not)",
+            p.chain_skipped
+        ));
+    }
     if captured.chain_dropped > 0 {
-        dropped.push(format!(
-            "{} capture(s) not processed or recorded: the chain thread was behind",
+        pipeline_dropped.push(format!(
+            "{} capture(s) not processed or recorded: {CAPTURE_QUEUE} captures were already waiting for the chain thread",
             captured.chain_dropped
         ));
     }
     if captured.side_dropped > 0 {
-        dropped.push(format!(
+        pipeline_dropped.push(format!(
             "{} motor reading(s) or unpaired video frame(s) not passed on: the chain thread was behind",
             captured.side_dropped
         ));
     }
-    dropped.extend(p.sink_dropped);
+    pipeline_dropped.extend(p.sink_dropped);
     Ok(RunOutcome {
         source: source.name().to_string(),
         interrupted: stop.is_raised(),
@@ -263,6 +330,7 @@ pub fn run(
         registered_captures: p.registered_captures,
         coloured_captures: p.coloured_captures,
         chain_dropped: captured.chain_dropped,
+        chain_skipped: p.chain_skipped,
         sink_lines: p.sink_lines,
         measurement_lines: p.measurement_lines,
         median_ms: times.get(times.len() / 2).copied(),
@@ -274,6 +342,7 @@ pub fn run(
         recordings_stopped: p.recordings_stopped,
         source_statistics: source.statistics(),
         dropped,
+        pipeline_dropped,
         unprocessed: p.unprocessed,
         nothing: p.captures == 0
             && p.raw_only == 0
@@ -297,6 +366,7 @@ fn capture_loop(
     options: &RunOptions,
     stop: &StopSignal,
     halt: &AtomicBool,
+    handover: &Handover,
 ) -> Result<Captured, RunError> {
     let live = source.is_live();
     let mut counts = Captured {
@@ -309,13 +379,25 @@ fn capture_loop(
     let mut taken = 0u64;
     // Hands an item on; false once the chain thread has stopped.
     let send = |item: Item, counts: &mut Captured| -> bool {
-        if !live {
-            return items.send(item).is_ok();
+        let is_capture = matches!(item, Item::Capture { .. });
+        // Counted before it is sent, so the chain thread never sees it before its count.
+        if is_capture {
+            handover.waiting.fetch_add(1, Ordering::Relaxed);
         }
-        match items.try_send(item) {
+        let sent = match live {
+            false => items
+                .send(item)
+                .map_err(|e| TrySendError::Disconnected(e.0)),
+            true => items.try_send(item),
+        };
+        if is_capture && sent.is_err() {
+            handover.waiting.fetch_sub(1, Ordering::Relaxed);
+        }
+        match sent {
             Ok(()) => true,
             Err(TrySendError::Full(Item::Capture { .. })) => {
                 counts.chain_dropped += 1;
+                handover.lost.fetch_add(1, Ordering::Relaxed);
                 true
             }
             Err(TrySendError::Full(Item::Side(_))) => {
@@ -363,6 +445,7 @@ fn capture_loop(
         }
         let Some(capture) = next else { break };
         taken += 1;
+        handover.source_state.set(SourceState::Streaming);
         let frames_dropped = source.frames_dropped();
         let item = Item::Capture {
             capture,
@@ -403,6 +486,8 @@ struct Processed {
     recording: Option<Result<RecordingReport, RecordError>>,
     recordings_stopped: Vec<Result<RecordingReport, RecordError>>,
     unprocessed: Vec<String>,
+    /// Captures recorded raw but not processed: the chain was behind a live source.
+    chain_skipped: u64,
     sink_lines: Vec<String>,
     sink_dropped: Vec<String>,
     measurement_lines: Vec<String>,
@@ -432,6 +517,11 @@ struct ChainLoop<'a> {
     measurements: measure_worker::MeasureWorker,
     /// Whether the recording now running is one a client started.
     client_recording: bool,
+    /// Whether the source is live: then captures the chain is too far behind for are only
+    /// recorded.
+    live: bool,
+    /// Shared with the capture thread (none in a chain loop run on its own).
+    handover: Option<&'a Handover>,
 }
 
 impl<'a> ChainLoop<'a> {
@@ -453,7 +543,7 @@ impl<'a> ChainLoop<'a> {
             options,
             halt,
             record_failed: false,
-            status: StatusClock::default(),
+            status: StatusClock::new(),
             first_time: None,
             digest: OutputDigest::default(),
             status_line: (options.status_line && !options.step)
@@ -464,6 +554,8 @@ impl<'a> ChainLoop<'a> {
             pending_measures: Vec::new(),
             measurements,
             client_recording: false,
+            live: false,
+            handover: None,
             out: Processed {
                 captures: 0,
                 with_colour: 0,
@@ -483,6 +575,7 @@ impl<'a> ChainLoop<'a> {
                 recording: None,
                 recordings_stopped: Vec::new(),
                 unprocessed: Vec::new(),
+                chain_skipped: 0,
                 sink_lines: Vec::new(),
                 sink_dropped: Vec::new(),
                 measurement_lines: Vec::new(),
@@ -494,6 +587,10 @@ impl<'a> ChainLoop<'a> {
         loop {
             self.serve_chain_calls();
             self.publish_measurements();
+            self.status_when_idle();
+            if self.live {
+                self.show_status(None);
+            }
             let item = match queue.recv_timeout(REQUEST_POLL) {
                 Ok(item) => item,
                 Err(RecvTimeoutError::Timeout) => continue,
@@ -514,7 +611,14 @@ impl<'a> ChainLoop<'a> {
                     source_dropped,
                     received,
                 } => {
-                    if !self.capture(&capture, dropped_before, source_dropped, received) {
+                    let behind = self.handover.map_or(0, |h| {
+                        h.waiting.fetch_sub(1, Ordering::Relaxed).saturating_sub(1)
+                    });
+                    let go_on = match self.live && behind >= CHAIN_QUEUE {
+                        true => self.record_only(&capture, dropped_before, source_dropped),
+                        false => self.capture(&capture, dropped_before, source_dropped, received),
+                    };
+                    if !go_on {
                         self.halt.store(true, Ordering::Relaxed);
                         break;
                     }
@@ -731,46 +835,76 @@ impl<'a> ChainLoop<'a> {
         let latency_ms = received.elapsed().as_secs_f64() * 1e3;
         self.latency_ms = latency_ms;
         self.status(capture, source_dropped);
-        if !self.record_failed {
-            if let Some(failure) = self.recorder.as_ref().and_then(|r| r.failure()) {
-                eprintln!("kinectd: error: recording failed: {failure}");
-                // A client's recording is the client's: its failure never ends the run.
-                let policy = match self.client_recording {
-                    true => OnRecordError::Continue,
-                    false => self.options.on_record_error,
-                };
-                match policy {
-                    OnRecordError::Stop => {
-                        eprintln!("kinectd: stopping the run (--on-record-error continue keeps it going without recording)");
-                        return false;
-                    }
-                    OnRecordError::Continue => {
-                        eprintln!(
-                            "kinectd: going on without recording (--on-record-error continue, the default while serving; a client may start another recording once there is space)"
-                        );
-                        self.record_failed = true;
-                    }
-                }
-            }
-        }
+        let go_on = self.check_recording();
         if processed {
             self.count(capture);
         }
         self.source_dropped = source_dropped;
         let chain_ms = processed.then(|| self.out.times.last().copied()).flatten();
-        self.show_status(
-            capture.video.as_ref().map(|v| v.info.sequence),
-            chain_ms,
-            latency_ms,
-        );
-        true
+        let video = capture.video.as_ref().map(|v| v.info.sequence);
+        self.show_status(Some((video, chain_ms, latency_ms)));
+        go_on
     }
 
-    fn show_status(&mut self, video: Option<u64>, chain_ms: Option<f64>, latency_ms: f64) {
+    /// Records a capture of a live source that the chain is too far behind to process: the
+    /// live products skip it (counted), the recording keeps it. False as for [`Self::capture`].
+    fn record_only(
+        &mut self,
+        capture: &Arc<Capture>,
+        dropped_before: FramesDropped,
+        source_dropped: usize,
+    ) -> bool {
+        if let Some(rec) = self.recorder.as_mut() {
+            rec.record(capture, dropped_before);
+        }
+        self.out.chain_skipped += 1;
+        self.status(capture, source_dropped);
+        let go_on = self.check_recording();
+        self.source_dropped = source_dropped;
+        let video = capture.video.as_ref().map(|v| v.info.sequence);
+        self.show_status(Some((video, None, self.latency_ms)));
+        go_on
+    }
+
+    /// Says at once when the recording has failed, and whether the run goes on (as
+    /// `--on-record-error` says; a client's recording never ends the run).
+    fn check_recording(&mut self) -> bool {
+        if self.record_failed {
+            return true;
+        }
+        let Some(failure) = self.recorder.as_ref().and_then(|r| r.failure()) else {
+            return true;
+        };
+        eprintln!("kinectd: error: recording failed: {failure}");
+        let policy = match self.client_recording {
+            true => OnRecordError::Continue,
+            false => self.options.on_record_error,
+        };
+        match policy {
+            OnRecordError::Stop => {
+                eprintln!("kinectd: stopping the run (--on-record-error continue keeps it going without recording)");
+                false
+            }
+            OnRecordError::Continue => {
+                eprintln!(
+                    "kinectd: going on without recording (--on-record-error continue, the default while serving; a client may start another recording once there is space)"
+                );
+                self.record_failed = true;
+                true
+            }
+        }
+    }
+
+    /// Counts a capture (its video frame, chain time and latency) on the status line, or
+    /// none (nothing arrived), and shows the line when it is due.
+    fn show_status(&mut self, capture: Option<(Option<u64>, Option<f64>, f64)>) {
+        let device = self.device_state();
         let Some(line) = self.status_line.as_mut() else {
             return;
         };
-        line.capture(video, chain_ms, latency_ms);
+        if let Some((video, chain_ms, latency_ms)) = capture {
+            line.capture(video, chain_ms, latency_ms);
+        }
         if !line.due() {
             return;
         }
@@ -788,11 +922,14 @@ impl<'a> ChainLoop<'a> {
         if let Some(rec) = &self.recorder {
             dropped += rec.captures_dropped();
         }
+        dropped += self.out.chain_skipped;
+        dropped += self.handover.map_or(0, |h| h.lost.load(Ordering::Relaxed));
         line.show(&status_line::StatusCounts {
             captures: self.out.captures,
             subscribers,
             dropped,
-            recorded_bytes: self.recorder.as_ref().map(Recorder::bytes_written),
+            recorded_bytes: self.recorder.as_ref().map(Recorder::file_bytes),
+            device: (device != "streaming").then_some(device),
         });
     }
 
@@ -837,15 +974,18 @@ impl<'a> ChainLoop<'a> {
         out.captures += 1;
     }
 
-    /// Counts the capture towards the frame rates and, once a second of log time, sends the
-    /// status report to the recorder and the sinks.
+    /// Counts the capture towards the frame rates and, once a second of log time (or of
+    /// the host's, whichever comes first), sends the status report to the recorder and the
+    /// sinks.
     fn status(&mut self, capture: &Capture, source_dropped: usize) {
         if self.recorder.is_none() && self.sinks.is_empty() {
             return;
         }
         let nanos = crate::record::codec::unix_nanos(capture.depth.info.host_wall);
-        let first = *self.first_time.get_or_insert(nanos);
+        self.first_time.get_or_insert(nanos);
         let status = &mut self.status;
+        status.last_capture = Some(Instant::now());
+        status.captures += 1;
         status.depth += 1;
         if let Some(v) = &capture.video {
             if status.last_video != Some(v.info.sequence) {
@@ -855,30 +995,120 @@ impl<'a> ChainLoop<'a> {
         }
         let window_start = *status.window_start.get_or_insert(nanos);
         let span = nanos.saturating_sub(window_start);
-        if span < 1_000_000_000 {
+        // Once a second of log time; for a live source at least once a second of the
+        // host's too (an offline source's statuses depend on its frames alone).
+        let host_due = self.live && status.sent.elapsed() >= STATUS_EVERY;
+        if span < 1_000_000_000 && !host_due {
             return;
         }
         let seconds = span as f64 * 1e-9;
+        let rates = match span {
+            0 => (0.0, 0.0),
+            _ => (
+                (status.depth - 1) as f64 / seconds,
+                status.video.saturating_sub(1) as f64 / seconds,
+            ),
+        };
+        // The capture that closes this window opens the next.
+        status.window_start = Some(nanos);
+        status.depth = 1;
+        status.video = u64::from(capture.video.is_some());
+        self.send_status(nanos, rates, source_dropped);
+    }
+
+    /// Sends the status of a live source when no capture has for a second (the device gone
+    /// or stalled, not started yet), so that it goes out every second whatever it does.
+    fn status_when_idle(&mut self) {
+        if !self.live || (self.recorder.is_none() && self.sinks.is_empty()) {
+            return;
+        }
+        let status = &mut self.status;
+        let quiet = status.last_capture.is_none_or(|t| t.elapsed() >= QUIET);
+        if status.sent.elapsed() < STATUS_EVERY || !quiet {
+            return;
+        }
+        // Log time goes on from the latest status by the time that has passed since.
+        let nanos = match status.sent_nanos {
+            Some(n) => n + status.sent.elapsed().as_nanos() as u64,
+            None => crate::record::codec::unix_nanos(std::time::SystemTime::now()),
+        };
+        // Nothing arrived for a second: the next capture opens a new window.
+        status.window_start = None;
+        status.depth = 0;
+        status.video = 0;
+        self.send_status(nanos, (0.0, 0.0), self.source_dropped);
+    }
+
+    /// What the source is doing: a source that streamed and sent nothing for a second is
+    /// stalled.
+    fn device_state(&self) -> &'static str {
+        let state = self
+            .handover
+            .map_or(SourceState::Streaming, |h| h.source_state.get());
+        let silent = self
+            .status
+            .last_capture
+            .is_some_and(|t| t.elapsed() >= STALLED_AFTER);
+        match state {
+            SourceState::Streaming if silent => "stalled",
+            other => other.name(),
+        }
+    }
+
+    /// The recording's state for the status: recording, failed (with the reason) or off;
+    /// and the free space on the disk recordings go to.
+    fn recording_status(&self) -> (serde_json::Value, Option<u64>) {
+        let folder_free = |folder: &std::path::Path| crate::output::free_bytes(folder);
+        let plan_free = || {
+            self.recording_calls
+                .as_ref()
+                .and_then(|(_, plan)| folder_free(&plan.folder))
+        };
+        let Some(rec) = &self.recorder else {
+            return (serde_json::json!({ "state": "off" }), plan_free());
+        };
+        let mut value = serde_json::json!({
+            "state": "recording",
+            "path": rec.path().display().to_string(),
+            "file_bytes": rec.file_bytes(),
+        });
+        if let Some(reason) = rec.failure() {
+            value["state"] = "failed".into();
+            value["reason"] = reason.into();
+        }
+        (value, folder_free(rec.folder()))
+    }
+
+    /// Sends the status report, with these frame rates, to the recorder and the sinks.
+    fn send_status(&mut self, nanos: u64, rates: (f64, f64), source_dropped: usize) {
+        let first = self.first_time.unwrap_or(nanos);
         // Thousandths are all these figures mean; more digits are float noise to a reader.
         let thousandths = |x: f64| (x * 1e3).round() / 1e3;
+        let (recording, free_disk) = self.recording_status();
+        let recorder = self.recorder.as_ref();
         let mut report = serde_json::json!({
             "elapsed_s": thousandths(nanos.saturating_sub(first) as f64 * 1e-9),
-            "captures": self.out.captures + 1,
-            "depth_fps": thousandths((status.depth - 1) as f64 / seconds),
-            "video_fps": thousandths(status.video.saturating_sub(1) as f64 / seconds),
+            "captures": self.status.captures,
+            "depth_fps": thousandths(rates.0),
+            "video_fps": thousandths(rates.1),
             "chain_ms": thousandths(self.out.times.last().copied().unwrap_or(0.0)),
             "latency_ms": thousandths(self.latency_ms),
+            "device": self.device_state(),
             "dropped_by_source": source_dropped,
-            "dropped_by_recorder": self.recorder.as_ref().map_or(0, |r| r.captures_dropped()),
+            "dropped_by_chain": self.out.chain_skipped,
+            "dropped_by_pipeline": self.handover.map_or(0, |h| h.lost.load(Ordering::Relaxed)),
+            "dropped_by_recorder": recorder.map_or(0, |r| r.captures_dropped()),
+            "not_recorded_below_reserve": recorder.map_or(0, |r| r.captures_below_reserve()),
+            "recording": recording,
+            "free_disk_bytes": free_disk,
         });
         for sink in &self.sinks {
             for (key, value) in sink.status_fields() {
                 report[key] = value;
             }
         }
-        status.window_start = Some(nanos);
-        status.depth = 1;
-        status.video = u64::from(capture.video.is_some());
+        self.status.sent = Instant::now();
+        self.status.sent_nanos = Some(nanos);
         if let Some(rec) = self.recorder.as_mut() {
             rec.record_status(nanos, &report);
         }

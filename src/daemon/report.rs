@@ -92,6 +92,13 @@ impl RunOutcome {
         lines.extend(self.source_statistics.iter().cloned());
         lines.push(format!("dropped by the source: {}", self.dropped.len()));
         lines.extend(self.dropped.iter().map(|r| format!("  {r}")));
+        if !self.pipeline_dropped.is_empty() {
+            lines.push(format!(
+                "dropped in the pipeline: {}",
+                self.pipeline_dropped.len()
+            ));
+            lines.extend(self.pipeline_dropped.iter().map(|r| format!("  {r}")));
+        }
         if !self.unprocessed.is_empty() {
             lines.push(format!("not processed: {}", self.unprocessed.len()));
             lines.extend(self.unprocessed.iter().map(|r| format!("  {r}")));
@@ -111,7 +118,10 @@ impl RunOutcome {
                 Err(_) => 1,
             })
             .sum();
-        !self.dropped.is_empty() || recorder_dropped > 0 || !self.unprocessed.is_empty()
+        !self.dropped.is_empty()
+            || !self.pipeline_dropped.is_empty()
+            || recorder_dropped > 0
+            || !self.unprocessed.is_empty()
     }
 }
 

@@ -13,8 +13,10 @@ pub struct StatusCounts {
     pub subscribers: Option<u64>,
     /// Everything lost so far (source, chain queue, recorder, live publisher).
     pub dropped: u64,
-    /// Message bytes recorded so far, when recording.
+    /// The recording's size on the disk so far, when recording.
     pub recorded_bytes: Option<u64>,
+    /// What the device is doing, when it is not streaming (unplugged, stalled, …).
+    pub device: Option<&'static str>,
 }
 
 pub struct StatusLine {
@@ -113,6 +115,9 @@ impl StatusLine {
             line.push_str(&format!(", {n} subscriber(s)"));
         }
         line.push_str(&format!(", {} dropped", counts.dropped));
+        if let Some(device) = counts.device {
+            line.push_str(&format!(", device {device}"));
+        }
         if let Some(bytes) = counts.recorded_bytes {
             line.push_str(&format!(", recorded {:.1} MB", bytes as f64 / 1e6));
         }

@@ -345,8 +345,14 @@ pub const STATUS_JSON_SCHEMA: &str = r#"{
     "captures": {"type": "integer"},
     "depth_fps": {"type": "number"},
     "video_fps": {"type": "number"},
+    "device": {"type": "string", "enum": ["waiting", "streaming", "stalled", "unplugged", "ended"], "description": "what the source is doing: waiting for its first capture, streaming, stalled (it streamed and sent nothing for a second), unplugged (the Kinect is gone; waiting for it to come back), ended"},
     "dropped_by_source": {"type": "integer", "description": "frames the source skipped so far"},
+    "dropped_by_chain": {"type": "integer", "description": "captures recorded but not processed or published: the chain was behind a live source"},
+    "dropped_by_pipeline": {"type": "integer", "description": "captures neither processed nor recorded: the queue to the chain was full"},
     "dropped_by_recorder": {"type": "integer", "description": "captures not written because the disk was behind"},
+    "not_recorded_below_reserve": {"type": "integer", "description": "captures not written because the disk was down to --record-min-free"},
+    "recording": {"type": "object", "description": "the recording: state recording, failed (with the reason; nothing more is written) or off; its path and size on the disk", "properties": {"state": {"type": "string", "enum": ["recording", "failed", "off"]}, "path": {"type": "string"}, "file_bytes": {"type": "integer"}, "reason": {"type": "string"}}, "required": ["state"]},
+    "free_disk_bytes": {"type": ["integer", "null"], "description": "free space on the disk recordings go to (null: not known)"},
     "chain_ms": {"type": "number", "description": "the chain's time for the latest capture"},
     "latency_ms": {"type": "number", "description": "the latest capture's time from the source handing it over to the recorder and the live publisher having it"},
     "subscribers": {"type": "integer", "description": "clients of the live stream"},
@@ -358,7 +364,7 @@ pub const STATUS_JSON_SCHEMA: &str = r#"{
     "zenoh_small_dropped": {"type": "integer", "description": "status and motor messages the Zenoh publisher could not queue"},
     "ros2_bag_dropped": {"type": "integer", "description": "captures not written to the --record-ros2 bag"}
   },
-  "required": ["elapsed_s", "captures", "depth_fps", "video_fps", "dropped_by_source", "dropped_by_recorder"]
+  "required": ["elapsed_s", "captures", "depth_fps", "video_fps", "device", "dropped_by_source", "dropped_by_chain", "dropped_by_pipeline", "dropped_by_recorder", "recording"]
 }"#;
 
 /// JSON Schema of the measurements channel: one message per task and measured capture, the

@@ -883,6 +883,24 @@ impl Recorder {
         self.captures_dropped
     }
 
+    /// Captures not recorded because the disk was down to the free-space reserve, so far.
+    pub fn captures_below_reserve(&self) -> u64 {
+        self.captures_below_reserve
+    }
+
+    /// The size of the file on the disk so far (compressed, what the disk holds).
+    pub fn file_bytes(&self) -> u64 {
+        self.output
+            .as_ref()
+            .and_then(|o| std::fs::metadata(o.path()).ok())
+            .map_or(0, |m| m.len())
+    }
+
+    /// The folder the recording is in, whose disk its free-space reserve is kept on.
+    pub fn folder(&self) -> &Path {
+        &self.folder
+    }
+
     /// Waits for the queue to drain, finishes the file (summary, indexes, footer) and gives
     /// it its real name. When the writer failed (a full disk), the file keeps its real name
     /// with what reached the disk, and the error says how much that is.

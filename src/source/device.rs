@@ -189,6 +189,8 @@ pub struct DeviceSource {
     dropped_seen: (u64, u64),
     events_seen: usize,
     stop: crate::stop::StopSignal,
+    /// Marked unplugged while the device is gone, for the status channel.
+    state: crate::source::SourceStateCell,
     /// An emulated device to plug back in after it unplugged itself.
     replug: Option<Replug>,
     /// Waits longer than a frame period between depth frames, as reported.
@@ -528,6 +530,7 @@ impl DeviceSource {
             dropped_seen: (0, 0),
             events_seen: 0,
             stop: crate::stop::StopSignal::new(),
+            state: Default::default(),
             replug: None,
             stalls: Vec::new(),
             modes,
@@ -697,6 +700,12 @@ impl DeviceSource {
             .map_err(|e| SourceError::Device(e.to_string()))?;
         self.note_losses();
         self.replug_when_due();
+        use crate::source::SourceState;
+        match (self.session.is_connected(), self.state.get()) {
+            (false, _) => self.state.set(SourceState::Unplugged),
+            (true, SourceState::Unplugged) => self.state.set(SourceState::Waiting),
+            (true, _) => {}
+        }
         Ok(())
     }
 
@@ -887,6 +896,10 @@ impl FrameSource for DeviceSource {
 
     fn stop_on(&mut self, stop: crate::stop::StopSignal) {
         self.stop = stop;
+    }
+
+    fn report_state_to(&mut self, state: crate::source::SourceStateCell) {
+        self.state = state;
     }
 
     fn frames_dropped(&self) -> crate::source::FramesDropped {

@@ -9,6 +9,7 @@ pub mod sim;
 pub mod tum;
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::Arc;
 
 use thiserror::Error;
@@ -147,6 +148,55 @@ pub trait FrameSource: Send {
     /// a recorder declares that channel.
     fn has_ground_truth(&self) -> bool {
         false
+    }
+    /// Where a source that can lose its device says so (the device source marks it
+    /// unplugged while the Kinect is gone); the pipeline reads it for the status channel
+    /// while `next_capture` waits. Sources without a device ignore it.
+    fn report_state_to(&mut self, state: SourceStateCell) {
+        let _ = state;
+    }
+}
+
+/// What a source is doing, as the status channel's `device` field says it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SourceState {
+    /// Started, no capture yet.
+    Waiting,
+    /// Captures arrive.
+    Streaming,
+    /// The device went away; the source waits for it to come back.
+    Unplugged,
+    /// The source ended (a recording played to its end, the frames asked for were taken).
+    Ended,
+}
+
+impl SourceState {
+    pub fn name(self) -> &'static str {
+        match self {
+            SourceState::Waiting => "waiting",
+            SourceState::Streaming => "streaming",
+            SourceState::Unplugged => "unplugged",
+            SourceState::Ended => "ended",
+        }
+    }
+}
+
+/// A [`SourceState`] the capture thread and the source set and the chain thread reads.
+#[derive(Clone, Debug, Default)]
+pub struct SourceStateCell(Arc<AtomicU8>);
+
+impl SourceStateCell {
+    pub fn set(&self, state: SourceState) {
+        self.0.store(state as u8, Ordering::Relaxed);
+    }
+
+    pub fn get(&self) -> SourceState {
+        match self.0.load(Ordering::Relaxed) {
+            1 => SourceState::Streaming,
+            2 => SourceState::Unplugged,
+            3 => SourceState::Ended,
+            _ => SourceState::Waiting,
+        }
     }
 }
 
