@@ -90,6 +90,7 @@ pub fn captures_processed(report: &str) -> u64 {
 }
 
 /// A path inside the repository.
+#[allow(dead_code)]
 pub fn repo(p: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
 }
