@@ -536,6 +536,11 @@ struct RunArgs {
     /// own files under its limit (ulimit -n).
     #[arg(long, value_name = "N", default_value_t = kinectd::stream::server::DEFAULT_MAX_CLIENTS as u16, value_parser = clap::value_parser!(u16).range(1..=4096))]
     max_clients: u16,
+    /// Close a live client that subscribes to nothing and sends nothing for SECONDS (0:
+    /// never), so idle connections cannot pile up; a subscriber that only reads is never
+    /// idle.
+    #[arg(long, value_name = "SECONDS", default_value_t = kinectd::stream::server::DEFAULT_IDLE_TIMEOUT.as_secs())]
+    idle_timeout: u64,
     /// JPEG quality (1-100) of the live /kinect/rgb/compressed channel.
     #[arg(long, value_name = "Q", default_value_t = 80, value_parser = clap::value_parser!(u8).range(1..=100))]
     jpeg_quality: u8,
@@ -1681,6 +1686,8 @@ fn run(args: RunArgs) -> CliResult {
             allow_origins: args.allow_origin.clone(),
         },
         max_clients: usize::from(args.max_clients),
+        idle_timeout: (args.idle_timeout > 0)
+            .then(|| std::time::Duration::from_secs(args.idle_timeout)),
         record_ros2: args.record_ros2.clone().map(|path| (path, args.force)),
         zenoh: zenoh.map(|options| kinectd::daemon::session::ZenohConfig {
             options,

@@ -2242,3 +2242,129 @@ fn a_client_breaking_the_protocol_is_closed_with_the_rfcs_code_for_it() {
     let (code, said) = daemon.interrupt();
     assert_eq!(code, Some(0), "{said}");
 }
+
+/// A client's raw WebSocket connection, handshaken and subscribed to nothing.
+fn silent_client(port: u16) -> TcpStream {
+    let mut tcp = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    write!(
+        tcp,
+        "GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
+         Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\
+         Sec-WebSocket-Protocol: foxglove.websocket.v1\r\n\r\n"
+    )
+    .unwrap();
+    let mut response = Vec::new();
+    let mut byte = [0u8];
+    while !response.ends_with(b"\r\n\r\n") {
+        tcp.read_exact(&mut byte).unwrap();
+        response.push(byte[0]);
+    }
+    tcp
+}
+
+#[test]
+fn a_client_subscribed_to_nothing_and_silent_is_closed_after_the_idle_timeout() {
+    let daemon = Daemon::start(&[
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--loop",
+        "--idle-timeout",
+        "1",
+    ]);
+    let mut idle = silent_client(daemon.port());
+    let mut reader = stalled_client(daemon.port(), channel_id(Stream::Status));
+    idle.set_read_timeout(Some(Duration::from_secs(10)))
+        .unwrap();
+    let started = Instant::now();
+    let close = loop {
+        let (opcode, payload) = read_frame(&mut idle);
+        if opcode == 0x8 {
+            break payload;
+        }
+    };
+    assert!(started.elapsed() < Duration::from_secs(5));
+    assert_eq!(u16::from_be_bytes([close[0], close[1]]), 1000);
+    assert!(String::from_utf8_lossy(&close[2..]).contains("idle"));
+    // A subscriber that only reads is never idle: it still gets its status messages.
+    reader
+        .set_read_timeout(Some(Duration::from_secs(5)))
+        .unwrap();
+    let until = Instant::now() + Duration::from_secs(2);
+    while Instant::now() < until {
+        let (opcode, _) = read_frame(&mut reader);
+        assert_ne!(opcode, 0x8, "the reading subscriber was closed");
+    }
+    let (code, said) = daemon.interrupt();
+    assert_eq!(code, Some(0), "{said}");
+    assert!(
+        said.contains(
+            "0 for asking faster than they read, 0 for breaking the protocol, 1 for idling"
+        ),
+        "{said}"
+    );
+}
+
+#[test]
+fn a_plain_http_request_gets_told_what_the_address_serves() {
+    let daemon = Daemon::start(&["--source", "tests/data/desk-sim-5.mcap", "--loop"]);
+    let mut tcp = TcpStream::connect(("127.0.0.1", daemon.port())).unwrap();
+    tcp.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    write!(
+        tcp,
+        "GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nAccept: text/html\r\n\r\n"
+    )
+    .unwrap();
+    let mut answer = String::new();
+    let _ = tcp.read_to_string(&mut answer);
+    assert!(answer.starts_with("HTTP/1.1 426"), "{answer}");
+    assert!(
+        answer.contains(&format!("ws://127.0.0.1:{}", daemon.port())),
+        "{answer}"
+    );
+    assert!(answer.contains("kinectd subscribe"), "{answer}");
+    daemon.interrupt();
+}
+
+#[test]
+fn a_client_flooding_requests_unread_is_closed_as_flooding_not_as_too_slow() {
+    let daemon = Daemon::start(&["--source", "tests/data/desk-sim-5.mcap", "--loop"]);
+    let mut rude = silent_client(daemon.port());
+    // Bad requests, each answered with an error the client never reads, until the server
+    // stops taking them (its answers fill the socket) and then closes the client.
+    let request = br#"{"op":"unsubscribe","subscriptionIds":[77]}"#;
+    let mask = [0x12u8, 0x34, 0x56, 0x78];
+    let mut frame = vec![0x81, 0x80 | request.len() as u8];
+    frame.extend_from_slice(&mask);
+    frame.extend(request.iter().enumerate().map(|(i, b)| b ^ mask[i % 4]));
+    let frames = frame.repeat(1000);
+    rude.set_write_timeout(Some(Duration::from_secs(30)))
+        .unwrap();
+    let started = Instant::now();
+    while rude.write_all(&frames).is_ok() && started.elapsed() < Duration::from_secs(40) {}
+    assert!(started.elapsed() < Duration::from_secs(40), "never closed");
+    let (code, said) = daemon.interrupt();
+    assert_eq!(code, Some(0), "{said}");
+    assert!(
+        said.contains("0 client(s) disconnected for falling behind"),
+        "{said}"
+    );
+    assert!(
+        said.contains("1 for asking faster than they read"),
+        "{said}"
+    );
+}
+
+#[test]
+fn a_control_request_without_the_token_is_counted_refused_not_bad() {
+    let daemon = Daemon::start(&["--source", "tests/data/desk-sim-5.mcap", "--loop"]);
+    let refused = ask(
+        &daemon.url,
+        &[r#"{"op":"setParameters","parameters":[{"name":"/kinectd/jpeg_quality","value":20}],"id":"t"}"#.to_string()],
+        2,
+    );
+    assert_eq!(refused[0]["op"], "status", "{refused:?}");
+    let (code, said) = daemon.interrupt();
+    assert_eq!(code, Some(0), "{said}");
+    assert!(said.contains(" 0 bad request(s)"), "{said}");
+    assert!(said.contains("1 control request(s) refused"), "{said}");
+}

@@ -64,6 +64,8 @@ pub struct SessionConfig {
     pub access: AccessOptions,
     /// Its connections at once.
     pub max_clients: usize,
+    /// How long a client may stay subscribed to nothing and silent (`None`: forever).
+    pub idle_timeout: Option<std::time::Duration>,
     /// A ROS 2 bag to record too, and whether it may replace a file (several Kinects:
     /// BAG-ID.mcap each).
     pub record_ros2: Option<(PathBuf, bool)>,
@@ -239,6 +241,7 @@ pub fn run_session(
         server.settings = Arc::clone(&settings);
         server.format = config.format;
         server.max_clients = config.max_clients;
+        server.idle_timeout = config.idle_timeout;
         let devices: Vec<LiveDevice> = sources
             .iter()
             .zip(&headers)

@@ -186,6 +186,11 @@ impl Outbox {
         self.closing.get_or_insert(reason);
     }
 
+    /// Whether answers to the client's own requests wait in it (protocol replies, status).
+    pub fn answers_waiting(&self) -> bool {
+        !self.control.is_empty()
+    }
+
     pub fn is_closing(&self) -> bool {
         self.closing.is_some()
     }

@@ -303,6 +303,12 @@ pub fn report_lines(addr: std::net::SocketAddr, stats: &ServerStatistics) -> Vec
         stats.clients_too_slow,
         stats.bad_requests
     )];
+    if stats.clients_flooding + stats.clients_broke_protocol + stats.clients_idle > 0 {
+        lines.push(format!(
+            "live: ws://{addr}: client(s) closed: {} for asking faster than they read, {} for breaking the protocol, {} for idling",
+            stats.clients_flooding, stats.clients_broke_protocol, stats.clients_idle
+        ));
+    }
     if stats.refused_handshakes + stats.refused_control > 0 {
         lines.push(format!(
             "live: ws://{addr}: {} connection(s) refused (origin, token, subprotocol or --max-clients), {} control request(s) refused (no token, or --read-only)",

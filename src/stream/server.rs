@@ -72,6 +72,9 @@ pub struct ServerOptions {
     pub access: AccessPolicy,
     /// Connections served at once (handshakes included); more are refused with 503.
     pub max_clients: usize,
+    /// A client that subscribes to nothing and sends nothing for this long is closed
+    /// (`None`: never).
+    pub idle_timeout: Option<Duration>,
 }
 
 impl ServerOptions {
@@ -92,9 +95,14 @@ impl ServerOptions {
             format: MessageFormat::Foxglove,
             access,
             max_clients: DEFAULT_MAX_CLIENTS,
+            idle_timeout: Some(DEFAULT_IDLE_TIMEOUT),
         }
     }
 }
+
+/// How long a client may hold a connection subscribed to nothing and silent, unless told
+/// (`run --idle-timeout`).
+pub const DEFAULT_IDLE_TIMEOUT: Duration = Duration::from_secs(60);
 
 /// Connections served at once unless told (`run --max-clients`).
 pub const DEFAULT_MAX_CLIENTS: usize = 64;
@@ -128,8 +136,15 @@ fn connection_cap(asked: usize) -> usize {
 pub struct ServerStatistics {
     pub clients_now: usize,
     pub clients_served: u64,
-    /// Clients disconnected because even their small messages piled up.
+    /// Clients disconnected for falling behind: even their small messages piled up, or
+    /// they took nothing for [`WRITE_TIMEOUT`].
     pub clients_too_slow: u64,
+    /// Clients closed for asking faster than they read the answers.
+    pub clients_flooding: u64,
+    /// Clients closed for breaking the WebSocket protocol (close codes 1002, 1007, 1009).
+    pub clients_broke_protocol: u64,
+    /// Clients closed for subscribing to nothing and saying nothing for the idle timeout.
+    pub clients_idle: u64,
     /// Heavy messages replaced by newer ones before a slow client took them (all clients).
     pub heavy_dropped: u64,
     pub messages_sent: u64,
@@ -184,6 +199,10 @@ struct Shared {
     settings: Arc<LiveSettings>,
     clients_served: AtomicU64,
     clients_too_slow: AtomicU64,
+    clients_flooding: AtomicU64,
+    clients_broke_protocol: AtomicU64,
+    clients_idle: AtomicU64,
+    idle_timeout: Option<Duration>,
     heavy_dropped: AtomicU64,
     messages_sent: AtomicU64,
     bad_requests: AtomicU64,
@@ -211,19 +230,31 @@ impl Shared {
     }
 
     /// Queues a reply; a client whose outbox is full is closed.
+    /// Answers a client's request; a client whose answers pile up unread asks faster than
+    /// it reads, and is closed for it.
     fn reply(&self, client: &ClientHandle, message: String) {
         let mut outbox = lock(&client.outbox);
         if outbox.push_control(Outgoing::Text(message)).is_err() {
-            self.too_slow(&mut outbox);
+            self.flooding(&mut outbox);
         }
         drop(outbox);
         client.wake.notify_one();
     }
 
+    /// Closes a client that cannot keep up with what it subscribed to.
     fn too_slow(&self, outbox: &mut Outbox) {
         if !outbox.is_closing() {
             self.clients_too_slow.fetch_add(1, Ordering::Relaxed);
             outbox.close("this client fell too far behind: its small messages piled up");
+        }
+    }
+
+    /// Closes a client that asks faster than it reads the answers: it misbehaves, it is not
+    /// slow.
+    fn flooding(&self, outbox: &mut Outbox) {
+        if !outbox.is_closing() {
+            self.clients_flooding.fetch_add(1, Ordering::Relaxed);
+            outbox.close("this client asked faster than it read the answers");
         }
     }
 
@@ -236,6 +267,11 @@ impl Shared {
     /// bad requests must not become a flood of log lines.
     fn count_bad_request(&self, client: &ClientHandle, message: &str) {
         self.bad_requests.fetch_add(1, Ordering::Relaxed);
+        self.log_limited(client, message);
+    }
+
+    /// Logs what a client did wrong, the first few times per client only.
+    fn log_limited(&self, client: &ClientHandle, message: &str) {
         match client.bad_requests.fetch_add(1, Ordering::Relaxed) {
             n if n < LOGGED_BAD_REQUESTS => warn_client(client.addr, message),
             LOGGED_BAD_REQUESTS => warn_client(
@@ -253,7 +289,9 @@ impl Shared {
         }
         self.refused_control.fetch_add(1, Ordering::Relaxed);
         let message = format!("{what}: {}", self.access.control_refusal());
-        self.error(client, message);
+        // Refused, not malformed: logged like a bad request, counted on its own.
+        self.log_limited(client, &message);
+        self.reply(client, protocol::status(StatusLevel::Error, &message));
         true
     }
 
@@ -369,7 +407,7 @@ impl Shared {
             client.calls_in_flight.fetch_sub(1, Ordering::Relaxed);
             let mut outbox = lock(&client.outbox);
             if outbox.push_control(message).is_err() {
-                shared.too_slow(&mut outbox);
+                shared.flooding(&mut outbox);
             }
             drop(outbox);
             client.wake.notify_one();
@@ -527,6 +565,10 @@ impl LiveServer {
             settings: Arc::clone(&options.settings),
             clients_served: AtomicU64::new(0),
             clients_too_slow: AtomicU64::new(0),
+            clients_flooding: AtomicU64::new(0),
+            clients_broke_protocol: AtomicU64::new(0),
+            clients_idle: AtomicU64::new(0),
+            idle_timeout: options.idle_timeout,
             heavy_dropped: AtomicU64::new(0),
             messages_sent: AtomicU64::new(0),
             bad_requests: AtomicU64::new(0),
@@ -662,6 +704,9 @@ impl LiveServer {
             clients_now: clients.len(),
             clients_served: s.clients_served.load(Ordering::Relaxed),
             clients_too_slow: s.clients_too_slow.load(Ordering::Relaxed),
+            clients_flooding: s.clients_flooding.load(Ordering::Relaxed),
+            clients_broke_protocol: s.clients_broke_protocol.load(Ordering::Relaxed),
+            clients_idle: s.clients_idle.load(Ordering::Relaxed),
             heavy_dropped: s.heavy_dropped.load(Ordering::Relaxed) + heavy,
             messages_sent: s.messages_sent.load(Ordering::Relaxed) + sent,
             bad_requests: s.bad_requests.load(Ordering::Relaxed),
@@ -848,7 +893,64 @@ fn http_refusal(
     refused
 }
 
+/// How long a client may take to send its handshake.
+const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// The start of a request as far as it has arrived, up to its blank line (peeked: the
+/// handshake still reads it all).
+async fn peek_head(stream: &tokio::net::TcpStream) -> Vec<u8> {
+    let mut head = vec![0u8; 8192];
+    loop {
+        match stream.peek(&mut head).await {
+            Ok(0) | Err(_) => return Vec::new(),
+            Ok(n) if n == head.len() || head[..n].windows(4).any(|w| w == b"\r\n\r\n") => {
+                head.truncate(n);
+                return head;
+            }
+            // A peek returns at once while the rest is on its way.
+            Ok(_) => tokio::time::sleep(Duration::from_millis(5)).await,
+        }
+    }
+}
+
+/// Whether a request head asks for a WebSocket (`Upgrade: websocket`).
+fn asks_for_websocket(head: &[u8]) -> bool {
+    String::from_utf8_lossy(head).lines().any(|line| {
+        let line = line.to_ascii_lowercase();
+        line.strip_prefix("upgrade:")
+            .is_some_and(|v| v.contains("websocket"))
+    })
+}
+
+/// Answers a plain HTTP request (a browser, curl) with what this address serves.
+async fn answer_plain_http(mut stream: tokio::net::TcpStream, addr: SocketAddr) {
+    use tokio::io::AsyncWriteExt;
+    let hint = format!(
+        "kinectd serves the Foxglove WebSocket protocol here, not web pages: open ws://{addr} in Foxglove (Open connection, Foxglove WebSocket) or run `kinectd subscribe ws://{addr}`; docs/stream.md\n"
+    );
+    let answer = format!(
+        "HTTP/1.1 426 Upgrade Required\r\nUpgrade: websocket\r\nConnection: close\r\nContent-Type: text/plain; charset=utf-8\r\nContent-Length: {}\r\n\r\n{hint}",
+        hint.len()
+    );
+    let send = async {
+        let _ = stream.write_all(answer.as_bytes()).await;
+        let _ = stream.shutdown().await;
+    };
+    let _ = tokio::time::timeout(WRITE_TIMEOUT, send).await;
+}
+
 async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: SocketAddr) {
+    let deadline = tokio::time::Instant::now() + HANDSHAKE_TIMEOUT;
+    let Ok(head) = tokio::time::timeout_at(deadline, peek_head(&stream)).await else {
+        tracing::info!("live client {addr}: no handshake within 10 s");
+        return;
+    };
+    if !head.is_empty() && !asks_for_websocket(&head) {
+        tracing::info!("live client {addr}: a plain HTTP request, answered with a hint");
+        let local = stream.local_addr().unwrap_or(addr);
+        answer_plain_http(stream, local).await;
+        return;
+    }
     let config = WebSocketConfig::default()
         .max_message_size(Some(MAX_CLIENT_MESSAGE))
         .max_frame_size(Some(MAX_CLIENT_MESSAGE));
@@ -858,7 +960,7 @@ async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: So
         |request: &Request, response| admit(&shared, addr, &grant, request, response),
         Some(config),
     );
-    let ws = match tokio::time::timeout(Duration::from_secs(10), handshake).await {
+    let ws = match tokio::time::timeout_at(deadline, handshake).await {
         Ok(Ok(ws)) => ws,
         Ok(Err(e)) => {
             tracing::info!("live client {addr}: handshake failed: {e}");
@@ -903,11 +1005,14 @@ async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: So
     )
     .await;
     let mut tx = FrameWriter::new(write);
+    let mut heard = tokio::time::Instant::now();
     'serving: loop {
         loop {
             let Some(next) = lock(&client.outbox).pop() else {
                 break;
             };
+            // A client stuck on the answers to what it asked is flooding, not slow.
+            let answering = matches!(next, Outgoing::Text(_) | Outgoing::Binary(_));
             let write = async {
                 match next {
                     Outgoing::Text(t) => tx.text(&t).await.map(|()| true),
@@ -932,18 +1037,39 @@ async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: So
                 Ok(Ok(true)) => {}
                 Ok(Ok(false)) | Ok(Err(_)) => break 'serving,
                 Err(_) => {
+                    let flooding = answering || lock(&client.outbox).answers_waiting();
+                    let (count, why) = match flooding {
+                        true => (
+                            &shared.clients_flooding,
+                            "asked faster than it read the answers",
+                        ),
+                        false => (&shared.clients_too_slow, "fell behind"),
+                    };
+                    count.fetch_add(1, Ordering::Relaxed);
                     tracing::info!(
-                        "live client {addr}: took nothing for {} s: closed",
+                        "live client {addr}: took nothing for {} s ({why}): closed",
                         WRITE_TIMEOUT.as_secs()
                     );
                     break 'serving;
                 }
             }
         }
+        let idle = async {
+            match shared.idle_timeout {
+                Some(timeout) => tokio::time::sleep_until(heard + timeout).await,
+                None => std::future::pending().await,
+            }
+        };
         tokio::select! {
             incoming = rx.next() => match incoming {
-                Some(Ok(Message::Text(text))) => shared.handle_text(&client, text.as_str()),
-                Some(Ok(Message::Binary(bytes))) => shared.handle_binary(&client, &bytes),
+                Some(Ok(Message::Text(text))) => {
+                    heard = tokio::time::Instant::now();
+                    shared.handle_text(&client, text.as_str())
+                }
+                Some(Ok(Message::Binary(bytes))) => {
+                    heard = tokio::time::Instant::now();
+                    shared.handle_binary(&client, &bytes)
+                }
                 Some(Ok(Message::Ping(payload))) => {
                     if tx.pong(&payload).await.is_err() {
                         break;
@@ -960,12 +1086,26 @@ async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: So
                     tracing::info!("live client {addr}: {e}");
                     // A client that broke the protocol is told how, with RFC 6455's code.
                     if let Some((code, reason)) = close_for(&e) {
+                        shared.clients_broke_protocol.fetch_add(1, Ordering::Relaxed);
                         let _ = tokio::time::timeout(WRITE_TIMEOUT, tx.close(code, reason)).await;
                     }
                     break;
                 }
             },
             _ = client.wake.notified() => {}
+            () = idle => {
+                if !lock(&client.subscriptions).is_empty() {
+                    // A subscriber that only reads is not idle.
+                    heard = tokio::time::Instant::now();
+                    continue;
+                }
+                let timeout = shared.idle_timeout.unwrap_or_default().as_secs();
+                shared.clients_idle.fetch_add(1, Ordering::Relaxed);
+                tracing::info!("live client {addr}: subscribed to nothing and silent for {timeout} s: closed");
+                let reason = format!("idle: subscribed to nothing and silent for {timeout} s");
+                let _ = tokio::time::timeout(WRITE_TIMEOUT, tx.close(CLOSE_NORMAL, &reason)).await;
+                break;
+            }
         }
     }
     shared.remove(&client);
