@@ -440,6 +440,20 @@ struct RunArgs {
     /// keeps nothing free.
     #[arg(long, value_name = "MB", default_value_t = 256)]
     record_min_free: u64,
+    /// Split the --record recording into files of about MB megabytes: OUT.mcap is written
+    /// as OUT-0001.mcap, OUT-0002.mcap, … (numbers go on after those already there), each
+    /// finished whole when the next begins.
+    #[arg(long, value_name = "MB", value_parser = clap::value_parser!(u64).range(1..))]
+    record_segment_size: Option<u64>,
+    /// Split the --record recording into files of SECONDS of log time each, as
+    /// --record-segment-size does (with both, whichever comes first).
+    #[arg(long, value_name = "SECONDS", value_parser = clap::value_parser!(u64).range(1..))]
+    record_segment_seconds: Option<u64>,
+    /// Keep only the newest N finished segments of the --record recording, removing older
+    /// ones as new ones finish (an always-on recording then holds a bounded share of the
+    /// disk). Needs --record-segment-size or --record-segment-seconds.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    record_keep: Option<u64>,
     /// Processed products to record beside the raw frames (also in recordings that clients
     /// start).
     #[arg(long, value_enum, default_value_t = Products::Raw)]
@@ -1649,7 +1663,27 @@ fn run(args: RunArgs) -> CliResult {
             .into());
         }
     }
+    let segment_rule = kinectd::record::segments::SegmentRule {
+        max_bytes: args
+            .record_segment_size
+            .map(|mb| mb.saturating_mul(1_000_000)),
+        max_duration: args
+            .record_segment_seconds
+            .map(std::time::Duration::from_secs),
+        keep: args.record_keep.map(|n| n as usize),
+    };
+    let segmented = segment_rule.max_bytes.is_some() || segment_rule.max_duration.is_some();
+    if segmented && args.record.is_none() {
+        return Err(usage("--record-segment-size and --record-segment-seconds split the --record recording: give --record OUT.mcap"));
+    }
+    if segment_rule.keep.is_some() && !segmented {
+        return Err(usage("--record-keep keeps the newest segments of a recording: give --record-segment-size or --record-segment-seconds too"));
+    }
     let record = match (&args.record, several) {
+        (Some(path), _) if segmented => Some(Recording::Segmented {
+            path: path.clone(),
+            rule: segment_rule,
+        }),
         (Some(path), false) => Some(Recording::Planned(kinectd::output::PendingOutput::plan(
             path,
             kinectd::output::OutputKind::File,

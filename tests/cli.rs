@@ -475,7 +475,8 @@ fn bench_with_kernels_this_cpu_lacks_is_an_error_saying_so() {
 }
 
 /// The systemd unit's command line is one kinectd accepts: run with the unit's own flags
-/// (the source, the port and the recording's folder swapped for a test's), it records.
+/// (the source, the port and the recording's folder swapped for a test's), it records its
+/// first segment.
 #[test]
 fn the_systemd_units_command_line_runs() {
     let unit = std::fs::read_to_string(repo("config/kinectd.service")).unwrap();
@@ -484,12 +485,10 @@ fn the_systemd_units_command_line_runs() {
         .find_map(|l| l.strip_prefix("ExecStart="))
         .expect("an ExecStart line");
     let command = exec
-        .split("exec /usr/local/bin/kinectd ")
-        .nth(1)
-        .expect("the shell execs kinectd")
-        .trim_end_matches('\'');
+        .strip_prefix("/usr/local/bin/kinectd ")
+        .expect("the unit runs kinectd");
     let dir = tempfile::tempdir().unwrap();
-    let rec = dir.path().join("kinect-test.mcap");
+    let rec = dir.path().join("kinect.mcap");
     let mut args: Vec<String> = Vec::new();
     let mut words = command.split_whitespace();
     while let Some(w) = words.next() {
@@ -503,12 +502,7 @@ fn the_systemd_units_command_line_runs() {
                 args.extend(["--listen".into(), "127.0.0.1:0".into()]);
             }
             "--record" => {
-                // The path is one shell word with a $(date …) in it.
-                for word in words.by_ref() {
-                    if word.ends_with(".mcap\"") {
-                        break;
-                    }
-                }
+                words.next();
                 args.extend(["--record".into(), rec.to_str().unwrap().into()]);
             }
             other => args.push(other.to_string()),
@@ -518,7 +512,11 @@ fn the_systemd_units_command_line_runs() {
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
     let out = kinectd(&args);
     assert!(out.status.success(), "{args:?}: {}", text(&out));
-    assert!(rec.exists());
+    assert!(
+        dir.path().join("kinect-0001.mcap").exists(),
+        "{}",
+        text(&out)
+    );
     assert!(unit.contains("KillSignal=SIGINT"));
     assert!(unit.contains("User=kinectd"));
 }

@@ -1086,3 +1086,155 @@ fn recovering_a_cut_off_file_counts_its_whole_records_apart_from_the_cut_one() {
         "info and recover agree: {info}"
     );
 }
+
+/// The segments `dir/take-NNNN.mcap` there are, by name.
+fn segments_in(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    names.sort();
+    names
+}
+
+/// Records the bundled 75-capture sample as fast as it replays, into `dir/take.mcap`
+/// with `segmenting` options.
+fn record_segments(dir: &Path, segmenting: &[&str]) -> Output {
+    let out = dir.join("take.mcap");
+    let mut args = vec![
+        "run",
+        "--no-listen",
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--rate",
+        "max",
+        "--record",
+        s(&out),
+    ];
+    args.extend_from_slice(segmenting);
+    kinectd(&args)
+}
+
+#[test]
+fn a_segmented_recording_is_whole_files_that_together_hold_every_raw_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = record_segments(dir.path(), &["--record-segment-seconds", "1"]);
+    assert!(run.status.success(), "{}", text(&run));
+    let names = segments_in(dir.path());
+    assert_eq!(
+        names,
+        ["take-0001.mcap", "take-0002.mcap", "take-0003.mcap"],
+        "2.5 s of captures: {}",
+        text(&run)
+    );
+    let mut depth = Vec::new();
+    for name in &names {
+        let path = dir.path().join(name);
+        // Each is a recording of its own: calibration first, then its frames.
+        assert_eq!(messages_on(&path, "/kinect/calibration/applied").len(), 1);
+        let replay = kinectd(&["run", "--no-listen", "--source", s(&path)]);
+        assert!(replay.status.success(), "{name}: {}", text(&replay));
+        depth.extend(messages_on(&path, "/kinect/depth/raw"));
+    }
+    let original = messages_on(&repo("recordings/desk-sim.mcap"), "/kinect/depth/raw");
+    assert_eq!(depth.len(), original.len());
+    assert!(depth == original, "every raw frame once, in order");
+}
+
+#[test]
+fn segments_end_at_their_size_on_disk() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = record_segments(dir.path(), &["--record-segment-size", "2"]);
+    assert!(run.status.success(), "{}", text(&run));
+    let names = segments_in(dir.path());
+    assert!(names.len() >= 3, "a 6 MB recording: {names:?}");
+    for name in &names[..names.len() - 1] {
+        let bytes = std::fs::metadata(dir.path().join(name)).unwrap().len();
+        // A segment ends at the first capture past its size (chunks reach the disk whole).
+        assert!((2_000_000..4_000_000).contains(&bytes), "{name}: {bytes}");
+    }
+}
+
+#[test]
+fn record_keep_leaves_the_newest_segments_and_numbers_go_on_after_a_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let keep = ["--record-segment-seconds", "1", "--record-keep", "2"];
+    let first = record_segments(dir.path(), &keep);
+    assert!(first.status.success(), "{}", text(&first));
+    assert!(
+        text(&first).contains("segments removed by --record-keep: 1"),
+        "{}",
+        text(&first)
+    );
+    assert_eq!(
+        segments_in(dir.path()),
+        ["take-0002.mcap", "take-0003.mcap"]
+    );
+    let again = record_segments(dir.path(), &keep);
+    assert!(again.status.success(), "{}", text(&again));
+    assert_eq!(
+        segments_in(dir.path()),
+        ["take-0005.mcap", "take-0006.mcap"]
+    );
+}
+
+#[test]
+fn record_keep_never_removes_the_segment_being_replayed() {
+    let dir = tempfile::tempdir().unwrap();
+    let made = record_segments(dir.path(), &["--record-segment-seconds", "1"]);
+    assert!(made.status.success(), "{}", text(&made));
+    let input = dir.path().join("take-0001.mcap");
+    let out = dir.path().join("take.mcap");
+    let run = kinectd(&[
+        "run",
+        "--no-listen",
+        "--source",
+        s(&input),
+        "--rate",
+        "max",
+        "--record",
+        s(&out),
+        "--record-segment-seconds",
+        "1",
+        "--record-keep",
+        "1",
+    ]);
+    assert!(run.status.success(), "{}", text(&run));
+    assert!(input.exists(), "{:?}", segments_in(dir.path()));
+}
+
+#[test]
+fn segment_options_without_a_recording_to_split_are_refused() {
+    let run = kinectd(&[
+        "run",
+        "--no-listen",
+        "--source",
+        "tests/data/desk-sim-5.mcap",
+        "--record-segment-seconds",
+        "10",
+    ]);
+    assert_eq!(run.status.code(), Some(2), "{}", text(&run));
+    assert!(
+        text(&run).contains("give --record OUT.mcap"),
+        "{}",
+        text(&run)
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("take.mcap");
+    let run = kinectd(&[
+        "run",
+        "--no-listen",
+        "--source",
+        "tests/data/desk-sim-5.mcap",
+        "--record",
+        s(&out),
+        "--record-keep",
+        "3",
+    ]);
+    assert_eq!(run.status.code(), Some(2), "{}", text(&run));
+    assert!(
+        text(&run).contains("--record-segment-size"),
+        "{}",
+        text(&run)
+    );
+}

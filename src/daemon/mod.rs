@@ -27,6 +27,7 @@ use crate::stream::catalogue::Demand;
 
 use crate::digest::OutputDigest;
 use crate::process::chain::Chain;
+use crate::record::segments::{Segments, SegmentsReport};
 use crate::record::writer::{RecordError, Recorder, RecordingReport};
 use crate::source::{
     FrameSource, FramesDropped, SideEvent, SourceError, SourceState, SourceStateCell,
@@ -108,6 +109,9 @@ pub struct RunOutcome {
     pub recording: Option<Result<RecordingReport, RecordError>>,
     /// Recordings that clients stopped during the run, in order.
     pub recordings_stopped: Vec<Result<RecordingReport, RecordError>>,
+    /// The segments of a segmented recording finished before its last (which is
+    /// `recording`), and those removed by `--record-keep`.
+    pub segments: Option<SegmentsReport>,
     pub source_statistics: Vec<String>,
     /// What the source dropped.
     pub dropped: Vec<String>,
@@ -211,6 +215,8 @@ pub struct Pipeline<'a> {
     pub source: &'a mut dyn FrameSource,
     pub chain: &'a mut Chain,
     pub recorder: Option<Recorder>,
+    /// How `recorder` goes on in new files (`--record-segment-*`), when it does.
+    pub segments: Option<Segments>,
     pub sinks: Vec<Box<dyn Sink>>,
     pub requests: Option<Requests>,
     pub options: RunOptions,
@@ -230,7 +236,13 @@ pub fn run_all(
                     .name("kinectd-pipeline".into())
                     .spawn_scoped(scope, move || {
                         run(
-                            p.source, p.chain, p.recorder, p.sinks, p.requests, &p.options, stop,
+                            p.source,
+                            p.chain,
+                            (p.recorder, p.segments),
+                            p.sinks,
+                            p.requests,
+                            &p.options,
+                            stop,
                         )
                     })
                     .expect("a thread can be started")
@@ -246,14 +258,14 @@ pub fn run_all(
     })
 }
 
-/// Runs captures from `source` through `chain` into `recorder` and `sinks` until the source
-/// ends, `options.frames` captures are taken, or `stop` is raised; a recording that fails is
-/// said at once on standard error and handled as `options.on_record_error` says.
-#[allow(clippy::too_many_arguments)]
+/// Runs captures from `source` through `chain` into `recording` (a recorder, and how it goes
+/// on in new files when segmented) and `sinks` until the source ends, `options.frames`
+/// captures are taken, or `stop` is raised; a recording that fails is said at once on
+/// standard error and handled as `options.on_record_error` says.
 pub fn run(
     source: &mut dyn FrameSource,
     chain: &mut Chain,
-    recorder: Option<Recorder>,
+    recording: (Option<Recorder>, Option<Segments>),
     sinks: Vec<Box<dyn Sink>>,
     requests: Option<Requests>,
     options: &RunOptions,
@@ -273,7 +285,10 @@ pub fn run(
         let chain_thread = std::thread::Builder::new()
             .name("kinectd-chain".into())
             .spawn_scoped(scope, move || {
+                let (recorder, segments) = recording;
                 let mut chain_loop = ChainLoop::new(chain, recorder, sinks, options, halt);
+                chain_loop.segmented = segments.is_some();
+                chain_loop.segments = segments;
                 chain_loop.recording_calls = recording_calls;
                 chain_loop.live = live;
                 chain_loop.handover = Some(handover);
@@ -340,6 +355,7 @@ pub fn run(
         digest: p.digest,
         recording: p.recording,
         recordings_stopped: p.recordings_stopped,
+        segments: p.segments,
         source_statistics: source.statistics(),
         dropped,
         pipeline_dropped,
@@ -485,6 +501,7 @@ struct Processed {
     digest: Option<(u64, u64)>,
     recording: Option<Result<RecordingReport, RecordError>>,
     recordings_stopped: Vec<Result<RecordingReport, RecordError>>,
+    segments: Option<SegmentsReport>,
     unprocessed: Vec<String>,
     /// Captures recorded raw but not processed: the chain was behind a live source.
     chain_skipped: u64,
@@ -522,6 +539,12 @@ struct ChainLoop<'a> {
     live: bool,
     /// Shared with the capture thread (none in a chain loop run on its own).
     handover: Option<&'a Handover>,
+    /// How the run's recording goes on in new files, and whether the recording now running
+    /// is theirs (not once a client stopped it or started its own).
+    segments: Option<Segments>,
+    segmented: bool,
+    /// No new segment is tried before this, after one could not start.
+    segment_retry: Option<Instant>,
 }
 
 impl<'a> ChainLoop<'a> {
@@ -556,6 +579,9 @@ impl<'a> ChainLoop<'a> {
             client_recording: false,
             live: false,
             handover: None,
+            segments: None,
+            segmented: false,
+            segment_retry: None,
             out: Processed {
                 captures: 0,
                 with_colour: 0,
@@ -574,6 +600,7 @@ impl<'a> ChainLoop<'a> {
                 digest: None,
                 recording: None,
                 recordings_stopped: Vec::new(),
+                segments: None,
                 unprocessed: Vec::new(),
                 chain_skipped: 0,
                 sink_lines: Vec::new(),
@@ -640,6 +667,7 @@ impl<'a> ChainLoop<'a> {
         }
         self.out.measurement_lines = lines;
         self.out.recording = self.recorder.take().map(Recorder::finish);
+        self.out.segments = self.segments.take().map(Segments::finish);
         for sink in self.sinks.drain(..) {
             self.out.sink_dropped.extend(sink.dropped());
             self.out.sink_lines.extend(sink.finish());
@@ -728,6 +756,7 @@ impl<'a> ChainLoop<'a> {
         self.recorder = Some(recorder);
         self.record_failed = false;
         self.client_recording = true;
+        self.segmented = false;
         Ok(serde_json::json!({ "path": path }))
     }
 
@@ -756,6 +785,7 @@ impl<'a> ChainLoop<'a> {
         self.out.recordings_stopped.push(finished);
         self.record_failed = false;
         self.client_recording = false;
+        self.segmented = false;
         reply
     }
 
@@ -826,6 +856,7 @@ impl<'a> ChainLoop<'a> {
         if let Some(rec) = self.recorder.as_mut() {
             rec.record(capture, dropped_before);
         }
+        self.roll_segment(capture);
         if processed {
             for sink in &mut self.sinks {
                 sink.capture(capture);
@@ -857,6 +888,7 @@ impl<'a> ChainLoop<'a> {
         if let Some(rec) = self.recorder.as_mut() {
             rec.record(capture, dropped_before);
         }
+        self.roll_segment(capture);
         self.out.chain_skipped += 1;
         self.status(capture, source_dropped);
         let go_on = self.check_recording();
@@ -864,6 +896,36 @@ impl<'a> ChainLoop<'a> {
         let video = capture.video.as_ref().map(|v| v.info.sequence);
         self.show_status(Some((video, None, self.latency_ms)));
         go_on
+    }
+
+    /// Ends the recording's segment once it is due (`--record-segment-*`) and goes on in the
+    /// next, the finished one closed in the background; when the next cannot start, the
+    /// current goes on and it is tried again ten seconds later.
+    fn roll_segment(&mut self, capture: &Capture) {
+        let Some(segments) = self.segments.as_mut() else {
+            return;
+        };
+        let Some(current) = self.recorder.as_ref() else {
+            return;
+        };
+        let nanos = crate::record::codec::unix_nanos(capture.depth.info.host_wall);
+        if !self.segmented
+            || self.record_failed
+            || self.segment_retry.is_some_and(|t| Instant::now() < t)
+            || !segments.due(current, nanos)
+        {
+            return;
+        }
+        let current = self.recorder.take().expect("looked at above");
+        let (recorder, next) = segments.roll(current);
+        self.recorder = Some(recorder);
+        match next {
+            Ok(path) => tracing::info!("recording to {} (the next segment)", path.display()),
+            Err(e) => {
+                eprintln!("kinectd: warning: the next segment cannot start ({e}); the current one goes on");
+                self.segment_retry = Some(Instant::now() + Duration::from_secs(10));
+            }
+        }
     }
 
     /// Says at once when the recording has failed, and whether the run goes on (as

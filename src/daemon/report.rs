@@ -84,6 +84,26 @@ impl RunOutcome {
                 Err(e) => lines.push(format!("recording failed: {e}")),
             }
         }
+        if let Some(segments) = &self.segments {
+            for finished in &segments.finished {
+                match finished {
+                    Ok(r) => lines.push(format!(
+                        "segment: {} ({} bytes, {} captures)",
+                        r.path.display(),
+                        r.file_bytes,
+                        r.captures_written
+                    )),
+                    Err(e) => lines.push(format!("segment failed: {e}")),
+                }
+            }
+            if !segments.removed.is_empty() {
+                lines.push(format!(
+                    "segments removed by --record-keep: {}",
+                    segments.removed.len()
+                ));
+            }
+            lines.extend(segments.problems.iter().map(|p| format!("segments: {p}")));
+        }
         if let Some(Ok(report)) = &self.recording {
             lines.extend(recording_lines(report));
         }
@@ -109,10 +129,12 @@ impl RunOutcome {
     /// Whether anything was lost: frames the source dropped, captures or messages the
     /// recorder could not write, captures the chain could not process.
     pub fn lost_anything(&self) -> bool {
+        let segments = self.segments.iter().flat_map(|s| &s.finished);
         let recorder_dropped: u64 = self
             .recording
             .iter()
             .chain(&self.recordings_stopped)
+            .chain(segments)
             .map(|r| match r {
                 Ok(r) => r.captures_dropped + r.messages_dropped,
                 Err(_) => 1,

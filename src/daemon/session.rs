@@ -19,6 +19,7 @@ use crate::process::demosaic::DemosaicMethod;
 use crate::process::filter::{spec, FilterSetting, FilterSpec};
 use crate::record::ros2_recording::Ros2Recording;
 use crate::record::schema::{CameraFrames, METADATA_CAMERA_NAME};
+use crate::record::segments::{SegmentRule, Segments};
 use crate::record::writer::{RecordError, Recorder, RecorderOptions, RecordingHeader};
 use crate::source::FrameSource;
 use crate::stop::StopSignal;
@@ -108,6 +109,8 @@ pub enum Recording {
     Planned(PendingOutput),
     /// Several: each Kinect's recording is this path with `-ID` before its extension.
     PerKinect { path: PathBuf, force: bool },
+    /// In segments by this rule: PATH-0001.mcap, … (several Kinects: PATH-ID-0001.mcap, …).
+    Segmented { path: PathBuf, rule: SegmentRule },
 }
 
 /// How the session ended: its exit status (0 fine, 3 something lost, 1 a recording failed).
@@ -334,12 +337,37 @@ pub fn run_session(
         }
     }
     let mut recorders = Vec::new();
-    let (mut planned, per_kinect) = match config.record {
-        Some(Recording::Planned(pending)) => (Some(pending), None),
-        Some(Recording::PerKinect { path, force }) => (None, Some((path, force))),
-        None => (None, None),
+    let mut all_segments = Vec::new();
+    let (mut planned, per_kinect, segmented) = match config.record {
+        Some(Recording::Planned(pending)) => (Some(pending), None, None),
+        Some(Recording::PerKinect { path, force }) => (None, Some((path, force)), None),
+        Some(Recording::Segmented { path, rule }) => (None, None, Some((path, rule))),
+        None => (None, None, None),
     };
     for (k, source) in sources.iter().enumerate() {
+        if let Some((path, rule)) = &segmented {
+            let base = match several {
+                true => per_kinect_path(path, &ids[k]),
+                false => path.clone(),
+            };
+            let (segments, first) = Segments::start(
+                &base,
+                *rule,
+                &headers[k],
+                &recorder_options(&config.recorder, source.as_ref()),
+                &config.inputs,
+                source.has_ground_truth(),
+            )?;
+            say(&format!(
+                "recording: {} and on, a new file {}",
+                first.path().display(),
+                segment_rule_text(rule)
+            ));
+            recorders.push(Some(first));
+            all_segments.push(Some(segments));
+            continue;
+        }
+        all_segments.push(None);
         let pending = match (planned.take(), &per_kinect) {
             (Some(pending), _) => Some(pending),
             (None, Some((path, force))) => Some(PendingOutput::plan(
@@ -364,33 +392,53 @@ pub fn run_session(
     let pipelines: Vec<Pipeline> = sources
         .iter_mut()
         .zip(chains.iter_mut())
-        .zip(recorders)
+        .zip(recorders.into_iter().zip(all_segments))
         .zip(sinks)
         .zip(requests)
         .zip(&ids)
         .zip(&headers)
         .map(
-            |((((((source, chain), recorder), sinks), requests), id), header)| Pipeline {
-                source: source.as_mut(),
-                chain,
-                recorder,
-                sinks,
-                requests,
-                options: RunOptions {
-                    label: several.then(|| id.clone()),
-                    measure: LiveMeasureOptions {
-                        frames: header.frames.clone(),
-                        base_from_camera: header.base_from_camera,
-                        ..config.run.measure.clone()
+            |((((((source, chain), (recorder, segments)), sinks), requests), id), header)| {
+                Pipeline {
+                    source: source.as_mut(),
+                    chain,
+                    recorder,
+                    segments,
+                    sinks,
+                    requests,
+                    options: RunOptions {
+                        label: several.then(|| id.clone()),
+                        measure: LiveMeasureOptions {
+                            frames: header.frames.clone(),
+                            base_from_camera: header.base_from_camera,
+                            ..config.run.measure.clone()
+                        },
+                        ..config.run.clone()
                     },
-                    ..config.run.clone()
-                },
+                }
             },
         )
         .collect();
     let outcomes = super::run_all(pipelines, stop);
     drop(access_published);
     report(outcomes, &ids, several, say)
+}
+
+/// When a segment ends and how many are kept, as the session's start says it.
+fn segment_rule_text(rule: &SegmentRule) -> String {
+    let mut when = Vec::new();
+    if let Some(bytes) = rule.max_bytes {
+        when.push(format!("every {} MB", bytes / 1_000_000));
+    }
+    if let Some(d) = rule.max_duration {
+        when.push(format!("every {} s", d.as_secs()));
+    }
+    let mut text = when.join(" or ");
+    match rule.keep {
+        Some(n) => text.push_str(&format!(", the newest {n} kept")),
+        None => text.push_str(", all kept"),
+    }
+    text
 }
 
 /// Opens the session's Zenoh sinks, one per source, and says where each publishes.

@@ -1,5 +1,5 @@
 //! MCAP recording: the channels and their messages (`schema`, `codec`), the non-blocking
-//! writer, the tolerant reader, recovery of cut-off files, and what `kinectd info` reports.
+//! writer and its segments, the tolerant reader, recovery of cut-off files, and what `kinectd info` reports.
 
 pub mod codec;
 pub mod inspect;
@@ -9,4 +9,5 @@ pub mod ros2;
 pub mod ros2_bag;
 pub mod ros2_recording;
 pub mod schema;
+pub mod segments;
 pub mod writer;
