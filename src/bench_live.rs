@@ -113,6 +113,54 @@ pub(crate) fn listen(
 }
 
 /// Milliseconds from each cloud's log time to its decoding here.
+/// Milliseconds from each raw depth frame's capture to its decoding here: the path every
+/// capture takes to the recorder too (the chain thread hands it to both).
+fn raw_depth_latencies(url: &str, seconds: f64) -> Result<Vec<f64>, BenchError> {
+    let mut latencies = Vec::new();
+    listen(url, &[Stream::RawDepth.topic()], seconds, |_, time, _| {
+        latencies.push(now_ns().saturating_sub(time) as f64 * 1e-6);
+        true
+    })?;
+    latencies.sort_by(f64::total_cmp);
+    Ok(latencies)
+}
+
+/// Clients that ask the daemon at `url` to measure (boxes and planes, the costliest) as
+/// fast as it answers until `running` falls; their (answered, refused) calls.
+fn flood_measurements(
+    url: &str,
+    clients: usize,
+    running: &Arc<AtomicBool>,
+) -> Vec<std::thread::JoinHandle<(u64, u64)>> {
+    (0..clients)
+        .map(|_| {
+            let (url, running) = (url.to_string(), Arc::clone(running));
+            std::thread::spawn(move || {
+                let (mut answered, mut refused) = (0, 0);
+                let requests = [r#"{"boxes":true}"#, r#"{"planes":4}"#];
+                while running.load(Ordering::Relaxed) {
+                    let request = requests[(answered + refused) as usize % 2];
+                    match crate::stream::call::call(&url, "/kinectd/measure", request) {
+                        Ok(_) => answered += 1,
+                        Err(_) => refused += 1,
+                    }
+                }
+                (answered, refused)
+            })
+        })
+        .collect()
+}
+
+/// The latest status report of the daemon at `url`.
+fn latest_status(url: &str) -> Result<serde_json::Value, BenchError> {
+    let mut status = None;
+    listen(url, &[Stream::Status.topic()], 3.0, |_, _, payload| {
+        status = serde_json::from_slice(payload).ok();
+        status.is_none()
+    })?;
+    status.ok_or_else(|| "no status report within 3 s".into())
+}
+
 fn cloud_latencies(url: &str, stream: Stream, seconds: f64) -> Result<Vec<f64>, BenchError> {
     let mut latencies = Vec::new();
     listen(url, &[stream.topic()], seconds, |_, time, payload| {
@@ -224,6 +272,8 @@ pub(crate) fn bench_frames() -> Result<BenchFrames, BenchError> {
 pub(crate) struct Daemon {
     child: Child,
     pub(crate) url: String,
+    /// The URL with the daemon's token, for control.
+    control_url: Arc<std::sync::Mutex<Option<String>>>,
 }
 
 impl Daemon {
@@ -236,17 +286,46 @@ impl Daemon {
             .spawn()?;
         let stdout = child.stdout.take().expect("piped");
         let (tx, rx) = std::sync::mpsc::channel();
+        let control_url = Arc::new(std::sync::Mutex::new(None));
+        let said = Arc::clone(&control_url);
         std::thread::spawn(move || {
             for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                let first_word = |l: &str| l.split_whitespace().next().unwrap_or("").to_string();
                 if let Some(url) = line.strip_prefix("live: ") {
-                    let _ = tx.send(url.split_whitespace().next().unwrap_or("").to_string());
+                    let _ = tx.send(first_word(url));
+                }
+                if let Some(url) = line.strip_prefix("token: ") {
+                    *said.lock().unwrap_or_else(|p| p.into_inner()) = Some(first_word(url));
                 }
             }
         });
         let url = rx
             .recv_timeout(Duration::from_secs(30))
             .map_err(|_| "the daemon did not say where it listens")?;
-        Ok(Daemon { child, url })
+        Ok(Daemon {
+            child,
+            url,
+            control_url,
+        })
+    }
+
+    /// The URL with the token, once the daemon has said it.
+    fn control_url(&self) -> Result<String, BenchError> {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            if let Some(url) = self
+                .control_url
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .clone()
+            {
+                return Ok(url);
+            }
+            if Instant::now() > deadline {
+                return Err("the daemon did not print its token".into());
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
     }
 
     fn cpu(&self) -> f64 {
@@ -381,6 +460,52 @@ fn measure(
         daemon_cpu * 100.0,
         floor_cpu * 100.0,
         threads.join(",")
+    ));
+
+    // Capture → recording while clients flood the daemon with measurement requests: the
+    // raw frames' latency (the path to the recorder) quiet, then flooded, in one run.
+    let flooded_rec = dir.join("flooded.mcap");
+    let daemon = Daemon::start(
+        exe,
+        &[
+            "--source",
+            "emulated",
+            "--real-time",
+            "--emulated-depth",
+            path_str(&pgm)?,
+            "--emulated-bayer",
+            path_str(&bayer)?,
+            "--frames",
+            &frames_wanted.to_string(),
+            "--record",
+            path_str(&flooded_rec)?,
+        ],
+    )?;
+    std::thread::sleep(Duration::from_millis(500));
+    let quiet = raw_depth_latencies(&daemon.url, seconds)?;
+    let flooding = Arc::new(AtomicBool::new(true));
+    let flooders = flood_measurements(&daemon.control_url()?, 4, &flooding);
+    let flooded = raw_depth_latencies(&daemon.url, seconds)?;
+    flooding.store(false, Ordering::Relaxed);
+    let (mut answered, mut refused) = (0, 0);
+    for f in flooders {
+        let (a, r) = f.join().unwrap_or((0, 0));
+        answered += a;
+        refused += r;
+    }
+    let status = latest_status(&daemon.url)?;
+    daemon.stop();
+    let (quiet_p99, flooded_p99) = (percentile(&quiet, 0.99), percentile(&flooded, 0.99));
+    out(format!(
+        "RESULT stage=live_recording_under_flood quiet_p50_ms={:.3} quiet_p99_ms={quiet_p99:.3} flooded_p50_ms={:.3} flooded_p99_ms={flooded_p99:.3} p99_ratio={:.2} measure_calls_answered={answered} refused={refused} captures_quiet={} captures_flooded={} dropped_by_chain={} dropped_by_pipeline={} dropped_by_recorder={} (emulated Kinect at 30 fps recording raw; 4 clients asking for boxes or 4 planes as fast as answered)",
+        percentile(&quiet, 0.5),
+        percentile(&flooded, 0.5),
+        flooded_p99 / quiet_p99,
+        quiet.len(),
+        flooded.len(),
+        status["dropped_by_chain"],
+        status["dropped_by_pipeline"],
+        status["dropped_by_recorder"],
     ));
 
     // Throughput: a raw recording of the scene as a Kinect records it (the emulated one's,

@@ -2368,3 +2368,33 @@ fn a_control_request_without_the_token_is_counted_refused_not_bad() {
     assert!(said.contains(" 0 bad request(s)"), "{said}");
     assert!(said.contains("1 control request(s) refused"), "{said}");
 }
+
+#[test]
+fn two_hundred_stalled_cloud_subscribers_cost_less_than_50_mb_more_than_one() {
+    let daemon = Daemon::start(&[
+        "--source",
+        "recordings/desk-sim.mcap",
+        "--loop",
+        "--max-clients",
+        "256",
+    ]);
+    let port = daemon.port();
+    let points = channel_id(Stream::Points);
+    let mut stalled = vec![stalled_client(port, points)];
+    // Long enough for its socket to fill and the cloud it waits on to be the latest.
+    std::thread::sleep(Duration::from_secs(3));
+    let one = rss_kib(daemon.child.id());
+    stalled.extend((1..200).map(|_| stalled_client(port, points)));
+    // All of them stalled on full sockets, well within the 10 s write timeout.
+    std::thread::sleep(Duration::from_secs(4));
+    let many = rss_kib(daemon.child.id());
+    let grown_mb = (many.saturating_sub(one)) as f64 / 1024.0;
+    eprintln!("RSS: 1 stalled cloud subscriber {one} KiB, 200: {many} KiB (+{grown_mb:.1} MB)");
+    assert!(
+        grown_mb < 50.0,
+        "+{grown_mb:.1} MB for 199 more stalled clients"
+    );
+    drop(stalled);
+    let (code, said) = daemon.interrupt();
+    assert_eq!(code, Some(0), "{said}");
+}

@@ -12,6 +12,7 @@ pub mod client;
 pub mod frames;
 pub mod outbox;
 pub mod param;
+pub mod pins;
 pub mod protocol;
 pub mod publish;
 pub mod server;

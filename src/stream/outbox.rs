@@ -51,6 +51,15 @@ impl Payload {
         self.parts().iter().map(|p| p.len()).sum()
     }
 
+    /// What tells this payload from others (the address of its shared bytes): clones of
+    /// one payload have the same.
+    pub fn identity(&self) -> usize {
+        match &self.body {
+            Some(body) => Arc::as_ptr(body) as *const u8 as usize,
+            None => Arc::as_ptr(&self.head) as usize,
+        }
+    }
+
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }

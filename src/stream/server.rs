@@ -21,6 +21,7 @@ use crate::stream::access::{self, AccessPolicy, Grant};
 use crate::stream::catalogue::{self, Demand, MessageFormat, Stream, Weight, POINTS_DECIMATION};
 use crate::stream::frames::{FrameWriter, ReadOnly};
 use crate::stream::outbox::{Outbox, OutboxLimits, Outgoing, Payload};
+use crate::stream::pins::{PinBudget, PINNED_BYTES};
 use crate::stream::protocol::{self, ClientBinary, ClientRequest, StatusLevel};
 use crate::stream::services::{self, Service, SERVICE_ENCODING};
 use crate::stream::settings::LiveSettings;
@@ -39,6 +40,8 @@ const LATCHED_KEPT: usize = 8;
 const CALLS_IN_FLIGHT: usize = 8;
 /// How long one message may take to go out before the client is dropped.
 const WRITE_TIMEOUT: Duration = Duration::from_secs(10);
+/// A write that has not gone out after this is blocked: it pins its payload ([`super::pins`]).
+const BLOCKED_AFTER: Duration = Duration::from_millis(100);
 /// How long a service call may wait for the daemon (a recording's end flushes its queue).
 const SERVICE_TIMEOUT: Duration = Duration::from_secs(30);
 
@@ -199,6 +202,8 @@ struct Shared {
     settings: Arc<LiveSettings>,
     clients_served: AtomicU64,
     clients_too_slow: AtomicU64,
+    /// The payloads blocked writes hold, within a budget over all clients.
+    pins: Arc<PinBudget>,
     clients_flooding: AtomicU64,
     clients_broke_protocol: AtomicU64,
     clients_idle: AtomicU64,
@@ -565,6 +570,7 @@ impl LiveServer {
             settings: Arc::clone(&options.settings),
             clients_served: AtomicU64::new(0),
             clients_too_slow: AtomicU64::new(0),
+            pins: PinBudget::new(PINNED_BYTES),
             clients_flooding: AtomicU64::new(0),
             clients_broke_protocol: AtomicU64::new(0),
             clients_idle: AtomicU64::new(0),
@@ -1013,6 +1019,10 @@ async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: So
             };
             // A client stuck on the answers to what it asked is flooding, not slow.
             let answering = matches!(next, Outgoing::Text(_) | Outgoing::Binary(_));
+            let pinning = match &next {
+                Outgoing::Data { payload, .. } => Some((payload.identity(), payload.len())),
+                _ => None,
+            };
             let write = async {
                 match next {
                     Outgoing::Text(t) => tx.text(&t).await.map(|()| true),
@@ -1031,9 +1041,28 @@ async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: So
                     }
                 }
             };
+            tokio::pin!(write);
+            // A write blocked mid-message keeps its payload alive: within the budget all
+            // clients share, or the client is closed now instead of holding it.
+            let written = match tokio::time::timeout(BLOCKED_AFTER, &mut write).await {
+                Ok(done) => Ok(done),
+                Err(_) => {
+                    let pin = pinning.map(|(key, bytes)| shared.pins.pin(key, bytes));
+                    if let Some(None) = pin {
+                        shared.clients_too_slow.fetch_add(1, Ordering::Relaxed);
+                        tracing::info!(
+                            "live client {addr}: stalled mid-message while stalled clients hold {} MB already: closed",
+                            PINNED_BYTES >> 20
+                        );
+                        break 'serving;
+                    }
+                    let _pin = pin.flatten();
+                    tokio::time::timeout(WRITE_TIMEOUT - BLOCKED_AFTER, &mut write).await
+                }
+            };
             // A client that takes nothing for this long is gone: its socket is closed, not
             // kept with the bytes waiting for it.
-            match tokio::time::timeout(WRITE_TIMEOUT, write).await {
+            match written {
                 Ok(Ok(true)) => {}
                 Ok(Ok(false)) | Ok(Err(_)) => break 'serving,
                 Err(_) => {
