@@ -165,8 +165,9 @@ enum Command {
     /// for several polygons the angles between their planes and each centroid's distance to
     /// the others' planes; --planes finds the dominant planes and the angles between them;
     /// --boxes dimensions the boxes standing on the largest plane. A
-    /// polygon that cannot be measured (off the image, too few valid points, not flat, a
-    /// grazing view) says why instead of giving numbers. --json prints one object per frame
+    /// polygon that cannot be measured (a vertex more than 10 % of the image off its edge, too
+    /// few valid points, not flat, a grazing view) says why instead of giving numbers; a
+    /// vertex off the image within that margin is extrapolated on the plane, with a wider σ. --json prints one object per frame
     /// (docs/measure.md). Exit status 1 when the frame is not in the recording, 3 when a
     /// polygon could not be measured.
     Measure(MeasureArgs),
@@ -2528,6 +2529,13 @@ fn bench(args: BenchArgs) -> CliResult {
         return Ok(ExitCode::SUCCESS);
     }
     let kernel = args.kernel.map_or_else(Kernel::detect, Kernel::from);
+    // Refused before the header, so a refusal is all the output.
+    if !kernel.is_available() {
+        return Err(Usage(
+            kinectd::bench::BenchError::KernelUnavailable(kernel.name()).to_string(),
+        )
+        .into());
+    }
     outln!(
         "# kinectd {} bench: 640x480, one thread, {} runs per stage, {} kernels",
         env!("CARGO_PKG_VERSION"),

@@ -637,6 +637,28 @@ fn a_vertex_just_off_the_image_is_extrapolated_on_the_plane() {
             "{text_out}"
         );
     }
+    // The per-pixel footprint walks the image and cannot measure an edge with an end off
+    // it: those three edges are n/a (null in JSON), not a length of nothing.
+    let footprint = &json_lines(&out)[0]["polygons"][0]["footprint"];
+    assert_eq!(
+        footprint["edges_m"][0],
+        serde_json::Value::Null,
+        "{footprint}"
+    );
+    assert!(
+        footprint["edges_m"][1].as_f64().unwrap() > 0.3,
+        "{footprint}"
+    );
+    assert_eq!(
+        footprint["edges_m"][3],
+        serde_json::Value::Null,
+        "{footprint}"
+    );
+    let line = text_out
+        .lines()
+        .find(|l| l.contains("per-pixel footprint"))
+        .unwrap();
+    assert_eq!(line.matches("n/a").count(), 3, "{line}");
 }
 
 #[test]

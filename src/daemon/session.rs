@@ -296,7 +296,8 @@ pub fn run_session(
         }
         access_published.push(published);
     }
-    if serving {
+    // Read-only, no client may start a recording: there is no folder for one to make.
+    if serving && !config.access.read_only {
         let folder = crate::daemon::recordings_folder::prepare(config.record_dir.as_deref())?;
         say(&format!(
             "recordings: {} (where /kinectd/start_recording writes)",

@@ -432,7 +432,9 @@ impl Worker {
                         &mut self.filled,
                     );
                     for (e, truth) in by_footprint.edges_m.iter().zip(edges) {
-                        sample(Metric::FootprintEdge, percent(*e, truth), None);
+                        if let Some(e) = e {
+                            sample(Metric::FootprintEdge, percent(*e, truth), None);
+                        }
                     }
                     if let (Some(fw), Some(fh)) = (by_footprint.width_m, by_footprint.height_m) {
                         sample(Metric::FootprintArea, percent(fw * fh, area), None);

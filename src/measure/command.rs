@@ -568,7 +568,10 @@ fn polygon_text(k: usize, m: &PolygonMeasurement, by_footprint: &Footprint) -> V
             by_footprint
                 .edges_m
                 .iter()
-                .map(|e| format!("{e:.4}"))
+                .map(|e| match e {
+                    Some(e) => format!("{e:.4}"),
+                    None => "n/a (an end off the image)".to_string(),
+                })
                 .collect::<Vec<_>>()
                 .join(", ")
         ),

@@ -47,7 +47,9 @@ pub const INSET_PX: f64 = 2.0;
 /// A polygon's edges by footprints.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Footprint {
-    pub edges_m: Vec<f64>,
+    /// Each edge's length; `None` for an edge with an end off the image, which the
+    /// footprint's walk over the image's pixels cannot measure.
+    pub edges_m: Vec<Option<f64>>,
     /// For a quadrilateral: the mean of edges 0 and 2, and of edges 1 and 3.
     pub width_m: Option<f64>,
     pub height_m: Option<f64>,
@@ -72,23 +74,35 @@ pub fn footprint(
         })
         .sum::<f64>()
         .signum();
-    let edges_m: Vec<f64> = (0..n)
+    let on_image = |(u, v): (f64, f64)| {
+        (-0.5..depth.width as f64 - 0.5).contains(&u)
+            && (-0.5..depth.height as f64 - 0.5).contains(&v)
+    };
+    let edges_m: Vec<Option<f64>> = (0..n)
         .map(|k| {
             let (a, b) = (vertices[k], vertices[(k + 1) % n]);
+            if !on_image(a) || !on_image(b) {
+                return None;
+            }
             let (du, dv) = (b.0 - a.0, b.1 - a.1);
             let norm = du.hypot(dv).max(1e-12);
             let inward = (
                 -dv / norm * winding * INSET_PX,
                 du / norm * winding * INSET_PX,
             );
-            edge_length(filled, depth.width, depth.height, scale, (a, b), inward)
+            Some(edge_length(
+                filled,
+                depth.width,
+                depth.height,
+                scale,
+                (a, b),
+                inward,
+            ))
         })
         .collect();
+    let mean = |i: usize, j: usize| Some((edges_m[i]? + edges_m[j]?) / 2.0);
     let (width_m, height_m) = match n {
-        4 => (
-            Some((edges_m[0] + edges_m[2]) / 2.0),
-            Some((edges_m[1] + edges_m[3]) / 2.0),
-        ),
+        4 => (mean(0, 2), mean(1, 3)),
         _ => (None, None),
     };
     Footprint {

@@ -61,8 +61,13 @@ pub struct LibusbBus {
 impl LibusbBus {
     pub fn new() -> Result<LibusbBus, UsbError> {
         let context = Context::new().map_err(|e| {
+            // rusb says "Other error" for libusb_init's own failure, which tells no one much.
+            let why = match e {
+                rusb::Error::Other => "libusb_init failed".to_string(),
+                e => e.to_string(),
+            };
             UsbError::Other(format!(
-                "cannot start libusb ({e}); this machine may have no USB host \
+                "cannot start libusb ({why}); this machine may have no USB host \
                  (/dev/bus/usb missing, e.g. in a container without USB passthrough)"
             ))
         })?;
