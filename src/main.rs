@@ -1321,6 +1321,7 @@ macro_rules! outln {
 }
 
 fn main() -> ExitCode {
+    kinectd::pool::return_large_buffers_to_the_system();
     // RUST_LOG=kinectd=trace shows every camera command and reply; warnings by default.
     init_logging();
     let cli = match parse_command_line() {

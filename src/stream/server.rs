@@ -957,9 +957,13 @@ async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: So
         answer_plain_http(stream, local).await;
         return;
     }
+    // Clients send small requests and the server writes its own frames: tungstenite's
+    // 128 KiB read and write buffers would cost 50 MB over 200 clients for nothing.
     let config = WebSocketConfig::default()
         .max_message_size(Some(MAX_CLIENT_MESSAGE))
-        .max_frame_size(Some(MAX_CLIENT_MESSAGE));
+        .max_frame_size(Some(MAX_CLIENT_MESSAGE))
+        .read_buffer_size(4096)
+        .write_buffer_size(0);
     let grant = std::sync::OnceLock::new();
     let handshake = tokio_tungstenite::accept_hdr_async_with_config(
         stream,
