@@ -99,6 +99,19 @@ impl<T> std::ops::DerefMut for Lease<'_, T> {
     }
 }
 
+/// Makes the C allocator hand buffers of a megabyte and more (frames, clouds) back to the
+/// system as soon as they are freed. glibc raises its threshold for that to the size of the
+/// largest such block freed, after which freed frames stay in the heap and the resident
+/// size stays at its peak.
+pub fn return_large_buffers_to_the_system() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets an allocator parameter; it is called before any other
+    // thread exists, and a refused value leaves the allocator as it was.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 20);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -143,18 +156,5 @@ mod tests {
         }
         assert_eq!(pool.items.len(), SPARE_BUFFERS);
         assert_eq!(pool.allocations(), 12, "none allocated while shrinking");
-    }
-}
-
-/// Makes the C allocator hand buffers of a megabyte and more (frames, clouds) back to the
-/// system as soon as they are freed. glibc raises its threshold for that to the size of the
-/// largest such block freed, after which freed frames stay in the heap and the resident
-/// size stays at its peak.
-pub fn return_large_buffers_to_the_system() {
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    // SAFETY: mallopt only sets an allocator parameter; it is called before any other
-    // thread exists, and a refused value leaves the allocator as it was.
-    unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 20);
     }
 }
