@@ -10,6 +10,7 @@ pub mod bench_live;
 pub mod calib;
 pub mod clock;
 pub mod config;
+pub mod console;
 pub mod daemon;
 pub mod digest;
 pub mod errors;

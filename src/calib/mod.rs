@@ -3,6 +3,7 @@
 //! metric, registered, coloured points.
 
 pub mod camera;
+pub mod cli;
 pub mod depth_model;
 pub mod device_registration;
 pub mod files;

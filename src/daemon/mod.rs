@@ -4,6 +4,7 @@
 //! fans the capture out to them; the status channel once a second, the statistics of the
 //! run, and what the run says at its end ([`report`]).
 
+pub mod cli;
 pub mod control;
 pub mod measure_worker;
 pub mod measurements;

@@ -3,6 +3,7 @@
 //! PNG images (16-bit millimetre depth, 8-bit RGB, and depth in colour for looking at:
 //! [`colormap`]), and ROS 2 bags ([`ros2`]).
 
+pub mod cli;
 pub mod colormap;
 pub mod ros2;
 

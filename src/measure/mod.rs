@@ -6,6 +6,7 @@
 
 pub mod accuracy;
 pub mod boxes;
+pub mod cli;
 pub mod command;
 pub mod footprint;
 pub mod markers;

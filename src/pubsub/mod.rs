@@ -8,6 +8,7 @@
 
 #[cfg(feature = "zenoh")]
 pub mod call;
+pub mod cli;
 #[cfg(feature = "zenoh")]
 pub mod ros2_graph;
 #[cfg(feature = "zenoh")]

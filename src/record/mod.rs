@@ -1,6 +1,7 @@
 //! MCAP recording: the channels and their messages (`schema`, `codec`), the non-blocking
 //! writer and its segments, the tolerant reader, recovery of cut-off files, and what `kinectd info` reports.
 
+pub mod cli;
 pub mod codec;
 pub mod inspect;
 pub mod reader;

@@ -1,6 +1,7 @@
 //! Synthetic scenes with exact ground truth, rendered as a Kinect v1 would see them, and
 //! written out as a libfreenect fakenect folder with the ground truth beside the frames.
 
+pub mod cli;
 pub mod render;
 pub mod rng;
 pub mod scene;

@@ -8,6 +8,7 @@
 pub mod access;
 pub mod call;
 pub mod catalogue;
+pub mod cli;
 pub mod client;
 pub mod frames;
 pub mod outbox;

@@ -4,6 +4,7 @@
 pub mod audio;
 pub mod calibration;
 pub mod camera;
+pub mod cli;
 pub mod emulated_bus;
 pub mod emulated_head;
 pub mod emulator;

@@ -2,6 +2,8 @@
 //! kinectd MCAP file with its calibration and metadata, nothing processed, nothing skipped
 //! without saying so.
 
+pub mod cli;
+
 use std::path::Path;
 
 use crate::output::{OutputKind, PendingOutput};

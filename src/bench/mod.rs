@@ -5,6 +5,8 @@
 //! allocated once; the figure is the median of many runs after a warm-up, printed in the same
 //! `RESULT` format as the peer scripts in `../shared/peers` so the two can be set side by side.
 
+pub mod cli;
+
 use std::hint::black_box;
 use std::path::Path;
 use std::sync::Arc;
@@ -26,7 +28,7 @@ use crate::stream::catalogue::Stream;
 use crate::usb::iso::{DamagePolicy, FrameAssembler, StreamKind, StreamLayout};
 
 /// The scene the benchmarks render.
-pub const BENCH_SCENE: &str = include_str!("../config/scenes/desk.toml");
+pub const BENCH_SCENE: &str = include_str!("../../config/scenes/desk.toml");
 
 /// Timing of one stage, milliseconds per frame.
 #[derive(Clone, Debug)]
