@@ -8,7 +8,6 @@ pub mod bench;
 pub mod bench_fleet;
 pub mod bench_live;
 pub mod calib;
-pub mod clock;
 pub mod config;
 pub mod console;
 pub mod daemon;

@@ -3,12 +3,12 @@
 
 use kinectd::calib::camera::remap_rgb;
 use kinectd::calib::KinectCalibration;
+use kinectd::frame::pointcloud::PointCloud;
 use kinectd::frame::{
     Capture, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoMode,
 };
 use kinectd::process::chain::Chain;
 use kinectd::process::demosaic::DemosaicMethod;
-use kinectd::process::pointcloud::PointCloud;
 use kinectd::process::raw::pack_11bit;
 use kinectd::process::registration::Registration;
 use std::sync::Arc;

@@ -8,11 +8,11 @@ use std::path::Path;
 
 use kinectd::calib::camera::Distortion;
 use kinectd::calib::KinectCalibration;
+use kinectd::frame::pointcloud::PointCloud;
 use kinectd::frame::{RawDepthFrame, RawVideoFrame};
 use kinectd::process::chain::Chain;
 use kinectd::process::demosaic::DemosaicMethod;
 use kinectd::process::kernel::Kernel;
-use kinectd::process::pointcloud::PointCloud;
 use kinectd::process::registration::Registration;
 use kinectd::sim::render::Renderer;
 use kinectd::sim::scene::Scene;

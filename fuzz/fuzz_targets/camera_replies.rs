@@ -6,7 +6,7 @@
 #![no_main]
 
 use kinectd::calib::KinectCalibration;
-use kinectd::process::pointcloud::PointCloud;
+use kinectd::frame::pointcloud::PointCloud;
 use kinectd::process::registration::table::TableRegistration;
 use kinectd::usb::calibration::{DeviceCalibration, PadInfo, RegistrationInfo, ZeroPlaneInfo};
 use kinectd::usb::protocol::{parse_command, parse_reply};

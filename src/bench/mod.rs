@@ -13,15 +13,16 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use crate::calib::KinectCalibration;
+use crate::frame::pointcloud::PointCloud;
+use crate::frame::pointcloud::Rgba;
 use crate::frame::{
     Capture, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoMode,
 };
 use crate::process::chain::Chain;
 use crate::process::demosaic::{demosaic_grbg, demosaic_grbg_with, DemosaicMethod};
 use crate::process::kernel::Kernel;
-use crate::process::pointcloud::{organized_cloud, PointCloud};
 use crate::process::raw::{pack_11bit, unpack_11bit, unpack_11bit_lookup_with};
-use crate::process::registration::{Registration, Rgba};
+use crate::process::registration::{organized_cloud, Registration};
 use crate::sim::render::Renderer;
 use crate::sim::scene::Scene;
 use crate::stream::catalogue::Stream;
@@ -264,8 +265,8 @@ pub fn run(
             );
         },
     ));
-    let mut points = crate::process::pointcloud::WireCloud::with_capacity(640 * 480);
-    let mut wire_points = |points: &mut crate::process::pointcloud::WireCloud| {
+    let mut points = crate::frame::pointcloud::WireCloud::with_capacity(640 * 480);
+    let mut wire_points = |points: &mut crate::frame::pointcloud::WireCloud| {
         tables.register(
             black_box(&metric),
             Some(&rgb),

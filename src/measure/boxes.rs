@@ -6,10 +6,10 @@
 use nalgebra::{Matrix3, Point2, Point3, Rotation3, UnitQuaternion, Vector2, Vector3};
 
 use crate::calib::KinectCalibration;
+use crate::frame::pointcloud::PointCloud;
 use crate::measure::noise;
 use crate::measure::plane::{PlaneFinder, PlaneFit, PlaneOptions};
 use crate::measure::polygon::Measured;
-use crate::process::pointcloud::PointCloud;
 
 /// Points closer to the support plane than this belong to it, not to what stands on it.
 pub const ABOVE_PLANE_M: f64 = 0.02;

@@ -9,6 +9,8 @@ use serde_json::{json, Value};
 use thiserror::Error;
 
 use crate::calib::KinectCalibration;
+use crate::frame::image::DepthImage;
+use crate::frame::pointcloud::PointCloud;
 use crate::measure::boxes::find_boxes;
 use crate::measure::footprint::{footprint, Footprint, PixelScale};
 use crate::measure::plane::{PlaneFinder, PlaneFit, PlaneOptions};
@@ -18,8 +20,6 @@ use crate::measure::polygon::{
 };
 use crate::process::chain::{Chain, ProcessError};
 use crate::process::demosaic::DemosaicMethod;
-use crate::process::image::DepthImage;
-use crate::process::pointcloud::PointCloud;
 use crate::source::replay::{ReplayOptions, ReplayRate, ReplaySource};
 use crate::source::{FrameSource, SourceError};
 use crate::stop::StopSignal;

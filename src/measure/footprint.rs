@@ -8,8 +8,8 @@
 //! to the camera.
 
 use crate::calib::camera::PinholeCamera;
+use crate::frame::image::DepthImage;
 use crate::process::filter::window::fill_holes_mode5;
-use crate::process::image::DepthImage;
 
 /// The Kinect v1 IR camera's field of view, horizontal and vertical (degrees).
 pub const IR_FIELD_OF_VIEW_DEG: [f64; 2] = [58.5, 45.6];

@@ -19,11 +19,11 @@ mod tests {
     use nalgebra::Point3;
 
     use crate::calib::KinectCalibration;
+    use crate::frame::pointcloud::PointCloud;
     use crate::frame::{FrameInfo, SourceId};
     use crate::measure::plane::{PlaneFinder, PlaneOptions};
     use crate::measure::polygon::{measure_polygon, Refusal};
     use crate::process::chain::Chain;
-    use crate::process::pointcloud::PointCloud;
     use crate::sim::render::Renderer;
     use crate::sim::scene::Scene;
 

@@ -8,10 +8,10 @@ use nalgebra::{Matrix2, Matrix3, Point3, Vector2, Vector3};
 use thiserror::Error;
 
 use crate::calib::KinectCalibration;
+use crate::frame::pointcloud::PointCloud;
 use crate::measure::noise;
 use crate::measure::plane::{PlaneFinder, PlaneFit, PlaneOptions};
 use crate::process::filter::{DepthFilters, FilterSpec};
-use crate::process::pointcloud::PointCloud;
 
 /// Fewer valid points inside a polygon than this give no trustworthy plane.
 pub const MIN_POLYGON_POINTS: usize = 50;

@@ -7,13 +7,13 @@ use thiserror::Error;
 
 use crate::calib::depth_model::{DepthLut, DepthModelError};
 use crate::calib::KinectCalibration;
+use crate::frame::image::{DepthImage, RgbImage};
+use crate::frame::pointcloud::{DecimatedPoints, PointCloud, WireCloud};
 use crate::frame::{Capture, DepthFormat, RawDepthFrame, RawVideoFrame, Resolution, VideoFormat};
 use crate::pool::{Lease, Pool};
 use crate::process::demosaic::{demosaic_grbg_with, DemosaicError, DemosaicMethod};
 use crate::process::filter::{DepthFilters, FilterSetting, FilterSpec};
-use crate::process::image::{DepthImage, RgbImage};
 use crate::process::kernel::Kernel;
-use crate::process::pointcloud::{DecimatedPoints, PointCloud, WireCloud};
 use crate::process::raw::{self, RawFormatError};
 use crate::process::registration::table::{TableOutputs, TableRegistration};
 use crate::process::registration::{Registration, RowProjection};

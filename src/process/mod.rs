@@ -5,8 +5,6 @@
 pub mod chain;
 pub mod demosaic;
 pub mod filter;
-pub mod image;
 pub mod kernel;
-pub mod pointcloud;
 pub mod raw;
 pub mod registration;

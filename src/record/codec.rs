@@ -14,12 +14,12 @@ use thiserror::Error;
 
 use crate::calib::camera::PinholeCamera;
 use crate::calib::KinectCalibration;
+use crate::frame::image::{DepthImage, RgbImage};
+use crate::frame::pointcloud::{PointCloud, WireCloud};
 use crate::frame::{
     DepthFormat, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, Resolution, SourceId,
     VideoFormat, VideoMode,
 };
-use crate::process::image::{DepthImage, RgbImage};
-use crate::process::pointcloud::{PointCloud, WireCloud};
 use crate::record::schema::{self, CameraFrames, RawFrameMessage};
 
 #[derive(Debug, Error, PartialEq)]
@@ -804,7 +804,7 @@ pub fn encode_organized_cloud(cloud: &PointCloud, frame_id: &str, nanos: u64, ou
     let mut header = point_cloud_header(frame_id, nanos);
     header.data = Default::default();
     begin_data_message(&header, cloud.points.len() * 16, out);
-    crate::process::pointcloud::append_wire_bytes(&cloud.points, out);
+    crate::frame::pointcloud::append_wire_bytes(&cloud.points, out);
 }
 
 /// Appends the valid points of every `decimation`-th row and column as a
@@ -845,8 +845,8 @@ pub fn encode_point_cloud(
     for y in (0..h).step_by(step) {
         let points = row(y);
         if step == 1 {
-            for run in crate::process::pointcloud::valid_runs(points) {
-                crate::process::pointcloud::append_wire_bytes(run, out);
+            for run in crate::frame::pointcloud::valid_runs(points) {
+                crate::frame::pointcloud::append_wire_bytes(run, out);
             }
         } else {
             for p in points.iter().step_by(step).filter(|p| p.is_valid()) {
@@ -955,7 +955,7 @@ mod tests {
 
     #[test]
     fn images_and_clouds_encoded_in_place_decode_to_the_messages() {
-        use crate::process::pointcloud::PointXyzRgba;
+        use crate::frame::pointcloud::PointXyzRgba;
         let mut depth = DepthImage::new(4, 2);
         depth.metres = vec![0.5, f32::NAN, 1.25, 70.0, 0.0, 2.0, 3.0, 4.0];
         let mut buf = Vec::new();
@@ -990,7 +990,7 @@ mod tests {
 
     #[test]
     fn an_organized_cloud_keeps_every_pixel_in_place_with_nan_where_no_depth() {
-        use crate::process::pointcloud::PointXyzRgba;
+        use crate::frame::pointcloud::PointXyzRgba;
         let mut cloud = PointCloud::organized(4, 2);
         for (i, p) in cloud.points.iter_mut().enumerate() {
             if i % 3 != 0 {

@@ -9,8 +9,8 @@
 use nalgebra::Isometry3;
 
 use crate::calib::camera::PinholeCamera;
-use crate::process::image::{DepthImage, RgbImage};
-use crate::process::pointcloud::{PointCloud, PointXyzRgba, WireCloud};
+use crate::frame::image::{DepthImage, RgbImage};
+use crate::frame::pointcloud::{PointCloud, PointXyzRgba, WireCloud};
 use crate::record::codec;
 
 /// MCAP message encoding of CDR-encoded ROS 2 messages.

@@ -9,8 +9,8 @@
 use std::collections::BTreeMap;
 
 use crate::calib::KinectCalibration;
+use crate::frame::pointcloud::WireCloud;
 use crate::frame::Capture;
-use crate::process::pointcloud::WireCloud;
 use crate::record::codec::{camera_frame_poses, unix_nanos};
 use crate::record::ros2;
 use crate::record::schema::{self, CameraFrames};

@@ -8,7 +8,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime};
 
 use crate::calib::KinectCalibration;
-use crate::clock::{skew_ms, DeviceClock};
+use crate::frame::clock::{skew_ms, DeviceClock};
 use crate::frame::{
     Capture, DepthFormat, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId,
     VideoFormat, VideoMode,

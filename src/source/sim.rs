@@ -6,10 +6,10 @@ use std::sync::Arc;
 use std::time::{Duration, SystemTime};
 
 use crate::calib::KinectCalibration;
+use crate::frame::image::DepthImage;
 use crate::frame::{
     Capture, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoMode,
 };
-use crate::process::image::DepthImage;
 use crate::process::raw::pack_11bit;
 use crate::record::codec;
 use crate::record::schema::{CameraFrames, TOPIC_GROUND_TRUTH_DEPTH};

@@ -10,8 +10,8 @@ use std::time::Duration;
 
 use crate::calib::camera::PinholeCamera;
 use crate::daemon::sink::Sink;
+use crate::frame::pointcloud::{DecimatedPoints, WireCloud};
 use crate::frame::Capture;
-use crate::process::pointcloud::{DecimatedPoints, WireCloud};
 use crate::record::codec;
 use crate::record::ros2;
 use crate::record::schema::{self, CameraFrames};

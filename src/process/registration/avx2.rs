@@ -7,7 +7,7 @@
 use std::arch::x86_64::*;
 
 use super::Registration;
-use crate::process::pointcloud::PointXyzRgba;
+use crate::frame::pointcloud::PointXyzRgba;
 
 /// Lanes per vector.
 const LANES: usize = 8;

@@ -26,11 +26,9 @@ pub mod table;
 
 use crate::calib::camera::blend_2x2;
 use crate::calib::KinectCalibration;
+use crate::frame::pointcloud::Rgba;
+use crate::frame::pointcloud::{PointCloud, PointXyzRgba};
 use crate::process::kernel::Kernel;
-use crate::process::pointcloud::{PointCloud, PointXyzRgba};
-
-/// Colour of a depth pixel: RGB plus alpha 255, or all zero where the RGB camera does not see it.
-pub type Rgba = [u8; 4];
 
 /// Precomputed depth → RGB mapping for one calibration.
 #[derive(Clone, Debug)]
@@ -434,6 +432,31 @@ pub fn keep_nearest(slot: &mut f32, z: f32) {
     // NaN); `f32::min` would add a NaN fix-up for `z` that cannot occur. Branch-free: which
     // surface wins is unpredictable, a branch here would mispredict often.
     *slot = if *slot < z { *slot } else { z };
+}
+
+/// Back-projects metric depth into an organized cloud, colours optional (`None` = alpha 0).
+pub fn organized_cloud(
+    reg: &Registration,
+    metric: &[f32],
+    colours: Option<&[Rgba]>,
+    out: &mut PointCloud,
+) {
+    out.width = reg.depth_width;
+    out.height = reg.depth_height;
+    out.points.resize(reg.depth_pixels(), PointXyzRgba::INVALID);
+    for (i, (p, &z)) in out.points.iter_mut().zip(metric).enumerate() {
+        if z > 0.0 {
+            let (x, y) = reg.ray(i);
+            *p = PointXyzRgba {
+                x: x * z,
+                y: y * z,
+                z,
+                rgba: colours.map_or([0; 4], |c| c[i]),
+            };
+        } else {
+            *p = PointXyzRgba::INVALID;
+        }
+    }
 }
 
 #[cfg(test)]

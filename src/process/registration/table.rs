@@ -11,8 +11,8 @@
 
 use crate::calib::device_registration::{DeviceRegistration, MAX_MM};
 use crate::calib::KinectCalibration;
+use crate::frame::pointcloud::{PointCloud, PointXyzRgba, WireCloud};
 use crate::process::kernel::Kernel;
-use crate::process::pointcloud::{PointCloud, PointXyzRgba, WireCloud};
 use crate::process::registration::keep_nearest;
 
 /// The table registration's image sizes: the tables are for 640×480 depth and colour.

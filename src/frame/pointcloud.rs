@@ -3,7 +3,8 @@
 //! then r g b a, the layout Foxglove's `PointCloud` and PCL's `PointXYZRGBA` use, so clouds are
 //! published without conversion.
 
-use crate::process::registration::{Registration, Rgba};
+/// Colour of a depth pixel: RGB plus alpha 255, or all zero where the RGB camera does not see it.
+pub type Rgba = [u8; 4];
 
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
@@ -254,31 +255,6 @@ impl PointCloud {
             .extend(self.points.iter().filter(|p| p.is_valid()));
         out.width = out.points.len();
         out.height = 1;
-    }
-}
-
-/// Back-projects metric depth into an organized cloud, colours optional (`None` = alpha 0).
-pub fn organized_cloud(
-    reg: &Registration,
-    metric: &[f32],
-    colours: Option<&[Rgba]>,
-    out: &mut PointCloud,
-) {
-    out.width = reg.depth_width;
-    out.height = reg.depth_height;
-    out.points.resize(reg.depth_pixels(), PointXyzRgba::INVALID);
-    for (i, (p, &z)) in out.points.iter_mut().zip(metric).enumerate() {
-        if z > 0.0 {
-            let (x, y) = reg.ray(i);
-            *p = PointXyzRgba {
-                x: x * z,
-                y: y * z,
-                z,
-                rgba: colours.map_or([0; 4], |c| c[i]),
-            };
-        } else {
-            *p = PointXyzRgba::INVALID;
-        }
     }
 }
 

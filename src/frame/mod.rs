@@ -5,12 +5,16 @@
 //! stage that computes metric depth or a point cloud hands it to every later stage without a
 //! copy and without locking.
 
+pub mod clock;
+pub mod image;
+pub mod pointcloud;
+
 use std::fmt;
 use std::sync::{Arc, OnceLock};
 use std::time::{Duration, SystemTime};
 
-use crate::process::image::{DepthImage, RgbImage};
-use crate::process::pointcloud::{DecimatedPoints, PointCloud, WireCloud};
+use crate::frame::image::{DepthImage, RgbImage};
+use crate::frame::pointcloud::{DecimatedPoints, PointCloud, WireCloud};
 
 /// Width and height of an image in pixels.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -272,7 +276,7 @@ impl Capture {
     pub fn skew_ms(&self) -> Option<f64> {
         let video = self.video.as_ref()?;
         if self.has_device_clock() {
-            return Some(crate::clock::skew_ms(
+            return Some(crate::frame::clock::skew_ms(
                 self.depth.info.device_timestamp,
                 video.info.device_timestamp,
             ));
