@@ -12,12 +12,13 @@ use kinectd::frame::{
     Capture, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoFormat, VideoMode,
 };
 use kinectd::process::chain::{Chain, ChainOutput, RegistrationMethod};
+use kinectd::process::demand::Demand;
 use kinectd::process::demosaic::DemosaicMethod;
 use kinectd::process::kernel::Kernel;
 use kinectd::process::raw::pack_11bit;
 use kinectd::sim::render::Renderer;
 use kinectd::sim::scene::Scene;
-use kinectd::stream::catalogue::{Demand, Stream};
+use kinectd::stream::catalogue::Stream;
 use kinectd::usb::emulator::Personality;
 
 const PLATE_IN_FRONT_OF_WALL: &str = r#"

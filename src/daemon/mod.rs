@@ -24,7 +24,7 @@ use thiserror::Error;
 use crate::daemon::control::{Call, ControlInbox, RecordingPlan, Request};
 use crate::daemon::sink::Sink;
 use crate::frame::Capture;
-use crate::stream::catalogue::Demand;
+use crate::process::demand::Demand;
 
 use crate::digest::OutputDigest;
 use crate::process::chain::Chain;

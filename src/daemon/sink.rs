@@ -6,8 +6,9 @@
 use std::sync::Arc;
 
 use crate::frame::Capture;
+use crate::process::demand::Demand;
 use crate::source::SideEvent;
-use crate::stream::catalogue::{Demand, Stream};
+use crate::stream::catalogue::Stream;
 
 pub trait Sink: Send {
     /// What the chain must compute for this sink's next capture (its subscribers' wants).

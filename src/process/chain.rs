@@ -11,13 +11,13 @@ use crate::frame::image::{DepthImage, RgbImage};
 use crate::frame::pointcloud::{DecimatedPoints, PointCloud, WireCloud};
 use crate::frame::{Capture, DepthFormat, RawDepthFrame, RawVideoFrame, Resolution, VideoFormat};
 use crate::pool::{Lease, Pool};
+use crate::process::demand::Demand;
 use crate::process::demosaic::{demosaic_grbg_with, DemosaicError, DemosaicMethod};
 use crate::process::filter::{DepthFilters, FilterSetting, FilterSpec};
 use crate::process::kernel::Kernel;
 use crate::process::raw::{self, RawFormatError};
 use crate::process::registration::table::{TableOutputs, TableRegistration};
 use crate::process::registration::{Registration, RowProjection};
-use crate::stream::catalogue::Demand;
 
 #[derive(Debug, Error)]
 pub enum ProcessError {
@@ -474,11 +474,8 @@ pub struct ProductsPass {
 }
 
 impl ProductsPass {
-    pub fn new(
-        products: crate::record::writer::RecordedProducts,
-        calib: &KinectCalibration,
-    ) -> Result<ProductsPass, ProcessError> {
-        let wanted = products.images || products.cloud;
+    /// A pass that computes the products when `wanted` (a conversion records some).
+    pub fn new(wanted: bool, calib: &KinectCalibration) -> Result<ProductsPass, ProcessError> {
         Ok(ProductsPass {
             chain: match wanted {
                 true => Some(Chain::new(calib, DemosaicMethod::default())?),

@@ -3,6 +3,7 @@
 //! the fused chain that runs them all on reused buffers.
 
 pub mod chain;
+pub mod demand;
 pub mod demosaic;
 pub mod filter;
 pub mod kernel;

@@ -683,17 +683,17 @@ impl Recorder {
     }
 
     /// What the chain must compute for the products this recording keeps.
-    pub fn demand(&self) -> crate::stream::catalogue::Demand {
+    pub fn demand(&self) -> crate::process::demand::Demand {
         let p = self.products;
         // A full cloud is written from the points as they are; a decimated one is taken from
         // the organized cloud's grid.
-        let images = crate::stream::catalogue::Demand {
+        let images = crate::process::demand::Demand {
             rgb: p.images,
             registered_depth: p.images,
-            ..crate::stream::catalogue::Demand::NOTHING
+            ..crate::process::demand::Demand::NOTHING
         };
         match p.cloud {
-            true => images.union(crate::stream::catalogue::Demand::decimated_cloud(
+            true => images.union(crate::process::demand::Demand::decimated_cloud(
                 p.cloud_decimation,
             )),
             false => images,

@@ -12,12 +12,13 @@ use crate::calib::camera::PinholeCamera;
 use crate::daemon::sink::Sink;
 use crate::frame::pointcloud::{DecimatedPoints, WireCloud};
 use crate::frame::Capture;
+use crate::process::demand::Demand;
 use crate::record::codec;
 use crate::record::ros2;
 use crate::record::schema::{self, CameraFrames};
 use crate::record::writer::RecordingHeader;
 use crate::source::SideEvent;
-use crate::stream::catalogue::{Demand, MessageFormat, Stream};
+use crate::stream::catalogue::{MessageFormat, Stream};
 use crate::stream::outbox::Payload;
 use crate::stream::server::{LiveChannel, LiveServer, ServeError, ServerOptions, ServerStatistics};
 
