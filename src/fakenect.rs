@@ -341,7 +341,7 @@ pub fn read_device_json(
             .ok_or_else(|| bad(format!("`{key}` is missing or not a number")))
     };
     let mut registration = Vec::with_capacity(29 * 4);
-    for field in crate::usb::calibration::REGISTRATION_FIELDS {
+    for field in crate::calib::device::REGISTRATION_FIELDS {
         // fakenect records only the fields libfreenect uses; the others are zero.
         let value = match reg.get(field) {
             Some(_) => integer(reg, field)?,
@@ -396,21 +396,18 @@ pub fn write_device_json(
 ) -> Result<(), FakenectError> {
     let path = dir.join(DEVICE_JSON);
     let words = record.registration_info.chunks_exact(4);
-    if words.len() != crate::usb::calibration::REGISTRATION_FIELDS.len() {
+    if words.len() != crate::calib::device::REGISTRATION_FIELDS.len() {
         return Err(FakenectError::Content {
             path,
             problem: format!(
                 "the recorded registration block has {} bytes, not {}",
                 record.registration_info.len(),
-                4 * crate::usb::calibration::REGISTRATION_FIELDS.len()
+                4 * crate::calib::device::REGISTRATION_FIELDS.len()
             ),
         });
     }
     let mut reg = serde_json::Map::new();
-    for (field, word) in crate::usb::calibration::REGISTRATION_FIELDS
-        .iter()
-        .zip(words)
-    {
+    for (field, word) in crate::calib::device::REGISTRATION_FIELDS.iter().zip(words) {
         let value = i32::from_le_bytes([word[0], word[1], word[2], word[3]]);
         reg.insert((*field).to_string(), value.into());
     }

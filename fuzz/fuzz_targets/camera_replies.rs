@@ -8,7 +8,7 @@
 use kinectd::calib::KinectCalibration;
 use kinectd::frame::pointcloud::PointCloud;
 use kinectd::process::registration::table::TableRegistration;
-use kinectd::usb::calibration::{DeviceCalibration, PadInfo, RegistrationInfo, ZeroPlaneInfo};
+use kinectd::calib::device::{PadInfo, RegistrationInfo, ZeroPlaneInfo};
 use kinectd::usb::protocol::{parse_command, parse_reply};
 use libfuzzer_sys::fuzz_target;
 
@@ -39,7 +39,7 @@ fuzz_target!(|data: &[u8]| {
             pad_cropping_lines: u(138),
             ..Default::default()
         };
-        let Ok(device) = DeviceCalibration::from_record(&record) else {
+        let Ok(device) = record.device_calibration() else {
             return;
         };
         let Ok(calib) = KinectCalibration::from_device(&device, "fuzz") else {

@@ -5,7 +5,7 @@
 //! output can be held against libfreenect pixel for pixel; the pinhole registration in
 //! `process::registration` is the calibrated alternative.
 
-use crate::usb::calibration::{DeviceCalibration, RegistrationInfo};
+use crate::calib::device::{DeviceCalibration, RegistrationInfo};
 
 const WIDTH: usize = 640;
 const HEIGHT: usize = 480;

@@ -5,13 +5,14 @@
 pub mod camera;
 pub mod cli;
 pub mod depth_model;
+pub mod device;
 pub mod device_registration;
 pub mod files;
 pub mod yaml;
 
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
-use crate::usb::calibration::DeviceCalibration;
+use crate::calib::device::DeviceCalibration;
 use camera::{Distortion, PinholeCamera};
 use depth_model::{DepthModel, DepthRange};
 

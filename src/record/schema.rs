@@ -2,6 +2,9 @@
 //! messages with their descriptors. Foxglove's well-known messages come from the `foxglove`
 //! crate; the layout is documented in docs/recording.md.
 
+use crate::calib::device::{
+    CalibrationReadError, DeviceCalibration, PadInfo, RegistrationInfo, ZeroPlaneInfo,
+};
 use prost_types::field_descriptor_proto::{Label, Type};
 use prost_types::{DescriptorProto, FieldDescriptorProto, FileDescriptorProto, FileDescriptorSet};
 
@@ -216,6 +219,35 @@ pub struct DeviceCalibrationMessage {
     pub reference_distance_mm: f32,
     #[prost(float, tag = "12")]
     pub reference_pixel_size_mm: f32,
+}
+
+impl DeviceCalibrationMessage {
+    /// The calibration a recording or a fakenect `device.json` keeps for its device, checked
+    /// as the device's own replies are (a registration block of 29 values, a usable zero
+    /// plane), so a damaged record is refused rather than registering with garbage.
+    pub fn device_calibration(&self) -> Result<DeviceCalibration, CalibrationReadError> {
+        let record = self;
+        let small = |item: &'static str, value: u32| {
+            u16::try_from(value).map_err(|_| CalibrationReadError::OutOfRange { item, value })
+        };
+        let zero_plane = ZeroPlaneInfo {
+            emitter_distance_cm: record.emitter_distance_cm,
+            rgb_distance_cm: record.rgb_distance_cm,
+            reference_distance_mm: record.reference_distance_mm,
+            reference_pixel_size_mm: record.reference_pixel_size_mm,
+        };
+        zero_plane.check()?;
+        Ok(DeviceCalibration {
+            registration: RegistrationInfo::parse(&record.registration_info)?,
+            pad: PadInfo {
+                start_lines: small("pad start lines", record.pad_start_lines)?,
+                end_lines: small("pad end lines", record.pad_end_lines)?,
+                cropping_lines: small("pad cropping lines", record.pad_cropping_lines)?,
+            },
+            const_shift: small("const shift", record.const_shift)?,
+            zero_plane,
+        })
+    }
 }
 
 impl DeviceCalibrationMessage {

@@ -7,6 +7,7 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime};
 
+use crate::calib::device::DeviceCalibration;
 use crate::calib::KinectCalibration;
 use crate::frame::clock::{skew_ms, DeviceClock};
 use crate::frame::{
@@ -19,7 +20,6 @@ use crate::sim::render::{Renderer, SimFrame};
 use crate::sim::scene::Scene;
 use crate::sim::scene_calibration;
 use crate::source::{FrameSource, SideEvent, SourceError, VideoPairing};
-use crate::usb::calibration::DeviceCalibration;
 use crate::usb::camera::AssembledFrame;
 use crate::usb::emulated_bus::EmulatedBus;
 use crate::usb::emulator::{EmulatedKinect, EmulatorOptions, FrameSupplier, Personality, Plug};

@@ -62,7 +62,8 @@ fn device_calibration(
         path: json.to_path_buf(),
         problem,
     };
-    let stored = crate::usb::calibration::DeviceCalibration::from_record(record)
+    let stored = record
+        .device_calibration()
         .map_err(|e| content(e.to_string()))?;
     KinectCalibration::from_device(&stored, &json.display().to_string())
         .map_err(|e| content(e.to_string()))

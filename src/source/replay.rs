@@ -15,7 +15,6 @@ use crate::record::codec;
 use crate::record::reader::{Item, ReadError, RecordingReader};
 use crate::record::schema::{self, AppliedCalibrationMessage, DeviceCalibrationMessage};
 use crate::source::{FrameSource, SourceError, VideoPairing};
-use crate::usb::calibration::DeviceCalibration;
 
 /// How fast a replay runs.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -232,7 +231,7 @@ fn own_calibration(
     device: Option<&DeviceCalibrationMessage>,
 ) -> Result<Option<KinectCalibration>, SourceError> {
     let from_device = |record: &DeviceCalibrationMessage| {
-        let stored = DeviceCalibration::from_record(record).map_err(|e| {
+        let stored = record.device_calibration().map_err(|e| {
             SourceError::Replay(format!(
                 "{}: the device calibration recorded in the file is unusable ({e})",
                 path.display()

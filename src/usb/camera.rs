@@ -7,11 +7,11 @@ use std::time::{Duration, Instant};
 
 use thiserror::Error;
 
-use crate::frame::{DepthFormat, DepthMode, Resolution, VideoFormat, VideoMode};
-use crate::usb::calibration::{
+use crate::calib::device::{
     parse_const_shift, CalibrationReadError, DeviceCalibration, PadInfo, RegistrationInfo,
     ZeroPlaneInfo,
 };
+use crate::frame::{DepthFormat, DepthMode, Resolution, VideoFormat, VideoMode};
 use crate::usb::iso::{AssemblerStats, DamagePolicy, FrameAssembler, StreamKind, StreamLayout};
 use crate::usb::protocol::{self, opcode, ProtocolError, REPLY_BUFFER_BYTES};
 use crate::usb::transport::{

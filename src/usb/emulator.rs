@@ -7,11 +7,11 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use crate::frame::{DepthFormat, DepthMode, Resolution, VideoFormat, VideoMode};
-use crate::usb::calibration::{
+use crate::calib::device::{
     parse_const_shift, CalibrationReadError, DeviceCalibration, PadInfo, RegistrationInfo,
     ZeroPlaneInfo,
 };
+use crate::frame::{DepthFormat, DepthMode, Resolution, VideoFormat, VideoMode};
 use crate::usb::camera::param;
 use crate::usb::iso::{StreamKind, StreamLayout, HEADER_BYTES};
 use crate::usb::protocol::{self, opcode, status};
@@ -140,7 +140,7 @@ impl Personality {
         };
         let mut registration = Vec::with_capacity(2 + 29 * 4);
         registration.extend_from_slice(&[0, 0]);
-        for field in crate::usb::calibration::REGISTRATION_FIELDS {
+        for field in crate::calib::device::REGISTRATION_FIELDS {
             // fakenect records only the fields libfreenect uses; the rest stay zero.
             let value = if text.contains(&format!("\"{field}\"")) {
                 number(field)?
@@ -155,7 +155,7 @@ impl Personality {
         }
         let mut shift = vec![0, 0];
         shift.extend_from_slice(&(number("const_shift")? as u16).to_le_bytes());
-        let mut fixed = vec![0u8; 2 + crate::usb::calibration::FIXED_PARAMS_1414_BYTES];
+        let mut fixed = vec![0u8; 2 + crate::calib::device::FIXED_PARAMS_1414_BYTES];
         for (k, key) in [
             "dcmos_emitter_distance",
             "dcmos_rcmos_distance",
@@ -165,7 +165,7 @@ impl Personality {
         .iter()
         .enumerate()
         {
-            let at = 2 + crate::usb::calibration::ZERO_PLANE_OFFSET + 4 * k;
+            let at = 2 + crate::calib::device::ZERO_PLANE_OFFSET + 4 * k;
             fixed[at..at + 4].copy_from_slice(&(number(key)? as f32).to_le_bytes());
         }
         let query = |id: u8| vec![id, 0, 0, 0, 1, 0, 30, 0, 0, 0];
@@ -190,24 +190,24 @@ impl Personality {
             Model::Xbox1414 => (
                 PRODUCT_CAMERA_XBOX,
                 BCD_DEVICE_1414,
-                crate::usb::calibration::FIXED_PARAMS_1414_BYTES,
+                crate::calib::device::FIXED_PARAMS_1414_BYTES,
             ),
             Model::Xbox1473 => (
                 PRODUCT_CAMERA_XBOX,
                 0x010C,
-                crate::usb::calibration::FIXED_PARAMS_1473_BYTES,
+                crate::calib::device::FIXED_PARAMS_1473_BYTES,
             ),
             Model::KinectForWindows => (
                 crate::usb::transport::PRODUCT_CAMERA_K4W,
                 0x010C,
-                crate::usb::calibration::FIXED_PARAMS_1473_BYTES,
+                crate::calib::device::FIXED_PARAMS_1473_BYTES,
             ),
         };
         self.product_id = product;
         self.bcd_device = bcd;
         for (op, _, reply) in &mut self.replies {
             if *op == opcode::GET_FIXED_PARAMS
-                && reply.len() >= 2 + crate::usb::calibration::FIXED_PARAMS_1414_BYTES
+                && reply.len() >= 2 + crate::calib::device::FIXED_PARAMS_1414_BYTES
             {
                 reply.resize(2 + fixed_bytes, 0);
             }

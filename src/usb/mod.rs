@@ -2,7 +2,6 @@
 //! protocol, the isochronous stream format, and the emulated device the tests run against.
 
 pub mod audio;
-pub mod calibration;
 pub mod camera;
 pub mod cli;
 pub mod emulated_bus;

@@ -8,9 +8,9 @@ use std::time::Duration;
 
 use thiserror::Error;
 
+use crate::calib::device::DeviceCalibration;
 use crate::frame::{DepthMode, VideoMode};
 use crate::usb::audio::{AudioError, AudioMotor, PRODUCTS_AUDIO};
-use crate::usb::calibration::DeviceCalibration;
 use crate::usb::camera::{AssembledFrame, Camera, CameraError, Model, StreamFrame};
 use crate::usb::iso::{AssemblerStats, DamagePolicy};
 use crate::usb::motor::LedMode;

@@ -162,7 +162,7 @@ impl ZeroPlaneInfo {
     }
 
     /// Every value must be a positive finite number (the depth model divides by them).
-    fn check(&self) -> Result<(), CalibrationReadError> {
+    pub fn check(&self) -> Result<(), CalibrationReadError> {
         for (name, value) in [
             ("dcmos_emitter_distance", self.emitter_distance_cm),
             ("dcmos_rcmos_distance", self.rgb_distance_cm),
@@ -190,34 +190,6 @@ pub struct DeviceCalibration {
 }
 
 impl DeviceCalibration {
-    /// The calibration a recording or a fakenect `device.json` keeps for its device, checked
-    /// as the device's own replies are (a registration block of 29 values, a usable zero
-    /// plane), so a damaged record is refused rather than registering with garbage.
-    pub fn from_record(
-        record: &crate::record::schema::DeviceCalibrationMessage,
-    ) -> Result<DeviceCalibration, CalibrationReadError> {
-        let small = |item: &'static str, value: u32| {
-            u16::try_from(value).map_err(|_| CalibrationReadError::OutOfRange { item, value })
-        };
-        let zero_plane = ZeroPlaneInfo {
-            emitter_distance_cm: record.emitter_distance_cm,
-            rgb_distance_cm: record.rgb_distance_cm,
-            reference_distance_mm: record.reference_distance_mm,
-            reference_pixel_size_mm: record.reference_pixel_size_mm,
-        };
-        zero_plane.check()?;
-        Ok(DeviceCalibration {
-            registration: RegistrationInfo::parse(&record.registration_info)?,
-            pad: PadInfo {
-                start_lines: small("pad start lines", record.pad_start_lines)?,
-                end_lines: small("pad end lines", record.pad_end_lines)?,
-                cropping_lines: small("pad cropping lines", record.pad_cropping_lines)?,
-            },
-            const_shift: small("const shift", record.const_shift)?,
-            zero_plane,
-        })
-    }
-
     /// The per-device raw → metres model (libfreenect's `FREENECT_DEPTH_MM` arithmetic).
     pub fn depth_model(&self) -> DepthModel {
         DepthModel::Device(ZeroPlane {
