@@ -235,7 +235,7 @@ impl BenchFrames {
 pub(crate) fn bench_frames() -> Result<BenchFrames, BenchError> {
     let scene = Scene::parse(
         Path::new("config/scenes/desk.toml"),
-        crate::bench::BENCH_SCENE,
+        crate::sim::scene::DESK_SCENE,
     )?;
     let calib = KinectCalibration::kinect_v1_default();
     let frame = Renderer::new(&scene, &calib)?.render(0);

@@ -28,9 +28,6 @@ use crate::sim::scene::Scene;
 use crate::stream::catalogue::Stream;
 use crate::usb::iso::{DamagePolicy, FrameAssembler, StreamKind, StreamLayout};
 
-/// The scene the benchmarks render.
-pub const BENCH_SCENE: &str = include_str!("../../config/scenes/desk.toml");
-
 /// Timing of one stage, milliseconds per frame.
 #[derive(Clone, Debug)]
 pub struct StageTiming {
@@ -109,8 +106,11 @@ pub fn run(
         return Err(BenchError::KernelUnavailable(kernel.name()));
     }
     let iterations = iterations.max(5);
-    let scene = Scene::parse(Path::new("config/scenes/desk.toml"), BENCH_SCENE)
-        .expect("the bundled bench scene is valid");
+    let scene = Scene::parse(
+        Path::new("config/scenes/desk.toml"),
+        crate::sim::scene::DESK_SCENE,
+    )
+    .expect("the bundled bench scene is valid");
     let calib = KinectCalibration::kinect_v1_default();
     let frame = Renderer::new(&scene, &calib)
         .expect("default calibration is valid")

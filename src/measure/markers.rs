@@ -161,7 +161,7 @@ mod tests {
     fn desk_measurement(task: &Task) -> FrameMeasurement {
         let scene = crate::sim::scene::Scene::parse(
             std::path::Path::new("desk.toml"),
-            crate::bench::BENCH_SCENE,
+            crate::sim::scene::DESK_SCENE,
         )
         .unwrap();
         let calib = crate::calib::KinectCalibration::kinect_v1_default();

@@ -29,8 +29,11 @@ mod tests {
 
     /// The desk scene's first frame through the chain, and the scene.
     fn desk() -> (Scene, KinectCalibration, PointCloud) {
-        let scene =
-            Scene::parse(std::path::Path::new("desk.toml"), crate::bench::BENCH_SCENE).unwrap();
+        let scene = Scene::parse(
+            std::path::Path::new("desk.toml"),
+            crate::sim::scene::DESK_SCENE,
+        )
+        .unwrap();
         let calib = KinectCalibration::kinect_v1_default();
         let (depth, video) = Renderer::new(&scene, &calib)
             .unwrap()

@@ -5,6 +5,10 @@
 //! z forward, metres. Rotations are roll, pitch, yaw in degrees about x, y, z, applied as
 //! R = Rz(yaw)·Ry(pitch)·Rx(roll).
 
+/// The bundled desk scene (`config/scenes/desk.toml`), which the benchmarks, the emulated
+/// Kinect and tests render when given no scene of their own.
+pub const DESK_SCENE: &str = include_str!("../../config/scenes/desk.toml");
+
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};

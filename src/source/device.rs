@@ -430,7 +430,7 @@ impl DeviceSource {
                     Some(p) => Scene::load(p).map_err(crate::sim::SimError::from)?,
                     None => Scene::parse(
                         Path::new("config/scenes/desk.toml"),
-                        crate::bench::BENCH_SCENE,
+                        crate::sim::scene::DESK_SCENE,
                     )
                     .map_err(crate::sim::SimError::from)?,
                 };

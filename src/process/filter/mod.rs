@@ -177,7 +177,7 @@ mod tests {
     }
 
     fn desk_frames() -> (Renderer, KinectCalibration) {
-        let scene = Scene::parse(Path::new("desk.toml"), crate::bench::BENCH_SCENE).unwrap();
+        let scene = Scene::parse(Path::new("desk.toml"), crate::sim::scene::DESK_SCENE).unwrap();
         let calib = KinectCalibration::kinect_v1_default();
         (Renderer::new(&scene, &calib).unwrap(), calib)
     }
