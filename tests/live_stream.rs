@@ -2128,7 +2128,7 @@ fn a_quiet_channel_is_waited_for_aloud_until_the_timeout() {
     assert!(quiet.status.success(), "{}", text(&quiet));
     let said = String::from_utf8_lossy(&quiet.stderr);
     assert!(
-        said.contains("kinectd: waiting for /kinect/measurements (no message for 1 s)"),
+        said.contains("kinectd: waiting for /kinect/measurements (no message for 1.5 s)"),
         "{said}"
     );
     assert_eq!(short.status.code(), Some(1), "{}", text(&short));

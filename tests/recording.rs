@@ -1087,11 +1087,12 @@ fn recovering_a_cut_off_file_counts_its_whole_records_apart_from_the_cut_one() {
     );
 }
 
-/// The segments `dir/take-NNNN.mcap` there are, by name.
+/// The recordings in `dir` (finished or not), by name; not the segments' list.
 fn segments_in(dir: &Path) -> Vec<String> {
     let mut names: Vec<String> = std::fs::read_dir(dir)
         .unwrap()
         .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .filter(|name| !name.ends_with(".segments"))
         .collect();
     names.sort();
     names
@@ -1237,4 +1238,33 @@ fn segment_options_without_a_recording_to_split_are_refused() {
         "{}",
         text(&run)
     );
+}
+
+#[test]
+fn segments_are_numbered_past_an_unfinished_one_and_never_remove_files_they_did_not_write() {
+    let dir = tempfile::tempdir().unwrap();
+    // What a run killed mid-segment leaves, and a client's recording named like a segment.
+    std::fs::write(dir.path().join("take-0003.mcap.partial"), b"cut off").unwrap();
+    std::fs::copy(
+        repo("tests/data/desk-sim-5.mcap"),
+        dir.path().join("take-0001.mcap"),
+    )
+    .unwrap();
+    let keep = ["--record-segment-seconds", "1", "--record-keep", "1"];
+    let run = record_segments(dir.path(), &keep);
+    assert!(run.status.success(), "{}", text(&run));
+    assert!(
+        text(&run).contains("take-0003.mcap.partial: an unfinished segment"),
+        "{}",
+        text(&run)
+    );
+    let names = segments_in(dir.path());
+    assert_eq!(
+        names,
+        ["take-0001.mcap", "take-0003.mcap.partial", "take-0006.mcap"],
+        "{}",
+        text(&run)
+    );
+    let listed = std::fs::read_to_string(dir.path().join("take.segments")).unwrap();
+    assert_eq!(listed, "take-0006.mcap\n");
 }

@@ -668,7 +668,16 @@ impl<'a> ChainLoop<'a> {
         }
         self.out.measurement_lines = lines;
         self.out.recording = self.recorder.take().map(Recorder::finish);
-        self.out.segments = self.segments.take().map(Segments::finish);
+        // The last segment is listed (and counts towards --record-keep) once it is finished.
+        let last = match (&self.out.recording, self.segmented) {
+            (Some(Ok(r)), true) => Some(r.path.clone()),
+            (Some(Err(RecordError::Failed { path, .. })), true) => Some(path.clone()),
+            _ => None,
+        };
+        self.out.segments = self
+            .segments
+            .take()
+            .map(|segments| segments.finish(last.as_deref()));
         for sink in self.sinks.drain(..) {
             self.out.sink_dropped.extend(sink.dropped());
             self.out.sink_lines.extend(sink.finish());
@@ -923,7 +932,10 @@ impl<'a> ChainLoop<'a> {
         match next {
             Ok(path) => tracing::info!("recording to {} (the next segment)", path.display()),
             Err(e) => {
-                eprintln!("kinectd: warning: the next segment cannot start ({e}); the current one goes on");
+                eprintln!(
+                    "kinectd: warning: the next segment cannot start ({}); the current one goes on",
+                    crate::errors::full_message(&e)
+                );
                 self.segment_retry = Some(Instant::now() + Duration::from_secs(10));
             }
         }

@@ -85,24 +85,7 @@ impl RunOutcome {
             }
         }
         if let Some(segments) = &self.segments {
-            for finished in &segments.finished {
-                match finished {
-                    Ok(r) => lines.push(format!(
-                        "segment: {} ({} bytes, {} captures)",
-                        r.path.display(),
-                        r.file_bytes,
-                        r.captures_written
-                    )),
-                    Err(e) => lines.push(format!("segment failed: {e}")),
-                }
-            }
-            if !segments.removed.is_empty() {
-                lines.push(format!(
-                    "segments removed by --record-keep: {}",
-                    segments.removed.len()
-                ));
-            }
-            lines.extend(segments.problems.iter().map(|p| format!("segments: {p}")));
+            lines.extend(segment_lines(segments));
         }
         if let Some(Ok(report)) = &self.recording {
             lines.extend(recording_lines(report));
@@ -113,10 +96,7 @@ impl RunOutcome {
         lines.push(format!("dropped by the source: {}", self.dropped.len()));
         lines.extend(self.dropped.iter().map(|r| format!("  {r}")));
         if !self.pipeline_dropped.is_empty() {
-            lines.push(format!(
-                "dropped in the pipeline: {}",
-                self.pipeline_dropped.len()
-            ));
+            lines.push("dropped in the pipeline:".to_string());
             lines.extend(self.pipeline_dropped.iter().map(|r| format!("  {r}")));
         }
         if !self.unprocessed.is_empty() {
@@ -136,7 +116,7 @@ impl RunOutcome {
             .chain(&self.recordings_stopped)
             .chain(segments)
             .map(|r| match r {
-                Ok(r) => r.captures_dropped + r.messages_dropped,
+                Ok(r) => r.captures_dropped + r.messages_dropped + r.captures_below_reserve,
                 Err(_) => 1,
             })
             .sum();
@@ -177,5 +157,42 @@ pub fn recording_lines(report: &RecordingReport) -> Vec<String> {
             report.captures_below_reserve
         ));
     }
+    lines
+}
+
+/// What a segmented recording did, in a few lines however many segments there were: how
+/// many were finished before the last (first and last named), how many `--record-keep`
+/// removed, and every failure.
+fn segment_lines(segments: &crate::record::segments::SegmentsReport) -> Vec<String> {
+    let name = |p: &std::path::Path| p.display().to_string();
+    let span = |paths: &[std::path::PathBuf]| match paths {
+        [] => String::new(),
+        [one] => format!(" ({})", name(one)),
+        [first, .., last] => format!(" ({} … {})", name(first), name(last)),
+    };
+    let finished: Vec<std::path::PathBuf> = segments
+        .finished
+        .iter()
+        .filter_map(|r| r.as_ref().ok().map(|r| r.path.clone()))
+        .collect();
+    let mut lines = Vec::new();
+    if !finished.is_empty() {
+        lines.push(format!(
+            "segments finished before the last: {}{}",
+            finished.len(),
+            span(&finished)
+        ));
+    }
+    if !segments.removed.is_empty() {
+        lines.push(format!(
+            "segments removed by --record-keep: {}{}",
+            segments.removed.len(),
+            span(&segments.removed)
+        ));
+    }
+    for failed in segments.finished.iter().filter_map(|r| r.as_ref().err()) {
+        lines.push(format!("segment failed: {failed}"));
+    }
+    lines.extend(segments.problems.iter().map(|p| format!("segments: {p}")));
     lines
 }

@@ -6,6 +6,7 @@
 //! the folder, so a restarted daemon never collides with what it wrote before.
 
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -67,6 +68,128 @@ pub fn existing_segments(base: &Path) -> Vec<(u32, PathBuf)> {
     found
 }
 
+/// Unfinished segments of `base` an earlier run left (killed mid-segment): `STEM-NNNN.EXT.partial…`,
+/// by number. They are numbered past and never removed: `kinectd recover` makes whole files of
+/// them.
+pub fn unfinished_segments(base: &Path) -> Vec<(u32, PathBuf)> {
+    let (stem, extension) = stem_and_extension(base);
+    let Ok(entries) = std::fs::read_dir(folder_of(base)) else {
+        return Vec::new();
+    };
+    let mut found: Vec<(u32, PathBuf)> = entries
+        .filter_map(Result::ok)
+        .filter_map(|e| {
+            let name = e.file_name().into_string().ok()?;
+            let rest = name.strip_prefix(&format!("{stem}-"))?;
+            let (digits, tail) = rest.split_once('.')?;
+            let partial = format!(".{tail}")
+                .strip_prefix(&extension)?
+                .starts_with(".partial");
+            let number =
+                (partial && digits.len() >= 4 && digits.bytes().all(|b| b.is_ascii_digit()))
+                    .then(|| digits.parse().ok())??;
+            Some((number, e.path()))
+        })
+        .collect();
+    found.sort();
+    found
+}
+
+fn folder_of(base: &Path) -> PathBuf {
+    match base.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    }
+}
+
+/// The list of the segments this recording (of `base`) finished, beside them as
+/// `STEM.segments`: `--record-keep` removes only files named there, never another file that
+/// happens to be named like a segment (a recording a client started).
+struct Manifest {
+    path: PathBuf,
+    folder: PathBuf,
+    /// One segment's list is written by one thread at a time.
+    lock: Mutex<()>,
+}
+
+impl Manifest {
+    fn of(base: &Path) -> Manifest {
+        let (stem, _) = stem_and_extension(base);
+        let folder = folder_of(base);
+        Manifest {
+            path: folder.join(format!("{stem}.segments")),
+            folder,
+            lock: Mutex::new(()),
+        }
+    }
+
+    /// The finished segments' file names, oldest first.
+    fn names(&self) -> Vec<String> {
+        std::fs::read_to_string(&self.path)
+            .map(|t| {
+                t.lines()
+                    .map(str::to_string)
+                    .filter(|l| !l.is_empty())
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
+    /// Replaces the list (a whole new file renamed over the old, so it is never half written).
+    fn write(&self, names: &[String]) -> std::io::Result<()> {
+        let temp = self.path.with_extension("segments.partial");
+        let mut text = names.join("\n");
+        text.push('\n');
+        std::fs::write(&temp, text)?;
+        std::fs::rename(&temp, &self.path)
+    }
+
+    /// Adds a finished segment and removes the oldest beyond `keep` (never one of `inputs`);
+    /// the files removed, and what went wrong.
+    fn add_and_prune(
+        &self,
+        finished: &Path,
+        keep: Option<usize>,
+        inputs: &[PathBuf],
+    ) -> (Vec<PathBuf>, Vec<String>) {
+        let _one_at_a_time = self.lock.lock().unwrap_or_else(|p| p.into_inner());
+        let mut names = self.names();
+        if let Some(name) = finished.file_name().and_then(|n| n.to_str()) {
+            names.push(name.to_string());
+        }
+        let (mut removed, mut problems) = (Vec::new(), Vec::new());
+        if let Some(keep) = keep {
+            let excess = names.len().saturating_sub(keep);
+            let mut kept = Vec::new();
+            for (k, name) in names.into_iter().enumerate() {
+                let path = self.folder.join(&name);
+                let read = inputs.iter().any(|i| crate::output::same_file(&path, i));
+                if k >= excess || read {
+                    kept.push(name);
+                    continue;
+                }
+                match std::fs::remove_file(&path) {
+                    Ok(()) => {
+                        tracing::info!("{}: removed (--record-keep {keep})", path.display());
+                        removed.push(path);
+                    }
+                    // Gone already (removed by hand): it leaves the list.
+                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                    Err(e) => {
+                        problems.push(format!("{}: cannot remove: {e}", path.display()));
+                        kept.push(name);
+                    }
+                }
+            }
+            names = kept;
+        }
+        if let Err(e) = self.write(&names) {
+            problems.push(format!("{}: cannot write: {e}", self.path.display()));
+        }
+        (removed, problems)
+    }
+}
+
 /// What a segmented recording did, for the run's report.
 #[derive(Debug, Default)]
 pub struct SegmentsReport {
@@ -77,6 +200,14 @@ pub struct SegmentsReport {
     /// What went wrong finishing or removing segments.
     pub problems: Vec<String>,
 }
+
+/// What a background finish hands back: the segment's report, what `--record-keep` removed
+/// after it, and what went wrong.
+type Finished = (
+    Result<crate::record::writer::RecordingReport, RecordError>,
+    Vec<PathBuf>,
+    Vec<String>,
+);
 
 /// A recording being written as segments: how to start the next one, and the ones being
 /// finished in the background.
@@ -90,14 +221,16 @@ pub struct Segments {
     next: u32,
     /// Log time of the current segment's first capture.
     started_nanos: Option<u64>,
+    manifest: Arc<Manifest>,
     /// Segments whose writers are draining, each on a thread of its own so that capture
     /// never waits for a file to be finished.
-    finishing: Vec<JoinHandle<Result<crate::record::writer::RecordingReport, RecordError>>>,
+    finishing: Vec<JoinHandle<Finished>>,
     report: SegmentsReport,
 }
 
 impl Segments {
-    /// Starts the first segment of `base` (the number after the highest in its folder).
+    /// Starts the first segment of `base`, numbered past every segment of it in its folder,
+    /// finished or not; warns of unfinished ones an earlier run left.
     pub fn start(
         base: &Path,
         rule: SegmentRule,
@@ -106,7 +239,31 @@ impl Segments {
         inputs: &[PathBuf],
         ground_truth: bool,
     ) -> Result<(Segments, Recorder), RecordError> {
-        let next = existing_segments(base).last().map_or(1, |(n, _)| n + 1);
+        let unfinished = unfinished_segments(base);
+        for (_, path) in &unfinished {
+            eprintln!(
+                "kinectd: warning: {}: an unfinished segment an earlier run left (`kinectd recover` makes a whole file of it; --record-keep leaves it)",
+                path.display()
+            );
+        }
+        let manifest = Manifest::of(base);
+        let listed = manifest
+            .names()
+            .iter()
+            .filter_map(|n| {
+                let (stem, extension) = stem_and_extension(base);
+                n.strip_prefix(&format!("{stem}-"))?
+                    .strip_suffix(&extension)?
+                    .parse::<u32>()
+                    .ok()
+            })
+            .max();
+        let highest = existing_segments(base)
+            .iter()
+            .chain(&unfinished)
+            .map(|(n, _)| *n)
+            .chain(listed)
+            .max();
         let mut segments = Segments {
             base: base.to_path_buf(),
             rule,
@@ -114,8 +271,9 @@ impl Segments {
             options: options.clone(),
             inputs: inputs.to_vec(),
             ground_truth,
-            next,
+            next: highest.map_or(1, |n| n + 1),
             started_nanos: None,
+            manifest: Arc::new(manifest),
             finishing: Vec::new(),
             report: SegmentsReport::default(),
         };
@@ -145,16 +303,22 @@ impl Segments {
         by_time || by_size
     }
 
-    /// Starts the next segment and finishes `current` in the background; when the next
-    /// cannot start, `current` goes on and the reason is returned.
+    /// Starts the next segment and finishes `current` in the background (then lists it and
+    /// removes the oldest beyond `--record-keep`); when the next cannot start, `current` goes
+    /// on and the reason is returned.
     pub fn roll(&mut self, current: Recorder) -> (Recorder, Result<PathBuf, RecordError>) {
         match self.open_next() {
             Ok(next) => {
                 let path = next.path().to_path_buf();
                 self.collect_finished();
+                let (manifest, keep, inputs) = (
+                    Arc::clone(&self.manifest),
+                    self.rule.keep,
+                    self.inputs.clone(),
+                );
                 let finishing = std::thread::Builder::new()
                     .name("kinectd-segment".into())
-                    .spawn(move || current.finish());
+                    .spawn(move || finish_and_prune(current, &manifest, keep, &inputs));
                 match finishing {
                     Ok(handle) => self.finishing.push(handle),
                     // The segment was finished where it was dropped, in the spawn's closure.
@@ -168,60 +332,63 @@ impl Segments {
         }
     }
 
-    /// Joins the segments finished so far and removes the oldest beyond `--record-keep`.
+    /// Takes in the segments finished so far.
     fn collect_finished(&mut self) {
         let (done, running): (Vec<_>, Vec<_>) =
             self.finishing.drain(..).partition(|h| h.is_finished());
         self.finishing = running;
         for handle in done {
-            let report = handle.join().unwrap_or_else(|_| {
-                Err(RecordError::WriterGone {
-                    path: self.base.clone(),
-                })
-            });
-            self.report.finished.push(report);
-        }
-        self.prune();
-    }
-
-    fn prune(&mut self) {
-        let Some(keep) = self.rule.keep else {
-            return;
-        };
-        // What the run reads is never removed (a replay of an earlier segment).
-        let finished: Vec<_> = existing_segments(&self.base)
-            .into_iter()
-            .filter(|(_, p)| !self.inputs.iter().any(|i| crate::output::same_file(p, i)))
-            .collect();
-        let excess = finished.len().saturating_sub(keep);
-        for (_, path) in finished.into_iter().take(excess) {
-            match std::fs::remove_file(&path) {
-                Ok(()) => {
-                    tracing::info!("{}: removed (--record-keep {keep})", path.display());
-                    self.report.removed.push(path);
-                }
-                Err(e) => self
-                    .report
-                    .problems
-                    .push(format!("{}: cannot remove: {e}", path.display())),
-            }
+            self.take(handle);
         }
     }
 
-    /// Waits for every segment being finished, removes the oldest beyond `--record-keep`
-    /// (the run's last segment, finished by then, counts), and says what was done.
-    pub fn finish(mut self) -> SegmentsReport {
-        for handle in self.finishing.drain(..) {
-            let report = handle.join().unwrap_or_else(|_| {
+    fn take(&mut self, handle: JoinHandle<Finished>) {
+        let (report, removed, problems) = handle.join().unwrap_or_else(|_| {
+            (
                 Err(RecordError::WriterGone {
                     path: self.base.clone(),
-                })
-            });
-            self.report.finished.push(report);
+                }),
+                Vec::new(),
+                Vec::new(),
+            )
+        });
+        self.report.finished.push(report);
+        self.report.removed.extend(removed);
+        self.report.problems.extend(problems);
+    }
+
+    /// Waits for every segment being finished, lists `last` (the run's last segment, finished
+    /// by then) and removes the oldest beyond `--record-keep`, and says what was done.
+    pub fn finish(mut self, last: Option<&Path>) -> SegmentsReport {
+        for handle in std::mem::take(&mut self.finishing) {
+            self.take(handle);
         }
-        self.prune();
+        if let Some(last) = last {
+            let (removed, problems) =
+                self.manifest
+                    .add_and_prune(last, self.rule.keep, &self.inputs);
+            self.report.removed.extend(removed);
+            self.report.problems.extend(problems);
+        }
         self.report
     }
+}
+
+/// Finishes a segment, lists it, and removes the oldest beyond `keep`: on its own thread.
+fn finish_and_prune(
+    segment: Recorder,
+    manifest: &Manifest,
+    keep: Option<usize>,
+    inputs: &[PathBuf],
+) -> Finished {
+    let report = segment.finish();
+    let path = match &report {
+        Ok(r) => r.path.clone(),
+        Err(RecordError::Failed { path, .. }) => path.clone(),
+        Err(_) => return (report, Vec::new(), Vec::new()),
+    };
+    let (removed, problems) = manifest.add_and_prune(&path, keep, inputs);
+    (report, removed, problems)
 }
 
 #[cfg(test)]

@@ -704,6 +704,10 @@ impl Recorder {
     /// writer is behind, the capture is dropped, counted and reported. `dropped_before` is
     /// what the source lost since the previous capture, per stream.
     pub fn record(&mut self, capture: &Arc<Capture>, dropped_before: FramesDropped) -> bool {
+        // A failed recording writes nothing more; what follows is not the disk being slow.
+        if self.failure().is_some() && !self.reserve_reached {
+            return false;
+        }
         if self.below_reserve() {
             self.captures_below_reserve += 1;
             return false;

@@ -101,6 +101,7 @@ async fn session(url: &str, service: &str, payload: &Value) -> Result<Value, Cal
                         else {
                             let available: Vec<&str> =
                                 services.iter().filter_map(|s| s["name"].as_str()).collect();
+                            let _ = ws.close(None).await;
                             return Err(CallError::NoSuchService {
                                 url: url.to_string(),
                                 name: service.to_string(),
@@ -119,6 +120,7 @@ async fn session(url: &str, service: &str, payload: &Value) -> Result<Value, Cal
                         called = true;
                     }
                     Some("serviceCallFailure") if v["callId"] == CALL_ID => {
+                        let _ = ws.close(None).await;
                         return Err(CallError::Refused {
                             message: v["message"].as_str().unwrap_or("refused").to_string(),
                         });

@@ -84,7 +84,8 @@ pub struct SubscribeOptions {
 
 /// How long without a message before the subscriber says what it is waiting for (and a
 /// latched channel counts as having sent all it holds).
-pub const QUIET: Duration = Duration::from_secs(1);
+/// Longer than the status channel's once a second, which arrives a little late at times.
+pub const QUIET: Duration = Duration::from_millis(1500);
 
 /// Why a subscription ended before it had received its `count`, besides the server closing.
 #[derive(Debug, Clone, PartialEq)]

@@ -830,8 +830,11 @@ const CLOSE_GOING_AWAY: u16 = 1001;
 /// error (1002), text that is not UTF-8 (1007), a message over the size a request may have
 /// (1009); `None` for a connection that just ended.
 fn close_for(e: &tokio_tungstenite::tungstenite::Error) -> Option<(u16, &'static str)> {
+    use tokio_tungstenite::tungstenite::error::ProtocolError;
     use tokio_tungstenite::tungstenite::Error;
     match e {
+        // A client that hangs up without a close frame broke nothing worth an answer.
+        Error::Protocol(ProtocolError::ResetWithoutClosingHandshake) => None,
         Error::Protocol(_) => Some((1002, "protocol error")),
         Error::Utf8(_) => Some((1007, "text that is not UTF-8")),
         Error::Capacity(_) => Some((1009, "message too big: a request is at most 1 MiB")),
