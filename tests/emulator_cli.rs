@@ -458,12 +458,21 @@ fn a_fault_happens_once_even_when_the_device_is_replugged() {
     // The replugged device starts counting frames again; the fault and stall are not repeated.
     assert!(t.contains(", 1 dropped; 1 packets lost"), "{t}");
     assert!(t.contains("device reconnections: 1"), "{t}");
+    // Each at least its 0.2 s; the replug's gap also holds the time to notice the unplug and
+    // to reopen the device, which a loaded machine makes longer.
+    let waits: Vec<f64> = t
+        .lines()
+        .filter_map(|l| l.strip_prefix("  depth stream stalled: waited "))
+        .map(|l| l.split(' ').next().unwrap().parse().unwrap())
+        .collect();
     assert_eq!(
-        t.lines()
-            .filter(|l| l.starts_with("  depth stream stalled: waited 0.2"))
-            .count(),
+        waits.len(),
         2,
         "the stall and the replug gap, once each: {t}"
+    );
+    assert!(
+        waits.iter().all(|w| (0.2..1.0).contains(w)),
+        "{waits:?}: {t}"
     );
 }
 
