@@ -417,24 +417,27 @@ fn measure(
 
     // The daemon: an emulated Kinect streaming the same scene at 30 fps, recording raw.
     let (pgm, bayer) = frames.write_for_emulator(dir)?;
-    let rec = dir.join("bench.mcap");
     let frames_wanted = ((2.0 * seconds + 5.0) * 30.0) as u64;
-    let daemon = Daemon::start(
-        exe,
-        &[
-            "--source",
-            "emulated",
-            "--real-time",
-            "--emulated-depth",
-            path_str(&pgm)?,
-            "--emulated-bayer",
-            path_str(&bayer)?,
-            "--frames",
-            &frames_wanted.to_string(),
-            "--record",
-            path_str(&rec)?,
-        ],
-    )?;
+    // An emulated Kinect at 30 fps showing the bench frames, recording raw to `rec`.
+    let emulated_kinect = |rec: &Path| -> Result<Daemon, BenchError> {
+        Daemon::start(
+            exe,
+            &[
+                "--source",
+                "emulated",
+                "--real-time",
+                "--emulated-depth",
+                path_str(&pgm)?,
+                "--emulated-bayer",
+                path_str(&bayer)?,
+                "--frames",
+                &frames_wanted.to_string(),
+                "--record",
+                path_str(rec)?,
+            ],
+        )
+    };
+    let daemon = emulated_kinect(&dir.join("bench.mcap"))?;
     // Let the stream settle before measuring.
     std::thread::sleep(Duration::from_millis(500));
     let (cpu_start, threads_start, wall) = (daemon.cpu(), daemon.cpu_by_thread(), Instant::now());
@@ -464,23 +467,7 @@ fn measure(
 
     // Capture → recording while clients flood the daemon with measurement requests: the
     // raw frames' latency (the path to the recorder) quiet, then flooded, in one run.
-    let flooded_rec = dir.join("flooded.mcap");
-    let daemon = Daemon::start(
-        exe,
-        &[
-            "--source",
-            "emulated",
-            "--real-time",
-            "--emulated-depth",
-            path_str(&pgm)?,
-            "--emulated-bayer",
-            path_str(&bayer)?,
-            "--frames",
-            &frames_wanted.to_string(),
-            "--record",
-            path_str(&flooded_rec)?,
-        ],
-    )?;
+    let daemon = emulated_kinect(&dir.join("flooded.mcap"))?;
     std::thread::sleep(Duration::from_millis(500));
     let quiet = raw_depth_latencies(&daemon.url, seconds)?;
     let flooding = Arc::new(AtomicBool::new(true));

@@ -749,21 +749,7 @@ fn eight_subscribers_get_every_status_message_while_capture_and_recording_lose_n
 
 /// A WebSocket client that subscribes and then never reads again.
 fn stalled_client(port: u16, channel: u32) -> TcpStream {
-    let mut tcp = TcpStream::connect(("127.0.0.1", port)).unwrap();
-    write!(
-        tcp,
-        "GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
-         Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\
-         Sec-WebSocket-Protocol: foxglove.websocket.v1\r\n\r\n"
-    )
-    .unwrap();
-    let mut response = Vec::new();
-    let mut byte = [0u8];
-    while !response.ends_with(b"\r\n\r\n") {
-        tcp.read_exact(&mut byte).unwrap();
-        response.push(byte[0]);
-    }
-    assert!(String::from_utf8_lossy(&response).starts_with("HTTP/1.1 101"));
+    let mut tcp = silent_client(port);
     let request = kinectd::stream::protocol::subscribe(&[(1, channel)]);
     send_masked(&mut tcp, 0x1, request.as_bytes());
     tcp
@@ -2259,6 +2245,7 @@ fn silent_client(port: u16) -> TcpStream {
         tcp.read_exact(&mut byte).unwrap();
         response.push(byte[0]);
     }
+    assert!(String::from_utf8_lossy(&response).starts_with("HTTP/1.1 101"));
     tcp
 }
 
