@@ -3,6 +3,7 @@
 //! little-endian host order), `r-<wall>-<ts>.ppm` (`P6 640 480 255`, RGB) and
 //! `a-<wall>-<ts>.dump` (libfreenect's 12-byte raw tilt state).
 
+use crate::frame::events::TiltState;
 use std::fs::{self, File};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -34,42 +35,6 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> FakenectError + '_ {
     move |source| FakenectError::Io {
         path: path.to_path_buf(),
         source,
-    }
-}
-
-/// libfreenect's `freenect_raw_tilt_state` as fakenect dumps it.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct TiltState {
-    pub accelerometer: [i16; 3],
-    /// Motor angle in half-degrees.
-    pub tilt_angle: i8,
-    /// 0 stopped, 1 at limit, 4 moving.
-    pub tilt_status: i32,
-}
-
-impl TiltState {
-    pub const DUMP_BYTES: usize = 12;
-
-    pub fn to_bytes(&self) -> [u8; 12] {
-        let mut b = [0u8; 12];
-        for (k, a) in self.accelerometer.iter().enumerate() {
-            b[k * 2..k * 2 + 2].copy_from_slice(&a.to_le_bytes());
-        }
-        b[6] = self.tilt_angle as u8;
-        b[8..12].copy_from_slice(&self.tilt_status.to_le_bytes());
-        b
-    }
-
-    pub fn from_bytes(b: &[u8]) -> Option<TiltState> {
-        if b.len() != Self::DUMP_BYTES {
-            return None;
-        }
-        let a = |k: usize| i16::from_le_bytes([b[k * 2], b[k * 2 + 1]]);
-        Some(TiltState {
-            accelerometer: [a(0), a(1), a(2)],
-            tilt_angle: b[6] as i8,
-            tilt_status: i32::from_le_bytes([b[8], b[9], b[10], b[11]]),
-        })
     }
 }
 

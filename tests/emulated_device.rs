@@ -6,11 +6,12 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use kinectd::calib::KinectCalibration;
+use kinectd::frame::events::SideEvent;
 use kinectd::frame::{DepthMode, Resolution, VideoFormat, VideoMode};
 use kinectd::sim::render::Renderer;
 use kinectd::sim::scene::Scene;
 use kinectd::source::device::{DeviceSource, SceneSupplier};
-use kinectd::source::{FrameSource, SideEvent};
+use kinectd::source::FrameSource;
 use kinectd::usb::camera::{Camera, CameraError, CommandTiming, StreamFrame};
 use kinectd::usb::emulated_bus::EmulatedBus;
 use kinectd::usb::emulator::{

@@ -27,12 +27,11 @@ use crate::frame::Capture;
 use crate::process::demand::Demand;
 
 use crate::digest::OutputDigest;
+use crate::frame::events::{FramesDropped, SideEvent};
 use crate::process::chain::Chain;
 use crate::record::segments::{Segments, SegmentsReport};
 use crate::record::writer::{RecordError, Recorder, RecordingReport};
-use crate::source::{
-    FrameSource, FramesDropped, SideEvent, SourceError, SourceState, SourceStateCell,
-};
+use crate::source::{FrameSource, SourceError, SourceState, SourceStateCell};
 use crate::stop::{InputLines, LineWait, StopSignal};
 
 #[derive(Debug, Error)]
@@ -447,7 +446,7 @@ fn capture_loop(
                 LineWait::EndOfInput | LineWait::Stopped => {
                     eprintln!();
                     // The capture is not delivered, and nor is its ground truth.
-                    events.retain(|e| !e.is_ground_truth());
+                    events.retain(|e| !crate::source::is_ground_truth(e));
                     next = None;
                 }
             }

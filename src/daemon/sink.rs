@@ -5,9 +5,9 @@
 
 use std::sync::Arc;
 
+use crate::frame::events::SideEvent;
 use crate::frame::Capture;
 use crate::process::demand::Demand;
-use crate::source::SideEvent;
 use crate::stream::catalogue::Stream;
 
 pub trait Sink: Send {

@@ -6,6 +6,7 @@
 //! copy and without locking.
 
 pub mod clock;
+pub mod events;
 pub mod image;
 pub mod pointcloud;
 

@@ -28,12 +28,12 @@ use zenoh::Wait;
 
 use crate::daemon::control::Control;
 use crate::daemon::sink::Sink;
+use crate::frame::events::SideEvent;
 use crate::frame::Capture;
 use crate::process::demand::Demand;
 use crate::pubsub::{self, ros2_graph, Attachment, PubSubError, PubSubOptions};
 use crate::record::codec;
 use crate::record::writer::RecordingHeader;
-use crate::source::SideEvent;
 use crate::stream::access::ControlAccess;
 use crate::stream::catalogue::{self, MessageFormat, Stream, Weight};
 use crate::stream::outbox::Payload;

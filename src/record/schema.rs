@@ -440,7 +440,10 @@ pub const MOTOR_JSON_SCHEMA: &str = r#"{
 }"#;
 
 /// The motor message for a reading.
-pub fn motor_json(device_timestamp: u32, state: &crate::fakenect::TiltState) -> serde_json::Value {
+pub fn motor_json(
+    device_timestamp: u32,
+    state: &crate::frame::events::TiltState,
+) -> serde_json::Value {
     // libfreenect's FREENECT_COUNTS_PER_G.
     const COUNTS_PER_G: f64 = 819.0;
     const G: f64 = 9.80665;
@@ -463,12 +466,12 @@ pub fn motor_json(device_timestamp: u32, state: &crate::fakenect::TiltState) -> 
 }
 
 /// The reading of a motor message.
-pub fn motor_from_json(v: &serde_json::Value) -> Option<(u32, crate::fakenect::TiltState)> {
+pub fn motor_from_json(v: &serde_json::Value) -> Option<(u32, crate::frame::events::TiltState)> {
     let a = v.get("accelerometer_raw")?.as_array()?;
     let axis = |k: usize| -> Option<i16> { a.get(k)?.as_i64()?.try_into().ok() };
     Some((
         v.get("device_timestamp")?.as_u64()?.try_into().ok()?,
-        crate::fakenect::TiltState {
+        crate::frame::events::TiltState {
             accelerometer: [axis(0)?, axis(1)?, axis(2)?],
             tilt_angle: v.get("tilt_raw")?.as_i64()?.try_into().ok()?,
             tilt_status: v.get("tilt_status")?.as_i64()?.try_into().ok()?,

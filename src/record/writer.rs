@@ -16,11 +16,11 @@ use std::time::{Duration, Instant};
 use thiserror::Error;
 
 use crate::calib::KinectCalibration;
+use crate::frame::events::{FramesDropped, SideEvent};
 use crate::frame::{Capture, RawVideoFrame};
 use crate::output::PendingOutput;
 use crate::record::codec;
 use crate::record::schema::{self, *};
-use crate::source::{FramesDropped, SideEvent};
 
 #[derive(Debug, Error)]
 pub enum RecordError {

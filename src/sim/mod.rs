@@ -14,7 +14,8 @@ use thiserror::Error;
 
 use crate::calib::files::{self, CalibError};
 use crate::calib::KinectCalibration;
-use crate::fakenect::{FakenectError, FakenectWriter, TiltState};
+use crate::fakenect::{FakenectError, FakenectWriter};
+use crate::frame::events::TiltState;
 use crate::frame::DEVICE_CLOCK_HZ;
 use crate::output::{OutputError, OutputKind, PendingOutput};
 use crate::process::demosaic::{demosaic_grbg, DemosaicMethod};

@@ -10,6 +10,7 @@ use std::time::{Duration, Instant, SystemTime};
 use crate::calib::device::DeviceCalibration;
 use crate::calib::KinectCalibration;
 use crate::frame::clock::{skew_ms, DeviceClock};
+use crate::frame::events::SideEvent;
 use crate::frame::{
     Capture, DepthFormat, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId,
     VideoFormat, VideoMode,
@@ -19,7 +20,7 @@ use crate::process::raw::pack_11bit;
 use crate::sim::render::{Renderer, SimFrame};
 use crate::sim::scene::Scene;
 use crate::sim::scene_calibration;
-use crate::source::{FrameSource, SideEvent, SourceError, VideoPairing};
+use crate::source::{FrameSource, SourceError, VideoPairing};
 use crate::usb::camera::AssembledFrame;
 use crate::usb::emulated_bus::EmulatedBus;
 use crate::usb::emulator::{EmulatedKinect, EmulatorOptions, FrameSupplier, Personality, Plug};
@@ -583,16 +584,17 @@ impl DeviceSource {
                 self.motor.readings += 1;
                 // Timed with the depth frame it was read beside, so the recording keeps the
                 // device's rate.
-                self.pairing
-                    .push_side_event(SideEvent::Motor(crate::source::MotorReading {
+                self.pairing.push_side_event(SideEvent::Motor(
+                    crate::frame::events::MotorReading {
                         host_wall,
                         device_timestamp,
-                        state: crate::fakenect::TiltState {
+                        state: crate::frame::events::TiltState {
                             accelerometer: state.accelerometer_counts,
                             tilt_angle: (state.tilt_deg * 2.0).round().clamp(-128.0, 127.0) as i8,
                             tilt_status: state.status.code(),
                         },
-                    }));
+                    },
+                ));
             }
             Err(e) => {
                 self.motor.failures += 1;
@@ -902,9 +904,9 @@ impl FrameSource for DeviceSource {
         self.state = state;
     }
 
-    fn frames_dropped(&self) -> crate::source::FramesDropped {
+    fn frames_dropped(&self) -> crate::frame::events::FramesDropped {
         let (depth, video) = self.session.stream_stats();
-        crate::source::FramesDropped {
+        crate::frame::events::FramesDropped {
             depth: depth.frames_dropped,
             video: video.frames_dropped,
         }

@@ -6,12 +6,14 @@ use std::sync::Arc;
 use std::time::{Duration, SystemTime};
 
 use crate::calib::KinectCalibration;
-use crate::fakenect::{self, EntryKind, FakenectError, IndexEntry, TiltState};
+use crate::fakenect::{self, EntryKind, FakenectError, IndexEntry};
+use crate::frame::events::TiltState;
+use crate::frame::events::{MotorReading, SideEvent};
 use crate::frame::{
     Capture, DepthFormat, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, Resolution, SourceId,
     VideoFormat, VideoMode,
 };
-use crate::source::{FrameSource, MotorReading, SideEvent, SourceError, VideoPairing};
+use crate::source::{FrameSource, SourceError, VideoPairing};
 
 /// A file name's wall time (whole microseconds) as a clock reading; rounding to the
 /// microsecond keeps names exact through import and export.

@@ -15,6 +15,7 @@ use std::sync::Arc;
 use thiserror::Error;
 
 use crate::calib::KinectCalibration;
+use crate::frame::events::{FramesDropped, SideEvent};
 use crate::frame::Capture;
 
 #[derive(Debug, Error)]
@@ -261,7 +262,7 @@ impl VideoPairing {
     /// Forgets the ground truth not handed over yet: it belongs to a capture that will not
     /// be delivered.
     pub fn discard_ground_truth(&mut self) {
-        self.side.retain(|e| !e.is_ground_truth());
+        self.side.retain(|e| !is_ground_truth(e));
     }
 
     pub fn take_side_events(&mut self) -> Vec<SideEvent> {
@@ -269,60 +270,9 @@ impl VideoPairing {
     }
 }
 
-/// Something a source delivers outside a capture.
-#[derive(Clone, Debug)]
-pub enum SideEvent {
-    /// A video frame that no depth frame was paired with.
-    Video(Arc<crate::frame::RawVideoFrame>),
-    /// A motor/accelerometer reading.
-    Motor(MotorReading),
-    /// A recorded message the pipeline does not make itself (ground truth, transforms of a
-    /// replayed recording), passed on so that recording a replay keeps it.
-    Message(PassedMessage),
-    /// A looped replay started its recording again: `pass` (2 for the second) begins at log
-    /// time `nanos`. A recorder marks it, so the jump back is not read as lost frames.
-    LoopRestart { nanos: u64, pass: u64 },
-}
-
-impl SideEvent {
-    /// Whether this is a capture's true depth, which goes out only with its capture.
-    pub fn is_ground_truth(&self) -> bool {
-        matches!(self, SideEvent::Message(m) if m.topic == crate::record::schema::TOPIC_GROUND_TRUTH_DEPTH)
-    }
-}
-
-/// Frames a source lost, per stream.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct FramesDropped {
-    pub depth: u64,
-    pub video: u64,
-}
-
-impl FramesDropped {
-    /// What was lost since `earlier`.
-    pub fn since(self, earlier: FramesDropped) -> FramesDropped {
-        FramesDropped {
-            depth: self.depth.saturating_sub(earlier.depth),
-            video: self.video.saturating_sub(earlier.video),
-        }
-    }
-}
-
-/// A message passed through from a recording, already encoded.
-#[derive(Clone, Debug)]
-pub struct PassedMessage {
-    pub topic: &'static str,
-    pub nanos: u64,
-    pub data: Vec<u8>,
-}
-
-/// The tilt motor and accelerometer state at a moment.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct MotorReading {
-    pub host_wall: std::time::SystemTime,
-    /// The device clock of the frame being delivered when the state was read.
-    pub device_timestamp: u32,
-    pub state: crate::fakenect::TiltState,
+/// Whether `event` is a capture's true depth, which goes out only with its capture.
+pub fn is_ground_truth(event: &SideEvent) -> bool {
+    matches!(event, SideEvent::Message(m) if m.topic == crate::record::schema::TOPIC_GROUND_TRUTH_DEPTH)
 }
 
 /// How many captures a Kinect (live or emulated) or a scene delivers when no count is given: a

@@ -12,12 +12,13 @@ use crate::calib::camera::{Distortion, PinholeCamera};
 use crate::calib::depth_model::DepthModel;
 use crate::calib::KinectCalibration;
 use crate::fakenect;
+use crate::frame::events::SideEvent;
 use crate::frame::{
     Capture, DepthFormat, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, Resolution, SourceId,
     VideoFormat, VideoMode,
 };
 use crate::source::fakenect::FakenectSource;
-use crate::source::{FrameSource, SideEvent, SourceError};
+use crate::source::{FrameSource, SourceError};
 
 /// The NYU Depth V2 toolbox's `camera_params.m`: intrinsics, the RGBDemo-style extrinsics as
 /// written (R near identity, t = +25.0 mm along x), and z = 351.3 / (1092.5 − d).

@@ -398,7 +398,7 @@ impl ReplaySource {
         // pass's last, as its shifted time says.
         self.passes += 1;
         self.video
-            .push_side_event(crate::source::SideEvent::LoopRestart {
+            .push_side_event(crate::frame::events::SideEvent::LoopRestart {
                 nanos: self.shifted_nanos(self.first_log_time),
                 pass: self.passes + 1,
             });
@@ -513,14 +513,17 @@ impl ReplaySource {
                         .ok()
                         .and_then(|v| schema::motor_from_json(&v));
                     match reading {
-                        Some((device_timestamp, state)) => self.video.push_side_event(
-                            crate::source::SideEvent::Motor(crate::source::MotorReading {
-                                host_wall: std::time::SystemTime::UNIX_EPOCH
-                                    + Duration::from_nanos(self.shifted_nanos(m.log_time)),
-                                device_timestamp,
-                                state,
-                            }),
-                        ),
+                        Some((device_timestamp, state)) => {
+                            self.video
+                                .push_side_event(crate::frame::events::SideEvent::Motor(
+                                    crate::frame::events::MotorReading {
+                                        host_wall: std::time::SystemTime::UNIX_EPOCH
+                                            + Duration::from_nanos(self.shifted_nanos(m.log_time)),
+                                        device_timestamp,
+                                        state,
+                                    },
+                                ))
+                        }
                         None => self
                             .note_drop(format!("motor message at {} ns is malformed", m.log_time)),
                     }
@@ -537,8 +540,8 @@ impl ReplaySource {
                     };
                     let nanos = self.shifted_nanos(m.log_time);
                     self.video
-                        .push_side_event(crate::source::SideEvent::Message(
-                            crate::source::PassedMessage {
+                        .push_side_event(crate::frame::events::SideEvent::Message(
+                            crate::frame::events::PassedMessage {
                                 topic,
                                 nanos,
                                 data: m.data,
@@ -641,7 +644,7 @@ impl FrameSource for ReplaySource {
         self.has_ground_truth
     }
 
-    fn side_events(&mut self) -> Vec<crate::source::SideEvent> {
+    fn side_events(&mut self) -> Vec<crate::frame::events::SideEvent> {
         self.video.take_side_events()
     }
 

@@ -6,6 +6,7 @@ use std::sync::Arc;
 use std::time::{Duration, SystemTime};
 
 use crate::calib::KinectCalibration;
+use crate::frame::events::{MotorReading, PassedMessage, SideEvent};
 use crate::frame::image::DepthImage;
 use crate::frame::{
     Capture, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoMode,
@@ -16,7 +17,7 @@ use crate::record::schema::{CameraFrames, TOPIC_GROUND_TRUTH_DEPTH};
 use crate::sim::render::Renderer;
 use crate::sim::scene::Scene;
 use crate::sim::{frame_times, scene_calibration, SimError, SIM_EPOCH_S};
-use crate::source::{FrameSource, MotorReading, PassedMessage, SideEvent, SourceError};
+use crate::source::{FrameSource, SourceError};
 
 pub struct SimSource {
     name: String,
@@ -117,7 +118,7 @@ impl FrameSource for SimSource {
         self.side.push(SideEvent::Motor(MotorReading {
             host_wall: SystemTime::UNIX_EPOCH + Duration::from_secs_f64(wall),
             device_timestamp: depth_ts,
-            state: crate::fakenect::TiltState {
+            state: crate::frame::events::TiltState {
                 accelerometer: frame.accelerometer,
                 tilt_angle: 0,
                 tilt_status: 0,

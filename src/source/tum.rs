@@ -451,7 +451,7 @@ pub struct TumSource {
     dropped: Vec<String>,
     accelerations: std::vec::IntoIter<Acceleration>,
     /// Motor readings due before the capture being delivered.
-    side: Vec<crate::source::SideEvent>,
+    side: Vec<crate::frame::events::SideEvent>,
     notes: Vec<String>,
 }
 
@@ -626,7 +626,7 @@ impl FrameSource for TumSource {
         &self.dropped
     }
 
-    fn side_events(&mut self) -> Vec<crate::source::SideEvent> {
+    fn side_events(&mut self) -> Vec<crate::frame::events::SideEvent> {
         std::mem::take(&mut self.side)
     }
 
@@ -649,12 +649,12 @@ impl TumSource {
                     .round()
                     .clamp(-32768.0, 32767.0) as i16
             });
-            self.side.push(crate::source::SideEvent::Motor(
-                crate::source::MotorReading {
+            self.side.push(crate::frame::events::SideEvent::Motor(
+                crate::frame::events::MotorReading {
                     host_wall: SystemTime::UNIX_EPOCH
                         + Duration::from_micros((a.time * 1e6).round() as u64),
                     device_timestamp: 0,
-                    state: crate::fakenect::TiltState {
+                    state: crate::frame::events::TiltState {
                         accelerometer: counts,
                         tilt_angle: 0,
                         tilt_status: 0,

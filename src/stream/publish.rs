@@ -10,6 +10,7 @@ use std::time::Duration;
 
 use crate::calib::camera::PinholeCamera;
 use crate::daemon::sink::Sink;
+use crate::frame::events::SideEvent;
 use crate::frame::pointcloud::{DecimatedPoints, WireCloud};
 use crate::frame::Capture;
 use crate::process::demand::Demand;
@@ -17,7 +18,6 @@ use crate::record::codec;
 use crate::record::ros2;
 use crate::record::schema::{self, CameraFrames};
 use crate::record::writer::RecordingHeader;
-use crate::source::SideEvent;
 use crate::stream::catalogue::{MessageFormat, Stream};
 use crate::stream::outbox::Payload;
 use crate::stream::server::{LiveChannel, LiveServer, ServeError, ServerOptions, ServerStatistics};
