@@ -36,7 +36,7 @@ fuzz_target!(|data: &[u8]| {
         assert!(w <= max_w && h <= max_h);
         assert_eq!(rgb.len(), w * h * 3);
     }
-    let _ = fakenect::TiltState::from_bytes(data);
+    let _ = kinectd::frame::events::TiltState::from_bytes(data);
     if let Ok(entries) = fakenect::read_index(dir) {
         for e in entries {
             assert!(e.wall_time.is_finite() && e.wall_time >= 0.0);
