@@ -46,8 +46,8 @@ pub struct RunArgs {
     #[arg(long, value_name = "N", value_parser = parse_frames)]
     pub frames: Option<u64>,
     /// Demosaicing method for Bayer video.
-    #[arg(long, value_enum, default_value_t = Demosaic::Mhc)]
-    pub demosaic: Demosaic,
+    #[arg(long, value_enum, default_value_t = DemosaicMethod::MalvarHeCutler)]
+    pub demosaic: DemosaicMethod,
     /// A depth filter, NAME[:KEY=VALUE,...]; repeat it for several, applied in the order
     /// given to metric depth before registration (so to depth, registered depth and clouds;
     /// raw frames stay as sent). decimation[:block=2], median3, mean3,
@@ -99,7 +99,7 @@ pub struct RunArgs {
     /// recording, never the daemon), stop otherwise. A recording a client started never
     /// stops the run.
     #[arg(long, value_enum, value_name = "POLICY")]
-    pub on_record_error: Option<OnRecordError>,
+    pub on_record_error: Option<crate::daemon::OnRecordError>,
     /// Keep MB megabytes free on a recording's disk: no recording (--record, or one a
     /// client starts) begins with less free, and one that brings the disk below it records
     /// no more captures, its file finished whole, handled as --on-record-error says. 0
@@ -140,8 +140,8 @@ pub struct RunArgs {
     #[arg(long, value_name = "NAME", value_parser = parse_camera_name)]
     pub camera_name: Vec<crate::record::schema::CameraFrames>,
     /// Chunk compression of the recording.
-    #[arg(long, value_enum, default_value_t = Compression::Zstd)]
-    pub compression: Compression,
+    #[arg(long, value_enum, default_value_t = ChunkCompression::Zstd)]
+    pub compression: ChunkCompression,
     /// Captures that may wait for the disk; when more are behind, new ones are not recorded
     /// (counted and reported).
     #[arg(long, value_name = "N", default_value_t = 30)]
@@ -307,21 +307,6 @@ impl RunArgs {
     }
 }
 
-#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum OnRecordError {
-    /// End the run; the file keeps what reached the disk.
-    Stop,
-    /// Keep processing (and reporting) without recording.
-    Continue,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-pub enum Compression {
-    Zstd,
-    Lz4,
-    None,
-}
-
 pub fn parse_camera_name(text: &str) -> Result<crate::record::schema::CameraFrames, String> {
     crate::record::schema::CameraFrames::named(text)
 }
@@ -337,23 +322,6 @@ pub fn parse_rate(text: &str) -> Result<ReplayRate, String> {
     match text.parse::<f64>() {
         Ok(f) if f.is_finite() && f > 0.0 => Ok(ReplayRate::Factor(f)),
         _ => Err(format!("`{text}` is neither `max` nor a positive number")),
-    }
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-pub enum Demosaic {
-    /// Bilinear interpolation (what libfreenect does).
-    Bilinear,
-    /// Malvar–He–Cutler gradient-corrected interpolation (sharper edges).
-    Mhc,
-}
-
-impl From<Demosaic> for DemosaicMethod {
-    fn from(d: Demosaic) -> DemosaicMethod {
-        match d {
-            Demosaic::Bilinear => DemosaicMethod::Bilinear,
-            Demosaic::Mhc => DemosaicMethod::MalvarHeCutler,
-        }
     }
 }
 
@@ -450,11 +418,7 @@ pub fn open_source(
 
 pub fn recorder_options(args: &RunArgs) -> RecorderOptions {
     RecorderOptions {
-        compression: match args.compression {
-            Compression::Zstd => ChunkCompression::Zstd,
-            Compression::Lz4 => ChunkCompression::Lz4,
-            Compression::None => ChunkCompression::None,
-        },
+        compression: args.compression,
         queue_captures: args.queue,
         products: recorded_products(args.record_products, args.cloud_decimation),
         min_free_bytes: args.record_min_free.saturating_mul(1_000_000),
@@ -614,7 +578,7 @@ pub fn run(args: RunArgs) -> CliResult {
         outln!("10-bit depth: recorded raw, not converted to metres (no published model relates it to distance)");
     }
     let config = SessionConfig {
-        demosaic: args.demosaic.into(),
+        demosaic: args.demosaic,
         filters: args.filters.clone(),
         listen: (!args.no_listen).then_some(args.listen),
         access: crate::stream::access::AccessOptions {
@@ -649,8 +613,7 @@ pub fn run(args: RunArgs) -> CliResult {
             digest: args.digest,
             status_line: true,
             on_record_error: match args.on_record_error {
-                Some(OnRecordError::Stop) => crate::daemon::OnRecordError::Stop,
-                Some(OnRecordError::Continue) => crate::daemon::OnRecordError::Continue,
+                Some(policy) => policy,
                 None if !args.no_listen || args.zenoh => crate::daemon::OnRecordError::Continue,
                 None => crate::daemon::OnRecordError::Stop,
             },

@@ -42,12 +42,12 @@ pub enum RunError {
     Input(#[from] std::io::Error),
 }
 
-/// What to do when the recording cannot be written.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// What to do when the recording cannot be written (`run --on-record-error`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum OnRecordError {
     /// End the run; the file keeps what reached the disk.
     Stop,
-    /// Keep processing without recording.
+    /// Keep processing (and reporting) without recording.
     Continue,
 }
 

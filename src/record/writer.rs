@@ -61,8 +61,8 @@ pub enum RecordError {
     },
 }
 
-/// How chunks are compressed.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// How chunks are compressed (`run --compression`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum ChunkCompression {
     Zstd,
     Lz4,

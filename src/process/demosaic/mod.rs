@@ -12,11 +12,25 @@ use thiserror::Error;
 
 use crate::process::kernel::Kernel;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+/// How Bayer video becomes RGB (`run --demosaic`).
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum DemosaicMethod {
+    /// Bilinear interpolation (what libfreenect does).
     Bilinear,
+    /// Malvar–He–Cutler gradient-corrected interpolation (sharper edges).
     #[default]
+    #[value(name = "mhc")]
     MalvarHeCutler,
 }
 
