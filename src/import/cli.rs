@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::{Subcommand, ValueEnum};
+use clap::Subcommand;
 
 use crate::calib::cli::load_calibration;
 use crate::console::{outln, print_warnings, progress_bar, CliResult};
@@ -62,31 +62,7 @@ pub struct TumImportArgs {
     pub common: ImportArgs,
     /// The camera the sequence was recorded with, when its folder name does not say.
     #[arg(long, value_enum, value_name = "CAMERA")]
-    pub camera: Option<TumCameraArg>,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-pub enum TumCameraArg {
-    /// TUM's freiburg1 Kinect.
-    Fr1,
-    /// TUM's freiburg2 Kinect.
-    Fr2,
-    /// TUM's freiburg3 Kinect (factory-calibrated by the device).
-    Fr3,
-    /// ROS's default OpenNI intrinsics (525, 525, 319.5, 239.5).
-    Ros,
-}
-
-impl From<TumCameraArg> for crate::source::tum::TumCamera {
-    fn from(c: TumCameraArg) -> Self {
-        use crate::source::tum::TumCamera;
-        match c {
-            TumCameraArg::Fr1 => TumCamera::Freiburg1,
-            TumCameraArg::Fr2 => TumCamera::Freiburg2,
-            TumCameraArg::Fr3 => TumCamera::Freiburg3,
-            TumCameraArg::Ros => TumCamera::RosDefault,
-        }
-    }
+    pub camera: Option<crate::source::tum::TumCamera>,
 }
 
 pub fn import(cmd: ImportCommand) -> CliResult {
@@ -94,7 +70,7 @@ pub fn import(cmd: ImportCommand) -> CliResult {
     // Ctrl-C ends the import without leaving a half-written recording.
     let stop = crate::stop::StopSignal::on_termination_signals()?;
     let (kind, args, camera) = match cmd {
-        ImportCommand::Tum(a) => ("tum", a.common, a.camera.map(Into::into)),
+        ImportCommand::Tum(a) => ("tum", a.common, a.camera),
         ImportCommand::Nyu(a) => ("nyu", a, None),
         ImportCommand::Fakenect(a) => ("fakenect", a, None),
     };

@@ -226,11 +226,19 @@ pub fn associate(depth: &[ListEntry], rgb: &[ListEntry]) -> Vec<Option<usize>> {
 
 /// The camera a TUM sequence was recorded with: the benchmark's three Kinects, or ROS's
 /// default intrinsics for data from none of them.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum TumCamera {
+    /// TUM's freiburg1 Kinect.
+    #[value(name = "fr1")]
     Freiburg1,
+    /// TUM's freiburg2 Kinect.
+    #[value(name = "fr2")]
     Freiburg2,
+    /// TUM's freiburg3 Kinect (factory-calibrated by the device).
+    #[value(name = "fr3")]
     Freiburg3,
+    /// ROS's default OpenNI intrinsics (525, 525, 319.5, 239.5).
+    #[value(name = "ros")]
     RosDefault,
 }
 
