@@ -15,8 +15,8 @@ use kinectd::export::cli::ExportCommand;
 use kinectd::import::cli::ImportCommand;
 use kinectd::measure::cli::{AccuracyArgs, MeasureArgs};
 use kinectd::sim::cli::SimArgs;
+use kinectd::source::cli::{parse_tilt, HeadArgs};
 use kinectd::stream::cli::{CallArgs, ParamArgs, SubscribeArgs};
-use kinectd::usb::cli::{parse_tilt, HeadArgs};
 
 /// Capture daemon for the Microsoft Kinect v1.
 ///
@@ -216,7 +216,7 @@ fn main() -> ExitCode {
         Command::Param(args) => kinectd::stream::cli::param(args),
         Command::Measure(args) => kinectd::measure::cli::measure(args),
         Command::Accuracy(args) => kinectd::measure::cli::accuracy(args),
-        Command::Info { file: None, json } => kinectd::usb::cli::info(json),
+        Command::Info { file: None, json } => kinectd::source::cli::info(json),
         Command::Info {
             file: Some(file),
             json,
@@ -228,8 +228,8 @@ fn main() -> ExitCode {
         } => kinectd::record::cli::recover(&input, &output, force),
         Command::Import(cmd) => kinectd::import::cli::import(cmd),
         Command::Export(cmd) => kinectd::export::cli::export(cmd),
-        Command::Tilt { degrees, head: h } => kinectd::usb::cli::head(&h, Some(degrees), None),
-        Command::Led { mode, head: h } => kinectd::usb::cli::head(&h, None, Some(mode)),
+        Command::Tilt { degrees, head: h } => kinectd::source::cli::head(&h, Some(degrees), None),
+        Command::Led { mode, head: h } => kinectd::source::cli::head(&h, None, Some(mode)),
     };
     match result {
         Ok(code) => code,

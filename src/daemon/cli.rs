@@ -18,9 +18,9 @@ use crate::process::demosaic::DemosaicMethod;
 use crate::pubsub::cli::{parse_key_id, ZenohSessionArgs};
 use crate::record::cli::{recorded_products, Products};
 use crate::record::writer::{ChunkCompression, RecorderOptions};
+use crate::source::cli::EmulatorArgs;
 use crate::source::replay::{ReplayOptions, ReplayRate, ReplaySource};
 use crate::source::{self, FrameSource};
-use crate::usb::cli::EmulatorArgs;
 
 #[derive(clap::Args)]
 pub struct RunArgs {

@@ -1,6 +1,7 @@
 //! Frame sources: everything that delivers raw captures to the pipeline. Each backend yields
 //! [`Capture`]s (a raw depth frame, optionally the video frame paired with it) in order.
 
+pub mod cli;
 pub mod device;
 pub mod fakenect;
 pub mod nyu;

@@ -3,7 +3,6 @@
 
 pub mod audio;
 pub mod camera;
-pub mod cli;
 pub mod emulated_bus;
 pub mod emulated_head;
 pub mod emulator;

@@ -1,5 +1,6 @@
-//! The commands that talk to a Kinect on USB: `kinectd info` (the Kinects attached), `tilt` and
-//! `led`; and the emulated Kinect's options (`--fault`, `--stall`, `--unplug-after`, …).
+//! The commands that talk to a Kinect (on USB, or the emulated one): `kinectd info` (the
+//! Kinects attached), `tilt` and `led`; and the emulated Kinect's options (`--fault`,
+//! `--stall`, `--unplug-after`, …), which `run` takes too.
 
 use std::error::Error;
 use std::path::PathBuf;
