@@ -2,7 +2,6 @@
 //! the source's counters and every loss.
 
 use crate::daemon::RunOutcome;
-use crate::record::writer::RecordingReport;
 
 impl RunOutcome {
     /// The end-of-run report, in the order it is printed.
@@ -80,7 +79,7 @@ impl RunOutcome {
         }
         for stopped in &self.recordings_stopped {
             match stopped {
-                Ok(report) => lines.extend(recording_lines(report)),
+                Ok(report) => lines.extend(report.lines()),
                 Err(e) => lines.push(format!("recording failed: {e}")),
             }
         }
@@ -88,7 +87,7 @@ impl RunOutcome {
             lines.extend(segment_lines(segments));
         }
         if let Some(Ok(report)) = &self.recording {
-            lines.extend(recording_lines(report));
+            lines.extend(report.lines());
         }
         lines.extend(self.sink_lines.iter().cloned());
         lines.extend(self.measurement_lines.iter().cloned());
@@ -125,39 +124,6 @@ impl RunOutcome {
             || recorder_dropped > 0
             || !self.unprocessed.is_empty()
     }
-}
-
-/// What a finished recording holds.
-pub fn recording_lines(report: &RecordingReport) -> Vec<String> {
-    let busy = report.busy.as_secs_f64();
-    let mut lines = vec![format!(
-        "recorded: {} ({} bytes, {} captures, {} messages; writer busy {:.3} s, {:.1} MB/s of messages)",
-        report.path.display(),
-        report.file_bytes,
-        report.captures_written,
-        report.messages.values().sum::<u64>(),
-        busy,
-        if busy > 0.0 { report.message_bytes as f64 / busy / 1e6 } else { 0.0 },
-    )];
-    lines.extend(
-        report
-            .messages
-            .iter()
-            .map(|(topic, count)| format!("  {topic}: {count}")),
-    );
-    if report.captures_dropped + report.messages_dropped > 0 {
-        lines.push(format!(
-            "NOT RECORDED (the disk was behind): {} captures, {} other messages",
-            report.captures_dropped, report.messages_dropped
-        ));
-    }
-    if report.captures_below_reserve > 0 {
-        lines.push(format!(
-            "NOT RECORDED (the disk was down to --record-min-free): {} captures",
-            report.captures_below_reserve
-        ));
-    }
-    lines
 }
 
 /// What a segmented recording did, in a few lines however many segments there were: how

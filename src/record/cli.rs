@@ -27,7 +27,7 @@ pub fn recorded_products(products: Products, cloud_decimation: usize) -> Recorde
 }
 
 pub fn print_recording_report(report: &crate::record::writer::RecordingReport) {
-    for line in crate::daemon::report::recording_lines(report) {
+    for line in report.lines() {
         outln!("{line}");
     }
 }

@@ -187,6 +187,42 @@ pub struct RecordingReport {
     pub busy: Duration,
 }
 
+impl RecordingReport {
+    /// What a finished recording holds.
+    pub fn lines(&self) -> Vec<String> {
+        let report = self;
+        let busy = report.busy.as_secs_f64();
+        let mut lines = vec![format!(
+            "recorded: {} ({} bytes, {} captures, {} messages; writer busy {:.3} s, {:.1} MB/s of messages)",
+            report.path.display(),
+            report.file_bytes,
+            report.captures_written,
+            report.messages.values().sum::<u64>(),
+            busy,
+            if busy > 0.0 { report.message_bytes as f64 / busy / 1e6 } else { 0.0 },
+        )];
+        lines.extend(
+            report
+                .messages
+                .iter()
+                .map(|(topic, count)| format!("  {topic}: {count}")),
+        );
+        if report.captures_dropped + report.messages_dropped > 0 {
+            lines.push(format!(
+                "NOT RECORDED (the disk was behind): {} captures, {} other messages",
+                report.captures_dropped, report.messages_dropped
+            ));
+        }
+        if report.captures_below_reserve > 0 {
+            lines.push(format!(
+                "NOT RECORDED (the disk was down to --record-min-free): {} captures",
+                report.captures_below_reserve
+            ));
+        }
+        lines
+    }
+}
+
 enum Job {
     Video(Arc<RawVideoFrame>),
     Capture {
