@@ -106,6 +106,14 @@ pub fn free_bytes(path: &Path) -> Option<u64> {
     ok.then_some(free)
 }
 
+/// The folder `path` is in (`.` for a bare name).
+pub fn folder_of(path: &Path) -> PathBuf {
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    }
+}
+
 /// Checks that a folder about to be replaced is one of this command's own outputs.
 pub type ReplaceableCheck = fn(&Path) -> Result<(), String>;
 
@@ -185,10 +193,7 @@ impl PendingOutput {
                 })
             }
         }
-        let parent = match target.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-            _ => PathBuf::from("."),
-        };
+        let parent = folder_of(target);
         // Files and folders alike go into a folder that exists: a mistyped path is an error,
         // not a new tree of folders.
         if !parent.is_dir() {

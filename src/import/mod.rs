@@ -82,11 +82,8 @@ pub fn import(
     let pending = PendingOutput::plan(out, OutputKind::File, inputs, force, None)
         .map_err(RecordError::from)?;
     let mut recorder = Recorder::create(pending, &header, &options, false)?;
-    let mut chain = crate::process::chain::ProductsPass::new(
-        products.images || products.cloud,
-        source.calibration(),
-    )
-    .map_err(|e| ImportError::Products(e.to_string()))?;
+    let mut chain = crate::process::chain::ProductsPass::new(products.any(), source.calibration())
+        .map_err(|e| ImportError::Products(e.to_string()))?;
     let mut captures = 0;
     let mut pending = transforms.iter().peekable();
     loop {

@@ -10,7 +10,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use crate::output::{OutputKind, PendingOutput};
+use crate::output::{folder_of, OutputKind, PendingOutput};
 use crate::record::writer::{RecordError, Recorder, RecorderOptions, RecordingHeader};
 
 /// When a segment ends and how many are kept.
@@ -40,15 +40,24 @@ fn stem_and_extension(base: &Path) -> (String, String) {
     (stem, extension)
 }
 
-/// The finished segments of `base` in its folder (names `STEM-NNNN.EXT`, regular files),
-/// by number.
-pub fn existing_segments(base: &Path) -> Vec<(u32, PathBuf)> {
+/// The number of the segment of `base` a file `name` is, and what follows its extension
+/// (nothing for a finished segment, `.partial…` for one being written or cut off).
+fn segment_number<'a>(base: &Path, name: &'a str) -> Option<(u32, &'a str)> {
     let (stem, extension) = stem_and_extension(base);
-    let folder = match base.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let Ok(entries) = std::fs::read_dir(&folder) else {
+    let rest = name.strip_prefix(&stem)?.strip_prefix('-')?;
+    let digits_end = rest
+        .find(|c: char| !c.is_ascii_digit())
+        .unwrap_or(rest.len());
+    let tail = rest[digits_end..].strip_prefix(extension.as_str())?;
+    (digits_end >= 4)
+        .then(|| rest[..digits_end].parse().ok().map(|n| (n, tail)))
+        .flatten()
+}
+
+/// The files of `base`'s segments in its folder whose tail (after the extension) `wanted`
+/// accepts, by number.
+fn segment_files(base: &Path, wanted: impl Fn(&str) -> bool) -> Vec<(u32, PathBuf)> {
+    let Ok(entries) = std::fs::read_dir(folder_of(base)) else {
         return Vec::new();
     };
     let mut found: Vec<(u32, PathBuf)> = entries
@@ -56,50 +65,25 @@ pub fn existing_segments(base: &Path) -> Vec<(u32, PathBuf)> {
         .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
         .filter_map(|e| {
             let name = e.file_name().into_string().ok()?;
-            let digits = name
-                .strip_prefix(&format!("{stem}-"))?
-                .strip_suffix(&extension)?;
-            let number = (digits.len() >= 4 && digits.bytes().all(|b| b.is_ascii_digit()))
-                .then(|| digits.parse().ok())??;
-            Some((number, e.path()))
+            let (number, tail) = segment_number(base, &name)?;
+            wanted(tail).then(|| (number, e.path()))
         })
         .collect();
     found.sort();
     found
 }
 
-/// Unfinished segments of `base` an earlier run left (killed mid-segment): `STEM-NNNN.EXT.partial…`,
-/// by number. They are numbered past and never removed: `kinectd recover` makes whole files of
-/// them.
+/// The finished segments of `base` in its folder (names `STEM-NNNN.EXT`, regular files),
+/// by number.
+pub fn existing_segments(base: &Path) -> Vec<(u32, PathBuf)> {
+    segment_files(base, str::is_empty)
+}
+
+/// Unfinished segments of `base` an earlier run left (killed mid-segment):
+/// `STEM-NNNN.EXT.partial…`, by number. They are numbered past and never removed: `kinectd
+/// recover` makes whole files of them.
 pub fn unfinished_segments(base: &Path) -> Vec<(u32, PathBuf)> {
-    let (stem, extension) = stem_and_extension(base);
-    let Ok(entries) = std::fs::read_dir(folder_of(base)) else {
-        return Vec::new();
-    };
-    let mut found: Vec<(u32, PathBuf)> = entries
-        .filter_map(Result::ok)
-        .filter_map(|e| {
-            let name = e.file_name().into_string().ok()?;
-            let rest = name.strip_prefix(&format!("{stem}-"))?;
-            let (digits, tail) = rest.split_once('.')?;
-            let partial = format!(".{tail}")
-                .strip_prefix(&extension)?
-                .starts_with(".partial");
-            let number =
-                (partial && digits.len() >= 4 && digits.bytes().all(|b| b.is_ascii_digit()))
-                    .then(|| digits.parse().ok())??;
-            Some((number, e.path()))
-        })
-        .collect();
-    found.sort();
-    found
-}
-
-fn folder_of(base: &Path) -> PathBuf {
-    match base.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    }
+    segment_files(base, |tail| tail.starts_with(".partial"))
 }
 
 /// The list of the segments this recording (of `base`) finished, beside them as
@@ -250,13 +234,7 @@ impl Segments {
         let listed = manifest
             .names()
             .iter()
-            .filter_map(|n| {
-                let (stem, extension) = stem_and_extension(base);
-                n.strip_prefix(&format!("{stem}-"))?
-                    .strip_suffix(&extension)?
-                    .parse::<u32>()
-                    .ok()
-            })
+            .filter_map(|n| segment_number(base, n).map(|(number, _)| number))
             .max();
         let highest = existing_segments(base)
             .iter()

@@ -86,6 +86,11 @@ impl RecordedProducts {
         cloud: false,
         cloud_decimation: 1,
     };
+
+    /// Whether any processed product is recorded (the chain must run for the recording).
+    pub fn any(self) -> bool {
+        self.images || self.cloud
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -610,10 +615,7 @@ impl Recorder {
         let mut output = output;
         let path = output.target().to_path_buf();
         let path = path.as_path();
-        let folder = match path.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-            _ => PathBuf::from("."),
-        };
+        let folder = crate::output::folder_of(path);
         if options.min_free_bytes > 0 {
             if let Some(free) = crate::output::free_bytes(&folder) {
                 if free < options.min_free_bytes {
@@ -741,7 +743,7 @@ impl Recorder {
     /// what the source lost since the previous capture, per stream.
     pub fn record(&mut self, capture: &Arc<Capture>, dropped_before: FramesDropped) -> bool {
         // A failed recording writes nothing more; what follows is not the disk being slow.
-        if self.failure().is_some() && !self.reserve_reached {
+        if self.has_failed() && !self.reserve_reached {
             return false;
         }
         if self.below_reserve() {
@@ -856,7 +858,7 @@ impl Recorder {
     }
 
     fn warn(&mut self) {
-        if self.failure().is_some() {
+        if self.has_failed() {
             // The capture loop reports a failed writer itself, once.
             return;
         }
@@ -875,7 +877,6 @@ impl Recorder {
         }
     }
 
-    /// The writer's error, as soon as it has one: nothing more is recorded after it.
     /// Whether the disk is below the free-space reserve (looked up every quarter second);
     /// the first time, the recording stops recording and says why as its failure.
     fn below_reserve(&mut self) -> bool {
@@ -906,6 +907,15 @@ impl Recorder {
         true
     }
 
+    /// Whether the writer has failed (without copying its message, as every capture asks).
+    fn has_failed(&self) -> bool {
+        self.failure
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .is_some()
+    }
+
+    /// The writer's error, as soon as it has one: nothing more is recorded after it.
     pub fn failure(&self) -> Option<String> {
         self.failure
             .lock()

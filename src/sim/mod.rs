@@ -239,11 +239,8 @@ pub fn simulate_to_mcap(
         ..RecorderOptions::default()
     };
     let mut recorder = Recorder::create(pending, &header, &options, true)?;
-    let mut chain = crate::process::chain::ProductsPass::new(
-        products.images || products.cloud,
-        source.calibration(),
-    )
-    .map_err(|e| SimError::Source(e.to_string()))?;
+    let mut chain = crate::process::chain::ProductsPass::new(products.any(), source.calibration())
+        .map_err(|e| SimError::Source(e.to_string()))?;
     let (mut count, mut valid) = (0u64, 0usize);
     let mut pixels = 0usize;
     let mut raw = vec![0u16; 640 * 480];

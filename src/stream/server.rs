@@ -797,7 +797,7 @@ const REFUSALS_ANSWERED: usize = 16;
 /// Answers a connection past the cap: reads its request (for at most a second), says 503
 /// and why, and closes it.
 async fn refuse_busy(mut stream: tokio::net::TcpStream, max_clients: usize) {
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    use tokio::io::AsyncReadExt;
     let mut request = vec![0u8; 4096];
     let mut read = 0;
     let reading = async {
@@ -813,13 +813,37 @@ async fn refuse_busy(mut stream: tokio::net::TcpStream, max_clients: usize) {
     };
     let _ = tokio::time::timeout(Duration::from_secs(1), reading).await;
     let busy = format!(
-        "HTTP/1.1 503 Service Unavailable\r\nContent-Type: text/plain\r\nConnection: close\r\n\r\nkinectd serves {max_clients} connections at most (--max-clients); try again later\n"
+        "kinectd serves {max_clients} connections at most (--max-clients); try again later\n"
     );
-    let answer = async {
-        let _ = stream.write_all(busy.as_bytes()).await;
+    answer_http(
+        stream,
+        "503 Service Unavailable",
+        "",
+        &busy,
+        Duration::from_secs(1),
+    )
+    .await;
+}
+
+/// Answers a connection with a plain HTTP response, `body` as text, and closes it; at most
+/// `limit` for a peer that takes nothing.
+async fn answer_http(
+    mut stream: tokio::net::TcpStream,
+    status: &str,
+    headers: &str,
+    body: &str,
+    limit: Duration,
+) {
+    use tokio::io::AsyncWriteExt;
+    let answer = format!(
+        "HTTP/1.1 {status}\r\n{headers}Connection: close\r\nContent-Type: text/plain; charset=utf-8\r\nContent-Length: {}\r\n\r\n{body}",
+        body.len()
+    );
+    let send = async {
+        let _ = stream.write_all(answer.as_bytes()).await;
         let _ = stream.shutdown().await;
     };
-    let _ = tokio::time::timeout(Duration::from_secs(1), answer).await;
+    let _ = tokio::time::timeout(limit, send).await;
 }
 
 /// Close codes (RFC 6455 §7.4.1): a normal close, and the server going away.
@@ -933,20 +957,18 @@ fn asks_for_websocket(head: &[u8]) -> bool {
 }
 
 /// Answers a plain HTTP request (a browser, curl) with what this address serves.
-async fn answer_plain_http(mut stream: tokio::net::TcpStream, addr: SocketAddr) {
-    use tokio::io::AsyncWriteExt;
+async fn answer_plain_http(stream: tokio::net::TcpStream, addr: SocketAddr) {
     let hint = format!(
         "kinectd serves the Foxglove WebSocket protocol here, not web pages: open ws://{addr} in Foxglove (Open connection, Foxglove WebSocket) or run `kinectd subscribe ws://{addr}`; docs/stream.md\n"
     );
-    let answer = format!(
-        "HTTP/1.1 426 Upgrade Required\r\nUpgrade: websocket\r\nConnection: close\r\nContent-Type: text/plain; charset=utf-8\r\nContent-Length: {}\r\n\r\n{hint}",
-        hint.len()
-    );
-    let send = async {
-        let _ = stream.write_all(answer.as_bytes()).await;
-        let _ = stream.shutdown().await;
-    };
-    let _ = tokio::time::timeout(WRITE_TIMEOUT, send).await;
+    answer_http(
+        stream,
+        "426 Upgrade Required",
+        "Upgrade: websocket\r\n",
+        &hint,
+        WRITE_TIMEOUT,
+    )
+    .await;
 }
 
 async fn connection(shared: Arc<Shared>, stream: tokio::net::TcpStream, addr: SocketAddr) {
