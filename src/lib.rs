@@ -9,6 +9,8 @@ pub mod bench_fleet;
 pub mod bench_live;
 pub mod calib;
 pub mod config;
+// The terminal side of the commands, which are the binary's (built with libusb).
+#[cfg(feature = "libusb")]
 pub mod console;
 pub mod daemon;
 pub mod digest;

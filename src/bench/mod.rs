@@ -5,6 +5,8 @@
 //! allocated once; the figure is the median of many runs after a warm-up, printed in the same
 //! `RESULT` format as the peer scripts in `../shared/peers` so the two can be set side by side.
 
+// The commands are the binary's, which is built with libusb (the usbshim build has neither).
+#[cfg(feature = "libusb")]
 pub mod cli;
 
 use std::hint::black_box;

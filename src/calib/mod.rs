@@ -3,6 +3,8 @@
 //! metric, registered, coloured points.
 
 pub mod camera;
+// The commands are the binary's, which is built with libusb (the usbshim build has neither).
+#[cfg(feature = "libusb")]
 pub mod cli;
 pub mod depth_model;
 pub mod device;

@@ -4,6 +4,8 @@
 //! fans the capture out to them; the status channel once a second, the statistics of the
 //! run, and what the run says at its end ([`report`]).
 
+// The commands are the binary's, which is built with libusb (the usbshim build has neither).
+#[cfg(feature = "libusb")]
 pub mod cli;
 pub mod control;
 pub mod measure_worker;

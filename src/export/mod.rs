@@ -3,6 +3,8 @@
 //! PNG images (16-bit millimetre depth, 8-bit RGB, and depth in colour for looking at:
 //! [`colormap`]), and ROS 2 bags ([`ros2`]).
 
+// The commands are the binary's, which is built with libusb (the usbshim build has neither).
+#[cfg(feature = "libusb")]
 pub mod cli;
 pub mod colormap;
 pub mod ros2;

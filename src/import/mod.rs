@@ -2,6 +2,8 @@
 //! kinectd MCAP file with its calibration and metadata, nothing processed, nothing skipped
 //! without saying so.
 
+// The commands are the binary's, which is built with libusb (the usbshim build has neither).
+#[cfg(feature = "libusb")]
 pub mod cli;
 
 use std::path::Path;

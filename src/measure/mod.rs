@@ -6,6 +6,8 @@
 
 pub mod accuracy;
 pub mod boxes;
+// The commands are the binary's, which is built with libusb (the usbshim build has neither).
+#[cfg(feature = "libusb")]
 pub mod cli;
 pub mod command;
 pub mod footprint;

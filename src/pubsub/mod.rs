@@ -8,6 +8,8 @@
 
 #[cfg(feature = "zenoh")]
 pub mod call;
+// The commands are the binary's, which is built with libusb (the usbshim build has neither).
+#[cfg(feature = "libusb")]
 pub mod cli;
 #[cfg(feature = "zenoh")]
 pub mod ros2_graph;

@@ -1,6 +1,8 @@
 //! MCAP recording: the channels and their messages (`schema`, `codec`), the non-blocking
 //! writer and its segments, the tolerant reader, recovery of cut-off files, and what `kinectd info` reports.
 
+// The commands are the binary's, which is built with libusb (the usbshim build has neither).
+#[cfg(feature = "libusb")]
 pub mod cli;
 pub mod codec;
 pub mod inspect;

@@ -1,6 +1,8 @@
 //! Synthetic scenes with exact ground truth, rendered as a Kinect v1 would see them, and
 //! written out as a libfreenect fakenect folder with the ground truth beside the frames.
 
+// The commands are the binary's, which is built with libusb (the usbshim build has neither).
+#[cfg(feature = "libusb")]
 pub mod cli;
 pub mod render;
 pub mod rng;

@@ -1,6 +1,8 @@
 //! Frame sources: everything that delivers raw captures to the pipeline. Each backend yields
 //! [`Capture`]s (a raw depth frame, optionally the video frame paired with it) in order.
 
+// The commands are the binary's, which is built with libusb (the usbshim build has neither).
+#[cfg(feature = "libusb")]
 pub mod cli;
 pub mod device;
 pub mod fakenect;
