@@ -16,8 +16,8 @@ use prost::Message as _;
 use zenoh::Wait;
 
 use crate::bench_live::{self, path_str, percentile, BenchError, Daemon};
+use crate::channels::catalogue::Stream;
 use crate::pubsub::{self, Attachment, Mode, PubSubOptions};
-use crate::stream::catalogue::Stream;
 
 /// Time for a fleet to settle (sessions connected, the chain warm) before measuring.
 const SETTLE: Duration = Duration::from_millis(1500);

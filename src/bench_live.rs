@@ -27,14 +27,14 @@ use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::Message;
 
 use crate::calib::KinectCalibration;
+use crate::channels::catalogue::Stream;
+use crate::channels::codec;
+use crate::channels::schema::CameraFrames;
 use crate::process::chain::Chain;
 use crate::process::raw::unpack_11bit;
-use crate::record::codec;
-use crate::record::schema::CameraFrames;
 use crate::sim::render::Renderer;
 use crate::sim::scene::Scene;
 use crate::stream::access::{AccessPolicy, ControlAccess, Token};
-use crate::stream::catalogue::Stream;
 use crate::stream::protocol::{self, ServerText};
 use crate::stream::server::{LiveChannel, LiveServer, ServerOptions};
 
@@ -258,7 +258,7 @@ pub(crate) fn bench_frames() -> Result<BenchFrames, BenchError> {
     let (mut cloud_message, mut decimated_message) = (Vec::new(), Vec::new());
     let frame_id = CameraFrames::default().depth;
     codec::encode_point_cloud(&out.cloud, 1, &frame_id, 0, &mut cloud_message);
-    let decimation = crate::stream::catalogue::POINTS_DECIMATION;
+    let decimation = crate::channels::catalogue::POINTS_DECIMATION;
     codec::encode_point_cloud(&out.cloud, decimation, &frame_id, 0, &mut decimated_message);
     Ok(BenchFrames {
         disparity,

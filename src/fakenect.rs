@@ -278,7 +278,7 @@ pub fn read_rgb(path: &Path) -> Result<(usize, usize, Vec<u8>), FakenectError> {
 /// `Ok(None)` when the folder has none.
 pub fn read_device_json(
     dir: &Path,
-) -> Result<Option<crate::record::schema::DeviceCalibrationMessage>, FakenectError> {
+) -> Result<Option<crate::channels::schema::DeviceCalibrationMessage>, FakenectError> {
     let path = dir.join(DEVICE_JSON);
     if !path.exists() {
         return Ok(None);
@@ -328,7 +328,7 @@ pub fn read_device_json(
             .map(u32::from)
             .map_err(|_| bad(format!("`{key}` = {n} is out of range")))
     };
-    Ok(Some(crate::record::schema::DeviceCalibrationMessage {
+    Ok(Some(crate::channels::schema::DeviceCalibrationMessage {
         model: "Kinect v1 (from the fakenect device.json)".into(),
         serial: String::new(),
         firmware_words: Vec::new(),
@@ -357,7 +357,7 @@ pub const CALIBRATION_TOML: &str = "calibration.toml";
 /// file [`read_device_json`] reads back to the same record.
 pub fn write_device_json(
     dir: &Path,
-    record: &crate::record::schema::DeviceCalibrationMessage,
+    record: &crate::channels::schema::DeviceCalibrationMessage,
 ) -> Result<(), FakenectError> {
     let path = dir.join(DEVICE_JSON);
     let words = record.registration_info.chunks_exact(4);

@@ -8,6 +8,7 @@ pub mod bench;
 pub mod bench_fleet;
 pub mod bench_live;
 pub mod calib;
+pub mod channels;
 pub mod config;
 // The terminal side of the commands, which are the binary's (built with libusb).
 #[cfg(feature = "libusb")]

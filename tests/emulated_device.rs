@@ -903,8 +903,9 @@ fn the_device_source_refills_its_frame_buffers_instead_of_allocating() {
 
 #[test]
 fn a_recording_books_each_lost_frame_under_the_stream_that_lost_it() {
+    use kinectd::channels::header::RecordingHeader;
     use kinectd::output::{OutputKind, PendingOutput};
-    use kinectd::record::writer::{Recorder, RecorderOptions, RecordingHeader};
+    use kinectd::record::writer::{Recorder, RecorderOptions};
     let options = EmulatorOptions {
         faults: vec![FaultAt {
             stream: StreamKind::Video,

@@ -223,7 +223,7 @@ fn the_emulated_kinect_records_its_motor_and_accelerometer_with_the_cameras_pitc
     let mut readings = Vec::new();
     while let Some(item) = reader.next_item().unwrap() {
         if let kinectd::record::reader::Item::Message(m) = item {
-            if m.channel.topic == kinectd::record::schema::TOPIC_MOTOR {
+            if m.channel.topic == kinectd::channels::schema::TOPIC_MOTOR {
                 readings.push(serde_json::from_slice::<serde_json::Value>(&m.data).unwrap());
             }
         }

@@ -8,8 +8,9 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use kinectd::calib::KinectCalibration;
+use kinectd::channels::header::RecordingHeader;
 use kinectd::output::{OutputKind, PendingOutput};
-use kinectd::record::writer::{Recorder, RecorderOptions, RecordingHeader};
+use kinectd::record::writer::{Recorder, RecorderOptions};
 use kinectd::source::FrameSource;
 
 mod common;
@@ -493,7 +494,7 @@ fn write_depth_image_recording(path: &Path, metres: f32) {
     let channel = w
         .add_channel(
             schema_id,
-            kinectd::record::schema::TOPIC_DEPTH_IMAGE,
+            kinectd::channels::schema::TOPIC_DEPTH_IMAGE,
             "protobuf",
             &Default::default(),
         )

@@ -9,7 +9,7 @@ use std::process::{Child, Command, Output, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use kinectd::stream::catalogue::Stream;
+use kinectd::channels::catalogue::Stream;
 
 mod common;
 

@@ -8,6 +8,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use kinectd::calib::KinectCalibration;
+use kinectd::channels::catalogue::Stream;
 use kinectd::frame::{
     Capture, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoFormat, VideoMode,
 };
@@ -18,7 +19,6 @@ use kinectd::process::kernel::Kernel;
 use kinectd::process::raw::pack_11bit;
 use kinectd::sim::render::Renderer;
 use kinectd::sim::scene::Scene;
-use kinectd::stream::catalogue::Stream;
 use kinectd::usb::emulator::Personality;
 
 const PLATE_IN_FRONT_OF_WALL: &str = r#"

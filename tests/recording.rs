@@ -906,7 +906,7 @@ fn libfreenect_fakenect_plays_an_exported_recording() {
     }
     // The exported raw disparity is the recorded packed payload, unpacked.
     let recorded = messages_on(&repo("tests/data/desk-sim-5.mcap"), "/kinect/depth/raw");
-    let first = <kinectd::record::schema::RawFrameMessage as prost::Message>::decode(
+    let first = <kinectd::channels::schema::RawFrameMessage as prost::Message>::decode(
         recorded[0].as_slice(),
     )
     .unwrap();

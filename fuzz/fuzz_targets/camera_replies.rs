@@ -27,7 +27,7 @@ fuzz_target!(|data: &[u8]| {
     if data.len() >= STORED {
         let f = |k: usize| f32::from_le_bytes(data[116 + 4 * k..120 + 4 * k].try_into().unwrap());
         let u = |at: usize| u32::from(u16::from_le_bytes([data[at], data[at + 1]]));
-        let record = kinectd::record::schema::DeviceCalibrationMessage {
+        let record = kinectd::channels::schema::DeviceCalibrationMessage {
             registration_info: data[..116].to_vec(),
             emitter_distance_cm: f(0),
             rgb_distance_cm: f(1),

@@ -4,9 +4,9 @@
 
 use std::path::Path;
 
-use kinectd::record::codec;
+use kinectd::channels::codec;
 use kinectd::record::reader::{Item, RecordingReader};
-use kinectd::record::schema::RawFrameMessage;
+use kinectd::channels::schema::RawFrameMessage;
 use libfuzzer_sys::fuzz_target;
 use prost::Message;
 

@@ -15,6 +15,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use crate::calib::KinectCalibration;
+use crate::channels::catalogue::Stream;
 use crate::frame::pointcloud::PointCloud;
 use crate::frame::pointcloud::Rgba;
 use crate::frame::{
@@ -27,7 +28,6 @@ use crate::process::raw::{pack_11bit, unpack_11bit, unpack_11bit_lookup_with};
 use crate::process::registration::{organized_cloud, Registration};
 use crate::sim::render::Renderer;
 use crate::sim::scene::Scene;
-use crate::stream::catalogue::Stream;
 use crate::usb::iso::{DamagePolicy, FrameAssembler, StreamKind, StreamLayout};
 
 /// Timing of one stage, milliseconds per frame.
@@ -299,7 +299,7 @@ pub fn run(
         iterations,
         || {
             encoded.clear();
-            crate::record::codec::encode_points(black_box(&points), "camera", 0, &mut encoded);
+            crate::channels::codec::encode_points(black_box(&points), "camera", 0, &mut encoded);
         },
     ));
     record(selected_then(
@@ -308,7 +308,7 @@ pub fn run(
         iterations,
         || {
             encoded.clear();
-            crate::record::ros2::point_cloud2(&mut encoded, black_box(&points), "camera", 0);
+            crate::channels::ros2::point_cloud2(&mut encoded, black_box(&points), "camera", 0);
         },
     ));
 

@@ -138,7 +138,7 @@ pub struct RunArgs {
     /// and underscores). Give each Kinect of a robot its own. Default: the name a replayed
     /// recording was made with, otherwise `camera`.
     #[arg(long, value_name = "NAME", value_parser = parse_camera_name)]
-    pub camera_name: Vec<crate::record::schema::CameraFrames>,
+    pub camera_name: Vec<crate::channels::schema::CameraFrames>,
     /// Chunk compression of the recording.
     #[arg(long, value_enum, default_value_t = ChunkCompression::Zstd)]
     pub compression: ChunkCompression,
@@ -307,8 +307,8 @@ impl RunArgs {
     }
 }
 
-pub fn parse_camera_name(text: &str) -> Result<crate::record::schema::CameraFrames, String> {
-    crate::record::schema::CameraFrames::named(text)
+pub fn parse_camera_name(text: &str) -> Result<crate::channels::schema::CameraFrames, String> {
+    crate::channels::schema::CameraFrames::named(text)
 }
 
 pub fn parse_filter(text: &str) -> Result<crate::process::filter::FilterSpec, String> {
@@ -598,8 +598,8 @@ pub fn run(args: RunArgs) -> CliResult {
         }),
         jpeg_quality: args.jpeg_quality,
         format: match args.stream_format {
-            StreamFormatArg::Foxglove => crate::stream::catalogue::MessageFormat::Foxglove,
-            StreamFormatArg::Ros2 => crate::stream::catalogue::MessageFormat::Ros2,
+            StreamFormatArg::Foxglove => crate::channels::catalogue::MessageFormat::Foxglove,
+            StreamFormatArg::Ros2 => crate::channels::catalogue::MessageFormat::Ros2,
         },
         camera_names: args.camera_name.clone(),
         camera_poses: args.camera_pose.clone(),

@@ -11,8 +11,9 @@ use std::sync::mpsc::{self, Receiver, Sender};
 use serde_json::Value;
 use tokio::sync::oneshot;
 
+use crate::channels::header::RecordingHeader;
 use crate::output::{OutputError, OutputKind, PendingOutput};
-use crate::record::writer::{RecordedProducts, Recorder, RecorderOptions, RecordingHeader};
+use crate::record::writer::{RecordedProducts, Recorder, RecorderOptions};
 use crate::usb::motor::LedMode;
 
 /// What a client asks for.

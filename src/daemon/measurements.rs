@@ -10,13 +10,13 @@ use nalgebra::Isometry3;
 use serde_json::Value;
 
 use crate::calib::KinectCalibration;
+use crate::channels::catalogue::Stream;
+use crate::channels::codec::{foxglove_encode, unix_nanos};
+use crate::channels::schema::CameraFrames;
 use crate::frame::Capture;
 use crate::measure::command::{FrameMeasurement, Measurer, Task};
 use crate::measure::markers::scene_update;
 use crate::measure::plane::PlaneOptions;
-use crate::record::codec::{foxglove_encode, unix_nanos};
-use crate::record::schema::CameraFrames;
-use crate::stream::catalogue::Stream;
 
 /// What a run measures on its own, and where its measurements are placed.
 #[derive(Clone, Debug)]

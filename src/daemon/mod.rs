@@ -13,7 +13,6 @@ pub mod measurements;
 pub mod recordings_folder;
 pub mod report;
 pub mod session;
-pub mod sink;
 pub mod status_line;
 
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
@@ -23,8 +22,8 @@ use std::time::{Duration, Instant};
 
 use thiserror::Error;
 
+use crate::channels::sink::Sink;
 use crate::daemon::control::{Call, ControlInbox, RecordingPlan, Request};
-use crate::daemon::sink::Sink;
 use crate::frame::Capture;
 use crate::process::demand::Demand;
 
@@ -919,7 +918,7 @@ impl<'a> ChainLoop<'a> {
         let Some(current) = self.recorder.as_ref() else {
             return;
         };
-        let nanos = crate::record::codec::unix_nanos(capture.depth.info.host_wall);
+        let nanos = crate::channels::codec::unix_nanos(capture.depth.info.host_wall);
         if !self.segmented
             || self.record_failed
             || self.segment_retry.is_some_and(|t| Instant::now() < t)
@@ -1057,7 +1056,7 @@ impl<'a> ChainLoop<'a> {
         if self.recorder.is_none() && self.sinks.is_empty() {
             return;
         }
-        let nanos = crate::record::codec::unix_nanos(capture.depth.info.host_wall);
+        let nanos = crate::channels::codec::unix_nanos(capture.depth.info.host_wall);
         self.first_time.get_or_insert(nanos);
         let status = &mut self.status;
         status.last_capture = Some(Instant::now());
@@ -1106,7 +1105,7 @@ impl<'a> ChainLoop<'a> {
         // Log time goes on from the latest status by the time that has passed since.
         let nanos = match status.sent_nanos {
             Some(n) => n + status.sent.elapsed().as_nanos() as u64,
-            None => crate::record::codec::unix_nanos(std::time::SystemTime::now()),
+            None => crate::channels::codec::unix_nanos(std::time::SystemTime::now()),
         };
         // Nothing arrived for a second: the next capture opens a new window.
         status.window_start = None;

@@ -9,22 +9,23 @@ use std::sync::Arc;
 
 use thiserror::Error;
 
+use crate::channels::catalogue::MessageFormat;
+use crate::channels::header::RecordingHeader;
+use crate::channels::schema::{CameraFrames, METADATA_CAMERA_NAME};
+use crate::channels::sink::Sink;
 use crate::daemon::control::{self, RecordingPlan};
 use crate::daemon::measurements::LiveMeasureOptions;
-use crate::daemon::sink::Sink;
 use crate::daemon::{Pipeline, Requests, RunError, RunOptions};
 use crate::output::{OutputError, OutputKind, PendingOutput};
 use crate::process::chain::{Chain, ProcessError};
 use crate::process::demosaic::DemosaicMethod;
 use crate::process::filter::{spec, FilterSetting, FilterSpec};
 use crate::record::ros2_recording::Ros2Recording;
-use crate::record::schema::{CameraFrames, METADATA_CAMERA_NAME};
 use crate::record::segments::{SegmentRule, Segments};
-use crate::record::writer::{RecordError, Recorder, RecorderOptions, RecordingHeader};
+use crate::record::writer::{RecordError, Recorder, RecorderOptions};
 use crate::source::FrameSource;
 use crate::stop::StopSignal;
 use crate::stream::access::{self, AccessOptions, AccessPolicy, ControlAccess, Published};
-use crate::stream::catalogue::MessageFormat;
 use crate::stream::publish::{LiveDevice, LiveSink};
 use crate::stream::server::{ServeError, ServerOptions};
 use crate::stream::settings::LiveSettings;
@@ -228,7 +229,7 @@ pub fn run_session(
     };
     let settings = Arc::new(LiveSettings::new(
         config.jpeg_quality,
-        crate::stream::catalogue::POINTS_DECIMATION as u8,
+        crate::channels::catalogue::POINTS_DECIMATION as u8,
         filters,
     ));
     if let Some(listen) = config.listen {

@@ -17,15 +17,15 @@ use std::path::{Path, PathBuf};
 
 use thiserror::Error;
 
+use crate::channels::codec;
+use crate::channels::schema;
 use crate::fakenect::{FakenectError, FakenectWriter};
 use crate::frame::{Capture, DepthFormat, VideoFormat};
 use crate::output::{holds_only, OutputError, OutputKind, PendingOutput};
 use crate::process::chain::{Chain, ProcessError};
 use crate::process::demosaic::{demosaic_grbg, DemosaicMethod};
 use crate::process::raw;
-use crate::record::codec;
 use crate::record::reader::{Item, ReadError, RecordingReader};
-use crate::record::schema;
 use crate::source::replay::{ReplayOptions, ReplaySource};
 use crate::source::{FrameSource, SourceError};
 use crate::stop::Progress;

@@ -8,9 +8,9 @@
 use std::io::BufWriter;
 use std::path::Path;
 
+use crate::channels::ros2_bag::Ros2Bag;
 use crate::export::{for_each_processed, ExportError};
 use crate::output::{OutputKind, PendingOutput};
-use crate::record::ros2_bag::Ros2Bag;
 use crate::source::replay::ReplayOptions;
 use crate::source::FrameSource;
 use crate::stop::Progress;

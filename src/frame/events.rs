@@ -53,6 +53,25 @@ pub struct MotorReading {
     pub state: TiltState,
 }
 
+/// Accelerometer counts per g (the Kionix KXSD9; libfreenect's `FREENECT_COUNTS_PER_G`).
+pub const ACCELEROMETER_COUNTS_PER_G: f64 = 819.0;
+/// Standard gravity, m/s².
+pub const STANDARD_GRAVITY: f64 = 9.80665;
+
+/// The camera's pitch in degrees, positive looking up, from the accelerometer's counts in
+/// camera axes (x right, y down, z forward) while the head is still.
+pub fn pitch_from_gravity_deg(counts: [i16; 3]) -> f64 {
+    let [_, y, z] = counts.map(f64::from);
+    (-z).atan2(y).to_degrees()
+}
+
+/// The camera's roll in degrees, positive when the right side is down, from the
+/// accelerometer's counts as [`pitch_from_gravity_deg`] takes them.
+pub fn roll_from_gravity_deg(counts: [i16; 3]) -> f64 {
+    let [x, y, _] = counts.map(f64::from);
+    x.atan2(y).to_degrees()
+}
+
 /// libfreenect's `freenect_raw_tilt_state` as fakenect dumps it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct TiltState {

@@ -82,8 +82,8 @@ pub fn import(cmd: ImportCommand) -> CliResult {
             for pose in tum.ground_truth() {
                 transforms.push(TimedTransform {
                     nanos: (pose.time * 1e6).round() as u64 * 1000,
-                    parent: crate::record::schema::FRAME_WORLD.to_string(),
-                    child: crate::record::schema::CameraFrames::default().rgb,
+                    parent: crate::channels::schema::FRAME_WORLD.to_string(),
+                    child: crate::channels::schema::CameraFrames::default().rgb,
                     parent_from_child: pose.world_from_camera,
                 });
             }

@@ -8,10 +8,11 @@ pub mod cli;
 
 use std::path::Path;
 
+use crate::channels::codec;
+use crate::channels::header::RecordingHeader;
 use crate::output::{OutputKind, PendingOutput};
-use crate::record::codec;
 use crate::record::writer::{
-    RecordError, RecordedProducts, Recorder, RecorderOptions, RecordingHeader, RecordingReport,
+    RecordError, RecordedProducts, Recorder, RecorderOptions, RecordingReport,
 };
 use crate::source::{FrameSource, SourceError};
 

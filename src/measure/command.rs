@@ -467,7 +467,7 @@ fn one_decimal(value: f64) -> String {
 
 /// The optical frame in `base_link`, when the camera's pose is known.
 fn base_from_optical(base_from_camera: Option<Isometry3<f64>>) -> Option<Isometry3<f64>> {
-    base_from_camera.map(|b| b * crate::record::codec::link_from_optical())
+    base_from_camera.map(|b| b * crate::channels::codec::link_from_optical())
 }
 
 fn point_json(p: &Point3<f64>) -> Value {

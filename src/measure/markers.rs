@@ -9,8 +9,8 @@ use foxglove::messages::{
 };
 use nalgebra::{Point3, UnitQuaternion, Vector3};
 
+use crate::channels::codec::timestamp;
 use crate::measure::command::FrameMeasurement;
-use crate::record::codec::timestamp;
 
 const POLYGON_COLOUR: Color = Color {
     r: 0.1,

@@ -24,7 +24,7 @@ pub mod type_hash;
 
 use thiserror::Error;
 
-use crate::stream::catalogue::Stream;
+use crate::channels::catalogue::Stream;
 use crate::stream::services::Service;
 
 /// The first chunk of every key kinectd publishes, unless configured.

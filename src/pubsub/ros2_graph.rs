@@ -15,8 +15,8 @@
 //! - a transient-local topic (`/tf_static`) answers late joiners as Zenoh's advanced
 //!   publisher does: a queryable and a token on `KEY/@adv/pub/ZID/ENTITY/_`.
 
+use crate::channels::catalogue::{MessageFormat, Stream};
 use crate::pubsub::type_hash;
-use crate::stream::catalogue::{MessageFormat, Stream};
 
 /// The node kinectd's topics belong to.
 pub const NODE_NAME: &str = "kinectd";
@@ -61,7 +61,7 @@ impl RosTopic {
     pub fn of(stream: Stream, namespace: Option<&str>) -> Option<RosTopic> {
         let type_name = stream.ros2_type()?;
         let name = match stream {
-            Stream::Transforms => crate::record::ros2_bag::TOPIC_TF_STATIC.to_string(),
+            Stream::Transforms => crate::channels::ros2_bag::TOPIC_TF_STATIC.to_string(),
             s => s.topic_under(namespace, MessageFormat::Ros2),
         };
         Some(RosTopic {

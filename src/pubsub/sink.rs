@@ -26,16 +26,16 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::Query;
 use zenoh::Wait;
 
+use crate::channels::catalogue::{self, MessageFormat, Stream, Weight};
+use crate::channels::codec;
+use crate::channels::header::RecordingHeader;
+use crate::channels::sink::Sink;
 use crate::daemon::control::Control;
-use crate::daemon::sink::Sink;
 use crate::frame::events::SideEvent;
 use crate::frame::Capture;
 use crate::process::demand::Demand;
 use crate::pubsub::{self, ros2_graph, Attachment, PubSubError, PubSubOptions};
-use crate::record::codec;
-use crate::record::writer::RecordingHeader;
 use crate::stream::access::ControlAccess;
-use crate::stream::catalogue::{self, MessageFormat, Stream, Weight};
 use crate::stream::outbox::Payload;
 use crate::stream::publish::{Channels, PublisherThread};
 use crate::stream::services::{self, Service};
@@ -785,7 +785,9 @@ impl Sink for ZenohSink {
         // Through the publisher thread, which may wait on a blocked link; the chain never.
         if let Some(header) = self.pending_header.take() {
             let nanos = codec::unix_nanos(capture.depth.info.host_wall);
-            for (stream, data) in codec::header_messages(&header, nanos, self.device.format) {
+            for (stream, data) in
+                crate::channels::header::header_messages(&header, nanos, self.device.format)
+            {
                 self.publisher.message(stream, nanos, &data);
             }
         }

@@ -6,7 +6,7 @@
 
 use sha2::{Digest, Sha256};
 
-use crate::record::ros2;
+use crate::channels::ros2;
 
 /// `type_description_interfaces/FieldType` ids of the primitive types the definitions use.
 fn primitive_type_id(name: &str) -> Option<u8> {

@@ -8,8 +8,8 @@ use std::path::Path;
 use prost::Message;
 use serde::Serialize;
 
+use crate::channels::schema::{self, AppliedCalibrationMessage, DeviceCalibrationMessage};
 use crate::record::reader::{Item, ReadError, RecordingReader};
-use crate::record::schema::{self, AppliedCalibrationMessage, DeviceCalibrationMessage};
 
 #[derive(Debug, Default, Serialize)]
 pub struct ChannelSummary {

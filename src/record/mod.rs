@@ -4,13 +4,9 @@
 // The commands are the binary's, which is built with libusb (the usbshim build has neither).
 #[cfg(feature = "libusb")]
 pub mod cli;
-pub mod codec;
 pub mod inspect;
 pub mod reader;
 pub mod recover;
-pub mod ros2;
-pub mod ros2_bag;
 pub mod ros2_recording;
-pub mod schema;
 pub mod segments;
 pub mod writer;

@@ -103,7 +103,7 @@ pub fn recover(
         move |source| RecordError::Mcap { path, what, source }
     };
     let mut writer = mcap::WriteOptions::new()
-        .profile(crate::record::schema::PROFILE)
+        .profile(crate::channels::schema::PROFILE)
         .library(format!("kinectd {} (recovered)", env!("CARGO_PKG_VERSION")))
         .compression(Some(mcap::Compression::Zstd))
         .create(file)

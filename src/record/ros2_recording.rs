@@ -12,15 +12,15 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 
 use crate::calib::KinectCalibration;
-use crate::daemon::sink::Sink;
+use crate::channels::catalogue::Stream;
+use crate::channels::ros2_bag::Ros2Bag;
+use crate::channels::schema::CameraFrames;
+use crate::channels::sink::Sink;
 use crate::frame::events::SideEvent;
 use crate::frame::Capture;
 use crate::output::PendingOutput;
 use crate::process::demand::Demand;
-use crate::record::ros2_bag::Ros2Bag;
-use crate::record::schema::CameraFrames;
 use crate::record::writer::ChunkCompression;
-use crate::stream::catalogue::Stream;
 
 /// Captures that may wait for the disk before new ones are dropped.
 const QUEUE: usize = 30;

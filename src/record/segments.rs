@@ -10,8 +10,9 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
+use crate::channels::header::RecordingHeader;
 use crate::output::{folder_of, OutputKind, PendingOutput};
-use crate::record::writer::{RecordError, Recorder, RecorderOptions, RecordingHeader};
+use crate::record::writer::{RecordError, Recorder, RecorderOptions};
 
 /// When a segment ends and how many are kept.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]

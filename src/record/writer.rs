@@ -15,12 +15,12 @@ use std::time::{Duration, Instant};
 
 use thiserror::Error;
 
-use crate::calib::KinectCalibration;
+use crate::channels::codec;
+use crate::channels::header::RecordingHeader;
+use crate::channels::schema::{self, *};
 use crate::frame::events::{FramesDropped, SideEvent};
 use crate::frame::{Capture, RawVideoFrame};
 use crate::output::PendingOutput;
-use crate::record::codec;
-use crate::record::schema::{self, *};
 
 #[derive(Debug, Error)]
 pub enum RecordError {
@@ -123,51 +123,6 @@ impl Default for RecorderOptions {
             wait_for_disk: false,
             keep_if_dropped: true,
             min_free_bytes: 0,
-        }
-    }
-}
-
-/// What a recording starts with.
-#[derive(Clone, Debug)]
-pub struct RecordingHeader {
-    /// The calibration the pipeline applies.
-    pub calibration: KinectCalibration,
-    /// What the device reported about itself, for live and emulated devices.
-    pub device: Option<DeviceCalibrationMessage>,
-    /// The `kinectd` metadata record: device, versions, command line, source.
-    pub metadata: BTreeMap<String, String>,
-    /// Log time of the header messages (the first frame's time when known).
-    pub start_nanos: u64,
-    /// The depth camera's pose in the robot's `base_link` frame, when configured.
-    pub base_from_camera: Option<nalgebra::Isometry3<f64>>,
-    /// The camera's frame ids, in every message that has one.
-    pub frames: crate::record::schema::CameraFrames,
-}
-
-impl RecordingHeader {
-    /// A header whose `kinectd` metadata record names the kinectd version, the source, the
-    /// calibration's origin and, when there is one, the device; callers add their own keys.
-    pub fn new(
-        source_name: &str,
-        calibration: &KinectCalibration,
-        device: Option<DeviceCalibrationMessage>,
-    ) -> RecordingHeader {
-        let mut metadata = BTreeMap::new();
-        metadata.insert("kinectd_version".into(), env!("CARGO_PKG_VERSION").into());
-        metadata.insert("source".into(), source_name.to_string());
-        metadata.insert("calibration_origin".into(), calibration.origin.clone());
-        if let Some(d) = &device {
-            metadata.insert("device_model".into(), d.model.clone());
-            metadata.insert("device_serial".into(), d.serial.clone());
-            metadata.insert("device_firmware".into(), d.firmware_text());
-        }
-        RecordingHeader {
-            calibration: calibration.clone(),
-            device,
-            metadata,
-            start_nanos: 0,
-            base_from_camera: None,
-            frames: Default::default(),
         }
     }
 }
@@ -283,7 +238,7 @@ impl Channels {
         products: RecordedProducts,
         ground_truth: bool,
     ) -> Result<Channels, mcap::McapError> {
-        use crate::stream::catalogue::Stream;
+        use crate::channels::catalogue::Stream;
         let mut streams = vec![
             Stream::RawDepth,
             Stream::RawVideo,
@@ -348,7 +303,7 @@ struct WriterThread {
     /// Reused for every raw frame's encoding, so frames cost no allocation here.
     frame_buffer: Vec<u8>,
     /// The frame ids of the recording's messages (shared, so encoding borrows no `self`).
-    frames: Arc<crate::record::schema::CameraFrames>,
+    frames: Arc<crate::channels::schema::CameraFrames>,
     /// The same file, for pushing finished chunks to the disk now and then (power loss
     /// then costs at most the last second or so, not whatever the OS had cached).
     sync_handle: Option<File>,
@@ -801,7 +756,7 @@ impl Recorder {
     /// channel.
     pub fn record_message(
         &mut self,
-        stream: crate::stream::catalogue::Stream,
+        stream: crate::channels::catalogue::Stream,
         nanos: u64,
         data: &[u8],
     ) -> bool {
@@ -1012,9 +967,11 @@ impl Drop for Recorder {
 
 impl WriterThread {
     fn header(&mut self, header: &RecordingHeader, t: u64) -> Result<(), RecordError> {
-        for (stream, data) in
-            codec::header_messages(header, t, crate::stream::catalogue::MessageFormat::Foxglove)
-        {
+        for (stream, data) in crate::channels::header::header_messages(
+            header,
+            t,
+            crate::channels::catalogue::MessageFormat::Foxglove,
+        ) {
             self.write(stream.topic(), t, &data)?;
         }
         Ok(())

@@ -92,7 +92,7 @@ pub fn sim(args: SimArgs) -> CliResult {
             ),
             SimFormat::Mcap => outln!(
                 "ground truth on {}",
-                crate::record::schema::TOPIC_GROUND_TRUTH_DEPTH
+                crate::channels::schema::TOPIC_GROUND_TRUTH_DEPTH
             ),
         }
     }

@@ -218,7 +218,8 @@ pub fn simulate_to_mcap(
     products: crate::record::writer::RecordedProducts,
     mut progress: impl FnMut(u64) -> Progress,
 ) -> Result<SimSummary, SimError> {
-    use crate::record::writer::{Recorder, RecorderOptions, RecordingHeader};
+    use crate::channels::header::RecordingHeader;
+    use crate::record::writer::{Recorder, RecorderOptions};
     use crate::source::FrameSource;
     let scene = Scene::load(scene_path)?;
     let pending = PendingOutput::plan(

@@ -13,9 +13,6 @@ use crate::process::raw::DEPTH_NO_DATA;
 use crate::sim::rng::SimRng;
 use crate::sim::scene::{Scene, Shape, Texture};
 
-/// Accelerometer counts per g (Kionix KXSD9, as libfreenect uses).
-pub const ACCEL_COUNTS_PER_G: f64 = 819.0;
-
 /// Intersections closer than this (metres along the ray) are ignored (self-hits).
 const EPSILON: f64 = 1e-9;
 
@@ -251,7 +248,7 @@ impl Renderer {
             ),
         };
         let gravity_in_camera = self.world_from_depth.rotation.inverse() * Vector3::y();
-        let accelerometer = (gravity_in_camera * ACCEL_COUNTS_PER_G)
+        let accelerometer = (gravity_in_camera * crate::frame::events::ACCELEROMETER_COUNTS_PER_G)
             .map(|c| c.round() as i16)
             .into();
         SimFrame {

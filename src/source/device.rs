@@ -813,9 +813,9 @@ impl FrameSource for DeviceSource {
         .map_err(|e| format!("{}: {e}", self.name))
     }
 
-    fn device_record(&self) -> Option<crate::record::schema::DeviceCalibrationMessage> {
+    fn device_record(&self) -> Option<crate::channels::schema::DeviceCalibrationMessage> {
         let c = self.session.calibration();
-        Some(crate::record::schema::DeviceCalibrationMessage {
+        Some(crate::channels::schema::DeviceCalibrationMessage {
             model: format!("{:?}", self.session.model()),
             serial: self.session.serial().to_string(),
             firmware_words: self

@@ -38,7 +38,7 @@ pub struct FakenectSource {
     /// What INDEX.txt's order says about the recording, for the report.
     index_notes: Vec<String>,
     /// The device record of `device.json`, when the folder has one.
-    device: Option<crate::record::schema::DeviceCalibrationMessage>,
+    device: Option<crate::channels::schema::DeviceCalibrationMessage>,
     /// The folder's own calibration replaced by the one given, said so.
     warnings: Vec<String>,
 }
@@ -58,7 +58,7 @@ fn own_calibration_file(dir: &Path, has_toml: bool, has_device: bool) -> Option<
 /// The device's own calibration from the record of its `device.json` at `json`.
 fn device_calibration(
     json: &Path,
-    record: &crate::record::schema::DeviceCalibrationMessage,
+    record: &crate::channels::schema::DeviceCalibrationMessage,
 ) -> Result<KinectCalibration, FakenectError> {
     let content = |problem: String| FakenectError::Content {
         path: json.to_path_buf(),
@@ -236,7 +236,7 @@ impl FrameSource for FakenectSource {
         self.video.take_side_events()
     }
 
-    fn device_record(&self) -> Option<crate::record::schema::DeviceCalibrationMessage> {
+    fn device_record(&self) -> Option<crate::channels::schema::DeviceCalibrationMessage> {
         self.device.clone()
     }
 

@@ -98,11 +98,11 @@ pub trait FrameSource: Send {
     }
     /// What the device reported about itself (model, serial, firmware, stored calibration),
     /// for sources that have a device behind them.
-    fn device_record(&self) -> Option<crate::record::schema::DeviceCalibrationMessage> {
+    fn device_record(&self) -> Option<crate::channels::schema::DeviceCalibrationMessage> {
         None
     }
     /// The camera's frame ids a recording was made with, for a replay to keep them.
-    fn camera_frames(&self) -> Option<crate::record::schema::CameraFrames> {
+    fn camera_frames(&self) -> Option<crate::channels::schema::CameraFrames> {
         None
     }
     /// Serves a client's request of the device (tilt, LED); a source without a motor (a
@@ -275,7 +275,7 @@ impl VideoPairing {
 
 /// Whether `event` is a capture's true depth, which goes out only with its capture.
 pub fn is_ground_truth(event: &SideEvent) -> bool {
-    matches!(event, SideEvent::Message(m) if m.topic == crate::record::schema::TOPIC_GROUND_TRUTH_DEPTH)
+    matches!(event, SideEvent::Message(m) if m.topic == crate::channels::schema::TOPIC_GROUND_TRUTH_DEPTH)
 }
 
 /// How many captures a Kinect (live or emulated) or a scene delivers when no count is given: a

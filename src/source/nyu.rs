@@ -242,7 +242,7 @@ impl FrameSource for NyuSource {
         }
     }
 
-    fn device_record(&self) -> Option<crate::record::schema::DeviceCalibrationMessage> {
+    fn device_record(&self) -> Option<crate::channels::schema::DeviceCalibrationMessage> {
         match &self.layout {
             Layout::Fakenect(f) => f.device_record(),
             Layout::Pairs { .. } => None,

@@ -10,10 +10,10 @@ use std::time::{Duration, Instant};
 use prost::Message;
 
 use crate::calib::KinectCalibration;
+use crate::channels::codec;
+use crate::channels::schema::{self, AppliedCalibrationMessage, DeviceCalibrationMessage};
 use crate::frame::{Capture, FrameInfo, SourceId};
-use crate::record::codec;
 use crate::record::reader::{Item, ReadError, RecordingReader};
-use crate::record::schema::{self, AppliedCalibrationMessage, DeviceCalibrationMessage};
 use crate::source::{FrameSource, SourceError, VideoPairing};
 
 /// How fast a replay runs.

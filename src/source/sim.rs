@@ -6,14 +6,14 @@ use std::sync::Arc;
 use std::time::{Duration, SystemTime};
 
 use crate::calib::KinectCalibration;
+use crate::channels::codec;
+use crate::channels::schema::{CameraFrames, TOPIC_GROUND_TRUTH_DEPTH};
 use crate::frame::events::{MotorReading, PassedMessage, SideEvent};
 use crate::frame::image::DepthImage;
 use crate::frame::{
     Capture, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoMode,
 };
 use crate::process::raw::pack_11bit;
-use crate::record::codec;
-use crate::record::schema::{CameraFrames, TOPIC_GROUND_TRUTH_DEPTH};
 use crate::sim::render::Renderer;
 use crate::sim::scene::Scene;
 use crate::sim::{frame_times, scene_calibration, SimError, SIM_EPOCH_S};

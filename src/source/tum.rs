@@ -11,6 +11,7 @@ use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 
 use crate::calib::camera::{Distortion, PinholeCamera};
 use crate::calib::KinectCalibration;
+use crate::frame::events::{ACCELEROMETER_COUNTS_PER_G, STANDARD_GRAVITY};
 use crate::frame::{
     Capture, DepthFormat, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, Resolution, SourceId,
     VideoFormat, VideoMode,
@@ -188,10 +189,6 @@ pub fn parse_accelerometer(path: &Path) -> Result<Vec<Acceleration>, SourceError
     out.sort_by(|a, b| a.time.total_cmp(&b.time));
     Ok(out)
 }
-
-/// libfreenect's accelerometer scale: raw counts per g.
-const COUNTS_PER_G: f64 = 819.0;
-const STANDARD_GRAVITY: f64 = 9.80665;
 
 /// Pairs depth and RGB images as TUM's `associate.py` does: every depth–RGB pair less than
 /// [`MAX_PAIR_GAP_S`] apart is a candidate, candidates are taken smallest gap first, and an
@@ -653,7 +650,7 @@ impl TumSource {
             }
             let a = self.accelerations.next().expect("peeked");
             let counts = a.metres_per_s2.map(|v| {
-                (v / STANDARD_GRAVITY * COUNTS_PER_G)
+                (v / STANDARD_GRAVITY * ACCELEROMETER_COUNTS_PER_G)
                     .round()
                     .clamp(-32768.0, 32767.0) as i16
             });

@@ -24,7 +24,7 @@ use crate::stream::protocol::{self, AdvertisedChannel, ServerText};
 /// Where `kinectd subscribe` connects unless told.
 pub const DEFAULT_URL: &str = "ws://127.0.0.1:8765";
 /// The topic subscribed to when none is given.
-pub const DEFAULT_TOPIC: &str = crate::record::schema::TOPIC_STATUS;
+pub const DEFAULT_TOPIC: &str = crate::channels::schema::TOPIC_STATUS;
 
 #[derive(Debug, Error)]
 pub enum SubscribeError {
@@ -525,7 +525,7 @@ fn declare(
     c: &AdvertisedChannel,
 ) -> Result<(), SubscribeError> {
     let data = match c.schema_encoding.as_str() {
-        "protobuf" => protocol::base64_decode(&c.schema).unwrap_or_default(),
+        "protobuf" => crate::channels::base64::decode(&c.schema).unwrap_or_default(),
         _ => c.schema.clone().into_bytes(),
     };
     let schema = saver
@@ -572,7 +572,7 @@ fn summary(schema: &str, payload: &[u8]) -> Value {
     };
     let undecodable = || json!({ "undecodable": schema });
     if schema.contains("/msg/") {
-        return crate::record::ros2::summary(schema, payload).unwrap_or_else(undecodable);
+        return crate::channels::ros2::summary(schema, payload).unwrap_or_else(undecodable);
     }
     match schema {
         "foxglove.RawImage" => RawImage::decode(payload).map_or_else(
@@ -637,7 +637,7 @@ mod tests {
 
     #[test]
     fn transforms_are_summarised_by_their_frames() {
-        let tf = crate::record::codec::frame_transform(
+        let tf = crate::channels::codec::frame_transform(
             "base_link",
             "left_link",
             &nalgebra::Isometry3::translation(0.0, 0.0, 1.0),
@@ -645,7 +645,7 @@ mod tests {
         );
         let v = summary(
             "foxglove.FrameTransform",
-            &crate::record::codec::foxglove_bytes(&tf),
+            &crate::channels::codec::foxglove_bytes(&tf),
         );
         assert_eq!(v["parent_frame_id"], "base_link");
         assert_eq!(v["child_frame_id"], "left_link");

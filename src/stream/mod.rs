@@ -7,7 +7,6 @@
 
 pub mod access;
 pub mod call;
-pub mod catalogue;
 // The commands are the binary's, which is built with libusb (the usbshim build has neither).
 #[cfg(feature = "libusb")]
 pub mod cli;

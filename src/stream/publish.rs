@@ -9,16 +9,16 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use crate::calib::camera::PinholeCamera;
-use crate::daemon::sink::Sink;
+use crate::channels::catalogue::{MessageFormat, Stream};
+use crate::channels::codec;
+use crate::channels::header::RecordingHeader;
+use crate::channels::ros2;
+use crate::channels::schema::{self, CameraFrames};
+use crate::channels::sink::Sink;
 use crate::frame::events::SideEvent;
 use crate::frame::pointcloud::{DecimatedPoints, WireCloud};
 use crate::frame::Capture;
 use crate::process::demand::Demand;
-use crate::record::codec;
-use crate::record::ros2;
-use crate::record::schema::{self, CameraFrames};
-use crate::record::writer::RecordingHeader;
-use crate::stream::catalogue::{MessageFormat, Stream};
 use crate::stream::outbox::Payload;
 use crate::stream::server::{LiveChannel, LiveServer, ServeError, ServerOptions, ServerStatistics};
 
@@ -53,7 +53,7 @@ fn lock(m: &Mutex<Queue>) -> MutexGuard<'_, Queue> {
 
 /// Where a publisher thread sends one device's messages: the live server's channels, or a
 /// pub/sub engine's publishers. Each decides on its own what a subscriber that falls behind
-/// loses (by [`crate::stream::catalogue::Weight`]) and never waits long for one.
+/// loses (by [`crate::channels::catalogue::Weight`]) and never waits long for one.
 pub trait Channels: Send + 'static {
     /// Whether anyone subscribes to `stream` (nothing is encoded for a stream nobody takes).
     fn wants(&self, stream: Stream) -> bool;
@@ -287,7 +287,9 @@ impl LiveSink {
 
     fn publish_header(&mut self, nanos: u64) {
         if let Some(header) = self.pending_header.take() {
-            for (stream, data) in codec::header_messages(&header, nanos, self.format) {
+            for (stream, data) in
+                crate::channels::header::header_messages(&header, nanos, self.format)
+            {
                 self.server.publish(self.device, stream, nanos, &data);
             }
         }

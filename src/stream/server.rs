@@ -16,10 +16,10 @@ use tokio_tungstenite::tungstenite::handshake::server::{Request, Response};
 use tokio_tungstenite::tungstenite::protocol::{Role, WebSocketConfig};
 use tokio_tungstenite::tungstenite::Message;
 
+use crate::channels::catalogue::{self, MessageFormat, Stream, Weight, POINTS_DECIMATION};
 use crate::daemon::control::Control;
 use crate::process::demand::Demand;
 use crate::stream::access::{self, AccessPolicy, Grant};
-use crate::stream::catalogue::{self, MessageFormat, Stream, Weight, POINTS_DECIMATION};
 use crate::stream::frames::{FrameWriter, ReadOnly};
 use crate::stream::outbox::{Outbox, OutboxLimits, Outgoing, Payload};
 use crate::stream::pins::{PinBudget, PINNED_BYTES};

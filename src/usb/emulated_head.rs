@@ -17,7 +17,7 @@ pub fn gravity_counts(at_rest: [f64; 3], tilt_deg: f64) -> [f64; 3] {
 }
 
 /// A level camera's reading: 1 g along +y.
-pub const LEVEL: [f64; 3] = [0.0, crate::usb::motor::COUNTS_PER_G, 0.0];
+pub const LEVEL: [f64; 3] = [0.0, crate::frame::events::ACCELEROMETER_COUNTS_PER_G, 0.0];
 
 /// What the emulated motor was told, for tests.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]

@@ -6,14 +6,13 @@ use std::time::Duration;
 
 use thiserror::Error;
 
+use crate::frame::events::{
+    pitch_from_gravity_deg, roll_from_gravity_deg, ACCELEROMETER_COUNTS_PER_G, STANDARD_GRAVITY,
+};
 use crate::usb::transport::{ControlSetup, UsbDevice, UsbError};
 
 /// The 1414's motor device.
 pub const PRODUCT_MOTOR_1414: u16 = 0x02B0;
-/// Accelerometer counts per g (Kionix KXSD9, libfreenect's figure).
-pub const COUNTS_PER_G: f64 = 819.0;
-/// Standard gravity, m/s².
-pub const STANDARD_GRAVITY: f64 = 9.80665;
 /// The tilt range the motor is driven in (libfreenect clamps the same).
 pub const MAX_TILT_DEG: f64 = 31.0;
 
@@ -81,19 +80,17 @@ impl TiltState {
     /// Accelerometer in m/s².
     pub fn acceleration(&self) -> [f64; 3] {
         self.accelerometer_counts
-            .map(|c| f64::from(c) / COUNTS_PER_G * STANDARD_GRAVITY)
+            .map(|c| f64::from(c) / ACCELEROMETER_COUNTS_PER_G * STANDARD_GRAVITY)
     }
 
     /// Camera pitch in degrees, positive looking up, from gravity.
     pub fn pitch_deg(&self) -> f64 {
-        let [_, y, z] = self.accelerometer_counts.map(f64::from);
-        (-z).atan2(y).to_degrees()
+        pitch_from_gravity_deg(self.accelerometer_counts)
     }
 
     /// Camera roll in degrees, positive when the right side is down.
     pub fn roll_deg(&self) -> f64 {
-        let [x, y, _] = self.accelerometer_counts.map(f64::from);
-        x.atan2(y).to_degrees()
+        roll_from_gravity_deg(self.accelerometer_counts)
     }
 
     /// Parses the 10-byte state reply.

@@ -14,13 +14,13 @@ use thiserror::Error;
 
 use crate::calib::camera::PinholeCamera;
 use crate::calib::KinectCalibration;
+use crate::channels::schema::{self, CameraFrames, RawFrameMessage};
 use crate::frame::image::{DepthImage, RgbImage};
 use crate::frame::pointcloud::{PointCloud, WireCloud};
 use crate::frame::{
     DepthFormat, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, Resolution, SourceId,
     VideoFormat, VideoMode,
 };
-use crate::record::schema::{self, CameraFrames, RawFrameMessage};
 
 #[derive(Debug, Error, PartialEq)]
 pub enum DecodeError {
@@ -556,66 +556,6 @@ fn point_cloud_header(frame_id: &str, nanos: u64) -> FoxglovePointCloud {
         ],
         data: Default::default(),
     }
-}
-
-/// The messages a recording and a live session start with, at log time `t`: the applied and
-/// device calibrations, both cameras' `CameraCalibration`, and the transforms (depth → RGB,
-/// and `base_link` → camera when the pose on the robot is known). In the ROS 2 format the
-/// camera infos are `sensor_msgs/CameraInfo` and the transforms one `tf2_msgs/TFMessage`.
-pub fn header_messages(
-    header: &crate::record::writer::RecordingHeader,
-    t: u64,
-    format: crate::stream::catalogue::MessageFormat,
-) -> Vec<(crate::stream::catalogue::Stream, Vec<u8>)> {
-    use crate::stream::catalogue::{MessageFormat, Stream};
-    let calib = &header.calibration;
-    // The applied calibration names the depth model the pipeline used, even where it stood
-    // in for one the calibration did not give.
-    let applied_model = KinectCalibration {
-        depth_model_given: true,
-        ..calib.clone()
-    };
-    let applied = schema::AppliedCalibrationMessage {
-        format: "kinectd-calibration/1".into(),
-        toml: crate::calib::files::to_toml(&applied_model),
-        origin: calib.origin.clone(),
-    };
-    let mut out = vec![(Stream::AppliedCalibration, applied.encode_to_vec())];
-    if let Some(device) = &header.device {
-        out.push((Stream::DeviceCalibration, device.encode_to_vec()));
-    }
-    let frames = &header.frames;
-    let cameras = [
-        (Stream::DepthCameraInfo, &calib.depth_camera, &frames.depth),
-        (Stream::RgbCameraInfo, &calib.rgb_camera, &frames.rgb),
-    ];
-    let mut poses = camera_frame_poses(calib, frames).to_vec();
-    if let Some(pose) = &header.base_from_camera {
-        poses.push((schema::FRAME_BASE, &frames.link, *pose));
-    }
-    match format {
-        MessageFormat::Foxglove => {
-            for (stream, camera, frame_id) in cameras {
-                let info = camera_calibration(camera, frame_id, t);
-                out.push((stream, foxglove_bytes(&info)));
-            }
-            for (parent, child, pose) in poses {
-                let tf = frame_transform(parent, child, &pose, t);
-                out.push((Stream::Transforms, foxglove_bytes(&tf)));
-            }
-        }
-        MessageFormat::Ros2 => {
-            for (stream, camera, frame_id) in cameras {
-                let mut info = Vec::new();
-                crate::record::ros2::camera_info(&mut info, camera, frame_id, t);
-                out.push((stream, info));
-            }
-            let mut tf = Vec::new();
-            crate::record::ros2::tf_message(&mut tf, &poses, t);
-            out.push((Stream::Transforms, tf));
-        }
-    }
-    out
 }
 
 /// A Foxglove message's protobuf encoding.

@@ -9,9 +9,9 @@
 use nalgebra::Isometry3;
 
 use crate::calib::camera::PinholeCamera;
+use crate::channels::codec;
 use crate::frame::image::{DepthImage, RgbImage};
 use crate::frame::pointcloud::{PointCloud, PointXyzRgba, WireCloud};
-use crate::record::codec;
 
 /// MCAP message encoding of CDR-encoded ROS 2 messages.
 pub const MESSAGE_ENCODING: &str = "cdr";
@@ -397,7 +397,7 @@ pub fn tf_message(out: &mut Vec<u8>, transforms: &[(&str, &str, Isometry3<f64>)]
     for (parent, child, parent_from_child) in transforms {
         w.header(nanos, parent);
         w.string(child);
-        let ([x, y, z], [qx, qy, qz, qw]) = crate::record::codec::pose_parts(parent_from_child);
+        let ([x, y, z], [qx, qy, qz, qw]) = crate::channels::codec::pose_parts(parent_from_child);
         w.f64_array(&[x, y, z, qx, qy, qz, qw]);
     }
 }

@@ -5,8 +5,8 @@
 
 use foxglove::Encode;
 
+use crate::channels::schema::{self, *};
 use crate::process::demand::Demand;
-use crate::record::schema::{self, *};
 
 /// How a channel's messages are queued for a client that falls behind.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -100,7 +100,7 @@ impl ChannelSchema {
     /// definition as its text.
     pub fn text(&self) -> String {
         match self.encoding {
-            "protobuf" => crate::stream::protocol::base64(&self.data),
+            "protobuf" => crate::channels::base64::encode(&self.data),
             _ => String::from_utf8_lossy(&self.data).into_owned(),
         }
     }
@@ -198,7 +198,7 @@ impl Stream {
     /// that is where its format publishes them; every other topic is the same in both.
     pub fn topic_in(self, format: MessageFormat) -> &'static str {
         match (self, format) {
-            (Stream::Transforms, MessageFormat::Ros2) => crate::record::ros2_bag::TOPIC_TF_STATIC,
+            (Stream::Transforms, MessageFormat::Ros2) => crate::channels::ros2_bag::TOPIC_TF_STATIC,
             _ => self.topic(),
         }
     }
@@ -206,7 +206,7 @@ impl Stream {
     /// The ROS 2 message type this stream is published as in the ROS 2 format; `None`: it
     /// has none here (its messages are the same in both formats).
     pub fn ros2_type(self) -> Option<&'static str> {
-        use crate::record::ros2;
+        use crate::channels::ros2;
         match self {
             Stream::Disparity
             | Stream::Bayer
@@ -233,7 +233,7 @@ impl Stream {
     /// [`Stream::message_encoding`].
     pub fn message_encoding_in(self, format: MessageFormat) -> &'static str {
         match self.is_ros2_in(format) {
-            true => crate::record::ros2::MESSAGE_ENCODING,
+            true => crate::channels::ros2::MESSAGE_ENCODING,
             false => self.message_encoding(),
         }
     }
@@ -241,7 +241,7 @@ impl Stream {
     /// The schema in `format`: a ROS 2 message's `ros2msg` definition, else
     /// [`Stream::schema`].
     pub fn schema_in(self, format: MessageFormat) -> ChannelSchema {
-        use crate::record::ros2;
+        use crate::channels::ros2;
         match self.ros2_type().filter(|_| format == MessageFormat::Ros2) {
             Some(type_name) => ChannelSchema {
                 name: type_name.to_string(),

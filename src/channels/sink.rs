@@ -5,10 +5,10 @@
 
 use std::sync::Arc;
 
+use crate::channels::catalogue::Stream;
 use crate::frame::events::SideEvent;
 use crate::frame::Capture;
 use crate::process::demand::Demand;
-use crate::stream::catalogue::Stream;
 
 pub trait Sink: Send {
     /// What the chain must compute for this sink's next capture (its subscribers' wants).

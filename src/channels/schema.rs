@@ -444,24 +444,17 @@ pub fn motor_json(
     device_timestamp: u32,
     state: &crate::frame::events::TiltState,
 ) -> serde_json::Value {
-    // libfreenect's FREENECT_COUNTS_PER_G.
-    const COUNTS_PER_G: f64 = 819.0;
-    const G: f64 = 9.80665;
+    use crate::frame::events::{ACCELEROMETER_COUNTS_PER_G, STANDARD_GRAVITY};
     let a = state.accelerometer;
-    let gravity = crate::usb::motor::TiltState {
-        accelerometer_counts: a,
-        tilt_deg: f64::from(state.tilt_angle) / 2.0,
-        status: crate::usb::motor::MotorStatus::Stopped,
-    };
     serde_json::json!({
         "device_timestamp": device_timestamp,
         "accelerometer_raw": [a[0], a[1], a[2]],
-        "accelerometer_m_s2": a.map(|c| f64::from(c) / COUNTS_PER_G * G),
+        "accelerometer_m_s2": a.map(|c| f64::from(c) / ACCELEROMETER_COUNTS_PER_G * STANDARD_GRAVITY),
         "tilt_raw": state.tilt_angle,
         "tilt_deg": f64::from(state.tilt_angle) / 2.0,
         "tilt_status": state.tilt_status,
-        "pitch_deg": gravity.pitch_deg(),
-        "roll_deg": gravity.roll_deg(),
+        "pitch_deg": crate::frame::events::pitch_from_gravity_deg(a),
+        "roll_deg": crate::frame::events::roll_from_gravity_deg(a),
     })
 }
 

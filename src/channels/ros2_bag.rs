@@ -9,11 +9,11 @@
 use std::collections::BTreeMap;
 
 use crate::calib::KinectCalibration;
+use crate::channels::codec::{camera_frame_poses, unix_nanos};
+use crate::channels::ros2;
+use crate::channels::schema::{self, CameraFrames};
 use crate::frame::pointcloud::WireCloud;
 use crate::frame::Capture;
-use crate::record::codec::{camera_frame_poses, unix_nanos};
-use crate::record::ros2;
-use crate::record::schema::{self, CameraFrames};
 
 /// The MCAP profile of ROS 2 bags.
 pub const PROFILE: &str = "ros2";
