@@ -32,8 +32,8 @@ use crate::channels::codec;
 use crate::channels::schema::CameraFrames;
 use crate::process::chain::Chain;
 use crate::process::raw::unpack_11bit;
-use crate::sim::render::Renderer;
-use crate::sim::scene::Scene;
+use crate::scene::render::Renderer;
+use crate::scene::Scene;
 use crate::stream::access::{AccessPolicy, ControlAccess, Token};
 use crate::stream::protocol::{self, ServerText};
 use crate::stream::server::{LiveChannel, LiveServer, ServerOptions};
@@ -235,7 +235,7 @@ impl BenchFrames {
 pub(crate) fn bench_frames() -> Result<BenchFrames, BenchError> {
     let scene = Scene::parse(
         Path::new("config/scenes/desk.toml"),
-        crate::sim::scene::DESK_SCENE,
+        crate::scene::DESK_SCENE,
     )?;
     let calib = KinectCalibration::kinect_v1_default();
     let frame = Renderer::new(&scene, &calib)?.render(0);

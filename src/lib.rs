@@ -27,6 +27,7 @@ pub mod pool;
 pub mod process;
 pub mod pubsub;
 pub mod record;
+pub mod scene;
 pub mod sim;
 pub mod source;
 pub mod stop;

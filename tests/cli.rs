@@ -2,8 +2,8 @@
 
 use kinectd::calib::KinectCalibration;
 use kinectd::fakenect::{self, EntryKind};
-use kinectd::sim::render::Renderer;
-use kinectd::sim::scene::Scene;
+use kinectd::scene::render::Renderer;
+use kinectd::scene::Scene;
 
 mod common;
 

@@ -8,8 +8,8 @@ use kinectd::process::chain::Chain;
 use kinectd::process::demosaic::DemosaicMethod;
 use kinectd::process::raw::pack_11bit;
 use kinectd::process::registration::Registration;
-use kinectd::sim::render::Renderer;
-use kinectd::sim::scene::Scene;
+use kinectd::scene::render::Renderer;
+use kinectd::scene::Scene;
 use nalgebra::Point3;
 
 fn scene(name: &str) -> Scene {

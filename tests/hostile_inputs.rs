@@ -4,8 +4,8 @@
 use std::path::Path;
 
 use kinectd::calib::files;
-use kinectd::sim::rng::SimRng;
-use kinectd::sim::scene::Scene;
+use kinectd::scene::rng::SimRng;
+use kinectd::scene::Scene;
 
 fn mutate(bytes: &[u8], rng: &mut SimRng) -> Vec<u8> {
     let mut out = bytes.to_vec();

@@ -14,8 +14,8 @@ use kinectd::process::chain::Chain;
 use kinectd::process::demosaic::DemosaicMethod;
 use kinectd::process::kernel::Kernel;
 use kinectd::process::registration::Registration;
-use kinectd::sim::render::Renderer;
-use kinectd::sim::scene::Scene;
+use kinectd::scene::render::Renderer;
+use kinectd::scene::Scene;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 
 mod desk;

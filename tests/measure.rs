@@ -544,7 +544,7 @@ pose = { position = [-0.71, 0.0, 1.5], rpy_deg = [0.0, 25.0, 0.0] }
 /// The panel's corners (top left, top right, bottom right, bottom left) on the depth image
 /// of the default calibration, from the scene's truth.
 fn panel_corners() -> Vec<(f64, f64)> {
-    use kinectd::sim::scene::Scene;
+    use kinectd::scene::Scene;
     use nalgebra::Point3;
     let calib = kinectd::calib::KinectCalibration::kinect_v1_default();
     let scene = Scene::parse(std::path::Path::new("panel.toml"), PANEL_OUT_OF_FRAME).unwrap();

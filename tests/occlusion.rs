@@ -17,8 +17,8 @@ use kinectd::process::demand::Demand;
 use kinectd::process::demosaic::DemosaicMethod;
 use kinectd::process::kernel::Kernel;
 use kinectd::process::raw::pack_11bit;
-use kinectd::sim::render::Renderer;
-use kinectd::sim::scene::Scene;
+use kinectd::scene::render::Renderer;
+use kinectd::scene::Scene;
 use kinectd::usb::emulator::Personality;
 
 const PLATE_IN_FRONT_OF_WALL: &str = r#"

@@ -1,7 +1,7 @@
 //! Round trips of the sensor's packed formats over every value and over random frames.
 
 use kinectd::process::raw::{pack_10bit, pack_11bit, unpack_10bit, unpack_11bit};
-use kinectd::sim::rng::SimRng;
+use kinectd::scene::rng::SimRng;
 
 #[test]
 fn pack_then_unpack_11bit_is_identity_for_all_2048_values() {

@@ -1,7 +1,7 @@
 //! Reassembly under arbitrary damage: random mutations of real packet streams never panic,
 //! never deliver a frame that differs from what was sent, and account for every frame.
 
-use kinectd::sim::rng::SimRng;
+use kinectd::scene::rng::SimRng;
 use kinectd::usb::iso::{DamagePolicy, FrameAssembler, StreamKind, StreamLayout};
 
 fn frame(n: usize, seed: u64) -> Vec<u8> {

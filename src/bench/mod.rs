@@ -26,8 +26,8 @@ use crate::process::demosaic::{demosaic_grbg, demosaic_grbg_with, DemosaicMethod
 use crate::process::kernel::Kernel;
 use crate::process::raw::{pack_11bit, unpack_11bit, unpack_11bit_lookup_with};
 use crate::process::registration::{organized_cloud, Registration};
-use crate::sim::render::Renderer;
-use crate::sim::scene::Scene;
+use crate::scene::render::Renderer;
+use crate::scene::Scene;
 use crate::usb::iso::{DamagePolicy, FrameAssembler, StreamKind, StreamLayout};
 
 /// Timing of one stage, milliseconds per frame.
@@ -110,7 +110,7 @@ pub fn run(
     let iterations = iterations.max(5);
     let scene = Scene::parse(
         Path::new("config/scenes/desk.toml"),
-        crate::sim::scene::DESK_SCENE,
+        crate::scene::DESK_SCENE,
     )
     .expect("the bundled bench scene is valid");
     let calib = KinectCalibration::kinect_v1_default();

@@ -129,7 +129,7 @@ pub fn skew_ms(earlier: u32, later: u32) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::rng::SimRng;
+    use crate::scene::rng::SimRng;
 
     #[test]
     fn timestamps_widen_monotonically_across_wrap_arounds() {

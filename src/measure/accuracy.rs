@@ -23,9 +23,9 @@ use crate::measure::plane::{PlaneFinder, PlaneOptions};
 use crate::measure::polygon::{measure_polygon, surface_area, Smoothing, CLICK_SIGMA_PX};
 use crate::process::chain::{Chain, ProcessError};
 use crate::process::demosaic::DemosaicMethod;
-use crate::sim::render::Renderer;
-use crate::sim::rng::SimRng;
-use crate::sim::scene::{Pose, Scene, SceneObject, SensorSettings, ShapeKind, Texture};
+use crate::scene::render::Renderer;
+use crate::scene::rng::SimRng;
+use crate::scene::{Pose, Scene, SceneObject, SensorSettings, ShapeKind, Texture};
 use crate::stop::StopSignal;
 
 /// The distances the rectangles and corners are placed at (metres along the optical axis).

@@ -159,13 +159,11 @@ mod tests {
     use crate::measure::command::{Measurer, Task};
 
     fn desk_measurement(task: &Task) -> FrameMeasurement {
-        let scene = crate::sim::scene::Scene::parse(
-            std::path::Path::new("desk.toml"),
-            crate::sim::scene::DESK_SCENE,
-        )
-        .unwrap();
+        let scene =
+            crate::scene::Scene::parse(std::path::Path::new("desk.toml"), crate::scene::DESK_SCENE)
+                .unwrap();
         let calib = crate::calib::KinectCalibration::kinect_v1_default();
-        let (depth, video) = crate::sim::render::Renderer::new(&scene, &calib)
+        let (depth, video) = crate::scene::render::Renderer::new(&scene, &calib)
             .unwrap()
             .render(0)
             .into_device_frames(crate::frame::FrameInfo::untimed(

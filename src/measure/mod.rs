@@ -26,16 +26,13 @@ mod tests {
     use crate::measure::plane::{PlaneFinder, PlaneOptions};
     use crate::measure::polygon::{measure_polygon, Refusal};
     use crate::process::chain::Chain;
-    use crate::sim::render::Renderer;
-    use crate::sim::scene::Scene;
+    use crate::scene::render::Renderer;
+    use crate::scene::Scene;
 
     /// The desk scene's first frame through the chain, and the scene.
     fn desk() -> (Scene, KinectCalibration, PointCloud) {
-        let scene = Scene::parse(
-            std::path::Path::new("desk.toml"),
-            crate::sim::scene::DESK_SCENE,
-        )
-        .unwrap();
+        let scene =
+            Scene::parse(std::path::Path::new("desk.toml"), crate::scene::DESK_SCENE).unwrap();
         let calib = KinectCalibration::kinect_v1_default();
         let (depth, video) = Renderer::new(&scene, &calib)
             .unwrap()

@@ -8,7 +8,7 @@
 
 use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
 
-use crate::sim::rng::SimRng;
+use crate::scene::rng::SimRng;
 
 /// A plane `normal · p = offset_m`, `normal` a unit vector pointing towards the camera (its
 /// z component negative or zero), so `offset_m` is minus the camera's distance to the plane.

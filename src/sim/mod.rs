@@ -1,12 +1,10 @@
-//! Synthetic scenes with exact ground truth, rendered as a Kinect v1 would see them, and
-//! written out as a libfreenect fakenect folder with the ground truth beside the frames.
+//! `kinectd sim`: a scene (`scene/`) rendered as a Kinect v1 would see it and written out
+//! with its exact ground truth, as a libfreenect fakenect folder or, through the recorder
+//! and the same sim source `run` replays, as an MCAP recording.
 
 // The commands are the binary's, which is built with libusb (the usbshim build has neither).
 #[cfg(feature = "libusb")]
 pub mod cli;
-pub mod render;
-pub mod rng;
-pub mod scene;
 
 use std::fs;
 use std::io::Write;
@@ -14,34 +12,19 @@ use std::path::{Path, PathBuf};
 
 use thiserror::Error;
 
-use crate::calib::files::{self, CalibError};
-use crate::calib::KinectCalibration;
+use crate::calib::files;
 use crate::fakenect::{FakenectError, FakenectWriter};
 use crate::frame::events::TiltState;
-use crate::frame::DEVICE_CLOCK_HZ;
 use crate::output::{OutputError, OutputKind, PendingOutput};
 use crate::process::demosaic::{demosaic_grbg, DemosaicMethod};
+use crate::scene::render::{frame_times, Renderer, SimFrame};
+use crate::scene::{scene_calibration, Scene, SceneError};
 use crate::stop::Progress;
-use render::{Renderer, SimFrame};
-use scene::{Scene, SceneError};
-
-/// Device ticks between depth frames at 30 fps in a real recording (OpenISS, 2 002 155).
-pub const REAL_FRAME_TICKS_30FPS: u32 = 2_002_155;
-/// RGB lags depth by this many ticks in the same recording (13.5 ms).
-pub const REAL_RGB_SKEW_TICKS: u32 = 810_559;
-/// Wall clock of the first simulated frame (fixed, so output is reproducible).
-pub const SIM_EPOCH_S: f64 = 1_700_000_000.0;
-/// First device timestamp of a simulation.
-pub const SIM_FIRST_TICK: u32 = 1_000_000;
 
 #[derive(Debug, Error)]
 pub enum SimError {
     #[error(transparent)]
     Scene(#[from] SceneError),
-    #[error(transparent)]
-    Calibration(#[from] CalibError),
-    #[error("depth model: {0}")]
-    DepthModel(#[from] crate::calib::depth_model::DepthModelError),
     #[error(transparent)]
     Output(#[from] FakenectError),
     #[error("{}: {source}", path.display())]
@@ -49,8 +32,6 @@ pub enum SimError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("the simulator renders 640x480 depth and RGB; the calibration has {what}")]
-    Size { what: String },
     #[error(transparent)]
     Record(#[from] crate::record::writer::RecordError),
     #[error("{0}")]
@@ -59,35 +40,6 @@ pub enum SimError {
     Destination(#[from] OutputError),
     #[error("interrupted: nothing was written (the output would have been incomplete)")]
     Interrupted,
-}
-
-/// The calibration a scene asks for.
-pub fn scene_calibration(scene: &Scene) -> Result<KinectCalibration, SimError> {
-    let calib = match &scene.sensor.calibration {
-        Some(path) => files::load(std::slice::from_ref(path))?.calibration,
-        None => KinectCalibration::kinect_v1_default(),
-    };
-    for (name, cam) in [("depth", &calib.depth_camera), ("rgb", &calib.rgb_camera)] {
-        if (cam.width, cam.height) != (640, 480) {
-            return Err(SimError::Size {
-                what: format!("a {}x{} {name} camera", cam.width, cam.height),
-            });
-        }
-    }
-    Ok(calib)
-}
-
-/// Timing of simulated frame `index`: (wall seconds, depth ticks, rgb ticks).
-pub fn frame_times(index: u64, fps: u32) -> (f64, u32, u32) {
-    let ticks = (DEVICE_CLOCK_HZ / fps) as u64;
-    let ticks = if fps == 30 {
-        u64::from(REAL_FRAME_TICKS_30FPS)
-    } else {
-        ticks
-    };
-    let depth = (u64::from(SIM_FIRST_TICK) + index * ticks) as u32;
-    let wall = SIM_EPOCH_S + index as f64 / f64::from(fps);
-    (wall, depth, depth.wrapping_add(REAL_RGB_SKEW_TICKS))
 }
 
 /// What a simulation wrote.
@@ -113,7 +65,7 @@ pub fn simulate_to_fakenect(
 ) -> Result<SimSummary, SimError> {
     let scene = Scene::load(scene_path)?;
     let calib = scene_calibration(&scene)?;
-    let renderer = Renderer::new(&scene, &calib)?;
+    let renderer = Renderer::new(&scene, &calib).map_err(SceneError::from)?;
     let pending = PendingOutput::plan(
         out,
         OutputKind::Folder,

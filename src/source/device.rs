@@ -17,9 +17,8 @@ use crate::frame::{
 };
 use crate::pool::Pool;
 use crate::process::raw::pack_11bit;
-use crate::sim::render::{Renderer, SimFrame};
-use crate::sim::scene::Scene;
-use crate::sim::scene_calibration;
+use crate::scene::render::{Renderer, SimFrame};
+use crate::scene::{scene_calibration, Scene, SceneError};
 use crate::source::{FrameSource, SourceError, VideoPairing};
 use crate::usb::camera::AssembledFrame;
 use crate::usb::emulated_bus::EmulatedBus;
@@ -321,7 +320,7 @@ pub fn scene_bus(
     render_calib.depth_model = stored.depth_model();
     // Checked once here, so the factory below cannot fail.
     let mount = Renderer::new(&scene, &render_calib)
-        .map_err(crate::sim::SimError::from)?
+        .map_err(SceneError::from)?
         .render(0)
         .accelerometer
         .map(f64::from);
@@ -428,12 +427,12 @@ impl DeviceSource {
         let (bus, plug) = match supply {
             EmulatedFrames::Scene(path) => {
                 let scene = match &path {
-                    Some(p) => Scene::load(p).map_err(crate::sim::SimError::from)?,
+                    Some(p) => Scene::load(p).map_err(SceneError::from)?,
                     None => Scene::parse(
                         Path::new("config/scenes/desk.toml"),
-                        crate::sim::scene::DESK_SCENE,
+                        crate::scene::DESK_SCENE,
                     )
-                    .map_err(crate::sim::SimError::from)?,
+                    .map_err(SceneError::from)?,
                 };
                 let render = match (&calibration, scene.sensor.calibration.is_some()) {
                     (_, true) => scene_calibration(&scene)?,

@@ -26,7 +26,7 @@ pub enum SourceError {
     #[error(transparent)]
     Fakenect(#[from] crate::fakenect::FakenectError),
     #[error(transparent)]
-    Sim(#[from] crate::sim::SimError),
+    Scene(#[from] crate::scene::SceneError),
     #[error("{}: {}", path.display(), unknown_source_hint(path))]
     Unknown { path: PathBuf },
     #[error("camera: {0}")]

@@ -14,9 +14,8 @@ use crate::frame::{
     Capture, DepthMode, FrameInfo, RawDepthFrame, RawVideoFrame, SourceId, VideoMode,
 };
 use crate::process::raw::pack_11bit;
-use crate::sim::render::Renderer;
-use crate::sim::scene::Scene;
-use crate::sim::{frame_times, scene_calibration, SimError, SIM_EPOCH_S};
+use crate::scene::render::{frame_times, Renderer, SIM_EPOCH_S};
+use crate::scene::{scene_calibration, Scene, SceneError};
 use crate::source::{FrameSource, SourceError};
 
 pub struct SimSource {
@@ -37,7 +36,7 @@ impl SimSource {
         scene_path: &Path,
         calibration: Option<KinectCalibration>,
         frames: u64,
-    ) -> Result<SimSource, SimError> {
+    ) -> Result<SimSource, SceneError> {
         let scene = Scene::load(scene_path)?;
         let calib = match calibration {
             Some(c) => c,

@@ -4,8 +4,8 @@ use std::path::Path;
 
 use kinectd::calib::KinectCalibration;
 use kinectd::frame::{FrameInfo, RawDepthFrame, RawVideoFrame, SourceId};
-use kinectd::sim::render::Renderer;
-use kinectd::sim::scene::Scene;
+use kinectd::scene::render::Renderer;
+use kinectd::scene::Scene;
 
 /// Frame `index` of the desk scene with the default calibration: packed 11-bit depth and the
 /// Bayer mosaic.

@@ -34,8 +34,8 @@ use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::Duration;
 
 use kinectd::calib::KinectCalibration;
-use kinectd::sim::render::Renderer;
-use kinectd::sim::scene::Scene;
+use kinectd::scene::render::Renderer;
+use kinectd::scene::Scene;
 use kinectd::source::device::SceneSupplier;
 use kinectd::usb::emulated_head::{EmulatedAudio, EmulatedMotor};
 use kinectd::usb::emulator::{
@@ -187,7 +187,7 @@ struct Shim {
 fn build() -> Result<Shim, String> {
     let scene = match std::env::var_os("KINECTD_SHIM_SCENE") {
         Some(p) => Scene::load(Path::new(&p)).map_err(|e| e.to_string())?,
-        None => Scene::parse(Path::new("desk.toml"), kinectd::sim::scene::DESK_SCENE)
+        None => Scene::parse(Path::new("desk.toml"), kinectd::scene::DESK_SCENE)
             .map_err(|e| e.to_string())?,
     };
     let serial = std::env::var("KINECTD_SHIM_SERIAL").unwrap_or_else(|_| "EMULATED00000001".into());

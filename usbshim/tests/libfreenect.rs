@@ -10,8 +10,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use kinectd::calib::KinectCalibration;
-use kinectd::sim::render::Renderer;
-use kinectd::sim::scene::Scene;
+use kinectd::scene::render::Renderer;
+use kinectd::scene::Scene;
 use kinectd::usb::emulator::Personality;
 
 const FRAMES: usize = 4;

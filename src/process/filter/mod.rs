@@ -138,8 +138,8 @@ impl DepthFilters {
 mod tests {
     use super::*;
     use crate::calib::KinectCalibration;
-    use crate::sim::render::Renderer;
-    use crate::sim::scene::Scene;
+    use crate::scene::render::Renderer;
+    use crate::scene::Scene;
     use std::path::Path;
 
     /// Whether pixel `i`'s 5×5 neighbourhood of true depth is one smooth surface (no step
@@ -177,7 +177,7 @@ mod tests {
     }
 
     fn desk_frames() -> (Renderer, KinectCalibration) {
-        let scene = Scene::parse(Path::new("desk.toml"), crate::sim::scene::DESK_SCENE).unwrap();
+        let scene = Scene::parse(Path::new("desk.toml"), crate::scene::DESK_SCENE).unwrap();
         let calib = KinectCalibration::kinect_v1_default();
         (Renderer::new(&scene, &calib).unwrap(), calib)
     }

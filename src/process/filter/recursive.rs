@@ -159,7 +159,7 @@ impl TemporalFilter {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::rng::SimRng;
+    use crate::scene::rng::SimRng;
 
     const W: usize = 64;
     const H: usize = 48;

@@ -280,7 +280,7 @@ mod tests {
 
     #[test]
     fn median3_shared_column_path_agrees_with_sorting_every_window() {
-        let mut rng = crate::sim::rng::SimRng::new(3);
+        let mut rng = crate::scene::rng::SimRng::new(3);
         let (w, h) = (37, 23);
         let input: Vec<f32> = (0..w * h)
             .map(|_| match rng.normal() > 1.5 {

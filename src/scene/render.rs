@@ -8,10 +8,33 @@ use nalgebra::{Isometry3, Point3, Vector3};
 use crate::calib::camera::RayTable;
 use crate::calib::depth_model::DepthLut;
 use crate::calib::KinectCalibration;
+use crate::frame::DEVICE_CLOCK_HZ;
 use crate::process::demosaic::mosaic_grbg;
 use crate::process::raw::DEPTH_NO_DATA;
-use crate::sim::rng::SimRng;
-use crate::sim::scene::{Scene, Shape, Texture};
+use crate::scene::rng::SimRng;
+use crate::scene::{Scene, Shape, Texture};
+
+/// Device ticks between depth frames at 30 fps in a real recording (OpenISS, 2 002 155).
+pub const REAL_FRAME_TICKS_30FPS: u32 = 2_002_155;
+/// RGB lags depth by this many ticks in the same recording (13.5 ms).
+pub const REAL_RGB_SKEW_TICKS: u32 = 810_559;
+/// Wall clock of the first simulated frame (fixed, so output is reproducible).
+pub const SIM_EPOCH_S: f64 = 1_700_000_000.0;
+/// First device timestamp of a simulation.
+pub const SIM_FIRST_TICK: u32 = 1_000_000;
+
+/// Timing of simulated frame `index`: (wall seconds, depth ticks, rgb ticks).
+pub fn frame_times(index: u64, fps: u32) -> (f64, u32, u32) {
+    let ticks = (DEVICE_CLOCK_HZ / fps) as u64;
+    let ticks = if fps == 30 {
+        u64::from(REAL_FRAME_TICKS_30FPS)
+    } else {
+        ticks
+    };
+    let depth = (u64::from(SIM_FIRST_TICK) + index * ticks) as u32;
+    let wall = SIM_EPOCH_S + index as f64 / f64::from(fps);
+    (wall, depth, depth.wrapping_add(REAL_RGB_SKEW_TICKS))
+}
 
 /// Intersections closer than this (metres along the ray) are ignored (self-hits).
 const EPSILON: f64 = 1e-9;

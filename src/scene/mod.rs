@@ -4,6 +4,14 @@
 //! World axes are those of a level Kinect's depth camera: x right, y down (gravity is +y),
 //! z forward, metres. Rotations are roll, pitch, yaw in degrees about x, y, z, applied as
 //! R = Rz(yaw)·Ry(pitch)·Rx(roll).
+//!
+//! The world the simulator and the emulated Kinect show, with its exact geometry: [`render`]
+//! draws it as the Kinect's sensors would see it, [`rng`] is the noise they add. It builds on
+//! the calibration and the frames only, so a source, a measurement check and the `sim`
+//! command can all use it.
+
+pub mod render;
+pub mod rng;
 
 /// The bundled desk scene (`config/scenes/desk.toml`), which the benchmarks, the emulated
 /// Kinect and tests render when given no scene of their own.
@@ -34,6 +42,28 @@ pub enum SceneError {
         path: PathBuf,
         source: crate::calib::files::CalibError,
     },
+    #[error(transparent)]
+    CalibrationFile(#[from] crate::calib::files::CalibError),
+    #[error("depth model: {0}")]
+    DepthModel(#[from] crate::calib::depth_model::DepthModelError),
+    #[error("the simulator renders 640x480 depth and RGB; the calibration has {what}")]
+    Size { what: String },
+}
+
+/// The calibration a scene asks for.
+pub fn scene_calibration(scene: &Scene) -> Result<crate::calib::KinectCalibration, SceneError> {
+    let calib = match &scene.sensor.calibration {
+        Some(path) => crate::calib::files::load(std::slice::from_ref(path))?.calibration,
+        None => crate::calib::KinectCalibration::kinect_v1_default(),
+    };
+    for (name, cam) in [("depth", &calib.depth_camera), ("rgb", &calib.rgb_camera)] {
+        if (cam.width, cam.height) != (640, 480) {
+            return Err(SceneError::Size {
+                what: format!("a {}x{} {name} camera", cam.width, cam.height),
+            });
+        }
+    }
+    Ok(calib)
 }
 
 /// A position and orientation.
