@@ -13,6 +13,7 @@ pub mod config;
 // The terminal side of the commands, which are the binary's (built with libusb).
 #[cfg(feature = "libusb")]
 pub mod console;
+pub mod control;
 pub mod daemon;
 pub mod digest;
 pub mod errors;

@@ -9,7 +9,7 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 
 use crate::calib::KinectCalibration;
-use crate::daemon::control::{Call, Request};
+use crate::control::{Call, Request};
 use crate::daemon::measurements::{LiveMeasureOptions, LiveMeasurements, Published};
 use crate::frame::Capture;
 

@@ -7,9 +7,9 @@
 // The commands are the binary's, which is built with libusb (the usbshim build has neither).
 #[cfg(feature = "libusb")]
 pub mod cli;
-pub mod control;
 pub mod measure_worker;
 pub mod measurements;
+pub mod recording_plan;
 pub mod recordings_folder;
 pub mod report;
 pub mod session;
@@ -23,7 +23,8 @@ use std::time::{Duration, Instant};
 use thiserror::Error;
 
 use crate::channels::sink::Sink;
-use crate::daemon::control::{Call, ControlInbox, RecordingPlan, Request};
+use crate::control::{Call, ControlInbox, Request};
+use crate::daemon::recording_plan::RecordingPlan;
 use crate::frame::Capture;
 use crate::process::demand::Demand;
 
@@ -433,7 +434,10 @@ fn capture_loop(
         }
         if let Some(calls) = &device_calls {
             while let Ok(call) = calls.try_recv() {
-                let reply = source.control(&call.request);
+                let reply = match &call.request {
+                    Request::Device(request) => source.control(request),
+                    _ => Err("the device serves tilt and LED requests only".into()),
+                };
                 call.answer(reply);
             }
         }
@@ -705,7 +709,7 @@ impl<'a> ChainLoop<'a> {
                 Request::Measure { .. } => Err(format!(
                     "{PENDING_MEASURES} measurements already wait for the next capture; ask again after it"
                 )),
-                Request::SetTilt { .. } | Request::SetLed { .. } => {
+                Request::Device(_) => {
                     Err("the chain thread serves recordings and measurements only".into())
                 }
             };
@@ -743,8 +747,8 @@ impl<'a> ChainLoop<'a> {
     fn start_recording(
         &mut self,
         name: Option<&str>,
-        products: Option<control::ProductChoice>,
-    ) -> control::Reply {
+        products: Option<crate::control::ProductChoice>,
+    ) -> crate::control::Reply {
         if let Some(rec) = &self.recorder {
             if !self.record_failed {
                 return Err(format!(
@@ -770,7 +774,7 @@ impl<'a> ChainLoop<'a> {
         Ok(serde_json::json!({ "path": path }))
     }
 
-    fn stop_recording(&mut self) -> control::Reply {
+    fn stop_recording(&mut self) -> crate::control::Reply {
         let Some(recorder) = self.recorder.take() else {
             return Err("not recording".into());
         };

@@ -30,7 +30,7 @@ use crate::channels::catalogue::{self, MessageFormat, Stream, Weight};
 use crate::channels::codec;
 use crate::channels::header::RecordingHeader;
 use crate::channels::sink::Sink;
-use crate::daemon::control::Control;
+use crate::control::Control;
 use crate::frame::events::SideEvent;
 use crate::frame::Capture;
 use crate::process::demand::Demand;

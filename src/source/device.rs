@@ -19,7 +19,7 @@ use crate::pool::Pool;
 use crate::process::raw::pack_11bit;
 use crate::scene::render::{Renderer, SimFrame};
 use crate::scene::{scene_calibration, Scene, SceneError};
-use crate::source::{FrameSource, SourceError, VideoPairing};
+use crate::source::{DeviceRequest, FrameSource, SourceError, VideoPairing};
 use crate::usb::camera::AssembledFrame;
 use crate::usb::emulated_bus::EmulatedBus;
 use crate::usb::emulator::{EmulatedKinect, EmulatorOptions, FrameSupplier, Personality, Plug};
@@ -780,11 +780,7 @@ impl FrameSource for DeviceSource {
         !self.paced_by_consumer
     }
 
-    fn control(
-        &mut self,
-        request: &crate::daemon::control::Request,
-    ) -> crate::daemon::control::Reply {
-        use crate::daemon::control::Request;
+    fn control(&mut self, request: &DeviceRequest) -> Result<serde_json::Value, String> {
         let Some(head) = &mut self.motor.head else {
             return Err(format!(
                 "{}: no motor: {}",
@@ -796,18 +792,15 @@ impl FrameSource for DeviceSource {
             ));
         };
         match request {
-            Request::SetTilt { degrees } => head
+            DeviceRequest::SetTilt { degrees } => head
                 .set_tilt(*degrees)
                 .map(|()| serde_json::json!({ "degrees": degrees })),
-            Request::SetLed { mode } => head.set_led(*mode).map(|()| {
+            DeviceRequest::SetLed { mode } => head.set_led(*mode).map(|()| {
                 let name = clap::ValueEnum::to_possible_value(mode)
                     .map(|v| v.get_name().to_string())
                     .unwrap_or_default();
                 serde_json::json!({ "mode": name })
             }),
-            Request::StartRecording { .. } | Request::StopRecording | Request::Measure { .. } => {
-                return Err("the device serves tilt and LED requests only".into())
-            }
         }
         .map_err(|e| format!("{}: {e}", self.name))
     }

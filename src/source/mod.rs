@@ -77,6 +77,14 @@ fn unknown_source_hint(path: &Path) -> String {
     format!("not a source kinectd knows; {KINDS}")
 }
 
+/// What a client may ask of a source's device (`/kinectd/tilt`, `/kinectd/led`): served on the
+/// capture thread, which owns the device, between two captures.
+#[derive(Clone, Debug, PartialEq)]
+pub enum DeviceRequest {
+    SetTilt { degrees: f64 },
+    SetLed { mode: crate::usb::motor::LedMode },
+}
+
 /// A stream of captures.
 pub trait FrameSource: Send {
     /// A short name for logs and frame provenance.
@@ -107,10 +115,7 @@ pub trait FrameSource: Send {
     }
     /// Serves a client's request of the device (tilt, LED); a source without a motor (a
     /// recording, a folder, a scene) refuses it.
-    fn control(
-        &mut self,
-        request: &crate::daemon::control::Request,
-    ) -> crate::daemon::control::Reply {
+    fn control(&mut self, request: &DeviceRequest) -> Result<serde_json::Value, String> {
         let _ = request;
         Err(format!(
             "{} has no motor or LED (a Kinect has, live or emulated)",

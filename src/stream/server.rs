@@ -17,7 +17,7 @@ use tokio_tungstenite::tungstenite::protocol::{Role, WebSocketConfig};
 use tokio_tungstenite::tungstenite::Message;
 
 use crate::channels::catalogue::{self, MessageFormat, Stream, Weight, POINTS_DECIMATION};
-use crate::daemon::control::Control;
+use crate::control::Control;
 use crate::process::demand::Demand;
 use crate::stream::access::{self, AccessPolicy, Grant};
 use crate::stream::frames::{FrameWriter, ReadOnly};

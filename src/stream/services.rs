@@ -5,7 +5,8 @@
 use serde::Deserialize;
 use serde_json::{json, Value};
 
-use crate::daemon::control::{ProductChoice, Request};
+use crate::control::{ProductChoice, Request};
+use crate::source::DeviceRequest;
 use crate::usb::motor::LedMode;
 
 /// The one encoding kinectd's services take and answer in.
@@ -225,14 +226,16 @@ pub fn parse_request(service: Service, encoding: &str, payload: &[u8]) -> Result
         Service::SetTilt => {
             let r: SetTilt = serde_json::from_slice(payload).map_err(bad)?;
             crate::usb::head::check_tilt(r.degrees).map_err(|e| e.to_string())?;
-            Ok(Request::SetTilt { degrees: r.degrees })
+            Ok(Request::Device(DeviceRequest::SetTilt {
+                degrees: r.degrees,
+            }))
         }
         Service::SetLed => {
             let r: SetLed = serde_json::from_slice(payload).map_err(bad)?;
             let mode = <LedMode as clap::ValueEnum>::from_str(&r.mode, false).map_err(|_| {
                 format!("mode is one of {}, not `{}`", LED_MODES.join(", "), r.mode)
             })?;
-            Ok(Request::SetLed { mode })
+            Ok(Request::Device(DeviceRequest::SetLed { mode }))
         }
         Service::Measure => {
             use crate::measure::command::{PolygonImage, Task};
@@ -351,7 +354,7 @@ mod tests {
         );
         assert_eq!(
             parse_request(Service::SetTilt, "json", br#"{"degrees":-12.5}"#),
-            Ok(Request::SetTilt { degrees: -12.5 })
+            Ok(Request::Device(DeviceRequest::SetTilt { degrees: -12.5 }))
         );
         for (service, payload, says) in [
             (Service::SetTilt, r#"{"degrees":45}"#.as_bytes(), "31"),
