@@ -140,7 +140,7 @@ fn flood_measurements(
                 let requests = [r#"{"boxes":true}"#, r#"{"planes":4}"#];
                 while running.load(Ordering::Relaxed) {
                     let request = requests[(answered + refused) as usize % 2];
-                    match crate::stream::call::call(&url, "/kinectd/measure", request) {
+                    match crate::client::call::call(&url, "/kinectd/measure", request) {
                         Ok(_) => answered += 1,
                         Err(_) => refused += 1,
                     }

@@ -9,6 +9,7 @@ pub mod bench_fleet;
 pub mod bench_live;
 pub mod calib;
 pub mod channels;
+pub mod client;
 pub mod config;
 // The terminal side of the commands, which are the binary's (built with libusb).
 #[cfg(feature = "libusb")]

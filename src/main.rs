@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 
 use kinectd::bench::cli::BenchArgs;
 use kinectd::calib::cli::CalibCommand;
+use kinectd::client::cli::{CallArgs, ParamArgs, SubscribeArgs};
 use kinectd::console::Usage;
 use kinectd::daemon::cli::RunArgs;
 use kinectd::export::cli::ExportCommand;
@@ -16,7 +17,6 @@ use kinectd::import::cli::ImportCommand;
 use kinectd::measure::cli::{AccuracyArgs, MeasureArgs};
 use kinectd::sim::cli::SimArgs;
 use kinectd::source::cli::{parse_tilt, HeadArgs};
-use kinectd::stream::cli::{CallArgs, ParamArgs, SubscribeArgs};
 
 /// Capture daemon for the Microsoft Kinect v1.
 ///
@@ -211,9 +211,9 @@ fn main() -> ExitCode {
             force,
         }) => kinectd::calib::cli::calib_convert(&files, &output, force),
         Command::Bench(args) => kinectd::bench::cli::bench(args),
-        Command::Subscribe(args) => kinectd::stream::cli::subscribe(args),
-        Command::Call(args) => kinectd::stream::cli::call(args),
-        Command::Param(args) => kinectd::stream::cli::param(args),
+        Command::Subscribe(args) => kinectd::client::cli::subscribe(args),
+        Command::Call(args) => kinectd::client::cli::call(args),
+        Command::Param(args) => kinectd::client::cli::param(args),
         Command::Measure(args) => kinectd::measure::cli::measure(args),
         Command::Accuracy(args) => kinectd::measure::cli::accuracy(args),
         Command::Info { file: None, json } => kinectd::source::cli::info(json),

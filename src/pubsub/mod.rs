@@ -3,11 +3,9 @@
 //! late joiners, requests served as queries. This module is what needs no engine, so every
 //! build checks the options alike: the session's options, the key expressions, and the
 //! attachment that carries each message's log time and sequence number. The engine's side,
-//! built with the `zenoh` feature, is [`session`] (opening one), [`sink`] (the daemon's),
-//! [`subscriber`] (`kinectd subscribe --zenoh`) and [`call`] (`kinectd call --zenoh`).
+//! built with the `zenoh` feature, is [`session`] (opening one) and [`sink`] (the daemon's);
+//! the clients (`kinectd subscribe --zenoh`, `call --zenoh`) are in `client/`.
 
-#[cfg(feature = "zenoh")]
-pub mod call;
 // The commands are the binary's, which is built with libusb (the usbshim build has neither).
 #[cfg(feature = "libusb")]
 pub mod cli;
@@ -17,8 +15,6 @@ pub mod ros2_graph;
 pub mod session;
 #[cfg(feature = "zenoh")]
 pub mod sink;
-#[cfg(feature = "zenoh")]
-pub mod subscriber;
 #[cfg(feature = "zenoh")]
 pub mod type_hash;
 

@@ -1,19 +1,13 @@
-//! The live stream: what kinectd publishes while it runs and how clients receive it.
-//! [`catalogue`] names every channel (the recorder's too), [`protocol`] is the Foxglove
-//! WebSocket protocol's wire format, [`frames`] writes its WebSocket frames, [`outbox`] a client's queue, [`server`] serves the
-//! protocol, [`settings`] what clients may change, [`services`] what they may ask for,
-//! [`publish`] turns captures into channel messages, [`client`] is `kinectd subscribe` and
-//! [`call`] is `kinectd call`.
+//! The live stream on the Foxglove WebSocket protocol: [`protocol`] is its wire format,
+//! [`frames`] writes its WebSocket frames, [`outbox`] is a client's queue and [`pins`] the
+//! budget of messages stalled clients hold, [`server`] serves the protocol, [`access`] says
+//! who may connect and control, [`settings`] what clients may change, [`services`] what they
+//! may ask for, and [`publish`] turns captures into channel messages (`channels/` names
+//! them). The clients are in `client/`.
 
 pub mod access;
-pub mod call;
-// The commands are the binary's, which is built with libusb (the usbshim build has neither).
-#[cfg(feature = "libusb")]
-pub mod cli;
-pub mod client;
 pub mod frames;
 pub mod outbox;
-pub mod param;
 pub mod pins;
 pub mod protocol;
 pub mod publish;

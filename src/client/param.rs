@@ -8,8 +8,8 @@ use futures_util::{SinkExt, StreamExt};
 use serde_json::{json, Map, Value};
 use tokio_tungstenite::tungstenite::Message;
 
-use crate::stream::call::{client_runtime, CallError};
-use crate::stream::client;
+use crate::client::call::{client_runtime, CallError};
+use crate::client::subscribe;
 use crate::stream::protocol::StatusLevel;
 
 /// How long to wait for the answer.
@@ -50,7 +50,7 @@ pub fn param(url: &str, name: Option<&str>, value: Option<Value>) -> Result<Valu
 }
 
 async fn session(url: &str, request: &Value) -> Result<Map<String, Value>, CallError> {
-    let mut ws = client::connect(url).await?;
+    let mut ws = subscribe::connect(url).await?;
     let lost = |reason: String| CallError::Lost {
         url: url.to_string(),
         reason,

@@ -8,7 +8,7 @@ use serde_json::Value;
 use thiserror::Error;
 use tokio_tungstenite::tungstenite::Message;
 
-use crate::stream::client::{self, SubscribeError};
+use crate::client::subscribe::{self, SubscribeError};
 use crate::stream::protocol;
 use crate::stream::services::SERVICE_ENCODING;
 
@@ -61,7 +61,7 @@ pub(crate) fn client_runtime() -> Result<tokio::runtime::Runtime, CallError> {
 }
 
 async fn session(url: &str, service: &str, payload: &Value) -> Result<Value, CallError> {
-    let mut ws = client::connect(url).await?;
+    let mut ws = subscribe::connect(url).await?;
     let lost = |reason: String| CallError::Lost {
         url: url.to_string(),
         reason,

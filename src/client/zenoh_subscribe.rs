@@ -195,12 +195,12 @@ pub fn subscribe(
             report.timed_out = Some(after);
             break Ok(());
         }
-        if !quiet_told && last_message.elapsed() >= crate::stream::client::QUIET {
+        if !quiet_told && last_message.elapsed() >= crate::client::subscribe::QUIET {
             quiet_told = true;
             notice(&format!(
                 "waiting for {} (no message for {} s)",
                 keys.join(" "),
-                crate::stream::client::QUIET.as_secs_f64()
+                crate::client::subscribe::QUIET.as_secs_f64()
             ));
         }
         // Whenever a peer or router joins (a daemon starts, a link comes back), what is
@@ -330,7 +330,7 @@ fn take(
     }
     let encoding = sample.encoding().to_string();
     let (kind, schema) = encoding.split_once(';').unwrap_or((&encoding, ""));
-    let content = crate::stream::client::content(kind == "application/json", schema, &payload);
+    let content = crate::client::subscribe::content(kind == "application/json", schema, &payload);
     let line = match as_json {
         true => json!({
             "key": key,

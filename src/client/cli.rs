@@ -15,7 +15,7 @@ pub struct CallArgs {
     #[arg(default_value = "{}")]
     pub request: String,
     /// The server, ws://HOST:PORT.
-    #[arg(long, default_value = crate::stream::client::DEFAULT_URL)]
+    #[arg(long, default_value = crate::client::subscribe::DEFAULT_URL)]
     pub url: String,
     /// Call it as a Zenoh query instead, on PREFIX/ID/@srv/NAME (needs a kinectd built with
     /// `--features zenoh`), with --zenoh-connect, --zenoh-mode … as `run` takes them.
@@ -35,14 +35,14 @@ pub struct ParamArgs {
     /// The value to set it to.
     pub value: Option<String>,
     /// The server, ws://HOST:PORT.
-    #[arg(long, default_value = crate::stream::client::DEFAULT_URL)]
+    #[arg(long, default_value = crate::client::subscribe::DEFAULT_URL)]
     pub url: String,
 }
 
 #[derive(clap::Args)]
 pub struct SubscribeArgs {
     /// The server, ws://HOST:PORT.
-    #[arg(default_value = crate::stream::client::DEFAULT_URL)]
+    #[arg(default_value = crate::client::subscribe::DEFAULT_URL)]
     pub url: String,
     /// Subscribe on Zenoh instead (needs a kinectd built with `--features zenoh`): to the
     /// --key expressions, with --zenoh-connect, --zenoh-mode … as `run` takes them. Latched
@@ -84,7 +84,7 @@ pub fn call_zenoh(args: &CallArgs) -> CliResult {
     let options = args.zenoh_session.options()?;
     let id = args.zenoh_id.as_deref().unwrap_or_default();
     let device = crate::pubsub::device_key(&options.prefix, id)?;
-    let answer = crate::pubsub::call::call(&options, &device, &args.service, &args.request)?;
+    let answer = crate::client::zenoh_call::call(&options, &device, &args.service, &args.request)?;
     outln!("{answer}");
     Ok(ExitCode::SUCCESS)
 }
@@ -98,7 +98,7 @@ pub fn call(args: CallArgs) -> CliResult {
     if args.zenoh {
         return call_zenoh(&args);
     }
-    let answer = crate::stream::call::call(&args.url, &args.service, &args.request)?;
+    let answer = crate::client::call::call(&args.url, &args.service, &args.request)?;
     outln!("{answer}");
     Ok(ExitCode::SUCCESS)
 }
@@ -107,8 +107,8 @@ pub fn param(args: ParamArgs) -> CliResult {
     let value = args
         .value
         .as_deref()
-        .map(crate::stream::param::value_from_text);
-    let values = crate::stream::param::param(&args.url, args.name.as_deref(), value)?;
+        .map(crate::client::param::value_from_text);
+    let values = crate::client::param::param(&args.url, args.name.as_deref(), value)?;
     outln!("{values}");
     Ok(ExitCode::SUCCESS)
 }
@@ -117,20 +117,20 @@ pub fn param(args: ParamArgs) -> CliResult {
 pub fn subscribe_zenoh(args: SubscribeArgs) -> CliResult {
     let stop = crate::stop::StopSignal::on_termination_signals()?;
     let started = std::time::Instant::now();
-    let options = crate::pubsub::subscriber::ZenohSubscribeOptions {
+    let options = crate::client::zenoh_subscribe::ZenohSubscribeOptions {
         session: args.zenoh_session.options()?,
         keys: args.keys,
         count: args.count,
         json: args.json,
         timeout: args.timeout,
     };
-    let report = crate::pubsub::subscriber::subscribe(
+    let report = crate::client::zenoh_subscribe::subscribe(
         options,
         &stop,
         &mut |line| outln!("{line}"),
         &mut |line| eprintln!("kinectd: {line}"),
     )?;
-    for line in crate::pubsub::subscriber::report_lines(&report, started) {
+    for line in crate::client::zenoh_subscribe::report_lines(&report, started) {
         eprintln!("kinectd: {line}");
     }
     if let Some(unmet) = report.unmet(args.count) {
@@ -159,7 +159,7 @@ pub fn subscribe(args: SubscribeArgs) -> CliResult {
         )?),
         None => None,
     };
-    let options = crate::stream::client::SubscribeOptions {
+    let options = crate::client::subscribe::SubscribeOptions {
         url: args.url,
         topics: args.topics,
         count: args.count,
@@ -167,7 +167,7 @@ pub fn subscribe(args: SubscribeArgs) -> CliResult {
         save,
         timeout: args.timeout,
     };
-    let report = crate::stream::client::subscribe(
+    let report = crate::client::subscribe::subscribe(
         options,
         &stop,
         &mut |line| outln!("{line}"),
