@@ -4,9 +4,6 @@
 //! calibration, the processing chain, the scene simulator and the benchmarks.
 
 pub mod bench;
-#[cfg(feature = "zenoh")]
-pub mod bench_fleet;
-pub mod bench_live;
 pub mod calib;
 pub mod channels;
 pub mod client;

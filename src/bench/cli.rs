@@ -64,9 +64,9 @@ pub fn bench_fleet(args: &BenchArgs) -> CliResult {
         env!("CARGO_PKG_VERSION"),
         args.seconds
     );
-    let exe = crate::bench_live::this_executable()?;
+    let exe = crate::bench::live::this_executable()?;
     let sizes: Vec<usize> = args.daemons.iter().map(|&n| usize::from(n)).collect();
-    crate::bench_fleet::run(&exe, args.seconds, &sizes, |line| outln!("{line}"))?;
+    crate::bench::fleet::run(&exe, args.seconds, &sizes, |line| outln!("{line}"))?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -86,8 +86,8 @@ pub fn bench(args: BenchArgs) -> CliResult {
             env!("CARGO_PKG_VERSION"),
             args.seconds
         );
-        let exe = crate::bench_live::this_executable()?;
-        crate::bench_live::run(&exe, args.seconds, |line| outln!("{line}"))?;
+        let exe = crate::bench::live::this_executable()?;
+        crate::bench::live::run(&exe, args.seconds, |line| outln!("{line}"))?;
         return Ok(ExitCode::SUCCESS);
     }
     let kernel = args.kernel.map_or_else(Kernel::detect, Kernel::from);

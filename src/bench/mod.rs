@@ -4,10 +4,15 @@
 //! 11-bit depth and a GRBG mosaic, as the sensor sends them. Each stage runs on buffers
 //! allocated once; the figure is the median of many runs after a warm-up, printed in the same
 //! `RESULT` format as the peer scripts in `../shared/peers` so the two can be set side by side.
+//! [`live`] is `kinectd bench --live` (the daemon end to end) and [`fleet`] `bench --fleet`
+//! (several daemons over Zenoh).
 
 // The commands are the binary's, which is built with libusb (the usbshim build has neither).
 #[cfg(feature = "libusb")]
 pub mod cli;
+#[cfg(feature = "zenoh")]
+pub mod fleet;
+pub mod live;
 
 use std::hint::black_box;
 use std::path::Path;

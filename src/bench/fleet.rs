@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use prost::Message as _;
 use zenoh::Wait;
 
-use crate::bench_live::{self, path_str, percentile, BenchError, Daemon};
+use crate::bench::live::{self, path_str, percentile, BenchError, Daemon};
 use crate::channels::catalogue::Stream;
 use crate::pubsub::{self, Attachment, Mode, PubSubOptions};
 
@@ -61,7 +61,7 @@ pub fn run(
     sizes: &[usize],
     mut out: impl FnMut(String),
 ) -> Result<(), BenchError> {
-    let frames = bench_live::bench_frames()?;
+    let frames = live::bench_frames()?;
     let dir = std::env::temp_dir().join(format!("kinectd-bench-fleet-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let result = (|| {
@@ -148,7 +148,7 @@ fn zenoh_delivery(endpoints: &[String], seconds: f64) -> Result<Delivery, BenchE
         .callback(move |sample| {
             let payload = sample.payload().to_bytes();
             let decoded = foxglove::messages::PointCloud::decode(&payload[..]).is_ok();
-            let now = bench_live::now_ns();
+            let now = live::now_ns();
             let Some(a) = sample
                 .attachment()
                 .and_then(|a| Attachment::decode(&a.to_bytes()))
@@ -193,7 +193,7 @@ fn websocket_delivery(urls: &[String], seconds: f64) -> Result<Delivery, BenchEr
                 let started = Instant::now();
                 let mut d = Delivery::default();
                 let total = SETTLE.as_secs_f64() + seconds;
-                bench_live::listen(
+                live::listen(
                     &url,
                     &[Stream::Points.topic()],
                     total,
@@ -201,7 +201,7 @@ fn websocket_delivery(urls: &[String], seconds: f64) -> Result<Delivery, BenchEr
                         let decoded = foxglove::messages::PointCloud::decode(payload).is_ok();
                         if decoded && started.elapsed() >= SETTLE {
                             d.latencies_ms
-                                .push(bench_live::now_ns().saturating_sub(time) as f64 * 1e-6);
+                                .push(live::now_ns().saturating_sub(time) as f64 * 1e-6);
                             d.bytes += payload.len() as u64;
                         }
                         true
