@@ -2,8 +2,9 @@
 """The import graph between kinectd's top-level modules (the folders and files directly
 under src/), from the `crate::` paths in the code (comments left out), and its cycles.
 
-    scripts/module-cycles.py            # the cycles; exit 1 when there is one
-    scripts/module-cycles.py --graph    # every module and what it imports
+    scripts/module-cycles.py                # the cycles; exit 1 when there is one
+    scripts/module-cycles.py --graph        # every module and what it imports
+    scripts/module-cycles.py --src DIR      # another source tree (the test plants a cycle)
 
 A module's own files may refer to each other; layers only point down (docs/ARCHITECTURE.md),
 so a cycle between two top-level modules means a type is in the wrong place.
@@ -13,6 +14,8 @@ import re
 import sys
 
 SRC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src")
+if "--src" in sys.argv:
+    SRC = sys.argv[sys.argv.index("--src") + 1]
 
 
 def top_level_modules():
