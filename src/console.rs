@@ -2,8 +2,8 @@
 //! ([`outln!`]), usage errors (exit status 2), progress bars, warnings, and the value parsers
 //! several commands' options use.
 
+use crate::errors::Outcome;
 use std::error::Error;
-use std::process::ExitCode;
 use std::time::Duration;
 
 use indicatif::{ProgressBar, ProgressStyle};
@@ -83,7 +83,7 @@ macro_rules! outln {
 }
 pub(crate) use outln;
 
-pub type CliResult = Result<ExitCode, Box<dyn Error>>;
+pub type CliResult = Result<Outcome, Box<dyn Error>>;
 
 /// Options that cannot be used together (exit status 2, as for clap's usage errors).
 #[derive(Debug)]

@@ -12,6 +12,7 @@ use kinectd::calib::cli::CalibCommand;
 use kinectd::client::cli::{CallArgs, ParamArgs, SubscribeArgs};
 use kinectd::console::Usage;
 use kinectd::daemon::cli::RunArgs;
+use kinectd::errors::Outcome;
 use kinectd::export::cli::ExportCommand;
 use kinectd::import::cli::ImportCommand;
 use kinectd::measure::cli::{AccuracyArgs, MeasureArgs};
@@ -198,7 +199,7 @@ fn main() -> ExitCode {
         Ok(cli) => cli,
         Err(e) => {
             eprintln!("kinectd: error: {e}");
-            return ExitCode::from(2);
+            return Outcome::Usage.into();
         }
     };
     let result = match cli.command {
@@ -232,17 +233,16 @@ fn main() -> ExitCode {
         Command::Led { mode, head: h } => kinectd::source::cli::head(&h, None, Some(mode)),
     };
     match result {
-        Ok(code) => code,
+        Ok(outcome) => outcome.into(),
         Err(e) => {
             eprintln!(
                 "kinectd: error: {}",
                 kinectd::errors::full_message(e.as_ref())
             );
             // Options that do not go together are usage errors, like clap's own.
-            if e.is::<Usage>() {
-                ExitCode::from(2)
-            } else {
-                ExitCode::FAILURE
+            match e.is::<Usage>() {
+                true => Outcome::Usage.into(),
+                false => Outcome::Failed.into(),
             }
         }
     }

@@ -56,7 +56,10 @@ fn a_cycle_planted_between_two_layers_fails_the_check_and_is_named() {
     let said = String::from_utf8_lossy(&out.stdout);
     assert_eq!(out.status.code(), Some(1), "{said}");
     assert!(said.contains("import cycle between:"), "{said}");
-    assert!(said.contains("frame -> daemon (e.g. src/frame/mod.rs)"), "{said}");
+    assert!(
+        said.contains("frame -> daemon (e.g. src/frame/mod.rs)"),
+        "{said}"
+    );
 }
 
 #[test]

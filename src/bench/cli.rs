@@ -1,6 +1,6 @@
 //! `kinectd bench`: the per-frame stages, the live stream (`--live`) and the fleet (`--fleet`).
 
-use std::process::ExitCode;
+use crate::errors::Outcome;
 
 use crate::console::{outln, CliResult, Usage, NO_ZENOH};
 
@@ -67,7 +67,7 @@ pub fn bench_fleet(args: &BenchArgs) -> CliResult {
     let exe = crate::bench::live::this_executable()?;
     let sizes: Vec<usize> = args.daemons.iter().map(|&n| usize::from(n)).collect();
     crate::bench::fleet::run(&exe, args.seconds, &sizes, |line| outln!("{line}"))?;
-    Ok(ExitCode::SUCCESS)
+    Ok(Outcome::Done)
 }
 
 #[cfg(not(feature = "zenoh"))]
@@ -88,7 +88,7 @@ pub fn bench(args: BenchArgs) -> CliResult {
         );
         let exe = crate::bench::live::this_executable()?;
         crate::bench::live::run(&exe, args.seconds, |line| outln!("{line}"))?;
-        return Ok(ExitCode::SUCCESS);
+        return Ok(Outcome::Done);
     }
     let kernel = args.kernel.map_or_else(Kernel::detect, Kernel::from);
     // Refused before the header, so a refusal is all the output.
@@ -107,5 +107,5 @@ pub fn bench(args: BenchArgs) -> CliResult {
         outln!("{}", t.result_line())
     })
     .map_err(|e| Usage(e.to_string()))?;
-    Ok(ExitCode::SUCCESS)
+    Ok(Outcome::Done)
 }

@@ -1,8 +1,8 @@
 //! `kinectd calib show|convert`, and the `--calib` loading every command that takes one shares.
 
+use crate::errors::Outcome;
 use std::error::Error;
 use std::path::PathBuf;
-use std::process::ExitCode;
 
 use clap::Subcommand;
 
@@ -53,7 +53,7 @@ pub fn calib_show(paths: &[PathBuf]) -> CliResult {
     for note in &loaded.notes {
         outln!("note: {note}");
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(Outcome::Done)
 }
 
 pub fn calib_convert(paths: &[PathBuf], output: &std::path::Path, force: bool) -> CliResult {
@@ -63,5 +63,5 @@ pub fn calib_convert(paths: &[PathBuf], output: &std::path::Path, force: bool) -
     }
     files::write_toml(&loaded.calibration, output, paths, force)?;
     outln!("wrote {}", output.display());
-    Ok(ExitCode::SUCCESS)
+    Ok(Outcome::Done)
 }

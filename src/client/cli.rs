@@ -1,7 +1,7 @@
 //! The live stream's client commands on both transports: `kinectd subscribe`, `call` and `param`.
 
+use crate::errors::Outcome;
 use std::path::PathBuf;
-use std::process::ExitCode;
 use std::time::Duration;
 
 use crate::console::{outln, parse_count, parse_seconds, CliResult, NO_ZENOH};
@@ -86,7 +86,7 @@ pub fn call_zenoh(args: &CallArgs) -> CliResult {
     let device = crate::pubsub::device_key(&options.prefix, id)?;
     let answer = crate::client::zenoh_call::call(&options, &device, &args.service, &args.request)?;
     outln!("{answer}");
-    Ok(ExitCode::SUCCESS)
+    Ok(Outcome::Done)
 }
 
 #[cfg(not(feature = "zenoh"))]
@@ -100,7 +100,7 @@ pub fn call(args: CallArgs) -> CliResult {
     }
     let answer = crate::client::call::call(&args.url, &args.service, &args.request)?;
     outln!("{answer}");
-    Ok(ExitCode::SUCCESS)
+    Ok(Outcome::Done)
 }
 
 pub fn param(args: ParamArgs) -> CliResult {
@@ -110,7 +110,7 @@ pub fn param(args: ParamArgs) -> CliResult {
         .map(crate::client::param::value_from_text);
     let values = crate::client::param::param(&args.url, args.name.as_deref(), value)?;
     outln!("{values}");
-    Ok(ExitCode::SUCCESS)
+    Ok(Outcome::Done)
 }
 
 #[cfg(feature = "zenoh")]
@@ -136,7 +136,7 @@ pub fn subscribe_zenoh(args: SubscribeArgs) -> CliResult {
     if let Some(unmet) = report.unmet(args.count) {
         return Err(unmet.into());
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(Outcome::Done)
 }
 
 #[cfg(not(feature = "zenoh"))]
@@ -202,8 +202,8 @@ pub fn subscribe(args: SubscribeArgs) -> CliResult {
         .into()),
         (Some(reason), _) => {
             eprintln!("kinectd: the server closed the session: {reason}");
-            Ok(ExitCode::SUCCESS)
+            Ok(Outcome::Done)
         }
-        _ => Ok(ExitCode::SUCCESS),
+        _ => Ok(Outcome::Done),
     }
 }

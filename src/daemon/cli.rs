@@ -2,7 +2,6 @@
 
 use std::error::Error;
 use std::path::{Path, PathBuf};
-use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::ValueEnum;
@@ -631,7 +630,7 @@ pub fn run(args: RunArgs) -> CliResult {
         command_line: std::env::args().collect::<Vec<_>>().join(" "),
     };
     let outcome = session::run_session(sources, config, &stop, &mut |line| outln!("{line}"))?;
-    Ok(ExitCode::from(outcome.exit_code))
+    Ok(outcome.exit)
 }
 
 /// The tasks `--measure-*` ask `run` to measure on every frame.

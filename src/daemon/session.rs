@@ -17,6 +17,7 @@ use crate::control;
 use crate::daemon::measurements::LiveMeasureOptions;
 use crate::daemon::recording_plan::RecordingPlan;
 use crate::daemon::{Pipeline, Requests, RunError, RunOptions};
+use crate::errors::Outcome;
 use crate::output::{OutputError, OutputKind, PendingOutput};
 use crate::process::chain::{Chain, ProcessError};
 use crate::process::demosaic::DemosaicMethod;
@@ -115,9 +116,9 @@ pub enum Recording {
     Segmented { path: PathBuf, rule: SegmentRule },
 }
 
-/// How the session ended: its exit status (0 fine, 3 something lost, 1 a recording failed).
+/// How the session ended: done, done with losses, or failed (a recording failed).
 pub struct SessionOutcome {
-    pub exit_code: u8,
+    pub exit: Outcome,
 }
 
 /// A Kinect's channels' namespace: `/kinect/ID` in a session of several, none alone.
@@ -576,7 +577,7 @@ fn report(
     several: bool,
     say: &mut dyn FnMut(&str),
 ) -> Result<SessionOutcome, SessionError> {
-    let mut exit_code = 0;
+    let mut exit = Outcome::Done;
     let mut first_error = None;
     let indent = if several { "  " } else { "" };
     for (outcome, id) in outcomes.into_iter().zip(ids) {
@@ -598,7 +599,7 @@ fn report(
             Some(Err(e @ RecordError::Failed { .. })) => {
                 // The write error itself was reported when it happened.
                 say(&format!("{indent}recorded: {e}"));
-                exit_code = 1;
+                exit = Outcome::Failed;
                 continue;
             }
             Some(Err(e)) => return Err(e.into()),
@@ -607,13 +608,13 @@ fn report(
         if outcome.nothing && outcome.unprocessed.is_empty() && !outcome.interrupted {
             return Err(SessionError::NoDepth(outcome.source));
         }
-        if lost && exit_code == 0 {
-            exit_code = 3;
+        if lost && exit == Outcome::Done {
+            exit = Outcome::DoneWithLosses;
         }
     }
     match first_error {
         Some(e) => Err(e.into()),
-        None => Ok(SessionOutcome { exit_code }),
+        None => Ok(SessionOutcome { exit }),
     }
 }
 

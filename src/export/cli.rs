@@ -1,11 +1,11 @@
 //! `kinectd export fakenect|png|ply|ros2`: their options and what they report.
 
 use std::path::PathBuf;
-use std::process::ExitCode;
 
 use clap::{Subcommand, ValueEnum};
 
 use crate::console::{outln, print_warnings, progress_bar, CliResult};
+use crate::errors::Outcome;
 
 #[derive(Subcommand)]
 pub enum ExportCommand {
@@ -201,14 +201,10 @@ pub fn export(cmd: ExportCommand) -> CliResult {
 }
 
 /// Lists what an export skipped; exit status 3 when it skipped anything.
-pub fn report_not_exported(skipped: &[String]) -> ExitCode {
+pub fn report_not_exported(skipped: &[String]) -> Outcome {
     outln!("not exported: {}", skipped.len());
     for reason in skipped {
         outln!("  {reason}");
     }
-    if skipped.is_empty() {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(3)
-    }
+    Outcome::done(!skipped.is_empty())
 }

@@ -1,7 +1,7 @@
 //! `kinectd import fakenect|tum|nyu`: the datasets' options and the conversion's progress and report.
 
+use crate::errors::Outcome;
 use std::path::PathBuf;
-use std::process::ExitCode;
 
 use clap::Subcommand;
 
@@ -143,9 +143,5 @@ pub fn import(cmd: ImportCommand) -> CliResult {
     if report.captures == 0 {
         return Err(format!("{}: no depth frames to import", args.dir.display()).into());
     }
-    Ok(if report.dropped.is_empty() {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(3)
-    })
+    Ok(Outcome::done(!report.dropped.is_empty()))
 }

@@ -1,7 +1,7 @@
 //! `kinectd measure` and `kinectd accuracy`: their options and what they print.
 
+use crate::errors::Outcome;
 use std::path::PathBuf;
-use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::ValueEnum;
@@ -167,10 +167,7 @@ pub fn measure(args: MeasureArgs) -> CliResult {
     );
     bar.finish_and_clear();
     let report = report?;
-    Ok(match report.refused {
-        0 => ExitCode::SUCCESS,
-        _ => ExitCode::from(3),
-    })
+    Ok(Outcome::done(report.refused > 0))
 }
 
 pub fn accuracy(args: AccuracyArgs) -> CliResult {
@@ -205,8 +202,5 @@ pub fn accuracy(args: AccuracyArgs) -> CliResult {
         },
     );
     bar.finish_and_clear();
-    Ok(match missed? {
-        0 => ExitCode::SUCCESS,
-        _ => ExitCode::from(3),
-    })
+    Ok(Outcome::done(missed? > 0))
 }

@@ -1,7 +1,7 @@
 //! `kinectd info FILE` and `kinectd recover`, and the recorded-products choice the commands that
 //! record share.
 
-use std::process::ExitCode;
+use crate::errors::Outcome;
 
 use clap::ValueEnum;
 
@@ -39,11 +39,7 @@ pub fn info_recording(path: &std::path::Path, json: bool) -> CliResult {
     } else {
         out(format_args!("{}", info.describe()));
     }
-    Ok(if info.finished {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(3)
-    })
+    Ok(Outcome::done(!info.finished))
 }
 
 pub fn recover(input: &std::path::Path, output: &std::path::Path, force: bool) -> CliResult {
@@ -71,5 +67,5 @@ pub fn recover(input: &std::path::Path, output: &std::path::Path, force: bool) -
             outln!("input was a finished recording with damaged parts; every intact chunk copied")
         }
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(Outcome::Done)
 }

@@ -1,7 +1,7 @@
 //! `kinectd sim`: rendering a scene to a fakenect folder or a recording.
 
+use crate::errors::Outcome;
 use std::path::PathBuf;
-use std::process::ExitCode;
 
 use clap::ValueEnum;
 
@@ -96,5 +96,5 @@ pub fn sim(args: SimArgs) -> CliResult {
             ),
         }
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(Outcome::Done)
 }

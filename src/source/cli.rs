@@ -2,9 +2,9 @@
 //! Kinects attached), `tilt` and `led`; and the emulated Kinect's options (`--fault`,
 //! `--stall`, `--unplug-after`, …), which `run` takes too.
 
+use crate::errors::Outcome;
 use std::error::Error;
 use std::path::PathBuf;
-use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::ValueEnum;
@@ -211,7 +211,7 @@ pub fn info(json: bool) -> CliResult {
             "kinectd: no Kinect found. Check that it is plugged in and powered (the Xbox 360 \
              Kinect needs its 12 V adapter); on Linux the kernel should list 045e:02ae in lsusb."
         );
-        return Ok(ExitCode::FAILURE);
+        return Ok(Outcome::Failed);
     }
     let mut unreadable = false;
     use crate::usb::transport::UsbBus;
@@ -280,9 +280,9 @@ pub fn info(json: bool) -> CliResult {
         );
     }
     Ok(if kinects.is_empty() {
-        ExitCode::FAILURE
+        Outcome::Failed
     } else {
-        ExitCode::SUCCESS
+        Outcome::Done
     })
 }
 
@@ -323,7 +323,7 @@ pub fn head(
         (state.pitch_deg() * 10.0).round() / 10.0 + 0.0,
         (state.roll_deg() * 10.0).round() / 10.0 + 0.0
     );
-    Ok(ExitCode::SUCCESS)
+    Ok(Outcome::Done)
 }
 
 pub fn drive_live(

@@ -13,7 +13,7 @@ use crate::calib::device::{
 };
 use crate::frame::{DepthFormat, DepthMode, Resolution, VideoFormat, VideoMode};
 use crate::usb::iso::{AssemblerStats, DamagePolicy, FrameAssembler, StreamKind, StreamLayout};
-use crate::usb::protocol::{self, opcode, ProtocolError, REPLY_BUFFER_BYTES};
+use crate::usb::protocol::{self, opcode, PacketError, REPLY_BUFFER_BYTES};
 use crate::usb::transport::{
     ControlSetup, IsoConfig, IsoPacketStatus, UsbDevice, UsbError, BCD_DEVICE_1414, ENDPOINT_DEPTH,
     ENDPOINT_VIDEO, PRODUCT_CAMERA_K4W,
@@ -70,7 +70,7 @@ pub enum CameraError {
     #[error("USB: {0}")]
     Usb(#[from] UsbError),
     #[error("camera protocol: {0}")]
-    Protocol(#[from] ProtocolError),
+    Protocol(#[from] PacketError),
     #[error("camera refused opcode 0x{opcode:02x} with status {status}")]
     Nack { opcode: u16, status: u16 },
     #[error("no reply to opcode 0x{opcode:02x} within {waited:?} ({attempts} attempts)")]

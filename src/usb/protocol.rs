@@ -35,7 +35,7 @@ pub mod status {
 }
 
 #[derive(Clone, Debug, Error, PartialEq, Eq)]
-pub enum ProtocolError {
+pub enum PacketError {
     #[error("payload of {0} bytes is odd or longer than the camera accepts")]
     Payload(usize),
     #[error("packet of {0} bytes is shorter than its 8-byte header")]
@@ -61,13 +61,13 @@ pub struct Header {
     pub tag: u16,
 }
 
-fn parse(bytes: &[u8], magic: [u8; 2]) -> Result<(Header, &[u8]), ProtocolError> {
+fn parse(bytes: &[u8], magic: [u8; 2]) -> Result<(Header, &[u8]), PacketError> {
     if bytes.len() < HEADER_BYTES {
-        return Err(ProtocolError::Short(bytes.len()));
+        return Err(PacketError::Short(bytes.len()));
     }
     let found = [bytes[0], bytes[1]];
     if found != magic {
-        return Err(ProtocolError::Magic(found));
+        return Err(PacketError::Magic(found));
     }
     let word = |i: usize| u16::from_le_bytes([bytes[i], bytes[i + 1]]);
     let header = Header {
@@ -77,7 +77,7 @@ fn parse(bytes: &[u8], magic: [u8; 2]) -> Result<(Header, &[u8]), ProtocolError>
     };
     let body = &bytes[HEADER_BYTES..];
     if usize::from(header.words) * 2 != body.len() {
-        return Err(ProtocolError::Length {
+        return Err(PacketError::Length {
             field: header.words,
             actual: body.len(),
         });
@@ -96,19 +96,19 @@ fn encode(magic: [u8; 2], opcode: u16, tag: u16, body: &[u8]) -> Vec<u8> {
 }
 
 /// Builds a command packet; the payload is given as 16-bit words.
-pub fn encode_command(opcode: u16, tag: u16, words: &[u16]) -> Result<Vec<u8>, ProtocolError> {
+pub fn encode_command(opcode: u16, tag: u16, words: &[u16]) -> Result<Vec<u8>, PacketError> {
     let body: Vec<u8> = words.iter().flat_map(|w| w.to_le_bytes()).collect();
     if body.len() > MAX_PAYLOAD_BYTES {
-        return Err(ProtocolError::Payload(body.len()));
+        return Err(PacketError::Payload(body.len()));
     }
     Ok(encode(COMMAND_MAGIC, opcode, tag, &body))
 }
 
 /// Parses a command (the emulator's side): header and payload.
-pub fn parse_command(bytes: &[u8]) -> Result<(Header, &[u8]), ProtocolError> {
+pub fn parse_command(bytes: &[u8]) -> Result<(Header, &[u8]), PacketError> {
     let (header, body) = parse(bytes, COMMAND_MAGIC)?;
     if body.len() > MAX_PAYLOAD_BYTES {
-        return Err(ProtocolError::Payload(body.len()));
+        return Err(PacketError::Payload(body.len()));
     }
     Ok((header, body))
 }
@@ -132,22 +132,22 @@ pub struct Reply {
 }
 
 /// Checks a reply against the command it answers.
-pub fn parse_reply(bytes: &[u8], opcode: u16, tag: u16) -> Result<Reply, ProtocolError> {
+pub fn parse_reply(bytes: &[u8], opcode: u16, tag: u16) -> Result<Reply, PacketError> {
     let (header, body) = parse(bytes, REPLY_MAGIC)?;
     if header.opcode != opcode {
-        return Err(ProtocolError::Opcode {
+        return Err(PacketError::Opcode {
             expected: opcode,
             got: header.opcode,
         });
     }
     if header.tag != tag {
-        return Err(ProtocolError::Tag {
+        return Err(PacketError::Tag {
             expected: tag,
             got: header.tag,
         });
     }
     if body.len() < 2 {
-        return Err(ProtocolError::NoStatus);
+        return Err(PacketError::NoStatus);
     }
     Ok(Reply {
         status: u16::from_le_bytes([body[0], body[1]]),
@@ -180,14 +180,14 @@ mod tests {
         );
         assert_eq!(
             parse_reply(&reply, 3, 8),
-            Err(ProtocolError::Tag {
+            Err(PacketError::Tag {
                 expected: 8,
                 got: 7
             })
         );
         assert_eq!(
             parse_reply(&reply, 4, 7),
-            Err(ProtocolError::Opcode {
+            Err(PacketError::Opcode {
                 expected: 4,
                 got: 3
             })
@@ -196,11 +196,11 @@ mod tests {
         bad[2] = 9;
         assert!(matches!(
             parse_reply(&bad, 3, 7),
-            Err(ProtocolError::Length { field: 9, .. })
+            Err(PacketError::Length { field: 9, .. })
         ));
         assert!(matches!(
             parse_reply(&reply[..5], 3, 7),
-            Err(ProtocolError::Short(5))
+            Err(PacketError::Short(5))
         ));
     }
 
@@ -209,7 +209,7 @@ mod tests {
         assert!(encode_command(opcode::SET_PARAM, 0, &[0; 0x1FC]).is_ok());
         assert_eq!(
             encode_command(opcode::SET_PARAM, 0, &[0; 0x1FD]),
-            Err(ProtocolError::Payload(0x3FA))
+            Err(PacketError::Payload(0x3FA))
         );
     }
 }

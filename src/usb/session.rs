@@ -131,7 +131,7 @@ fn keep_alive(bus: &dyn UsbBus, camera: &DeviceInfo) {
 }
 
 #[derive(Debug, Error)]
-pub enum SessionError {
+pub enum KinectSessionError {
     #[error("no Kinect found{}", if .attached.is_empty() { String::new() } else { format!(" matching the selection (attached: {})", .attached.join(", ")) })]
     NotFound { attached: Vec<String> },
     #[error("USB: {0}")]
@@ -141,14 +141,17 @@ pub enum SessionError {
 }
 
 /// Picks the device a selector means.
-pub fn select(bus: &dyn UsbBus, selector: &DeviceSelector) -> Result<KinectInfo, SessionError> {
+pub fn select(
+    bus: &dyn UsbBus,
+    selector: &DeviceSelector,
+) -> Result<KinectInfo, KinectSessionError> {
     let kinects = list_kinects(bus)?;
     let found = match selector {
         DeviceSelector::First => kinects.first(),
         DeviceSelector::Index(i) => kinects.get(*i),
         DeviceSelector::Serial(s) => kinects.iter().find(|k| k.serial == *s),
     };
-    found.cloned().ok_or_else(|| SessionError::NotFound {
+    found.cloned().ok_or_else(|| KinectSessionError::NotFound {
         attached: kinects.iter().map(|k| k.serial.clone()).collect(),
     })
 }
@@ -247,7 +250,7 @@ impl KinectSession {
         bus: Arc<dyn UsbBus + Send + Sync>,
         selector: &DeviceSelector,
         config: StreamConfig,
-    ) -> Result<KinectSession, SessionError> {
+    ) -> Result<KinectSession, KinectSessionError> {
         let info = select(bus.as_ref(), selector)?;
         let (camera, calibration, firmware) = start(bus.as_ref(), &info.device, config)?;
         Ok(KinectSession {
@@ -311,7 +314,7 @@ impl KinectSession {
 
     /// Frames that arrived within `timeout`. While the device is gone this returns no frames
     /// and looks for it again; errors other than a vanished device are returned.
-    pub fn poll(&mut self, timeout: Duration) -> Result<Vec<StreamFrame>, SessionError> {
+    pub fn poll(&mut self, timeout: Duration) -> Result<Vec<StreamFrame>, KinectSessionError> {
         let mut frames = Vec::new();
         self.poll_with(timeout, &mut |frame| frames.push(frame.to_stream_frame()))?;
         Ok(frames)
@@ -323,7 +326,7 @@ impl KinectSession {
         &mut self,
         timeout: Duration,
         sink: &mut dyn FnMut(AssembledFrame<'_>),
-    ) -> Result<(), SessionError> {
+    ) -> Result<(), KinectSessionError> {
         let Some(camera) = self.camera.as_mut() else {
             return self.try_reopen(timeout);
         };
@@ -346,7 +349,7 @@ impl KinectSession {
         }
     }
 
-    fn try_reopen(&mut self, timeout: Duration) -> Result<(), SessionError> {
+    fn try_reopen(&mut self, timeout: Duration) -> Result<(), KinectSessionError> {
         let selector = DeviceSelector::Serial(self.serial.clone());
         match select(self.bus.as_ref(), &selector) {
             Ok(info) => match start(self.bus.as_ref(), &info.device, self.config) {
@@ -362,7 +365,7 @@ impl KinectSession {
                 Err(CameraError::Usb(UsbError::NoDevice)) => std::thread::sleep(timeout),
                 Err(e) => return Err(e.into()),
             },
-            Err(SessionError::NotFound { .. }) => std::thread::sleep(timeout),
+            Err(KinectSessionError::NotFound { .. }) => std::thread::sleep(timeout),
             Err(e) => return Err(e),
         }
         Ok(())
