@@ -10,6 +10,7 @@ use std::sync::mpsc::{self, Receiver, Sender};
 use serde_json::Value;
 use tokio::sync::oneshot;
 
+use crate::record::writer::ProductChoice;
 use crate::source::DeviceRequest;
 
 /// What a client asks for.
@@ -30,15 +31,6 @@ pub enum Request {
         /// A point this close to a plane belongs to it (the default when `None`).
         threshold_m: Option<f64>,
     },
-}
-
-/// Which products a client-started recording keeps beside the raw frames (as
-/// `--record-products`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ProductChoice {
-    Raw,
-    Images,
-    All,
 }
 
 /// The answer: a JSON object, or why the request was refused.

@@ -15,7 +15,7 @@ pub struct BenchArgs {
     /// Per-pixel kernels to time: the portable code, AVX2 or AVX-512 (all give the same
     /// results). The fastest this CPU runs unless told.
     #[arg(long, value_name = "KERNEL")]
-    pub kernel: Option<KernelArg>,
+    pub kernel: Option<crate::process::kernel::Kernel>,
     /// Instead of the stages: the live stream's cost, each beside its floor in the same run
     /// (a bare server sending the same bytes): cloud latency from capture to a decoded cloud
     /// at a loopback subscriber (p50, p99), CPU of a 30 fps stream with one subscriber and a
@@ -37,24 +37,6 @@ pub struct BenchArgs {
     /// With --live or --fleet: seconds per measurement.
     #[arg(long, value_name = "SECONDS", default_value_t = 5.0)]
     pub seconds: f64,
-}
-
-#[derive(Clone, Copy, clap::ValueEnum)]
-pub enum KernelArg {
-    Portable,
-    Avx2,
-    Avx512,
-}
-
-impl From<KernelArg> for crate::process::kernel::Kernel {
-    fn from(k: KernelArg) -> Self {
-        use crate::process::kernel::Kernel;
-        match k {
-            KernelArg::Portable => Kernel::Portable,
-            KernelArg::Avx2 => Kernel::Avx2,
-            KernelArg::Avx512 => Kernel::Avx512,
-        }
-    }
 }
 
 #[cfg(feature = "zenoh")]
@@ -90,7 +72,7 @@ pub fn bench(args: BenchArgs) -> CliResult {
         crate::bench::live::run(&exe, args.seconds, |line| outln!("{line}"))?;
         return Ok(Outcome::Done);
     }
-    let kernel = args.kernel.map_or_else(Kernel::detect, Kernel::from);
+    let kernel = args.kernel.unwrap_or_else(Kernel::detect);
     // Refused before the header, so a refusal is all the output.
     if !kernel.is_available() {
         return Err(

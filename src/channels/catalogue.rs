@@ -66,7 +66,7 @@ pub enum Stream {
 /// as Foxglove's protobuf schemas (what recordings hold), or as ROS 2 messages, CDR with
 /// `ros2msg` schemas, for ROS 2 tools and Foxglove's ROS panels. Raw frames, calibration,
 /// status, motor, measurements and markers have no ROS 2 message here and stay as they are.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
 pub enum MessageFormat {
     #[default]
     Foxglove,

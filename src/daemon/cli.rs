@@ -7,16 +7,16 @@ use std::time::Duration;
 use clap::ValueEnum;
 
 use crate::calib::cli::load_calibration;
+use crate::channels::catalogue::MessageFormat;
 use crate::console::{
     outln, parse_frames, parse_pose, parse_seconds, print_warnings, usage, CliResult, NO_ZENOH,
 };
-use crate::measure::cli::{
-    parse_every, parse_polygon_arg, parse_threshold_mm, PolygonArg, PolygonImageArg,
-};
+use crate::measure::cli::{parse_every, parse_polygon_arg, parse_threshold_mm, PolygonArg};
+use crate::measure::command::PolygonImage;
 use crate::process::demosaic::DemosaicMethod;
 use crate::pubsub::cli::{parse_key_id, ZenohSessionArgs};
-use crate::record::cli::{recorded_products, Products};
 use crate::record::writer::{ChunkCompression, RecorderOptions};
+use crate::record::writer::{ProductChoice, RecordedProducts};
 use crate::source::cli::EmulatorArgs;
 use crate::source::replay::{ReplayOptions, ReplayRate, ReplaySource};
 use crate::source::{self, FrameSource};
@@ -64,7 +64,7 @@ pub struct RunArgs {
     pub measure_polygons: Vec<PolygonArg>,
     /// The image --measure-polygon's pixels are on: depth (the default), or rgb.
     #[arg(long, value_enum, value_name = "depth|rgb")]
-    pub measure_image: Option<PolygonImageArg>,
+    pub measure_image: Option<PolygonImage>,
     /// Find up to N (1–16) dominant planes on every measured frame, published as above.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=16))]
     pub measure_planes: Option<u64>,
@@ -121,8 +121,8 @@ pub struct RunArgs {
     pub record_keep: Option<u64>,
     /// Processed products to record beside the raw frames (also in recordings that clients
     /// start).
-    #[arg(long, value_enum, default_value_t = Products::Raw)]
-    pub record_products: Products,
+    #[arg(long, value_enum, default_value_t = ProductChoice::Raw)]
+    pub record_products: ProductChoice,
     /// Keep every N-th row and column of the recorded point cloud.
     #[arg(long, value_name = "N", default_value_t = 4)]
     pub cloud_decimation: usize,
@@ -229,8 +229,8 @@ pub struct RunArgs {
     /// tf2_msgs/TFMessage, CDR with ros2msg schemas, the transforms on /tf_static; for ROS 2
     /// tools and Foxglove's ROS panels). Raw frames, calibration, status, motor and
     /// measurements are the same in both (docs/ros2.md).
-    #[arg(long, value_enum, value_name = "FORMAT", default_value_t = StreamFormatArg::Foxglove)]
-    pub stream_format: StreamFormatArg,
+    #[arg(long, value_enum, value_name = "FORMAT", default_value_t = MessageFormat::Foxglove)]
+    pub stream_format: MessageFormat,
     /// Publish every channel on Zenoh too (docs/multihost.md; needs a kinectd built with
     /// `--features zenoh`): under PREFIX/ID/… (ID the Kinect's serial), calibration and
     /// transforms answered to late joiners, the services as queries on PREFIX/ID/@srv/NAME.
@@ -248,12 +248,6 @@ pub struct RunArgs {
     pub zenoh_session: ZenohSessionArgs,
     #[command(flatten)]
     pub emulator: EmulatorArgs,
-}
-
-#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum StreamFormatArg {
-    Foxglove,
-    Ros2,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -419,7 +413,7 @@ pub fn recorder_options(args: &RunArgs) -> RecorderOptions {
     RecorderOptions {
         compression: args.compression,
         queue_captures: args.queue,
-        products: recorded_products(args.record_products, args.cloud_decimation),
+        products: RecordedProducts::chosen(args.record_products, args.cloud_decimation),
         min_free_bytes: args.record_min_free.saturating_mul(1_000_000),
         ..RecorderOptions::default()
     }
@@ -485,7 +479,7 @@ pub fn run(args: RunArgs) -> CliResult {
         true => Some(args.zenoh_session.options()?),
         false => None,
     };
-    let ros_graph = args.zenoh && args.stream_format == StreamFormatArg::Ros2;
+    let ros_graph = args.zenoh && args.stream_format == MessageFormat::Ros2;
     if args.ros_domain_id.is_some() && !ros_graph {
         return Err(usage(
             "--ros-domain-id is the domain of the ROS 2 topics kinectd publishes on Zenoh: it needs --zenoh and --stream-format ros2",
@@ -596,10 +590,7 @@ pub fn run(args: RunArgs) -> CliResult {
             ros_domain,
         }),
         jpeg_quality: args.jpeg_quality,
-        format: match args.stream_format {
-            StreamFormatArg::Foxglove => crate::channels::catalogue::MessageFormat::Foxglove,
-            StreamFormatArg::Ros2 => crate::channels::catalogue::MessageFormat::Ros2,
-        },
+        format: args.stream_format,
         camera_names: args.camera_name.clone(),
         camera_poses: args.camera_pose.clone(),
         record,
@@ -640,7 +631,7 @@ pub fn live_measure_tasks(args: &RunArgs) -> Vec<crate::measure::command::Task> 
     if !args.measure_polygons.is_empty() {
         tasks.push(Task::Polygons(
             args.measure_polygons.iter().map(|p| p.0.clone()).collect(),
-            args.measure_image.unwrap_or(PolygonImageArg::Depth).into(),
+            args.measure_image.unwrap_or_default(),
         ));
     }
     if let Some(n) = args.measure_planes {

@@ -747,7 +747,7 @@ impl<'a> ChainLoop<'a> {
     fn start_recording(
         &mut self,
         name: Option<&str>,
-        products: Option<crate::control::ProductChoice>,
+        products: Option<crate::record::writer::ProductChoice>,
     ) -> crate::control::Reply {
         if let Some(rec) = &self.recorder {
             if !self.record_failed {

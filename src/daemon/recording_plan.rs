@@ -4,9 +4,8 @@
 use std::path::{Path, PathBuf};
 
 use crate::channels::header::RecordingHeader;
-use crate::control::ProductChoice;
 use crate::output::{OutputError, OutputKind, PendingOutput};
-use crate::record::writer::{RecordedProducts, Recorder, RecorderOptions};
+use crate::record::writer::{ProductChoice, RecordedProducts, Recorder, RecorderOptions};
 
 /// How recordings that clients start are made: in one folder, with the run's header and
 /// options, never onto one of the run's inputs nor over an existing file.
@@ -48,11 +47,7 @@ impl RecordingPlan {
             })?;
         let mut options = self.options.clone();
         if let Some(choice) = products {
-            options.products = RecordedProducts {
-                images: choice != ProductChoice::Raw,
-                cloud: choice == ProductChoice::All,
-                cloud_decimation: options.products.cloud_decimation,
-            };
+            options.products = RecordedProducts::chosen(choice, options.products.cloud_decimation);
         }
         let mut header = self.header.clone();
         header

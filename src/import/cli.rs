@@ -7,7 +7,8 @@ use clap::Subcommand;
 
 use crate::calib::cli::load_calibration;
 use crate::console::{outln, print_warnings, progress_bar, CliResult};
-use crate::record::cli::{print_recording_report, recorded_products, Products};
+use crate::record::cli::print_recording_report;
+use crate::record::writer::{ProductChoice, RecordedProducts};
 use crate::source::FrameSource;
 
 #[derive(Subcommand)]
@@ -52,8 +53,8 @@ pub struct ImportArgs {
     pub calib: Vec<PathBuf>,
     /// Processed products to record beside the raw frames (`all`: images and the cloud,
     /// every 4th row and column, so that Foxglove shows depth, colour and points).
-    #[arg(long, value_enum, default_value_t = Products::Raw)]
-    pub products: Products,
+    #[arg(long, value_enum, default_value_t = ProductChoice::Raw)]
+    pub products: ProductChoice,
 }
 
 #[derive(clap::Args)]
@@ -116,7 +117,7 @@ pub fn import(cmd: ImportCommand) -> CliResult {
             out: &args.output,
             inputs: &inputs,
             force: args.force,
-            products: recorded_products(args.products, 4),
+            products: RecordedProducts::chosen(args.products, 4),
         },
         &transforms,
         |n, _| {

@@ -4,8 +4,6 @@ use crate::errors::Outcome;
 use std::path::PathBuf;
 use std::time::Duration;
 
-use clap::ValueEnum;
-
 use crate::console::{outln, parse_pose, parse_seconds, styled_progress_bar, usage, CliResult};
 
 #[derive(clap::Args)]
@@ -44,7 +42,7 @@ pub struct MeasureArgs {
     /// The image the polygons are drawn on: depth, or rgb (carried onto the depth image
     /// through the plane the RGB camera sees inside each).
     #[arg(long, value_enum, value_name = "depth|rgb")]
-    pub image: Option<PolygonImageArg>,
+    pub image: Option<crate::measure::command::PolygonImage>,
     /// Find the dominant planes instead.
     #[arg(long, conflicts_with = "polygons")]
     pub planes: bool,
@@ -69,21 +67,6 @@ pub struct MeasureArgs {
 
 #[derive(Clone)]
 pub struct PolygonArg(pub Vec<(f64, f64)>);
-
-#[derive(Clone, Copy, ValueEnum)]
-pub enum PolygonImageArg {
-    Depth,
-    Rgb,
-}
-
-impl From<PolygonImageArg> for crate::measure::command::PolygonImage {
-    fn from(a: PolygonImageArg) -> Self {
-        match a {
-            PolygonImageArg::Depth => crate::measure::command::PolygonImage::Depth,
-            PolygonImageArg::Rgb => crate::measure::command::PolygonImage::Rgb,
-        }
-    }
-}
 
 pub fn parse_every(text: &str) -> Result<u64, String> {
     match text.parse::<u64>() {
@@ -133,7 +116,7 @@ pub fn measure(args: MeasureArgs) -> CliResult {
         (true, _) => Task::Planes(args.max_planes as usize),
         (false, false) => Task::Polygons(
             args.polygons.into_iter().map(|p| p.0).collect(),
-            args.image.unwrap_or(PolygonImageArg::Depth).into(),
+            args.image.unwrap_or_default(),
         ),
         (false, true) => {
             return Err(usage(

@@ -58,13 +58,14 @@ pub enum FrameChoice {
     All,
 }
 
-/// Which image a polygon's pixel coordinates are on.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+/// Which image a polygon's pixel coordinates are on: the depth image, or the RGB image, whose
+/// polygons are carried onto the depth image through the plane the RGB camera sees inside
+/// each ([`depth_polygon_from_rgb`]). (`--image`'s help says so, so the variants carry no doc
+/// comments of their own for clap to list.)
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
 pub enum PolygonImage {
     #[default]
     Depth,
-    /// The RGB image: each polygon is carried onto the depth image through the plane the
-    /// RGB camera sees inside it ([`depth_polygon_from_rgb`]).
     Rgb,
 }
 

@@ -5,15 +5,15 @@
 //! (no fused multiply-add, exact division), so both give the same bytes: a recording digested
 //! on one machine digests the same on another. Tests check that equality frame by frame.
 
-/// An implementation of the per-pixel loops.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// An implementation of the per-pixel loops: `Portable` is plain Rust, vectorised by the
+/// compiler for the build's baseline target; `Avx2` hand-written AVX2; `Avx512` hand-written
+/// AVX-512 (F and BW) where it pays (the fused registration pass) and AVX2 for the other loops
+/// (every AVX-512 CPU has AVX2). The vector ones are x86-64 only. (`bench --kernel`'s help
+/// says what they are, so the variants carry no doc comments of their own for clap to list.)
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Kernel {
-    /// Plain Rust, vectorised by the compiler for the build's baseline target.
     Portable,
-    /// Hand-written AVX2 (x86-64 only).
     Avx2,
-    /// Hand-written AVX-512 (F and BW) where it pays (the fused registration pass), AVX2 for
-    /// the other loops (x86-64 only; every AVX-512 CPU has AVX2).
     Avx512,
 }
 

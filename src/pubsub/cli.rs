@@ -1,7 +1,5 @@
 //! The Zenoh session's options (`--zenoh-*`), shared by `run`, `subscribe` and `call`.
 
-use clap::ValueEnum;
-
 use crate::console::NO_ZENOH;
 
 /// How a Zenoh session joins the network (`run --zenoh`, `subscribe --zenoh`).
@@ -10,8 +8,8 @@ pub struct ZenohSessionArgs {
     /// Zenoh: peer (talks to other peers directly, found by multicast scouting or
     /// --zenoh-connect, and to routers) or client (through the router or peer given by
     /// --zenoh-connect).
-    #[arg(hide = NO_ZENOH, long = "zenoh-mode", value_enum, value_name = "MODE", default_value_t = ZenohModeArg::Peer)]
-    pub zenoh_mode: ZenohModeArg,
+    #[arg(hide = NO_ZENOH, long = "zenoh-mode", value_enum, value_name = "MODE", default_value_t = crate::pubsub::Mode::Peer)]
+    pub zenoh_mode: crate::pubsub::Mode,
     /// Zenoh: connect to this endpoint, tcp/HOST:PORT (retried until it answers, and again
     /// whenever the link is lost). Repeatable.
     #[arg(hide = NO_ZENOH, long = "zenoh-connect", value_name = "ENDPOINT")]
@@ -34,10 +32,7 @@ impl ZenohSessionArgs {
             return Err(crate::pubsub::PubSubError::NotBuilt);
         }
         let options = crate::pubsub::PubSubOptions {
-            mode: match self.zenoh_mode {
-                ZenohModeArg::Peer => crate::pubsub::Mode::Peer,
-                ZenohModeArg::Client => crate::pubsub::Mode::Client,
-            },
+            mode: self.zenoh_mode,
             connect: self.zenoh_connect.clone(),
             listen: self.zenoh_listen.clone(),
             multicast_scouting: !self.zenoh_no_multicast,
@@ -46,12 +41,6 @@ impl ZenohSessionArgs {
         options.check()?;
         Ok(options)
     }
-}
-
-#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum ZenohModeArg {
-    Peer,
-    Client,
 }
 
 pub fn parse_key_id(text: &str) -> Result<String, String> {

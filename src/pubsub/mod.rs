@@ -61,13 +61,13 @@ pub enum PubSubError {
     Thread(std::io::Error),
 }
 
-/// How a session joins the Zenoh network.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// How a session joins the Zenoh network: as a peer, which talks to other peers directly
+/// (found by multicast scouting or `connect`) and to routers, or as a client, which talks
+/// through one router (or peer) it connects to. (`--zenoh-mode`'s help says the same, so the
+/// variants carry no doc comments of their own for clap to list.)
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Mode {
-    /// Talks to other peers directly (found by multicast scouting or `connect`), and to
-    /// routers.
     Peer,
-    /// Talks through one router (or peer) it connects to.
     Client,
 }
 

@@ -3,28 +3,7 @@
 
 use crate::errors::Outcome;
 
-use clap::ValueEnum;
-
 use crate::console::{out, outln, styled_progress_bar, CliResult};
-use crate::record::writer::RecordedProducts;
-
-#[derive(Clone, Copy, ValueEnum)]
-pub enum Products {
-    /// Raw frames, calibration, camera info, transforms, status and motor only.
-    Raw,
-    /// Also metric depth, registered depth and RGB as foxglove.RawImage.
-    Images,
-    /// Also the coloured point cloud as foxglove.PointCloud (see --cloud-decimation).
-    All,
-}
-
-pub fn recorded_products(products: Products, cloud_decimation: usize) -> RecordedProducts {
-    RecordedProducts {
-        images: !matches!(products, Products::Raw),
-        cloud: matches!(products, Products::All),
-        cloud_decimation: cloud_decimation.max(1),
-    }
-}
 
 pub fn print_recording_report(report: &crate::record::writer::RecordingReport) {
     for line in report.lines() {

@@ -80,7 +80,29 @@ pub struct RecordedProducts {
     pub cloud_decimation: usize,
 }
 
+/// Which products a recording keeps beside the raw frames, as users choose them
+/// (`--record-products`, `/kinectd/start_recording`'s `products`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ProductChoice {
+    /// Raw frames, calibration, camera info, transforms, status and motor only.
+    Raw,
+    /// Also metric depth, registered depth and RGB as foxglove.RawImage.
+    Images,
+    /// Also the coloured point cloud as foxglove.PointCloud (see --cloud-decimation).
+    All,
+}
+
 impl RecordedProducts {
+    /// The products `choice` names, the cloud keeping every `cloud_decimation`-th row and
+    /// column (at least 1).
+    pub fn chosen(choice: ProductChoice, cloud_decimation: usize) -> RecordedProducts {
+        RecordedProducts {
+            images: choice != ProductChoice::Raw,
+            cloud: choice == ProductChoice::All,
+            cloud_decimation: cloud_decimation.max(1),
+        }
+    }
+
     pub const RAW_ONLY: RecordedProducts = RecordedProducts {
         images: false,
         cloud: false,

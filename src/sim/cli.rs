@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use clap::ValueEnum;
 
 use crate::console::{outln, parse_count, progress_bar, CliResult};
-use crate::record::cli::{recorded_products, Products};
+use crate::record::writer::{ProductChoice, RecordedProducts};
 
 #[derive(clap::Args)]
 pub struct SimArgs {
@@ -30,8 +30,8 @@ pub struct SimArgs {
     pub without_ground_truth: bool,
     /// With --format mcap: processed products to record beside the raw frames (`all`:
     /// images and the cloud, every 4th row and column).
-    #[arg(long, value_enum, default_value_t = Products::Raw)]
-    pub products: Products,
+    #[arg(long, value_enum, default_value_t = ProductChoice::Raw)]
+    pub products: ProductChoice,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -69,7 +69,7 @@ pub fn sim(args: SimArgs) -> CliResult {
                 args.frames,
                 &args.output,
                 args.force,
-                recorded_products(args.products, 4),
+                RecordedProducts::chosen(args.products, 4),
                 |n| {
                     bar.set_position(n);
                     stop.progress()

@@ -5,7 +5,8 @@
 use serde::Deserialize;
 use serde_json::{json, Value};
 
-use crate::control::{ProductChoice, Request};
+use crate::control::Request;
+use crate::record::writer::ProductChoice;
 use crate::source::DeviceRequest;
 use crate::usb::motor::LedMode;
 
@@ -207,12 +208,10 @@ pub fn parse_request(service: Service, encoding: &str, payload: &[u8]) -> Result
             let r: StartRecording = serde_json::from_slice(payload).map_err(bad)?;
             let products = match r.products.as_deref() {
                 None => None,
-                Some("raw") => Some(ProductChoice::Raw),
-                Some("images") => Some(ProductChoice::Images),
-                Some("all") => Some(ProductChoice::All),
-                Some(other) => {
-                    return Err(format!("products is raw, images or all, not `{other}`"))
-                }
+                Some(name) => Some(
+                    <ProductChoice as clap::ValueEnum>::from_str(name, false)
+                        .map_err(|_| format!("products is raw, images or all, not `{name}`"))?,
+                ),
             };
             Ok(Request::StartRecording {
                 name: r.name,
