@@ -27,17 +27,13 @@ use zenoh::query::Query;
 use zenoh::Wait;
 
 use crate::channels::catalogue::{self, MessageFormat, Stream, Weight};
-use crate::channels::codec;
 use crate::channels::header::RecordingHeader;
-use crate::channels::sink::Sink;
 use crate::control::Control;
-use crate::frame::events::SideEvent;
-use crate::frame::Capture;
 use crate::process::demand::Demand;
 use crate::pubsub::{self, ros2_graph, Attachment, PubSubError, PubSubOptions};
 use crate::stream::access::ControlAccess;
 use crate::stream::outbox::Payload;
-use crate::stream::publish::{Channels, PublisherThread};
+use crate::stream::publish::{Channels, PublisherThread, PublishingSink, Transport};
 use crate::stream::services::{self, Service};
 use crate::stream::settings::LiveSettings;
 
@@ -391,12 +387,14 @@ impl Shared {
     }
 }
 
-pub struct ZenohSink {
+/// One device's publishers on the session, for a [`PublishingSink`].
+pub struct ZenohPublishers {
     device: Arc<DevicePublishers>,
     shared: Arc<Shared>,
-    publisher: PublisherThread,
-    pending_header: Option<RecordingHeader>,
 }
+
+/// The Zenoh sink of one device.
+pub type ZenohSink = PublishingSink<ZenohPublishers>;
 
 impl ZenohSink {
     /// Opens one session and declares every device's publishers, latched keys, catalogue
@@ -467,24 +465,23 @@ impl ZenohSink {
                 format,
             )
             .map_err(PubSubError::Thread)?;
-            sinks.push(ZenohSink {
+            let publishers = ZenohPublishers {
                 device,
                 shared: Arc::clone(&shared),
-                publisher,
-                pending_header: Some(spec.header.clone()),
-            });
+            };
+            sinks.push(ZenohSink::new(publishers, publisher, spec.header, format));
         }
         Ok(sinks)
     }
 
     /// The device's key (`PREFIX/ID`).
     pub fn device_key(&self) -> &str {
-        &self.device.device_key
+        &self.transport().device.device_key
     }
 
     /// The session's Zenoh id.
     pub fn zid(&self) -> String {
-        self.shared.session.zid().to_string()
+        self.transport().shared.session.zid().to_string()
     }
 }
 
@@ -776,40 +773,29 @@ fn serve_calls(inbox: mpsc::Receiver<PendingCall>, counters: Arc<Counters>) {
     }
 }
 
-impl Sink for ZenohSink {
+impl Transport for ZenohPublishers {
+    fn name(&self) -> &'static str {
+        "zenoh"
+    }
+
     fn demand(&self) -> Demand {
         self.device.demand()
     }
 
-    fn capture(&mut self, capture: &Arc<Capture>) {
+    fn anyone_listening(&self) -> bool {
+        self.device.any_matching()
+    }
+
+    fn publish_header(&self, publisher: &PublisherThread, stream: Stream, nanos: u64, data: &[u8]) {
         // Through the publisher thread, which may wait on a blocked link; the chain never.
-        if let Some(header) = self.pending_header.take() {
-            let nanos = codec::unix_nanos(capture.depth.info.host_wall);
-            for (stream, data) in
-                crate::channels::header::header_messages(&header, nanos, self.device.format)
-            {
-                self.publisher.message(stream, nanos, &data);
-            }
-        }
-        if self.device.any_matching() {
-            self.publisher.capture(capture);
-        }
+        publisher.message(stream, nanos, data);
     }
 
-    fn side_event(&mut self, event: &SideEvent) {
-        self.publisher.side_event(event);
-    }
-
-    fn message(&mut self, stream: Stream, nanos: u64, data: &[u8]) {
-        self.publisher.message(stream, nanos, data);
-    }
-
-    fn status(&mut self, nanos: u64, status: &serde_json::Value) {
-        self.publisher.status(nanos, status);
-    }
-
-    fn status_fields(&self) -> Vec<(&'static str, serde_json::Value)> {
-        let (skipped, small_dropped) = self.publisher.counts();
+    fn status_fields(
+        &self,
+        skipped: u64,
+        small_dropped: u64,
+    ) -> Vec<(&'static str, serde_json::Value)> {
         let matched = self.device.streams.iter().filter(|s| s.matched()).count();
         vec![
             ("zenoh_keys_subscribed", matched.into()),
@@ -818,21 +804,13 @@ impl Sink for ZenohSink {
         ]
     }
 
-    fn dropped(&self) -> Vec<String> {
-        self.publisher.dropped_lines("zenoh")
-    }
-
-    fn finish(mut self: Box<Self>) -> Vec<String> {
-        self.publisher.stop();
-        let skipped = self.publisher.skipped_lines("zenoh");
-        let shared = Arc::clone(&self.shared);
-        drop(self);
+    fn finish(self) -> Vec<String> {
+        let ZenohPublishers { device, shared } = self;
+        drop(device);
         // One session serves every Kinect of a run: the last sink to finish closes it.
-        let mut lines = match Arc::try_unwrap(shared) {
+        match Arc::try_unwrap(shared) {
             Ok(shared) => shared.close(),
             Err(_) => Vec::new(),
-        };
-        lines.extend(skipped);
-        lines
+        }
     }
 }

@@ -1,7 +1,9 @@
-//! The live sink: encodes captures, side events and status into the catalogue's messages and
-//! publishes them on the live server, on a thread of its own. The chain hands it captures
-//! through a latest-only slot (a capture not yet encoded when the next arrives is skipped and
-//! counted) and small messages through a bounded queue, so the chain never waits for it.
+//! The publishing sink every transport shares: it encodes captures, side events and status
+//! into the catalogue's messages and publishes them on a thread of its own, on the live
+//! server ([`LiveSink`]) or on Zenoh (`pubsub::sink`), each a [`Transport`] of a
+//! [`PublishingSink`]. The chain hands it captures through a latest-only slot (a capture not
+//! yet encoded when the next arrives is skipped and counted) and small messages through a
+//! bounded queue, so the chain never waits for it.
 
 use std::collections::VecDeque;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
@@ -212,14 +214,166 @@ pub struct LiveDevice<'a> {
     pub ground_truth: bool,
 }
 
-pub struct LiveSink {
-    server: Arc<LiveServer>,
-    device: usize,
+/// A transport's side of a [`PublishingSink`]: what it knows that the publisher does not.
+pub trait Transport: Send + 'static {
+    /// The word its report lines start with ("live", "zenoh").
+    fn name(&self) -> &'static str;
+    /// What its subscribers want the chain to compute.
+    fn demand(&self) -> Demand;
+    /// Whether anyone takes any of its channels now: a capture is encoded only then.
+    fn anyone_listening(&self) -> bool;
+    /// Sends one of the session header's messages (latched for late subscribers).
+    fn publish_header(&self, publisher: &PublisherThread, stream: Stream, nanos: u64, data: &[u8]);
+    /// Its fields of the status report, given what the publisher skipped and dropped.
+    fn status_fields(
+        &self,
+        skipped: u64,
+        small_dropped: u64,
+    ) -> Vec<(&'static str, serde_json::Value)>;
+    /// Lets go of the transport (the last device of a session closes it); its report lines.
+    fn finish(self) -> Vec<String>;
+}
+
+/// One device's channels on one transport, as the pipeline sees them: a [`Sink`] that hands
+/// captures and messages to its [`PublisherThread`]. The live server and Zenoh are each one
+/// of these, so they forward alike.
+pub struct PublishingSink<T: Transport> {
+    transport: T,
     /// Published at the first capture's time, so calibration and transforms carry the
     /// session's times (a replay's are those of its recording).
     pending_header: Option<RecordingHeader>,
     format: MessageFormat,
     publisher: PublisherThread,
+}
+
+impl<T: Transport> PublishingSink<T> {
+    /// The sink of `transport`, publishing through `publisher` in `format`; `header` goes out
+    /// with the first capture.
+    pub fn new(
+        transport: T,
+        publisher: PublisherThread,
+        header: &RecordingHeader,
+        format: MessageFormat,
+    ) -> PublishingSink<T> {
+        PublishingSink {
+            transport,
+            pending_header: Some(header.clone()),
+            format,
+            publisher,
+        }
+    }
+
+    pub fn transport(&self) -> &T {
+        &self.transport
+    }
+}
+
+impl<T: Transport> Sink for PublishingSink<T> {
+    fn demand(&self) -> Demand {
+        self.transport.demand()
+    }
+
+    fn capture(&mut self, capture: &Arc<Capture>) {
+        if let Some(header) = self.pending_header.take() {
+            let nanos = codec::unix_nanos(capture.depth.info.host_wall);
+            for (stream, data) in
+                crate::channels::header::header_messages(&header, nanos, self.format)
+            {
+                self.transport
+                    .publish_header(&self.publisher, stream, nanos, &data);
+            }
+        }
+        // Through the publisher thread, which may wait on a slow transport; the chain never.
+        if self.transport.anyone_listening() {
+            self.publisher.capture(capture);
+        }
+    }
+
+    fn side_event(&mut self, event: &SideEvent) {
+        self.publisher.side_event(event);
+    }
+
+    fn message(&mut self, stream: Stream, nanos: u64, data: &[u8]) {
+        self.publisher.message(stream, nanos, data);
+    }
+
+    fn status(&mut self, nanos: u64, status: &serde_json::Value) {
+        self.publisher.status(nanos, status);
+    }
+
+    fn status_fields(&self) -> Vec<(&'static str, serde_json::Value)> {
+        let (skipped, small_dropped) = self.publisher.counts();
+        self.transport.status_fields(skipped, small_dropped)
+    }
+
+    fn dropped(&self) -> Vec<String> {
+        self.publisher.dropped_lines(self.transport.name())
+    }
+
+    fn finish(self: Box<Self>) -> Vec<String> {
+        let PublishingSink {
+            transport,
+            mut publisher,
+            ..
+        } = *self;
+        publisher.stop();
+        let skipped = publisher.skipped_lines(transport.name());
+        drop(publisher);
+        let mut lines = transport.finish();
+        lines.extend(skipped);
+        lines
+    }
+}
+
+/// The live server's side of one device: its clients, for a [`PublishingSink`].
+pub struct LiveClients {
+    server: Arc<LiveServer>,
+    device: usize,
+}
+
+/// The live server's sink of one device.
+pub type LiveSink = PublishingSink<LiveClients>;
+
+impl Transport for LiveClients {
+    fn name(&self) -> &'static str {
+        "live"
+    }
+
+    fn demand(&self) -> Demand {
+        self.server.demand(self.device)
+    }
+
+    fn anyone_listening(&self) -> bool {
+        self.server.client_count() > 0
+    }
+
+    fn publish_header(&self, _: &PublisherThread, stream: Stream, nanos: u64, data: &[u8]) {
+        self.server.publish(self.device, stream, nanos, data);
+    }
+
+    fn status_fields(
+        &self,
+        skipped: u64,
+        small_dropped: u64,
+    ) -> Vec<(&'static str, serde_json::Value)> {
+        let stats = self.server.statistics();
+        vec![
+            ("subscribers", stats.clients_now.into()),
+            ("live_heavy_dropped", stats.heavy_dropped.into()),
+            ("live_captures_skipped", skipped.into()),
+            ("live_small_dropped", small_dropped.into()),
+        ]
+    }
+
+    fn finish(self) -> Vec<String> {
+        let addr = self.server.local_addr();
+        // The server is shared by every Kinect of a session: the last sink to finish closes
+        // it and reports it.
+        match Arc::try_unwrap(self.server) {
+            Ok(server) => report_lines(addr, &server.finish(DRAIN)),
+            Err(_) => Vec::new(),
+        }
+    }
 }
 
 impl LiveSink {
@@ -270,29 +424,17 @@ impl LiveSink {
             let publisher =
                 PublisherThread::spawn("kinectd-publish", channels, spec.header, format)
                     .map_err(ServeError::Runtime)?;
-            sinks.push(LiveSink {
+            let clients = LiveClients {
                 server: Arc::clone(&server),
                 device,
-                pending_header: Some(spec.header.clone()),
-                format,
-                publisher,
-            });
+            };
+            sinks.push(LiveSink::new(clients, publisher, spec.header, format));
         }
         Ok(sinks)
     }
 
     pub fn server(&self) -> &LiveServer {
-        &self.server
-    }
-
-    fn publish_header(&mut self, nanos: u64) {
-        if let Some(header) = self.pending_header.take() {
-            for (stream, data) in
-                crate::channels::header::header_messages(&header, nanos, self.format)
-            {
-                self.server.publish(self.device, stream, nanos, &data);
-            }
-        }
+        &self.transport().server
     }
 }
 
@@ -319,62 +461,6 @@ pub fn report_lines(addr: std::net::SocketAddr, stats: &ServerStatistics) -> Vec
         ));
     }
     lines
-}
-
-impl Sink for LiveSink {
-    fn demand(&self) -> Demand {
-        self.server.demand(self.device)
-    }
-
-    fn capture(&mut self, capture: &Arc<Capture>) {
-        self.publish_header(codec::unix_nanos(capture.depth.info.host_wall));
-        if self.server.client_count() > 0 {
-            self.publisher.capture(capture);
-        }
-    }
-
-    fn side_event(&mut self, event: &SideEvent) {
-        self.publisher.side_event(event);
-    }
-
-    fn message(&mut self, stream: Stream, nanos: u64, data: &[u8]) {
-        self.publisher.message(stream, nanos, data);
-    }
-
-    fn status(&mut self, nanos: u64, status: &serde_json::Value) {
-        self.publisher.status(nanos, status);
-    }
-
-    fn status_fields(&self) -> Vec<(&'static str, serde_json::Value)> {
-        let stats = self.server.statistics();
-        let (skipped, small_dropped) = self.publisher.counts();
-        vec![
-            ("subscribers", stats.clients_now.into()),
-            ("live_heavy_dropped", stats.heavy_dropped.into()),
-            ("live_captures_skipped", skipped.into()),
-            ("live_small_dropped", small_dropped.into()),
-        ]
-    }
-
-    fn dropped(&self) -> Vec<String> {
-        self.publisher.dropped_lines("live")
-    }
-
-    fn finish(mut self: Box<Self>) -> Vec<String> {
-        self.publisher.stop();
-        let skipped = self.publisher.skipped_lines("live");
-        let addr = self.server.local_addr();
-        let server = Arc::clone(&self.server);
-        drop(self);
-        // The server is shared by every Kinect of a session: the last sink to finish closes
-        // it and reports it.
-        let mut lines = match Arc::try_unwrap(server) {
-            Ok(server) => report_lines(addr, &server.finish(DRAIN)),
-            Err(_) => Vec::new(),
-        };
-        lines.extend(skipped);
-        lines
-    }
 }
 
 /// Points the chain wrote in their wire layout: the whole cloud or a decimated one.
