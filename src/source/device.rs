@@ -427,12 +427,11 @@ impl DeviceSource {
         let (bus, plug) = match supply {
             EmulatedFrames::Scene(path) => {
                 let scene = match &path {
-                    Some(p) => Scene::load(p).map_err(SceneError::from)?,
+                    Some(p) => Scene::load(p)?,
                     None => Scene::parse(
                         Path::new("config/scenes/desk.toml"),
                         crate::scene::DESK_SCENE,
-                    )
-                    .map_err(SceneError::from)?,
+                    )?,
                 };
                 let render = match (&calibration, scene.sensor.calibration.is_some()) {
                     (_, true) => scene_calibration(&scene)?,

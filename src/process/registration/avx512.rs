@@ -7,6 +7,7 @@
 
 use std::arch::x86_64::*;
 
+use super::lens::{project_lanes, FloatOps, LensConstants};
 use super::Registration;
 use crate::frame::pointcloud::PointXyzRgba;
 
@@ -106,23 +107,8 @@ impl Registration {
 
 /// Calibration values and constants splatted into vectors once per frame.
 struct Constants {
-    r: [__m512; 9],
-    t: [__m512; 3],
-    /// Intrinsics in 1/256 pixel.
-    fx256: __m512,
-    fy256: __m512,
-    cx256: __m512,
-    cy256: __m512,
-    k1: __m512,
-    k2: __m512,
-    k3: __m512,
-    p1: __m512,
-    p2: __m512,
-    /// 2·p1 and 2·p2 (exact).
-    two_p1: __m512,
-    two_p2: __m512,
+    lens: LensConstants<__m512>,
     zero: __m512,
-    one: __m512,
     nan: __m512,
     minus_one: __m512i,
     rgb_width: __m512i,
@@ -142,21 +128,8 @@ impl Constants {
     fn new(reg: &Registration) -> Constants {
         let s = |v: f32| _mm512_set1_ps(v);
         Constants {
-            r: reg.r.map(s),
-            t: reg.t.map(s),
-            fx256: s(reg.fx * 256.0),
-            fy256: s(reg.fy * 256.0),
-            cx256: s(reg.cx * 256.0),
-            cy256: s(reg.cy * 256.0),
-            k1: s(reg.k1),
-            k2: s(reg.k2),
-            k3: s(reg.k3),
-            p1: s(reg.p1),
-            p2: s(reg.p2),
-            two_p1: s(2.0 * reg.p1),
-            two_p2: s(2.0 * reg.p2),
+            lens: LensConstants::new(reg, s),
             zero: s(0.0),
-            one: s(1.0),
             nan: s(f32::NAN),
             minus_one: _mm512_set1_epi32(-1),
             rgb_width: _mm512_set1_epi32(reg.rgb_width as i32),
@@ -202,27 +175,17 @@ struct Hit {
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw")]
 fn project(c: &Constants, x: __m512, y: __m512, z: __m512) -> Hit {
-    let (add, mul) = (_mm512_add_ps, _mm512_mul_ps);
-    let r = &c.r;
-    let row = |a: __m512, b: __m512, d: __m512, t: __m512| {
-        add(mul(z, add(add(mul(a, x), mul(b, y)), d)), t)
+    let ops = FloatOps {
+        add: |a, b| _mm512_add_ps(a, b),
+        mul: |a, b| _mm512_mul_ps(a, b),
+        div: |a, b| _mm512_div_ps(a, b),
     };
-    let qx = row(r[0], r[1], r[2], c.t[0]);
-    let qy = row(r[3], r[4], r[5], c.t[1]);
-    let qz = row(r[6], r[7], r[8], c.t[2]);
-    let inv = _mm512_div_ps(c.one, qz);
-    let xn = mul(qx, inv);
-    let yn = mul(qy, inv);
-    let r2 = add(mul(xn, xn), mul(yn, yn));
-    let radial = add(c.one, mul(r2, add(c.k1, mul(r2, add(c.k2, mul(r2, c.k3))))));
-    let s = add(add(radial, mul(c.two_p1, yn)), mul(c.two_p2, xn));
-    let xd = add(mul(xn, s), mul(c.p2, r2));
-    let yd = add(mul(yn, s), mul(c.p1, r2));
+    let (qz, u, v) = project_lanes(&c.lens, &ops, x, y, z);
     // The intrinsics carry the 1/256-pixel scale (exact: a power of two), and the conversion
     // rounds half to even as the portable code does; lanes too far off or NaN become
     // i32::MIN, which every test below puts outside the image.
-    let u256 = _mm512_cvtps_epi32(add(mul(c.fx256, xd), c.cx256));
-    let v256 = _mm512_cvtps_epi32(add(mul(c.fy256, yd), c.cy256));
+    let u256 = _mm512_cvtps_epi32(u);
+    let v256 = _mm512_cvtps_epi32(v);
 
     let in_front = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(qz, c.zero);
     // Unsigned comparisons: a negative coordinate is a huge unsigned one.
