@@ -7,7 +7,7 @@ use kinectd::scene::Scene;
 
 mod common;
 
-use common::{captures_processed, interrupted_past, kinectd, repo, text};
+use common::{captures_processed, interrupted_past, kinectd, replay, repo, run_offline, text};
 
 #[test]
 fn every_subcommand_has_help() {
@@ -111,7 +111,7 @@ fn sim_writes_a_fakenect_folder_with_the_rendered_frames_and_ground_truth() {
         text(&again)
     );
 
-    let run = kinectd(&["run", "--no-listen", "--source", out_dir.to_str().unwrap()]);
+    let run = run_offline(out_dir.to_str().unwrap(), &[]);
     assert!(run.status.success(), "{}", text(&run));
     assert!(
         text(&run).contains("captures processed: 2 (2 with colour)"),
@@ -129,14 +129,7 @@ fn sim_writes_a_fakenect_folder_with_the_rendered_frames_and_ground_truth() {
 
 #[test]
 fn run_processes_the_bundled_sample_recording() {
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        "tests/data/desk-sim-5.mcap",
-        "--rate",
-        "max",
-    ]);
+    let out = replay("tests/data/desk-sim-5.mcap", &[]);
     assert!(out.status.success(), "{}", text(&out));
     let t = text(&out);
     assert!(t.contains("captures processed: 5 (5 with colour)"), "{t}");
@@ -186,14 +179,10 @@ fn depth_filters_given_on_the_command_line_change_the_products() {
     let (smoothed, smoothed_digest) = valid_depth_and_digest(&["median3", "spatial:alpha=0.3"]);
     assert_eq!(smoothed, valid, "smoothing opens and fills no holes");
     assert_ne!(smoothed_digest, digest);
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let out = run_offline(
         "tests/data/desk-sim-5.mcap",
-        "--filter",
-        "spatial:alpha=2",
-    ]);
+        &["--filter", "spatial:alpha=2"],
+    );
     assert_eq!(out.status.code(), Some(2), "{}", text(&out));
     assert!(text(&out).contains("alpha must be"), "{}", text(&out));
 }
@@ -215,7 +204,7 @@ fn run_reports_and_fails_on_a_damaged_recording() {
     let path = copy.join(&first_depth.file_name);
     let bytes = std::fs::read(&path).unwrap();
     std::fs::write(&path, &bytes[..1000]).unwrap();
-    let out = kinectd(&["run", "--no-listen", "--source", copy.to_str().unwrap()]);
+    let out = run_offline(copy.to_str().unwrap(), &[]);
     assert_eq!(out.status.code(), Some(3), "{}", text(&out));
     let t = text(&out);
     assert!(
@@ -230,16 +219,10 @@ fn run_reports_and_fails_on_a_damaged_recording() {
 
 #[test]
 fn run_on_a_scene_source_renders_and_processes_it() {
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let out = run_offline(
         "config/scenes/plane-1m.toml",
-        "--frames",
-        "2",
-        "--demosaic",
-        "bilinear",
-    ]);
+        &["--frames", "2", "--demosaic", "bilinear"],
+    );
     assert!(out.status.success(), "{}", text(&out));
     assert!(text(&out).contains("captures processed: 2"));
 }
@@ -304,14 +287,10 @@ fn a_scene_with_a_bad_object_names_it() {
 
 #[test]
 fn run_against_the_emulated_kinect_goes_through_the_driver() {
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let out = run_offline(
         "emulated:config/scenes/box-on-floor.toml",
-        "--frames",
-        "3",
-    ]);
+        &["--frames", "3"],
+    );
     assert!(out.status.success(), "{}", text(&out));
     let t = text(&out);
     assert!(t.contains("source: emulated:"), "{t}");
@@ -348,14 +327,7 @@ fn info_without_a_kinect_says_so_and_fails() {
 
 #[test]
 fn live_source_without_a_kinect_is_a_clear_error() {
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        "live:A00366A20113045A",
-        "--frames",
-        "1",
-    ]);
+    let out = run_offline("live:A00366A20113045A", &["--frames", "1"]);
     assert!(!out.status.success());
     let t = text(&out);
     assert!(
@@ -383,12 +355,7 @@ fn a_fakenect_folder_with_an_empty_index_says_the_recording_was_cut_off() {
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("INDEX.txt"), "").unwrap();
     std::fs::write(dir.path().join("d-1.000000-100.pgm"), b"P5 640 480 65535\n").unwrap();
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        dir.path().to_str().unwrap(),
-    ]);
+    let out = run_offline(dir.path().to_str().unwrap(), &[]);
     assert!(!out.status.success());
     let t = text(&out);
     assert!(
@@ -675,14 +642,7 @@ fn a_scene_streams_past_30_captures_until_interrupted() {
 
 #[test]
 fn zero_frames_is_refused_saying_a_run_without_frames_streams_until_stopped() {
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        "emulated",
-        "--frames",
-        "0",
-    ]);
+    let out = run_offline("emulated", &["--frames", "0"]);
     assert_eq!(out.status.code(), Some(2), "{}", text(&out));
     assert!(
         text(&out).contains("`0` is not a number of captures (1 or more); leave --frames out to stream until stopped"),

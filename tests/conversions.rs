@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 mod common;
 
-use common::{kinectd, text};
+use common::{kinectd, run_offline, text};
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
@@ -129,14 +129,7 @@ fn importing_a_folder_with_calib_warns_that_its_device_json_is_replaced() {
 fn replaying_a_recording_with_calib_warns_that_its_calibration_is_replaced() {
     let dir = tempfile::tempdir().unwrap();
     let rec = emulated_recording(dir.path(), "emu.mcap", &[]);
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        s(&rec),
-        "--calib",
-        "config/calibration.toml",
-    ]);
+    let out = run_offline(s(&rec), &["--calib", "config/calibration.toml"]);
     assert!(out.status.success(), "{}", text(&out));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
@@ -151,7 +144,7 @@ fn replaying_a_recording_with_calib_warns_that_its_calibration_is_replaced() {
 fn a_replay_with_its_own_calibration_warns_of_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let rec = emulated_recording(dir.path(), "emu.mcap", &[]);
-    let out = kinectd(&["run", "--no-listen", "--source", s(&rec)]);
+    let out = run_offline(s(&rec), &[]);
     assert!(out.status.success(), "{}", text(&out));
     assert!(
         !String::from_utf8_lossy(&out.stderr).contains("warning"),

@@ -11,7 +11,7 @@ use kinectd::record::reader::{Item, RecordingReader};
 
 mod common;
 
-use common::{kinectd, repo, text};
+use common::{kinectd, replay, repo, text};
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
@@ -76,17 +76,7 @@ fn run_never_records_onto_its_source_or_its_calibration() {
     let dir = tempfile::tempdir().unwrap();
     let input = sample_copy(dir.path(), "x.mcap");
     let before = std::fs::read(&input).unwrap();
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        s(&input),
-        "--rate",
-        "max",
-        "--record",
-        s(&input),
-        "--force",
-    ]);
+    let out = replay(s(&input), &["--record", s(&input), "--force"]);
     assert!(!out.status.success(), "{}", text(&out));
     assert!(
         text(&out).contains("never replaces an input"),
@@ -97,19 +87,10 @@ fn run_never_records_onto_its_source_or_its_calibration() {
 
     let calib = dir.path().join("kinect.toml");
     std::fs::copy(repo("config/calibration.toml"), &calib).unwrap();
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let out = replay(
         s(&input),
-        "--rate",
-        "max",
-        "--calib",
-        s(&calib),
-        "--record",
-        s(&calib),
-        "--force",
-    ]);
+        &["--calib", s(&calib), "--record", s(&calib), "--force"],
+    );
     assert!(!out.status.success(), "{}", text(&out));
     assert_eq!(
         std::fs::read(&calib).unwrap(),
@@ -678,7 +659,7 @@ fn recover_and_replay_go_on_past_a_damaged_chunk() {
             recovered > 0 && recovered < total && recovered >= total - 5,
             "{name}: {recovered} of {total} frames"
         );
-        let out = kinectd(&["run", "--no-listen", "--source", s(&path), "--rate", "max"]);
+        let out = replay(s(&path), &[]);
         assert_eq!(out.status.code(), Some(3), "{name}: {}", text(&out));
         assert_eq!(
             number_after(&text(&out), "captures processed:") as usize,
@@ -733,17 +714,7 @@ fn a_loop_over_a_damaged_recording_lists_the_damage_once() {
     bad[at + 9 + len / 2] ^= 0x5a;
     let path = dir.path().join("bad.mcap");
     std::fs::write(&path, &bad).unwrap();
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        s(&path),
-        "--rate",
-        "max",
-        "--loop",
-        "--frames",
-        "30",
-    ]);
+    let out = replay(s(&path), &["--loop", "--frames", "30"]);
     let t = text(&out);
     assert_eq!(out.status.code(), Some(3), "{t}");
     assert_eq!(t.matches("damaged chunk at byte").count(), 1, "{t}");

@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{captures_processed, interrupted_past, kinectd, repo, text};
+use common::{captures_processed, interrupted_past, kinectd, replay, repo, run_offline, text};
 
 fn run_emulated(extra: &[&str]) -> (std::process::Output, String) {
     let mut args = vec!["run", "--no-listen", "--source", "emulated"];
@@ -60,37 +60,16 @@ fn packet_faults_from_the_command_line_drop_exactly_the_damaged_frames() {
 
 #[test]
 fn a_bad_fault_spec_is_refused_naming_what_is_wrong() {
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        "emulated",
-        "--fault",
-        "depth:3:drop",
-    ]);
+    let out = run_offline("emulated", &["--fault", "depth:3:drop"]);
     assert_eq!(out.status.code(), Some(2));
     assert!(
         text(&out).contains("STREAM:FRAME:PACKET:KIND"),
         "{}",
         text(&out)
     );
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        "emulated",
-        "--fault",
-        "depth:3:1:melt",
-    ]);
+    let out = run_offline("emulated", &["--fault", "depth:3:1:melt"]);
     assert!(text(&out).contains("truncate=BYTES"), "{}", text(&out));
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        "emulated",
-        "--personality",
-        "xbox-1999",
-    ]);
+    let out = run_offline("emulated", &["--personality", "xbox-1999"]);
     assert!(
         text(&out).contains("openiss-2017+k4w"),
         "the known personalities are listed: {}",
@@ -100,14 +79,7 @@ fn a_bad_fault_spec_is_refused_naming_what_is_wrong() {
 
 #[test]
 fn emulator_options_on_another_source_are_refused() {
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        "tests/data/desk-sim-5.mcap",
-        "--fault",
-        "depth:1:1:drop",
-    ]);
+    let out = run_offline("tests/data/desk-sim-5.mcap", &["--fault", "depth:1:1:drop"]);
     assert!(!out.status.success());
     assert!(
         text(&out).contains("apply to --source emulated"),
@@ -182,14 +154,7 @@ fn real_frames_and_a_personality_go_through_the_driver_with_that_devices_calibra
     assert!(t.contains("the device's factory calibration"), "{t}");
     // The NYU frame has 22 199 invalid pixels of 307 200; the rest is in range.
     assert!(t.contains("valid depth: 92."), "{t}");
-    let missing = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        "emulated",
-        "--emulated-depth",
-        "/nonexistent/d.pgm",
-    ]);
+    let missing = run_offline("emulated", &["--emulated-depth", "/nonexistent/d.pgm"]);
     assert!(!missing.status.success());
     assert!(
         text(&missing).contains("/nonexistent/d.pgm"),
@@ -203,16 +168,10 @@ fn the_emulated_kinect_records_its_motor_and_accelerometer_with_the_cameras_pitc
     let dir = tempfile::tempdir().unwrap();
     let out_file = dir.path().join("motor.mcap");
     let scene = repo("config/scenes/desk.toml");
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let out = run_offline(
         &format!("emulated:{}", scene.display()),
-        "--frames",
-        "9",
-        "--record",
-        out_file.to_str().unwrap(),
-    ]);
+        &["--frames", "9", "--record", out_file.to_str().unwrap()],
+    );
     let t = text(&out);
     assert!(out.status.success(), "{t}");
     assert!(
@@ -345,14 +304,7 @@ fn every_sensor_mode_streams_records_replays_and_exports() {
             );
         }
         if let Some(captures) = replayed {
-            let out = kinectd(&[
-                "run",
-                "--no-listen",
-                "--source",
-                rec.to_str().unwrap(),
-                "--rate",
-                "max",
-            ]);
+            let out = replay(rec.to_str().unwrap(), &[]);
             assert!(out.status.success(), "{depth} {video}: {}", text(&out));
             assert!(
                 text(&out).contains(&format!("captures processed: {captures}")),
@@ -382,14 +334,7 @@ fn every_sensor_mode_streams_records_replays_and_exports() {
     assert!(!out.status.success());
     assert!(t.contains("--depth-mode off"), "{t}");
     // Modes belong to a device, not to a recording.
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        "tests/data/desk-sim-5.mcap",
-        "--video-mode",
-        "uyvy",
-    ]);
+    let out = run_offline("tests/data/desk-sim-5.mcap", &["--video-mode", "uyvy"]);
     assert!(!out.status.success());
     assert!(text(&out).contains("recorded source"), "{}", text(&out));
 }
@@ -421,16 +366,10 @@ fn an_ir_calibration_at_640x488_drives_the_640x480_depth_image_with_the_stated_o
         written.contains("height = 480") && written.contains("ir_offset_px = [5.0, 4.0]"),
         "{written}"
     );
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let out = run_offline(
         "emulated",
-        "--calib",
-        toml.to_str().unwrap(),
-        "--frames",
-        "2",
-    ]);
+        &["--calib", toml.to_str().unwrap(), "--frames", "2"],
+    );
     assert!(out.status.success(), "{}", text(&out));
     assert!(
         text(&out).contains("registration: the calibration's pinhole cameras"),
@@ -568,7 +507,7 @@ fn ten_bit_and_video_only_recordings_export_what_their_formats_can_hold() {
     ]);
     assert!(out.status.success(), "{}", text(&out));
     assert!(png.join("rgb-000001.png").is_file());
-    let out = kinectd(&["run", "--no-listen", "--source", colour.to_str().unwrap()]);
+    let out = run_offline(colour.to_str().unwrap(), &[]);
     assert!(
         text(&out).contains("--depth-mode off holds video alone"),
         "{}",
@@ -643,20 +582,19 @@ fn info_shows_the_devices_zero_plane_to_the_precision_the_device_stores() {
 #[test]
 fn a_stall_or_fault_after_the_unplug_is_refused_as_one_that_never_happens() {
     for planned in [["--stall", "8:0.3"], ["--fault", "depth:9:1:drop"]] {
-        let out = kinectd(&[
-            "run",
-            "--no-listen",
-            "--source",
+        let out = run_offline(
             "emulated",
-            "--frames",
-            "20",
-            "--unplug-after",
-            "4",
-            "--replug-after",
-            "0.1",
-            planned[0],
-            planned[1],
-        ]);
+            &[
+                "--frames",
+                "20",
+                "--unplug-after",
+                "4",
+                "--replug-after",
+                "0.1",
+                planned[0],
+                planned[1],
+            ],
+        );
         assert_eq!(out.status.code(), Some(2), "{}", text(&out));
         assert!(
             text(&out).contains("never happens: the Kinect is unplugged after 4 frames"),

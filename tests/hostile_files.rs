@@ -15,7 +15,7 @@ use kinectd::source::FrameSource;
 
 mod common;
 
-use common::{repo, text};
+use common::{replay, repo, text};
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
@@ -587,7 +587,7 @@ fn a_frame_of_an_unexpected_mode_is_counted_and_the_replay_goes_on() {
         n += 1;
     }
     rec.finish().unwrap();
-    let out = common::kinectd(&["run", "--no-listen", "--source", s(&path), "--rate", "max"]);
+    let out = replay(s(&path), &[]);
     let t = text(&out);
     assert_eq!(out.status.code(), Some(3), "{t}");
     assert!(t.contains("captures processed: 3 "), "{t}");

@@ -10,7 +10,7 @@ use kinectd::record::reader::{Item, RecordingReader};
 
 mod common;
 
-use common::{kinectd, repo, text};
+use common::{kinectd, replay, repo, run_offline, text};
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
@@ -142,7 +142,7 @@ fn tum_import_keeps_jpeg_colour_and_the_accelerometer() {
     let rec = dir.path().join("cab.mcap");
     let out = kinectd(&["import", "tum", s(&seq), "-o", s(&rec)]);
     assert!(out.status.success(), "{}", text(&out));
-    let out = kinectd(&["run", "--no-listen", "--source", s(&rec), "--rate", "max"]);
+    let out = replay(s(&rec), &[]);
     assert!(out.status.success(), "{}", text(&out));
     assert!(
         text(&out).contains("captures processed: 2 (2 with colour)"),
@@ -167,7 +167,7 @@ fn a_tum_replay_reports_the_real_skew_between_its_pairs() {
     let rec = dir.path().join("rpy.mcap");
     let out = kinectd(&["import", "tum", s(&data("tum-fr1-rpy-2")), "-o", s(&rec)]);
     assert!(out.status.success(), "{}", text(&out));
-    let out = kinectd(&["run", "--no-listen", "--source", s(&rec), "--rate", "max"]);
+    let out = replay(s(&rec), &[]);
     let t = text(&out);
     let line = t
         .lines()
@@ -220,7 +220,7 @@ fn a_big_endian_pgm_is_read_in_its_own_order() {
         std::fs::write(swapped.join(path.file_name().unwrap()), bytes).unwrap();
     }
     let digest = |folder: &Path| {
-        let out = kinectd(&["run", "--no-listen", "--source", s(folder), "--digest"]);
+        let out = run_offline(s(folder), &["--digest"]);
         assert!(out.status.success(), "{}", text(&out));
         let t = text(&out);
         (
@@ -253,7 +253,7 @@ fn repeated_and_out_of_order_index_entries_are_reported() {
     lines.push(first_depth);
     lines.swap(1, 2);
     std::fs::write(copy.join("INDEX.txt"), lines.join("\n")).unwrap();
-    let out = kinectd(&["run", "--no-listen", "--source", s(&copy)]);
+    let out = run_offline(s(&copy), &[]);
     let t = text(&out);
     assert_eq!(out.status.code(), Some(3), "{t}");
     assert!(t.contains("a second time"), "{t}");
@@ -280,19 +280,10 @@ fn a_looped_re_recording_keeps_time_order_ground_truth_and_transforms() {
     ]);
     assert!(out.status.success(), "{}", text(&out));
     let again = dir.path().join("again.mcap");
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let out = replay(
         s(&sim),
-        "--rate",
-        "max",
-        "--loop",
-        "--frames",
-        "10",
-        "--record",
-        s(&again),
-    ]);
+        &["--loop", "--frames", "10", "--record", s(&again)],
+    );
     assert!(out.status.success(), "{}", text(&out));
     let depth = log_times(&again, "/kinect/depth/raw");
     assert_eq!(depth.len(), 10);
@@ -305,16 +296,7 @@ fn a_looped_re_recording_keeps_time_order_ground_truth_and_transforms() {
     assert!(out.status.success(), "{}", text(&out));
     let poses = log_times(&tum, "/tf").len();
     let tum_again = dir.path().join("xyz-again.mcap");
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        s(&tum),
-        "--rate",
-        "max",
-        "--record",
-        s(&tum_again),
-    ]);
+    let out = replay(s(&tum), &["--record", s(&tum_again)]);
     assert!(out.status.success(), "{}", text(&out));
     assert_eq!(
         log_times(&tum_again, "/tf").len(),
@@ -448,14 +430,7 @@ fn meaningless_ranges_are_refused() {
         assert!(!out.status.success(), "{args:?}: {}", text(&out));
         assert!(!text(&out).contains("panicked"), "{args:?}");
     }
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        "tests/data/desk-sim-5.mcap",
-        "--start",
-        "100",
-    ]);
+    let out = run_offline("tests/data/desk-sim-5.mcap", &["--start", "100"]);
     assert!(
         text(&out).contains("past the recording's end"),
         "{}",
@@ -465,10 +440,10 @@ fn meaningless_ranges_are_refused() {
 
 #[test]
 fn a_dataset_given_as_a_source_points_at_import() {
-    let out = kinectd(&["run", "--no-listen", "--source", s(&data("tum-fr1-rpy-2"))]);
+    let out = run_offline(s(&data("tum-fr1-rpy-2")), &[]);
     assert!(!out.status.success());
     assert!(text(&out).contains("kinectd import tum"), "{}", text(&out));
-    let out = kinectd(&["run", "--no-listen", "--source", "recordings/typo.mcap"]);
+    let out = run_offline("recordings/typo.mcap", &[]);
     assert!(!out.status.success());
     let t = text(&out);
     assert!(t.contains(".mcap") && t.contains("kinectd import"), "{t}");

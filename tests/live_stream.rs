@@ -13,7 +13,7 @@ use kinectd::channels::catalogue::Stream;
 
 mod common;
 
-use common::{kinectd, repo, text};
+use common::{kinectd, repo, run_offline, text};
 
 /// A `kinectd run` serving on a free loopback port.
 struct Daemon {
@@ -1388,28 +1388,21 @@ fn two_kinects_publish_under_their_own_names_and_record_a_file_each() {
 
 #[test]
 fn per_source_options_must_match_the_sources() {
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let out = run_offline(
         "emulated",
-        "--source",
-        "emulated",
-        "--camera-name",
-        "left",
-    ]);
+        &["--source", "emulated", "--camera-name", "left"],
+    );
     assert_eq!(out.status.code(), Some(2), "{}", text(&out));
     assert!(text(&out).contains("once per --source"), "{}", text(&out));
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let out = run_offline(
         "emulated",
-        "--source",
-        "tests/data/desk-sim-5.mcap",
-        "--calib",
-        "config/calibration.toml",
-    ]);
+        &[
+            "--source",
+            "tests/data/desk-sim-5.mcap",
+            "--calib",
+            "config/calibration.toml",
+        ],
+    );
     assert_eq!(out.status.code(), Some(2), "{}", text(&out));
     assert!(
         text(&out).contains("--calib applies to one source"),

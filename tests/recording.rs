@@ -9,7 +9,7 @@ use kinectd::record::reader::{Item, RecordingReader};
 
 mod common;
 
-use common::{kinectd, repo, text};
+use common::{kinectd, replay, repo, run_offline, text};
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
@@ -41,27 +41,9 @@ fn replaying_a_recording_gives_the_same_outputs_as_the_live_source() {
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("box.mcap");
     let scene = "config/scenes/box-on-floor.toml";
-    let live = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        scene,
-        "--frames",
-        "3",
-        "--digest",
-        "--record",
-        s(&rec),
-    ]);
+    let live = run_offline(scene, &["--frames", "3", "--digest", "--record", s(&rec)]);
     assert!(live.status.success(), "{}", text(&live));
-    let replay = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        s(&rec),
-        "--rate",
-        "max",
-        "--digest",
-    ]);
+    let replay = replay(s(&rec), &["--digest"]);
     assert!(replay.status.success(), "{}", text(&replay));
     assert_eq!(digest_line(&live), digest_line(&replay));
     assert!(digest_line(&replay).contains("over 3 captures"));
@@ -69,24 +51,8 @@ fn replaying_a_recording_gives_the_same_outputs_as_the_live_source() {
 
 #[test]
 fn replaying_twice_gives_identical_outputs() {
-    let first = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        "tests/data/desk-sim-5.mcap",
-        "--rate",
-        "max",
-        "--digest",
-    ]);
-    let second = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        "tests/data/desk-sim-5.mcap",
-        "--rate",
-        "max",
-        "--digest",
-    ]);
+    let first = replay("tests/data/desk-sim-5.mcap", &["--digest"]);
+    let second = replay("tests/data/desk-sim-5.mcap", &["--digest"]);
     assert!(first.status.success(), "{}", text(&first));
     assert_eq!(digest_line(&first), digest_line(&second));
 }
@@ -95,18 +61,10 @@ fn replaying_twice_gives_identical_outputs() {
 fn re_recording_a_replay_keeps_every_raw_frame_byte_for_byte() {
     let dir = tempfile::tempdir().unwrap();
     let again = dir.path().join("again.mcap");
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let out = replay(
         "tests/data/desk-sim-5.mcap",
-        "--rate",
-        "max",
-        "--record",
-        s(&again),
-        "--record-products",
-        "all",
-    ]);
+        &["--record", s(&again), "--record-products", "all"],
+    );
     assert!(out.status.success(), "{}", text(&out));
     let original = repo("tests/data/desk-sim-5.mcap");
     for topic in ["/kinect/depth/raw", "/kinect/video/raw", "/kinect/motor"] {
@@ -123,18 +81,10 @@ fn a_configured_camera_pose_is_recorded_as_a_base_transform() {
     use prost::Message;
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("posed.mcap");
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let out = replay(
         "tests/data/desk-sim-5.mcap",
-        "--rate",
-        "max",
-        "--record",
-        s(&rec),
-        "--camera-pose",
-        "0.1,-0.2,0.5,0,0,90",
-    ]);
+        &["--record", s(&rec), "--camera-pose", "0.1,-0.2,0.5,0,0,90"],
+    );
     assert!(out.status.success(), "{}", text(&out));
     let transforms: Vec<_> = messages_on(&rec, "/tf")
         .iter()
@@ -171,16 +121,10 @@ fn a_configured_camera_pose_is_recorded_as_a_base_transform() {
         (ahead - nalgebra::Point3::new(0.1, 0.8, 0.5)).norm() < 1e-9,
         "{ahead}"
     );
-    let bad = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let bad = run_offline(
         "tests/data/desk-sim-5.mcap",
-        "--record",
-        s(&rec),
-        "--camera-pose",
-        "1,2,3",
-    ]);
+        &["--record", s(&rec), "--camera-pose", "1,2,3"],
+    );
     assert!(!bad.status.success());
     assert!(
         text(&bad).contains("X,Y,Z,ROLL,PITCH,YAW"),
@@ -194,22 +138,19 @@ fn the_camera_name_names_every_frame_and_a_replay_keeps_it() {
     use prost::Message;
     let dir = tempfile::tempdir().unwrap();
     let (named, replayed) = (dir.path().join("named.mcap"), dir.path().join("again.mcap"));
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let out = replay(
         "tests/data/desk-sim-5.mcap",
-        "--rate",
-        "max",
-        "--record",
-        s(&named),
-        "--record-products",
-        "all",
-        "--camera-name",
-        "left_kinect",
-        "--camera-pose",
-        "0,0,1,0,0,0",
-    ]);
+        &[
+            "--record",
+            s(&named),
+            "--record-products",
+            "all",
+            "--camera-name",
+            "left_kinect",
+            "--camera-pose",
+            "0,0,1,0,0,0",
+        ],
+    );
     assert!(out.status.success(), "{}", text(&out));
     let pairs = |rec: &Path| -> Vec<(String, String)> {
         messages_on(rec, "/tf")
@@ -267,16 +208,7 @@ fn the_camera_name_names_every_frame_and_a_replay_keeps_it() {
     }
     // Replayed without --camera-name: the recording's name, and its header transforms are
     // written anew rather than copied.
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        s(&named),
-        "--rate",
-        "max",
-        "--record",
-        s(&replayed),
-    ]);
+    let out = replay(s(&named), &["--record", s(&replayed)]);
     assert!(out.status.success(), "{}", text(&out));
     assert_eq!(
         frame_of(&replayed, "/kinect/depth/camera_info"),
@@ -289,26 +221,12 @@ fn the_camera_name_names_every_frame_and_a_replay_keeps_it() {
 fn replay_at_the_recorded_rate_takes_the_recorded_time() {
     // desk-sim-5.mcap spans 4 frame periods (133 ms); at rate 0.5 that is 267 ms.
     let start = Instant::now();
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        "tests/data/desk-sim-5.mcap",
-        "--rate",
-        "0.5",
-    ]);
+    let out = run_offline("tests/data/desk-sim-5.mcap", &["--rate", "0.5"]);
     let took = start.elapsed();
     assert!(out.status.success(), "{}", text(&out));
     assert!(took >= Duration::from_millis(260), "{took:?}");
     let start = Instant::now();
-    kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        "tests/data/desk-sim-5.mcap",
-        "--rate",
-        "max",
-    ]);
+    replay("tests/data/desk-sim-5.mcap", &[]);
     assert!(start.elapsed() < took, "max is faster than half speed");
 }
 
@@ -317,15 +235,7 @@ fn a_looped_replay_keeps_the_recorded_rate_across_its_wraps() {
     // 31 captures of the 5-frame recording: 30 frame periods (1.0 s), 6 of them the gaps
     // between one pass's last frame and the next pass's first.
     let start = Instant::now();
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        "tests/data/desk-sim-5.mcap",
-        "--loop",
-        "--frames",
-        "31",
-    ]);
+    let out = run_offline("tests/data/desk-sim-5.mcap", &["--loop", "--frames", "31"]);
     let took = start.elapsed();
     assert!(out.status.success(), "{}", text(&out));
     assert!(took >= Duration::from_millis(990), "{took:?}");
@@ -334,34 +244,16 @@ fn a_looped_replay_keeps_the_recorded_rate_across_its_wraps() {
 #[test]
 fn start_end_and_loop_select_the_captures_replayed() {
     // Frames are 33.4 ms apart; 0.05..0.11 s holds captures 2 and 3 (of 0..4).
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let out = replay(
         "tests/data/desk-sim-5.mcap",
-        "--rate",
-        "max",
-        "--start",
-        "0.05",
-        "--end",
-        "0.11",
-    ]);
+        &["--start", "0.05", "--end", "0.11"],
+    );
     assert!(
         text(&out).contains("captures processed: 2 "),
         "{}",
         text(&out)
     );
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        "tests/data/desk-sim-5.mcap",
-        "--rate",
-        "max",
-        "--loop",
-        "--frames",
-        "12",
-    ]);
+    let out = replay("tests/data/desk-sim-5.mcap", &["--loop", "--frames", "12"]);
     assert!(out.status.success(), "{}", text(&out));
     let t = text(&out);
     assert!(t.contains("captures processed: 12 "), "{t}");
@@ -467,7 +359,7 @@ fn a_recording_killed_mid_stream_is_recovered_and_replays() {
     // Every depth frame in the recovered file is complete and replays; none is lost twice.
     let depth = messages_on(&fixed, "/kinect/depth/raw");
     assert!(depth.len() >= 2, "{} frames recovered", depth.len());
-    let out = kinectd(&["run", "--no-listen", "--source", s(&fixed), "--rate", "max"]);
+    let out = replay(s(&fixed), &[]);
     assert!(out.status.success(), "{}", text(&out));
     assert!(
         text(&out).contains(&format!("captures processed: {} ", depth.len())),
@@ -697,7 +589,7 @@ fn tum_import_pairs_by_time_scales_depth_and_keeps_ground_truth() {
         "link→depth, depth→rgb, and the two poses"
     );
     assert_eq!(messages_on(&rec, "/kinect/video/raw").len(), 1);
-    let out = kinectd(&["run", "--no-listen", "--source", s(&rec), "--rate", "max"]);
+    let out = replay(s(&rec), &[]);
     let t = text(&out);
     assert!(t.contains("captures processed: 2 (1 with colour)"), "{t}");
     // 2.0 m everywhere in the first, nothing in the second: half the pixels on average.
@@ -768,12 +660,7 @@ fn nyu_import_uses_the_toolbox_calibration() {
     let out = kinectd(&["info", "recordings/nyu-basement.mcap"]);
     let t = text(&out);
     assert!(t.contains("NYU Depth V2 toolbox"), "{t}");
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
-        "recordings/nyu-basement.mcap",
-    ]);
+    let out = run_offline("recordings/nyu-basement.mcap", &[]);
     let t = text(&out);
     assert!(out.status.success(), "{t}");
     assert!(t.contains("captures processed: 1 (1 with colour)"), "{t}");
@@ -796,18 +683,10 @@ fn the_official_python_mcap_reader_decodes_every_message() {
     }
     let dir = tempfile::tempdir().unwrap();
     let full = dir.path().join("full.mcap");
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let out = replay(
         "tests/data/desk-sim-5.mcap",
-        "--rate",
-        "max",
-        "--record",
-        s(&full),
-        "--record-products",
-        "all",
-    ]);
+        &["--record", s(&full), "--record-products", "all"],
+    );
     assert!(out.status.success(), "{}", text(&out));
     for (file, frames) in [
         (full.clone(), 5),
@@ -922,16 +801,10 @@ fn a_scene_source_records_the_true_depth_of_every_capture() {
     use prost::Message;
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("scene.mcap");
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let out = run_offline(
         "config/scenes/plane-1m.toml",
-        "--frames",
-        "4",
-        "--record",
-        s(&rec),
-    ]);
+        &["--frames", "4", "--record", s(&rec)],
+    );
     assert!(out.status.success(), "{}", text(&out));
     let info = kinectd(&["info", s(&rec), "--json"]);
     let v: serde_json::Value = serde_json::from_slice(&info.stdout).unwrap();
@@ -981,17 +854,10 @@ fn the_bundled_sample_is_seconds_of_a_moving_scene_that_loops() {
         .count();
     assert!((5_000..60_000).contains(&moved), "{moved} pixels moved");
     // The README's first command, for more captures than one pass holds.
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let out = run_offline(
         "recordings/desk-sim.mcap",
-        "--loop",
-        "--rate",
-        "max",
-        "--frames",
-        "100",
-    ]);
+        &["--loop", "--rate", "max", "--frames", "100"],
+    );
     assert!(out.status.success(), "{}", text(&out));
     assert!(
         text(&out).contains("captures processed: 100 "),
@@ -1005,19 +871,18 @@ fn a_recording_of_a_looped_replay_counts_its_loop_restarts_not_timing_gaps() {
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("looped.mcap");
     // desk-sim-5.mcap holds 5 captures: 12 take three passes.
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let out = run_offline(
         "tests/data/desk-sim-5.mcap",
-        "--loop",
-        "--rate",
-        "max",
-        "--frames",
-        "12",
-        "--record",
-        s(&rec),
-    ]);
+        &[
+            "--loop",
+            "--rate",
+            "max",
+            "--frames",
+            "12",
+            "--record",
+            s(&rec),
+        ],
+    );
     assert!(out.status.success(), "{}", text(&out));
     let info = text(&kinectd(&["info", s(&rec)]));
     assert!(
@@ -1035,19 +900,18 @@ fn a_recording_of_a_looped_replay_counts_its_loop_restarts_not_timing_gaps() {
 fn recovering_a_cut_off_file_counts_its_whole_records_apart_from_the_cut_one() {
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("long.mcap");
-    let out = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let out = run_offline(
         "recordings/desk-sim.mcap",
-        "--loop",
-        "--rate",
-        "max",
-        "--frames",
-        "20",
-        "--record",
-        s(&rec),
-    ]);
+        &[
+            "--loop",
+            "--rate",
+            "max",
+            "--frames",
+            "20",
+            "--record",
+            s(&rec),
+        ],
+    );
     assert!(out.status.success(), "{}", text(&out));
     let bytes = std::fs::read(&rec).unwrap();
     let cut = dir.path().join("cut.mcap");
@@ -1133,7 +997,7 @@ fn a_segmented_recording_is_whole_files_that_together_hold_every_raw_frame() {
         let path = dir.path().join(name);
         // Each is a recording of its own: calibration first, then its frames.
         assert_eq!(messages_on(&path, "/kinect/calibration/applied").len(), 1);
-        let replay = kinectd(&["run", "--no-listen", "--source", s(&path)]);
+        let replay = run_offline(s(&path), &[]);
         assert!(replay.status.success(), "{name}: {}", text(&replay));
         depth.extend(messages_on(&path, "/kinect/depth/raw"));
     }
@@ -1186,34 +1050,27 @@ fn record_keep_never_removes_the_segment_being_replayed() {
     assert!(made.status.success(), "{}", text(&made));
     let input = dir.path().join("take-0001.mcap");
     let out = dir.path().join("take.mcap");
-    let run = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let run = replay(
         s(&input),
-        "--rate",
-        "max",
-        "--record",
-        s(&out),
-        "--record-segment-seconds",
-        "1",
-        "--record-keep",
-        "1",
-    ]);
+        &[
+            "--record",
+            s(&out),
+            "--record-segment-seconds",
+            "1",
+            "--record-keep",
+            "1",
+        ],
+    );
     assert!(run.status.success(), "{}", text(&run));
     assert!(input.exists(), "{:?}", segments_in(dir.path()));
 }
 
 #[test]
 fn segment_options_without_a_recording_to_split_are_refused() {
-    let run = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let run = run_offline(
         "tests/data/desk-sim-5.mcap",
-        "--record-segment-seconds",
-        "10",
-    ]);
+        &["--record-segment-seconds", "10"],
+    );
     assert_eq!(run.status.code(), Some(2), "{}", text(&run));
     assert!(
         text(&run).contains("give --record OUT.mcap"),
@@ -1222,16 +1079,10 @@ fn segment_options_without_a_recording_to_split_are_refused() {
     );
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("take.mcap");
-    let run = kinectd(&[
-        "run",
-        "--no-listen",
-        "--source",
+    let run = run_offline(
         "tests/data/desk-sim-5.mcap",
-        "--record",
-        s(&out),
-        "--record-keep",
-        "3",
-    ]);
+        &["--record", s(&out), "--record-keep", "3"],
+    );
     assert_eq!(run.status.code(), Some(2), "{}", text(&run));
     assert!(
         text(&run).contains("--record-segment-size"),

@@ -74,14 +74,6 @@ impl UsbDevice for EmulatedMotor {
         &self.info
     }
 
-    fn claim_interface(&mut self, _interface: u8) -> Result<(), UsbError> {
-        Ok(())
-    }
-
-    fn set_alt_setting(&mut self, _interface: u8, _alt_setting: u8) -> Result<(), UsbError> {
-        Ok(())
-    }
-
     fn control_out(
         &mut self,
         setup: ControlSetup,
@@ -254,32 +246,6 @@ impl EmulatedAudio {
 impl UsbDevice for EmulatedAudio {
     fn info(&self) -> &DeviceInfo {
         &self.info
-    }
-
-    fn claim_interface(&mut self, _interface: u8) -> Result<(), UsbError> {
-        Ok(())
-    }
-
-    fn set_alt_setting(&mut self, _interface: u8, _alt_setting: u8) -> Result<(), UsbError> {
-        Ok(())
-    }
-
-    fn control_out(
-        &mut self,
-        _setup: ControlSetup,
-        _data: &[u8],
-        _timeout: Duration,
-    ) -> Result<usize, UsbError> {
-        Err(UsbError::Pipe)
-    }
-
-    fn control_in(
-        &mut self,
-        _setup: ControlSetup,
-        _buffer: &mut [u8],
-        _timeout: Duration,
-    ) -> Result<usize, UsbError> {
-        Err(UsbError::Pipe)
     }
 
     fn bulk_out(

@@ -108,20 +108,31 @@ pub trait UsbBus {
 /// An opened device.
 pub trait UsbDevice: Send {
     fn info(&self) -> &DeviceInfo;
-    fn claim_interface(&mut self, interface: u8) -> Result<(), UsbError>;
-    fn set_alt_setting(&mut self, interface: u8, alt_setting: u8) -> Result<(), UsbError>;
+    /// Devices with nothing to claim or select (the emulated motor and audio devices)
+    /// succeed (the default).
+    fn claim_interface(&mut self, _interface: u8) -> Result<(), UsbError> {
+        Ok(())
+    }
+    fn set_alt_setting(&mut self, _interface: u8, _alt_setting: u8) -> Result<(), UsbError> {
+        Ok(())
+    }
+    /// Devices without vendor control requests stall (the default).
     fn control_out(
         &mut self,
-        setup: ControlSetup,
-        data: &[u8],
-        timeout: Duration,
-    ) -> Result<usize, UsbError>;
+        _setup: ControlSetup,
+        _data: &[u8],
+        _timeout: Duration,
+    ) -> Result<usize, UsbError> {
+        Err(UsbError::Pipe)
+    }
     fn control_in(
         &mut self,
-        setup: ControlSetup,
-        buffer: &mut [u8],
-        timeout: Duration,
-    ) -> Result<usize, UsbError>;
+        _setup: ControlSetup,
+        _buffer: &mut [u8],
+        _timeout: Duration,
+    ) -> Result<usize, UsbError> {
+        Err(UsbError::Pipe)
+    }
     /// Devices without bulk endpoints stall (the default).
     fn bulk_out(
         &mut self,

@@ -13,6 +13,24 @@ pub fn kinectd(args: &[&str]) -> Output {
         .expect("kinectd runs")
 }
 
+/// Runs the daemon on `source` with no live server: `kinectd run --no-listen --source SOURCE
+/// ARGS`.
+#[allow(dead_code)]
+pub fn run_offline(source: &str, args: &[&str]) -> Output {
+    let mut all = vec!["run", "--no-listen", "--source", source];
+    all.extend_from_slice(args);
+    kinectd(&all)
+}
+
+/// Replays `recording` through the daemon as fast as it reads, with no live server:
+/// `kinectd run --no-listen --source RECORDING --rate max ARGS`.
+#[allow(dead_code)]
+pub fn replay(recording: &str, args: &[&str]) -> Output {
+    let mut all = vec!["--rate", "max"];
+    all.extend_from_slice(args);
+    run_offline(recording, &all)
+}
+
 /// Standard output followed by standard error.
 #[allow(dead_code)]
 pub fn text(o: &Output) -> String {
