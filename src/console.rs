@@ -2,11 +2,12 @@
 //! ([`outln!`]), usage errors (exit status 2), progress bars, warnings, and the value parsers
 //! several commands' options use.
 
-use crate::errors::Outcome;
 use std::error::Error;
 use std::time::Duration;
 
 use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::errors::Outcome;
 
 /// A build without the `zenoh` feature keeps its Zenoh options out of `--help` (they are
 /// still parsed, so using one says the build lacks Zenoh rather than that it is unknown).
@@ -38,7 +39,9 @@ pub fn parse_pose(text: &str) -> Result<nalgebra::Isometry3<f64>, String> {
 pub fn parse_count(text: &str) -> Result<u64, String> {
     match text.parse::<u64>() {
         Ok(n) if n >= 1 => Ok(n),
-        _ => Err(format!("`{text}` is not a count of frames (1 or more)")),
+        _ => Err(format!(
+            "`{text}` is not a count (a whole number, 1 or more)"
+        )),
     }
 }
 

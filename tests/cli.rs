@@ -650,3 +650,37 @@ fn zero_frames_is_refused_saying_a_run_without_frames_streams_until_stopped() {
         text(&out)
     );
 }
+
+#[test]
+fn a_negative_replay_rate_is_refused_as_a_rate_not_as_an_unknown_option() {
+    let out = run_offline("tests/data/desk-sim-5.mcap", &["--rate", "-1"]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    assert!(
+        text(&out).contains("`-1` is neither `max` nor a positive number"),
+        "{}",
+        text(&out)
+    );
+}
+
+#[test]
+fn sim_to_a_file_named_mcap_writes_a_recording_without_being_told_the_format() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_path = dir.path().join("desk.mcap");
+    let out = kinectd(&[
+        "sim",
+        "config/scenes/desk.toml",
+        "--frames",
+        "2",
+        "-o",
+        out_path.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(out_path.is_file(), "a recording, not a folder named .mcap");
+    let info = kinectd(&["info", out_path.to_str().unwrap()]);
+    assert!(info.status.success(), "{}", text(&info));
+    assert!(
+        text(&info).contains("/groundtruth/depth"),
+        "{}",
+        text(&info)
+    );
+}

@@ -610,6 +610,47 @@ fn a_zenoh_service_call_without_the_token_is_refused_saying_why() {
     );
 }
 
+#[test]
+fn a_late_joiner_gets_every_latched_transform_not_only_the_last() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let daemon = loopback_daemon(dir.path(), &endpoint, &[]);
+    // Joins once the daemon has published its header (both transforms on one key), so
+    // what it gets of /tf is the answers to its query, which must be both.
+    let mut latched = Vec::new();
+    for _ in 0..10 {
+        std::thread::sleep(Duration::from_secs(1));
+        let out = Command::new(env!("CARGO_BIN_EXE_kinectd"))
+            .args(["subscribe", "--zenoh", "--json", "--zenoh-no-multicast"])
+            .args(["--zenoh-connect", &endpoint, "--key", "kinect/*/tf"])
+            .args(["--count", "2", "--timeout", "5"])
+            .output()
+            .unwrap();
+        latched = String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+            .filter(|v| v["latched"] == true)
+            .map(|v| {
+                v["message"]["child_frame_id"]
+                    .as_str()
+                    .unwrap_or("")
+                    .to_string()
+            })
+            .collect::<Vec<_>>();
+        if !latched.is_empty() {
+            break;
+        }
+    }
+    let report = daemon.stop();
+    latched.sort();
+    assert_eq!(
+        latched,
+        ["camera_depth_optical_frame", "camera_rgb_optical_frame"],
+        "{report}"
+    );
+}
+
 /// A free loopback TCP port.
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")

@@ -1,8 +1,7 @@
 //! `kinectd bench`: the per-frame stages, the live stream (`--live`) and the fleet (`--fleet`).
 
-use crate::errors::Outcome;
-
 use crate::console::{outln, CliResult, Usage, NO_ZENOH};
+use crate::errors::Outcome;
 
 #[derive(clap::Args)]
 pub struct BenchArgs {

@@ -1,6 +1,5 @@
 //! `kinectd calib show|convert`, and the `--calib` loading every command that takes one shares.
 
-use crate::errors::Outcome;
 use std::error::Error;
 use std::path::PathBuf;
 
@@ -8,6 +7,7 @@ use clap::Subcommand;
 
 use crate::calib::files;
 use crate::console::{out, outln, CliResult};
+use crate::errors::Outcome;
 
 #[derive(Subcommand)]
 pub enum CalibCommand {

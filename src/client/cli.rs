@@ -1,10 +1,10 @@
 //! The live stream's client commands on both transports: `kinectd subscribe`, `call` and `param`.
 
-use crate::errors::Outcome;
 use std::path::PathBuf;
 use std::time::Duration;
 
 use crate::console::{outln, parse_count, parse_seconds, CliResult, NO_ZENOH};
+use crate::errors::Outcome;
 use crate::pubsub::cli::{parse_key_id, ZenohSessionArgs};
 
 #[derive(clap::Args)]

@@ -254,6 +254,9 @@ fn ask_latched(
         let (answers, dropped) = (events.clone(), std::sync::Arc::clone(dropped));
         let asked = session
             .get(key.as_str())
+            // Every answer: a latched key may hold several messages (both of /tf's
+            // transforms), which Zenoh's default consolidation would cut to the latest.
+            .consolidation(zenoh::query::ConsolidationMode::None)
             .timeout(QUERY_TIMEOUT)
             .callback(move |reply| {
                 if let Ok(sample) = reply.into_result() {

@@ -120,8 +120,8 @@ pub struct RunArgs {
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     pub record_keep: Option<u64>,
     /// Processed products to record beside the raw frames (also in recordings that clients
-    /// start).
-    #[arg(long, value_enum, default_value_t = ProductChoice::Raw)]
+    /// start); the cloud decimated as --cloud-decimation says.
+    #[arg(long, value_enum, value_name = "PRODUCTS", default_value_t = ProductChoice::Raw)]
     pub record_products: ProductChoice,
     /// Keep every N-th row and column of the recorded point cloud.
     #[arg(long, value_name = "N", default_value_t = 4)]
@@ -153,7 +153,13 @@ pub struct RunArgs {
     pub record_dir: Option<PathBuf>,
     /// Replay pace for recordings: a multiple of the recorded rate (1.0 = as recorded) or
     /// `max` (as fast as the pipeline runs).
-    #[arg(long, value_name = "RATE", default_value = "1.0", value_parser = parse_rate)]
+    #[arg(
+        long,
+        value_name = "RATE",
+        default_value = "1.0",
+        value_parser = parse_rate,
+        allow_negative_numbers = true
+    )]
     pub rate: ReplayRate,
     /// Replay the recording again from the start when it ends (stop with --frames or Ctrl-C).
     #[arg(long = "loop")]

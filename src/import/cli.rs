@@ -1,12 +1,12 @@
 //! `kinectd import fakenect|tum|nyu`: the datasets' options and the conversion's progress and report.
 
-use crate::errors::Outcome;
 use std::path::PathBuf;
 
 use clap::Subcommand;
 
 use crate::calib::cli::load_calibration;
 use crate::console::{outln, print_warnings, progress_bar, CliResult};
+use crate::errors::Outcome;
 use crate::record::cli::print_recording_report;
 use crate::record::writer::{ProductChoice, RecordedProducts};
 use crate::source::FrameSource;

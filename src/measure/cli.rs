@@ -1,10 +1,10 @@
 //! `kinectd measure` and `kinectd accuracy`: their options and what they print.
 
-use crate::errors::Outcome;
 use std::path::PathBuf;
 use std::time::Duration;
 
 use crate::console::{outln, parse_pose, parse_seconds, styled_progress_bar, usage, CliResult};
+use crate::errors::Outcome;
 
 #[derive(clap::Args)]
 pub struct AccuracyArgs {

@@ -1,9 +1,8 @@
 //! `kinectd info FILE` and `kinectd recover`, and the recorded-products choice the commands that
 //! record share.
 
-use crate::errors::Outcome;
-
 use crate::console::{out, outln, styled_progress_bar, CliResult};
+use crate::errors::Outcome;
 
 pub fn print_recording_report(report: &crate::record::writer::RecordingReport) {
     for line in report.lines() {

@@ -88,7 +88,7 @@ pub enum ProductChoice {
     Raw,
     /// Also metric depth, registered depth and RGB as foxglove.RawImage.
     Images,
-    /// Also the coloured point cloud as foxglove.PointCloud (see --cloud-decimation).
+    /// Also the coloured point cloud as foxglove.PointCloud.
     All,
 }
 

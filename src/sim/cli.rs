@@ -1,11 +1,11 @@
 //! `kinectd sim`: rendering a scene to a fakenect folder or a recording.
 
-use crate::errors::Outcome;
 use std::path::PathBuf;
 
 use clap::ValueEnum;
 
 use crate::console::{outln, parse_count, progress_bar, CliResult};
+use crate::errors::Outcome;
 use crate::record::writer::{ProductChoice, RecordedProducts};
 
 #[derive(clap::Args)]
@@ -15,16 +15,15 @@ pub struct SimArgs {
     /// Number of frames to render.
     #[arg(long, value_name = "N", default_value_t = 30, value_parser = parse_count)]
     pub frames: u64,
-    /// Output folder (or .mcap file with --format mcap); it takes this name when every frame
-    /// is written.
+    /// Output folder (or .mcap file); it takes this name when every frame is written.
     #[arg(short, long, value_name = "OUT")]
     pub output: PathBuf,
     /// Replace OUT if an earlier simulation wrote it.
     #[arg(long)]
     pub force: bool,
-    /// Output format.
-    #[arg(long, value_enum, default_value_t = SimFormat::Fakenect)]
-    pub format: SimFormat,
+    /// Output format: mcap when OUT ends in .mcap, fakenect otherwise, unless given.
+    #[arg(long, value_enum)]
+    pub format: Option<SimFormat>,
     /// Write only what a Kinect would have recorded, without groundtruth/.
     #[arg(long)]
     pub without_ground_truth: bool,
@@ -48,7 +47,13 @@ pub fn sim(args: SimArgs) -> CliResult {
     let stop = crate::stop::StopSignal::on_termination_signals()?;
     let bar = progress_bar(Some(args.frames), "rendering");
     let with_truth = !args.without_ground_truth;
-    let summary = match args.format {
+    let format =
+        args.format
+            .unwrap_or(match args.output.extension().is_some_and(|e| e == "mcap") {
+                true => SimFormat::Mcap,
+                false => SimFormat::Fakenect,
+            });
+    let summary = match format {
         SimFormat::Fakenect => crate::sim::simulate_to_fakenect(
             &args.scene,
             args.frames,
@@ -85,7 +90,7 @@ pub fn sim(args: SimArgs) -> CliResult {
         100.0 * summary.valid_depth_fraction,
     );
     if with_truth {
-        match args.format {
+        match format {
             SimFormat::Fakenect => outln!(
                 "ground truth in {}",
                 summary.output.join("groundtruth").display()

@@ -2,7 +2,6 @@
 //! Kinects attached), `tilt` and `led`; and the emulated Kinect's options (`--fault`,
 //! `--stall`, `--unplug-after`, …), which `run` takes too.
 
-use crate::errors::Outcome;
 use std::error::Error;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -10,6 +9,7 @@ use std::time::Duration;
 use clap::ValueEnum;
 
 use crate::console::{outln, parse_count, parse_seconds, CliResult};
+use crate::errors::Outcome;
 
 /// Whose head `tilt` and `led` drive.
 #[derive(clap::Args)]
