@@ -804,3 +804,117 @@ fn a_yaw_that_rounds_to_zero_reads_0_not_minus_0() {
     assert!(text(&out).contains("yaw 0.0°"), "{}", text(&out));
     assert!(!text(&out).contains("-0.0°"), "{}", text(&out));
 }
+
+/// Points on the desk scene's box front (x across, y down its face, metres from its top left
+/// corner), in the depth camera's frame, from the scene's truth, as "x,y,z x,y,z …".
+fn box_front_points(on_face: &[(f64, f64)]) -> String {
+    use kinectd::scene::Scene;
+    use nalgebra::Point3;
+    let scene = Scene::load(&repo("config/scenes/desk.toml")).unwrap();
+    let camera_from_world = scene.camera.isometry().inverse();
+    let the_box = scene.objects.iter().find(|o| o.name == "box").unwrap();
+    let centre = the_box.pose.isometry() * Point3::origin();
+    // The face towards the camera: 0.55 m wide, 0.45 m high, 0.20 m before the centre.
+    let top_left = centre + nalgebra::Vector3::new(-0.275, -0.225, -0.20);
+    on_face
+        .iter()
+        .map(|&(x, y)| {
+            let p = camera_from_world * (top_left + nalgebra::Vector3::new(x, y, 0.0));
+            format!("{:.5},{:.5},{:.5}", p.x, p.y, p.z)
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+#[test]
+fn points_clicked_on_the_box_front_give_its_size_as_a_polygon_does() {
+    // The four corners, then the closing click a few millimetres from the first.
+    let points = box_front_points(&[
+        (0.0, 0.0),
+        (0.55, 0.0),
+        (0.55, 0.45),
+        (0.0, 0.45),
+        (0.004, 0.0),
+    ]);
+    let desk = repo("tests/data/desk-sim-5.mcap");
+    let out = kinectd(&[
+        "measure",
+        desk.to_str().unwrap(),
+        "--frame",
+        "1",
+        "--points",
+        &points,
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let frame = &json_lines(&out)[0];
+    assert_eq!(frame["points_m"].as_array().unwrap().len(), 5);
+    let polygon = &frame["polygons"][0];
+    assert_eq!(polygon["edges_m"].as_array().unwrap().len(), 4, "{polygon}");
+    for (k, truth) in [0.55, 0.45, 0.55, 0.45].into_iter().enumerate() {
+        let edge = polygon["edges_m"][k].as_f64().unwrap();
+        assert!((edge - truth).abs() < 0.01 * truth, "edge {k}: {edge}");
+    }
+    let area = polygon["area_m2"].as_f64().unwrap();
+    assert!((area - 0.2475).abs() < 0.01 * 0.2475, "{area}");
+}
+
+#[test]
+fn two_points_on_a_face_give_their_distance_within_two_millimetres() {
+    let points = box_front_points(&[(0.05, 0.05), (0.50, 0.05)]);
+    let desk = repo("tests/data/desk-sim-5.mcap");
+    for frame in ["0", "2", "4"] {
+        let out = kinectd(&[
+            "measure",
+            desk.to_str().unwrap(),
+            "--frame",
+            frame,
+            "--points",
+            &points,
+            "--json",
+        ]);
+        assert!(out.status.success(), "{}", text(&out));
+        let d = &json_lines(&out)[0]["distance"];
+        let distance = d["distance_m"].as_f64().unwrap();
+        let sigma = d["sigma"]["distance_m"].as_f64().unwrap();
+        assert!((distance - 0.45).abs() < 0.002, "frame {frame}: {distance}");
+        assert!(sigma > 0.0 && sigma < 0.005, "frame {frame}: 1σ {sigma}");
+        for end in ["from", "to"] {
+            let snapped = d[end]["snapped_mm"].as_f64().unwrap();
+            assert!(snapped < 10.0, "{end} moved {snapped} mm onto the surface");
+        }
+    }
+}
+
+#[test]
+fn a_point_far_from_any_surface_is_refused_saying_so() {
+    let desk = repo("tests/data/desk-sim-5.mcap");
+    let out = kinectd(&[
+        "measure",
+        desk.to_str().unwrap(),
+        "--frame",
+        "1",
+        "--points",
+        "0,0,0.5 0.1,0,0.5",
+    ]);
+    assert_eq!(out.status.code(), Some(3), "{}", text(&out));
+    assert!(
+        text(&out).contains("point 0 is") && text(&out).contains("from the surface under it"),
+        "{}",
+        text(&out)
+    );
+    let one = kinectd(&[
+        "measure",
+        desk.to_str().unwrap(),
+        "--frame",
+        "1",
+        "--points",
+        "0,0,1",
+    ]);
+    assert_eq!(one.status.code(), Some(2), "{}", text(&one));
+    assert!(
+        text(&one).contains("two give a distance, three or more a polygon"),
+        "{}",
+        text(&one)
+    );
+}

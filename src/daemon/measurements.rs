@@ -220,6 +220,7 @@ impl LiveMeasurements {
             Task::Polygons(..) => "polygons",
             Task::Planes(_) => "planes",
             Task::Boxes => "boxes",
+            Task::Points(_) => "points",
         };
         let (origin_name, entity) = match origin {
             Origin::Config(k) => ("config", format!("config/{k}")),

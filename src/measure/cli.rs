@@ -39,6 +39,12 @@ pub struct MeasureArgs {
     /// A polygon, "u,v u,v u,v …" in pixels of the depth image (or of --image). Repeatable.
     #[arg(long = "polygon", value_name = "\"u,v u,v u,v …\"", value_parser = parse_polygon_arg, allow_hyphen_values = true)]
     pub polygons: Vec<PolygonArg>,
+    /// Points "x,y,z x,y,z …" in metres in the depth camera's optical frame, as a 3D view's
+    /// clicks give them: two give the distance between the surface points under them (each
+    /// snapped to the surface within a few pixels), three or more the polygon they outline,
+    /// measured as --polygon measures one (a last point within 2 cm of the first closes it).
+    #[arg(long, value_name = "\"x,y,z x,y,z …\"", value_parser = parse_points_arg, allow_hyphen_values = true, conflicts_with_all = ["polygons", "planes", "boxes"])]
+    pub points: Option<PointsArg>,
     /// The image the polygons are drawn on: depth, or rgb (carried onto the depth image
     /// through the plane the RGB camera sees inside each).
     #[arg(long, value_enum, value_name = "depth|rgb")]
@@ -67,6 +73,36 @@ pub struct MeasureArgs {
 
 #[derive(Clone)]
 pub struct PolygonArg(pub Vec<(f64, f64)>);
+
+#[derive(Clone)]
+pub struct PointsArg(pub Vec<nalgebra::Point3<f64>>);
+
+/// `--points`: two or more "x,y,z" triples in metres, separated by spaces.
+pub fn parse_points_arg(text: &str) -> Result<PointsArg, String> {
+    let points = text
+        .split_whitespace()
+        .map(|triple| {
+            let values: Vec<f64> = triple
+                .split(',')
+                .map(|v| v.parse::<f64>())
+                .collect::<Result<_, _>>()
+                .map_err(|_| format!("`{triple}` is not a point x,y,z in metres"))?;
+            match values[..] {
+                [x, y, z] if values.iter().all(|v| v.is_finite()) => {
+                    Ok(nalgebra::Point3::new(x, y, z))
+                }
+                _ => Err(format!("`{triple}` is not a point x,y,z in metres")),
+            }
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    match points.len() {
+        0 | 1 => Err(format!(
+            "{} point(s): two give a distance, three or more a polygon",
+            points.len()
+        )),
+        _ => Ok(PointsArg(points)),
+    }
+}
 
 pub fn parse_every(text: &str) -> Result<u64, String> {
     match text.parse::<u64>() {
@@ -113,6 +149,7 @@ pub fn measure(args: MeasureArgs) -> CliResult {
     }
     let task = match (args.planes, args.polygons.is_empty()) {
         _ if args.boxes => Task::Boxes,
+        _ if args.points.is_some() => Task::Points(args.points.map(|p| p.0).unwrap_or_default()),
         (true, _) => Task::Planes(args.max_planes as usize),
         (false, false) => Task::Polygons(
             args.polygons.into_iter().map(|p| p.0).collect(),
@@ -120,7 +157,7 @@ pub fn measure(args: MeasureArgs) -> CliResult {
         ),
         (false, true) => {
             return Err(usage(
-                "say what to measure: --polygon \"u,v u,v u,v …\", --planes or --boxes",
+                "say what to measure: --polygon \"u,v u,v u,v …\", --points \"x,y,z x,y,z …\", --planes or --boxes",
             ))
         }
     };

@@ -14,6 +14,9 @@ use crate::frame::pointcloud::PointCloud;
 use crate::measure::boxes::find_boxes;
 use crate::measure::footprint::{footprint, Footprint, PixelScale};
 use crate::measure::plane::{PlaneFinder, PlaneFit, PlaneOptions};
+use crate::measure::points::{
+    depth_pixel, measure_distance, polygon_vertices, PointDistance, PointRefusal, SnappedPoint,
+};
 use crate::measure::polygon::{
     depth_polygon_from_rgb, measure_polygon, surface_area, Measured, PolygonMeasurement, Refusal,
     Smoothing,
@@ -78,6 +81,9 @@ pub enum Task {
     Planes(usize),
     /// The support plane and the boxes standing on it.
     Boxes,
+    /// Points in the depth camera's frame (metres), as clicked: two give the distance
+    /// between the surface points under them, three or more a polygon (`measure::points`).
+    Points(Vec<Point3<f64>>),
 }
 
 pub struct MeasureOptions {
@@ -199,6 +205,8 @@ pub struct FrameMeasurement {
     pub planes: Vec<PlaneFit>,
     /// The support plane and the boxes on it.
     pub boxes: Option<crate::measure::boxes::Boxes>,
+    /// The distance two points gave.
+    pub distance: Option<PointDistance>,
 }
 
 /// Measures frames of one camera, with buffers kept from one frame to the next (the
@@ -446,6 +454,7 @@ impl Measurer {
                     found_boxes = Some(found);
                 }
             },
+            Task::Points(points) => return self.measure_points(depth, cloud, points),
         }
         FrameMeasurement {
             json,
@@ -454,8 +463,107 @@ impl Measurer {
             polygons: measured,
             planes: found_planes,
             boxes: found_boxes,
+            distance: None,
         }
     }
+
+    /// Two points: their distance; three or more: the polygon they outline, measured as one
+    /// drawn on the depth image where they land (its output says the points too).
+    fn measure_points(
+        &mut self,
+        depth: &DepthImage,
+        cloud: &PointCloud,
+        points: &[Point3<f64>],
+    ) -> FrameMeasurement {
+        let given: Vec<Value> = points.iter().map(point_json).collect();
+        if points.len() == 2 {
+            let distance = measure_distance(
+                cloud,
+                &self.calib,
+                &points[0],
+                &points[1],
+                &self.planes,
+                &mut self.finder,
+            );
+            return match distance {
+                Ok(d) => FrameMeasurement {
+                    text: distance_text(&d),
+                    json: json!({ "distance": distance_json(&d) }),
+                    refused: 0,
+                    polygons: Vec::new(),
+                    planes: Vec::new(),
+                    boxes: None,
+                    distance: Some(d),
+                },
+                Err(refusal) => refused_points(given, &refusal),
+            };
+        }
+        let pixels = polygon_vertices(points).and_then(|vertices| {
+            vertices
+                .iter()
+                .enumerate()
+                .map(|(k, p)| depth_pixel(&self.calib, k, p))
+                .collect::<Result<Vec<_>, _>>()
+        });
+        match pixels {
+            Ok(pixels) => {
+                let task = Task::Polygons(vec![pixels], PolygonImage::Depth);
+                let mut measured = self.measure(depth, cloud, &task);
+                measured.json["points_m"] = Value::Array(given);
+                measured
+            }
+            Err(refusal) => refused_points(given, &refusal),
+        }
+    }
+}
+
+/// A measurement of points that could not be made, saying why.
+fn refused_points(given: Vec<Value>, refusal: &PointRefusal) -> FrameMeasurement {
+    FrameMeasurement {
+        json: json!({ "points_m": given, "refused": refusal.to_string() }),
+        text: vec![format!("  points: not measured: {refusal}")],
+        refused: 1,
+        polygons: Vec::new(),
+        planes: Vec::new(),
+        boxes: None,
+        distance: None,
+    }
+}
+
+fn distance_text(d: &PointDistance) -> Vec<String> {
+    let mut text = vec![format!(
+        "  distance {:.4} m ± {:.4}",
+        d.distance_m.value, d.distance_m.sigma
+    )];
+    for (name, p) in [("from", &d.from), ("to", &d.to)] {
+        text.push(format!(
+            "    {name} ({:.4}, {:.4}, {:.4}) m on the surface ({:.1} mm from the point given, {} points)",
+            p.surface_m.x,
+            p.surface_m.y,
+            p.surface_m.z,
+            p.moved_m * 1e3,
+            p.points
+        ));
+    }
+    text
+}
+
+fn distance_json(d: &PointDistance) -> Value {
+    let end = |p: &SnappedPoint| {
+        json!({
+            "given_m": point_json(&p.given_m),
+            "surface_m": point_json(&p.surface_m),
+            "snapped_mm": p.moved_m * 1e3,
+            "normal": [p.normal.x, p.normal.y, p.normal.z],
+            "points": p.points,
+        })
+    };
+    json!({
+        "distance_m": d.distance_m.value,
+        "sigma": { "distance_m": d.distance_m.sigma },
+        "from": end(&d.from),
+        "to": end(&d.to),
+    })
 }
 
 /// `value` with one decimal, a value that rounds to zero without a sign ("0.0", not "-0.0").

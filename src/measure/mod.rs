@@ -14,6 +14,7 @@ pub mod footprint;
 pub mod markers;
 pub mod noise;
 pub mod plane;
+pub mod points;
 pub mod polygon;
 
 #[cfg(test)]
