@@ -805,6 +805,22 @@ fn a_yaw_that_rounds_to_zero_reads_0_not_minus_0() {
     assert!(!text(&out).contains("-0.0°"), "{}", text(&out));
 }
 
+/// `kinectd measure` of capture `frame` of the 5-capture desk recording at `points`
+/// ("x,y,z x,y,z …"), with `extra` options.
+fn measure_desk_points(frame: &str, points: &str, extra: &[&str]) -> std::process::Output {
+    let desk = repo("tests/data/desk-sim-5.mcap");
+    let mut args = vec![
+        "measure",
+        desk.to_str().unwrap(),
+        "--frame",
+        frame,
+        "--points",
+        points,
+    ];
+    args.extend_from_slice(extra);
+    kinectd(&args)
+}
+
 /// Points on the desk scene's box front (x across, y down its face, metres from its top left
 /// corner), in the depth camera's frame, from the scene's truth, as "x,y,z x,y,z …".
 fn box_front_points(on_face: &[(f64, f64)]) -> String {
@@ -836,16 +852,7 @@ fn points_clicked_on_the_box_front_give_its_size_as_a_polygon_does() {
         (0.0, 0.45),
         (0.004, 0.0),
     ]);
-    let desk = repo("tests/data/desk-sim-5.mcap");
-    let out = kinectd(&[
-        "measure",
-        desk.to_str().unwrap(),
-        "--frame",
-        "1",
-        "--points",
-        &points,
-        "--json",
-    ]);
+    let out = measure_desk_points("1", &points, &["--json"]);
     assert!(out.status.success(), "{}", text(&out));
     let frame = &json_lines(&out)[0];
     assert_eq!(frame["points_m"].as_array().unwrap().len(), 5);
@@ -862,17 +869,8 @@ fn points_clicked_on_the_box_front_give_its_size_as_a_polygon_does() {
 #[test]
 fn two_points_on_a_face_give_their_distance_within_two_millimetres() {
     let points = box_front_points(&[(0.05, 0.05), (0.50, 0.05)]);
-    let desk = repo("tests/data/desk-sim-5.mcap");
     for frame in ["0", "2", "4"] {
-        let out = kinectd(&[
-            "measure",
-            desk.to_str().unwrap(),
-            "--frame",
-            frame,
-            "--points",
-            &points,
-            "--json",
-        ]);
+        let out = measure_desk_points(frame, &points, &["--json"]);
         assert!(out.status.success(), "{}", text(&out));
         let d = &json_lines(&out)[0]["distance"];
         let distance = d["distance_m"].as_f64().unwrap();
@@ -888,29 +886,14 @@ fn two_points_on_a_face_give_their_distance_within_two_millimetres() {
 
 #[test]
 fn a_point_far_from_any_surface_is_refused_saying_so() {
-    let desk = repo("tests/data/desk-sim-5.mcap");
-    let out = kinectd(&[
-        "measure",
-        desk.to_str().unwrap(),
-        "--frame",
-        "1",
-        "--points",
-        "0,0,0.5 0.1,0,0.5",
-    ]);
+    let out = measure_desk_points("1", "0,0,0.5 0.1,0,0.5", &[]);
     assert_eq!(out.status.code(), Some(3), "{}", text(&out));
     assert!(
         text(&out).contains("point 0 is") && text(&out).contains("from the surface under it"),
         "{}",
         text(&out)
     );
-    let one = kinectd(&[
-        "measure",
-        desk.to_str().unwrap(),
-        "--frame",
-        "1",
-        "--points",
-        "0,0,1",
-    ]);
+    let one = measure_desk_points("1", "0,0,1", &[]);
     assert_eq!(one.status.code(), Some(2), "{}", text(&one));
     assert!(
         text(&one).contains("two give a distance, three or more a polygon"),
