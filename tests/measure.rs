@@ -824,6 +824,13 @@ fn measure_desk_points(frame: &str, points: &str, extra: &[&str]) -> std::proces
 /// Points on the desk scene's box front (x across, y down its face, metres from its top left
 /// corner), in the depth camera's frame, from the scene's truth, as "x,y,z x,y,z …".
 fn box_front_points(on_face: &[(f64, f64)]) -> String {
+    let on_box: Vec<_> = on_face.iter().map(|&(x, y)| (x, y, 0.0)).collect();
+    box_points(&on_box)
+}
+
+/// Points of the desk scene's box (x across, y down, z back from its front face's top left
+/// corner, metres), as [`box_front_points`] gives them.
+fn box_points(on_box: &[(f64, f64, f64)]) -> String {
     use kinectd::scene::Scene;
     use nalgebra::Point3;
     let scene = Scene::load(&repo("config/scenes/desk.toml")).unwrap();
@@ -832,10 +839,10 @@ fn box_front_points(on_face: &[(f64, f64)]) -> String {
     let centre = the_box.pose.isometry() * Point3::origin();
     // The face towards the camera: 0.55 m wide, 0.45 m high, 0.20 m before the centre.
     let top_left = centre + nalgebra::Vector3::new(-0.275, -0.225, -0.20);
-    on_face
+    on_box
         .iter()
-        .map(|&(x, y)| {
-            let p = camera_from_world * (top_left + nalgebra::Vector3::new(x, y, 0.0));
+        .map(|&(x, y, z)| {
+            let p = camera_from_world * (top_left + nalgebra::Vector3::new(x, y, z));
             format!("{:.5},{:.5},{:.5}", p.x, p.y, p.z)
         })
         .collect::<Vec<_>>()
@@ -860,14 +867,14 @@ fn points_clicked_on_the_box_front_give_its_size_as_a_polygon_does() {
     assert_eq!(polygon["edges_m"].as_array().unwrap().len(), 4, "{polygon}");
     for (k, truth) in [0.55, 0.45, 0.55, 0.45].into_iter().enumerate() {
         let edge = polygon["edges_m"][k].as_f64().unwrap();
-        assert!((edge - truth).abs() < 0.01 * truth, "edge {k}: {edge}");
+        assert!((edge - truth).abs() < 0.002 * truth, "edge {k}: {edge}");
     }
     let area = polygon["area_m2"].as_f64().unwrap();
-    assert!((area - 0.2475).abs() < 0.01 * 0.2475, "{area}");
+    assert!((area - 0.2475).abs() < 0.005 * 0.2475, "{area}");
 }
 
 #[test]
-fn two_points_on_a_face_give_their_distance_within_two_millimetres() {
+fn two_points_on_a_face_give_their_distance_within_a_millimetre() {
     let points = box_front_points(&[(0.05, 0.05), (0.50, 0.05)]);
     for frame in ["0", "2", "4"] {
         let out = measure_desk_points(frame, &points, &["--json"]);
@@ -875,12 +882,32 @@ fn two_points_on_a_face_give_their_distance_within_two_millimetres() {
         let d = &json_lines(&out)[0]["distance"];
         let distance = d["distance_m"].as_f64().unwrap();
         let sigma = d["sigma"]["distance_m"].as_f64().unwrap();
-        assert!((distance - 0.45).abs() < 0.002, "frame {frame}: {distance}");
+        assert!((distance - 0.45).abs() < 0.001, "frame {frame}: {distance}");
         assert!(sigma > 0.0 && sigma < 0.005, "frame {frame}: 1σ {sigma}");
         for end in ["from", "to"] {
             let snapped = d[end]["snapped_mm"].as_f64().unwrap();
             assert!(snapped < 10.0, "{end} moved {snapped} mm onto the surface");
         }
+    }
+}
+
+#[test]
+fn a_point_clicked_beside_an_edge_snaps_to_the_face_it_is_on() {
+    // On the box's top, 1 cm behind its front edge: the snapping window holds front-face and
+    // top-face points, and the point belongs to the top.
+    let points = box_points(&[(0.05, 0.0, 0.01), (0.50, 0.0, 0.01)]);
+    let out = measure_desk_points("1", &points, &["--json"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let d = &json_lines(&out)[0]["distance"];
+    let distance = d["distance_m"].as_f64().unwrap();
+    assert!((distance - 0.45).abs() < 0.002, "{distance}");
+    for end in ["from", "to"] {
+        let normal_y = d[end]["normal"][1].as_f64().unwrap();
+        let snapped = d[end]["snapped_mm"].as_f64().unwrap();
+        // The top's normal points up (−y in the world, mostly −y and −z in the camera's
+        // frame, tilted 30° down); the front's has a large +y part seen from above.
+        assert!(normal_y < 0.0, "{end}: normal {}", d[end]["normal"]);
+        assert!(snapped < 5.0, "{end}: moved {snapped} mm");
     }
 }
 

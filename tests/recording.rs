@@ -43,10 +43,10 @@ fn replaying_a_recording_gives_the_same_outputs_as_the_live_source() {
     let scene = "config/scenes/box-on-floor.toml";
     let live = run_offline(scene, &["--frames", "3", "--digest", "--record", s(&rec)]);
     assert!(live.status.success(), "{}", text(&live));
-    let replay = replay(s(&rec), &["--digest"]);
-    assert!(replay.status.success(), "{}", text(&replay));
-    assert_eq!(digest_line(&live), digest_line(&replay));
-    assert!(digest_line(&replay).contains("over 3 captures"));
+    let replayed = replay(s(&rec), &["--digest"]);
+    assert!(replayed.status.success(), "{}", text(&replayed));
+    assert_eq!(digest_line(&live), digest_line(&replayed));
+    assert!(digest_line(&replayed).contains("over 3 captures"));
 }
 
 #[test]

@@ -147,15 +147,15 @@ pub fn measure(args: MeasureArgs) -> CliResult {
             "--image says which image the --polygon pixels are on; it needs --polygon",
         ));
     }
-    let task = match (args.planes, args.polygons.is_empty()) {
+    let task = match (args.points, args.planes, args.polygons.is_empty()) {
+        (Some(PointsArg(points)), ..) => Task::Points(points),
         _ if args.boxes => Task::Boxes,
-        _ if args.points.is_some() => Task::Points(args.points.map(|p| p.0).unwrap_or_default()),
-        (true, _) => Task::Planes(args.max_planes as usize),
-        (false, false) => Task::Polygons(
+        (None, true, _) => Task::Planes(args.max_planes as usize),
+        (None, false, false) => Task::Polygons(
             args.polygons.into_iter().map(|p| p.0).collect(),
             args.image.unwrap_or_default(),
         ),
-        (false, true) => {
+        (None, false, true) => {
             return Err(usage(
                 "say what to measure: --polygon \"u,v u,v u,v …\", --points \"x,y,z x,y,z …\", --planes or --boxes",
             ))

@@ -205,8 +205,6 @@ pub struct FrameMeasurement {
     pub planes: Vec<PlaneFit>,
     /// The support plane and the boxes on it.
     pub boxes: Option<crate::measure::boxes::Boxes>,
-    /// The distance two points gave.
-    pub distance: Option<PointDistance>,
 }
 
 /// Measures frames of one camera, with buffers kept from one frame to the next (the
@@ -463,7 +461,6 @@ impl Measurer {
             polygons: measured,
             planes: found_planes,
             boxes: found_boxes,
-            distance: None,
         }
     }
 
@@ -488,12 +485,11 @@ impl Measurer {
             return match distance {
                 Ok(d) => FrameMeasurement {
                     text: distance_text(&d),
-                    json: json!({ "distance": distance_json(&d) }),
+                    json: json!({ "points_m": given, "distance": distance_json(&d) }),
                     refused: 0,
                     polygons: Vec::new(),
                     planes: Vec::new(),
                     boxes: None,
-                    distance: Some(d),
                 },
                 Err(refusal) => refused_points(given, &refusal),
             };
@@ -526,13 +522,12 @@ fn refused_points(given: Vec<Value>, refusal: &PointRefusal) -> FrameMeasurement
         polygons: Vec::new(),
         planes: Vec::new(),
         boxes: None,
-        distance: None,
     }
 }
 
 fn distance_text(d: &PointDistance) -> Vec<String> {
     let mut text = vec![format!(
-        "  distance {:.4} m ± {:.4}",
+        "  distance {:.4} ± {:.4} m",
         d.distance_m.value, d.distance_m.sigma
     )];
     for (name, p) in [("from", &d.from), ("to", &d.to)] {
@@ -556,6 +551,7 @@ fn distance_json(d: &PointDistance) -> Value {
             "snapped_mm": p.moved_m * 1e3,
             "normal": [p.normal.x, p.normal.y, p.normal.z],
             "points": p.points,
+            "sigma": { "along_normal_m": p.sigma_m, "placement_m": p.placement_sigma_m },
         })
     };
     json!({

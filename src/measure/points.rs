@@ -41,8 +41,8 @@ pub enum PointRefusal {
     NotFlat { index: usize },
     #[error("point {index} is {away_mm:.0} mm from the surface under it (at most {} mm): was it picked on this capture?", MAX_SNAP_M * 1e3)]
     FarFromSurface { index: usize, away_mm: f64 },
-    #[error("{given} point(s): two give a distance, three or more a polygon")]
-    TooFew { given: usize },
+    #[error("{vertices} vertices: a polygon needs three or more (a last point within {} mm of the first closes it)", CLOSE_M * 1e3)]
+    TooFewVertices { vertices: usize },
 }
 
 /// A point on the surface under a given one.
@@ -74,22 +74,23 @@ pub struct PointDistance {
 }
 
 /// The points of a polygon given in space: the last one dropped when it closes the polygon
-/// on the first. `TooFew` for fewer than three vertices.
+/// on the first; fewer than three vertices are refused.
 pub fn polygon_vertices(points: &[Point3<f64>]) -> Result<&[Point3<f64>], PointRefusal> {
-    let closed = points.len() > 3 && (points[points.len() - 1] - points[0]).norm() <= CLOSE_M;
+    let closed = points.len() >= 3 && (points[points.len() - 1] - points[0]).norm() <= CLOSE_M;
     let vertices = match closed {
         true => &points[..points.len() - 1],
         false => points,
     };
     match vertices.len() {
-        0..=2 => Err(PointRefusal::TooFew {
-            given: vertices.len(),
+        0..=2 => Err(PointRefusal::TooFewVertices {
+            vertices: vertices.len(),
         }),
         _ => Ok(vertices),
     }
 }
 
-/// Where `point` lands on the depth image, in the pixel coordinates polygons are drawn in.
+/// Where `point` lands in the depth image's pixel coordinates (those polygons are drawn in),
+/// on the image or off it (a polygon's vertex may lie a little off it, as `--polygon`'s).
 pub fn depth_pixel(
     calib: &KinectCalibration,
     index: usize,
@@ -103,14 +104,7 @@ pub fn depth_pixel(
         .project(point)
         .ok_or(PointRefusal::BehindCamera { index })?;
     // The cloud's pixel (u, v) is the camera's pixel (u, v) + the IR offset.
-    let (u, v) = (u - calib.ir_offset_px[0], v - calib.ir_offset_px[1]);
-    let camera = &calib.depth_camera;
-    let on_image = (-0.5..camera.width as f64 - 0.5).contains(&u)
-        && (-0.5..camera.height as f64 - 0.5).contains(&v);
-    match on_image {
-        true => Ok((u, v)),
-        false => Err(PointRefusal::OffImage { index, u, v }),
-    }
+    Ok((u - calib.ir_offset_px[0], v - calib.ir_offset_px[1]))
 }
 
 /// `point` moved onto the surface of `cloud` around it.
@@ -123,6 +117,11 @@ pub fn snap_to_surface(
     finder: &mut PlaneFinder,
 ) -> Result<SnappedPoint, PointRefusal> {
     let (u, v) = depth_pixel(calib, index, point)?;
+    let on_image = (-0.5..cloud.width as f64 - 0.5).contains(&u)
+        && (-0.5..cloud.height as f64 - 0.5).contains(&v);
+    if !on_image {
+        return Err(PointRefusal::OffImage { index, u, v });
+    }
     let (cu, cv) = (u.round() as usize, v.round() as usize);
     let mut around = Vec::with_capacity((2 * SNAP_RADIUS_PX + 1).pow(2));
     for row in cv.saturating_sub(SNAP_RADIUS_PX)..(cv + SNAP_RADIUS_PX + 1).min(cloud.height) {
@@ -140,14 +139,21 @@ pub fn snap_to_surface(
             found: around.len(),
         });
     }
-    // The surface most of the window sees: at an object's edge, the face the point is on
-    // when it covers most of the window.
+    // The window's planes (at an object's edge, a face and what lies beside or behind it),
+    // and of them the one the point is nearest: the face it was clicked on.
     let plane_options = PlaneOptions {
-        min_inliers: around.len() / 2,
+        min_inliers: MIN_SNAP_POINTS,
         ..*options
     };
     let fit = finder
-        .fit(&around, &plane_options)
+        .dominant(&around, &plane_options, 3)
+        .into_iter()
+        .min_by(|a, b| {
+            a.plane
+                .distance(point)
+                .abs()
+                .total_cmp(&b.plane.distance(point).abs())
+        })
         .ok_or(PointRefusal::NotFlat { index })?;
     let away = fit.plane.distance(point);
     if away.abs() > MAX_SNAP_M {
@@ -163,7 +169,16 @@ pub fn snap_to_surface(
         moved_m: away.abs(),
         normal: fit.plane.normal,
         sigma_m: noise::plane_depth_sigma(surface.z, fit.rms_m, fit.inliers),
-        placement_sigma_m: CLICK_SIGMA_PX * surface.z / calib.depth_camera.fx,
+        // Half a pixel across the image is this much across the surface, more where the
+        // surface is seen obliquely.
+        placement_sigma_m: CLICK_SIGMA_PX * surface.z
+            / calib.depth_camera.fx
+            / fit
+                .plane
+                .normal
+                .dot(&surface.coords.normalize())
+                .abs()
+                .max(0.2),
         points: fit.inliers,
     })
 }
@@ -229,7 +244,13 @@ mod tests {
         assert_eq!(polygon_vertices(&triangle).unwrap().len(), 3);
         assert_eq!(
             polygon_vertices(&triangle[..2]),
-            Err(PointRefusal::TooFew { given: 2 })
+            Err(PointRefusal::TooFewVertices { vertices: 2 })
+        );
+        // Two points and the closing click are no polygon.
+        let back = [triangle[0], triangle[1], p(0.005, 0.0, 1.0)];
+        assert_eq!(
+            polygon_vertices(&back),
+            Err(PointRefusal::TooFewVertices { vertices: 2 })
         );
     }
 
@@ -240,10 +261,17 @@ mod tests {
             depth_pixel(&calib, 0, &p(0.0, 0.0, -1.0)),
             Err(PointRefusal::BehindCamera { index: 0 })
         );
+        let cloud = PointCloud::organized(640, 480);
+        let mut finder = PlaneFinder::default();
+        let options = PlaneOptions::default();
         assert!(matches!(
-            depth_pixel(&calib, 1, &p(5.0, 0.0, 1.0)),
+            snap_to_surface(&cloud, &calib, 1, &p(5.0, 0.0, 1.0), &options, &mut finder),
             Err(PointRefusal::OffImage { index: 1, .. })
         ));
+        assert_eq!(
+            snap_to_surface(&cloud, &calib, 0, &p(0.0, 0.0, 1.0), &options, &mut finder),
+            Err(PointRefusal::NoSurface { index: 0, found: 0 })
+        );
         assert_eq!(
             depth_pixel(&calib, 2, &p(f64::NAN, 0.0, 1.0)),
             Err(PointRefusal::NotFinite { index: 2 })

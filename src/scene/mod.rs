@@ -7,8 +7,8 @@
 //!
 //! The world the simulator and the emulated Kinect show, with its exact geometry: [`render`]
 //! draws it as the Kinect's sensors would see it, [`rng`] is the noise they add. It builds on
-//! the calibration and the frames only, so a source, a measurement check and the `sim`
-//! command can all use it.
+//! the calibration, the frames, the chain's raw formats and the file reader only, so a
+//! source, a measurement check and the `sim` command can all use it.
 
 pub mod render;
 pub mod rng;
@@ -36,11 +36,6 @@ pub enum SceneError {
         path: PathBuf,
         key: String,
         problem: String,
-    },
-    #[error("{}: calibration: {source}", path.display())]
-    Calibration {
-        path: PathBuf,
-        source: crate::calib::files::CalibError,
     },
     #[error(transparent)]
     CalibrationFile(#[from] crate::calib::files::CalibError),

@@ -27,7 +27,7 @@ pub struct SimArgs {
     /// Write only what a Kinect would have recorded, without groundtruth/.
     #[arg(long)]
     pub without_ground_truth: bool,
-    /// With --format mcap: processed products to record beside the raw frames (`all`:
+    /// For an MCAP recording: processed products to record beside the raw frames (`all`:
     /// images and the cloud, every 4th row and column).
     #[arg(long, value_enum, default_value_t = ProductChoice::Raw)]
     pub products: ProductChoice,
