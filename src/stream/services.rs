@@ -160,30 +160,36 @@ pub fn advertise_services() -> String {
 }
 
 #[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(
+    deny_unknown_fields,
+    expecting = "a JSON object of \"name\" and \"products\""
+)]
 struct StartRecording {
     name: Option<String>,
     products: Option<String>,
 }
 
 #[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, expecting = "an empty JSON object")]
 struct Empty {}
 
 #[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, expecting = "a JSON object with \"degrees\"")]
 struct SetTilt {
     degrees: f64,
 }
 
 #[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, expecting = "a JSON object with \"mode\"")]
 struct SetLed {
     mode: String,
 }
 
 #[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(
+    deny_unknown_fields,
+    expecting = "a JSON object of the measurement's fields"
+)]
 struct Measure {
     polygons: Option<Vec<Vec<[f64; 2]>>>,
     planes: Option<usize>,
@@ -360,6 +366,12 @@ mod tests {
             (Service::SetTilt, br#"{"deg":4}"#, "unknown field"),
             (Service::SetLed, br#"{"mode":"purple"}"#, "purple"),
             (Service::StopRecording, b"\xff", "bad request"),
+            // Said as what it should be, not as the Rust type behind it.
+            (
+                Service::StartRecording,
+                br#"["a.mcap"]"#,
+                r#"expected a JSON object of "name" and "products""#,
+            ),
             (Service::StartRecording, br#"{"products":"most"}"#, "most"),
             (Service::Measure, br#"{}"#, "either polygons or planes"),
             (
