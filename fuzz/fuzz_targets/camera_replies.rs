@@ -5,10 +5,10 @@
 //! values a damaged or hostile device (or recording) holds.
 #![no_main]
 
+use kinectd::calib::device::{PadInfo, RegistrationInfo, ZeroPlaneInfo};
 use kinectd::calib::KinectCalibration;
 use kinectd::frame::pointcloud::PointCloud;
 use kinectd::process::registration::table::TableRegistration;
-use kinectd::calib::device::{PadInfo, RegistrationInfo, ZeroPlaneInfo};
 use kinectd::usb::protocol::{parse_command, parse_reply};
 use libfuzzer_sys::fuzz_target;
 

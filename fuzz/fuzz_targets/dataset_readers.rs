@@ -24,7 +24,14 @@ fn folder() -> &'static Path {
 fuzz_target!(|data: &[u8]| {
     let dir = folder();
     let (max_w, max_h) = fakenect::MAX_IMAGE;
-    for name in ["d.pgm", "r.ppm", "INDEX.txt", "device.json", "list.txt", "image"] {
+    for name in [
+        "d.pgm",
+        "r.ppm",
+        "INDEX.txt",
+        "device.json",
+        "list.txt",
+        "image",
+    ] {
         std::fs::write(dir.join(name), data).expect("writable");
     }
     if let Ok(file) = fakenect::read_depth_file(&dir.join("d.pgm")) {

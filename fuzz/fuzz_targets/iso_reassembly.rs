@@ -8,7 +8,10 @@ use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
     // Small frames so that complete frames are within the fuzzer's reach.
-    for (stream, frame_bytes) in [(StreamKind::Depth, 1748 * 2 + 100), (StreamKind::Video, 1908 + 12)] {
+    for (stream, frame_bytes) in [
+        (StreamKind::Depth, 1748 * 2 + 100),
+        (StreamKind::Video, 1908 + 12),
+    ] {
         for policy in [DamagePolicy::Drop, DamagePolicy::DeliverMarked] {
             let layout = StreamLayout::new(stream, frame_bytes);
             let mut assembler = FrameAssembler::new(layout, policy);

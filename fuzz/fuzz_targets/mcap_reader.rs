@@ -5,8 +5,8 @@
 use std::path::Path;
 
 use kinectd::channels::codec;
-use kinectd::record::reader::{Item, RecordingReader};
 use kinectd::channels::schema::RawFrameMessage;
+use kinectd::record::reader::{Item, RecordingReader};
 use libfuzzer_sys::fuzz_target;
 use prost::Message;
 
