@@ -174,7 +174,7 @@ enum Command {
     /// few valid points, not flat, a grazing view) says why instead of giving numbers; a
     /// vertex off the image within that margin is extrapolated on the plane, with a wider σ. --json prints one object per frame
     /// (docs/measure.md). Exit status 1 when the frame is not in the recording, 3 when a
-    /// polygon could not be measured.
+    /// polygon or --points could not be measured.
     Measure(MeasureArgs),
     /// How accurate the measurements are, against exact ground truth.
     ///

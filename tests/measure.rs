@@ -928,3 +928,42 @@ fn a_point_far_from_any_surface_is_refused_saying_so() {
         text(&one)
     );
 }
+
+#[test]
+fn a_polygon_of_points_off_every_surface_is_refused_not_measured_where_it_lands() {
+    // Three points 0.3 m in front of the camera: their pixels land on the floor and the box,
+    // but no surface of this capture is where they are.
+    let out = measure_desk_points("1", "0,0,0.3 0.1,0,0.3 0.1,0.1,0.3", &[]);
+    assert_eq!(out.status.code(), Some(3), "{}", text(&out));
+    assert!(
+        text(&out).contains("from the surface under it"),
+        "{}",
+        text(&out)
+    );
+}
+
+#[test]
+fn a_repeated_vertex_is_refused_instead_of_a_nan_uncertainty() {
+    let out = kinectd(&[
+        "measure",
+        "tests/data/desk-sim-5.mcap",
+        "--frame",
+        "1",
+        "--polygon",
+        "303.72,127.50 500.52,127.50 500.52,127.50 481.31,263.40 307.99,263.40",
+    ]);
+    assert_eq!(out.status.code(), Some(3), "{}", text(&out));
+    assert!(text(&out).contains("vertex 2 repeats"), "{}", text(&out));
+    assert!(!text(&out).contains("NaN"), "{}", text(&out));
+}
+
+#[test]
+fn more_points_than_a_polygon_may_have_are_a_usage_error() {
+    let many = (0..300)
+        .map(|k| format!("{:.3},0,1.5", k as f64 * 0.001))
+        .collect::<Vec<_>>()
+        .join(" ");
+    let out = measure_desk_points("1", &many, &[]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    assert!(text(&out).contains("at most 256"), "{}", text(&out));
+}

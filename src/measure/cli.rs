@@ -77,6 +77,9 @@ pub struct PolygonArg(pub Vec<(f64, f64)>);
 #[derive(Clone)]
 pub struct PointsArg(pub Vec<nalgebra::Point3<f64>>);
 
+/// At most this many `--points` (as the measure service's polygons' vertices).
+pub const MAX_POINTS: usize = 256;
+
 /// `--points`: two or more "x,y,z" triples in metres, separated by spaces.
 pub fn parse_points_arg(text: &str) -> Result<PointsArg, String> {
     let points = text
@@ -91,6 +94,7 @@ pub fn parse_points_arg(text: &str) -> Result<PointsArg, String> {
                 [x, y, z] if values.iter().all(|v| v.is_finite()) => {
                     Ok(nalgebra::Point3::new(x, y, z))
                 }
+                [_, _, _] => Err(format!("`{triple}` is not a finite point")),
                 _ => Err(format!("`{triple}` is not a point x,y,z in metres")),
             }
         })
@@ -99,6 +103,9 @@ pub fn parse_points_arg(text: &str) -> Result<PointsArg, String> {
         0 | 1 => Err(format!(
             "{} point(s): two give a distance, three or more a polygon",
             points.len()
+        )),
+        n if n > MAX_POINTS => Err(format!(
+            "{n} points: at most {MAX_POINTS} (corners of a polygon, or two for a distance)"
         )),
         _ => Ok(PointsArg(points)),
     }

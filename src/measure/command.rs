@@ -16,6 +16,7 @@ use crate::measure::footprint::{footprint, Footprint, PixelScale};
 use crate::measure::plane::{PlaneFinder, PlaneFit, PlaneOptions};
 use crate::measure::points::{
     depth_pixel, measure_distance, polygon_vertices, PointDistance, PointRefusal, SnappedPoint,
+    MAX_SNAP_M,
 };
 use crate::measure::polygon::{
     depth_polygon_from_rgb, measure_polygon, surface_area, Measured, PolygonMeasurement, Refusal,
@@ -505,6 +506,27 @@ impl Measurer {
             Ok(pixels) => {
                 let task = Task::Polygons(vec![pixels], PolygonImage::Depth);
                 let mut measured = self.measure(depth, cloud, &task);
+                // Each point must lie on the surface measured, as a distance's ends must: a
+                // polygon clicked on another capture is refused, not measured where it lands.
+                let plane = measured
+                    .polygons
+                    .first()
+                    .cloned()
+                    .flatten()
+                    .map(|m| m.plane);
+                let off = plane.and_then(|fit| {
+                    points.iter().enumerate().find_map(|(index, p)| {
+                        let away = fit.plane.distance(p).abs();
+                        (away > MAX_SNAP_M).then_some((index, away))
+                    })
+                });
+                if let Some((index, away)) = off {
+                    let refusal = PointRefusal::FarFromSurface {
+                        index,
+                        away_mm: away * 1e3,
+                    };
+                    return refused_points(given, &refusal);
+                }
                 measured.json["points_m"] = Value::Array(given);
                 measured
             }

@@ -28,6 +28,8 @@ pub const EXTRAPOLATION_MARGIN: f64 = 0.10;
 pub enum Refusal {
     #[error("a polygon needs at least 3 vertices, not {0}")]
     TooFewVertices(usize),
+    #[error("vertex {index} repeats the one before it (a double click?): give each corner once")]
+    RepeatedVertex { index: usize },
     #[error(
         "vertex {index} ({u}, {v}) is off the {width}x{height} {image} image by more than the {} % margin ({:.0} px across, {:.0} px down) within which a vertex is extrapolated on the region's plane",
         EXTRAPOLATION_MARGIN * 100.0,
@@ -437,6 +439,17 @@ fn check_vertices(
 ) -> Result<Vec<f64>, Refusal> {
     if vertices.len() < 3 {
         return Err(Refusal::TooFewVertices(vertices.len()));
+    }
+    // A zero-length edge has no direction to measure along (its σ would be NaN).
+    let repeated = (0..vertices.len()).find(|&k| {
+        let (a, b) = (
+            vertices[k],
+            vertices[(k + vertices.len() - 1) % vertices.len()],
+        );
+        (a.0 - b.0).hypot(a.1 - b.1) < 1e-6
+    });
+    if let Some(index) = repeated {
+        return Err(Refusal::RepeatedVertex { index });
     }
     let beyond = |x: f64, size: usize| {
         let (lo, hi) = (-0.5, size as f64 - 0.5);
