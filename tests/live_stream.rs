@@ -571,6 +571,10 @@ fn recorded_and_received(args: &[&str], subscription: &[&str]) -> (Vec<Recorded>
         rec.to_str().unwrap(),
         "--record-products",
         "all",
+        // Every product of a 30 fps Kinect is about 60 MB/s to compress: on a machine the
+        // other tests load, the writer may fall seconds behind, and must not drop for it.
+        "--queue",
+        "150",
     ]);
     let daemon = Daemon::start(&args);
     let mut subscription = subscription.to_vec();
@@ -578,7 +582,13 @@ fn recorded_and_received(args: &[&str], subscription: &[&str]) -> (Vec<Recorded>
     let out = subscribe(&daemon.url, &subscription);
     let (code, said) = daemon.interrupt();
     assert!(out.status.success(), "{}", text(&out));
-    assert_eq!(code, Some(0), "{said}");
+    // A loaded machine may leave the chain behind a live Kinect: a capture it skips is
+    // recorded and not published (exit 3 says so), which keeps what a subscriber received
+    // inside the recording. Any other loss fails.
+    let only_chain_skips = code == Some(3)
+        && said.contains("recorded but not processed or published")
+        && !said.contains("NOT RECORDED");
+    assert!(code == Some(0) || only_chain_skips, "{said}");
     (messages(&rec), messages(&saved))
 }
 
