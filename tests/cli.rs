@@ -684,3 +684,24 @@ fn sim_to_a_file_named_mcap_writes_a_recording_without_being_told_the_format() {
         text(&info)
     );
 }
+
+#[test]
+fn log_lines_to_a_pipe_carry_no_terminal_colour_codes() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_kinectd"))
+        .args([
+            "run",
+            "--no-listen",
+            "--source",
+            "emulated",
+            "--frames",
+            "2",
+        ])
+        .env("RUST_LOG", "kinectd=trace")
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(log.contains("TRACE"), "{log}");
+    assert!(!log.contains('\u{1b}'), "escape codes in: {log}");
+}
