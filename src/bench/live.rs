@@ -545,12 +545,17 @@ fn measure(
         },
     )?;
     daemon.stop();
+    // The rate is taken between two status reports (one a second): a shorter run has none.
     let rate = match (first, last) {
-        (Some((t0, n0)), Some((t1, n1))) if t1 > t0 => (n1 - n0) as f64 / (t1 - t0).as_secs_f64(),
-        _ => f64::NAN,
+        (Some((t0, n0)), Some((t1, n1))) if t1 > t0 => {
+            format!("{:.0}", (n1 - n0) as f64 / (t1 - t0).as_secs_f64())
+        }
+        _ => {
+            format!("n/a (fewer than two status reports in {seconds} s: give --seconds 3 or more)")
+        }
     };
     out(format!(
-        "RESULT stage=live_captures_per_s_rate_max captures_per_s={rate:.0} (replay of the emulated Kinect's raw recording of the desk scene, device tables, one cloud subscriber)"
+        "RESULT stage=live_captures_per_s_rate_max captures_per_s={rate} (replay of the emulated Kinect's raw recording of the desk scene, device tables, one cloud subscriber)"
     ));
     Ok(())
 }
