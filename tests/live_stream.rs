@@ -1462,7 +1462,7 @@ fn clients_ask_the_running_daemon_to_measure_the_next_capture() {
     );
     assert_eq!(bad.status.code(), Some(1));
     assert!(
-        text(&bad).contains("either polygons or planes"),
+        text(&bad).contains("either polygons, points or planes"),
         "{}",
         text(&bad)
     );
@@ -1477,6 +1477,38 @@ fn clients_ask_the_running_daemon_to_measure_the_next_capture() {
             .unwrap()
             .contains("off the"),
         "{off}"
+    );
+    daemon.interrupt();
+}
+
+#[test]
+fn clients_measure_the_distance_between_two_points_on_the_running_daemon() {
+    let daemon = Daemon::start(&["--source", "tests/data/desk-sim-5.mcap", "--loop"]);
+    // Two points 0.45 m apart on the desk box's front, in the depth camera's frame (the
+    // scene's truth, as tests/measure.rs computes it).
+    let reply = answer(&call(
+        &daemon.url,
+        "/kinectd/measure",
+        r#"{"points": [[-0.05, -0.2804, 1.6856], [0.40, -0.2804, 1.6856]]}"#,
+    ));
+    let distance = reply["distance"]["distance_m"].as_f64().unwrap();
+    assert!((distance - 0.45).abs() < 0.001, "{reply}");
+    assert!(
+        reply["distance"]["from"]["snapped_mm"].as_f64().unwrap() < 10.0,
+        "{reply}"
+    );
+    assert!(reply["sequence"].is_u64(), "{reply}");
+    let refused = answer(&call(
+        &daemon.url,
+        "/kinectd/measure",
+        r#"{"points": [[0, 0, 0.3], [0.1, 0, 0.3]]}"#,
+    ));
+    assert!(
+        refused["refused"]
+            .as_str()
+            .unwrap()
+            .contains("from the surface under it"),
+        "{refused}"
     );
     daemon.interrupt();
 }

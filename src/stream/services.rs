@@ -112,6 +112,13 @@ impl Service {
                             "description": "polygons on the depth image (or the RGB image with image: rgb), each an array of [u, v] pixel vertices in order",
                             "items": {"type": "array", "minItems": 3, "items": {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}},
                         },
+                        "points": {
+                            "type": "array",
+                            "description": "points in the depth camera's optical frame (metres), as clicked: two give the distance between the surface points under them, three or more the polygon they outline",
+                            "minItems": 2,
+                            "maxItems": 256,
+                            "items": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
+                        },
                         "planes": {"type": "integer", "minimum": 1, "maximum": 16, "description": "find this many dominant planes instead"},
                         "boxes": {"type": "boolean", "description": "dimension the boxes standing on the support plane instead"},
                         "threshold_mm": {"type": "number", "exclusiveMinimum": 0, "description": "plane inlier distance, 15 mm by default"},
@@ -192,6 +199,7 @@ struct SetLed {
 )]
 struct Measure {
     polygons: Option<Vec<Vec<[f64; 2]>>>,
+    points: Option<Vec<[f64; 3]>>,
     planes: Option<usize>,
     #[serde(default)]
     boxes: bool,
@@ -251,10 +259,10 @@ pub fn parse_request(service: Service, encoding: &str, payload: &[u8]) -> Result
                 (Some("rgb"), None) => return Err("image is for polygons".into()),
                 (Some(other), _) => return Err(format!("image is depth or rgb, not `{other}`")),
             };
-            let task = match (r.polygons, r.planes) {
-                (None, None) if r.boxes => Task::Boxes,
-                _ if r.boxes => return Err("give one of polygons, planes or boxes".into()),
-                (Some(polygons), None) => {
+            let task = match (r.polygons, r.points, r.planes) {
+                (None, None, None) if r.boxes => Task::Boxes,
+                _ if r.boxes => return Err("give one of polygons, points, planes or boxes".into()),
+                (Some(polygons), None, None) => {
                     if polygons.is_empty() {
                         return Err("polygons is empty".into());
                     }
@@ -286,9 +294,27 @@ pub fn parse_request(service: Service, encoding: &str, payload: &[u8]) -> Result
                     }
                     Task::Polygons(out, image)
                 }
-                (None, Some(n)) if (1..=16).contains(&n) => Task::Planes(n),
-                (None, Some(n)) => return Err(format!("planes is 1 to 16, not {n}")),
-                _ => return Err("give either polygons or planes (or boxes: true)".into()),
+                (None, Some(points), None) => {
+                    // As many as a polygon may have vertices; each a finite position.
+                    if !(2..=MAX_VERTICES).contains(&points.len()) {
+                        return Err(format!(
+                            "points holds 2 to {MAX_VERTICES} points, not {}",
+                            points.len()
+                        ));
+                    }
+                    if let Some(k) = points.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+                        return Err(format!("point {k} is not a finite [x, y, z]"));
+                    }
+                    Task::Points(
+                        points
+                            .into_iter()
+                            .map(|[x, y, z]| nalgebra::Point3::new(x, y, z))
+                            .collect(),
+                    )
+                }
+                (None, None, Some(n)) if (1..=16).contains(&n) => Task::Planes(n),
+                (None, None, Some(n)) => return Err(format!("planes is 1 to 16, not {n}")),
+                _ => return Err("give either polygons, points or planes (or boxes: true)".into()),
             };
             let threshold_m = match r.threshold_mm {
                 Some(t) if t.is_finite() && t > 0.0 => Some(t * 1e-3),
@@ -373,7 +399,21 @@ mod tests {
                 r#"expected a JSON object of "name" and "products""#,
             ),
             (Service::StartRecording, br#"{"products":"most"}"#, "most"),
-            (Service::Measure, br#"{}"#, "either polygons or planes"),
+            (
+                Service::Measure,
+                br#"{}"#,
+                "either polygons, points or planes",
+            ),
+            (
+                Service::Measure,
+                br#"{"points":[[0,0,1]]}"#,
+                "2 to 256 points",
+            ),
+            (
+                Service::Measure,
+                br#"{"points":[[0,0,1],[0,0,2]],"planes":2}"#,
+                "either polygons, points or planes",
+            ),
             (
                 Service::Measure,
                 br#"{"polygons":[[[1,2],[3,4]]]}"#,
