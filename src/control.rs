@@ -37,12 +37,12 @@ pub enum Request {
 pub type Reply = Result<Value, String>;
 
 /// A request and where its answer goes.
-pub struct Call {
-    pub request: Request,
+pub struct Call<R = Request> {
+    pub request: R,
     pub reply: oneshot::Sender<Reply>,
 }
 
-impl Call {
+impl<R> Call<R> {
     /// Answers the call; a caller that stopped waiting is no error.
     pub fn answer(self, reply: Reply) {
         let _ = self.reply.send(reply);
@@ -62,14 +62,16 @@ struct PipelineControl {
     id: Option<String>,
     /// Calls the chain thread serves: recordings and measurements.
     chain: Sender<Call>,
-    device: Sender<Call>,
+    /// Calls the capture thread serves: the device's own requests only.
+    device: Sender<Call<DeviceRequest>>,
 }
 
 /// The daemon's side: the requests waiting for each of its threads.
 pub struct ControlInbox {
     /// Calls the chain thread serves: recordings and measurements.
     pub chain: Receiver<Call>,
-    pub device: Receiver<Call>,
+    /// Calls the capture thread serves: the device's own requests only.
+    pub device: Receiver<Call<DeviceRequest>>,
 }
 
 /// A connected pair, for a session of one Kinect.
@@ -124,18 +126,24 @@ impl Control {
         let mut answers = Vec::new();
         for pipeline in &self.pipelines {
             let (reply, answer) = oneshot::channel();
-            let to = match request {
-                Request::StartRecording { .. }
-                | Request::StopRecording
-                | Request::Measure { .. } => &pipeline.chain,
-                Request::Device(_) => &pipeline.device,
+            let unsent = match &request {
+                Request::Device(request) => {
+                    let call = Call {
+                        request: request.clone(),
+                        reply,
+                    };
+                    pipeline.device.send(call).err().map(|e| e.0.reply)
+                }
+                other => {
+                    let call = Call {
+                        request: other.clone(),
+                        reply,
+                    };
+                    pipeline.chain.send(call).err().map(|e| e.0.reply)
+                }
             };
-            let call = Call {
-                request: request.clone(),
-                reply,
-            };
-            if let Err(mpsc::SendError(call)) = to.send(call) {
-                call.answer(Err("the daemon is stopping".into()));
+            if let Some(reply) = unsent {
+                let _ = reply.send(Err("the daemon is stopping".into()));
             }
             answers.push((pipeline.id.clone(), answer));
         }

@@ -33,7 +33,7 @@ use crate::frame::events::{FramesDropped, SideEvent};
 use crate::process::chain::Chain;
 use crate::record::segments::{Segments, SegmentsReport};
 use crate::record::writer::{RecordError, Recorder, RecordingReport};
-use crate::source::{FrameSource, SourceError, SourceState, SourceStateCell};
+use crate::source::{DeviceRequest, FrameSource, SourceError, SourceState, SourceStateCell};
 use crate::stop::{InputLines, LineWait, StopSignal};
 
 #[derive(Debug, Error)]
@@ -380,7 +380,7 @@ struct Captured {
 fn capture_loop(
     source: &mut dyn FrameSource,
     items: SyncSender<Item>,
-    device_calls: Option<Receiver<Call>>,
+    device_calls: Option<Receiver<Call<DeviceRequest>>>,
     options: &RunOptions,
     stop: &StopSignal,
     halt: &AtomicBool,
@@ -434,10 +434,7 @@ fn capture_loop(
         }
         if let Some(calls) = &device_calls {
             while let Ok(call) = calls.try_recv() {
-                let reply = match &call.request {
-                    Request::Device(request) => source.control(request),
-                    _ => Err("the device serves tilt and LED requests only".into()),
-                };
+                let reply = source.control(&call.request);
                 call.answer(reply);
             }
         }

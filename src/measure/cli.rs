@@ -77,9 +77,6 @@ pub struct PolygonArg(pub Vec<(f64, f64)>);
 #[derive(Clone)]
 pub struct PointsArg(pub Vec<nalgebra::Point3<f64>>);
 
-/// At most this many `--points` (as the measure service's polygons' vertices).
-pub const MAX_POINTS: usize = 256;
-
 /// `--points`: two or more "x,y,z" triples in metres, separated by spaces.
 pub fn parse_points_arg(text: &str) -> Result<PointsArg, String> {
     let points = text
@@ -104,8 +101,9 @@ pub fn parse_points_arg(text: &str) -> Result<PointsArg, String> {
             "{} point(s): two give a distance, three or more a polygon",
             points.len()
         )),
-        n if n > MAX_POINTS => Err(format!(
-            "{n} points: at most {MAX_POINTS} (corners of a polygon, or two for a distance)"
+        n if n > crate::measure::points::MAX_POINTS => Err(format!(
+            "{n} points: at most {} (corners of a polygon, or two for a distance)",
+            crate::measure::points::MAX_POINTS
         )),
         _ => Ok(PointsArg(points)),
     }

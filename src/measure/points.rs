@@ -22,6 +22,8 @@ pub const SNAP_RADIUS_PX: usize = 4;
 pub const MIN_SNAP_POINTS: usize = 12;
 /// A point farther than this from the surface under it was not on this capture's surface.
 pub const MAX_SNAP_M: f64 = 0.03;
+/// At most this many points a measurement (as a measured polygon's vertices).
+pub const MAX_POINTS: usize = 256;
 /// The last of three or more points this close to the first closes the polygon (it is the
 /// closing click, not a vertex).
 pub const CLOSE_M: f64 = 0.02;

@@ -786,11 +786,6 @@ impl Transport for ZenohPublishers {
         self.device.any_matching()
     }
 
-    fn publish_header(&self, publisher: &PublisherThread, stream: Stream, nanos: u64, data: &[u8]) {
-        // Through the publisher thread, which may wait on a blocked link; the chain never.
-        publisher.message(stream, nanos, data);
-    }
-
     fn status_fields(
         &self,
         skipped: u64,

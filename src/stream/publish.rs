@@ -222,8 +222,12 @@ pub trait Transport: Send + 'static {
     fn demand(&self) -> Demand;
     /// Whether anyone takes any of its channels now: a capture is encoded only then.
     fn anyone_listening(&self) -> bool;
-    /// Sends one of the session header's messages (latched for late subscribers).
-    fn publish_header(&self, publisher: &PublisherThread, stream: Stream, nanos: u64, data: &[u8]);
+    /// Sends one of the session header's messages (latched for late subscribers): through
+    /// the publisher thread, which may wait on a blocked link while the chain never does,
+    /// unless the transport can take it at once.
+    fn publish_header(&self, publisher: &PublisherThread, stream: Stream, nanos: u64, data: &[u8]) {
+        publisher.message(stream, nanos, data);
+    }
     /// Its fields of the status report, given what the publisher skipped and dropped.
     fn status_fields(
         &self,
@@ -347,6 +351,7 @@ impl Transport for LiveClients {
         self.server.client_count() > 0
     }
 
+    // The server queues per client and never blocks: the header goes out at once.
     fn publish_header(&self, _: &PublisherThread, stream: Stream, nanos: u64, data: &[u8]) {
         self.server.publish(self.device, stream, nanos, data);
     }

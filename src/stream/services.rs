@@ -116,7 +116,7 @@ impl Service {
                             "type": "array",
                             "description": "points in the depth camera's optical frame (metres), as clicked: two give the distance between the surface points under them, three or more the polygon they outline",
                             "minItems": 2,
-                            "maxItems": 256,
+                            "maxItems": crate::measure::points::MAX_POINTS,
                             "items": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
                         },
                         "planes": {"type": "integer", "minimum": 1, "maximum": 16, "description": "find this many dominant planes instead"},
@@ -295,10 +295,10 @@ pub fn parse_request(service: Service, encoding: &str, payload: &[u8]) -> Result
                     Task::Polygons(out, image)
                 }
                 (None, Some(points), None) => {
-                    // As many as a polygon may have vertices; each a finite position.
-                    if !(2..=MAX_VERTICES).contains(&points.len()) {
+                    use crate::measure::points::MAX_POINTS;
+                    if !(2..=MAX_POINTS).contains(&points.len()) {
                         return Err(format!(
-                            "points holds 2 to {MAX_VERTICES} points, not {}",
+                            "points holds 2 to {MAX_POINTS} points, not {}",
                             points.len()
                         ));
                     }
